@@ -1,0 +1,27 @@
+"""mwmr_torch: continuous-time online actor–critic learning control in PyTorch.
+
+The flagship problem is robust optimal tracking of a three-wheel Mecanum robot with slip
+(Zhang, Wang & Wu, IEEE TNNLS 2022). Equation numbers in comments refer to that paper.
+"""
+from .actor import Actor
+from .bases import Basis, ModuleBasis, PolynomialBasis, monomials, paper51
+from .cost import Cost
+from .critic import Critic
+from .laws import ActorLaw, CriticLaw, GradientCritic, ModifiedActor, NormalizedLeastSquares, VL2010Actor
+from .learner import Evaluation, OnlineActorCritic
+from .plants import ControlAffinePlant, LinearPlant, Mecanum3, VL2010Plant
+from .probing import NoProbing, PaperProbing, ProbingNoise, SinesProbing
+from .reference import HarmonicReference
+from .solvers import RK4, Dopri5, Euler, Solver, SolverState, SolverStats, StepSizeUnderflow, make_solver
+from .tasks import RegulationTask, TrackingTask
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Actor", "ActorLaw", "Basis", "ControlAffinePlant", "Cost", "Critic", "CriticLaw", "Dopri5", "Euler",
+    "Evaluation", "GradientCritic", "HarmonicReference", "LinearPlant", "Mecanum3", "ModifiedActor",
+    "ModuleBasis", "NoProbing", "NormalizedLeastSquares", "OnlineActorCritic", "PaperProbing",
+    "PolynomialBasis", "ProbingNoise", "RK4", "RegulationTask", "SinesProbing", "Solver", "SolverState",
+    "SolverStats", "StepSizeUnderflow", "TrackingTask", "VL2010Actor", "VL2010Plant", "make_solver",
+    "monomials", "paper51",
+]

@@ -1,0 +1,91 @@
+"""Abstract basis φ: R^{n_z} → R^N, with its Jacobian ∇φ from autograd."""
+from __future__ import annotations
+
+import abc
+
+import torch
+from torch import nn
+from torch.func import jvp
+
+
+class Basis(nn.Module, abc.ABC):
+    """A per-sample feature map z ↦ φ(z).
+
+    Subclasses implement ``forward`` on a batch ``(B, n_z) → (B, N)`` where row b depends
+    on z[b] alone (no batch-norm or other mixing). ``value_and_jacobian`` then gives
+    φ and ∇φ = ∂φ/∂z by automatic differentiation; no basis writes its own derivative.
+
+    Any ``nn.Module`` with this forward can be wrapped with :class:`ModuleBasis`.
+
+    Attributes:
+        in_dim: n_z.
+        size: N.
+        jacobian_mode: ``"forward"`` (n_z tangents, one JVP on a batch repeated n_z
+            times), ``"reverse"`` (one VJP on a batch repeated N times) or ``"auto"``
+            (reverse while B·N ≤ 2048, where its lower overhead wins; measured on CPU).
+    """
+
+    in_dim: int
+    size: int
+    jacobian_mode: str = "auto"
+
+    @abc.abstractmethod
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        """φ(z).
+
+        Args:
+            z: ``(B, n_z)``.
+
+        Returns:
+            ``(B, N)``.
+        """
+
+    def value_and_jacobian(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """φ(z) ``(B, N)`` and ∇φ(z) ``(B, N, n_z)`` by autograd.
+
+        Args:
+            z: ``(B, n_z)``.
+        """
+        B, nz = z.shape
+        mode = self.jacobian_mode
+        if mode == "auto":
+            mode = "reverse" if B * self.size <= 2048 else "forward"
+        if mode == "forward":
+            eye = torch.eye(nz, dtype=z.dtype, device=z.device)
+            # copy k of the batch carries tangent e_k: one JVP gives every column
+            phi, dphi = jvp(self, (z.repeat(nz, 1),), (eye.repeat_interleave(B, 0),))
+            return phi[:B], dphi.reshape(nz, B, -1).permute(1, 2, 0)
+        if mode == "reverse":
+            N = self.size
+            with torch.enable_grad():
+                zz = z.detach().repeat(N, 1).requires_grad_(True)
+                out = self(zz).reshape(N, B, N)
+                # copy n of the batch keeps output n: one VJP gives every row
+                phi = torch.diagonal(out, dim1=0, dim2=2)
+                (dphi,) = torch.autograd.grad(phi.sum(), zz)
+            return phi.detach(), dphi.reshape(N, B, nz).transpose(0, 1)
+        raise ValueError(f"unknown jacobian_mode {self.jacobian_mode!r}")
+
+
+class ModuleBasis(Basis):
+    """Wrap any ``nn.Module`` mapping ``(B, n_z) → (B, N)`` as a basis.
+
+    Args:
+        module: the feature map.
+        in_dim: n_z.
+        size: N.
+    """
+
+    def __init__(self, module: nn.Module, in_dim: int, size: int):
+        super().__init__()
+        self.module = module
+        self.in_dim = in_dim
+        self.size = size
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        """φ(z) = module(z).
+
+        Args:
+            z: ``(B, n_z)``.
+        """
+        return self.module(z)

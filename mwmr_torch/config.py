@@ -1,0 +1,263 @@
+"""YAML run configurations: defaults, loading, ``--set`` overrides and validation.
+
+A config is a nested dict. :data:`DEFAULTS` lists every key with its default; a user file
+overrides any subset. Unknown keys, wrong types and impossible values raise
+:class:`ConfigError`, whose message names the key (and suggests a close one for typos).
+Checks that need the problem's sizes (Q's shape, W0's length, …) happen in
+:mod:`mwmr_torch.build`, also before anything runs.
+"""
+from __future__ import annotations
+
+import copy
+import difflib
+import math
+import re
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+INF = math.inf
+
+DEFAULTS: dict[str, Any] = {
+    "name": "run",
+    "seed": 0,
+    "duration": 10.0,
+    "plant": {"kind": "mecanum3", "slip": 0.0, "params": {}, "A": None, "B": None, "x0": None},
+    "task": {
+        "kind": "tracking",
+        "reference": {"kind": "harmonic", "amplitude": [0.5, 1.0, 1.0], "omega": [2.0, 1.0, 0.5], "phase": [0.0, 0.0, 0.0]},
+    },
+    "cost": {"Q": 1.0, "R": 1.0, "discount": 0.0, "lambda_m": {"kind": "none", "k": 0.0}},
+    "basis": {"kind": "paper51", "degrees": [2], "coords": None, "coefficient": 1.0,
+              "exponents": None, "coefficients": None},
+    "critic": {"law": "normalized_ls", "W0": 0.0, "Gamma0": 1.0, "eta_c": 1.0, "beta": 0.001, "nu": 1.0},
+    "actor": {"law": "modified", "W0": 0.0, "eta_a1": 1.0, "eta_a2": 0.0, "eta_a": 0.0},
+    "probing": {"kind": "paper", "scale": 1.0, "until": INF, "channels": "same", "shift": 5.0,
+                "amplitudes": None, "frequencies": None, "phases": None, "decay": 0.0},
+    "solver": {"method": "dopri5", "dt": None, "rtol": 1e-6, "atol": 1e-8, "max_step": INF,
+               "min_step": 1e-10, "blowup": 1e6},
+    "logging": {"every": 0.1},
+}
+
+# keys whose value is a free mapping (its own keys are checked by the builder)
+FREE_MAPS = {("plant", "params")}
+
+CHOICES = {
+    ("plant", "kind"): ("mecanum3", "linear", "vl2010"),
+    ("task", "kind"): ("tracking", "regulation"),
+    ("task", "reference", "kind"): ("harmonic",),
+    ("cost", "lambda_m", "kind"): ("none", "quadratic"),
+    ("basis", "kind"): ("paper51", "polynomial"),
+    ("critic", "law"): ("normalized_ls", "gradient"),
+    ("actor", "law"): ("modified", "vl2010"),
+    ("probing", "kind"): ("paper", "sines", "none"),
+    ("probing", "channels"): ("same", "shifted"),
+    ("solver", "method"): ("euler", "rk4", "dopri5"),
+}
+
+NON_NEGATIVE = {
+    ("cost", "discount"), ("cost", "lambda_m", "k"), ("critic", "eta_c"), ("critic", "beta"), ("critic", "nu"),
+    ("actor", "eta_a1"), ("actor", "eta_a2"), ("actor", "eta_a"), ("probing", "scale"), ("probing", "until"),
+    ("probing", "decay"), ("probing", "shift"),
+}
+POSITIVE = {
+    ("duration",), ("solver", "dt"), ("solver", "rtol"), ("solver", "atol"), ("solver", "max_step"),
+    ("solver", "min_step"), ("solver", "blowup"), ("logging", "every"),
+}
+
+
+class ConfigError(ValueError):
+    """An invalid configuration; the message names the offending key.
+
+    Args:
+        key: dotted key path, e.g. ``critic.eta_c`` (empty for the whole file).
+        message: what is wrong.
+    """
+
+    def __init__(self, key: str, message: str):
+        self.key = key
+        super().__init__(f"config key '{key}': {message}" if key else message)
+
+
+def dotted(path) -> str:
+    """``("a", "b") -> "a.b"``.
+
+    Args:
+        path: tuple of keys.
+    """
+    return ".".join(path)
+
+
+def _merge(defaults: dict, user: dict, path: tuple) -> dict:
+    if not isinstance(user, dict):
+        raise ConfigError(dotted(path), f"must be a mapping, got {type(user).__name__}")
+    out = copy.deepcopy(defaults)
+    for key, value in user.items():
+        if key not in defaults:
+            close = difflib.get_close_matches(str(key), list(defaults), n=1)
+            hint = f" (did you mean '{dotted(path + (close[0],))}'?)" if close else ""
+            raise ConfigError(dotted(path + (str(key),)), f"unknown key{hint}")
+        if isinstance(defaults[key], dict) and path + (key,) not in FREE_MAPS:
+            out[key] = _merge(defaults[key], value if value is not None else {}, path + (key,))
+        elif path + (key,) in FREE_MAPS:
+            if value is not None and not isinstance(value, dict):
+                raise ConfigError(dotted(path + (key,)), "must be a mapping")
+            out[key] = dict(value or {})
+        else:
+            out[key] = value
+    return out
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _check_numbers(value, path) -> None:
+    """Scalars, lists and nested lists of numbers are accepted; nothing else."""
+    if value is None:
+        return
+    if isinstance(value, (list, tuple)):
+        for v in value:
+            _check_numbers(v, path)
+        return
+    if not _is_number(value):
+        raise ConfigError(dotted(path), f"expected a number or a list of numbers, got {value!r}")
+
+
+def _validate(cfg: dict, defaults: dict, path: tuple = ()) -> None:
+    for key, default in defaults.items():
+        p = path + (key,)
+        value = cfg[key]
+        if isinstance(default, dict) and p not in FREE_MAPS:
+            _validate(value, default, p)
+            continue
+        if p in CHOICES:
+            if value not in CHOICES[p]:
+                raise ConfigError(dotted(p), f"must be one of {', '.join(CHOICES[p])}; got {value!r}")
+        elif p == ("name",):
+            if not isinstance(value, str) or not value or any(c in value for c in "/\\\0") or value.startswith("."):
+                raise ConfigError("name", f"must be a non-empty file-name-safe string, got {value!r}")
+        elif p == ("seed",):
+            if not isinstance(value, int) or isinstance(value, bool):
+                raise ConfigError("seed", f"must be an integer, got {value!r}")
+        elif p in FREE_MAPS:
+            for k, v in value.items():
+                if not _is_number(v):
+                    raise ConfigError(dotted(p + (str(k),)), f"must be a number, got {v!r}")
+        else:
+            _check_numbers(value, p)
+        if p in NON_NEGATIVE | POSITIVE and value is not None:
+            if not _is_number(value):
+                raise ConfigError(dotted(p), f"must be a single number, got {value!r}")
+            if p in POSITIVE and not value > 0:
+                raise ConfigError(dotted(p), f"must be positive, got {value}")
+            if p in NON_NEGATIVE and not value >= 0:
+                raise ConfigError(dotted(p), f"must be non-negative, got {value}")
+            if math.isnan(value):
+                raise ConfigError(dotted(p), "must not be NaN")
+
+
+def _check_whole(cfg: dict) -> None:
+    if not cfg["critic"]["beta"] < 1:
+        raise ConfigError("critic.beta", f"the forgetting factor must be in [0, 1), got {cfg['critic']['beta']}")
+    if not math.isfinite(cfg["duration"]):
+        raise ConfigError("duration", "must be finite")
+
+
+def resolve(user: dict | None) -> dict:
+    """Merge a user config onto :data:`DEFAULTS` and validate it.
+
+    Args:
+        user: the user's nested dict (may be partial).
+
+    Returns:
+        The full, validated config.
+    """
+    cfg = _merge(DEFAULTS, user or {}, ())
+    _validate(cfg, DEFAULTS)
+    _check_whole(cfg)
+    return cfg
+
+
+def apply_overrides(user: dict, overrides: list[str]) -> dict:
+    """Apply ``key.path=value`` overrides (values parsed as YAML) to a user config.
+
+    Args:
+        user: nested dict, not modified.
+        overrides: strings such as ``plant.slip=-0.1``.
+    """
+    out = copy.deepcopy(user)
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError("", f"--set expects key.path=value, got {item!r}")
+        key, raw = item.split("=", 1)
+        try:
+            value = parse_yaml(raw)
+        except yaml.YAMLError as exc:
+            raise ConfigError(key, f"cannot parse value {raw!r}: {exc}") from None
+        parts = key.strip().split(".")
+        node, defaults = out, DEFAULTS
+        for i, part in enumerate(parts[:-1]):
+            if not isinstance(defaults, dict) or part not in defaults or not isinstance(defaults[part], dict):
+                close = difflib.get_close_matches(part, list(defaults) if isinstance(defaults, dict) else [], n=1)
+                hint = f" (did you mean '{close[0]}'?)" if close else ""
+                raise ConfigError(".".join(parts[: i + 1]), f"unknown key{hint}")
+            defaults = defaults[part]
+            if not isinstance(node.get(part), dict):
+                node[part] = {}
+            node = node[part]
+        node[parts[-1]] = value
+    return out
+
+
+class _Loader(yaml.SafeLoader):
+    """SafeLoader that also reads ``1e-6`` (no dot) as a float, as users expect."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+    |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+    |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+    |[-+]?\.(?:inf|Inf|INF)
+    |\.(?:nan|NaN|NAN))$""", re.X),
+    list("-+0123456789."),
+)
+
+
+def parse_yaml(text: str):
+    """Parse YAML text with :class:`_Loader`.
+
+    Args:
+        text: YAML source.
+    """
+    return yaml.load(text, Loader=_Loader)
+
+
+def load(path: str | Path, overrides: list[str] | None = None) -> dict:
+    """Read a YAML config file, apply overrides and validate.
+
+    Args:
+        path: the YAML file.
+        overrides: ``key.path=value`` strings.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError("", f"config file not found: {path}")
+    try:
+        user = parse_yaml(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise ConfigError("", f"{path} is not valid YAML: {str(exc).splitlines()[0]}") from None
+    if not isinstance(user, dict):
+        raise ConfigError("", f"{path} must hold a mapping of config keys")
+    return resolve(apply_overrides(user, overrides or []))
+
+
+def dump(cfg: dict) -> str:
+    """The config as YAML text (infinite values written as .inf).
+
+    Args:
+        cfg: a config dict.
+    """
+    return yaml.safe_dump(cfg, sort_keys=False, default_flow_style=None)

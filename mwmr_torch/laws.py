@@ -1,0 +1,216 @@
+"""Learning laws for the critic weights Ŵc (with gain Γ) and the actor weights Ŵa.
+
+Every law takes its gains as floats or ``(B,)`` tensors (one per batch member).
+
+Critic laws (``Ŵ̇c, Γ̇`` from σ = ∇φ(F + Gû) − γφ and the Bellman error δ (28)):
+
+* :class:`NormalizedLeastSquares` — eq. (29), after Kamalapurkar et al. [29].
+* :class:`GradientCritic` — normalized gradient descent of Vamvoudakis & Lewis (2010).
+
+Actor laws (``Ŵ̇a``):
+
+* :class:`ModifiedActor` — eq. (34).
+* :class:`VL2010Actor` — the actor law of Vamvoudakis & Lewis (2010).
+
+Both actor laws use the critic law's normalizer m² (m_σ² for (29), (σᵀσ + 1)² for the
+gradient law), so ``σᵀŴc/m²`` is σ̄ᵀŴc/m_σ in (34) and m̄ᵀŴc in VL2010.
+"""
+from __future__ import annotations
+
+import abc
+
+import torch
+from torch import nn
+
+
+def _gain(value) -> torch.Tensor:
+    return torch.as_tensor(value, dtype=torch.float64)
+
+
+def _col(gain: torch.Tensor) -> torch.Tensor:
+    """A ``()`` or ``(B,)`` gain as a column that broadcasts against ``(B, N)``."""
+    return gain.reshape(-1, 1)
+
+
+class CriticLaw(nn.Module, abc.ABC):
+    """Base of critic laws. ``uses_gamma`` says whether Γ is part of the state."""
+
+    uses_gamma: bool = False
+
+    @abc.abstractmethod
+    def normalizer(self, sigma: torch.Tensor, Gamma_sigma: torch.Tensor | None) -> torch.Tensor:
+        """m², ``(B,)``.
+
+        Args:
+            sigma: regressor σ, ``(B, N)``.
+            Gamma_sigma: Γσ, ``(B, N)``, or None for laws without Γ.
+        """
+
+    @abc.abstractmethod
+    def forward(self, sigma, delta, Gamma, Gamma_sigma, m2):
+        """(Ŵ̇c ``(B, N)``, Γ̇ ``(B, N, N)`` or None).
+
+        Args:
+            sigma: regressor σ, ``(B, N)``.
+            delta: Bellman error δ, ``(B,)``.
+            Gamma: Γ, ``(B, N, N)`` or None.
+            Gamma_sigma: Γσ, ``(B, N)`` or None.
+            m2: normalizer m², ``(B,)``.
+        """
+
+
+class NormalizedLeastSquares(CriticLaw):
+    """Normalized least squares with forgetting, eq. (29):
+
+        Ŵ̇c = −ηc Γσδ/m²,   Γ̇ = −ηc(−βΓ + Γσσᵀ Γ/m²),   m² = 1 + νσᵀΓσ.
+
+    Args:
+        eta_c: ηc > 0.
+        beta: forgetting factor β ∈ [0, 1).
+        nu: ν > 0.
+    """
+
+    uses_gamma = True
+
+    def __init__(self, eta_c=1.0, beta=0.001, nu=1.0):
+        super().__init__()
+        self.register_buffer("eta_c", _gain(eta_c))
+        self.register_buffer("beta", _gain(beta))
+        self.register_buffer("nu", _gain(nu))
+
+    def normalizer(self, sigma, Gamma_sigma):
+        """m_σ² = 1 + νσᵀΓσ.
+
+        Args:
+            sigma: ``(B, N)``.
+            Gamma_sigma: Γσ, ``(B, N)``.
+        """
+        return 1 + self.nu * (sigma * Gamma_sigma).sum(-1)
+
+    def forward(self, sigma, delta, Gamma, Gamma_sigma, m2):
+        """Rates of (29); Γσσᵀ Γ = (Γσ)(Γσ)ᵀ since Γ stays symmetric.
+
+        Args:
+            sigma: ``(B, N)``.
+            delta: ``(B,)``.
+            Gamma: ``(B, N, N)``.
+            Gamma_sigma: ``(B, N)``.
+            m2: ``(B,)``.
+        """
+        eta = _col(self.eta_c)
+        dW = -eta * Gamma_sigma * (delta / m2).unsqueeze(-1)
+        outer = Gamma_sigma.unsqueeze(-1) * Gamma_sigma.unsqueeze(-2) / m2.reshape(-1, 1, 1)
+        dGamma = -eta.unsqueeze(-1) * (outer - self.beta.reshape(-1, 1, 1) * Gamma)
+        return dW, dGamma
+
+
+class GradientCritic(CriticLaw):
+    """Normalized gradient descent on δ²/2 (Vamvoudakis & Lewis 2010, eq. (46)):
+
+        Ŵ̇c = −ηc σ δ/(σᵀσ + 1)².
+
+    Args:
+        eta_c: ηc > 0 (their a₁).
+    """
+
+    def __init__(self, eta_c=1.0):
+        super().__init__()
+        self.register_buffer("eta_c", _gain(eta_c))
+
+    def normalizer(self, sigma, Gamma_sigma):
+        """(σᵀσ + 1)².
+
+        Args:
+            sigma: ``(B, N)``.
+            Gamma_sigma: unused (None).
+        """
+        return (1 + (sigma * sigma).sum(-1)) ** 2
+
+    def forward(self, sigma, delta, Gamma, Gamma_sigma, m2):
+        """Rates; Γ is not used.
+
+        Args:
+            sigma: ``(B, N)``.
+            delta: ``(B,)``.
+            Gamma: unused.
+            Gamma_sigma: unused.
+            m2: ``(B,)``.
+        """
+        return -_col(self.eta_c) * sigma * (delta / m2).unsqueeze(-1), None
+
+
+class ActorLaw(nn.Module, abc.ABC):
+    """Base of actor laws."""
+
+    @abc.abstractmethod
+    def forward(self, Wa, Wc, D1Wa, sigma, m2):
+        """Ŵ̇a, ``(B, N)``.
+
+        Args:
+            Wa: actor weights ``(B, N)``.
+            Wc: critic weights ``(B, N)``.
+            D1Wa: D₁Ŵa = ∇φ G R⁻¹ Gᵀ ∇φᵀ Ŵa, ``(B, N)``.
+            sigma: regressor σ ``(B, N)``.
+            m2: the critic law's normalizer m² ``(B,)``.
+        """
+
+
+class ModifiedActor(ActorLaw):
+    """The modified actor law (34):
+
+        Ŵ̇a = −ηa1(Ŵa − Ŵc) − ηa2 Ŵa + (ηa/4) D₁Ŵa (σ̄ᵀ/m_σ) Ŵc.
+
+    Args:
+        eta_a1: ηa1 > 0, pull towards the critic.
+        eta_a2: ηa2 ≥ 0, leakage.
+        eta_a: ηa ≥ 0, the stabilizing term's gain.
+    """
+
+    def __init__(self, eta_a1=1.0, eta_a2=0.0, eta_a=0.0):
+        super().__init__()
+        self.register_buffer("eta_a1", _gain(eta_a1))
+        self.register_buffer("eta_a2", _gain(eta_a2))
+        self.register_buffer("eta_a", _gain(eta_a))
+
+    def forward(self, Wa, Wc, D1Wa, sigma, m2):
+        """Rate of (34).
+
+        Args:
+            Wa: ``(B, N)``.
+            Wc: ``(B, N)``.
+            D1Wa: ``(B, N)``.
+            sigma: ``(B, N)``.
+            m2: ``(B,)``.
+        """
+        s = ((sigma * Wc).sum(-1) / m2).unsqueeze(-1)
+        return -_col(self.eta_a1) * (Wa - Wc) - _col(self.eta_a2) * Wa + _col(self.eta_a) / 4 * D1Wa * s
+
+
+class VL2010Actor(ActorLaw):
+    """Actor law of Vamvoudakis & Lewis (2010), eq. (47), with F₂ = ηa1·I and the
+    F₁σ̄ᵀŴc term written F₂Ŵc (as most reproductions do):
+
+        Ŵ̇a = −ηa [ηa1 (Ŵa − Ŵc) − ¼ D₁Ŵa m̄ᵀŴc],   m̄ = σ/(σᵀσ + 1)².
+
+    Args:
+        eta_a: ηa > 0 (their a₂).
+        eta_a1: ηa1 > 0 (their F₂).
+    """
+
+    def __init__(self, eta_a=1.0, eta_a1=1.0):
+        super().__init__()
+        self.register_buffer("eta_a", _gain(eta_a))
+        self.register_buffer("eta_a1", _gain(eta_a1))
+
+    def forward(self, Wa, Wc, D1Wa, sigma, m2):
+        """Rate of VL2010 (47).
+
+        Args:
+            Wa: ``(B, N)``.
+            Wc: ``(B, N)``.
+            D1Wa: ``(B, N)``.
+            sigma: ``(B, N)``.
+            m2: ``(B,)``.
+        """
+        s = ((sigma * Wc).sum(-1) / m2).unsqueeze(-1)
+        return -_col(self.eta_a) * (_col(self.eta_a1) * (Wa - Wc) - D1Wa * s / 4)

@@ -1,0 +1,128 @@
+"""The closed loop as one ODE: plant, reference, Ŵc, Ŵa, Γ and the accumulated cost.
+
+Joint state of each batch member (one row of ``y``, ``(B, D)``):
+
+    [ x (n) | x_r (n_r) | Ŵc (N) | Ŵa (N) | Γ (N², only for laws that use it) | J (1) ]
+
+The right-hand side follows the paper step by step; every line is batched.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from .actor import Actor
+from .cost import Cost
+from .critic import Critic
+from .plants import ControlAffinePlant
+from .probing import ProbingNoise
+
+
+@dataclass
+class Evaluation:
+    """Every intermediate of one right-hand-side evaluation (all batched)."""
+
+    z: torch.Tensor          # (B, n_z) learner state
+    u_hat: torch.Tensor      # (B, m) actor output (26)
+    u: torch.Tensor          # (B, m) applied learner input û + probing
+    tau: torch.Tensor        # (B, m) plant input τ = u + τ_r
+    delta: torch.Tensor      # (B,) Bellman error (28)
+    sigma: torch.Tensor      # (B, N)
+    dy: torch.Tensor         # (B, D) time derivative of the joint state
+
+
+class OnlineActorCritic(nn.Module):
+    """Synchronous online actor–critic learning on a plant, as one ODE ``dy/dt = self(t, y)``.
+
+    Args:
+        plant: the simulated plant (its ``dynamics``; may slip).
+        task: a :class:`~mwmr_torch.tasks.TrackingTask` or ``RegulationTask``; its
+            ``model`` (the nominal plant) is what the learner knows.
+        critic: the critic (basis, law, initial Ŵc and Γ).
+        actor: the actor (same basis, law, initial Ŵa).
+        cost: the running cost and discount of (14).
+        probing: the probing noise added to û.
+    """
+
+    def __init__(self, plant: ControlAffinePlant, task: nn.Module, critic: Critic, actor: Actor,
+                 cost: Cost, probing: ProbingNoise):
+        super().__init__()
+        self.plant, self.task, self.critic, self.actor = plant, task, critic, actor
+        self.cost, self.probing = cost, probing
+        self.basis = critic.basis
+        n, nr, N = plant.state_dim, task.reference_dim, self.basis.size
+        sizes = {"x": n, "xr": nr, "Wc": N, "Wa": N, "Gamma": N * N if critic.law.uses_gamma else 0, "J": 1}
+        self.slices, start = {}, 0
+        for key, size in sizes.items():
+            self.slices[key] = slice(start, start + size)
+            start += size
+        self.state_dim = start
+
+    def initial_state(self, x0: torch.Tensor, xr0: torch.Tensor) -> torch.Tensor:
+        """Pack the joint initial state, ``(B, D)``.
+
+        Args:
+            x0: plant initial state ``(B, n)``.
+            xr0: reference initial state ``(B, n_r)``.
+        """
+        B = x0.shape[0]
+        parts = [x0, xr0, self.critic.W.expand(B, -1), self.actor.W.expand(B, -1)]
+        if self.critic.law.uses_gamma:
+            parts.append(self.critic.Gamma.expand(B, -1, -1).reshape(B, -1))
+        parts.append(x0.new_zeros(B, 1))
+        return torch.cat(parts, -1)
+
+    def unpack(self, y: torch.Tensor, key: str) -> torch.Tensor:
+        """One block of the joint state (``Gamma`` comes back ``(B, N, N)``).
+
+        Args:
+            y: joint state ``(B, D)``.
+            key: ``x``, ``xr``, ``Wc``, ``Wa``, ``Gamma`` or ``J``.
+        """
+        block = y[:, self.slices[key]]
+        if key == "Gamma":
+            N = self.basis.size
+            return block.reshape(-1, N, N) if block.shape[-1] else None
+        return block
+
+    def evaluate(self, t: float, y: torch.Tensor) -> Evaluation:
+        """The right-hand side with all its intermediates.
+
+        Args:
+            t: time (s).
+            y: joint state ``(B, D)``.
+        """
+        x, xr, Wc, Wa = (self.unpack(y, k) for k in ("x", "xr", "Wc", "Wa"))
+        Gamma = self.unpack(y, "Gamma")
+        z = self.task.z(x, xr)
+        F, G, tau_ff = self.task.model(z)                          # (12)–(13), (11)
+        phi, dphi = self.basis.value_and_jacobian(z)               # autograd ∇φ
+        dphi_G = dphi @ G                                          # (B, N, m)
+        u_hat = self.actor.control(dphi_G, Wa)                     # (26)
+        Gu = (G @ u_hat.unsqueeze(-1)).squeeze(-1)
+        sigma = (dphi @ (F + Gu).unsqueeze(-1)).squeeze(-1) - self.cost.discount.reshape(-1, 1) * phi
+        r = self.cost.state_cost(z)
+        delta = r + self.cost.control_cost(u_hat) + (sigma * Wc).sum(-1)   # (28); ¼ŴaᵀD₁Ŵa = ûᵀRû
+        Gamma_sigma = (Gamma @ sigma.unsqueeze(-1)).squeeze(-1) if Gamma is not None else None
+        m2 = self.critic.law.normalizer(sigma, Gamma_sigma)
+        dWc, dGamma = self.critic.law(sigma, delta, Gamma, Gamma_sigma, m2)   # (29)
+        D1Wa = -2 * (dphi_G @ u_hat.unsqueeze(-1)).squeeze(-1)    # D₁Ŵa = −2∇φG û
+        dWa = self.actor.law(Wa, Wc, D1Wa, sigma, m2)              # (34)
+        u = u_hat + self.probing(t)
+        tau = u + tau_ff
+        parts = [self.plant.dynamics(x, tau), self.task.reference_rhs(xr), dWc, dWa]
+        if dGamma is not None:
+            parts.append(dGamma.reshape(y.shape[0], -1))
+        parts.append((r + self.cost.control_cost(u)).unsqueeze(-1))  # accumulated U along the run
+        return Evaluation(z, u_hat, u, tau, delta, sigma, torch.cat(parts, -1))
+
+    def forward(self, t: float, y: torch.Tensor) -> torch.Tensor:
+        """dy/dt, ``(B, D)``.
+
+        Args:
+            t: time (s).
+            y: joint state ``(B, D)``.
+        """
+        return self.evaluate(t, y).dy

@@ -1,0 +1,142 @@
+"""Three-wheel 90° Mecanum robot with slip: eqs. (1)–(8) of Zhang, Wang & Wu (2022).
+
+State x = (q, v_q) ∈ R⁶ with q = (x, y, θ) and v_q = q̇ (inertial frame); input τ ∈ R³,
+the wheel torques.
+
+With the wheel-placement matrix A (rows (sin αᵢ, −cos αᵢ, −l), αᵢ = (2i−1)π/3, βᵢ = 0),
+H⁻¹(θ) = A R(θ)ᵀ (5), so H(θ) = R(θ) A⁻¹ and Ḣ H⁻¹ = θ̇ S with S the planar rotation
+generator. The nominal model (8) is
+
+    q̇ = v_q,   v̇_q = f̄(q) v_q + ḡ(q) τ,
+    f̄ = Ḣ H⁻¹ − μ H M⁻¹ H⁻¹,   ḡ = r H M⁻¹,
+
+and the simulated robot adds the slip torque d = ḡ⁻¹ f̄_d with f̄_d = −ρ (f̄ v_q + ḡ τ),
+i.e. v̇_q = (1 − ρ)(f̄ v_q + ḡ τ), exactly as the paper writes (8).
+"""
+from __future__ import annotations
+
+import math
+from typing import Mapping
+
+import torch
+
+from .base import ControlAffinePlant
+
+#: Table I of the paper.
+TABLE_I = {"m": 10.0, "l": 0.5, "r": 0.05, "I_theta": 5.0, "I_phi": 0.1, "mu": 1.0}
+
+
+def rotation(theta: torch.Tensor) -> torch.Tensor:
+    """R(θ) of eq. (1), body frame to inertial frame.
+
+    Args:
+        theta: heading, ``(B,)``.
+
+    Returns:
+        ``(B, 3, 3)``.
+    """
+    c, s = torch.cos(theta), torch.sin(theta)
+    o, z = torch.ones_like(c), torch.zeros_like(c)
+    return torch.stack((c, -s, z, s, c, z, z, z, o), -1).reshape(*theta.shape, 3, 3)
+
+
+class Mecanum3(ControlAffinePlant):
+    """The three-wheel Mecanum robot of the paper, batched.
+
+    Args:
+        params: any of ``m, l, r, I_theta, I_phi, mu`` (Table I values by default).
+        slip: slippage ρ ∈ (−1, 1) of the simulated robot; a float or a ``(B,)`` tensor
+            (one value per batch member). The learner's model ``f, g`` is always ρ = 0.
+    """
+
+    state_dim = 6
+    input_dim = 3
+
+    def __init__(self, params: Mapping[str, float] | None = None, slip: float | torch.Tensor = 0.0):
+        super().__init__()
+        p = dict(TABLE_I)
+        p.update(params or {})
+        self.params = p
+        alpha = torch.tensor([(2 * i - 1) * math.pi / 3 for i in (1, 2, 3)], dtype=torch.float64)
+        A = torch.stack((torch.sin(alpha), -torch.cos(alpha), torch.full_like(alpha, -p["l"])), -1)
+        m1, m2 = self.inertia_terms(p)
+        M = torch.full((3, 3), m2, dtype=torch.float64) + (m1 - m2) * torch.eye(3, dtype=torch.float64)
+        A_inv = torch.linalg.inv(A)
+        M_inv = torch.linalg.inv(M)
+        self.register_buffer("A", A)
+        self.register_buffer("M", M)
+        # body-frame pieces of f̄ and ḡ: H M⁻¹ H⁻¹ = R (A⁻¹M⁻¹A) Rᵀ,  ḡ = R (r A⁻¹M⁻¹)
+        self.register_buffer("friction_body", p["mu"] * A_inv @ M_inv @ A)
+        self.register_buffer("input_body", p["r"] * A_inv @ M_inv)
+        S = torch.zeros(3, 3, dtype=torch.float64)
+        S[0, 1], S[1, 0] = -1.0, 1.0
+        self.register_buffer("S", S)
+        self.register_buffer("slip", torch.as_tensor(slip, dtype=torch.float64))
+
+    @staticmethod
+    def inertia_terms(p: Mapping[str, float]) -> tuple[float, float]:
+        """m1, m2 of the inertia matrix M in (6).
+
+        Args:
+            p: parameters with ``m, l, r, I_theta, I_phi``.
+        """
+        m, l, r = p["m"], p["l"], p["r"]
+        m1 = 4 * m * r**2 / 9 + p["I_theta"] * r**2 / (9 * l**2) + p["I_phi"]
+        m2 = p["I_theta"] * r**2 / (9 * l**2) - 2 * m * r**2 / 9
+        return m1, m2
+
+    def H_inv(self, theta: torch.Tensor) -> torch.Tensor:
+        """H⁻¹(θ) of (5), rows (sin(θ+αᵢ), −cos(θ+αᵢ), −l).
+
+        Args:
+            theta: heading, ``(B,)``.
+        """
+        return self.A @ rotation(theta).transpose(-1, -2)
+
+    def f_bar_v(self, q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+        """f̄(q) v_q of (8).
+
+        Args:
+            q: pose, ``(B, 3)``.
+            v: inertial velocity, ``(B, 3)``.
+        """
+        R = rotation(q[..., 2])
+        body_v = (R.transpose(-1, -2) @ v.unsqueeze(-1))
+        friction = (R @ (self.friction_body @ body_v)).squeeze(-1)
+        return v[..., 2:3] * (v @ self.S.T) - friction
+
+    def g_bar(self, q: torch.Tensor) -> torch.Tensor:
+        """ḡ(q) = r H M⁻¹ of (8).
+
+        Args:
+            q: pose, ``(B, 3)``.
+        """
+        return rotation(q[..., 2]) @ self.input_body
+
+    def f(self, x: torch.Tensor) -> torch.Tensor:
+        """Nominal drift (v_q, f̄ v_q).
+
+        Args:
+            x: state ``(B, 6)``.
+        """
+        return torch.cat((x[..., 3:], self.f_bar_v(x[..., :3], x[..., 3:])), -1)
+
+    def g(self, x: torch.Tensor) -> torch.Tensor:
+        """Nominal input matrix (0₃ₓ₃; ḡ).
+
+        Args:
+            x: state ``(B, 6)``.
+        """
+        gb = self.g_bar(x[..., :3])
+        return torch.cat((torch.zeros_like(gb), gb), -2)
+
+    def dynamics(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """The slipping robot (8): v̇_q = f̄v_q + ḡτ + ḡd = (1 − ρ)(f̄ v_q + ḡ τ).
+
+        Args:
+            x: state ``(B, 6)``.
+            u: wheel torques τ, ``(B, 3)``.
+        """
+        q, v = x[..., :3], x[..., 3:]
+        acc = self.f_bar_v(q, v) + (self.g_bar(q) @ u.unsqueeze(-1)).squeeze(-1)
+        return torch.cat((v, (1 - self.slip).unsqueeze(-1) * acc), -1)

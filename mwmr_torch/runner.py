@@ -1,0 +1,290 @@
+"""Train: one run from a validated config to a run folder, top to bottom.
+
+A run folder ``runs/<name>-<timestamp>/`` holds
+
+* ``config.yaml``     — the resolved config (every key, defaults filled in);
+* ``events.out.tfevents.*`` — TensorBoard scalars (step = simulated time in ms) and hparams;
+* ``trajectory.npz``  — the logged time series (t, x, x_r, τ, u, Ŵc, Ŵa, δ, J);
+* ``summary.json``    — status and final numbers (see :func:`summarize`).
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from . import __version__
+from .build import Problem, build
+from .config import dump
+from .learner import OnlineActorCritic
+from .solvers import StepSizeUnderflow
+from .tblog import RunLogger
+
+
+def new_run_dir(parent: str | Path, name: str) -> Path:
+    """Create a fresh run folder ``parent/name-YYYYmmdd-HHMMSS[-k]``; never reuses one.
+
+    Args:
+        parent: the folder that holds runs.
+        name: the run name.
+    """
+    parent = Path(parent)
+    parent.mkdir(parents=True, exist_ok=True)
+    stem = f"{name}-{datetime.now().strftime('%Y%m%d-%H%M%S')}"
+    for k in range(1000):
+        path = parent / (stem if k == 0 else f"{stem}-{k}")
+        try:
+            path.mkdir()  # atomic: two runs started at once get two folders
+            return path
+        except FileExistsError:
+            continue
+    raise RuntimeError(f"could not create a new run folder under {parent}")
+
+
+def write_json(path: Path, data: dict) -> None:
+    """Write JSON atomically (a temporary file, then rename).
+
+    Args:
+        path: destination.
+        data: JSON-serializable dict.
+    """
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2, allow_nan=True))
+    os.replace(tmp, path)
+
+
+def log_times(duration: float, every: float, breaks: list[float]) -> list[float]:
+    """The logging grid k·every up to duration, plus breakpoints (e.g. probing switch-off).
+
+    Args:
+        duration: final time.
+        every: logging interval.
+        breaks: extra times the solver must land on.
+    """
+    n = int(math.floor(duration / every + 1e-9))
+    grid = {round(k * every, 12) for k in range(1, n + 1)} | {duration}
+    grid |= {b for b in breaks if 0 < b < duration}
+    return sorted(grid)
+
+
+class Recorder:
+    """Samples of the closed loop at the logging times (batched, stored as numpy)."""
+
+    def __init__(self):
+        self.rows: dict[str, list] = {}
+
+    def add(self, t: float, learner: OnlineActorCritic, y: torch.Tensor) -> dict:
+        """Evaluate the loop at (t, y) and keep the sample.
+
+        Args:
+            t: time.
+            learner: the closed loop.
+            y: joint state ``(B, D)``.
+        """
+        ev = learner.evaluate(t, y)
+        x, xr = learner.unpack(y, "x"), learner.unpack(y, "xr")
+        sample = {
+            "t": np.array(t), "x": x, "xr": xr, "e": ev.z[:, : learner.task.error_dim],
+            "tau": ev.tau, "u": ev.u, "u_hat": ev.u_hat, "delta": ev.delta,
+            "Wc": learner.unpack(y, "Wc"), "Wa": learner.unpack(y, "Wa"), "J": learner.unpack(y, "J")[:, 0],
+        }
+        sample = {k: (v.detach().cpu().numpy() if torch.is_tensor(v) else v) for k, v in sample.items()}
+        for k, v in sample.items():
+            self.rows.setdefault(k, []).append(v)
+        return sample
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Stacked samples, time first: ``t`` ``(T,)``, others ``(T, B, ...)`` (no arguments)."""
+        return {k: np.stack(v) for k, v in self.rows.items()}
+
+
+def _tb_values(sample: dict, member: int, tracking: bool) -> dict:
+    b = member
+    values = {
+        "critic/bellman_error": sample["delta"][b],
+        "actor/weight_gap": np.linalg.norm(sample["Wc"][b] - sample["Wa"][b]),
+        "critic/weight_norm": np.linalg.norm(sample["Wc"][b]),
+        "cost/accumulated": sample["J"][b],
+    }
+    for i, e in enumerate(sample["e"][b]):
+        values[f"tracking/e{i + 1}"] = e
+    if tracking:
+        k = sample["x"].shape[-1] // 2
+        for i in range(k):
+            values[f"tracking/q{i + 1}"] = sample["x"][b, i]
+            values[f"tracking/q{i + 1}_ref"] = sample["xr"][b, i]
+    for i, v in enumerate(sample["tau"][b]):
+        values[f"control/tau{i + 1}"] = v
+    for i, v in enumerate(sample["u"][b]):
+        values[f"control/u{i + 1}"] = v
+    return values
+
+
+def summarize(problem: Problem, arrays: dict, status: str, reason: str | None, stats: dict,
+              wall: float, member: int = 0) -> dict:
+    """The machine-readable summary of one member.
+
+    Keys: ``status`` (completed | diverged | interrupted), ``reason``, ``t_final``,
+    ``x_final``, ``critic_weights``, ``actor_weights``, ``weight_gap`` (‖Ŵc − Ŵa‖),
+    ``weight_gap_relative`` (/‖Ŵc‖), ``weight_drift`` (relative change of Ŵc and Ŵa over
+    the last third), ``basis_exponents``, ``basis_coefficients``, ``error_band`` (per
+    axis min/max of the position error over the last third; tracking only),
+    ``bellman_error_final``, ``cost`` (∫U dt), ``nfev``, ``n_accepted``, ``n_rejected``,
+    ``wall_seconds``, ``versions``.
+
+    Args:
+        problem: the built problem.
+        arrays: the recorder's arrays.
+        status: final status.
+        reason: why the run stopped early, if it did.
+        stats: solver counters.
+        wall: wall-clock seconds.
+        member: batch member to summarize.
+    """
+    L = problem.learner
+    t = arrays["t"]
+    b = member
+    Wc, Wa = arrays["Wc"][:, b], arrays["Wa"][:, b]
+    t_final = float(t[-1])
+    duration = problem.configs[b]["duration"]
+    start = duration * 2 / 3
+    window = t >= start - 1e-9
+    norm_c = float(np.linalg.norm(Wc[-1]))
+    gap = float(np.linalg.norm(Wc[-1] - Wa[-1]))
+
+    def drift(W):
+        if t_final < duration - 1e-9 or not window.any():
+            return None
+        i0 = int(np.argmax(window))
+        return float(np.linalg.norm(W[-1] - W[i0]) / max(np.linalg.norm(W[-1]), 1e-300))
+
+    out = {
+        "status": status,
+        "reason": reason,
+        "name": problem.configs[b]["name"],
+        "t_final": t_final,
+        "x_final": arrays["x"][-1, b].tolist(),
+        "critic_weights": Wc[-1].tolist(),
+        "actor_weights": Wa[-1].tolist(),
+        "weight_gap": gap,
+        "weight_gap_relative": gap / norm_c if norm_c > 0 else None,
+        "weight_drift": {"from": start, "critic": drift(Wc), "actor": drift(Wa)},
+        "bellman_error_final": float(arrays["delta"][-1, b]),
+        "cost": float(arrays["J"][-1, b]),
+        **stats,
+        "wall_seconds": wall,
+        "versions": {"mwmr_torch": __version__, "torch": torch.__version__},
+    }
+    basis = L.basis
+    if hasattr(basis, "exponents"):
+        out["basis_exponents"] = basis.exponents.tolist()
+        out["basis_coefficients"] = basis.coefficients.tolist()
+    if L.task.reference_dim:
+        k = L.plant.state_dim // 2
+        if status == "completed" and window.any():
+            e = arrays["e"][window, b, :k]
+            out["error_band"] = {"from": start, "min": e.min(0).tolist(), "max": e.max(0).tolist(),
+                                 "abs_max": float(np.abs(e).max())}
+        else:
+            out["error_band"] = None
+    return out
+
+
+def check_state(y: torch.Tensor, blowup: float) -> str | None:
+    """Why the state is unusable, or None: non-finite entries or |y| above ``blowup``
+    (the accumulated cost, the last entry, is left out).
+
+    Args:
+        y: joint state ``(B, D)``.
+        blowup: largest admissible magnitude.
+    """
+    core = y[:, :-1]
+    if not bool(torch.isfinite(core).all()):
+        return "non-finite state"
+    peak = float(core.abs().max())
+    if peak > blowup:
+        return f"state magnitude {peak:.3g} exceeded solver.blowup = {blowup:g}"
+    return None
+
+
+def train(cfg: dict, out_dir: str | Path = "runs", progress: bool | None = None) -> Path:
+    """Run one config and write its run folder.
+
+    Args:
+        cfg: a resolved config (see :func:`mwmr_torch.config.load`).
+        out_dir: parent folder of the new run folder.
+        progress: show a progress bar (None: only on a terminal).
+
+    Returns:
+        The run folder.
+    """
+    # 1. build everything first: a bad config fails here, before any folder exists
+    problem = build(cfg)
+    L, solver = problem.learner, problem.solver
+    duration, every = cfg["duration"], cfg["logging"]["every"]
+    times = log_times(duration, every, [cfg["probing"]["until"]])
+
+    # 2. the run folder, its resolved config and its event file
+    run_dir = new_run_dir(out_dir, cfg["name"])
+    (run_dir / "config.yaml").write_text(dump(cfg))
+    logger = RunLogger(run_dir)
+    recorder = Recorder()
+    tracking = L.task.reference_dim > 0
+
+    def record(t, y):
+        sample = recorder.add(t, L, y)
+        step = int(round(t * 1000))
+        logger.scalars(step, _tb_values(sample, 0, tracking))
+        logger.vector(step, "critic/W", sample["Wc"][0])
+        logger.vector(step, "actor/W", sample["Wa"][0])
+        return sample
+
+    # 3. integrate from log time to log time
+    status, reason = "completed", None
+    wall0 = time.perf_counter()
+    bar = tqdm(total=duration, unit="s sim", disable=progress is False if progress is not None else None,
+               bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} s simulated [{elapsed}<{remaining}{postfix}]")
+    try:
+        with torch.no_grad():
+            state = solver.init(L, 0.0, problem.y0)
+            record(0.0, state.y)
+            for t_next in times:
+                try:
+                    state = solver.advance(L, state, t_next)
+                except StepSizeUnderflow as exc:
+                    status, reason = "diverged", f"{exc}"
+                    break
+                bad = check_state(state.y, cfg["solver"]["blowup"])
+                if bad:
+                    status, reason = "diverged", f"{bad} at t = {state.t:.6g}"
+                    break
+                sample = record(state.t, state.y)
+                bar.update(t_next - bar.n)
+                bar.set_postfix_str(f"nfev={state.stats.nfev} |e|max={np.abs(sample['e'][0]).max():.3g}", refresh=False)
+    except KeyboardInterrupt:
+        status, reason = "interrupted", "interrupted by the user"
+    finally:
+        bar.close()
+    wall = time.perf_counter() - wall0
+
+    # 4. summary, trajectory and hparams; logs are flushed whatever happened
+    arrays = recorder.arrays()
+    summary = summarize(problem, arrays, status, reason, state.stats.as_dict(), wall)
+    np.savez_compressed(run_dir / "trajectory.npz", **arrays)
+    metrics = {"final/weight_gap": summary["weight_gap"], "final/cost": summary["cost"],
+               "final/completed": float(status == "completed")}
+    if summary.get("error_band"):
+        metrics["final/error_band_abs_max"] = summary["error_band"]["abs_max"]
+    logger.hparams(cfg, metrics)
+    logger.close()
+    write_json(run_dir / "summary.json", summary)
+    if status == "interrupted":
+        raise KeyboardInterrupt
+    return run_dir

@@ -1,0 +1,29 @@
+"""Our own batched torch ODE steppers: Euler, RK4 and adaptive Dormand–Prince 5(4)."""
+from .base import RHS, Solver, SolverState, SolverStats, StepSizeUnderflow
+from .dopri5 import Dopri5
+from .fixed import RK4, Euler, FixedStep
+
+
+def make_solver(method: str, dt: float | None = None, rtol: float = 1e-6, atol: float = 1e-8,
+                max_step: float = float("inf"), min_step: float = 1e-10) -> Solver:
+    """Build a solver by name.
+
+    Args:
+        method: ``"euler"``, ``"rk4"`` or ``"dopri5"``.
+        dt: the step (fixed-step methods, required) or the first step (dopri5, optional).
+        rtol: relative tolerance (dopri5).
+        atol: absolute tolerance (dopri5).
+        max_step: largest step (dopri5).
+        min_step: smallest step before :class:`StepSizeUnderflow` (dopri5).
+    """
+    if method == "euler":
+        return Euler(dt)
+    if method == "rk4":
+        return RK4(dt)
+    if method == "dopri5":
+        return Dopri5(rtol=rtol, atol=atol, dt=dt, max_step=max_step, min_step=min_step)
+    raise ValueError(f"unknown solver method {method!r}")
+
+
+__all__ = ["RHS", "Solver", "SolverState", "SolverStats", "StepSizeUnderflow", "Dopri5", "RK4", "Euler",
+           "FixedStep", "make_solver"]

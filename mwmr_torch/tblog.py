@@ -1,0 +1,89 @@
+"""TensorBoard logging of a run into the run folder's own event file.
+
+Tags use uniform namespaces: ``critic/…``, ``actor/…``, ``tracking/…``, ``control/…``,
+``cost/…`` and ``solver/…``.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from torch.utils.tensorboard import SummaryWriter
+from torch.utils.tensorboard.summary import hparams as hparams_summary
+
+
+def flatten(cfg: dict, prefix: str = "") -> dict:
+    """Nested config → ``{"a.b": value}`` with values TensorBoard accepts as hparams.
+
+    Args:
+        cfg: nested dict.
+        prefix: key prefix.
+    """
+    out = {}
+    for k, v in cfg.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(flatten(v, key + "."))
+        elif isinstance(v, bool) or v is None or isinstance(v, (list, tuple)):
+            out[key] = str(v)
+        elif isinstance(v, (int, float, str)):
+            out[key] = v
+        else:
+            out[key] = str(v)
+    return out
+
+
+class RunLogger:
+    """Scalars and hyper-parameters of one run, all in ``run_dir``'s single event file.
+
+    Args:
+        run_dir: the run folder.
+    """
+
+    def __init__(self, run_dir: Path):
+        self.writer = SummaryWriter(log_dir=str(run_dir))
+
+    def hparams(self, cfg: dict, metrics: dict) -> None:
+        """Write the config as hyper-parameters with the given final metrics.
+
+        ``SummaryWriter.add_hparams`` would open a second event file in a sub-folder;
+        writing the three hparams summaries directly keeps one file per run.
+
+        Args:
+            cfg: the resolved config.
+            metrics: ``{tag: value}`` of final metrics (tags also logged as scalars).
+        """
+        exp, ssi, sei = hparams_summary(flatten(cfg), metrics)
+        fw = self.writer._get_file_writer()
+        for s in (exp, ssi, sei):
+            fw.add_summary(s)
+        for tag, value in metrics.items():
+            self.writer.add_scalar(tag, value, 0)
+
+    def scalars(self, step: int, values: dict, walltime: float | None = None) -> None:
+        """Log ``{tag: float}`` at one step.
+
+        Args:
+            step: global step (the logging index; simulated time is ``step·every``).
+            values: tag → value.
+            walltime: optional wall time stamp.
+        """
+        for tag, v in values.items():
+            self.writer.add_scalar(tag, float(v), step, walltime=walltime)
+
+    def vector(self, step: int, prefix: str, values: np.ndarray) -> None:
+        """Log each entry of a vector as ``prefix00``, ``prefix01``, ….
+
+        Args:
+            step: global step.
+            prefix: tag prefix, e.g. ``critic/W``.
+            values: ``(N,)`` array.
+        """
+        width = max(2, len(str(len(values) - 1)))
+        for i, v in enumerate(values):
+            self.writer.add_scalar(f"{prefix}{i:0{width}d}", float(v), step)
+
+    def close(self) -> None:
+        """Flush and close the event file (no arguments)."""
+        self.writer.flush()
+        self.writer.close()
