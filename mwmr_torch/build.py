@@ -129,6 +129,8 @@ def build_plant(cfg: dict, slip) -> ControlAffinePlant:
         return Mecanum3(p["params"], slip)
     if bool((slip != 0).any()):
         raise ConfigError("plant.slip", f"slip applies to the mecanum3 plant only, not {p['kind']}")
+    if p["params"]:
+        raise ConfigError("plant.params", f"parameters apply to the mecanum3 plant only, not {p['kind']}")
     if p["kind"] == "vl2010":
         return VL2010Plant()
     if p["A"] is None or p["B"] is None:

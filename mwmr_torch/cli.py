@@ -41,6 +41,9 @@ def main(argv: list[str] | None = None) -> int:
         except ConfigError as exc:
             print(f"mwmr-torch: error: {exc}", file=sys.stderr)
             return 2
+        except OSError as exc:
+            print(f"mwmr-torch: error: cannot write the run folder: {exc}", file=sys.stderr)
+            return 2
         except KeyboardInterrupt:
             print("mwmr-torch: interrupted; the run folder keeps what was logged", file=sys.stderr)
             return 130

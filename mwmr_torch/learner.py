@@ -22,15 +22,25 @@ from .probing import ProbingNoise
 
 @dataclass
 class Evaluation:
-    """Every intermediate of one right-hand-side evaluation (all batched)."""
+    """Every intermediate of one right-hand-side evaluation (all batched).
 
-    z: torch.Tensor          # (B, n_z) learner state
-    u_hat: torch.Tensor      # (B, m) actor output (26)
-    u: torch.Tensor          # (B, m) applied learner input û + probing
-    tau: torch.Tensor        # (B, m) plant input τ = u + τ_r
-    delta: torch.Tensor      # (B,) Bellman error (28)
-    sigma: torch.Tensor      # (B, N)
-    dy: torch.Tensor         # (B, D) time derivative of the joint state
+    Attributes:
+        z: learner state ``(B, n_z)``.
+        u_hat: actor output û (26), ``(B, m)``.
+        u: applied learner input û + probing, ``(B, m)``.
+        tau: plant input τ = u + τ_r, ``(B, m)``.
+        delta: Bellman error δ (28), ``(B,)``.
+        sigma: regressor σ = ∇φ(F + Gû) − γφ, ``(B, N)``.
+        dy: time derivative of the joint state, ``(B, D)``.
+    """
+
+    z: torch.Tensor
+    u_hat: torch.Tensor
+    u: torch.Tensor
+    tau: torch.Tensor
+    delta: torch.Tensor
+    sigma: torch.Tensor
+    dy: torch.Tensor
 
 
 class OnlineActorCritic(nn.Module):

@@ -27,7 +27,13 @@ class StepSizeUnderflow(RuntimeError):
 
 @dataclass
 class SolverStats:
-    """Counters of one integration: right-hand-side evaluations and steps."""
+    """Counters of one integration.
+
+    Attributes:
+        nfev: right-hand-side evaluations.
+        n_accepted: accepted steps.
+        n_rejected: rejected steps (adaptive methods).
+    """
 
     nfev: int = 0
     n_accepted: int = 0
@@ -40,12 +46,20 @@ class SolverStats:
 
 @dataclass
 class SolverState:
-    """Where an integration stands: time, state, next step size and cached data."""
+    """Where an integration stands.
+
+    Attributes:
+        t: current time.
+        y: current state ``(B, D)``.
+        dt: step size to try next.
+        f: dy/dt at (t, y), kept by first-same-as-last methods (else None).
+        stats: the counters so far.
+    """
 
     t: float
-    y: torch.Tensor                  # (B, D)
-    dt: float                        # step size to try next
-    f: torch.Tensor | None = None    # dy/dt at (t, y), for first-same-as-last methods
+    y: torch.Tensor
+    dt: float
+    f: torch.Tensor | None = None
     stats: SolverStats = field(default_factory=SolverStats)
 
 

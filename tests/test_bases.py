@@ -1,0 +1,91 @@
+import pytest
+import torch
+from torch import nn
+
+from mwmr_torch import ModuleBasis, PolynomialBasis, monomials, paper51
+from mwmr_torch.bases import paper51_exponents
+
+
+def finite_difference_jacobian(basis, z, h=1e-6):
+    cols = []
+    for k in range(z.shape[1]):
+        dz = torch.zeros_like(z)
+        dz[:, k] = h
+        cols.append((basis(z + dz) - basis(z - dz)) / (2 * h))
+    return torch.stack(cols, -1)
+
+
+def test_paper51_terms_follow_errata_order():
+    E = paper51_exponents()
+    assert E.shape == (51, 12)
+    def row(**pairs):
+        r = torch.zeros(12, dtype=torch.long)
+        for k, v in pairs.items():
+            r[int(k[1:]) - 1] = v
+        return r
+    assert torch.equal(E[0], row(z1=2)) and torch.equal(E[2], row(z3=2))
+    assert torch.equal(E[3], row(z1=1, z4=1)) and torch.equal(E[11], row(z3=1, z6=1))
+    assert torch.equal(E[12], row(z1=2, z2=2)) and torch.equal(E[14], row(z2=2, z3=2))
+    assert torch.equal(E[15], row(z1=2, z7=2)) and torch.equal(E[20], row(z1=2, z12=2))
+    assert torch.equal(E[21], row(z2=2, z7=2)) and torch.equal(E[50], row(z6=2, z12=2))
+    assert len({tuple(r.tolist()) for r in E}) == 51
+
+
+def test_paper51_values_and_coefficient():
+    z = torch.arange(1.0, 13.0).unsqueeze(0) / 10
+    phi = paper51()(z)[0]
+    assert phi[0] == pytest.approx(0.5 * 0.1**2)
+    assert phi[4] == pytest.approx(0.5 * 0.1 * 0.5)          # z1 z5
+    assert phi[13] == pytest.approx(0.5 * 0.1**2 * 0.3**2)   # z1² z3²
+    assert phi[50] == pytest.approx(0.5 * 0.6**2 * 1.2**2)   # z6² z12²
+    # every term vanishes at e = 0 (z1..z6 = 0)
+    z0 = torch.cat((torch.zeros(1, 6), torch.randn(1, 6)), -1)
+    assert paper51()(z0).abs().max() == 0
+
+
+def test_monomial_order_matches_vl2010():
+    b = monomials(3, [2])
+    assert b.exponents.tolist() == [[2, 0, 0], [1, 1, 0], [1, 0, 1], [0, 2, 0], [0, 1, 1], [0, 0, 2]]
+    b = monomials(4, [1, 2], coords=[1, 3], coefficient=0.5)
+    assert b.exponents.tolist() == [[0, 1, 0, 0], [0, 0, 0, 1], [0, 2, 0, 0], [0, 1, 0, 1], [0, 0, 0, 2]]
+    assert b.coefficients.tolist() == [0.5] * 5
+
+
+class Tanh2(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.lin = nn.Linear(3, 5)
+
+    def forward(self, z):
+        return torch.tanh(self.lin(z)) ** 2
+
+
+@pytest.mark.parametrize("mode", ["forward", "reverse", "auto"])
+@pytest.mark.parametrize("make", [paper51, lambda: monomials(12, [2, 4], coords=[0, 1, 6, 11]),
+                                  lambda: PolynomialBasis([[3, 0, 1], [0, 0, 0], [1, 2, 2]], [1.0, 2.0, -0.5]),
+                                  lambda: ModuleBasis(Tanh2().double(), 3, 5)])
+def test_jacobian_matches_finite_differences(make, mode):
+    torch.manual_seed(0)
+    basis = make()
+    basis.jacobian_mode = mode
+    z = torch.randn(4, basis.in_dim)
+    phi, dphi = basis.value_and_jacobian(z)
+    assert phi.shape == (4, basis.size) and dphi.shape == (4, basis.size, basis.in_dim)
+    torch.testing.assert_close(phi, basis(z))
+    torch.testing.assert_close(dphi, finite_difference_jacobian(basis, z), rtol=1e-7, atol=1e-8)
+
+
+def test_jacobian_at_zero_is_finite():
+    # z⁰ factors must not produce 0·∞ in autograd
+    b = paper51()
+    for mode in ("forward", "reverse"):
+        b.jacobian_mode = mode
+        _, d = b.value_and_jacobian(torch.zeros(2, 12))
+        assert torch.isfinite(d).all() and d.abs().max() == 0
+
+
+def test_float32_basis_keeps_dtype():
+    b = paper51()
+    z = torch.randn(3, 12, dtype=torch.float32)
+    phi, dphi = b.value_and_jacobian(z)
+    assert phi.dtype == dphi.dtype == torch.float32

@@ -1,0 +1,57 @@
+"""Online learning converges to known optimal weights (the public examples)."""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from mwmr_torch.build import build
+from mwmr_torch.config import load
+
+from conftest import CONFIGS, cli
+from test_laws import F16_A, F16_B, riccati_weights
+
+
+def learn(config, duration, overrides=()):
+    p = build(load(CONFIGS / config, [f"duration={duration}", *overrides]))
+    with torch.no_grad():
+        st = p.solver.init(p.learner, 0.0, p.y0)
+        st = p.solver.advance(p.learner, st, duration)
+    return p.learner.unpack(st.y, "Wc")[0].numpy(), p.learner.unpack(st.y, "Wa")[0].numpy()
+
+
+def rel(w, target):
+    return np.linalg.norm(w - target) / np.linalg.norm(target)
+
+
+def test_vl2010_nonlinear_converges_with_laws_29_34():
+    Wc, Wa = learn("vl2010_nonlinear.yaml", 20.0)
+    target = np.array([0.5, 0.0, 1.0])
+    assert rel(Wc, target) < 0.02 and rel(Wa, target) < 0.02, (Wc, Wa)
+
+
+def test_f16_converges_to_riccati_weights():
+    _, W = riccati_weights(F16_A, F16_B, np.eye(3), np.eye(1))
+    Wc, Wa = learn("vl2010_linear_f16.yaml", 60.0)
+    assert rel(Wc, W) < 0.02 and rel(Wa, W) < 0.02, (Wc, W)
+    assert np.abs(Wc - W).max() < 0.02 * np.abs(W).max()
+
+
+def test_scalar_paper_noise_is_not_enough_for_f16():
+    """The issue's observation: the paper's scalar N(t) leaves the F-16 weights off."""
+    _, W = riccati_weights(F16_A, F16_B, np.eye(3), np.eye(1))
+    Wc, _ = learn("vl2010_linear_f16.yaml", 60.0, ["probing.kind=paper", "probing.scale=1.0"])
+    assert rel(Wc, W) > 0.05
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("config,target", [("vl2010_nonlinear.yaml", [0.5, 0.0, 1.0]), ("vl2010_linear_f16.yaml", None)])
+def test_full_public_example_runs_via_cli(tmp_path, config, target):
+    r = cli("train", str(CONFIGS / config), "--out", str(tmp_path), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    (run,) = tmp_path.iterdir()
+    s = json.loads((run / "summary.json").read_text())
+    if target is None:
+        _, target = riccati_weights(F16_A, F16_B, np.eye(3), np.eye(1))
+    assert rel(np.array(s["critic_weights"]), np.array(target)) < 0.02
+    assert rel(np.array(s["actor_weights"]), np.array(target)) < 0.02

@@ -1,0 +1,122 @@
+import math
+
+import pytest
+import torch
+
+from mwmr_torch import RK4, Dopri5, Euler, StepSizeUnderflow, make_solver
+
+# problems with known solutions: (rhs, y0 (B, D), exact(t, y0))
+def decay():
+    lam = torch.tensor([[-1.0, -0.3, -2.0]])
+    return (lambda t, y: lam.to(y.dtype) * y, torch.tensor([[1.0, 2.0, -1.0]]),
+            lambda t, y0: y0 * torch.exp(lam.to(y0.dtype) * t))
+
+
+def oscillator():
+    w = 2.0
+    return (lambda t, y: torch.stack((y[:, 1], -w * w * y[:, 0]), -1), torch.tensor([[1.0, 0.0], [0.0, 2.0]]),
+            lambda t, y0: torch.stack((y0[:, 0] * math.cos(w * t) + y0[:, 1] / w * math.sin(w * t),
+                                       -w * y0[:, 0] * math.sin(w * t) + y0[:, 1] * math.cos(w * t)), -1))
+
+
+def forced():
+    # y' = cos(t) - y, y(0) = 0: y = (cos t + sin t - e^{-t})/2 (time-dependent right-hand side)
+    return (lambda t, y: math.cos(t) - y, torch.tensor([[0.0]]),
+            lambda t, y0: torch.full_like(y0, (math.cos(t) + math.sin(t) - math.exp(-t)) / 2))
+
+
+PROBLEMS = {"decay": decay, "oscillator": oscillator, "forced": forced}
+
+
+def solve(solver, f, y0, T):
+    st = solver.init(f, 0.0, y0)
+    st = solver.advance(f, st, T)
+    assert st.t == T
+    return st
+
+
+@pytest.mark.parametrize("name", PROBLEMS)
+@pytest.mark.parametrize("cls,order", [(Euler, 1), (RK4, 4)])
+def test_fixed_step_order(cls, order, name):
+    f, y0, exact = PROBLEMS[name]()
+    T = 2.0
+    errs = []
+    for dt in (0.1, 0.05, 0.025):
+        y = solve(cls(dt), f, y0, T).y
+        errs.append(float((y - exact(T, y0)).abs().max()))
+    rates = [math.log2(errs[i] / errs[i + 1]) for i in range(2)]
+    assert all(abs(r - order) < 0.25 for r in rates), rates
+
+
+@pytest.mark.parametrize("name", PROBLEMS)
+def test_dopri5_error_follows_tolerance(name):
+    f, y0, exact = PROBLEMS[name]()
+    T = 5.0
+    errs = {}
+    for tol in (1e-4, 1e-6, 1e-8, 1e-10):
+        st = solve(Dopri5(rtol=tol, atol=tol), f, y0, T)
+        errs[tol] = float((st.y - exact(T, y0)).abs().max())
+        assert errs[tol] < 50 * tol, (tol, errs[tol])
+        assert st.stats.nfev == 1 + 1 + 6 * (st.stats.n_accepted + st.stats.n_rejected)
+    # tolerance-proportional: each 100× tighter tolerance buys at least 10× accuracy
+    tols = sorted(errs, reverse=True)
+    for a, b in zip(tols, tols[1:]):
+        assert errs[b] < errs[a] / 10
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("solver", [Euler(0.01), RK4(0.01), Dopri5(rtol=1e-5, atol=1e-6)])
+def test_dtype_is_kept(solver, dtype):
+    f, y0, exact = oscillator()
+    y0 = y0.to(dtype)
+    st = solve(solver, f, y0, 1.0)
+    assert st.y.dtype == dtype
+    # Euler: global error ≈ dt·ω²·T·|y|/2 = 0.04 here
+    tol = 0.06 if isinstance(solver, Euler) else (1e-4 if dtype == torch.float32 else 1e-5)
+    assert float((st.y - exact(1.0, y0)).abs().max()) < tol
+
+
+def test_batch_members_integrate_independently_for_fixed_steps():
+    f, y0, _ = decay()
+    y0b = torch.cat((y0, 3 * y0))
+    yb = solve(RK4(0.1), f, y0b, 1.0).y
+    torch.testing.assert_close(yb[1], solve(RK4(0.1), f, 3 * y0, 1.0).y[0], rtol=0, atol=0)
+
+
+def test_underflow_is_an_error():
+    f = lambda t, y: y * y  # blows up at t = 1 from y = 1
+    solver = Dopri5(rtol=1e-8, atol=1e-8, min_step=1e-8)
+    with pytest.raises(StepSizeUnderflow) as info:
+        solve(solver, f, torch.ones(1, 1), 2.0)
+    assert 0.99 < info.value.t < 1.0
+
+
+def test_non_finite_stage_is_rejected_not_accepted():
+    calls = []
+    def f(t, y):
+        calls.append(t)
+        return torch.full_like(y, math.nan) if t > 0.55 else -y
+    solver = Dopri5(rtol=1e-6, atol=1e-8, min_step=1e-6)
+    with pytest.raises(StepSizeUnderflow):
+        solve(solver, f, torch.ones(1, 1), 1.0)
+
+
+def test_step_interface_lands_on_stops_and_respects_max_step():
+    f, y0, _ = oscillator()
+    solver = Dopri5(rtol=1e-3, atol=1e-3, max_step=0.05)
+    st = solver.init(f, 0.0, y0)
+    ts = []
+    while st.t < 0.33:
+        st = solver.step(f, st, 0.33)
+        ts.append(st.t)
+    assert ts[-1] == 0.33
+    assert max(b - a for a, b in zip([0.0] + ts, ts)) <= 0.05 + 1e-15
+
+
+def test_make_solver():
+    assert isinstance(make_solver("rk4", 0.1), RK4)
+    assert isinstance(make_solver("dopri5", rtol=1e-3), Dopri5)
+    with pytest.raises(ValueError):
+        make_solver("rk5", 0.1)
+    with pytest.raises(ValueError):
+        Euler(0.0)
