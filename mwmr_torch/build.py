@@ -244,12 +244,15 @@ def _first_difference(a, b, path=()):
     return ".".join(path)
 
 
-def build(cfgs: dict | list[dict]) -> Problem:
+def build(cfgs: dict | list[dict], basis: Basis | None = None) -> Problem:
     """Build the problem of one validated config or a batch of them.
 
     Args:
         cfgs: a config dict (batch of one) or a list of configs that differ only in
             :data:`PER_MEMBER` keys.
+        basis: a basis to use instead of the config's ``basis`` section (any
+            :class:`~mwmr_torch.bases.Basis`, e.g. a wrapped user ``nn.Module``); its
+            ``in_dim`` must be the task's n_z.
 
     Raises:
         ConfigError: for any value that does not fit the problem (shapes, definiteness).
@@ -262,7 +265,10 @@ def build(cfgs: dict | list[dict]) -> Problem:
     plant = build_plant(cfg, slip0)
     model = build_plant(cfg, torch.zeros(1, dtype=DTYPE)) if cfg["plant"]["kind"] == "mecanum3" else plant
     task = build_task(cfg, model)
-    basis = build_basis(cfg, task.z_dim)
+    if basis is None:
+        basis = build_basis(cfg, task.z_dim)
+    elif basis.in_dim != task.z_dim:
+        raise ConfigError("basis", f"the given basis takes z ∈ R^{basis.in_dim}, the task has n_z = {task.z_dim}")
     n, m, N = plant.state_dim, plant.input_dim, basis.size
     mt = _member_tensors(cfgs, n, N)
 

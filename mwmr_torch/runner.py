@@ -214,19 +214,20 @@ def check_state(y: torch.Tensor, blowup: float) -> str | None:
     return None
 
 
-def train(cfg: dict, out_dir: str | Path = "runs", progress: bool | None = None) -> Path:
+def train(cfg: dict, out_dir: str | Path = "runs", progress: bool | None = None, basis=None) -> Path:
     """Run one config and write its run folder.
 
     Args:
         cfg: a resolved config (see :func:`mwmr_torch.config.load`).
         out_dir: parent folder of the new run folder.
         progress: show a progress bar (None: only on a terminal).
+        basis: optional basis replacing the config's (see :func:`mwmr_torch.build.build`).
 
     Returns:
         The run folder.
     """
     # 1. build everything first: a bad config fails here, before any folder exists
-    problem = build(cfg)
+    problem = build(cfg, basis)
     L, solver = problem.learner, problem.solver
     duration, every = cfg["duration"], cfg["logging"]["every"]
     times = log_times(duration, every, [cfg["probing"]["until"]])

@@ -45,3 +45,26 @@ def test_documented_with_arguments(name, obj):
         return
     missing = [p for p in params_of(obj) if p not in doc and f"**{p}" not in doc]
     assert not missing, f"{name}: arguments not documented: {missing}"
+
+
+def test_readme_custom_basis_example_runs(tmp_path, monkeypatch):
+    """The README's Python example runs as printed and learns V* = 0.5x1² + x2²."""
+    import json
+    import re
+
+    import torch
+
+    from conftest import ROOT
+
+    text = (ROOT / "README.md").read_text()
+    code = re.search(r"```python\n(.*?)```", text, re.S).group(1)
+    monkeypatch.chdir(tmp_path)
+    torch.manual_seed(0)
+    scope = {}
+    exec(compile(code, "README.md", "exec"), scope)
+    s = json.loads((scope["run_dir"] / "summary.json").read_text())
+    assert s["status"] == "completed" and "basis_exponents" not in s
+    x = torch.rand(200, 2) * 2 - 1
+    v_hat = (scope["basis"](x) * torch.tensor(s["critic_weights"])).sum(-1).detach()
+    v_star = 0.5 * x[:, 0] ** 2 + x[:, 1] ** 2
+    assert float(torch.linalg.norm(v_hat - v_star) / torch.linalg.norm(v_star)) < 0.02
