@@ -1,0 +1,63 @@
+"""The closed loop ODE: batching, dtypes, and its pieces against the paper's definitions."""
+import pytest
+import torch
+
+from mwmr_torch import RK4
+from mwmr_torch.build import build
+from mwmr_torch.config import ConfigError, load
+
+from conftest import CONFIGS
+
+
+def integrate(problem, T, solver=None):
+    solver = solver or RK4(0.01)
+    with torch.no_grad():
+        st = solver.init(problem.learner, 0.0, problem.y0)
+        return solver.advance(problem.learner, st, T).y
+
+
+def test_batch_equals_members_run_one_by_one():
+    base = CONFIGS / "paper_rho_pos.yaml"
+    sets = [["plant.slip=0.1"], ["plant.slip=-0.1", "critic.eta_c=2.0", "actor.eta_a1=1.2"],
+            ["plant.slip=0.2", "plant.x0=[1.0, 1.0, 1.0, 0.1, 0.0, 0.0]", "critic.W0=150.0", "probing.scale=0.5"]]
+    cfgs = [load(base, s + ["duration=0.3"]) for s in sets]
+    yb = integrate(build(cfgs), 0.3)
+    for i, c in enumerate(cfgs):
+        torch.testing.assert_close(yb[i], integrate(build(c), 0.3)[0], rtol=1e-11, atol=1e-11)
+
+
+def test_batch_members_must_share_structure():
+    a = load(CONFIGS / "paper_rho_pos.yaml")
+    b = load(CONFIGS / "paper_rho_pos.yaml", ["solver.rtol=1e-3"])
+    with pytest.raises(ConfigError, match="solver.rtol"):
+        build([a, b])
+
+
+@pytest.mark.parametrize("config", ["paper_rho_pos.yaml", "vl2010_nonlinear.yaml"])
+def test_float32_closed_loop(config):
+    p64 = build(load(CONFIGS / config, ["duration=0.2"]))
+    p32 = build(load(CONFIGS / config, ["duration=0.2"]))
+    p32.learner.to(torch.float32)
+    p32.y0 = p32.y0.float()
+    y32 = integrate(p32, 0.2, RK4(0.005))
+    y64 = integrate(p64, 0.2, RK4(0.005))
+    assert y32.dtype == torch.float32 and torch.isfinite(y32).all()
+    torch.testing.assert_close(y32.double(), y64, rtol=1e-4, atol=1e-3)
+
+
+def test_initial_torque_and_bellman_error_by_hand():
+    """At t = 0 of the paper run: û from (26) and δ from (28) computed without the learner."""
+    p = build(load(CONFIGS / "paper_rho_pos.yaml"))
+    L = p.learner
+    ev = L.evaluate(0.0, p.y0)
+    z = ev.z[0]
+    e = torch.tensor([1.8, 1.6, 1.4, 0, 0, 0]) - torch.tensor([0.5, 1.0, 1.0, 0, 0, 0])
+    torch.testing.assert_close(z[:6], e)
+    J = torch.autograd.functional.jacobian(lambda zz: L.basis(zz[None])[0], z)   # (51, 12)
+    F, G, tau_r = L.task.model(z[None])
+    u = -0.5 * G[0].T @ J.T @ torch.full((51,), 6.0)
+    torch.testing.assert_close(ev.u_hat[0], u)
+    sigma = J @ (F[0] + G[0] @ u) - 1e-4 * L.basis(z[None])[0]
+    delta = e @ e + u @ u + sigma @ torch.full((51,), 200.0)
+    torch.testing.assert_close(ev.delta[0], delta)
+    torch.testing.assert_close(ev.tau[0], u + tau_r[0] + ev.u[0] - ev.u_hat[0])
