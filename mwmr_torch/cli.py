@@ -1,4 +1,8 @@
-"""Command line: ``mwmr-torch train CONFIG.yaml [--set key.path=value ...] [--out DIR]``."""
+"""Command line.
+
+    mwmr-torch train CONFIG.yaml [--set key.path=value ...] [--out DIR] [--no-progress]
+    mwmr-torch report RUN_DIR
+"""
 from __future__ import annotations
 
 import argparse
@@ -17,6 +21,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="override a config key (value parsed as YAML); repeatable")
     t.add_argument("--out", default="runs", help="parent folder of the new run folder (default: runs)")
     t.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    r = sub.add_parser("report", help="draw a run's figures into RUN_DIR/figures (and TensorBoard)")
+    r.add_argument("run_dir", help="a run folder written by train")
     return p
 
 
@@ -32,6 +38,17 @@ def main(argv: list[str] | None = None) -> int:
         Exit code: 0 completed, 1 diverged, 2 bad input, 130 interrupted.
     """
     args = _parser().parse_args(argv)
+    if args.command == "report":
+        from .report import RunFolderError, report
+
+        try:
+            paths = report(args.run_dir)
+        except RunFolderError as exc:
+            print(f"mwmr-torch: error: {exc}", file=sys.stderr)
+            return 2
+        for p in paths:
+            print(p)
+        return 0
     if args.command == "train":
         from .runner import train
 
