@@ -2,6 +2,7 @@
 
     mwmr-torch train CONFIG.yaml [--set key.path=value ...] [--out DIR] [--no-progress]
     mwmr-torch report RUN_DIR
+    mwmr-torch diagnose RUN_DIR [--window S]
 """
 from __future__ import annotations
 
@@ -23,7 +24,42 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     r = sub.add_parser("report", help="draw a run's figures into RUN_DIR/figures (and TensorBoard)")
     r.add_argument("run_dir", help="a run folder written by train")
+    d = sub.add_parser("diagnose", help="persistence of excitation per window and Theorem 1's gain conditions")
+    d.add_argument("run_dir", help="a run folder written by train")
+    d.add_argument("--window", type=float, default=10.0, help="window length in simulated seconds (default 10)")
     return p
+
+
+def _diagnose(run_dir: str, window: float) -> int:
+    import numpy as np
+
+    from .build import matrix
+    from .diagnostics import excitation, theorem1_gains
+    from .report import RunFolderError, load_run
+
+    try:
+        cfg, summary, arrays = load_run(run_dir)
+    except RunFolderError as exc:
+        print(f"mwmr-torch: error: {exc}", file=sys.stderr)
+        return 2
+    if "sigma_bar" not in arrays:
+        print(f"mwmr-torch: error: {run_dir}/trajectory.npz has no sigma_bar (written by an older version)", file=sys.stderr)
+        return 2
+    if not window > 0:
+        print("mwmr-torch: error: --window must be positive", file=sys.stderr)
+        return 2
+    c, a = cfg["critic"], cfg["actor"]
+    N = arrays["Wc"].shape[-1]
+    if cfg["actor"]["law"] == "modified" and a["eta_a"] > 0:
+        g0 = float(np.linalg.eigvalsh(matrix(c["Gamma0"], N, "critic.Gamma0").numpy()).max())
+        th = theorem1_gains(a["eta_a1"], a["eta_a2"], a["eta_a"], c["beta"], g0)
+        verdict = "met" if th["satisfiable"] else f"violated (α₂ ≥ {g0:g} vs α₂,max = {th['alpha2_max']:.3g}: factor {th['violation_factor']:.3g})"
+        print(f"Theorem 1 gain conditions: {verdict}")
+    print(f"excitation: eigenvalues of ∫σ̄σ̄ᵀdt over {window:g}-s windows (N = {N})")
+    print(f"{'window (s)':>16} {'λ_min':>11} {'λ_max':>11} {'rank':>5}")
+    for row in excitation(arrays["t"], arrays["sigma_bar"][:, 0], window):
+        print(f"{row['start']:7.1f}–{row['end']:<7.1f} {row['lambda_min']:11.3e} {row['lambda_max']:11.3e} {row['rank']:5d}")
+    return 0
 
 
 
@@ -38,6 +74,8 @@ def main(argv: list[str] | None = None) -> int:
         Exit code: 0 completed, 1 diverged, 2 bad input, 130 interrupted.
     """
     args = _parser().parse_args(argv)
+    if args.command == "diagnose":
+        return _diagnose(args.run_dir, args.window)
     if args.command == "report":
         from .report import RunFolderError, report
 

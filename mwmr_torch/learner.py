@@ -31,6 +31,7 @@ class Evaluation:
         tau: plant input τ = u + τ_r, ``(B, m)``.
         delta: Bellman error δ (28), ``(B,)``.
         sigma: regressor σ = ∇φ(F + Gû) − γφ, ``(B, N)``.
+        m2: the critic law's normalizer m² (m_σ² for (29)), ``(B,)``; σ̄ = σ/m.
         dy: time derivative of the joint state, ``(B, D)``.
     """
 
@@ -40,6 +41,7 @@ class Evaluation:
     tau: torch.Tensor
     delta: torch.Tensor
     sigma: torch.Tensor
+    m2: torch.Tensor
     dy: torch.Tensor
 
 
@@ -126,7 +128,7 @@ class OnlineActorCritic(nn.Module):
         if dGamma is not None:
             parts.append(dGamma.reshape(y.shape[0], -1))
         parts.append((r + self.cost.control_cost(u)).unsqueeze(-1))  # accumulated U along the run
-        return Evaluation(z, u_hat, u, tau, delta, sigma, torch.cat(parts, -1))
+        return Evaluation(z, u_hat, u, tau, delta, sigma, m2, torch.cat(parts, -1))
 
     def forward(self, t: float, y: torch.Tensor) -> torch.Tensor:
         """dy/dt, ``(B, D)``.

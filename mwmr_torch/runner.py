@@ -4,7 +4,7 @@ A run folder ``runs/<name>-<timestamp>/`` holds
 
 * ``config.yaml``     — the resolved config (every key, defaults filled in);
 * ``events.out.tfevents.*`` — TensorBoard scalars (step = simulated time in ms) and hparams;
-* ``trajectory.npz``  — the logged time series (t, x, x_r, τ, u, Ŵc, Ŵa, δ, J);
+* ``trajectory.npz``  — the logged time series (t, x, x_r, e, τ, u, û, δ, σ̄ = σ/m, Ŵc, Ŵa, J);
 * ``summary.json``    — status and final numbers (see :func:`summarize`).
 """
 from __future__ import annotations
@@ -93,6 +93,7 @@ class Recorder:
         sample = {
             "t": np.array(t), "x": x, "xr": xr, "e": ev.z[:, : learner.task.error_dim],
             "tau": ev.tau, "u": ev.u, "u_hat": ev.u_hat, "delta": ev.delta,
+            "sigma_bar": ev.sigma / ev.m2.sqrt().unsqueeze(-1),
             "Wc": learner.unpack(y, "Wc"), "Wa": learner.unpack(y, "Wa"), "J": learner.unpack(y, "J")[:, 0],
         }
         sample = {k: (v.detach().cpu().numpy() if torch.is_tensor(v) else v) for k, v in sample.items()}

@@ -1,0 +1,36 @@
+import math
+
+import numpy as np
+import pytest
+
+from mwmr_torch.diagnostics import excitation, theorem1_gains
+
+from conftest import CONFIGS, cli
+
+
+def test_excitation_of_known_signals():
+    t = np.linspace(0, 4 * math.pi, 4001)
+    rows = excitation(t, np.stack((np.sin(t), np.cos(t)), -1), 2 * math.pi)
+    assert len(rows) == 2
+    for r in rows:
+        assert r["lambda_min"] == pytest.approx(math.pi, rel=1e-5) and r["lambda_max"] == pytest.approx(math.pi, rel=1e-5)
+        assert r["rank"] == 2
+    rows = excitation(t, np.stack((np.sin(t), np.sin(t)), -1), 2 * math.pi)
+    assert rows[0]["rank"] == 1 and rows[0]["lambda_max"] == pytest.approx(2 * math.pi, rel=1e-5)
+
+
+def test_theorem1_with_the_papers_gains():
+    th = theorem1_gains(eta_a1=7.8, eta_a2=0.001, eta_a=0.001, beta=0.001, gamma0_max=10.0)
+    assert th["alpha2_max"] == pytest.approx(0.001 * (1 + 0.001 / 7.8) / (2 * 7800))
+    assert not th["satisfiable"] and th["violation_factor"] == pytest.approx(1.5598e8, rel=1e-3)
+    assert theorem1_gains(eta_a1=0.001, eta_a2=0.0, eta_a=1.0, beta=0.5, gamma0_max=0.1)["satisfiable"]
+
+
+def test_diagnose_command(tmp_path):
+    r = cli("train", str(CONFIGS / "paper_rho_pos.yaml"), "--set", "duration=1.0", "--out", str(tmp_path), "--no-progress")
+    assert r.returncode == 0
+    (run,) = tmp_path.iterdir()
+    r = cli("diagnose", str(run), "--window", "0.5")
+    assert r.returncode == 0, r.stderr
+    assert "violated" in r.stdout and "0.0–0.5" in r.stdout and "0.5–1.0" in r.stdout
+    assert cli("diagnose", str(tmp_path / "nope")).returncode == 2
