@@ -48,8 +48,8 @@ class RegulationTask(nn.Module):
         Args:
             z: learner state ``(B, n)``.
         """
-        G = self.plant.g(z)
-        return self.plant.f(z), G, G.new_zeros(G.shape[0], G.shape[-1])
+        f, G = self.plant.f_and_g(z)
+        return f, G, G.new_zeros(G.shape[0], G.shape[-1])
 
     def reference_rhs(self, xr: torch.Tensor) -> torch.Tensor:
         """ẋ_r (empty).
@@ -91,16 +91,17 @@ class TrackingTask(nn.Module):
         """
         return torch.cat((x - xr, xr), -1)
 
-    def steady_state_control(self, xr: torch.Tensor) -> torch.Tensor:
+    def steady_state_control(self, xr: torch.Tensor, hr: torch.Tensor | None = None) -> torch.Tensor:
         """τ_r(x_r) = g⁺(x_r)(h_r(x_r) − f(x_r)), g⁺ = (gᵀg)⁻¹gᵀ  (11).
 
         Args:
             xr: reference state ``(B, n)``.
+            hr: h_r(x_r) if already at hand.
         """
-        g = self.plant.g(xr)
+        f, g = self.plant.f_and_g(xr)
+        hr = self.reference.h(xr) if hr is None else hr
         gT = g.transpose(-1, -2)
-        rhs = _matvec(gT, self.reference.h(xr) - self.plant.f(xr))
-        return torch.linalg.solve(gT @ g, rhs)
+        return torch.linalg.solve(gT @ g, _matvec(gT, hr - f))
 
     def model(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Nominal F(z) ``(B, 2n)``, G(z) ``(B, 2n, m)`` of (12)–(13) and τ_r ``(B, m)``.
@@ -114,9 +115,9 @@ class TrackingTask(nn.Module):
         e, xr = z[..., :n], z[..., n:]
         x = e + xr
         hr = self.reference.h(xr)
-        g = self.plant.g(x)
-        tau_r = self.steady_state_control(xr)
-        F = torch.cat((self.plant.f(x) - hr + _matvec(g, tau_r), hr), -1)
+        f, g = self.plant.f_and_g(x)
+        tau_r = self.steady_state_control(xr, hr)
+        F = torch.cat((f - hr + _matvec(g, tau_r), hr), -1)
         G = torch.cat((g, torch.zeros_like(g)), -2)
         return F, G, tau_r
 

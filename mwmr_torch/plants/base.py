@@ -36,6 +36,14 @@ class ControlAffinePlant(nn.Module, abc.ABC):
             x: state, ``(B, n)``.
         """
 
+    def f_and_g(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(f(x), g(x))`` together (subclasses may share work between them).
+
+        Args:
+            x: state, ``(B, n)``.
+        """
+        return self.f(x), self.g(x)
+
     def dynamics(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """ẋ of the simulated plant (the nominal model unless overridden).
 

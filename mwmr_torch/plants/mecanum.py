@@ -93,25 +93,27 @@ class Mecanum3(ControlAffinePlant):
         """
         return self.A @ rotation(theta).transpose(-1, -2)
 
-    def f_bar_v(self, q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    def f_bar_v(self, q: torch.Tensor, v: torch.Tensor, R: torch.Tensor | None = None) -> torch.Tensor:
         """f̄(q) v_q of (8).
 
         Args:
             q: pose, ``(B, 3)``.
             v: inertial velocity, ``(B, 3)``.
+            R: R(θ) if already at hand, ``(B, 3, 3)``.
         """
-        R = rotation(q[..., 2])
+        R = rotation(q[..., 2]) if R is None else R
         body_v = (R.transpose(-1, -2) @ v.unsqueeze(-1))
         friction = (R @ (self.friction_body @ body_v)).squeeze(-1)
         return v[..., 2:3] * (v @ self.S.T) - friction
 
-    def g_bar(self, q: torch.Tensor) -> torch.Tensor:
+    def g_bar(self, q: torch.Tensor, R: torch.Tensor | None = None) -> torch.Tensor:
         """ḡ(q) = r H M⁻¹ of (8).
 
         Args:
             q: pose, ``(B, 3)``.
+            R: R(θ) if already at hand, ``(B, 3, 3)``.
         """
-        return rotation(q[..., 2]) @ self.input_body
+        return (rotation(q[..., 2]) if R is None else R) @ self.input_body
 
     def f(self, x: torch.Tensor) -> torch.Tensor:
         """Nominal drift (v_q, f̄ v_q).
@@ -130,6 +132,17 @@ class Mecanum3(ControlAffinePlant):
         gb = self.g_bar(x[..., :3])
         return torch.cat((torch.zeros_like(gb), gb), -2)
 
+    def f_and_g(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Nominal f(x) and g(x) sharing one R(θ).
+
+        Args:
+            x: state ``(B, 6)``.
+        """
+        q, v = x[..., :3], x[..., 3:]
+        R = rotation(q[..., 2])
+        gb = self.g_bar(q, R)
+        return torch.cat((v, self.f_bar_v(q, v, R)), -1), torch.cat((torch.zeros_like(gb), gb), -2)
+
     def dynamics(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """The slipping robot (8): v̇_q = f̄v_q + ḡτ + ḡd = (1 − ρ)(f̄ v_q + ḡ τ).
 
@@ -138,5 +151,6 @@ class Mecanum3(ControlAffinePlant):
             u: wheel torques τ, ``(B, 3)``.
         """
         q, v = x[..., :3], x[..., 3:]
-        acc = self.f_bar_v(q, v) + (self.g_bar(q) @ u.unsqueeze(-1)).squeeze(-1)
+        R = rotation(q[..., 2])
+        acc = self.f_bar_v(q, v, R) + (self.g_bar(q, R) @ u.unsqueeze(-1)).squeeze(-1)
         return torch.cat((v, (1 - self.slip).unsqueeze(-1) * acc), -1)
