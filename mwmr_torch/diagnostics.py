@@ -61,3 +61,103 @@ def theorem1_gains(eta_a1: float, eta_a2: float, eta_a: float, beta: float, gamm
     alpha2_max = beta * (1 + eta_a2 / eta_a1) / (2 * r)
     return {"alpha2_max": alpha2_max, "alpha2_at_least": gamma0_max,
             "satisfiable": gamma0_max <= alpha2_max, "violation_factor": gamma0_max / alpha2_max}
+
+
+def care(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Stabilizing solution P of AᵀP + PA − PBR⁻¹BᵀP + Q = 0 (Hamiltonian eigenvectors).
+
+    Args:
+        A: ``(n, n)``.
+        B: ``(n, m)``.
+        Q: ``(n, n)`` symmetric positive semi-definite.
+        R: ``(m, m)`` symmetric positive definite.
+    """
+    n = A.shape[0]
+    H = np.block([[A, -B @ np.linalg.solve(R, B.T)], [-Q, -A.T]])
+    w, V = np.linalg.eig(H)
+    stable = V[:, w.real < 0]
+    if stable.shape[1] != n:
+        raise ValueError("the Hamiltonian has eigenvalues on the imaginary axis: no stabilizing solution")
+    P = np.real(stable[n:] @ np.linalg.inv(stable[:n]))
+    return (P + P.T) / 2
+
+
+def linearized_error_system(plant) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B) of the Mecanum error dynamics about e = 0 at θ = 0, dropping the θ̇S v term:
+    ė = [[0, I], [0, −μ H M⁻¹ H⁻¹]] e + [[0], [ḡ]] u. With Table I values the friction block
+    is (μ/m1)·I and ḡḡᵀ is constant, so the LQR value eᵀPe does not depend on θ.
+
+    Args:
+        plant: a :class:`~mwmr_torch.plants.Mecanum3`.
+    """
+    import torch
+
+    q0 = torch.zeros(1, 3, dtype=torch.float64)
+    eye = torch.eye(3, dtype=torch.float64)
+    friction = -plant.f_bar_v(q0.expand(3, -1), eye).T  # columns: −f̄ e_j with θ̇ = 0 rows
+    A = np.zeros((6, 6))
+    A[:3, 3:] = np.eye(3)
+    A[3:, 3:] = -friction.numpy()
+    B = np.zeros((6, 3))
+    B[3:] = plant.g_bar(q0)[0].numpy()
+    return A, B
+
+
+def lqr_tracking(cfg: dict, duration: float | None = None) -> dict:
+    """The LQR of the linearized error system for the config's Q and R, run on the config's
+    (slipping) robot: τ = τ_r(x_r) − R⁻¹ g(x)ᵀ P e, the exact optimum of the undiscounted
+    linear-quadratic problem near e = 0 (its value eᵀPe; θ-invariant with Table I).
+
+    Args:
+        cfg: a resolved mecanum3 tracking config.
+        duration: simulated time (the config's by default).
+
+    Returns:
+        ``P`` (6×6 list), ``band`` {``from``, ``min``, ``max``, ``abs_max``} over the last
+        third, ``peak_torque`` (max |τ| in the first second), ``cost`` ∫(eᵀQe + uᵀRu)dt.
+    """
+    import torch
+
+    from .build import build, matrix
+    from .solvers import Dopri5
+
+    problem = build(cfg)
+    L = problem.learner
+    plant, task = L.plant, L.task
+    A, B = linearized_error_system(task.plant)
+    Q = matrix(cfg["cost"]["Q"], 6, "cost.Q").numpy()
+    R = matrix(cfg["cost"]["R"], 3, "cost.R").numpy()
+    P = care(A, B, Q, R)
+    Pt, R_inv = torch.as_tensor(P), torch.as_tensor(np.linalg.inv(R))
+    Qt, Rt = torch.as_tensor(Q), torch.as_tensor(R)
+
+    def control(y):
+        x, xr = y[:, :6], y[:, 6:12]
+        e = x - xr
+        g = task.plant.g(x)
+        u = -((g.transpose(-1, -2) @ (e @ Pt).unsqueeze(-1)).squeeze(-1)) @ R_inv.T
+        return x, xr, e, u, u + task.steady_state_control(xr)
+
+    def rhs(t, y):
+        x, xr, e, u, tau = control(y)
+        cost = ((e @ Qt) * e).sum(-1) + ((u @ Rt) * u).sum(-1)
+        return torch.cat((plant.dynamics(x, tau), task.reference.h(xr), cost.unsqueeze(-1)), -1)
+
+    T = float(duration or cfg["duration"])
+    y = torch.cat((problem.y0[:, L.slices["x"]], problem.y0[:, L.slices["xr"]], problem.y0.new_zeros(1, 1)), -1)
+    solver = Dopri5(rtol=1e-8, atol=1e-10, max_step=0.01)
+    st = solver.init(rhs, 0.0, y)
+    ts, es, peak = [], [], 0.0
+    with torch.no_grad():
+        for k in range(1, int(round(T / 0.01)) + 1):
+            st = solver.advance(rhs, st, k * 0.01)
+            _, _, e, _, tau = control(st.y)
+            ts.append(st.t)
+            es.append(e[0, :3].numpy().copy())
+            if st.t <= 1.0 + 1e-9:
+                peak = max(peak, float(tau.abs().max()))
+    ts, es = np.array(ts), np.array(es)
+    late = ts >= T * 2 / 3 - 1e-9
+    band = {"from": T * 2 / 3, "min": es[late].min(0).tolist(), "max": es[late].max(0).tolist(),
+            "abs_max": float(np.abs(es[late]).max())}
+    return {"P": P.tolist(), "band": band, "peak_torque": peak, "cost": float(st.y[0, -1])}

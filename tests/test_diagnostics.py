@@ -34,3 +34,19 @@ def test_diagnose_command(tmp_path):
     assert r.returncode == 0, r.stderr
     assert "violated" in r.stdout and "0.0–0.5" in r.stdout and "0.5–1.0" in r.stdout
     assert cli("diagnose", str(tmp_path / "nope")).returncode == 2
+
+
+def test_care_matches_scipy_and_the_mecanum_structure():
+    scipy_linalg = pytest.importorskip("scipy.linalg")
+    from mwmr_torch import Mecanum3
+    from mwmr_torch.diagnostics import care, linearized_error_system
+
+    A, B = linearized_error_system(Mecanum3())
+    m1 = float(Mecanum3().M[0, 0])
+    np.testing.assert_allclose(A[3:, 3:], -(1.0 / m1) * np.eye(3), atol=1e-12)   # f̄ = −(μ/m1) I at θ̇ = 0
+    P = care(A, B, np.eye(6), np.eye(3))
+    np.testing.assert_allclose(P, scipy_linalg.solve_continuous_are(A, B, np.eye(6), np.eye(3)), rtol=1e-9, atol=1e-9)
+    rng = np.random.default_rng(0)
+    A2, B2 = rng.normal(size=(4, 4)), rng.normal(size=(4, 2))
+    np.testing.assert_allclose(care(A2, B2, np.eye(4), np.eye(2)),
+                               scipy_linalg.solve_continuous_are(A2, B2, np.eye(4), np.eye(2)), rtol=1e-8, atol=1e-8)
