@@ -3,6 +3,7 @@
     mwmr-torch train CONFIG.yaml [--set key.path=value ...] [--out DIR] [--no-progress]
     mwmr-torch report RUN_DIR
     mwmr-torch diagnose RUN_DIR [--window S]
+    mwmr-torch table RUN_DIR...
 """
 from __future__ import annotations
 
@@ -24,10 +25,38 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     r = sub.add_parser("report", help="draw a run's figures into RUN_DIR/figures (and TensorBoard)")
     r.add_argument("run_dir", help="a run folder written by train")
+    tb = sub.add_parser("table", help="a markdown table of run folders' summaries")
+    tb.add_argument("run_dirs", nargs="+", help="run folders (or folders holding run folders)")
     d = sub.add_parser("diagnose", help="persistence of excitation per window and Theorem 1's gain conditions")
     d.add_argument("run_dir", help="a run folder written by train")
     d.add_argument("--window", type=float, default=10.0, help="window length in simulated seconds (default 10)")
     return p
+
+
+def _table(paths: list[str]) -> int:
+    from pathlib import Path
+
+    from .report import RunFolderError, summary_row
+
+    runs = []
+    for p in map(Path, paths):
+        runs += sorted(q for q in p.iterdir() if (q / "summary.json").exists()) if not (p / "summary.json").exists() and p.is_dir() else [p]
+    rows = []
+    for run in runs:
+        try:
+            rows.append(summary_row(run))
+        except RunFolderError as exc:
+            print(f"mwmr-torch: error: {exc}", file=sys.stderr)
+            return 2
+    if not rows:
+        print("mwmr-torch: error: no run folders found", file=sys.stderr)
+        return 2
+    keys = list(rows[0])
+    print("| " + " | ".join(keys) + " |")
+    print("|" + "---|" * len(keys))
+    for r in rows:
+        print("| " + " | ".join(str(r[k]) for k in keys) + " |")
+    return 0
 
 
 def _diagnose(run_dir: str, window: float) -> int:
@@ -76,6 +105,8 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.command == "diagnose":
         return _diagnose(args.run_dir, args.window)
+    if args.command == "table":
+        return _table(args.run_dirs)
     if args.command == "report":
         from .report import RunFolderError, report
 

@@ -185,3 +185,23 @@ def report(run_dir: str | Path) -> list[Path]:
     finally:
         writer.close()
     return written
+
+
+def summary_row(run_dir: Path) -> dict:
+    """One table row of a run's summary: slip, status, per-axis band, ‖Ŵc − Ŵa‖/‖Ŵc‖, drift.
+
+    Args:
+        run_dir: a run folder.
+    """
+    cfg, s, _ = load_run(run_dir)
+    band = s.get("error_band") or {}
+    fmt = lambda v: "–" if v is None else f"{v:.3g}"
+    return {
+        "run": Path(run_dir).name, "ρ": cfg["plant"]["slip"], "status": s["status"],
+        "e band min (x, y, θ)": ", ".join(f"{v:.4f}" for v in band.get("min", [])) or "–",
+        "e band max (x, y, θ)": ", ".join(f"{v:.4f}" for v in band.get("max", [])) or "–",
+        "max abs": fmt(band.get("abs_max")),
+        "‖Ŵc−Ŵa‖/‖Ŵc‖": fmt(s.get("weight_gap_relative")),
+        "Ŵc drift (last third)": fmt((s.get("weight_drift") or {}).get("critic")),
+        "wall s": f"{s['wall_seconds']:.0f}",
+    }

@@ -44,3 +44,12 @@ def test_report_bad_folders(tmp_path):
     r = cli("report", str(tmp_path / "half"))
     assert r.returncode == 2 and "summary.json" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "half" / "figures").exists()
+
+
+def test_table_lists_runs(short_run):
+    r = cli("table", str(short_run.parent))
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.strip().splitlines()
+    assert lines[0].startswith("| run | ρ | status") and len(lines) == 3
+    assert short_run.name in lines[2] and "completed" in lines[2]
+    assert cli("table", str(short_run.parent / "nothing-here")).returncode == 2
