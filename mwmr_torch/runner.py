@@ -198,20 +198,21 @@ def summarize(problem: Problem, arrays: dict, status: str, reason: str | None, s
     return out
 
 
-def check_state(y: torch.Tensor, blowup: float) -> str | None:
-    """Why the state is unusable, or None: non-finite entries or |y| above ``blowup``
-    (the accumulated cost, the last entry, is left out).
+def check_state(y: torch.Tensor, learner: OnlineActorCritic, blowup: float) -> str | None:
+    """Why the state is unusable, or None: any non-finite entry, or a plant or reference
+    state entry above ``blowup`` in magnitude (weights and Γ may legitimately be large).
 
     Args:
         y: joint state ``(B, D)``.
-        blowup: largest admissible magnitude.
+        learner: the closed loop (for the state layout).
+        blowup: largest admissible plant/reference state magnitude.
     """
-    core = y[:, :-1]
-    if not bool(torch.isfinite(core).all()):
+    if not bool(torch.isfinite(y).all()):
         return "non-finite state"
-    peak = float(core.abs().max())
+    physical = torch.cat((learner.unpack(y, "x"), learner.unpack(y, "xr")), -1)
+    peak = float(physical.abs().max())
     if peak > blowup:
-        return f"state magnitude {peak:.3g} exceeded solver.blowup = {blowup:g}"
+        return f"plant state magnitude {peak:.3g} exceeded solver.blowup = {blowup:g}"
     return None
 
 
@@ -263,7 +264,7 @@ def train(cfg: dict, out_dir: str | Path = "runs", progress: bool | None = None,
                 except StepSizeUnderflow as exc:
                     status, reason = "diverged", f"{exc}"
                     break
-                bad = check_state(state.y, cfg["solver"]["blowup"])
+                bad = check_state(state.y, L, cfg["solver"]["blowup"])
                 if bad:
                     status, reason = "diverged", f"{bad} at t = {state.t:.6g}"
                     break

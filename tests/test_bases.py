@@ -89,3 +89,20 @@ def test_float32_basis_keeps_dtype():
     z = torch.randn(3, 12, dtype=torch.float32)
     phi, dphi = b.value_and_jacobian(z)
     assert phi.dtype == dphi.dtype == torch.float32
+
+
+def test_paper51_has_rank_36_on_the_reference_orbit():
+    """On the harmonic reference ω_k² q_r,k² + v_r,k² = a_k²ω_k² is constant, which makes 15
+    combinations of the 51 terms vanish identically (9 for the position errors, 6 for the
+    velocity errors): no probing can identify those 15 weight directions."""
+    from mwmr_torch import HarmonicReference
+
+    torch.manual_seed(0)
+    ref = HarmonicReference([0.5, 1.0, 1.0], [2.0, 1.0, 0.5], [0.0, 0.0, 0.0])
+    z = torch.cat((torch.randn(2000, 6), ref.at(torch.rand(2000) * 100)), -1)
+    s = torch.linalg.svdvals(paper51()(z))
+    assert int((s > 1e-10 * s[0]).sum()) == 36
+    # off the orbit all 51 are independent
+    z_free = torch.randn(2000, 12)
+    s = torch.linalg.svdvals(paper51()(z_free))
+    assert int((s > 1e-10 * s[0]).sum()) == 51
