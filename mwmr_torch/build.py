@@ -70,7 +70,10 @@ def vector(value, n: int, key: str) -> torch.Tensor:
         n: required length.
         key: config key for messages.
     """
-    t = torch.as_tensor(value, dtype=DTYPE)
+    try:
+        t = torch.as_tensor(value, dtype=DTYPE)
+    except (ValueError, TypeError):
+        raise ConfigError(key, f"needs a number or a list of {n} numbers") from None
     if t.ndim == 0:
         return t.expand(n).clone()
     if t.shape != (n,):

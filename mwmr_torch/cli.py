@@ -1,6 +1,7 @@
 """Command line.
 
     mwmr-torch train CONFIG.yaml [--set key.path=value ...] [--out DIR] [--no-progress]
+    mwmr-torch train --resume RUN_DIR
     mwmr-torch report RUN_DIR
     mwmr-torch diagnose RUN_DIR [--window S]
     mwmr-torch table RUN_DIR...
@@ -9,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 
 from .config import ConfigError, load
@@ -18,7 +20,8 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mwmr-torch", description="Online actor–critic learning control runs.")
     sub = p.add_subparsers(dest="command", required=True)
     t = sub.add_parser("train", help="run one config and write a run folder")
-    t.add_argument("config", help="YAML config file (see configs/)")
+    t.add_argument("config", nargs="?", help="YAML config file (see configs/)")
+    t.add_argument("--resume", metavar="RUN_DIR", help="continue an interrupted run from its last checkpoint")
     t.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE",
                    help="override a config key (value parsed as YAML); repeatable")
     t.add_argument("--out", default="runs", help="parent folder of the new run folder (default: runs)")
@@ -93,6 +96,12 @@ def _diagnose(run_dir: str, window: float) -> int:
 
 
 
+def _raise_interrupted(signum, frame):
+    from .runner import Interrupted
+
+    raise Interrupted(signum)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``mwmr-torch`` command.
 
@@ -100,7 +109,8 @@ def main(argv: list[str] | None = None) -> int:
         argv: arguments (``sys.argv[1:]`` by default).
 
     Returns:
-        Exit code: 0 completed, 1 diverged, 2 bad input, 130 interrupted.
+        Exit code: 0 completed, 1 diverged, 2 bad input, 130 interrupted (Ctrl-C),
+        143 stopped by SIGTERM.
     """
     args = _parser().parse_args(argv)
     if args.command == "diagnose":
@@ -119,20 +129,34 @@ def main(argv: list[str] | None = None) -> int:
             print(p)
         return 0
     if args.command == "train":
-        from .runner import train
+        from .checkpoint import CheckpointError
+        from .runner import Interrupted, resume, train
 
+        if (args.config is None) == (args.resume is None):
+            print("mwmr-torch: error: give either CONFIG or --resume RUN_DIR", file=sys.stderr)
+            return 2
+        if args.resume and args.overrides:
+            print("mwmr-torch: error: --set cannot change a run being resumed", file=sys.stderr)
+            return 2
+        previous = signal.signal(signal.SIGTERM, _raise_interrupted)
+        progress = False if args.no_progress else None
         try:
-            cfg = load(args.config, args.overrides)
-            run_dir = train(cfg, args.out, progress=False if args.no_progress else None)
-        except ConfigError as exc:
+            if args.resume:
+                run_dir = resume(args.resume, progress)
+            else:
+                run_dir = train(load(args.config, args.overrides), args.out, progress)
+        except (ConfigError, CheckpointError) as exc:
             print(f"mwmr-torch: error: {exc}", file=sys.stderr)
             return 2
         except OSError as exc:
             print(f"mwmr-torch: error: cannot write the run folder: {exc}", file=sys.stderr)
             return 2
-        except KeyboardInterrupt:
-            print("mwmr-torch: interrupted; the run folder keeps what was logged", file=sys.stderr)
-            return 130
+        except (KeyboardInterrupt, Interrupted) as exc:
+            signum = getattr(exc, "signum", signal.SIGINT)
+            print("mwmr-torch: interrupted; checkpoint written, resume with --resume RUN_DIR", file=sys.stderr)
+            return 128 + int(signum)
+        finally:
+            signal.signal(signal.SIGTERM, previous)
         summary = json.loads((run_dir / "summary.json").read_text())
         line = f"{summary['status']}: {run_dir}  t={summary['t_final']:.6g}s  nfev={summary['nfev']}  wall={summary['wall_seconds']:.1f}s"
         if summary.get("error_band"):

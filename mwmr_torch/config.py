@@ -38,6 +38,7 @@ DEFAULTS: dict[str, Any] = {
     "solver": {"method": "dopri5", "dt": None, "rtol": 1e-6, "atol": 1e-8, "max_step": INF,
                "min_step": 1e-10, "blowup": 1e6},
     "logging": {"every": 0.1},
+    "checkpoint": {"every": 10.0},
 }
 
 # keys whose value is a free mapping (its own keys are checked by the builder)
@@ -63,8 +64,11 @@ NON_NEGATIVE = {
 }
 POSITIVE = {
     ("duration",), ("solver", "dt"), ("solver", "rtol"), ("solver", "atol"), ("solver", "max_step"),
-    ("solver", "min_step"), ("solver", "blowup"), ("logging", "every"),
+    ("solver", "min_step"), ("solver", "blowup"), ("logging", "every"), ("checkpoint", "every"),
 }
+
+
+SCALARS = {("plant", "slip"), ("basis", "coefficient"), ("cost", "lambda_m", "k")}
 
 
 class ConfigError(ValueError):
@@ -129,6 +133,8 @@ def _validate(cfg: dict, defaults: dict, path: tuple = ()) -> None:
     for key, default in defaults.items():
         p = path + (key,)
         value = cfg[key]
+        if value is None and default is not None:
+            raise ConfigError(dotted(p), "must be set (null is not allowed here)")
         if isinstance(default, dict) and p not in FREE_MAPS:
             _validate(value, default, p)
             continue
@@ -147,6 +153,8 @@ def _validate(cfg: dict, defaults: dict, path: tuple = ()) -> None:
                     raise ConfigError(dotted(p + (str(k),)), f"must be a number, got {v!r}")
         else:
             _check_numbers(value, p)
+        if p in SCALARS and not _is_number(value):
+            raise ConfigError(dotted(p), f"must be a single number, got {value!r}")
         if p in NON_NEGATIVE | POSITIVE and value is not None:
             if not _is_number(value):
                 raise ConfigError(dotted(p), f"must be a single number, got {value!r}")

@@ -4,6 +4,7 @@ A run folder ``runs/<name>-<timestamp>/`` holds
 
 * ``config.yaml``     — the resolved config (every key, defaults filled in);
 * ``events.out.tfevents.*`` — TensorBoard scalars (step = simulated time in ms) and hparams;
+* ``checkpoint.pt``   — the last checkpoint (see :mod:`mwmr_torch.checkpoint`);
 * ``trajectory.npz``  — the logged time series (t, x, x_r, e, τ, u, û, δ, σ̄ = σ/m, Ŵc, Ŵa, J);
 * ``summary.json``    — status and final numbers (see :func:`summarize`).
 """
@@ -22,9 +23,10 @@ from tqdm import tqdm
 
 from . import __version__
 from .build import Problem, build
-from .config import dump
+from .checkpoint import Checkpoint, CheckpointError
+from .config import dump, load
 from .learner import OnlineActorCritic
-from .solvers import StepSizeUnderflow
+from .solvers import SolverState, SolverStats, StepSizeUnderflow
 from .tblog import RunLogger
 
 
@@ -75,10 +77,22 @@ def log_times(duration: float, every: float, breaks: list[float]) -> list[float]
 
 
 class Recorder:
-    """Samples of the closed loop at the logging times (batched, stored as numpy)."""
+    """Samples of the closed loop at the logging times (batched, stored as numpy).
 
-    def __init__(self):
-        self.rows: dict[str, list] = {}
+    Args:
+        rows: samples to start from (a checkpoint's), ``{key: [array, ...]}``.
+    """
+
+    def __init__(self, rows: dict | None = None):
+        self.rows: dict[str, list] = {k: list(v) for k, v in (rows or {}).items()}
+
+    def truncate(self, n: int) -> None:
+        """Keep the first n samples.
+
+        Args:
+            n: number of samples to keep.
+        """
+        self.rows = {k: v[:n] for k, v in self.rows.items()}
 
     def add(self, t: float, learner: OnlineActorCritic, y: torch.Tensor) -> dict:
         """Evaluate the loop at (t, y) and keep the sample.
@@ -126,6 +140,20 @@ def _tb_values(sample: dict, member: int, tracking: bool) -> dict:
     for i, v in enumerate(sample["u"][b]):
         values[f"control/u{i + 1}"] = v
     return values
+
+
+def versions() -> dict:
+    """Package, torch and (when the package lives in a git checkout) git commit (no arguments)."""
+    import subprocess
+
+    commit = None
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent, capture_output=True,
+                             text=True, timeout=5)
+        commit = out.stdout.strip() or None if out.returncode == 0 else None
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return {"mwmr_torch": __version__, "torch": torch.__version__, "git_commit": commit}
 
 
 def summarize(problem: Problem, arrays: dict, status: str, reason: str | None, stats: dict,
@@ -181,7 +209,7 @@ def summarize(problem: Problem, arrays: dict, status: str, reason: str | None, s
         "cost": float(arrays["J"][-1, b]),
         **stats,
         "wall_seconds": wall,
-        "versions": {"mwmr_torch": __version__, "torch": torch.__version__},
+        "versions": versions(),
     }
     basis = L.basis
     if hasattr(basis, "exponents"):
@@ -216,6 +244,18 @@ def check_state(y: torch.Tensor, learner: OnlineActorCritic, blowup: float) -> s
     return None
 
 
+class Interrupted(Exception):
+    """Raised (from a signal handler) to stop a run cleanly, as Ctrl-C does.
+
+    Args:
+        signum: the signal number.
+    """
+
+    def __init__(self, signum: int):
+        super().__init__(f"signal {signum}")
+        self.signum = signum
+
+
 def train(cfg: dict, out_dir: str | Path = "runs", progress: bool | None = None, basis=None) -> Path:
     """Run one config and write its run folder.
 
@@ -228,18 +268,54 @@ def train(cfg: dict, out_dir: str | Path = "runs", progress: bool | None = None,
     Returns:
         The run folder.
     """
-    # 1. build everything first: a bad config fails here, before any folder exists
+    # build everything first: a bad config fails here, before any folder exists
     problem = build(cfg, basis)
+    run_dir = new_run_dir(out_dir, cfg["name"])
+    (run_dir / "config.yaml").write_text(dump(cfg))
+    return _run(problem, cfg, run_dir, None, progress)
+
+
+def resume(run_dir: str | Path, progress: bool | None = None) -> Path:
+    """Continue an interrupted (or killed) run from its last checkpoint, in the same folder.
+
+    Args:
+        run_dir: the run folder.
+        progress: show a progress bar (None: only on a terminal).
+
+    Raises:
+        CheckpointError: the folder cannot be resumed (the message says why); nothing in
+            it is changed then.
+    """
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise CheckpointError(f"not a run folder: {run_dir}")
+    summary_path = run_dir / "summary.json"
+    if summary_path.exists():
+        try:
+            status = json.loads(summary_path.read_text()).get("status")
+        except (json.JSONDecodeError, AttributeError):
+            raise CheckpointError(f"{summary_path} is not valid JSON") from None
+        if status in ("completed", "diverged"):
+            raise CheckpointError(f"{run_dir} is {status}: nothing to resume")
+    if not (run_dir / "config.yaml").exists():
+        raise CheckpointError(f"{run_dir} has no config.yaml: is it a run folder?")
+    cfg = load(run_dir / "config.yaml")
+    problem = build(cfg)
+    ck = Checkpoint.load(run_dir, problem.learner.state_dim)
+    return _run(problem, cfg, run_dir, ck, progress)
+
+
+def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, progress: bool | None) -> Path:
+    """Integrate from log time to log time, logging, checkpointing, and finish the folder."""
     L, solver = problem.learner, problem.solver
     duration, every = cfg["duration"], cfg["logging"]["every"]
     times = log_times(duration, every, [cfg["probing"]["until"]])
-
-    # 2. the run folder, its resolved config and its event file
-    run_dir = new_run_dir(out_dir, cfg["name"])
-    (run_dir / "config.yaml").write_text(dump(cfg))
-    logger = RunLogger(run_dir)
-    recorder = Recorder()
+    ck_every = cfg["checkpoint"]["every"]
     tracking = L.task.reference_dim > 0
+
+    # TensorBoard: on resume, drop whatever was logged after the checkpoint
+    logger = RunLogger(run_dir, purge_step=int(round(ck.state.t * 1000)) + 1 if ck else None)
+    recorder = Recorder(ck.rows if ck else None)
 
     def record(t, y):
         sample = recorder.add(t, L, y)
@@ -249,18 +325,27 @@ def train(cfg: dict, out_dir: str | Path = "runs", progress: bool | None = None,
         logger.vector(step, "actor/W", sample["Wa"][0])
         return sample
 
-    # 3. integrate from log time to log time
     status, reason = "completed", None
     wall0 = time.perf_counter()
-    bar = tqdm(total=duration, unit="s sim", disable=progress is False if progress is not None else None,
+    wall_before = ck.wall if ck else 0.0
+    bar = tqdm(total=duration, initial=ck.state.t if ck else 0.0, unit="s sim",
+               disable=progress is False if progress is not None else None,
                bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} s simulated [{elapsed}<{remaining}{postfix}]")
+    last_good = ck
     try:
         with torch.no_grad():
-            state = solver.init(L, 0.0, problem.y0)
-            record(0.0, state.y)
-            for t_next in times:
+            if ck is None:
+                state = solver.init(L, 0.0, problem.y0)
+                record(0.0, state.y)
+                start = 0
+            else:
+                state, start = ck.state, ck.next_index
+                torch.set_rng_state(ck.rng)
+            last_good = _snapshot(state, start, recorder, wall_before + time.perf_counter() - wall0)
+            next_save = state.t + ck_every
+            for i in range(start, len(times)):
                 try:
-                    state = solver.advance(L, state, t_next)
+                    state = solver.advance(L, state, times[i])
                 except StepSizeUnderflow as exc:
                     status, reason = "diverged", f"{exc}"
                     break
@@ -269,25 +354,44 @@ def train(cfg: dict, out_dir: str | Path = "runs", progress: bool | None = None,
                     status, reason = "diverged", f"{bad} at t = {state.t:.6g}"
                     break
                 sample = record(state.t, state.y)
-                bar.update(t_next - bar.n)
+                last_good = _snapshot(state, i + 1, recorder, wall_before + time.perf_counter() - wall0)
+                if state.t >= next_save - 1e-9:
+                    last_good.save(run_dir)
+                    next_save += ck_every
+                bar.update(state.t - bar.n)
                 bar.set_postfix_str(f"nfev={state.stats.nfev} |e|max={np.abs(sample['e'][0]).max():.3g}", refresh=False)
-    except KeyboardInterrupt:
-        status, reason = "interrupted", "interrupted by the user"
+    except (KeyboardInterrupt, Interrupted) as exc:
+        status = "interrupted"
+        signum = getattr(exc, "signum", 2)
+        reason = "interrupted by the user" if isinstance(exc, KeyboardInterrupt) else f"stopped by {exc}"
     finally:
         bar.close()
-    wall = time.perf_counter() - wall0
+    wall = wall_before + time.perf_counter() - wall0
+    if last_good is None:  # interrupted before the first sample: nothing worth keeping
+        logger.close()
+        raise KeyboardInterrupt
 
-    # 4. summary, trajectory and hparams; logs are flushed whatever happened
+    # the end: last good checkpoint, trajectory, summary and (finished runs) hparams
+    last_good.wall = wall
+    last_good.save(run_dir)
+    recorder.truncate(last_good.n_rows)
     arrays = recorder.arrays()
-    summary = summarize(problem, arrays, status, reason, state.stats.as_dict(), wall)
+    stats = (last_good.state if status == "interrupted" else state).stats.as_dict()
+    summary = summarize(problem, arrays, status, reason, stats, wall)
     np.savez_compressed(run_dir / "trajectory.npz", **arrays)
-    metrics = {"final/weight_gap": summary["weight_gap"], "final/cost": summary["cost"],
-               "final/completed": float(status == "completed")}
-    if summary.get("error_band"):
-        metrics["final/error_band_abs_max"] = summary["error_band"]["abs_max"]
-    logger.hparams(cfg, metrics)
+    if status != "interrupted":
+        metrics = {"final/weight_gap": summary["weight_gap"], "final/cost": summary["cost"],
+                   "final/completed": float(status == "completed")}
+        if summary.get("error_band"):
+            metrics["final/error_band_abs_max"] = summary["error_band"]["abs_max"]
+        logger.hparams(cfg, metrics)
     logger.close()
     write_json(run_dir / "summary.json", summary)
     if status == "interrupted":
-        raise KeyboardInterrupt
+        raise Interrupted(signum)
     return run_dir
+
+
+def _snapshot(state, next_index: int, recorder: "Recorder", wall: float) -> Checkpoint:
+    s = SolverState(t=state.t, y=state.y, dt=state.dt, f=state.f, stats=SolverStats(**state.stats.as_dict()))
+    return Checkpoint(s, next_index, recorder.rows, wall, torch.get_rng_state(), n_rows=len(recorder.rows["t"]))

@@ -38,10 +38,12 @@ class RunLogger:
 
     Args:
         run_dir: the run folder.
+        purge_step: on resume, TensorBoard drops earlier events at steps ≥ this one (the
+            stretch logged after the checkpoint), so curves have no duplicated stretch.
     """
 
-    def __init__(self, run_dir: Path):
-        self.writer = SummaryWriter(log_dir=str(run_dir))
+    def __init__(self, run_dir: Path, purge_step: int | None = None):
+        self.writer = SummaryWriter(log_dir=str(run_dir), purge_step=purge_step)
 
     def hparams(self, cfg: dict, metrics: dict) -> None:
         """Write the config as hyper-parameters with the given final metrics.

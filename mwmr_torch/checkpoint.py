@@ -1,0 +1,103 @@
+"""Checkpoints of a run: everything needed to continue it exactly, written atomically.
+
+A checkpoint holds the solver state (time, joint state, next step size, the FSAL
+derivative, counters), the logging position (index of the next logging time), the samples
+recorded so far, the random-number state and the wall time spent. It is written to a
+temporary file and renamed over ``checkpoint.pt``: a crash never leaves a half-written one.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from . import __version__
+from .solvers import SolverState, SolverStats
+
+FORMAT = 1
+FILENAME = "checkpoint.pt"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used; the message says why.
+
+    Args:
+        message: what is wrong.
+    """
+
+
+@dataclass
+class Checkpoint:
+    """A resumable point of a run.
+
+    Attributes:
+        state: the solver state at a logging time.
+        next_index: index, into the run's logging times, of the next time to reach.
+        rows: the recorder's samples, ``{key: [array, ...]}``; the first ``n_rows`` belong
+            to this checkpoint (later ones may follow in a live recorder's lists).
+        wall: wall-clock seconds spent so far.
+        rng: ``torch.get_rng_state()`` at that point.
+        n_rows: number of samples up to and including ``state.t`` (all of ``rows`` if None).
+    """
+
+    state: SolverState
+    next_index: int
+    rows: dict
+    wall: float
+    rng: torch.Tensor
+    n_rows: int | None = None
+
+    def __post_init__(self):
+        if self.n_rows is None:
+            self.n_rows = len(self.rows.get("t", []))
+
+    def save(self, run_dir: Path) -> None:
+        """Write ``run_dir/checkpoint.pt`` atomically.
+
+        Args:
+            run_dir: the run folder.
+        """
+        s = self.state
+        data = {
+            "format": FORMAT, "version": __version__, "t": s.t, "y": s.y, "dt": s.dt, "f": s.f,
+            "stats": s.stats.as_dict(), "next_index": self.next_index,
+            "rows": {k: v[: self.n_rows] for k, v in self.rows.items()},
+            "wall": self.wall, "rng": self.rng,
+        }
+        path = Path(run_dir) / FILENAME
+        tmp = path.with_name(path.name + ".tmp")
+        with open(tmp, "wb") as fh:
+            torch.save(data, fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+
+    @staticmethod
+    def load(run_dir: Path, state_dim: int) -> "Checkpoint":
+        """Read and check ``run_dir/checkpoint.pt``.
+
+        Args:
+            run_dir: the run folder.
+            state_dim: the joint-state width the run's config builds (checked).
+
+        Raises:
+            CheckpointError: missing, unreadable, from another format, or not this run's.
+        """
+        path = Path(run_dir) / FILENAME
+        if not path.exists():
+            raise CheckpointError(f"{run_dir} has no {FILENAME} to resume from")
+        try:
+            data = torch.load(path, map_location="cpu", weights_only=False)
+        except Exception as exc:  # torch raises many kinds for a damaged file
+            raise CheckpointError(f"{path} is corrupted or truncated ({type(exc).__name__})") from None
+        if not isinstance(data, dict) or data.get("format") != FORMAT:
+            found = data.get("format") if isinstance(data, dict) else None
+            raise CheckpointError(f"{path} has checkpoint format {found!r}; this version reads format {FORMAT}")
+        y = data.get("y")
+        if not torch.is_tensor(y) or y.ndim != 2 or y.shape[1] != state_dim:
+            raise CheckpointError(f"{path} does not match the run's config (state width {state_dim})")
+        stats = SolverStats(**data["stats"])
+        state = SolverState(t=float(data["t"]), y=y, dt=float(data["dt"]), f=data["f"], stats=stats)
+        return Checkpoint(state, int(data["next_index"]), data["rows"], float(data["wall"]), data["rng"])

@@ -1,0 +1,221 @@
+"""Checkpoints, resume, interruption, bad run folders, reproducibility, fuzzed configs."""
+import copy
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import yaml
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+from conftest import CONFIGS, cli
+
+SLOW_RUN = ["--set", "duration=3", "--set", "checkpoint.every=0.5", "--set", "logging.every=0.05"]
+
+
+def start(tmp_path, name, *extra):
+    cmd = [sys.executable, "-m", "mwmr_torch.cli", "train", str(CONFIGS / "paper_rho_pos.yaml"), *SLOW_RUN, *extra,
+           "--set", f"name={name}", "--out", str(tmp_path), "--no-progress"]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def wait_for_checkpoint(tmp_path, name, proc, timeout=120):
+    t0 = time.time()
+    while not list(tmp_path.glob(f"{name}-*/checkpoint.pt")):
+        assert proc.poll() is None, proc.communicate()
+        assert time.time() - t0 < timeout
+        time.sleep(0.05)
+    time.sleep(0.3)
+    (run,) = tmp_path.glob(f"{name}-*")
+    return run
+
+
+def summary(run):
+    return json.loads((run / "summary.json").read_text())
+
+
+def steps(run, tag="critic/W00"):
+    acc = EventAccumulator(str(run))
+    acc.Reload()
+    return [e.step for e in acc.Scalars(tag)], [e.value for e in acc.Scalars(tag)]
+
+
+def same_apart_from_wall(a, b):
+    a, b = dict(a), dict(b)
+    for k in ("wall_seconds", "name"):
+        a.pop(k), b.pop(k)
+    return a == b
+
+
+@pytest.mark.parametrize("solver", [["--set", "solver.method=rk4", "--set", "solver.dt=0.002"],
+                                    ["--set", "solver.method=dopri5", "--set", "solver.max_step=0.01"]])
+def test_sigterm_then_resume_equals_an_uninterrupted_run(tmp_path, solver):
+    full = start(tmp_path, "full", *solver)
+    assert full.wait(timeout=300) == 0, full.communicate()
+    (full_run,) = tmp_path.glob("full-*")
+
+    cut = start(tmp_path, "cut", *solver)
+    run = wait_for_checkpoint(tmp_path, "cut", cut)
+    cut.send_signal(signal.SIGTERM)
+    out, err = cut.communicate(timeout=120)
+    assert cut.returncode == 143 and "Traceback" not in err, err
+    s = summary(run)
+    assert s["status"] == "interrupted" and 0 < s["t_final"] < 3
+
+    r = cli("train", "--resume", str(run), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    # both solvers restore their whole state (step size and FSAL derivative included): equal
+    assert same_apart_from_wall(summary(run), summary(full_run))
+    assert steps(run) == steps(full_run)
+
+
+def test_kill_9_loses_at_most_one_interval_and_resumes(tmp_path):
+    full = start(tmp_path, "full", "--set", "solver.method=rk4", "--set", "solver.dt=0.002")
+    assert full.wait(timeout=300) == 0
+    (full_run,) = tmp_path.glob("full-*")
+    proc = start(tmp_path, "killed", "--set", "solver.method=rk4", "--set", "solver.dt=0.002")
+    run = wait_for_checkpoint(tmp_path, "killed", proc)
+    proc.kill()
+    proc.wait()
+    assert not (run / "summary.json").exists()
+    r = cli("train", "--resume", str(run), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert same_apart_from_wall(summary(run), summary(full_run))
+    got, _ = steps(run)
+    assert got == sorted(set(got)) == steps(full_run)[0]
+
+
+def finished_run(tmp_path):
+    r = cli("train", str(CONFIGS / "vl2010_nonlinear.yaml"), "--set", "duration=0.5", "--set", "checkpoint.every=0.2",
+            "--out", str(tmp_path), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    (run,) = tmp_path.iterdir()
+    return run
+
+
+def snapshot(run):
+    return {p.name: p.read_bytes() for p in sorted(run.iterdir()) if p.is_file()}
+
+
+def test_resume_refuses_bad_folders_and_changes_nothing(tmp_path):
+    run = finished_run(tmp_path)
+    before = snapshot(run)
+    r = cli("train", "--resume", str(run))
+    assert r.returncode == 2 and "completed: nothing to resume" in r.stderr
+    # pretend it was interrupted, then damage the checkpoint
+    s = summary(run)
+    s["status"] = "interrupted"
+    (run / "summary.json").write_text(json.dumps(s))
+    data = (run / "checkpoint.pt").read_bytes()
+    (run / "checkpoint.pt").write_bytes(data[: len(data) // 3])
+    before = snapshot(run)
+    r = cli("train", "--resume", str(run))
+    assert r.returncode == 2 and "corrupted or truncated" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert snapshot(run) == before
+    (run / "checkpoint.pt").unlink()
+    r = cli("train", "--resume", str(run))
+    assert r.returncode == 2 and "no checkpoint.pt" in r.stderr
+    r = cli("train", "--resume", str(tmp_path / "missing"))
+    assert r.returncode == 2 and "not a run folder" in r.stderr
+    assert cli("train").returncode == 2
+    assert cli("train", str(CONFIGS / "vl2010_nonlinear.yaml"), "--resume", str(run)).returncode == 2
+
+
+def test_checkpoint_from_another_config_is_refused(tmp_path):
+    run = finished_run(tmp_path)
+    s = summary(run)
+    s["status"] = "interrupted"
+    (run / "summary.json").write_text(json.dumps(s))
+    cfg = yaml.safe_load((run / "config.yaml").read_text())
+    cfg["basis"]["degrees"] = [2, 4]
+    (run / "config.yaml").write_text(yaml.safe_dump(cfg))
+    r = cli("train", "--resume", str(run))
+    assert r.returncode == 2 and "does not match the run's config" in r.stderr
+
+
+def test_same_config_same_summary(tmp_path):
+    a = finished_run(tmp_path / "a")
+    b = finished_run(tmp_path / "b")
+    sa, sb = summary(a), summary(b)
+    assert same_apart_from_wall(sa, sb)
+    assert sa["versions"]["torch"] and "git_commit" in sa["versions"]
+
+
+def test_diverged_run_keeps_last_good_checkpoint(tmp_path):
+    import torch
+
+    r = cli("train", str(CONFIGS / "vl2010_linear_f16.yaml"), "--set", "plant.A=[[2.0]]", "--set", "plant.B=[1.0]",
+            "--set", "plant.x0=[1.0]", "--set", "critic.W0=0", "--set", "actor.W0=0", "--set", "critic.eta_c=0",
+            "--set", "actor.eta_a1=0", "--set", "probing.kind=none", "--set", "duration=20", "--out", str(tmp_path),
+            "--no-progress")
+    assert r.returncode == 1
+    (run,) = tmp_path.iterdir()
+    s = summary(run)
+    ck = torch.load(run / "checkpoint.pt", weights_only=False)
+    assert s["status"] == "diverged" and ck["t"] == pytest.approx(s["t_final"])
+    assert abs(float(ck["y"][0, 0])) < 1e6  # the last good state, before the blow-up
+
+
+# ---- property-based fuzzing over mutated valid configs -------------------------------------
+
+hypothesis = pytest.importorskip("hypothesis")
+from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402
+
+from mwmr_torch.config import DEFAULTS  # noqa: E402
+
+
+def leaf_paths(d, prefix=()):
+    for k, v in d.items():
+        if isinstance(v, dict) and v:
+            yield from leaf_paths(v, prefix + (k,))
+        else:
+            yield prefix + (k,)
+
+
+PATHS = sorted(leaf_paths(DEFAULTS)) + [("plant",), ("critic",), ("nonsense",), ("critic", "etac")]
+# keys whose valid values could make a run arbitrarily long get only invalid values
+LONG_RUNNING = {("duration",), ("solver", "dt"), ("solver", "min_step"), ("solver", "max_step"), ("solver", "rtol"),
+                ("solver", "atol"), ("logging", "every"), ("checkpoint", "every"), ("solver", "method")}
+anything = st.one_of(st.none(), st.booleans(), st.integers(-5, 5), st.floats(allow_nan=True, allow_infinity=True),
+                     st.text(max_size=5), st.lists(st.floats(-3, 3), max_size=4),
+                     st.lists(st.lists(st.integers(-2, 2), max_size=3), max_size=3),
+                     st.dictionaries(st.text(max_size=3), st.integers(), max_size=2))
+invalid = st.one_of(st.just(-1.0), st.just(0.0), st.just("x"), st.just([1, 2]), st.just(None), st.just(float("nan")))
+BASE = yaml.safe_load((CONFIGS / "vl2010_nonlinear.yaml").read_text())
+BASE.update({"duration": 0.05, "logging": {"every": 0.05}})
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(mutations=st.lists(st.tuples(st.sampled_from(PATHS), anything, invalid), min_size=1, max_size=3))
+def test_fuzzed_configs_never_traceback_or_leave_half_folders(tmp_path_factory, mutations):
+    from mwmr_torch.cli import main
+
+    out = tmp_path_factory.mktemp("fuzz")
+    cfg = copy.deepcopy(BASE)
+    for path, value, bad in mutations:
+        node = cfg
+        for p in path[:-1]:
+            if not isinstance(node.get(p), dict):
+                node[p] = {}
+            node = node[p]
+        node[path[-1]] = bad if path in LONG_RUNNING else value
+    f = out / "cfg.yaml"
+    f.write_text(yaml.safe_dump(cfg))
+    import contextlib
+    import io
+
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        try:
+            rc = main(["train", str(f), "--out", str(out / "runs"), "--no-progress"])
+        except SystemExit as exc:  # argparse
+            rc = exc.code
+    assert rc in (0, 1, 2), err.getvalue()
+    assert "Traceback" not in err.getvalue()
+    runs = list((out / "runs").iterdir()) if (out / "runs").exists() else []
+    if rc == 2:
+        assert runs == [] and len(err.getvalue().strip().splitlines()) == 1, err.getvalue()
+    else:
+        assert len(runs) == 1 and (runs[0] / "summary.json").exists()
