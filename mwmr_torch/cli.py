@@ -16,9 +16,16 @@ import sys
 from .config import ConfigError, load
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with errors as one line (no usage block), exit code 2."""
+
+    def error(self, message):
+        self.exit(2, f"mwmr-torch: error: {message} (see mwmr-torch --help)\n")
+
+
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="mwmr-torch", description="Online actor–critic learning control runs.")
-    sub = p.add_subparsers(dest="command", required=True)
+    p = _Parser(prog="mwmr-torch", description="Online actor–critic learning control runs.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     t = sub.add_parser("train", help="run one config and write a run folder")
     t.add_argument("config", nargs="?", help="YAML config file (see configs/)")
     t.add_argument("--resume", metavar="RUN_DIR", help="continue an interrupted run from its last checkpoint")

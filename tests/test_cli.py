@@ -145,3 +145,19 @@ def test_missing_and_malformed_files(tmp_path):
     blocker.write_text("x")
     r = cli("train", str(CONFIGS / "vl2010_nonlinear.yaml"), "--set", "duration=0.1", "--out", str(blocker))
     assert r.returncode == 2 and "Traceback" not in r.stderr and str(blocker) in r.stderr
+
+
+@pytest.mark.parametrize("args", [["train", "--bogus"], ["frobnicate"], [], ["diagnose", "x", "--window", "abc"]])
+def test_bad_command_lines_are_one_line(args):
+    r = cli(*args)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr, r.stderr
+
+
+def test_step_size_underflow_is_diverged(tmp_path):
+    r = cli("train", str(CONFIGS / "vl2010_nonlinear.yaml"), "--set", "solver.min_step=0.5", "--set", "solver.dt=0.1",
+            "--out", str(tmp_path), "--no-progress")
+    assert r.returncode == 1 and "fell below the minimum" in r.stderr
+    (run,) = tmp_path.iterdir()
+    s = json.loads((run / "summary.json").read_text())
+    assert s["status"] == "diverged" and "t = 0" in s["reason"] and s["t_final"] == 0.0
+    assert (run / "checkpoint.pt").exists() and list(run.glob("events.out.tfevents*"))
