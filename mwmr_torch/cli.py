@@ -5,6 +5,7 @@
     mwmr-torch report RUN_DIR
     mwmr-torch diagnose RUN_DIR [--window S]
     mwmr-torch table RUN_DIR...
+    mwmr-torch compare CONFIG.yaml [--set ...] [--out DIR]
 """
 from __future__ import annotations
 
@@ -35,6 +36,10 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     r = sub.add_parser("report", help="draw a run's figures into RUN_DIR/figures (and TensorBoard)")
     r.add_argument("run_dir", help="a run folder written by train")
+    c = sub.add_parser("compare", help="the Fig. 7 comparison of controllers on one config")
+    c.add_argument("config", help="YAML config (mecanum3 tracking)")
+    c.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE")
+    c.add_argument("--out", default="runs", help="parent folder of the new run folder (default: runs)")
     tb = sub.add_parser("table", help="a markdown table of run folders' summaries")
     tb.add_argument("run_dirs", nargs="+", help="run folders (or folders holding run folders)")
     d = sub.add_parser("diagnose", help="persistence of excitation per window and Theorem 1's gain conditions")
@@ -124,6 +129,17 @@ def main(argv: list[str] | None = None) -> int:
         return _diagnose(args.run_dir, args.window)
     if args.command == "table":
         return _table(args.run_dirs)
+    if args.command == "compare":
+        from .compare import compare
+
+        try:
+            run_dir = compare(load(args.config, args.overrides), args.out)
+        except ConfigError as exc:
+            print(f"mwmr-torch: error: {exc}", file=sys.stderr)
+            return 2
+        print((run_dir / "comparison.md").read_text())
+        print(run_dir)
+        return 0
     if args.command == "report":
         from .report import RunFolderError, report
 
