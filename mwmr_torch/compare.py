@@ -77,18 +77,19 @@ def run_learner(cfg: dict, t_grid: np.ndarray) -> dict:
     return out
 
 
-def run_controller(controller, problem, t_grid: np.ndarray) -> dict:
+def run_controller(controller, problem, t_grid: np.ndarray, batch: int = 1) -> dict:
     """A controller's batched closed loop on the simulated robot, sampled on t_grid:
     e ``(T, B, 6)``, τ, τ_r.
 
     Args:
-        controller: a :class:`~mwmr_torch.controllers.TrackingController` (batched gains).
+        controller: a :class:`~mwmr_torch.controllers.TrackingController` (gains ``(B,)``).
         problem: the built problem (plant, task, initial state).
         t_grid: sample times.
+        batch: B, the number of gain sets the controller holds.
     """
     L = problem.learner
     plant, task = L.plant, L.task
-    B = controller.kd.shape[0] if hasattr(controller, "kd") else (controller.scale.shape[0] if hasattr(controller, "scale") else controller.k1.shape[0])
+    B = batch
     x0 = problem.y0[:1, L.slices["x"]].expand(B, -1)
     xr0 = problem.y0[:1, L.slices["xr"]].expand(B, -1)
     y0 = torch.cat((x0, xr0, controller.initial_state(B)), -1)
@@ -179,7 +180,7 @@ def compare(cfg: dict, out_dir: str | Path = "runs") -> Path:
         r = run_learner(c, t)
         results[name] = {"e": r["e"], "tau": r["tau"], "tau_r": r["tau_r"], "tuning": "the config's gains", "nfev": r["nfev"]}
     for name, ctrl, gains in _baselines(problem.learner.task, cfg, GAIN_SCALES):
-        r = run_controller(ctrl, problem, t)
+        r = run_controller(ctrl, problem, t, len(GAIN_SCALES))
         costs = [metrics(t, r["e"][:, b], r["tau"][:, b], r["tau_r"][:, b], cfg)["paper_cost"] for b in range(len(GAIN_SCALES))]
         costs = [c if math.isfinite(c) else math.inf for c in costs]
         b = int(np.argmin(costs))

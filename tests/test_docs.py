@@ -4,12 +4,16 @@ import inspect
 import pytest
 
 import mwmr_torch
-from mwmr_torch import build, config, runner, tblog
+from mwmr_torch import build, checkpoint, compare, config, controllers, diagnostics, report, runner, tblog
 from mwmr_torch.solvers import make_solver
 
 PUBLIC = sorted(set(mwmr_torch.__all__))
 EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, config.apply_overrides,
-         runner.train, runner.new_run_dir, runner.summarize, runner.log_times, make_solver, tblog.RunLogger]
+         runner.train, runner.resume, runner.new_run_dir, runner.summarize, runner.log_times, make_solver,
+         tblog.RunLogger, checkpoint.Checkpoint, compare.compare, compare.run_controller, compare.run_learner,
+         compare.metrics, compare.ac29_config, diagnostics.excitation, diagnostics.theorem1_gains, diagnostics.care,
+         diagnostics.linearized_error_system, diagnostics.lqr_tracking, report.report, report.load_run,
+         report.summary_row] + [getattr(controllers, n) for n in controllers.__all__]
 
 
 def documented_callables():
