@@ -5,7 +5,7 @@
     mwmr-torch report RUN_DIR
     mwmr-torch diagnose RUN_DIR [--window S]
     mwmr-torch table RUN_DIR...
-    mwmr-torch compare CONFIG.yaml [--set ...] [--out DIR]
+    mwmr-torch compare CONFIG.yaml [--set ...] [--out DIR] [--frozen RUN_DIR]
 """
 from __future__ import annotations
 
@@ -40,6 +40,7 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("config", help="YAML config (mecanum3 tracking)")
     c.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE")
     c.add_argument("--out", default="runs", help="parent folder of the new run folder (default: runs)")
+    c.add_argument("--frozen", metavar="RUN_DIR", help="also run the learned policy with this run's final weights")
     tb = sub.add_parser("table", help="a markdown table of run folders' summaries")
     tb.add_argument("run_dirs", nargs="+", help="run folders (or folders holding run folders)")
     d = sub.add_parser("diagnose", help="persistence of excitation per window and Theorem 1's gain conditions")
@@ -133,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
         from .compare import compare
 
         try:
-            run_dir = compare(load(args.config, args.overrides), args.out)
+            run_dir = compare(load(args.config, args.overrides), args.out, args.frozen)
         except ConfigError as exc:
             print(f"mwmr-torch: error: {exc}", file=sys.stderr)
             return 2

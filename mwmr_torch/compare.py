@@ -22,7 +22,8 @@ import torch
 
 from .build import build, matrix
 from .config import ConfigError
-from .controllers import BacksteppingController, LQRController, PDController, RobustNNPDController
+from .controllers import (BacksteppingController, FrozenPolicyController, LQRController, PDController,
+                          RobustNNPDController)
 from .runner import new_run_dir, write_json
 from .solvers import Dopri5
 
@@ -162,16 +163,43 @@ def _baselines(task, cfg, scales):
     ]
 
 
-def compare(cfg: dict, out_dir: str | Path = "runs") -> Path:
+def frozen_weights(run_dir: str | Path) -> list[float]:
+    """Final actor weights Ŵa of a finished run (its ``summary.json``).
+
+    Args:
+        run_dir: a run folder.
+
+    Raises:
+        ConfigError: no readable summary with actor weights there.
+    """
+    path = Path(run_dir) / "summary.json"
+    try:
+        weights = json.loads(path.read_text())["actor_weights"]
+    except (OSError, ValueError, KeyError, TypeError):
+        raise ConfigError("", f"--frozen: {path} is missing or has no actor_weights") from None
+    return weights
+
+
+def compare(cfg: dict, out_dir: str | Path = "runs", frozen: str | Path | None = None) -> Path:
     """Run every controller on the config's robot and write the comparison folder.
 
     Args:
         cfg: a resolved mecanum3 tracking config.
         out_dir: parent folder of the new run folder.
+        frozen: optionally a finished run whose final Ŵa drive one more controller, the
+            learned policy with frozen weights (same basis as the config's).
     """
     if cfg["plant"]["kind"] != "mecanum3" or cfg["task"]["kind"] != "tracking":
         raise ConfigError("plant.kind", "compare needs the mecanum3 tracking task")
     problem = build(cfg)
+    extra = []
+    if frozen is not None:
+        W = frozen_weights(frozen)
+        L = problem.learner
+        if len(W) != L.basis.size:
+            raise ConfigError("basis", f"--frozen run has {len(W)} weights, the config's basis {L.basis.size}")
+        extra.append(("learned (frozen weights)", FrozenPolicyController(L.task, L.basis, W, L.cost.R_inv),
+                      f"Ŵa of {Path(frozen).name}"))
     T = cfg["duration"]
     t = np.round(np.arange(0.0, T + 1e-9, SAMPLE), 10)
     run_dir = new_run_dir(out_dir, cfg["name"] + "-compare")
@@ -179,6 +207,10 @@ def compare(cfg: dict, out_dir: str | Path = "runs") -> Path:
     for name, c in (("learned (this paper)", cfg), ("actor–critic [29]", ac29_config(cfg))):
         r = run_learner(c, t)
         results[name] = {"e": r["e"], "tau": r["tau"], "tau_r": r["tau_r"], "tuning": "the config's gains", "nfev": r["nfev"]}
+    for name, ctrl, desc in extra:
+        r = run_controller(ctrl, problem, t, 1)
+        results[name] = {"e": r["e"][:, 0], "tau": r["tau"][:, 0], "tau_r": r["tau_r"][:, 0], "nfev": r["nfev"],
+                         "tuning": desc}
     for name, ctrl, gains in _baselines(problem.learner.task, cfg, GAIN_SCALES):
         r = run_controller(ctrl, problem, t, len(GAIN_SCALES))
         costs = [metrics(t, r["e"][:, b], r["tau"][:, b], r["tau_r"][:, b], cfg)["paper_cost"] for b in range(len(GAIN_SCALES))]
@@ -216,7 +248,7 @@ def _figure(run_dir: Path, t: np.ndarray, results: dict) -> None:
     import matplotlib.pyplot as plt
 
     n = len(results)
-    fig, axs = plt.subplots(n, 2, figsize=(12, 2.3 * n), sharex=True, constrained_layout=True)
+    fig, axs = plt.subplots(n, 2, figsize=(12, 2.3 * n), sharex=True, constrained_layout=True, squeeze=False)
     taus = np.concatenate([r["tau"] for r in results.values()])
     errs = np.concatenate([r["e"][:, :3] for r in results.values()])
     tl = np.percentile(np.abs(taus), 99.5) * 1.1
@@ -225,8 +257,8 @@ def _figure(run_dir: Path, t: np.ndarray, results: dict) -> None:
         for j in range(3):
             axs[i, 0].plot(t, r["tau"][:, j], lw=0.8, label=f"τ{j + 1}")
             axs[i, 1].plot(t, r["e"][:, j], lw=0.8, label=("e_x", "e_y", "e_θ")[j])
-        axs[i, 0].set(ylabel="τ (N·m)", ylim=(-tl, tl), title=f"({'abcdefghijkl'[2 * i]}) control input — {name}")
-        axs[i, 1].set(ylabel="error (m, rad)", ylim=(-el, el), title=f"({'abcdefghijkl'[2 * i + 1]}) tracking error — {name}")
+        axs[i, 0].set(ylabel="τ (N·m)", ylim=(-tl, tl), title=f"({chr(97 + 2 * i)}) control input — {name}")
+        axs[i, 1].set(ylabel="error (m, rad)", ylim=(-el, el), title=f"({chr(98 + 2 * i)}) tracking error — {name}")
     for ax in axs[-1]:
         ax.set_xlabel("time (s)")
     axs[0, 0].legend(fontsize=7, loc="upper right")

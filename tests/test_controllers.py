@@ -94,3 +94,18 @@ def test_compare_command_tables_hold_every_controller(tmp_path):
     assert (run / "fig7.png").stat().st_size > 20_000
     assert len([p for p in run.iterdir() if p.is_dir()]) == 6
     assert cli("compare", str(CONFIGS / "vl2010_nonlinear.yaml"), "--out", str(tmp_path / "x")).returncode == 2
+
+
+def test_compare_with_frozen_weights_of_a_finished_run(tmp_path):
+    r = cli("train", str(CONFIGS / "compare_rho_pos.yaml"), "--set", "duration=1", "--out", str(tmp_path / "runs"),
+            "--no-progress")
+    assert r.returncode == 0
+    (run,) = (tmp_path / "runs").iterdir()
+    r = cli("compare", str(CONFIGS / "compare_rho_pos.yaml"), "--set", "duration=1", "--frozen", str(run),
+            "--out", str(tmp_path / "cmp"))
+    assert r.returncode == 0, r.stderr
+    (out,) = (tmp_path / "cmp").iterdir()
+    data = json.loads((out / "comparison.json").read_text())["controllers"]
+    assert "learned (frozen weights)" in data and run.name in data["learned (frozen weights)"]["tuning"]
+    r = cli("compare", str(CONFIGS / "compare_rho_pos.yaml"), "--frozen", str(tmp_path / "nope"), "--out", str(tmp_path / "x"))
+    assert r.returncode == 2 and "actor_weights" in r.stderr and not (tmp_path / "x").exists()

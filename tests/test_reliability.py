@@ -135,6 +135,20 @@ def test_checkpoint_from_another_config_is_refused(tmp_path):
     assert r.returncode == 2 and "does not match the run's config" in r.stderr
 
 
+def test_checkpoint_of_another_format_is_refused(tmp_path):
+    import torch
+
+    run = finished_run(tmp_path)
+    s = summary(run)
+    s["status"] = "interrupted"
+    (run / "summary.json").write_text(json.dumps(s))
+    data = torch.load(run / "checkpoint.pt", weights_only=False)
+    data["format"] = 99
+    torch.save(data, run / "checkpoint.pt")
+    r = cli("train", "--resume", str(run))
+    assert r.returncode == 2 and "format 99" in r.stderr and "Traceback" not in r.stderr
+
+
 def test_same_config_same_summary(tmp_path):
     a = finished_run(tmp_path / "a")
     b = finished_run(tmp_path / "b")
