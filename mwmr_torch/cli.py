@@ -5,6 +5,7 @@
     mwmr-torch report RUN_DIR
     mwmr-torch diagnose RUN_DIR [--window S]
     mwmr-torch table RUN_DIR...
+    mwmr-torch sweep SWEEP.yaml [--out DIR] [--no-batch]
     mwmr-torch compare CONFIG.yaml [--set ...] [--out DIR] [--frozen RUN_DIR]
 """
 from __future__ import annotations
@@ -41,6 +42,10 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE")
     c.add_argument("--out", default="runs", help="parent folder of the new run folder (default: runs)")
     c.add_argument("--frozen", metavar="RUN_DIR", help="also run the learned policy with this run's final weights")
+    sw = sub.add_parser("sweep", help="run a sweep file (grid/zip over config keys), batched where possible")
+    sw.add_argument("sweep", help="sweep YAML file")
+    sw.add_argument("--out", default="runs", help="parent folder of the sweep folder (default: runs)")
+    sw.add_argument("--no-batch", action="store_true", help="run every member on its own (for comparison)")
     tb = sub.add_parser("table", help="a markdown table of run folders' summaries")
     tb.add_argument("run_dirs", nargs="+", help="run folders (or folders holding run folders)")
     d = sub.add_parser("diagnose", help="persistence of excitation per window and Theorem 1's gain conditions")
@@ -130,6 +135,17 @@ def main(argv: list[str] | None = None) -> int:
         return _diagnose(args.run_dir, args.window)
     if args.command == "table":
         return _table(args.run_dirs)
+    if args.command == "sweep":
+        from .sweep import sweep
+
+        try:
+            out = sweep(args.sweep, args.out, batch=not args.no_batch, log=lambda s: print(s, file=sys.stderr))
+        except ConfigError as exc:
+            print(f"mwmr-torch: error: {exc}", file=sys.stderr)
+            return 2
+        print((out / "sweep.md").read_text())
+        print(out)
+        return 0
     if args.command == "compare":
         from .compare import compare
 

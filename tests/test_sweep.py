@@ -1,0 +1,77 @@
+"""mwmr-torch sweep: batched members equal the same members run one by one."""
+import csv
+
+import pytest
+
+from conftest import CONFIGS, cli
+
+SWEEP = """name: small
+base: {base}
+set: {{duration: {duration}}}
+grid:
+  plant.slip: [0.0, 0.1]
+  critic.eta_c: [2.0, 6.37]
+zip:
+  actor.eta_a1: [7.8]
+plot: {{x: plant.slip, metric: cost}}
+"""
+
+
+def rows(folder):
+    with open(folder / "sweep.csv") as fh:
+        return list(csv.DictReader(fh))
+
+
+def run_sweep(tmp_path, text, *extra):
+    f = tmp_path / "sweep.yaml"
+    f.write_text(text)
+    out = tmp_path / ("out" + "".join(extra).replace("-", ""))
+    r = cli("sweep", str(f), "--out", str(out), *extra)
+    return r, out
+
+
+def check_batch_equals_one_by_one(tmp_path, text, n):
+    r, out = run_sweep(tmp_path, text)
+    assert r.returncode == 0, r.stderr
+    r2, out2 = run_sweep(tmp_path, text, "--no-batch")
+    assert r2.returncode == 0, r2.stderr
+    (a,), (b,) = list(out.iterdir()), list(out2.iterdir())
+    ra, rb = rows(a), rows(b)
+    assert len(ra) == len(rb) == n
+    assert {x["batch_size"] for x in ra} == {str(n)} and {x["batch_size"] for x in rb} == {"1"}
+    for x, y in zip(ra, rb):
+        assert x["status"] == y["status"] == "completed"
+        for key in ("error_band_abs_max", "cost", "weight_gap_relative"):
+            assert float(x[key]) == pytest.approx(float(y[key]), rel=1e-4), key
+    members = [p for p in a.iterdir() if p.is_dir()]
+    assert len(members) == n and all((m / "summary.json").exists() for m in members)
+    assert (a / "sweep.md").exists() and (a / "sweep.png").stat().st_size > 10_000
+
+
+def test_small_sweep_batch_matches_one_by_one(tmp_path):
+    check_batch_equals_one_by_one(tmp_path, SWEEP.format(base=CONFIGS / "repro_rho_pos.yaml", duration=1.0), 4)
+
+
+@pytest.mark.slow
+def test_32_member_paper_sweep_is_one_batch_and_matches(tmp_path):
+    text = (CONFIGS / "sweeps" / "slip_gain.yaml").read_text().replace("../repro_rho_pos.yaml",
+                                                                      str(CONFIGS / "repro_rho_pos.yaml"))
+    check_batch_equals_one_by_one(tmp_path, text, 32)
+
+
+@pytest.mark.parametrize("text,message", [
+    ("base: nope.yaml\n", "base config not found"),
+    ("grid: {{plant.slip: [0.1]}}\n", "sweep.base"),
+    ("base: {base}\ngrid: {{plant.slip: 0.1}}\n", "non-empty list"),
+    ("base: {base}\nzip: {{plant.slip: [0.1, 0.2], critic.eta_c: [1.0]}}\n", "equal lengths"),
+    ("base: {base}\ngrid: {{critic.eta_cc: [1.0]}}\n", "did you mean 'critic.eta_c'"),
+    ("base: {base}\ngrid: {{critic.eta_c: [-1.0]}}\n", "non-negative"),
+    ("base: {base}\nbogus: 1\n", "unknown sweep key"),
+    ("base: {base}\nseeds: [a]\n", "integers"),
+    ("- 1\n", "mapping"),
+])
+def test_bad_sweep_files(tmp_path, text, message):
+    r, out = run_sweep(tmp_path, text.format(base=CONFIGS / "repro_rho_pos.yaml"))
+    assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    assert not out.exists()
