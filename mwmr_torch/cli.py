@@ -54,24 +54,26 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _table(paths: list[str]) -> int:
+class UsageError(ValueError):
+    """A command-line problem that is neither a config nor a run-folder error.
+
+    Args:
+        message: what is wrong.
+    """
+
+
+def _table(args) -> int:
     from pathlib import Path
 
-    from .report import RunFolderError, summary_row
+    from .report import summary_row
 
     runs = []
-    for p in map(Path, paths):
-        runs += sorted(q for q in p.iterdir() if (q / "summary.json").exists()) if not (p / "summary.json").exists() and p.is_dir() else [p]
-    rows = []
-    for run in runs:
-        try:
-            rows.append(summary_row(run))
-        except RunFolderError as exc:
-            print(f"mwmr-torch: error: {exc}", file=sys.stderr)
-            return 2
+    for p in map(Path, args.run_dirs):
+        holds_runs = p.is_dir() and not (p / "summary.json").exists()
+        runs += sorted(q for q in p.iterdir() if (q / "summary.json").exists()) if holds_runs else [p]
+    rows = [summary_row(run) for run in runs]
     if not rows:
-        print("mwmr-torch: error: no run folders found", file=sys.stderr)
-        return 2
+        raise UsageError("no run folders found")
     keys = list(rows[0])
     print("| " + " | ".join(keys) + " |")
     print("|" + "---|" * len(keys))
@@ -80,38 +82,94 @@ def _table(paths: list[str]) -> int:
     return 0
 
 
-def _diagnose(run_dir: str, window: float) -> int:
+def _diagnose(args) -> int:
     import numpy as np
 
     from .build import matrix
     from .diagnostics import excitation, theorem1_gains
-    from .report import RunFolderError, load_run
+    from .report import load_run
 
-    try:
-        cfg, summary, arrays = load_run(run_dir)
-    except RunFolderError as exc:
-        print(f"mwmr-torch: error: {exc}", file=sys.stderr)
-        return 2
+    cfg, summary, arrays = load_run(args.run_dir)
     if "sigma_bar" not in arrays:
-        print(f"mwmr-torch: error: {run_dir}/trajectory.npz has no sigma_bar (written by an older version)", file=sys.stderr)
-        return 2
-    if not window > 0:
-        print("mwmr-torch: error: --window must be positive", file=sys.stderr)
-        return 2
+        raise UsageError(f"{args.run_dir}/trajectory.npz has no sigma_bar (written by an older version)")
+    if not args.window > 0:
+        raise UsageError("--window must be positive")
     c, a = cfg["critic"], cfg["actor"]
     N = arrays["Wc"].shape[-1]
-    if cfg["actor"]["law"] == "modified" and a["eta_a"] > 0:
+    if a["law"] == "modified" and a["eta_a"] > 0:
         g0 = float(np.linalg.eigvalsh(matrix(c["Gamma0"], N, "critic.Gamma0").numpy()).max())
         th = theorem1_gains(a["eta_a1"], a["eta_a2"], a["eta_a"], c["beta"], g0)
-        verdict = "met" if th["satisfiable"] else f"violated (α₂ ≥ {g0:g} vs α₂,max = {th['alpha2_max']:.3g}: factor {th['violation_factor']:.3g})"
+        verdict = "met" if th["satisfiable"] else (f"violated (α₂ ≥ {g0:g} vs α₂,max = {th['alpha2_max']:.3g}: "
+                                                   f"factor {th['violation_factor']:.3g})")
         print(f"Theorem 1 gain conditions: {verdict}")
-    print(f"excitation: eigenvalues of ∫σ̄σ̄ᵀdt over {window:g}-s windows (N = {N})")
+    print(f"excitation: eigenvalues of ∫σ̄σ̄ᵀdt over {args.window:g}-s windows (N = {N})")
     print(f"{'window (s)':>16} {'λ_min':>11} {'λ_max':>11} {'rank':>5}")
-    for row in excitation(arrays["t"], arrays["sigma_bar"][:, 0], window):
+    for row in excitation(arrays["t"], arrays["sigma_bar"][:, 0], args.window):
         print(f"{row['start']:7.1f}–{row['end']:<7.1f} {row['lambda_min']:11.3e} {row['lambda_max']:11.3e} {row['rank']:5d}")
     return 0
 
 
+def _report(args) -> int:
+    from .report import report
+
+    for p in report(args.run_dir):
+        print(p)
+    return 0
+
+
+def _sweep(args) -> int:
+    from .sweep import sweep
+
+    out = sweep(args.sweep, args.out, batch=not args.no_batch, log=lambda s: print(s, file=sys.stderr))
+    print((out / "sweep.md").read_text())
+    print(out)
+    return 0
+
+
+def _compare(args) -> int:
+    from .compare import compare
+
+    run_dir = compare(load(args.config, args.overrides), args.out, args.frozen)
+    print((run_dir / "comparison.md").read_text())
+    print(run_dir)
+    return 0
+
+
+def _train(args) -> int:
+    from .runner import Interrupted, resume, train
+
+    if (args.config is None) == (args.resume is None):
+        raise UsageError("give either CONFIG or --resume RUN_DIR")
+    if args.resume and args.overrides:
+        raise UsageError("--set cannot change a run being resumed")
+    previous = signal.signal(signal.SIGTERM, _raise_interrupted)
+    progress = False if args.no_progress else None
+    try:
+        if args.resume:
+            run_dir = resume(args.resume, progress)
+        else:
+            run_dir = train(load(args.config, args.overrides), args.out, progress)
+    except OSError as exc:
+        raise UsageError(f"cannot write the run folder: {exc}") from None
+    except (KeyboardInterrupt, Interrupted) as exc:
+        print("mwmr-torch: interrupted; checkpoint written, resume with --resume RUN_DIR", file=sys.stderr)
+        return 128 + int(getattr(exc, "signum", signal.SIGINT))
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    summary = json.loads((run_dir / "summary.json").read_text())
+    line = (f"{summary['status']}: {run_dir}  t={summary['t_final']:.6g}s  nfev={summary['nfev']}  "
+            f"wall={summary['wall_seconds']:.1f}s")
+    if summary.get("error_band"):
+        line += f"  |e|max(last third)={summary['error_band']['abs_max']:.4g}"
+    print(line)
+    if summary["status"] != "completed":
+        print(f"mwmr-torch: run {summary['status']}: {summary['reason']}", file=sys.stderr)
+        return 1
+    return 0
+
+
+COMMANDS = {"train": _train, "report": _report, "diagnose": _diagnose, "table": _table, "sweep": _sweep,
+            "compare": _compare}
 
 
 def _raise_interrupted(signum, frame):
@@ -130,82 +188,15 @@ def main(argv: list[str] | None = None) -> int:
         Exit code: 0 completed, 1 diverged, 2 bad input, 130 interrupted (Ctrl-C),
         143 stopped by SIGTERM.
     """
+    from .checkpoint import CheckpointError
+    from .report import RunFolderError
+
     args = _parser().parse_args(argv)
-    if args.command == "diagnose":
-        return _diagnose(args.run_dir, args.window)
-    if args.command == "table":
-        return _table(args.run_dirs)
-    if args.command == "sweep":
-        from .sweep import sweep
-
-        try:
-            out = sweep(args.sweep, args.out, batch=not args.no_batch, log=lambda s: print(s, file=sys.stderr))
-        except ConfigError as exc:
-            print(f"mwmr-torch: error: {exc}", file=sys.stderr)
-            return 2
-        print((out / "sweep.md").read_text())
-        print(out)
-        return 0
-    if args.command == "compare":
-        from .compare import compare
-
-        try:
-            run_dir = compare(load(args.config, args.overrides), args.out, args.frozen)
-        except ConfigError as exc:
-            print(f"mwmr-torch: error: {exc}", file=sys.stderr)
-            return 2
-        print((run_dir / "comparison.md").read_text())
-        print(run_dir)
-        return 0
-    if args.command == "report":
-        from .report import RunFolderError, report
-
-        try:
-            paths = report(args.run_dir)
-        except RunFolderError as exc:
-            print(f"mwmr-torch: error: {exc}", file=sys.stderr)
-            return 2
-        for p in paths:
-            print(p)
-        return 0
-    if args.command == "train":
-        from .checkpoint import CheckpointError
-        from .runner import Interrupted, resume, train
-
-        if (args.config is None) == (args.resume is None):
-            print("mwmr-torch: error: give either CONFIG or --resume RUN_DIR", file=sys.stderr)
-            return 2
-        if args.resume and args.overrides:
-            print("mwmr-torch: error: --set cannot change a run being resumed", file=sys.stderr)
-            return 2
-        previous = signal.signal(signal.SIGTERM, _raise_interrupted)
-        progress = False if args.no_progress else None
-        try:
-            if args.resume:
-                run_dir = resume(args.resume, progress)
-            else:
-                run_dir = train(load(args.config, args.overrides), args.out, progress)
-        except (ConfigError, CheckpointError) as exc:
-            print(f"mwmr-torch: error: {exc}", file=sys.stderr)
-            return 2
-        except OSError as exc:
-            print(f"mwmr-torch: error: cannot write the run folder: {exc}", file=sys.stderr)
-            return 2
-        except (KeyboardInterrupt, Interrupted) as exc:
-            signum = getattr(exc, "signum", signal.SIGINT)
-            print("mwmr-torch: interrupted; checkpoint written, resume with --resume RUN_DIR", file=sys.stderr)
-            return 128 + int(signum)
-        finally:
-            signal.signal(signal.SIGTERM, previous)
-        summary = json.loads((run_dir / "summary.json").read_text())
-        line = f"{summary['status']}: {run_dir}  t={summary['t_final']:.6g}s  nfev={summary['nfev']}  wall={summary['wall_seconds']:.1f}s"
-        if summary.get("error_band"):
-            line += f"  |e|max(last third)={summary['error_band']['abs_max']:.4g}"
-        print(line)
-        if summary["status"] != "completed":
-            print(f"mwmr-torch: run {summary['status']}: {summary['reason']}", file=sys.stderr)
-            return 1
-    return 0
+    try:
+        return COMMANDS[args.command](args)
+    except (ConfigError, RunFolderError, CheckpointError, UsageError) as exc:
+        print(f"mwmr-torch: error: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":
