@@ -16,9 +16,9 @@ A sweep file::
 
 Members that differ only in per-member keys (:data:`mwmr_torch.build.PER_MEMBER`: slip,
 initial state and weights, gains, discount, probing scale) run as one batched simulation;
-the others run one group after another. A batch whose integration fails (one member
-diverging stops the shared steps) is rerun member by member, so every member gets its own
-status. Each member gets a run folder under ``OUT/<name>-<time>/`` (config, summary,
+the others run one group after another. A member that diverges is frozen at its last good
+state while the rest of its batch goes on; a batch whose shared step underflows is rerun
+member by member, so every member gets its own status. Each member gets a run folder under ``OUT/<name>-<time>/`` (config, summary,
 trajectory, TensorBoard), and the sweep writes ``sweep.csv``, ``sweep.md`` and, with
 ``plot``, ``sweep.png``.
 """
@@ -125,39 +125,66 @@ def _structure_key(cfg: dict) -> str:
 def simulate(cfgs: list[dict]) -> tuple:
     """Integrate a batch of compatible configs together.
 
+    A member whose state turns non-finite or passes ``solver.blowup`` at a logging time is
+    marked diverged there, put back to its last good state and frozen (zero derivative, so
+    it no longer steers the shared step); the others go on.
+
     Args:
         cfgs: configs that differ only in per-member keys.
 
     Returns:
-        (problem, recorder arrays, status, reason, solver stats, wall seconds).
+        (problem, recorder arrays, per-member ``[(status, reason, n_samples)]``, solver
+        stats, wall seconds). A step-size underflow ends the whole batch: every member still
+        running is then ``diverged`` with that reason.
     """
     problem = build(cfgs)
     L, solver, cfg = problem.learner, problem.solver, cfgs[0]
+    B = len(cfgs)
+    alive = torch.ones(B, 1, dtype=problem.y0.dtype)
+
+    def rhs(t, y):
+        return L(t, y) * alive
+
     recorder = Recorder()
-    status, reason = "completed", None
+    fate = [("completed", None, None)] * B
     t0 = time.perf_counter()
     with torch.no_grad():
-        state = solver.init(L, 0.0, problem.y0)
+        state = solver.init(rhs, 0.0, problem.y0)
         recorder.add(0.0, L, state.y)
+        last_y, n = state.y.clone(), 1
         for t in log_times(cfg["duration"], cfg["logging"]["every"], [cfg["probing"]["until"]]):
             try:
-                state = solver.advance(L, state, t)
+                state = solver.advance(rhs, state, t)
             except StepSizeUnderflow as exc:
-                status, reason = "diverged", str(exc)
+                fate = [f if f[0] != "completed" else ("diverged", str(exc), n) for f in fate]
                 break
-            bad = check_state(state.y, L, cfg["solver"]["blowup"])
-            if bad:
-                status, reason = "diverged", f"{bad} at t = {state.t:.6g}"
+            for b in range(B):  # per member, once per logging time
+                if alive[b] == 0:
+                    continue
+                bad = check_state(state.y[b:b + 1], L, cfg["solver"]["blowup"])
+                if bad:
+                    fate[b] = ("diverged", f"{bad} at t = {state.t:.6g}", n)
+                    alive[b] = 0
+                    state.y = state.y.clone()
+                    state.y[b] = last_y[b]
+                    if state.f is not None:
+                        state.f = state.f.clone()
+                        state.f[b] = 0
+            if not bool(alive.any()):
                 break
             recorder.add(state.t, L, state.y)
-    return problem, recorder.arrays(), status, reason, state.stats.as_dict(), time.perf_counter() - t0
+            last_y, n = state.y.clone(), n + 1
+    fate = [(s, r, k if k is not None else n) for s, r, k in fate]
+    return problem, recorder.arrays(), fate, state.stats.as_dict(), time.perf_counter() - t0
 
 
-def _write_member(parent: Path, index: int, swept: dict, cfg: dict, problem, arrays, status, reason, stats, wall,
+def _write_member(parent: Path, index: int, swept: dict, cfg: dict, problem, arrays, fate, stats, wall,
                   member: int, batch: int) -> dict:
+    status, reason, n = fate
     label = "-".join(f"{k.split('.')[-1]}{v}" for k, v in swept.items())
     run_dir = new_run_dir(parent, f"{index:03d}-{label}" if label else f"{index:03d}")
     (run_dir / "config.yaml").write_text(dump(cfg))
+    arrays = {k: v[:n] for k, v in arrays.items()}
     summary = summarize(problem, arrays, status, reason, stats, wall, member=member)
     summary.update({"batch_size": batch, "swept": swept})
     member_arrays = {k: (v if k == "t" else v[:, member:member + 1]) for k, v in arrays.items()}
@@ -197,15 +224,16 @@ def sweep(path: str | Path, out_dir: str | Path = "runs", batch: bool = True, lo
     for g, idx in enumerate(groups.values()):
         cfgs = [members[i][1] for i in idx]
         log(f"group {g + 1}/{len(groups)}: {len(idx)} member(s)")
-        problem, arrays, status, reason, stats, wall = simulate(cfgs)
-        if status != "completed" and len(idx) > 1:
-            log(f"  batch {status} ({reason}); rerunning its members one by one")
+        problem, arrays, fate, stats, wall = simulate(cfgs)
+        underflow = any(f[0] == "diverged" and "step size" in (f[1] or "") for f in fate)
+        if underflow and len(idx) > 1:
+            log("  the batch's shared step underflowed; rerunning its members one by one")
             for i in idx:
-                p1, a1, s1, r1, st1, w1 = simulate([members[i][1]])
-                rows[i] = _write_member(sweep_dir, i, members[i][0], members[i][1], p1, a1, s1, r1, st1, w1, 0, 1)
+                p1, a1, f1, st1, w1 = simulate([members[i][1]])
+                rows[i] = _write_member(sweep_dir, i, members[i][0], members[i][1], p1, a1, f1[0], st1, w1, 0, 1)
             continue
         for b, i in enumerate(idx):
-            rows[i] = _write_member(sweep_dir, i, members[i][0], members[i][1], problem, arrays, status, reason,
+            rows[i] = _write_member(sweep_dir, i, members[i][0], members[i][1], problem, arrays, fate[b],
                                     stats, wall, b, len(idx))
     _tables(sweep_dir, rows)
     if spec.get("plot"):

@@ -75,3 +75,21 @@ def test_bad_sweep_files(tmp_path, text, message):
     assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr, r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
     assert not out.exists()
+
+
+def test_a_diverging_member_is_frozen_and_the_rest_of_the_batch_goes_on(tmp_path):
+    text = f"""name: div
+base: {CONFIGS / "repro_rho_pos.yaml"}
+set: {{duration: 12.0, solver.blowup: 1000.0}}
+grid:
+  plant.slip: [-0.1, 0.1]
+"""
+    r, out = run_sweep(tmp_path, text)
+    assert r.returncode == 0, r.stderr
+    r2, out2 = run_sweep(tmp_path, text, "--no-batch")
+    (a,), (b,) = list(out.iterdir()), list(out2.iterdir())
+    ra, rb = rows(a), rows(b)
+    assert [x["status"] for x in ra] == [x["status"] for x in rb] == ["diverged", "completed"]
+    assert ra[0]["batch_size"] == "2"
+    assert float(ra[1]["error_band_abs_max"]) == pytest.approx(float(rb[1]["error_band_abs_max"]), rel=1e-4)
+    assert float(ra[0]["cost"]) == pytest.approx(float(rb[0]["cost"]), rel=1e-3)
