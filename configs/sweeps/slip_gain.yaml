@@ -2,7 +2,7 @@
 # that differ only in per-member keys: they run as ONE batched simulation.
 name: slip_gain
 base: ../repro_rho_pos.yaml
-set: {duration: 30.0}
+set: {duration: 30.0, solver.blowup: 1000.0}   # a member whose state passes 1000 (m, rad) is frozen as diverged
 grid:
   plant.slip: [-0.2, -0.1, -0.05, 0.0, 0.05, 0.1, 0.15, 0.2]
   critic.eta_c: [2.0, 4.0, 6.37, 8.0]
