@@ -369,7 +369,7 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
     wall = wall_before + time.perf_counter() - wall0
     if last_good is None:  # interrupted before the first sample: nothing worth keeping
         logger.close()
-        raise KeyboardInterrupt
+        raise Interrupted(signum)
 
     # the end: last good checkpoint, trajectory, summary and (finished runs) hparams
     last_good.wall = wall
