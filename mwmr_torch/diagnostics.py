@@ -116,48 +116,21 @@ def lqr_tracking(cfg: dict, duration: float | None = None) -> dict:
         ``P`` (6×6 list), ``band`` {``from``, ``min``, ``max``, ``abs_max``} over the last
         third, ``peak_torque`` (max |τ| in the first second), ``cost`` ∫(eᵀQe + uᵀRu)dt.
     """
-    import torch
-
     from .build import build, matrix
-    from .solvers import Dopri5
+    from .compare import metrics, run_controller
+    from .controllers import LQRController
 
+    cfg = dict(cfg, duration=float(duration or cfg["duration"]))
     problem = build(cfg)
-    L = problem.learner
-    plant, task = L.plant, L.task
-    A, B = linearized_error_system(task.plant)
     Q = matrix(cfg["cost"]["Q"], 6, "cost.Q").numpy()
     R = matrix(cfg["cost"]["R"], 3, "cost.R").numpy()
-    P = care(A, B, Q, R)
-    Pt, R_inv = torch.as_tensor(P), torch.as_tensor(np.linalg.inv(R))
-    Qt, Rt = torch.as_tensor(Q), torch.as_tensor(R)
-
-    def control(y):
-        x, xr = y[:, :6], y[:, 6:12]
-        e = x - xr
-        g = task.plant.g(x)
-        u = -((g.transpose(-1, -2) @ (e @ Pt).unsqueeze(-1)).squeeze(-1)) @ R_inv.T
-        return x, xr, e, u, u + task.steady_state_control(xr)
-
-    def rhs(t, y):
-        x, xr, e, u, tau = control(y)
-        cost = ((e @ Qt) * e).sum(-1) + ((u @ Rt) * u).sum(-1)
-        return torch.cat((plant.dynamics(x, tau), task.reference.h(xr), cost.unsqueeze(-1)), -1)
-
-    T = float(duration or cfg["duration"])
-    y = torch.cat((problem.y0[:, L.slices["x"]], problem.y0[:, L.slices["xr"]], problem.y0.new_zeros(1, 1)), -1)
-    solver = Dopri5(rtol=1e-8, atol=1e-10, max_step=0.01)
-    st = solver.init(rhs, 0.0, y)
-    ts, es, peak = [], [], 0.0
-    with torch.no_grad():
-        for k in range(1, int(round(T / 0.01)) + 1):
-            st = solver.advance(rhs, st, k * 0.01)
-            _, _, e, _, tau = control(st.y)
-            ts.append(st.t)
-            es.append(e[0, :3].numpy().copy())
-            if st.t <= 1.0 + 1e-9:
-                peak = max(peak, float(tau.abs().max()))
-    ts, es = np.array(ts), np.array(es)
-    late = ts >= T * 2 / 3 - 1e-9
-    band = {"from": T * 2 / 3, "min": es[late].min(0).tolist(), "max": es[late].max(0).tolist(),
-            "abs_max": float(np.abs(es[late]).max())}
-    return {"P": P.tolist(), "band": band, "peak_torque": peak, "cost": float(st.y[0, -1])}
+    controller = LQRController(problem.learner.task, Q, R)
+    T = cfg["duration"]
+    t = np.round(np.arange(0.0, T + 1e-9, 0.01), 10)
+    r = run_controller(controller, problem, t)
+    e, tau = r["e"][:, 0], r["tau"][:, 0]
+    late = t >= T * 2 / 3 - 1e-9
+    band = {"from": T * 2 / 3, "min": e[late, :3].min(0).tolist(), "max": e[late, :3].max(0).tolist(),
+            "abs_max": float(np.abs(e[late, :3]).max())}
+    m = metrics(t, e, tau, r["tau_r"][:, 0], dict(cfg, cost=dict(cfg["cost"], discount=0.0)))
+    return {"P": controller.P.tolist(), "band": band, "peak_torque": m["peak_torque_first_second"], "cost": m["paper_cost"]}

@@ -50,3 +50,17 @@ def test_care_matches_scipy_and_the_mecanum_structure():
     A2, B2 = rng.normal(size=(4, 4)), rng.normal(size=(4, 2))
     np.testing.assert_allclose(care(A2, B2, np.eye(4), np.eye(2)),
                                scipy_linalg.solve_continuous_are(A2, B2, np.eye(4), np.eye(2)), rtol=1e-8, atol=1e-8)
+
+
+def test_lqr_tracking_reference_run():
+    from mwmr_torch import Mecanum3
+    from mwmr_torch.config import load
+    from mwmr_torch.diagnostics import care, linearized_error_system, lqr_tracking
+
+    from conftest import CONFIGS
+
+    r = lqr_tracking(load(CONFIGS / "paper_rho_pos.yaml"), duration=3.0)
+    A, B = linearized_error_system(Mecanum3())
+    np.testing.assert_allclose(np.array(r["P"]), care(A, B, np.eye(6), np.eye(3)))
+    assert r["band"]["from"] == pytest.approx(2.0) and len(r["band"]["min"]) == 3
+    assert np.isfinite(r["cost"]) and r["cost"] > 0 and 0 < r["peak_torque"] < 100
