@@ -16,6 +16,12 @@ def _float64():
     torch.set_default_dtype(old)
 
 
+# ẋ = 2x with no learning and no control: e^{2t} passes solver.blowup = 1e6 at t ≈ 6.9 s
+UNSTABLE_PLANT = [str(CONFIGS / "vl2010_linear_f16.yaml")] + [a for kv in (
+    "plant.A=[[2.0]]", "plant.B=[1.0]", "plant.x0=[1.0]", "critic.W0=0", "actor.W0=0", "critic.eta_c=0",
+    "actor.eta_a1=0", "probing.kind=none", "duration=20") for a in ("--set", kv)]
+
+
 def cli(*args, cwd=None, timeout=600):
     """Run the mwmr-torch CLI in a subprocess (as a user would)."""
     import subprocess

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-from conftest import CONFIGS, cli
+from conftest import CONFIGS, UNSTABLE_PLANT, cli
 
 SUMMARY_KEYS = {"status", "t_final", "x_final", "critic_weights", "actor_weights", "basis_exponents",
                 "basis_coefficients", "cost", "nfev", "wall_seconds", "weight_gap", "n_accepted", "n_rejected"}
@@ -73,10 +73,7 @@ def test_same_name_started_together_gets_two_folders(tmp_path):
 
 
 def test_blow_up_is_reported_as_diverged_with_logs_kept(tmp_path):
-    r = cli("train", str(CONFIGS / "vl2010_linear_f16.yaml"), "--set", "plant.A=[[2.0]]", "--set", "plant.B=[1.0]",
-            "--set", "plant.x0=[1.0]", "--set", "critic.W0=0", "--set", "actor.W0=0", "--set", "critic.eta_c=0",
-            "--set", "actor.eta_a1=0", "--set", "probing.kind=none", "--set", "duration=20", "--out", str(tmp_path),
-            "--no-progress")
+    r = cli("train", *UNSTABLE_PLANT, "--out", str(tmp_path), "--no-progress")
     assert r.returncode == 1
     assert "diverged" in r.stderr and "Traceback" not in r.stderr
     run = only_run(tmp_path)

@@ -10,7 +10,7 @@ import pytest
 import yaml
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-from conftest import CONFIGS, cli
+from conftest import CONFIGS, UNSTABLE_PLANT, cli
 
 SLOW_RUN = ["--set", "duration=3", "--set", "checkpoint.every=0.5", "--set", "logging.every=0.05"]
 
@@ -160,10 +160,7 @@ def test_same_config_same_summary(tmp_path):
 def test_diverged_run_keeps_last_good_checkpoint(tmp_path):
     import torch
 
-    r = cli("train", str(CONFIGS / "vl2010_linear_f16.yaml"), "--set", "plant.A=[[2.0]]", "--set", "plant.B=[1.0]",
-            "--set", "plant.x0=[1.0]", "--set", "critic.W0=0", "--set", "actor.W0=0", "--set", "critic.eta_c=0",
-            "--set", "actor.eta_a1=0", "--set", "probing.kind=none", "--set", "duration=20", "--out", str(tmp_path),
-            "--no-progress")
+    r = cli("train", *UNSTABLE_PLANT, "--out", str(tmp_path), "--no-progress")
     assert r.returncode == 1
     (run,) = tmp_path.iterdir()
     s = summary(run)
