@@ -4,7 +4,7 @@ The flagship problem is robust optimal tracking of a three-wheel Mecanum robot w
 (Zhang, Wang & Wu, IEEE TNNLS 2022). Equation numbers in comments refer to that paper.
 """
 from .actor import Actor
-from .bases import Basis, ModuleBasis, PolynomialBasis, monomials, paper51
+from .bases import Basis, MLPBasis, ModuleBasis, PolynomialBasis, monomials, paper51
 from .cost import Cost
 from .critic import Critic
 from .laws import ActorLaw, CriticLaw, GradientCritic, ModifiedActor, NormalizedLeastSquares, VL2010Actor
@@ -19,7 +19,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "Actor", "ActorLaw", "Basis", "ControlAffinePlant", "Cost", "Critic", "CriticLaw", "Dopri5", "Euler",
-    "Evaluation", "GradientCritic", "HarmonicReference", "LinearPlant", "Mecanum3", "ModifiedActor",
+    "Evaluation", "GradientCritic", "MLPBasis", "HarmonicReference", "LinearPlant", "Mecanum3", "ModifiedActor",
     "ModuleBasis", "NoProbing", "NormalizedLeastSquares", "OnlineActorCritic", "PaperProbing",
     "PolynomialBasis", "ProbingNoise", "RK4", "RegulationTask", "SinesProbing", "Solver", "SolverState",
     "SolverStats", "StepSizeUnderflow", "TrackingTask", "VL2010Actor", "VL2010Plant", "make_solver",

@@ -6,12 +6,13 @@ state and weights, gains, discount, probing scale); every other key must agree.
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass
 
 import torch
 
 from .actor import Actor
-from .bases import Basis, PolynomialBasis, monomials, paper51
+from .bases import Basis, MLPBasis, PolynomialBasis, monomials, paper51
 from .config import ConfigError
 from .cost import Cost
 from .critic import Critic
@@ -167,6 +168,17 @@ def build_task(cfg: dict, model: ControlAffinePlant):
     return TrackingTask(model, ref)
 
 
+MAX_WIDTH = 4096
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _is_count(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and float(v).is_integer() and 1 <= v <= MAX_WIDTH
+
+
 def build_basis(cfg: dict, z_dim: int) -> Basis:
     """The basis φ of a config.
 
@@ -175,28 +187,45 @@ def build_basis(cfg: dict, z_dim: int) -> Basis:
         z_dim: length of the learner state z.
     """
     b = cfg["basis"]
+    if b["kind"] == "mlp":
+        widths = b["widths"] if isinstance(b["widths"], list) else [b["widths"]]
+        if not widths or not all(_is_count(w) for w in widths):
+            raise ConfigError("basis.widths", f"must be integers in [1, {MAX_WIDTH}], got {b['widths']}")
+        if not _is_count(b["size"]):
+            raise ConfigError("basis.size", f"must be an integer in [1, {MAX_WIDTH}], got {b['size']}")
+        vanish = z_dim // 2 if cfg["task"]["kind"] == "tracking" else z_dim
+        return MLPBasis(z_dim, int(b["size"]), [int(w) for w in widths], b["activation"], vanish, cfg["seed"])
     if b["kind"] == "paper51":
         if z_dim != 12:
             raise ConfigError("basis.kind", f"paper51 is a basis over z ∈ R¹² (the Mecanum tracking task); here z ∈ R^{z_dim}")
         return paper51()
     if b["exponents"] is not None:
-        E = torch.as_tensor(b["exponents"])
-        if E.ndim != 2 or E.shape[1] != z_dim or (E < 0).any() or (E != E.round()).any():
-            raise ConfigError("basis.exponents", f"must be rows of {z_dim} non-negative integers")
+        try:
+            E = torch.as_tensor(b["exponents"], dtype=torch.float64)
+        except (ValueError, TypeError):
+            E = torch.zeros(0)
+        if E.ndim != 2 or E.shape[1] != z_dim or not 1 <= E.shape[0] <= MAX_WIDTH or (E < 0).any() \
+                or (E > 8).any() or (E != E.round()).any():
+            raise ConfigError("basis.exponents", f"must be rows of {z_dim} integers in [0, 8]")
         coef = b["coefficients"] if b["coefficients"] is not None else b["coefficient"]
         try:
             return PolynomialBasis(E.long(), coef)
         except ValueError as exc:
             raise ConfigError("basis.coefficients", str(exc)) from None
     degrees = b["degrees"] if isinstance(b["degrees"], list) else [b["degrees"]]
-    if not degrees or any(not float(d).is_integer() or d < 1 for d in degrees):
-        raise ConfigError("basis.degrees", f"must be positive integers, got {b['degrees']}")
+    if not degrees or not all(_is_count(d) and d <= 8 for d in degrees):
+        raise ConfigError("basis.degrees", f"must be integers in [1, 8], got {b['degrees']}")
     coords = b["coords"]
     if coords is not None:
         coords = coords if isinstance(coords, list) else [coords]
-        if any(not float(c).is_integer() or not 0 <= c < z_dim for c in coords):
+        if not coords or not all(_is_count(c + 1) and c < z_dim for c in coords if _is_number(c)) \
+                or not all(_is_number(c) for c in coords):
             raise ConfigError("basis.coords", f"must be integers in [0, {z_dim})")
         coords = [int(c) for c in coords]
+    n_coords = len(coords) if coords is not None else z_dim
+    terms = sum(math.comb(n_coords + int(d) - 1, int(d)) for d in degrees)
+    if terms > MAX_WIDTH:
+        raise ConfigError("basis.degrees", f"gives {terms} terms; at most {MAX_WIDTH} are allowed")
     return monomials(z_dim, [int(d) for d in degrees], coords, b["coefficient"])
 
 

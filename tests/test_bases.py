@@ -106,3 +106,23 @@ def test_paper51_has_rank_36_on_the_reference_orbit():
     z_free = torch.randn(2000, 12)
     s = torch.linalg.svdvals(paper51()(z_free))
     assert int((s > 1e-10 * s[0]).sum()) == 51
+
+
+@pytest.mark.parametrize("activation", ["tanh", "softplus", "silu"])
+def test_mlp_basis_vanishes_at_zero_error_and_has_autograd_jacobian(activation):
+    from mwmr_torch import MLPBasis
+
+    torch.manual_seed(0)
+    b = MLPBasis(12, size=8, widths=[16, 16], activation=activation, vanish_dims=6, seed=3)
+    z = torch.randn(5, 12)
+    z0 = z.clone()
+    z0[:, :6] = 0
+    assert b(z0).abs().max() == 0 and (b(z) >= 0).all() and b(z).abs().max() > 0
+    for mode in ("forward", "reverse"):
+        b.jacobian_mode = mode
+        _, d0 = b.value_and_jacobian(z0)
+        assert d0.abs().max() < 1e-12          # zero gradient at e = 0: no control at zero error
+        _, d = b.value_and_jacobian(z)
+        torch.testing.assert_close(d, finite_difference_jacobian(b, z), rtol=1e-6, atol=1e-8)
+    # same seed, same features
+    torch.testing.assert_close(MLPBasis(12, 8, [16, 16], activation, 6, seed=3)(z), b(z))

@@ -158,3 +158,15 @@ def test_step_size_underflow_is_diverged(tmp_path):
     s = json.loads((run / "summary.json").read_text())
     assert s["status"] == "diverged" and "t = 0" in s["reason"] and s["t_final"] == 0.0
     assert (run / "checkpoint.pt").exists() and list(run.glob("events.out.tfevents*"))
+
+
+def test_mlp_basis_runs_from_a_config(tmp_path):
+    r = cli("train", str(CONFIGS / "paper_rho_pos.yaml"), "--set", "basis.kind=mlp", "--set", "basis.size=12",
+            "--set", "basis.widths=[16]", "--set", "critic.W0=1.0", "--set", "actor.W0=1.0", "--set", "duration=0.5",
+            "--out", str(tmp_path), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    s = json.loads((only_run(tmp_path) / "summary.json").read_text())
+    assert len(s["critic_weights"]) == 12 and "basis_exponents" not in s
+    r = cli("train", str(CONFIGS / "vl2010_nonlinear.yaml"), "--set", "basis.kind=mlp", "--set", "basis.widths=[0]",
+            "--out", str(tmp_path / "x"))
+    assert r.returncode == 2 and "basis.widths" in r.stderr

@@ -1,5 +1,6 @@
 """Bases φ(z) for the critic and the actor."""
 from .base import Basis, ModuleBasis
+from .mlp import MLPBasis
 from .polynomial import PolynomialBasis, monomials, paper51, paper51_exponents
 
-__all__ = ["Basis", "ModuleBasis", "PolynomialBasis", "monomials", "paper51", "paper51_exponents"]
+__all__ = ["Basis", "MLPBasis", "ModuleBasis", "PolynomialBasis", "monomials", "paper51", "paper51_exponents"]
