@@ -198,7 +198,8 @@ BASE = yaml.safe_load((CONFIGS / "vl2010_nonlinear.yaml").read_text())
 BASE.update({"duration": 0.05, "logging": {"every": 0.05}})
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=60, deadline=None, derandomize=True,  # the same examples on every CI run
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(mutations=st.lists(st.tuples(st.sampled_from(PATHS), anything, invalid), min_size=1, max_size=3))
 def test_fuzzed_configs_never_traceback_or_leave_half_folders(tmp_path_factory, mutations):
     from mwmr_torch.cli import main
