@@ -26,7 +26,7 @@ from .build import Problem, build
 from .checkpoint import Checkpoint, CheckpointError
 from .config import dump, load
 from .learner import OnlineActorCritic
-from .solvers import SolverState, SolverStats, StepSizeUnderflow
+from .solvers import SolverState, SolverStats, StateBlowUp, StepSizeUnderflow
 from .tblog import RunLogger
 
 
@@ -325,7 +325,7 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
         logger.vector(step, "actor/W", sample["Wa"][0])
         return sample
 
-    status, reason = "completed", None
+    status, reason, t_diverged = "completed", None, None
     wall0 = time.perf_counter()
     wall_before = ck.wall if ck else 0.0
     bar = tqdm(total=duration, initial=ck.state.t if ck else 0.0, unit="s sim",
@@ -343,15 +343,12 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
                 torch.set_rng_state(ck.rng)
             last_good = _snapshot(state, start, recorder, wall_before + time.perf_counter() - wall0)
             next_save = state.t + ck_every
+            blowup = cfg["solver"]["blowup"]
             for i in range(start, len(times)):
-                try:
-                    state = solver.advance(L, state, times[i])
-                except StepSizeUnderflow as exc:
-                    status, reason = "diverged", f"{exc}"
-                    break
-                bad = check_state(state.y, L, cfg["solver"]["blowup"])
-                if bad:
-                    status, reason = "diverged", f"{bad} at t = {state.t:.6g}"
+                try:  # every accepted step is checked: a blow-up is caught where it happens
+                    state = solver.advance(L, state, times[i], monitor=lambda st: check_state(st.y, L, blowup))
+                except (StepSizeUnderflow, StateBlowUp) as exc:
+                    status, reason, t_diverged = "diverged", f"{exc}", exc.t
                     break
                 sample = record(state.t, state.y)
                 last_good = _snapshot(state, i + 1, recorder, wall_before + time.perf_counter() - wall0)
@@ -378,6 +375,7 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
     arrays = recorder.arrays()
     stats = (last_good.state if status == "interrupted" else state).stats.as_dict()
     summary = summarize(problem, arrays, status, reason, stats, wall)
+    summary["t_diverged"] = t_diverged  # t_final is the last logged (good) sample
     np.savez_compressed(run_dir / "trajectory.npz", **arrays)
     if status != "interrupted":
         metrics = {"final/weight_gap": summary["weight_gap"], "final/cost": summary["cost"],

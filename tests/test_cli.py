@@ -79,8 +79,8 @@ def test_blow_up_is_reported_as_diverged_with_logs_kept(tmp_path):
     run = only_run(tmp_path)
     s = json.loads((run / "summary.json").read_text())
     assert s["status"] == "diverged" and "blowup" in s["reason"]
-    # e^{2t} passes 1e6 at t = ln(1e6)/2 ≈ 6.9 s
-    assert 6.5 < s["t_final"] < 7.0
+    # e^{2t} passes 1e6 at t = ln(1e6)/2 ≈ 6.908 s, caught at the step where it happens
+    assert 6.5 < s["t_final"] < 6.91 and s["t_diverged"] == pytest.approx(np.log(1e6) / 2, abs=0.05)
     assert list(run.glob("events.out.tfevents*")) and (run / "trajectory.npz").exists()
 
 

@@ -25,6 +25,19 @@ class StepSizeUnderflow(RuntimeError):
         self.t, self.dt = t, dt
 
 
+class StateBlowUp(RuntimeError):
+    """A step's monitor found the state unusable (non-finite, or beyond a bound).
+
+    Args:
+        t: time of the step.
+        reason: the monitor's reason.
+    """
+
+    def __init__(self, t: float, reason: str):
+        super().__init__(f"{reason} at t = {t:.6g}")
+        self.t, self.reason = t, reason
+
+
 @dataclass
 class SolverStats:
     """Counters of one integration.
@@ -88,16 +101,22 @@ class Solver(nn.Module, abc.ABC):
             t_stop: time not to step past.
         """
 
-    def advance(self, f: RHS, state: SolverState, t_end: float) -> SolverState:
+    def advance(self, f: RHS, state: SolverState, t_end: float, monitor=None) -> SolverState:
         """Step until ``t_end`` is reached exactly.
 
         Args:
             f: right-hand side.
             state: current state.
             t_end: time to reach.
+            monitor: optional ``monitor(state) -> str | None`` called after every accepted
+                step; a returned reason stops the integration with :class:`StateBlowUp`.
         """
         while state.t < t_end:
             state = self.step(f, state, t_end)
+            if monitor is not None:
+                reason = monitor(state)
+                if reason:
+                    raise StateBlowUp(state.t, reason)
         return state
 
 
