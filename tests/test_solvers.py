@@ -120,3 +120,10 @@ def test_make_solver():
         make_solver("rk5", 0.1)
     with pytest.raises(ValueError):
         Euler(0.0)
+
+
+def test_dopri5_start_with_an_overflowing_derivative_does_not_crash():
+    f = lambda t, y: torch.full_like(y, 1e308) * 10  # inf
+    solver = Dopri5(rtol=1e-6, atol=1e-8, min_step=1e-8)
+    with pytest.raises(StepSizeUnderflow):
+        solve(solver, f, torch.ones(1, 2), 1.0)

@@ -83,6 +83,8 @@ class Dopri5(Solver):
         zero = torch.zeros_like(y0)
         d0, d1 = self.error_norm(y0, zero, y0), self.error_norm(f0, zero, y0)
         h0 = 1e-6 if d0 < 1e-5 or d1 < 1e-5 else 0.01 * d0 / d1
+        if not (math.isfinite(h0) and h0 > 0):  # an overflowing start: let the step control decide
+            h0 = 1e-6
         f1 = f(t0 + h0, y0 + h0 * f0)
         state.stats.nfev += 1
         d2 = self.error_norm(f1 - f0, zero, y0) / h0
