@@ -8,6 +8,17 @@ from .bases import Basis
 from .laws import ActorLaw
 
 
+def policy(dphi_G: torch.Tensor, W: torch.Tensor, R_inv: torch.Tensor) -> torch.Tensor:
+    """û = −½ R⁻¹ (∇φ G)ᵀ W (26), ``(B, m)``.
+
+    Args:
+        dphi_G: ∇φ(z) G(z), ``(B, N, m)``.
+        W: actor weights, ``(B, N)`` (or ``(1, N)``, broadcast).
+        R_inv: R⁻¹, ``(m, m)``.
+    """
+    return -0.5 * (dphi_G.transpose(-1, -2) @ W.unsqueeze(-1)).squeeze(-1) @ R_inv.T
+
+
 class Actor(nn.Module):
     """Holds Ŵa ``(B, N)`` (initial values, then the learned ones).
 
@@ -32,7 +43,7 @@ class Actor(nn.Module):
             dphi_G: ∇φ(z) G(z), ``(B, N, m)``.
             W: actor weights, ``(B, N)``.
         """
-        return -0.5 * (dphi_G.transpose(-1, -2) @ W.unsqueeze(-1)).squeeze(-1) @ self.R_inv.T
+        return policy(dphi_G, W, self.R_inv)
 
     def forward(self, z: torch.Tensor, G: torch.Tensor) -> torch.Tensor:
         """û(z) with the held weights, ``(B, m)``.

@@ -156,6 +156,21 @@ def versions() -> dict:
     return {"mwmr_torch": __version__, "torch": torch.__version__, "git_commit": commit}
 
 
+def log_sample(logger: RunLogger, t: float, sample: dict, tracking: bool) -> None:
+    """Log one recorded sample (member 0) at step = simulated time in ms.
+
+    Args:
+        logger: the run's logger.
+        t: simulated time (s).
+        sample: a :class:`Recorder` sample.
+        tracking: whether the task tracks a reference.
+    """
+    step = int(round(float(t) * 1000))
+    logger.scalars(step, _tb_values(sample, 0, tracking))
+    logger.vector(step, "critic/W", sample["Wc"][0])
+    logger.vector(step, "actor/W", sample["Wa"][0])
+
+
 def summarize(problem: Problem, arrays: dict, status: str, reason: str | None, stats: dict,
               wall: float, member: int = 0) -> dict:
     """The machine-readable summary of one member.
@@ -319,10 +334,7 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
 
     def record(t, y):
         sample = recorder.add(t, L, y)
-        step = int(round(t * 1000))
-        logger.scalars(step, _tb_values(sample, 0, tracking))
-        logger.vector(step, "critic/W", sample["Wc"][0])
-        logger.vector(step, "actor/W", sample["Wa"][0])
+        log_sample(logger, t, sample, tracking)
         return sample
 
     status, reason, t_diverged = "completed", None, None

@@ -35,7 +35,7 @@ import torch
 
 from .build import PER_MEMBER, build
 from .config import ConfigError, apply_overrides, dump, load, parse_yaml
-from .runner import Recorder, _tb_values, check_state, log_times, new_run_dir, summarize, write_json
+from .runner import Recorder, check_state, log_sample, log_times, new_run_dir, summarize, write_json
 from .solvers import StepSizeUnderflow
 from .tblog import RunLogger
 
@@ -192,11 +192,7 @@ def _write_member(parent: Path, index: int, swept: dict, cfg: dict, problem, arr
     logger = RunLogger(run_dir)
     tracking = problem.learner.task.reference_dim > 0
     for k, t in enumerate(arrays["t"]):
-        sample = {key: v[k] for key, v in member_arrays.items()}
-        step = int(round(float(t) * 1000))
-        logger.scalars(step, _tb_values(sample, 0, tracking))
-        logger.vector(step, "critic/W", sample["Wc"][0])
-        logger.vector(step, "actor/W", sample["Wa"][0])
+        log_sample(logger, t, {key: v[k] for key, v in member_arrays.items()}, tracking)
     logger.close()
     write_json(run_dir / "summary.json", summary)
     band = summary.get("error_band") or {}

@@ -25,14 +25,6 @@ class PDController(TrackingController):
         self.register_buffer("kd", col(kd))
 
     def forward(self, t, x, xr, c):
-        """τ and an empty rate.
-
-        Args:
-            t: time.
-            x: plant state.
-            xr: reference state.
-            c: unused internal state.
-        """
         eq, ev, v, vr, ar, fv, g = self.split(x, xr)
         return solve_input(g, ar - fv - self.kp * eq - self.kd * ev), c
 
@@ -59,14 +51,6 @@ class LQRController(TrackingController):
         self.register_buffer("scale", col(scale))
 
     def forward(self, t, x, xr, c):
-        """τ and an empty rate.
-
-        Args:
-            t: time.
-            x: plant state.
-            xr: reference state.
-            c: unused internal state.
-        """
         _, g, tau_r = self.task.model(self.task.z(x, xr))
         gx = g[:, : x.shape[-1]]
         u = -((gx.transpose(-1, -2) @ ((x - xr) @ self.P).unsqueeze(-1)).squeeze(-1)) @ self.R_inv.T
@@ -95,14 +79,6 @@ class BacksteppingController(TrackingController):
         self.register_buffer("k2", col(k2))
 
     def forward(self, t, x, xr, c):
-        """τ and an empty rate.
-
-        Args:
-            t: time.
-            x: plant state.
-            xr: reference state.
-            c: unused internal state.
-        """
         eq, ev, v, vr, ar, fv, g = self.split(x, xr)
         z2 = v - (vr - self.k1 * eq)
         alpha_dot = ar - self.k1 * ev

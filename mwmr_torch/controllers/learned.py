@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import torch
 
+from ..actor import policy
 from .base import TrackingController
 
 
@@ -25,17 +26,7 @@ class FrozenPolicyController(TrackingController):
         self.register_buffer("R_inv", torch.as_tensor(R_inv, dtype=torch.float64))
 
     def forward(self, t, x, xr, c):
-        """τ and an empty rate.
-
-        Args:
-            t: time.
-            x: plant state.
-            xr: reference state.
-            c: unused internal state.
-        """
         z = self.task.z(x, xr)
         _, G, tau_r = self.task.model(z)
         _, dphi = self.basis.value_and_jacobian(z)
-        dphi_G = dphi @ G
-        u = -0.5 * (dphi_G.transpose(-1, -2) @ self.W.expand(x.shape[0], -1).unsqueeze(-1)).squeeze(-1) @ self.R_inv.T
-        return tau_r + u, c
+        return tau_r + policy(dphi @ G, self.W.expand(x.shape[0], -1), self.R_inv), c
