@@ -10,7 +10,6 @@ Every signal has a ``scale`` (a float or one value per batch member) and a switc
 from __future__ import annotations
 
 import abc
-import math
 
 import torch
 from torch import nn
@@ -45,22 +44,23 @@ class ProbingNoise(nn.Module, abc.ABC):
             t: times, ``(m,)``.
         """
 
-    def forward(self, t: float) -> torch.Tensor:
+    def forward(self, t) -> torch.Tensor:
         """Noise on every input at time t, ``(B or 1, m)``.
+
+        Branch-free in t (a float or a 0-d tensor), so a compiled step traces one graph.
 
         Args:
             t: time (s).
         """
-        if t >= self.until:
-            return self.offsets.new_zeros(1, self.input_dim)
+        t = torch.as_tensor(t, dtype=self.offsets.dtype)
         n = self.signal(self.offsets + t) * self.envelope(t)
-        return self.scale.reshape(-1, 1) * n
+        return self.scale.reshape(-1, 1) * torch.where(t < self.until, n, torch.zeros_like(n))
 
-    def envelope(self, t: float) -> float:
+    def envelope(self, t: torch.Tensor):
         """Amplitude envelope at time t (1 unless a subclass decays).
 
         Args:
-            t: time (s).
+            t: time (s), a 0-d tensor.
         """
         return 1.0
 
@@ -138,10 +138,10 @@ class SinesProbing(ProbingNoise):
         arg = t.unsqueeze(-1) * self.frequencies + self.phases
         return (self.amplitudes * torch.sin(arg)).sum(-1)
 
-    def envelope(self, t: float) -> float:
+    def envelope(self, t: torch.Tensor) -> torch.Tensor:
         """e^{−decay·t}, on the unshifted time.
 
         Args:
-            t: time (s).
+            t: time (s), a 0-d tensor.
         """
-        return math.exp(-self.decay * t)
+        return torch.exp(-self.decay * t)

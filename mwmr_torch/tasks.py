@@ -100,8 +100,7 @@ class TrackingTask(nn.Module):
         """
         f, g = self.plant.f_and_g(xr)
         hr = self.reference.h(xr) if hr is None else hr
-        gT = g.transpose(-1, -2)
-        return torch.linalg.solve(gT @ g, _matvec(gT, hr - f))
+        return _matvec(self.plant.g_pinv(xr, g), hr - f)
 
     def model(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Nominal F(z) ``(B, 2n)``, G(z) ``(B, 2n, m)`` of (12)–(13) and τ_r ``(B, m)``.

@@ -124,3 +124,13 @@ def test_linear_and_vl2010():
     c = math.cos(0.6) + 2
     expected = torch.tensor([[-0.3 - 0.7, -0.15 + 0.35 * (1 - c * c) + c * 2.0]])
     torch.testing.assert_close(vl.dynamics(x, torch.tensor([[2.0]])), expected)
+
+
+def test_mecanum_closed_form_pseudo_inverse_matches_the_generic_solve():
+    from mwmr_torch.plants import ControlAffinePlant
+    plant = Mecanum3()
+    x = torch.randn(5, 6, dtype=torch.float64, generator=torch.Generator().manual_seed(3)) * 3
+    closed = plant.g_pinv(x)
+    generic = ControlAffinePlant.g_pinv(plant, x)
+    assert torch.allclose(closed, generic, rtol=1e-12, atol=1e-12)
+    assert torch.allclose(closed @ plant.g(x), torch.eye(3, dtype=torch.float64).expand(5, 3, 3), atol=1e-12)

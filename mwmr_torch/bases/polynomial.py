@@ -12,6 +12,10 @@ from .base import Basis
 class PolynomialBasis(Basis):
     """Monomials from an exponent matrix with one coefficient per term.
 
+    ``jacobian_mode`` ``"auto"`` (default) computes ∇φ in closed form from the same power
+    table as φ, d(z_j^e) = e z_j^(e−1) (a tested shortcut: fewer, fused ops than
+    autograd); ``"forward"`` and ``"reverse"`` use autograd as every other basis does.
+
     Args:
         exponents: ``(N, n_z)`` non-negative integers E.
         coefficients: ``(N,)`` coefficients c, or a scalar for all terms (default 1).
@@ -38,6 +42,17 @@ class PolynomialBasis(Basis):
             cols = torch.nonzero(E[n]).flatten()
             index[n, : len(cols)] = E[n, cols] * self.in_dim + cols
         self.register_buffer("factor_index", index)
+        # for the closed-form ∇φ: slot k of term n is z_j^e with j = index % n_z, e = index // n_z
+        self.register_buffer("factor_power", (index // self.in_dim).to(torch.float64))
+        self.register_buffer("factor_coord", torch.nn.functional.one_hot(index % self.in_dim, self.in_dim).to(torch.float64)
+                             * (index // self.in_dim > 0).unsqueeze(-1))   # (N, active, n_z); pads are 0
+
+    def _powers(self, z: torch.Tensor) -> torch.Tensor:
+        """The power table [z⁰ | z¹ | … | z^K], ``(B, (K + 1)·n_z)``."""
+        powers = [torch.ones_like(z), z]
+        for _ in range(self.max_degree - 1):
+            powers.append(powers[-1] * z)
+        return torch.cat(powers, -1)
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
         """φ(z).
@@ -48,12 +63,40 @@ class PolynomialBasis(Basis):
         Returns:
             ``(B, N)``.
         """
-        powers = [torch.ones_like(z), z]
-        for _ in range(self.max_degree - 1):
-            powers.append(powers[-1] * z)
-        table = torch.cat(powers, -1)
-        factors = table[:, self.factor_index]  # (B, N, active)
-        return self.coefficients.to(z.dtype) * factors.prod(-1)
+        factors = self._powers(z)[:, self.factor_index]  # (B, N, active)
+        # a product over the few factor slots, unrolled: Tensor.prod's derivative is slow
+        out = self.coefficients.to(z.dtype) * factors[..., 0]
+        for k in range(1, factors.shape[-1]):
+            out = out * factors[..., k]
+        return out
+
+    def value_and_jacobian(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """φ(z) ``(B, N)`` and ∇φ(z) ``(B, N, n_z)``; closed form in mode ``"auto"``.
+
+        ∂φ_n/∂z_j = c_n e z_j^(e−1) ∏(other factors of term n), for the slot holding z_j^e.
+
+        Args:
+            z: ``(B, n_z)``.
+        """
+        if self.jacobian_mode != "auto":
+            return super().value_and_jacobian(z)
+        table = self._powers(z)
+        factors = table[:, self.factor_index]                     # (B, N, a): z_j^e per slot
+        lower = table[:, (self.factor_index - self.in_dim).clamp(min=0)]   # z_j^(e−1)
+        a = factors.shape[-1]
+        c = self.coefficients.to(z.dtype)
+        # products of all slots but k, from prefix and suffix products (a is small)
+        prefix = [torch.ones_like(factors[..., 0])]
+        for k in range(a - 1):
+            prefix.append(prefix[-1] * factors[..., k])
+        suffix = [torch.ones_like(factors[..., 0])]
+        for k in range(a - 1, 0, -1):
+            suffix.insert(0, suffix[0] * factors[..., k])
+        others = torch.stack([p * q for p, q in zip(prefix, suffix)], -1)   # (B, N, a)
+        phi = c * prefix[-1] * factors[..., -1]
+        slot_d = c.unsqueeze(-1) * self.factor_power.to(z.dtype) * lower * others    # (B, N, a)
+        dphi = (slot_d.unsqueeze(-1) * self.factor_coord.to(z.dtype)).sum(-2)          # (B, N, n_z)
+        return phi, dphi
 
 
 def monomials(dim: int, degrees: Sequence[int], coords: Sequence[int] | None = None, coefficient: float = 1.0) -> PolynomialBasis:

@@ -44,6 +44,18 @@ class ControlAffinePlant(nn.Module, abc.ABC):
         """
         return self.f(x), self.g(x)
 
+    def g_pinv(self, x: torch.Tensor, g: torch.Tensor | None = None) -> torch.Tensor:
+        """Left pseudo-inverse g⁺ = (gᵀg)⁻¹gᵀ of the nominal input matrix, ``(B, m, n)``
+        (subclasses with a closed form override it: a batched solve is slow to call).
+
+        Args:
+            x: state, ``(B, n)``.
+            g: g(x) if already at hand, ``(B, n, m)``.
+        """
+        g = self.g(x) if g is None else g
+        gT = g.transpose(-1, -2)
+        return torch.linalg.solve(gT @ g, gT)
+
     def dynamics(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """ẋ of the simulated plant (the nominal model unless overridden).
 

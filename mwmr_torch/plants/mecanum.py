@@ -68,6 +68,7 @@ class Mecanum3(ControlAffinePlant):
         # body-frame pieces of f̄ and ḡ: H M⁻¹ H⁻¹ = R (A⁻¹M⁻¹A) Rᵀ,  ḡ = R (r A⁻¹M⁻¹)
         self.register_buffer("friction_body", p["mu"] * A_inv @ M_inv @ A)
         self.register_buffer("input_body", p["r"] * A_inv @ M_inv)
+        self.register_buffer("input_body_inv", M @ A / p["r"])
         S = torch.zeros(3, 3, dtype=torch.float64)
         S[0, 1], S[1, 0] = -1.0, 1.0
         self.register_buffer("S", S)
@@ -142,6 +143,16 @@ class Mecanum3(ControlAffinePlant):
         R = rotation(q[..., 2])
         gb = self.g_bar(q, R)
         return torch.cat((v, self.f_bar_v(q, v, R)), -1), torch.cat((torch.zeros_like(gb), gb), -2)
+
+    def g_pinv(self, x: torch.Tensor, g: torch.Tensor | None = None) -> torch.Tensor:
+        """g⁺ = (0₃ₓ₃, ḡ⁻¹) with ḡ⁻¹ = (1/r) M A R(θ)ᵀ in closed form, ``(B, 3, 6)``.
+
+        Args:
+            x: state, ``(B, 6)``.
+            g: unused (the closed form needs only θ).
+        """
+        gb_inv = self.input_body_inv @ rotation(x[..., 2]).transpose(-1, -2)
+        return torch.cat((torch.zeros_like(gb_inv), gb_inv), -1)
 
     def dynamics(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """The slipping robot (8): v̇_q = f̄v_q + ḡτ + ḡd = (1 − ρ)(f̄ v_q + ḡ τ).
