@@ -11,6 +11,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from . import __version__
@@ -63,7 +64,8 @@ class Checkpoint:
         data = {
             "format": FORMAT, "version": __version__, "t": s.t, "y": s.y, "dt": s.dt, "f": s.f,
             "stats": s.stats.as_dict(), "next_index": self.next_index,
-            "rows": {k: v[: self.n_rows] for k, v in self.rows.items()},
+            # stacked: pickling thousands of small arrays one by one made saving O(seconds)
+            "rows": {k: np.stack(v[: self.n_rows]) for k, v in self.rows.items() if self.n_rows},
             "wall": self.wall, "rng": self.rng,
         }
         path = Path(run_dir) / FILENAME
@@ -100,4 +102,5 @@ class Checkpoint:
             raise CheckpointError(f"{path} does not match the run's config (state width {state_dim})")
         stats = SolverStats(**data["stats"])
         state = SolverState(t=float(data["t"]), y=y, dt=float(data["dt"]), f=data["f"], stats=stats)
-        return Checkpoint(state, int(data["next_index"]), data["rows"], float(data["wall"]), data["rng"])
+        rows = {k: list(v) for k, v in data["rows"].items()}
+        return Checkpoint(state, int(data["next_index"]), rows, float(data["wall"]), data["rng"])

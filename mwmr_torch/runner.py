@@ -166,9 +166,10 @@ def log_sample(logger: RunLogger, t: float, sample: dict, tracking: bool) -> Non
         tracking: whether the task tracks a reference.
     """
     step = int(round(float(t) * 1000))
-    logger.scalars(step, _tb_values(sample, 0, tracking))
-    logger.vector(step, "critic/W", sample["Wc"][0])
-    logger.vector(step, "actor/W", sample["Wa"][0])
+    values = _tb_values(sample, 0, tracking)
+    values.update(logger.vector_tags("critic/W", sample["Wc"][0]))
+    values.update(logger.vector_tags("actor/W", sample["Wa"][0]))
+    logger.scalars(step, values)
 
 
 def summarize(problem: Problem, arrays: dict, status: str, reason: str | None, stats: dict,
@@ -245,15 +246,18 @@ def check_state(y: torch.Tensor, learner: OnlineActorCritic, blowup: float) -> s
     """Why the state is unusable, or None: any non-finite entry, or a plant or reference
     state entry above ``blowup`` in magnitude (weights and Γ may legitimately be large).
 
+    Called after every accepted step, so it reads one pair of numbers: the sum of the
+    whole state (non-finite if any entry is) and the peak of the plant/reference part.
+
     Args:
         y: joint state ``(B, D)``.
         learner: the closed loop (for the state layout).
         blowup: largest admissible plant/reference state magnitude.
     """
-    if not bool(torch.isfinite(y).all()):
+    k = learner.slices["xr"].stop  # x and x_r lead the state
+    total, peak = torch.stack((y.sum(), y[:, :k].abs().max())).tolist()
+    if not math.isfinite(total):
         return "non-finite state"
-    physical = torch.cat((learner.unpack(y, "x"), learner.unpack(y, "xr")), -1)
-    peak = float(physical.abs().max())
     if peak > blowup:
         return f"plant state magnitude {peak:.3g} exceeded solver.blowup = {blowup:g}"
     return None

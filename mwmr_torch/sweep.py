@@ -158,18 +158,18 @@ def simulate(cfgs: list[dict]) -> tuple:
             except StepSizeUnderflow as exc:
                 fate = [f if f[0] != "completed" else ("diverged", str(exc), n) for f in fate]
                 break
-            for b in range(B):  # per member, once per logging time
-                if alive[b] == 0:
-                    continue
-                bad = check_state(state.y[b:b + 1], L, cfg["solver"]["blowup"])
-                if bad:
-                    fate[b] = ("diverged", f"{bad} at t = {state.t:.6g}", n)
-                    alive[b] = 0
-                    state.y = state.y.clone()
-                    state.y[b] = last_y[b]
-                    if state.f is not None:
-                        state.f = state.f.clone()
-                        state.f[b] = 0
+            k = L.slices["xr"].stop  # every member checked at once: x and x_r lead the state
+            total, peak = state.y.sum(-1), state.y[:, :k].abs().amax(-1)
+            bad = (~torch.isfinite(total) | (peak > cfg["solver"]["blowup"])) & (alive[:, 0] > 0)
+            for b in bad.nonzero().flatten().tolist():  # only the members diverging now
+                reason = check_state(state.y[b:b + 1], L, cfg["solver"]["blowup"])
+                fate[b] = ("diverged", f"{reason} at t = {state.t:.6g}", n)
+                alive[b] = 0
+                state.y = state.y.clone()
+                state.y[b] = last_y[b]
+                if state.f is not None:
+                    state.f = state.f.clone()
+                    state.f[b] = 0
             if not bool(alive.any()):
                 break
             recorder.add(state.t, L, state.y)

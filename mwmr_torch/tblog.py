@@ -7,7 +7,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import time
+
 import numpy as np
+from tensorboard.compat.proto.summary_pb2 import Summary
 from torch.utils.tensorboard import SummaryWriter
 from torch.utils.tensorboard.summary import hparams as hparams_summary
 
@@ -63,15 +66,27 @@ class RunLogger:
             self.writer.add_scalar(tag, value, 0)
 
     def scalars(self, step: int, values: dict, walltime: float | None = None) -> None:
-        """Log ``{tag: float}`` at one step.
+        """Log ``{tag: float}`` at one step, as one event (one write for all the tags:
+        ``add_scalar`` per tag made TensorBoard writing the larger cost of a run).
 
         Args:
             step: global step (the logging index; simulated time is ``step·every``).
             values: tag → value.
             walltime: optional wall time stamp.
         """
-        for tag, v in values.items():
-            self.writer.add_scalar(tag, float(v), step, walltime=walltime)
+        summary = Summary(value=[Summary.Value(tag=tag, simple_value=float(v)) for tag, v in values.items()])
+        self.writer._get_file_writer().add_summary(summary, step, time.time() if walltime is None else walltime)
+
+    @staticmethod
+    def vector_tags(prefix: str, values: np.ndarray) -> dict:
+        """``{prefix00: v0, prefix01: v1, …}`` for one vector.
+
+        Args:
+            prefix: tag prefix, e.g. ``critic/W``.
+            values: ``(N,)`` array.
+        """
+        width = max(2, len(str(len(values) - 1)))
+        return {f"{prefix}{i:0{width}d}": v for i, v in enumerate(values)}
 
     def vector(self, step: int, prefix: str, values: np.ndarray) -> None:
         """Log each entry of a vector as ``prefix00``, ``prefix01``, ….
@@ -81,9 +96,7 @@ class RunLogger:
             prefix: tag prefix, e.g. ``critic/W``.
             values: ``(N,)`` array.
         """
-        width = max(2, len(str(len(values) - 1)))
-        for i, v in enumerate(values):
-            self.writer.add_scalar(f"{prefix}{i:0{width}d}", float(v), step)
+        self.scalars(step, self.vector_tags(prefix, values))
 
     def close(self) -> None:
         """Flush and close the event file (no arguments)."""
