@@ -16,6 +16,7 @@ from .bases import Basis, MLPBasis, PolynomialBasis, monomials, paper51
 from .config import ConfigError
 from .cost import Cost
 from .critic import Critic
+from .extrapolation import Extrapolation
 from .laws import GradientCritic, ModifiedActor, NormalizedLeastSquares, VL2010Actor
 from .learner import OnlineActorCritic
 from .plants import TABLE_I, ControlAffinePlant, LinearPlant, Mecanum3, VL2010Plant
@@ -276,6 +277,23 @@ def _first_difference(a, b, path=()):
     return ".".join(path)
 
 
+def build_extrapolation(cfg: dict, task) -> Extrapolation | None:
+    """The Bellman-error extrapolation points of a config (None when ``points`` is 0).
+
+    Args:
+        cfg: validated config.
+        task: the built task (for n_z and the error dimension).
+    """
+    ex = cfg["critic"]["extrapolation"]
+    if not ex["points"]:
+        return None
+    dim = task.z_dim if ex["sampler"] == "box" else task.error_dim
+    widths = vector(ex["box"], dim, "critic.extrapolation.box")
+    if not bool((widths > 0).all()) or not bool(torch.isfinite(widths).all()):
+        raise ConfigError("critic.extrapolation.box", "half-widths must be positive and finite")
+    return Extrapolation(ex["points"], dim, widths, ex["sampler"], ex["eta_c2"], ex["resample"], cfg["seed"])
+
+
 def build(cfgs: dict | list[dict], basis: Basis | None = None) -> Problem:
     """Build the problem of one validated config or a batch of them.
 
@@ -337,7 +355,7 @@ def build(cfgs: dict | list[dict], basis: Basis | None = None) -> Problem:
         except ValueError as exc:
             raise ConfigError("probing.frequencies", str(exc)) from None
 
-    learner = OnlineActorCritic(plant, task, critic, actor, cost, probing)
+    learner = OnlineActorCritic(plant, task, critic, actor, cost, probing, build_extrapolation(cfg, task))
     s = cfg["solver"]
     if s["method"] != "dopri5" and s["dt"] is None:
         raise ConfigError("solver.dt", f"the fixed-step method {s['method']} needs a step dt")

@@ -31,7 +31,9 @@ DEFAULTS: dict[str, Any] = {
     "cost": {"Q": 1.0, "R": 1.0, "discount": 0.0, "lambda_m": {"kind": "none", "k": 0.0}},
     "basis": {"kind": "paper51", "degrees": [2], "coords": None, "coefficient": 1.0,
               "exponents": None, "coefficients": None, "widths": [32], "size": 16, "activation": "tanh"},
-    "critic": {"law": "normalized_ls", "W0": 0.0, "Gamma0": 1.0, "eta_c": 1.0, "beta": 0.001, "nu": 1.0},
+    "critic": {"law": "normalized_ls", "W0": 0.0, "Gamma0": 1.0, "eta_c": 1.0, "beta": 0.001, "nu": 1.0,
+               # Bellman-error extrapolation [24]; points: 0 is off
+               "extrapolation": {"points": 0, "sampler": "box", "box": 1.0, "eta_c2": 1.0, "resample": False}},
     "actor": {"law": "modified", "W0": 0.0, "eta_a1": 1.0, "eta_a2": 0.0, "eta_a": 0.0},
     "probing": {"kind": "paper", "scale": 1.0, "until": INF, "channels": "same", "shift": 5.0,
                 "amplitudes": None, "frequencies": None, "phases": None, "decay": 0.0},
@@ -52,6 +54,7 @@ CHOICES = {
     ("basis", "kind"): ("paper51", "polynomial", "mlp"),
     ("basis", "activation"): ("tanh", "softplus", "silu", "sigmoid"),
     ("critic", "law"): ("normalized_ls", "gradient"),
+    ("critic", "extrapolation", "sampler"): ("box", "reference"),
     ("actor", "law"): ("modified", "vl2010"),
     ("probing", "kind"): ("paper", "sines", "none"),
     ("probing", "channels"): ("same", "shifted"),
@@ -60,6 +63,7 @@ CHOICES = {
 
 NON_NEGATIVE = {
     ("cost", "discount"), ("cost", "lambda_m", "k"), ("critic", "eta_c"), ("critic", "beta"), ("critic", "nu"),
+    ("critic", "extrapolation", "eta_c2"),
     ("actor", "eta_a1"), ("actor", "eta_a2"), ("actor", "eta_a"), ("probing", "scale"), ("probing", "until"),
     ("probing", "decay"), ("probing", "shift"),
 }
@@ -148,6 +152,12 @@ def _validate(cfg: dict, defaults: dict, path: tuple = ()) -> None:
         elif p == ("seed",):
             if not isinstance(value, int) or isinstance(value, bool):
                 raise ConfigError("seed", f"must be an integer, got {value!r}")
+        elif p == ("critic", "extrapolation", "points"):
+            if not isinstance(value, int) or isinstance(value, bool) or not 0 <= value <= 100_000:
+                raise ConfigError(dotted(p), f"must be an integer from 0 (off) to 100000, got {value!r}")
+        elif isinstance(default, bool):
+            if not isinstance(value, bool):
+                raise ConfigError(dotted(p), f"must be true or false, got {value!r}")
         elif p in FREE_MAPS:
             for k, v in value.items():
                 if not _is_number(v):

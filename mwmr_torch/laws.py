@@ -37,6 +37,19 @@ class CriticLaw(nn.Module, abc.ABC):
 
     uses_gamma: bool = False
 
+    def extrapolated(self, sigma, delta, Gamma, Gamma_sigma, m2):
+        """Bellman-error extrapolation terms (Ŵ̇c, Γ̇) over K points, before the gain η_c2;
+        laws that support ``critic.extrapolation`` override it.
+
+        Args:
+            sigma: ``(B, K, N)``.
+            delta: ``(B, K)``.
+            Gamma: ``(B, N, N)`` or None.
+            Gamma_sigma: ``(B, K, N)`` or None.
+            m2: ``(B, K)``.
+        """
+        raise NotImplementedError(f"{type(self).__name__} has no Bellman-error extrapolation term")
+
     @abc.abstractmethod
     def normalizer(self, sigma: torch.Tensor, Gamma_sigma: torch.Tensor | None) -> torch.Tensor:
         """m², ``(B,)``.
@@ -57,6 +70,10 @@ class CriticLaw(nn.Module, abc.ABC):
             Gamma_sigma: Γσ, ``(B, N)`` or None.
             m2: normalizer m², ``(B,)``.
         """
+
+
+def _mean_k(x: torch.Tensor) -> torch.Tensor:
+    return x.mean(1)
 
 
 class NormalizedLeastSquares(CriticLaw):
@@ -82,10 +99,11 @@ class NormalizedLeastSquares(CriticLaw):
         """m_σ² = 1 + νσᵀΓσ.
 
         Args:
-            sigma: ``(B, N)``.
-            Gamma_sigma: Γσ, ``(B, N)``.
+            sigma: ``(B, N)`` (or ``(B, K, N)``).
+            Gamma_sigma: Γσ, same shape.
         """
-        return 1 + self.nu * (sigma * Gamma_sigma).sum(-1)
+        nu = self.nu.reshape(-1, *[1] * (sigma.dim() - 2))  # σ may carry a points axis (B, K, N)
+        return 1 + nu * (sigma * Gamma_sigma).sum(-1)
 
     def forward(self, sigma, delta, Gamma, Gamma_sigma, m2):
         """Rates of (29); Γσσᵀ Γ = (Γσ)(Γσ)ᵀ since Γ stays symmetric.
@@ -101,6 +119,22 @@ class NormalizedLeastSquares(CriticLaw):
         dW = -eta * Gamma_sigma * (delta / m2).unsqueeze(-1)
         outer = Gamma_sigma.unsqueeze(-1) * Gamma_sigma.unsqueeze(-2) / m2.reshape(-1, 1, 1)
         dGamma = -eta.unsqueeze(-1) * (outer - self.beta.reshape(-1, 1, 1) * Gamma)
+        return dW, dGamma
+
+    def extrapolated(self, sigma, delta, Gamma, Gamma_sigma, m2):
+        """The extrapolation terms of Kamalapurkar et al. (2016) in the form of (29), before
+        the gain η_c2: −(1/K)Σ_k Γσ_kδ_k/m_k² and −(1/K)Σ_k Γσ_kσ_kᵀΓ/m_k².
+
+        Args:
+            sigma: σ_k, ``(B, K, N)``.
+            delta: δ_k, ``(B, K)``.
+            Gamma: ``(B, N, N)``.
+            Gamma_sigma: Γσ_k, ``(B, K, N)``.
+            m2: m_k², ``(B, K)``.
+        """
+        w = (1 / m2).unsqueeze(-1)                                   # (B, K, 1)
+        dW = -_mean_k(Gamma_sigma * delta.unsqueeze(-1) * w)
+        dGamma = -(Gamma_sigma * w).transpose(1, 2) @ Gamma_sigma / sigma.shape[1]
         return dW, dGamma
 
 
@@ -138,9 +172,34 @@ class GradientCritic(CriticLaw):
         """
         return -_col(self.eta_c) * sigma * (delta / m2).unsqueeze(-1), None
 
+    def extrapolated(self, sigma, delta, Gamma, Gamma_sigma, m2):
+        """−(1/K)Σ_k σ_kδ_k/(σ_kᵀσ_k + 1)², before the gain η_c2 (Γ unused).
+
+        Args:
+            sigma: ``(B, K, N)``.
+            delta: ``(B, K)``.
+            Gamma: unused.
+            Gamma_sigma: unused.
+            m2: ``(B, K)``.
+        """
+        return -_mean_k(sigma * (delta / m2).unsqueeze(-1)), None
+
 
 class ActorLaw(nn.Module, abc.ABC):
     """Base of actor laws."""
+
+    def extrapolated(self, Wa, Wc, D1Wa, sigma, m2):
+        """The actor's term matching the critic's extrapolation, before η_c2; laws that
+        support ``critic.extrapolation`` override it.
+
+        Args:
+            Wa: ``(B, N)``.
+            Wc: ``(B, N)``.
+            D1Wa: ``(B, K, N)``.
+            sigma: ``(B, K, N)``.
+            m2: ``(B, K)``.
+        """
+        raise NotImplementedError(f"{type(self).__name__} has no Bellman-error extrapolation term")
 
     @abc.abstractmethod
     def forward(self, Wa, Wc, D1Wa, sigma, m2):
@@ -185,6 +244,19 @@ class ModifiedActor(ActorLaw):
         s = ((sigma * Wc).sum(-1) / m2).unsqueeze(-1)
         return -_col(self.eta_a1) * (Wa - Wc) - _col(self.eta_a2) * Wa + _col(self.eta_a) / 4 * D1Wa * s
 
+    def extrapolated(self, Wa, Wc, D1Wa, sigma, m2):
+        """The matching term at the points: (ηa/4)(1/K)Σ_k D₁(z_k)Ŵa σ_kᵀŴc/m_k², before η_c2.
+
+        Args:
+            Wa: ``(B, N)``.
+            Wc: ``(B, N)``.
+            D1Wa: D₁(z_k)Ŵa, ``(B, K, N)``.
+            sigma: ``(B, K, N)``.
+            m2: ``(B, K)``.
+        """
+        s = ((sigma * Wc.unsqueeze(1)).sum(-1) / m2).unsqueeze(-1)
+        return _col(self.eta_a) / 4 * _mean_k(D1Wa * s)
+
 
 class VL2010Actor(ActorLaw):
     """Actor law of Vamvoudakis & Lewis (2010), eq. (47), with F₂ = ηa1·I and the
@@ -214,3 +286,16 @@ class VL2010Actor(ActorLaw):
         """
         s = ((sigma * Wc).sum(-1) / m2).unsqueeze(-1)
         return -_col(self.eta_a) * (_col(self.eta_a1) * (Wa - Wc) - D1Wa * s / 4)
+
+    def extrapolated(self, Wa, Wc, D1Wa, sigma, m2):
+        """The matching term at the points: (ηa/4)(1/K)Σ_k D₁(z_k)Ŵa m̄_kᵀŴc, before η_c2.
+
+        Args:
+            Wa: ``(B, N)``.
+            Wc: ``(B, N)``.
+            D1Wa: ``(B, K, N)``.
+            sigma: ``(B, K, N)``.
+            m2: ``(B, K)``.
+        """
+        s = ((sigma * Wc.unsqueeze(1)).sum(-1) / m2).unsqueeze(-1)
+        return _col(self.eta_a) / 4 * _mean_k(D1Wa * s)

@@ -16,6 +16,7 @@ from torch import nn
 from .actor import Actor
 from .cost import Cost
 from .critic import Critic
+from .extrapolation import Extrapolation
 from .plants import ControlAffinePlant
 from .probing import ProbingNoise
 
@@ -33,6 +34,8 @@ class Evaluation:
         sigma: regressor σ = ∇φ(F + Gû) − γφ, ``(B, N)``.
         m2: the critic law's normalizer m² (m_σ² for (29)), ``(B,)``; σ̄ = σ/m.
         dy: time derivative of the joint state, ``(B, D)``.
+        delta_points: Bellman errors δ_k at the extrapolation points, ``(B, K)`` (None
+            without extrapolation).
     """
 
     z: torch.Tensor
@@ -43,6 +46,7 @@ class Evaluation:
     sigma: torch.Tensor
     m2: torch.Tensor
     dy: torch.Tensor
+    delta_points: torch.Tensor | None = None
 
 
 class OnlineActorCritic(nn.Module):
@@ -56,13 +60,14 @@ class OnlineActorCritic(nn.Module):
         actor: the actor (same basis, law, initial Ŵa).
         cost: the running cost and discount of (14).
         probing: the probing noise added to û.
+        extrapolation: Bellman-error extrapolation points (None: learn on the trajectory only).
     """
 
     def __init__(self, plant: ControlAffinePlant, task: nn.Module, critic: Critic, actor: Actor,
-                 cost: Cost, probing: ProbingNoise):
+                 cost: Cost, probing: ProbingNoise, extrapolation: Extrapolation | None = None):
         super().__init__()
         self.plant, self.task, self.critic, self.actor = plant, task, critic, actor
-        self.cost, self.probing = cost, probing
+        self.cost, self.probing, self.extrapolation = cost, probing, extrapolation
         self.basis = critic.basis
         n, nr, N = plant.state_dim, task.reference_dim, self.basis.size
         sizes = {"x": n, "xr": nr, "Wc": N, "Wa": N, "Gamma": N * N if critic.law.uses_gamma else 0, "J": 1}
@@ -122,13 +127,53 @@ class OnlineActorCritic(nn.Module):
         dWc, dGamma = self.critic.law(sigma, delta, Gamma, Gamma_sigma, m2)   # (29)
         D1Wa = -2 * (dphi_G @ u_hat.unsqueeze(-1)).squeeze(-1)    # D₁Ŵa = −2∇φG û
         dWa = self.actor.law(Wa, Wc, D1Wa, sigma, m2)              # (34)
+        delta_points = None
+        if self.extrapolation is not None:                         # [24]: δ at sampled points
+            dWc_x, dGamma_x, dWa_x, delta_points = self.extrapolated(z, Wc, Wa, Gamma)
+            eta2 = self.extrapolation.eta_c2
+            dWc, dWa = dWc + eta2 * dWc_x, dWa + eta2 * dWa_x
+            if dGamma is not None:
+                dGamma = dGamma + eta2 * dGamma_x
         u = u_hat + self.probing(t)
         tau = u + tau_ff
         parts = [self.plant.dynamics(x, tau), self.task.reference_rhs(xr), dWc, dWa]
         if dGamma is not None:
             parts.append(dGamma.reshape(y.shape[0], -1))
         parts.append((r + self.cost.control_cost(u)).unsqueeze(-1))  # accumulated U along the run
-        return Evaluation(z, u_hat, u, tau, delta, sigma, m2, torch.cat(parts, -1))
+        return Evaluation(z, u_hat, u, tau, delta, sigma, m2, torch.cat(parts, -1), delta_points)
+
+    def extrapolated(self, z: torch.Tensor, Wc: torch.Tensor, Wa: torch.Tensor, Gamma: torch.Tensor | None):
+        """The laws' extrapolation terms (before η_c2) from δ at the K points of every
+        member, all B·K points in one batch.
+
+        Args:
+            z: learner states ``(B, n_z)``.
+            Wc: critic weights ``(B, N)``.
+            Wa: actor weights ``(B, N)``.
+            Gamma: Γ ``(B, N, N)`` or None.
+
+        Returns:
+            (Ŵ̇c term ``(B, N)``, Γ̇ term ``(B, N, N)`` or None, Ŵ̇a term ``(B, N)``, δ_k ``(B, K)``).
+        """
+        B, K = z.shape[0], self.extrapolation.K
+        zk = self.extrapolation.points(z, self.task.error_dim).reshape(B * K, -1)
+        F, G, _ = self.task.model(zk)                              # the learner's model at z_k
+        phi, dphi = self.basis.value_and_jacobian(zk)
+        dphi_G = dphi @ G
+        Wa_k, Wc_k = Wa.repeat_interleave(K, 0), Wc.repeat_interleave(K, 0)
+        u = self.actor.control(dphi_G, Wa_k)                       # û(z_k) (26)
+        gamma = self.cost.discount.reshape(-1, 1)
+        gamma = gamma.repeat_interleave(K, 0) if gamma.shape[0] > 1 else gamma
+        Gu = (G @ u.unsqueeze(-1)).squeeze(-1)
+        sigma = (dphi @ (F + Gu).unsqueeze(-1)).squeeze(-1) - gamma * phi
+        delta = self.cost.state_cost(zk) + self.cost.control_cost(u) + (sigma * Wc_k).sum(-1)   # (28) at z_k
+        D1Wa = -2 * (dphi_G @ u.unsqueeze(-1)).squeeze(-1)
+        sigma, delta, D1Wa = sigma.reshape(B, K, -1), delta.reshape(B, K), D1Wa.reshape(B, K, -1)
+        Gamma_sigma = sigma @ Gamma.transpose(-1, -2) if Gamma is not None else None
+        m2 = self.critic.law.normalizer(sigma, Gamma_sigma)
+        dWc, dGamma = self.critic.law.extrapolated(sigma, delta, Gamma, Gamma_sigma, m2)
+        dWa = self.actor.law.extrapolated(Wa, Wc, D1Wa, sigma, m2)
+        return dWc, dGamma, dWa, delta
 
     def forward(self, t: float, y: torch.Tensor) -> torch.Tensor:
         """dy/dt, ``(B, D)``.

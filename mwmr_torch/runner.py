@@ -110,6 +110,8 @@ class Recorder:
             "sigma_bar": ev.sigma / ev.m2.sqrt().unsqueeze(-1),
             "Wc": learner.unpack(y, "Wc"), "Wa": learner.unpack(y, "Wa"), "J": learner.unpack(y, "J")[:, 0],
         }
+        if ev.delta_points is not None:  # RMS Bellman error over the extrapolation points
+            sample["delta_points_rms"] = ev.delta_points.pow(2).mean(-1).sqrt()
         sample = {k: (v.detach().cpu().numpy() if torch.is_tensor(v) else v) for k, v in sample.items()}
         for k, v in sample.items():
             self.rows.setdefault(k, []).append(v)
@@ -128,6 +130,8 @@ def _tb_values(sample: dict, member: int, tracking: bool) -> dict:
         "critic/weight_norm": np.linalg.norm(sample["Wc"][b]),
         "cost/accumulated": sample["J"][b],
     }
+    if "delta_points_rms" in sample:
+        values["critic/bellman_error_points_rms"] = sample["delta_points_rms"][b]
     for i, e in enumerate(sample["e"][b]):
         values[f"tracking/e{i + 1}"] = e
     if tracking:
@@ -263,6 +267,17 @@ def check_state(y: torch.Tensor, learner: OnlineActorCritic, blowup: float) -> s
     return None
 
 
+def resample_points(learner: OnlineActorCritic, index: int) -> bool:
+    """Redraw the extrapolation points for the interval ending at logging time ``index``
+    (when ``resample`` is on); True if the right-hand side changed.
+
+    Args:
+        learner: the closed loop.
+        index: logging index.
+    """
+    return learner.extrapolation is not None and learner.extrapolation.at_log_time(index)
+
+
 class Interrupted(Exception):
     """Raised (from a signal handler) to stop a run cleanly, as Ctrl-C does.
 
@@ -357,6 +372,7 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
             else:
                 state, start = ck.state, ck.next_index
                 torch.set_rng_state(ck.rng)
+                resample_points(L, start)  # the points the checkpoint's derivative was taken with
             last_good = _snapshot(state, start, recorder, wall_before + time.perf_counter() - wall0)
             next_save = state.t + ck_every
             blowup = cfg["solver"]["blowup"]
@@ -367,6 +383,8 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
                     status, reason, t_diverged = "diverged", f"{exc}", exc.t
                     break
                 sample = record(state.t, state.y)
+                if resample_points(L, i + 1):
+                    state.f, state.stats.nfev = L(state.t, state.y), state.stats.nfev + 1
                 last_good = _snapshot(state, i + 1, recorder, wall_before + time.perf_counter() - wall0)
                 if state.t >= next_save - 1e-9:
                     last_good.save(run_dir)

@@ -35,7 +35,7 @@ import torch
 
 from .build import PER_MEMBER, build
 from .config import ConfigError, apply_overrides, dump, load, parse_yaml
-from .runner import Recorder, check_state, log_sample, log_times, new_run_dir, summarize, write_json
+from .runner import Recorder, check_state, log_sample, log_times, new_run_dir, resample_points, summarize, write_json
 from .solvers import StepSizeUnderflow
 from .tblog import RunLogger
 
@@ -174,6 +174,8 @@ def simulate(cfgs: list[dict]) -> tuple:
                 break
             recorder.add(state.t, L, state.y)
             last_y, n = state.y.clone(), n + 1
+            if resample_points(L, n - 1) and state.f is not None:  # the index train uses
+                state.f = rhs(state.t, state.y)
     fate = [(s, r, k if k is not None else n) for s, r, k in fate]
     return problem, recorder.arrays(), fate, state.stats.as_dict(), time.perf_counter() - t0
 

@@ -1,0 +1,120 @@
+"""Bellman-error extrapolation [24]: the batched terms, and learning without probing noise."""
+import numpy as np
+import pytest
+import torch
+
+from mwmr_torch.build import build
+from mwmr_torch.config import ConfigError, load, resolve
+from mwmr_torch.laws import GradientCritic, ModifiedActor, NormalizedLeastSquares
+
+from conftest import CONFIGS
+from test_laws import F16_A, F16_B, riccati_weights
+from test_learning import learn, rel
+
+G = torch.Generator().manual_seed(5)
+
+
+def rand(*shape):
+    return torch.randn(*shape, dtype=torch.float64, generator=G)
+
+
+def test_critic_terms_are_the_point_average_of_29():
+    B, K, N = 2, 4, 5
+    sigma, delta = rand(B, K, N), rand(B, K)
+    A = rand(B, N, N)
+    Gamma = A @ A.transpose(-1, -2) + torch.eye(N, dtype=torch.float64)
+    law = NormalizedLeastSquares(eta_c=3.0, beta=0.2, nu=torch.tensor([0.5, 2.0], dtype=torch.float64))
+    Gs = sigma @ Gamma.transpose(-1, -2)
+    m2 = law.normalizer(sigma, Gs)
+    dW, dGamma = law.extrapolated(sigma, delta, Gamma, Gs, m2)
+    for b in range(B):
+        nu = float(law.nu[b])
+        ref_W = sum(-Gamma[b] @ sigma[b, k] * delta[b, k] / (1 + nu * sigma[b, k] @ Gamma[b] @ sigma[b, k])
+                    for k in range(K)) / K
+        ref_G = sum(-torch.outer(Gamma[b] @ sigma[b, k], Gamma[b] @ sigma[b, k]) / (1 + nu * sigma[b, k] @ Gamma[b] @ sigma[b, k])
+                    for k in range(K)) / K
+        assert torch.allclose(dW[b], ref_W, rtol=1e-12) and torch.allclose(dGamma[b], ref_G, rtol=1e-12)
+
+
+def test_gradient_critic_and_actor_terms():
+    B, K, N = 3, 2, 4
+    sigma, delta, Wa, Wc, D1 = rand(B, K, N), rand(B, K), rand(B, N), rand(B, N), rand(B, K, N)
+    law = GradientCritic(eta_c=2.0)
+    m2 = law.normalizer(sigma, None)
+    assert torch.allclose(m2, (1 + (sigma**2).sum(-1)) ** 2)
+    dW, dG = law.extrapolated(sigma, delta, None, None, m2)
+    assert dG is None and torch.allclose(dW, -(sigma * (delta / m2).unsqueeze(-1)).mean(1))
+    actor = ModifiedActor(eta_a1=1.0, eta_a2=0.0, eta_a=0.8)
+    ref = 0.8 / 4 * torch.stack([sum(D1[b, k] * (sigma[b, k] @ Wc[b]) / m2[b, k] for k in range(K)) / K for b in range(B)])
+    assert torch.allclose(actor.extrapolated(Wa, Wc, D1, sigma, m2), ref, rtol=1e-12)
+
+
+def test_points_fixed_or_redrawn_per_logging_index():
+    cfg = load(CONFIGS / "vl2010_nonlinear_extrapolation.yaml", ["critic.extrapolation.box=[0.5, 2.0]"])
+    ex = build(cfg).learner.extrapolation
+    pts = ex.points(torch.zeros(1, 2, dtype=torch.float64), 2)[0]
+    assert pts.shape == (30, 2) and pts[:, 0].abs().max() <= 0.5 and pts[:, 1].abs().max() <= 2.0
+    assert pts[:, 1].abs().max() > 1.5  # the box is used, not the unit cube
+    assert not ex.at_log_time(7)  # fixed points
+    ex.resample = True
+    assert ex.at_log_time(7)
+    a = ex.unit.clone()
+    ex.at_log_time(8)
+    assert not torch.equal(a, ex.unit)
+    ex.at_log_time(7)
+    assert torch.equal(a, ex.unit)  # the same draw for the same index (resume-safe)
+
+
+def test_reference_sampler_moves_with_each_members_reference():
+    cfg = load(CONFIGS / "paper_rho_pos.yaml", ["critic.extrapolation.points=5", "critic.extrapolation.sampler=reference",
+                                                "critic.extrapolation.box=0.1"])
+    L = build(cfg).learner
+    z = rand(3, 12)
+    pts = L.extrapolation.points(z, 6)
+    assert pts.shape == (3, 5, 12)
+    assert torch.equal(pts[:, :, 6:], z[:, None, 6:].expand(-1, 5, -1)) and pts[:, :, :6].abs().max() <= 0.1
+
+
+@pytest.mark.parametrize("over, key", [(["critic.extrapolation.points=-1"], "critic.extrapolation.points"),
+                                       (["critic.extrapolation.points=2.5"], "critic.extrapolation.points"),
+                                       (["critic.extrapolation.sampler=grid"], "critic.extrapolation.sampler"),
+                                       (["critic.extrapolation.eta_c2=-1"], "critic.extrapolation.eta_c2"),
+                                       (["critic.extrapolation.box=[1, 2, 3]"], "critic.extrapolation.box"),
+                                       (["critic.extrapolation.box=0"], "critic.extrapolation.box")])
+def test_bad_extrapolation_settings_name_the_key(over, key):
+    with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+        build(load(CONFIGS / "vl2010_nonlinear_extrapolation.yaml", over))
+
+
+def test_vl2010_nonlinear_learns_without_probing():
+    Wc, Wa = learn("vl2010_nonlinear_extrapolation.yaml", 20.0)
+    assert rel(Wc, [0.5, 0.0, 1.0]) < 0.01 and rel(Wa, [0.5, 0.0, 1.0]) < 0.01, (Wc, Wa)
+
+
+def test_f16_learns_riccati_weights_without_probing():
+    _, W = riccati_weights(F16_A, F16_B, np.eye(3), np.eye(1))
+    Wc, Wa = learn("vl2010_linear_f16_extrapolation.yaml", 20.0)
+    assert rel(Wc, W) < 0.01 and rel(Wa, W) < 0.01, (Wc, W)
+
+
+def test_without_extrapolation_or_probing_f16_does_not_learn():
+    _, W = riccati_weights(F16_A, F16_B, np.eye(3), np.eye(1))
+    Wc, _ = learn("vl2010_linear_f16_extrapolation.yaml", 20.0, ["critic.extrapolation.points=0"])
+    assert rel(Wc, W) > 0.1, Wc
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_random_stabilizable_linear_systems_learn_riccati_weights(seed):
+    rng = np.random.default_rng(seed)
+    n, m = 3, 1 + seed % 2
+    A, B = rng.normal(size=(n, n)), rng.normal(size=(n, m))
+    assert np.linalg.matrix_rank(np.hstack([np.linalg.matrix_power(A, k) @ B for k in range(n)])) == n
+    _, W = riccati_weights(A, B, np.eye(n), np.eye(m))
+    _, W0 = riccati_weights(A, B, 5 * np.eye(n), np.eye(m))  # an admissible, non-optimal start
+    cfg = load(CONFIGS / "vl2010_linear_f16_extrapolation.yaml",
+               [f"plant.A={A.tolist()}", f"plant.B={B.tolist()}", f"critic.W0={W0.tolist()}", f"actor.W0={W0.tolist()}"])
+    p = build(cfg)
+    with torch.no_grad():
+        st = p.solver.advance(p.learner, p.solver.init(p.learner, 0.0, p.y0), 30.0)
+    Wc = p.learner.unpack(st.y, "Wc")[0].numpy()
+    assert rel(Wc, W) < 0.01, (Wc, W)
