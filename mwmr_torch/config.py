@@ -38,7 +38,7 @@ DEFAULTS: dict[str, Any] = {
     "probing": {"kind": "paper", "scale": 1.0, "until": INF, "channels": "same", "shift": 5.0,
                 "amplitudes": None, "frequencies": None, "phases": None, "decay": 0.0},
     "solver": {"method": "dopri5", "dt": None, "rtol": 1e-6, "atol": 1e-8, "max_step": INF,
-               "min_step": 1e-10, "blowup": 1e6},
+               "min_step": 1e-10, "blowup": 1e6, "compile": False},
     "logging": {"every": 0.1},
     "checkpoint": {"every": 10.0},
 }

@@ -188,7 +188,8 @@ def leaf_paths(d, prefix=()):
 PATHS = sorted(leaf_paths(DEFAULTS)) + [("plant",), ("critic",), ("nonsense",), ("critic", "etac")]
 # keys whose valid values could make a run arbitrarily long get only invalid values
 LONG_RUNNING = {("duration",), ("solver", "dt"), ("solver", "min_step"), ("solver", "max_step"), ("solver", "rtol"),
-                ("solver", "atol"), ("logging", "every"), ("checkpoint", "every"), ("solver", "method")}
+                ("solver", "atol"), ("logging", "every"), ("checkpoint", "every"), ("solver", "method"),
+                ("solver", "compile")}  # true compiles for ~40 s: tested on its own (test_solvers)
 anything = st.one_of(st.none(), st.booleans(), st.integers(-5, 5), st.floats(allow_nan=True, allow_infinity=True),
                      st.text(max_size=5), st.lists(st.floats(-3, 3), max_size=4),
                      st.lists(st.lists(st.integers(-2, 2), max_size=3), max_size=3),

@@ -127,3 +127,48 @@ def test_dopri5_start_with_an_overflowing_derivative_does_not_crash():
     solver = Dopri5(rtol=1e-6, atol=1e-8, min_step=1e-8)
     with pytest.raises(StepSizeUnderflow):
         solve(solver, f, torch.ones(1, 2), 1.0)
+
+
+def _learn_half_second(*overrides):
+    from mwmr_torch.build import build
+    from mwmr_torch.config import load
+
+    from conftest import CONFIGS
+    p = build(load(CONFIGS / "vl2010_nonlinear.yaml", ["duration=0.5", *overrides]))
+    with torch.no_grad():
+        st = p.solver.advance(p.learner, p.solver.init(p.learner, 0.0, p.y0), 0.5)
+    return st
+
+
+def test_compiled_step_equals_the_eager_step():
+    eager = _learn_half_second()
+    compiled = _learn_half_second("solver.compile=true")
+    assert compiled.stats.as_dict() == eager.stats.as_dict()
+    assert torch.allclose(compiled.y, eager.y, rtol=1e-12, atol=1e-14)
+
+
+def test_compile_failure_falls_back_to_eager_with_a_warning(monkeypatch):
+    import torch._inductor.exc as inductor_exc
+
+    def broken_compile(fn, **kw):
+        def call(*args):
+            raise inductor_exc.CppCompileError(["c++"], "no C++ compiler here")
+        return call
+
+    eager = _learn_half_second()
+    monkeypatch.setattr(torch, "compile", broken_compile)
+    with pytest.warns(RuntimeWarning, match="torch.compile failed.*stepping eagerly"):
+        fallback = _learn_half_second("solver.compile=true")
+    assert torch.equal(fallback.y, eager.y)
+
+
+def test_errors_of_the_right_hand_side_are_not_hidden_by_the_fallback():
+    solver = Dopri5(compile=True)
+
+    def bad(t, y):
+        raise ValueError("shape mismatch in the user's model")
+
+    state = solver.init(lambda t, y: -y, 0.0, torch.ones(1, 2, dtype=torch.float64))
+    # dynamo reports the error as untraceable; the eager retry then raises it as it is
+    with pytest.raises(ValueError, match="shape mismatch"), pytest.warns(RuntimeWarning):
+        solver.step(bad, state, 1.0)

@@ -5,7 +5,7 @@ from .fixed import RK4, Euler, FixedStep
 
 
 def make_solver(method: str, dt: float | None = None, rtol: float = 1e-6, atol: float = 1e-8,
-                max_step: float = float("inf"), min_step: float = 1e-10) -> Solver:
+                max_step: float = float("inf"), min_step: float = 1e-10, compile: bool = False) -> Solver:
     """Build a solver by name.
 
     Args:
@@ -15,13 +15,15 @@ def make_solver(method: str, dt: float | None = None, rtol: float = 1e-6, atol: 
         atol: absolute tolerance (dopri5).
         max_step: largest step (dopri5).
         min_step: smallest step before :class:`StepSizeUnderflow` (dopri5).
+        compile: compile each whole trial step with torch.compile (dopri5; ignored by the
+            fixed-step methods).
     """
     if method == "euler":
         return Euler(dt)
     if method == "rk4":
         return RK4(dt)
     if method == "dopri5":
-        return Dopri5(rtol=rtol, atol=atol, dt=dt, max_step=max_step, min_step=min_step)
+        return Dopri5(rtol=rtol, atol=atol, dt=dt, max_step=max_step, min_step=min_step, compile=compile)
     raise ValueError(f"unknown solver method {method!r}")
 
 
