@@ -5,7 +5,7 @@
     mwmr-torch report RUN_DIR
     mwmr-torch diagnose RUN_DIR [--window S]
     mwmr-torch table RUN_DIR...
-    mwmr-torch sweep SWEEP.yaml [--out DIR] [--no-batch]
+    mwmr-torch sweep SWEEP.yaml [--out DIR] [--no-batch] [--backend local|ray] [--address ADDR]
     mwmr-torch compare CONFIG.yaml [--set ...] [--out DIR] [--frozen RUN_DIR]
 """
 from __future__ import annotations
@@ -46,6 +46,9 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("sweep", help="sweep YAML file")
     sw.add_argument("--out", default="runs", help="parent folder of the sweep folder (default: runs)")
     sw.add_argument("--no-batch", action="store_true", help="run every member on its own (for comparison)")
+    sw.add_argument("--backend", choices=("local", "ray"), default="local",
+                    help="where the jobs (one per batch) run: here, or on Ray (pip install 'mwmr-torch[ray]')")
+    sw.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray instance)")
     tb = sub.add_parser("table", help="a markdown table of run folders' summaries")
     tb.add_argument("run_dirs", nargs="+", help="run folders (or folders holding run folders)")
     d = sub.add_parser("diagnose", help="persistence of excitation per window and Theorem 1's gain conditions")
@@ -120,7 +123,8 @@ def _report(args) -> int:
 def _sweep(args) -> int:
     from .sweep import sweep
 
-    out = sweep(args.sweep, args.out, batch=not args.no_batch, log=lambda s: print(s, file=sys.stderr))
+    out = sweep(args.sweep, args.out, batch=not args.no_batch, log=lambda s: print(s, file=sys.stderr),
+                backend=args.backend, address=args.address)
     print((out / "sweep.md").read_text())
     print(out)
     return 0

@@ -204,35 +204,118 @@ def _write_member(parent: Path, index: int, swept: dict, cfg: dict, problem, arr
             "nfev": stats["nfev"], "wall_seconds": wall, "batch_size": batch, "run": run_dir.name}
 
 
-def sweep(path: str | Path, out_dir: str | Path = "runs", batch: bool = True, log=print) -> Path:
+def run_group(cfgs: list[dict]) -> tuple[list[tuple], bool]:
+    """One job: simulate a group of compatible members (as one batch); when its shared step
+    underflows, rerun its members one by one. Returns plain data only, so the job can run
+    in another process or on another machine.
+
+    Args:
+        cfgs: the group's configs.
+
+    Returns:
+        (per member ``(arrays, fate, stats, wall, index in arrays, batch size)``, whether the
+        members were rerun one by one).
+    """
+    _, arrays, fate, stats, wall = simulate(cfgs)
+    underflow = any(f[0] == "diverged" and "step size" in (f[1] or "") for f in fate)
+    if underflow and len(cfgs) > 1:
+        out = []
+        for c in cfgs:
+            _, a1, f1, s1, w1 = simulate([c])
+            out.append((a1, f1[0], s1, w1, 0, 1))
+        return out, True
+    return [(arrays, fate[b], stats, wall, b, len(cfgs)) for b in range(len(cfgs))], False
+
+
+def _local_jobs(groups: list[list[dict]], log):
+    for g, cfgs in enumerate(groups):
+        log(f"group {g + 1}/{len(groups)}: {len(cfgs)} member(s)")
+        yield g, run_group(cfgs)
+
+
+def _ray_jobs(groups: list[list[dict]], log, address: str | None):
+    try:
+        import ray
+    except ImportError:
+        raise ConfigError("", "--backend ray needs Ray: pip install 'mwmr-torch[ray]'") from None
+    _check_reachable(address)
+    started = not ray.is_initialized()
+    if started:
+        try:
+            ray.init(address=address, include_dashboard=False, log_to_driver=False)
+        except (ConnectionError, RuntimeError, ValueError) as exc:
+            raise ConfigError("", f"cannot reach the Ray cluster at {address!r}: {exc}") from None
+    try:
+        job = ray.remote(run_group)
+        pending = {job.remote(cfgs): g for g, cfgs in enumerate(groups)}
+        log(f"{len(groups)} job(s) sent to Ray ({ray.cluster_resources().get('CPU', 0):g} CPUs)")
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1)
+            g = pending.pop(done[0])
+            try:
+                result = ray.get(done[0])
+            except ray.exceptions.RayTaskError as exc:  # report the job's own error, not Ray's wrapper
+                cause = getattr(exc, "cause", None)
+                raise (cause if isinstance(cause, Exception) else exc) from None
+            log(f"group {g + 1}/{len(groups)} done: {len(groups[g])} member(s)")
+            yield g, result
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def _check_reachable(address: str | None, timeout: float = 5.0) -> None:
+    """Fail fast on a ``host:port`` nobody listens on (Ray itself retries for minutes)."""
+    if not address or address == "auto" or "://" in address:
+        return
+    import socket
+
+    host, _, port = address.rpartition(":")
+    try:
+        with socket.create_connection((host or "127.0.0.1", int(port)), timeout=timeout):
+            pass
+    except (OSError, ValueError) as exc:
+        raise ConfigError("", f"cannot reach the Ray cluster at {address!r}: {exc}") from None
+
+
+BACKENDS = ("local", "ray")
+
+
+def sweep(path: str | Path, out_dir: str | Path = "runs", batch: bool = True, log=print,
+          backend: str = "local", address: str | None = None) -> Path:
     """Run a sweep file; returns the sweep folder.
+
+    Each group of compatible members is one job: run here one after another (``local``) or
+    sent to a Ray cluster (``ray``; a local Ray instance unless ``address`` is given). Run
+    folders and tables are written here, from the jobs' results.
 
     Args:
         path: the sweep YAML file.
         out_dir: parent of the sweep folder.
         batch: run compatible members as one batch (False: one by one, for comparison).
         log: where progress lines go.
+        backend: ``"local"`` or ``"ray"``.
+        address: Ray cluster address (``ray`` backend; None starts a local instance).
     """
+    if backend not in BACKENDS:
+        raise ConfigError("", f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
     spec, members = load_sweep(path)
     groups: dict[str, list[int]] = {}
     for i, (_, cfg) in enumerate(members):
         groups.setdefault(_structure_key(cfg) if batch else str(i), []).append(i)
-    sweep_dir = new_run_dir(out_dir, spec["name"])
+    index = list(groups.values())
+    group_cfgs = [[members[i][1] for i in idx] for idx in index]
+    problems = [build(cfgs) for cfgs in group_cfgs]  # any config error surfaces here, before a job starts
+    jobs = _local_jobs(group_cfgs, log) if backend == "local" else _ray_jobs(group_cfgs, log, address)
+    sweep_dir = None
     rows = [None] * len(members)
-    for g, idx in enumerate(groups.values()):
-        cfgs = [members[i][1] for i in idx]
-        log(f"group {g + 1}/{len(groups)}: {len(idx)} member(s)")
-        problem, arrays, fate, stats, wall = simulate(cfgs)
-        underflow = any(f[0] == "diverged" and "step size" in (f[1] or "") for f in fate)
-        if underflow and len(idx) > 1:
-            log("  the batch's shared step underflowed; rerunning its members one by one")
-            for i in idx:
-                p1, a1, f1, st1, w1 = simulate([members[i][1]])
-                rows[i] = _write_member(sweep_dir, i, members[i][0], members[i][1], p1, a1, f1[0], st1, w1, 0, 1)
-            continue
-        for b, i in enumerate(idx):
-            rows[i] = _write_member(sweep_dir, i, members[i][0], members[i][1], problem, arrays, fate[b],
-                                    stats, wall, b, len(idx))
+    for g, (results, reran) in jobs:
+        sweep_dir = sweep_dir or new_run_dir(out_dir, spec["name"])  # after the jobs could start
+        if reran:
+            log(f"  group {g + 1}: the batch's shared step underflowed; its members were rerun one by one")
+        for (arrays, fate, stats, wall, b, size), i in zip(results, index[g]):
+            p = problems[g] if not reran else build([members[i][1]])  # the layout and basis of the summaries
+            rows[i] = _write_member(sweep_dir, i, members[i][0], members[i][1], p, arrays, fate, stats, wall, b, size)
     _tables(sweep_dir, rows)
     if spec.get("plot"):
         _plot(sweep_dir, rows, spec["plot"])

@@ -93,3 +93,38 @@ grid:
     assert ra[0]["batch_size"] == "2"
     assert float(ra[1]["error_band_abs_max"]) == pytest.approx(float(rb[1]["error_band_abs_max"]), rel=1e-4)
     assert float(ra[0]["cost"]) == pytest.approx(float(rb[0]["cost"]), rel=1e-3)
+
+
+RAY_SWEEP = """name: on_ray
+base: {base}
+set: {{duration: 0.5}}
+grid:
+  critic.eta_c: [5.0, 10.0]
+  basis.degrees: [[2], [2, 4]]
+"""
+
+
+def test_ray_backend_runs_each_batch_as_a_job_and_matches_local(tmp_path):
+    pytest.importorskip("ray")
+    text = RAY_SWEEP.format(base=CONFIGS / "vl2010_nonlinear.yaml")
+    r, out = run_sweep(tmp_path, text, "--backend", "ray")
+    assert r.returncode == 0, r.stderr
+    assert "2 job(s) sent to Ray" in r.stderr  # two bases: two batches, two jobs
+    r2, out2 = run_sweep(tmp_path, text)
+    assert r2.returncode == 0, r2.stderr
+    (a,), (b,) = list(out.iterdir()), list(out2.iterdir())
+    ra, rb = rows(a), rows(b)
+    assert len(ra) == 4 and [x["batch_size"] for x in ra] == ["2"] * 4
+    for x, y in zip(ra, rb):
+        assert x["status"] == y["status"] == "completed"
+        assert float(x["cost"]) == pytest.approx(float(y["cost"]), rel=1e-12)
+        assert float(x["weight_gap_relative"]) == pytest.approx(float(y["weight_gap_relative"]), rel=1e-9, abs=1e-15)
+
+
+def test_unreachable_ray_cluster_is_one_clear_error(tmp_path):
+    pytest.importorskip("ray")
+    text = RAY_SWEEP.format(base=CONFIGS / "vl2010_nonlinear.yaml")
+    r, out = run_sweep(tmp_path, text, "--backend", "ray", "--address", "127.0.0.1:1")
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert "Ray" in r.stderr.strip().splitlines()[-1]
+    assert not out.exists() or not any(out.iterdir())
