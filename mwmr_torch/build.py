@@ -13,6 +13,7 @@ import torch
 
 from .actor import Actor
 from .bases import Basis, MLPBasis, PolynomialBasis, monomials, paper51
+from .bases.training import BellmanTrainer
 from .config import ConfigError
 from .cost import Cost
 from .critic import Critic
@@ -44,12 +45,14 @@ class Problem:
         solver: the stepper.
         y0: joint initial state ``(B, D)``.
         configs: the member configs.
+        trainer: the slow-time-scale trainer of the basis' hidden layers (None: fixed).
     """
 
     learner: OnlineActorCritic
     solver: Solver
     y0: torch.Tensor
     configs: list
+    trainer: BellmanTrainer | None = None
 
 
 def _get(cfg, path):
@@ -362,4 +365,24 @@ def build(cfgs: dict | list[dict], basis: Basis | None = None) -> Problem:
     solver = make_solver(s["method"], s["dt"], s["rtol"], s["atol"], s["max_step"], s["min_step"], s["compile"])
     xr0 = task.reference.initial_state().expand(len(cfgs), -1) if task.reference_dim else mt["x0"][:, :0]
     y0 = learner.initial_state(mt["x0"], xr0)
-    return Problem(learner, solver, y0, cfgs)
+    return Problem(learner, solver, y0, cfgs, build_trainer(cfg, learner, len(cfgs)))
+
+
+def build_trainer(cfg: dict, learner: OnlineActorCritic, batch: int) -> BellmanTrainer | None:
+    """The hidden-layer trainer of ``basis.train`` (None when ``lr`` is 0).
+
+    Args:
+        cfg: validated config.
+        learner: the built closed loop.
+        batch: number of members (trained features cannot be shared by a batch).
+    """
+    tr = cfg["basis"]["train"]
+    if not tr["lr"]:
+        return None
+    if batch > 1:
+        raise ConfigError("basis.train.lr", "trained hidden layers would be shared by every member of a batch; "
+                                            "train members one at a time (mwmr-torch train)")
+    try:
+        return BellmanTrainer(learner, tr["lr"], tr["every"], tr["optimizer"], tr["steps"])
+    except ValueError as exc:
+        raise ConfigError("basis.train.lr", str(exc)) from None

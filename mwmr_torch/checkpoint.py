@@ -41,6 +41,7 @@ class Checkpoint:
         wall: wall-clock seconds spent so far.
         rng: ``torch.get_rng_state()`` at that point.
         n_rows: number of samples up to and including ``state.t`` (all of ``rows`` if None).
+        extra: state outside the ODE (the hidden-layer trainer's), or None.
     """
 
     state: SolverState
@@ -49,6 +50,7 @@ class Checkpoint:
     wall: float
     rng: torch.Tensor
     n_rows: int | None = None
+    extra: dict | None = None
 
     def __post_init__(self):
         if self.n_rows is None:
@@ -66,7 +68,7 @@ class Checkpoint:
             "stats": s.stats.as_dict(), "next_index": self.next_index,
             # stacked: pickling thousands of small arrays one by one made saving O(seconds)
             "rows": {k: np.stack(v[: self.n_rows]) for k, v in self.rows.items() if self.n_rows},
-            "wall": self.wall, "rng": self.rng,
+            "wall": self.wall, "rng": self.rng, "extra": self.extra,
         }
         path = Path(run_dir) / FILENAME
         tmp = path.with_name(path.name + ".tmp")
@@ -103,4 +105,4 @@ class Checkpoint:
         stats = SolverStats(**data["stats"])
         state = SolverState(t=float(data["t"]), y=y, dt=float(data["dt"]), f=data["f"], stats=stats)
         rows = {k: list(v) for k, v in data["rows"].items()}
-        return Checkpoint(state, int(data["next_index"]), rows, float(data["wall"]), data["rng"])
+        return Checkpoint(state, int(data["next_index"]), rows, float(data["wall"]), data["rng"], extra=data.get("extra"))

@@ -192,6 +192,9 @@ def compare(cfg: dict, out_dir: str | Path = "runs", frozen: str | Path | None =
     if cfg["plant"]["kind"] != "mecanum3" or cfg["task"]["kind"] != "tracking":
         raise ConfigError("plant.kind", "compare needs the mecanum3 tracking task")
     problem = build(cfg)
+    if problem.trainer is not None:
+        raise ConfigError("basis.train.lr", "compare keeps the hidden layers fixed; train with mwmr-torch train, "
+                                            "then compare --frozen RUN_DIR")
     extra = []
     if frozen is not None:
         W = frozen_weights(frozen)

@@ -30,7 +30,9 @@ DEFAULTS: dict[str, Any] = {
     },
     "cost": {"Q": 1.0, "R": 1.0, "discount": 0.0, "lambda_m": {"kind": "none", "k": 0.0}},
     "basis": {"kind": "paper51", "degrees": [2], "coords": None, "coefficient": 1.0,
-              "exponents": None, "coefficients": None, "widths": [32], "size": 16, "activation": "tanh"},
+              "exponents": None, "coefficients": None, "widths": [32], "size": 16, "activation": "tanh",
+              # hidden layers trained on δ² (slow time scale); lr: 0 keeps them fixed
+              "train": {"lr": 0.0, "every": 1.0, "optimizer": "adam", "steps": 1}},
     "critic": {"law": "normalized_ls", "W0": 0.0, "Gamma0": 1.0, "eta_c": 1.0, "beta": 0.001, "nu": 1.0,
                # Bellman-error extrapolation [24]; points: 0 is off
                "extrapolation": {"points": 0, "sampler": "box", "box": 1.0, "eta_c2": 1.0, "resample": False}},
@@ -53,6 +55,7 @@ CHOICES = {
     ("cost", "lambda_m", "kind"): ("none", "quadratic"),
     ("basis", "kind"): ("paper51", "polynomial", "mlp"),
     ("basis", "activation"): ("tanh", "softplus", "silu", "sigmoid"),
+    ("basis", "train", "optimizer"): ("adam", "sgd"),
     ("critic", "law"): ("normalized_ls", "gradient"),
     ("critic", "extrapolation", "sampler"): ("box", "reference"),
     ("actor", "law"): ("modified", "vl2010"),
@@ -63,13 +66,14 @@ CHOICES = {
 
 NON_NEGATIVE = {
     ("cost", "discount"), ("cost", "lambda_m", "k"), ("critic", "eta_c"), ("critic", "beta"), ("critic", "nu"),
-    ("critic", "extrapolation", "eta_c2"),
+    ("critic", "extrapolation", "eta_c2"), ("basis", "train", "lr"),
     ("actor", "eta_a1"), ("actor", "eta_a2"), ("actor", "eta_a"), ("probing", "scale"), ("probing", "until"),
     ("probing", "decay"), ("probing", "shift"),
 }
 POSITIVE = {
     ("duration",), ("solver", "dt"), ("solver", "rtol"), ("solver", "atol"), ("solver", "max_step"),
     ("solver", "min_step"), ("solver", "blowup"), ("logging", "every"), ("checkpoint", "every"),
+    ("basis", "train", "every"),
 }
 
 
@@ -152,6 +156,9 @@ def _validate(cfg: dict, defaults: dict, path: tuple = ()) -> None:
         elif p == ("seed",):
             if not isinstance(value, int) or isinstance(value, bool):
                 raise ConfigError("seed", f"must be an integer, got {value!r}")
+        elif p == ("basis", "train", "steps"):
+            if not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= 1000:
+                raise ConfigError(dotted(p), f"must be an integer from 1 to 1000, got {value!r}")
         elif p == ("critic", "extrapolation", "points"):
             if not isinstance(value, int) or isinstance(value, bool) or not 0 <= value <= 100_000:
                 raise ConfigError(dotted(p), f"must be an integer from 0 (off) to 100000, got {value!r}")

@@ -142,6 +142,30 @@ class OnlineActorCritic(nn.Module):
         parts.append((r + self.cost.control_cost(u)).unsqueeze(-1))  # accumulated U along the run
         return Evaluation(z, u_hat, u, tau, delta, sigma, m2, torch.cat(parts, -1), delta_points)
 
+    def at_points(self, zk: torch.Tensor, Wc: torch.Tensor, Wa: torch.Tensor, per_member: int = 1,
+                  create_graph: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """σ, δ (28) and D₁Ŵa with the learner's model at arbitrary points (no plant involved).
+
+        Args:
+            zk: points ``(M, n_z)``; consecutive blocks of ``per_member`` rows belong to one
+                batch member (for per-member discounts).
+            Wc: critic weights, one row per point ``(M, N)``.
+            Wa: actor weights ``(M, N)``.
+            per_member: points per batch member.
+            create_graph: keep δ differentiable in the basis' parameters.
+        """
+        F, G, _ = self.task.model(zk)                              # the learner's model at z_k
+        phi, dphi = self.basis.value_and_jacobian(zk, create_graph)
+        dphi_G = dphi @ G
+        u = self.actor.control(dphi_G, Wa)                         # û(z_k) (26)
+        gamma = self.cost.discount.reshape(-1, 1)
+        gamma = gamma.repeat_interleave(per_member, 0) if gamma.shape[0] > 1 else gamma
+        Gu = (G @ u.unsqueeze(-1)).squeeze(-1)
+        sigma = (dphi @ (F + Gu).unsqueeze(-1)).squeeze(-1) - gamma * phi
+        delta = self.cost.state_cost(zk) + self.cost.control_cost(u) + (sigma * Wc).sum(-1)   # (28)
+        D1Wa = -2 * (dphi_G @ u.unsqueeze(-1)).squeeze(-1)
+        return sigma, delta, D1Wa
+
     def extrapolated(self, z: torch.Tensor, Wc: torch.Tensor, Wa: torch.Tensor, Gamma: torch.Tensor | None):
         """The laws' extrapolation terms (before η_c2) from δ at the K points of every
         member, all B·K points in one batch.
@@ -157,17 +181,7 @@ class OnlineActorCritic(nn.Module):
         """
         B, K = z.shape[0], self.extrapolation.K
         zk = self.extrapolation.points(z, self.task.error_dim).reshape(B * K, -1)
-        F, G, _ = self.task.model(zk)                              # the learner's model at z_k
-        phi, dphi = self.basis.value_and_jacobian(zk)
-        dphi_G = dphi @ G
-        Wa_k, Wc_k = Wa.repeat_interleave(K, 0), Wc.repeat_interleave(K, 0)
-        u = self.actor.control(dphi_G, Wa_k)                       # û(z_k) (26)
-        gamma = self.cost.discount.reshape(-1, 1)
-        gamma = gamma.repeat_interleave(K, 0) if gamma.shape[0] > 1 else gamma
-        Gu = (G @ u.unsqueeze(-1)).squeeze(-1)
-        sigma = (dphi @ (F + Gu).unsqueeze(-1)).squeeze(-1) - gamma * phi
-        delta = self.cost.state_cost(zk) + self.cost.control_cost(u) + (sigma * Wc_k).sum(-1)   # (28) at z_k
-        D1Wa = -2 * (dphi_G @ u.unsqueeze(-1)).squeeze(-1)
+        sigma, delta, D1Wa = self.at_points(zk, Wc.repeat_interleave(K, 0), Wa.repeat_interleave(K, 0), K)
         sigma, delta, D1Wa = sigma.reshape(B, K, -1), delta.reshape(B, K), D1Wa.reshape(B, K, -1)
         Gamma_sigma = sigma @ Gamma.transpose(-1, -2) if Gamma is not None else None
         m2 = self.critic.law.normalizer(sigma, Gamma_sigma)

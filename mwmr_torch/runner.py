@@ -341,7 +341,7 @@ def resume(run_dir: str | Path, progress: bool | None = None) -> Path:
 
 def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, progress: bool | None) -> Path:
     """Integrate from log time to log time, logging, checkpointing, and finish the folder."""
-    L, solver = problem.learner, problem.solver
+    L, solver, trainer = problem.learner, problem.solver, problem.trainer
     duration, every = cfg["duration"], cfg["logging"]["every"]
     times = log_times(duration, every, [cfg["probing"]["until"]])
     ck_every = cfg["checkpoint"]["every"]
@@ -372,8 +372,10 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
             else:
                 state, start = ck.state, ck.next_index
                 torch.set_rng_state(ck.rng)
+                if trainer is not None and ck.extra:
+                    trainer.load_state_dict(ck.extra["trainer"])
                 resample_points(L, start)  # the points the checkpoint's derivative was taken with
-            last_good = _snapshot(state, start, recorder, wall_before + time.perf_counter() - wall0)
+            last_good = _snapshot(state, start, recorder, wall_before + time.perf_counter() - wall0, trainer)
             next_save = state.t + ck_every
             blowup = cfg["solver"]["blowup"]
             for i in range(start, len(times)):
@@ -383,9 +385,16 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
                     status, reason, t_diverged = "diverged", f"{exc}", exc.t
                     break
                 sample = record(state.t, state.y)
-                if resample_points(L, i + 1):
+                changed = resample_points(L, i + 1)
+                if trainer is not None:  # the slow time scale: hidden layers on δ²
+                    trainer.observe(L.task.z(L.unpack(state.y, "x"), L.unpack(state.y, "xr")))
+                    if trainer.due(state.t):
+                        loss = trainer.update(state.t, state.y)
+                        logger.scalars(int(round(state.t * 1000)), {"basis/bellman_loss": loss})
+                        changed = True
+                if changed:  # the right-hand side changed: the kept derivative is stale
                     state.f, state.stats.nfev = L(state.t, state.y), state.stats.nfev + 1
-                last_good = _snapshot(state, i + 1, recorder, wall_before + time.perf_counter() - wall0)
+                last_good = _snapshot(state, i + 1, recorder, wall_before + time.perf_counter() - wall0, trainer)
                 if state.t >= next_save - 1e-9:
                     last_good.save(run_dir)
                     next_save += ck_every
@@ -424,6 +433,7 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
     return run_dir
 
 
-def _snapshot(state, next_index: int, recorder: "Recorder", wall: float) -> Checkpoint:
+def _snapshot(state, next_index: int, recorder: "Recorder", wall: float, trainer=None) -> Checkpoint:
     s = SolverState(t=state.t, y=state.y, dt=state.dt, f=state.f, stats=SolverStats(**state.stats.as_dict()))
-    return Checkpoint(s, next_index, recorder.rows, wall, torch.get_rng_state(), n_rows=len(recorder.rows["t"]))
+    return Checkpoint(s, next_index, recorder.rows, wall, torch.get_rng_state(), n_rows=len(recorder.rows["t"]),
+                      extra={"trainer": trainer.state_dict()} if trainer is not None else None)

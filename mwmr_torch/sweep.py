@@ -306,6 +306,8 @@ def sweep(path: str | Path, out_dir: str | Path = "runs", batch: bool = True, lo
     index = list(groups.values())
     group_cfgs = [[members[i][1] for i in idx] for idx in index]
     problems = [build(cfgs) for cfgs in group_cfgs]  # any config error surfaces here, before a job starts
+    if any(p.trainer is not None for p in problems):
+        raise ConfigError("basis.train.lr", "sweeps keep the hidden layers fixed; train such members with mwmr-torch train")
     jobs = _local_jobs(group_cfgs, log) if backend == "local" else _ray_jobs(group_cfgs, log, address)
     sweep_dir = None
     rows = [None] * len(members)

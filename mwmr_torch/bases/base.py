@@ -40,16 +40,18 @@ class Basis(nn.Module, abc.ABC):
             ``(B, N)``.
         """
 
-    def value_and_jacobian(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def value_and_jacobian(self, z: torch.Tensor, create_graph: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
         """φ(z) ``(B, N)`` and ∇φ(z) ``(B, N, n_z)`` by autograd.
 
         Args:
             z: ``(B, n_z)``.
+            create_graph: keep both differentiable with respect to the basis' parameters
+                (to train hidden layers on a loss built from ∇φ); uses the reverse mode.
         """
         B, nz = z.shape
         mode = self.jacobian_mode
         if mode == "auto":
-            mode = "reverse" if B * self.size <= 2048 else "forward"
+            mode = "reverse" if B * self.size <= 2048 or create_graph else "forward"
         if mode == "forward":
             eye = torch.eye(nz, dtype=z.dtype, device=z.device)
             # copy k of the batch carries tangent e_k: one JVP gives every column
@@ -62,8 +64,10 @@ class Basis(nn.Module, abc.ABC):
                 out = self(zz).reshape(N, B, N)
                 # copy n of the batch keeps output n: one VJP gives every row
                 phi = torch.diagonal(out, dim1=0, dim2=2)
-                (dphi,) = torch.autograd.grad(phi.sum(), zz)
-            return phi.detach(), dphi.reshape(N, B, nz).transpose(0, 1)
+                (dphi,) = torch.autograd.grad(phi.sum(), zz, create_graph=create_graph)
+            if not create_graph:
+                phi = phi.detach()
+            return phi, dphi.reshape(N, B, nz).transpose(0, 1)
         raise ValueError(f"unknown jacobian_mode {self.jacobian_mode!r}")
 
 

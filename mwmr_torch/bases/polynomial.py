@@ -70,16 +70,18 @@ class PolynomialBasis(Basis):
             out = out * factors[..., k]
         return out
 
-    def value_and_jacobian(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def value_and_jacobian(self, z: torch.Tensor, create_graph: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
         """φ(z) ``(B, N)`` and ∇φ(z) ``(B, N, n_z)``; closed form in mode ``"auto"``.
 
         ∂φ_n/∂z_j = c_n e z_j^(e−1) ∏(other factors of term n), for the slot holding z_j^e.
 
         Args:
             z: ``(B, n_z)``.
+            create_graph: as :meth:`Basis.value_and_jacobian` (the closed form is
+                differentiable as it is).
         """
         if self.jacobian_mode != "auto":
-            return super().value_and_jacobian(z)
+            return super().value_and_jacobian(z, create_graph)
         table = self._powers(z)
         factors = table[:, self.factor_index]                     # (B, N, a): z_j^e per slot
         lower = table[:, (self.factor_index - self.in_dim).clamp(min=0)]   # z_j^(e−1)

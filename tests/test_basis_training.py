@@ -1,0 +1,87 @@
+"""The slow time scale: hidden layers of an MLP basis trained on the squared Bellman error."""
+import pytest
+import torch
+
+from mwmr_torch.build import build
+from mwmr_torch.config import ConfigError, load
+
+from conftest import CONFIGS
+
+MLP = ["basis.kind=mlp", "basis.size=6", "basis.widths=[8]", "basis.train.lr=0.01", "basis.train.every=0.5"]
+
+
+def problem(*extra):
+    return build(load(CONFIGS / "vl2010_nonlinear_extrapolation.yaml", [*MLP, *extra]))
+
+
+def test_loss_gradient_through_the_autograd_jacobian_matches_finite_differences():
+    p = problem()
+    tr, y = p.trainer, p.y0.clone()
+    tr.observe(torch.tensor([[0.3, -0.7]], dtype=torch.float64))
+    params = tr.params
+    for q in params:
+        q.requires_grad_(True)
+    with torch.enable_grad():
+        grads = torch.autograd.grad(tr.loss(y), params)
+    for q in params:
+        q.requires_grad_(False)
+    g = torch.Generator().manual_seed(0)
+    v = [torch.randn(q.shape, dtype=q.dtype, generator=g) for q in params]
+    eps = 1e-6
+
+    def loss_at(s):
+        with torch.no_grad():
+            for q, d in zip(params, v):
+                q.add_(s * eps * d)
+            out = float(tr.loss(y))
+            for q, d in zip(params, v):
+                q.sub_(s * eps * d)
+        return out
+
+    fd = (loss_at(1) - loss_at(-1)) / (2 * eps)
+    an = sum(float((gq * d).sum()) for gq, d in zip(grads, v))
+    assert an == pytest.approx(fd, rel=1e-5)
+
+
+def test_updates_lower_the_bellman_loss_and_restore_fixed_parameters():
+    p = problem("basis.train.steps=50")
+    tr, y = p.trainer, p.y0.clone()
+    tr.observe(torch.tensor([[0.5, 0.5]], dtype=torch.float64))
+    before = tr.update(0.5, y)
+    tr.observe(torch.tensor([[0.5, 0.5]], dtype=torch.float64))
+    with torch.no_grad():
+        after = float(tr.loss(y))
+    assert after < 0.5 * before
+    assert not any(q.requires_grad for q in tr.params) and tr.next_update == pytest.approx(1.0)
+
+
+def test_value_and_jacobian_with_graph_equals_without():
+    basis = problem().learner.basis
+    z = torch.randn(5, 2, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
+    a = basis.value_and_jacobian(z)
+    b = basis.value_and_jacobian(z, create_graph=True)
+    assert torch.allclose(a[0], b[0]) and torch.allclose(a[1], b[1])
+
+
+def test_trainer_state_round_trips():
+    p = problem()
+    p.trainer.observe(torch.tensor([[0.2, 0.1]], dtype=torch.float64))
+    p.trainer.update(0.5, p.y0)
+    saved = p.trainer.state_dict()
+    q = problem()
+    q.trainer.load_state_dict(saved)
+    for a, b in zip(p.learner.basis.parameters(), q.learner.basis.parameters()):
+        assert torch.equal(a, b)
+    assert q.trainer.next_update == p.trainer.next_update
+    assert q.trainer.opt.state_dict()["state"].keys() == p.trainer.opt.state_dict()["state"].keys()
+
+
+def test_a_batch_cannot_share_trained_features():
+    cfg = load(CONFIGS / "vl2010_nonlinear_extrapolation.yaml", MLP)
+    with pytest.raises(ConfigError, match="basis.train.lr"):
+        build([cfg, cfg])
+
+
+def test_a_basis_without_parameters_cannot_be_trained():
+    with pytest.raises(ConfigError, match="basis.train.lr"):
+        build(load(CONFIGS / "vl2010_nonlinear_extrapolation.yaml", ["basis.train.lr=0.01"]))
