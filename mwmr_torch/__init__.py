@@ -5,8 +5,10 @@ The flagship problem is robust optimal tracking of a three-wheel Mecanum robot w
 """
 from .actor import Actor
 from .bases import Basis, MLPBasis, ModuleBasis, PolynomialBasis, monomials, paper51
+from .bases.training import BellmanTrainer
 from .cost import Cost
 from .critic import Critic
+from .extrapolation import Extrapolation
 from .laws import ActorLaw, CriticLaw, GradientCritic, ModifiedActor, NormalizedLeastSquares, VL2010Actor
 from .learner import Evaluation, OnlineActorCritic
 from .plants import ControlAffinePlant, LinearPlant, Mecanum3, VL2010Plant
@@ -18,8 +20,8 @@ from .tasks import RegulationTask, TrackingTask
 __version__ = "0.1.0"
 
 __all__ = [
-    "Actor", "ActorLaw", "Basis", "ControlAffinePlant", "Cost", "Critic", "CriticLaw", "Dopri5", "Euler",
-    "Evaluation", "GradientCritic", "MLPBasis", "HarmonicReference", "LinearPlant", "Mecanum3", "ModifiedActor",
+    "Actor", "ActorLaw", "Basis", "BellmanTrainer", "ControlAffinePlant", "Cost", "Critic", "CriticLaw", "Dopri5", "Euler",
+    "Evaluation", "Extrapolation", "GradientCritic", "MLPBasis", "HarmonicReference", "LinearPlant", "Mecanum3", "ModifiedActor",
     "ModuleBasis", "NoProbing", "NormalizedLeastSquares", "OnlineActorCritic", "PaperProbing",
     "PolynomialBasis", "ProbingNoise", "RK4", "RegulationTask", "SinesProbing", "Solver", "SolverState",
     "SolverStats", "StepSizeUnderflow", "TrackingTask", "VL2010Actor", "VL2010Plant", "make_solver",

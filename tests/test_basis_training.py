@@ -85,3 +85,26 @@ def test_a_batch_cannot_share_trained_features():
 def test_a_basis_without_parameters_cannot_be_trained():
     with pytest.raises(ConfigError, match="basis.train.lr"):
         build(load(CONFIGS / "vl2010_nonlinear_extrapolation.yaml", ["basis.train.lr=0.01"]))
+
+
+def value_error(run_dir, cfg):
+    """Relative L2 error of V̂ = Ŵcᵀφ against V* = 0.5x1² + x2² over a 41×41 grid of [−1, 1]²."""
+    p = build(cfg)
+    ck = torch.load(run_dir / "checkpoint.pt", weights_only=False)
+    if ck.get("extra"):
+        p.learner.basis.load_state_dict(ck["extra"]["trainer"]["basis"])
+    Wc = p.learner.unpack(ck["y"], "Wc")[0]
+    g = torch.linspace(-1, 1, 41, dtype=torch.float64)
+    X = torch.cartesian_prod(g, g)
+    V, V_star = p.learner.basis(X) @ Wc, 0.5 * X[:, 0] ** 2 + X[:, 1] ** 2
+    return float((V - V_star).norm() / V_star.norm())
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("lr", [0.003, 0.0])  # trained hidden layers (measured 1.1 %), fixed (1.9 %)
+def test_mlp_basis_learns_the_vl2010_value_within_2_percent(tmp_path, lr):
+    from mwmr_torch.runner import train
+
+    cfg = load(CONFIGS / "vl2010_nonlinear_mlp.yaml", [f"basis.train.lr={lr}"])
+    run = train(cfg, tmp_path, progress=False)
+    assert value_error(run, cfg) < 0.02

@@ -4,7 +4,7 @@ import inspect
 import pytest
 
 import mwmr_torch
-from mwmr_torch import build, checkpoint, compare, config, controllers, diagnostics, report, runner, tblog
+from mwmr_torch import build, checkpoint, compare, config, controllers, diagnostics, report, runner, sweep, tblog
 from mwmr_torch.solvers import make_solver
 
 PUBLIC = sorted(set(mwmr_torch.__all__))
@@ -13,7 +13,8 @@ EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, c
          tblog.RunLogger, checkpoint.Checkpoint, compare.compare, compare.run_controller, compare.run_learner,
          compare.metrics, compare.ac29_config, diagnostics.excitation, diagnostics.theorem1_gains, diagnostics.care,
          diagnostics.linearized_error_system, diagnostics.lqr_tracking, report.report, report.load_run,
-         report.summary_row] + [getattr(controllers, n) for n in controllers.__all__]
+         report.summary_row, build.build_extrapolation, build.build_trainer, runner.resample_points,
+         runner.check_state, sweep.sweep, sweep.run_group, sweep.simulate] + [getattr(controllers, n) for n in controllers.__all__]
 
 
 def documented_callables():
@@ -72,3 +73,15 @@ def test_readme_custom_basis_example_runs(tmp_path, monkeypatch):
     v_hat = (scope["basis"](x) * torch.tensor(s["critic_weights"])).sum(-1).detach()
     v_star = 0.5 * x[:, 0] ** 2 + x[:, 1] ** 2
     assert float(torch.linalg.norm(v_hat - v_star) / torch.linalg.norm(v_star)) < 0.02
+
+
+def test_ci_installs_and_tests_exactly_as_the_readme_says():
+    from conftest import ROOT
+
+    readme = (ROOT / "README.md").read_text()
+    block = readme.split("```bash", 1)[1].split("```", 1)[0]
+    commands = [line.split("#", 1)[0].strip() for line in block.strip().splitlines()]
+    ci = (ROOT / ".ci" / "run").read_text()
+    assert commands[0].startswith("python -m pip install") and commands[0] in ci
+    assert commands[1] == "python -m pytest -q" and commands[1] in ci
+    assert commands[2].startswith("mwmr-torch train configs/")
