@@ -180,6 +180,32 @@ def frozen_weights(run_dir: str | Path) -> list[float]:
     return weights
 
 
+def trained_basis(run_dir: str | Path, basis):
+    """The basis a run ended with: ``basis`` itself, or a copy holding the trained hidden
+    layers that the run's checkpoint saved (``basis.train``).
+
+    Args:
+        run_dir: a run folder.
+        basis: the config's basis.
+
+    Raises:
+        ConfigError: the saved layers do not fit the config's basis.
+    """
+    path = Path(run_dir) / "checkpoint.pt"
+    try:
+        extra = torch.load(path, map_location="cpu", weights_only=False).get("extra") if path.exists() else None
+    except Exception:  # noqa: BLE001 - an unreadable checkpoint: the summary's weights still apply
+        extra = None
+    if not extra or "trainer" not in extra:
+        return basis
+    trained = copy.deepcopy(basis)
+    try:
+        trained.load_state_dict(extra["trainer"]["basis"])
+    except (RuntimeError, KeyError) as exc:
+        raise ConfigError("basis", f"--frozen run's trained basis does not fit the config's: {exc}") from None
+    return trained
+
+
 def compare(cfg: dict, out_dir: str | Path = "runs", frozen: str | Path | None = None) -> Path:
     """Run every controller on the config's robot and write the comparison folder.
 
@@ -201,7 +227,8 @@ def compare(cfg: dict, out_dir: str | Path = "runs", frozen: str | Path | None =
         L = problem.learner
         if len(W) != L.basis.size:
             raise ConfigError("basis", f"--frozen run has {len(W)} weights, the config's basis {L.basis.size}")
-        extra.append(("learned (frozen weights)", FrozenPolicyController(L.task, L.basis, W, L.cost.R_inv),
+        basis = trained_basis(frozen, L.basis)
+        extra.append(("learned (frozen weights)", FrozenPolicyController(L.task, basis, W, L.cost.R_inv),
                       f"Ŵa of {Path(frozen).name}"))
     T = cfg["duration"]
     t = np.round(np.arange(0.0, T + 1e-9, SAMPLE), 10)

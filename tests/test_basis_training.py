@@ -108,3 +108,17 @@ def test_mlp_basis_learns_the_vl2010_value_within_2_percent(tmp_path, lr):
     cfg = load(CONFIGS / "vl2010_nonlinear_mlp.yaml", [f"basis.train.lr={lr}"])
     run = train(cfg, tmp_path, progress=False)
     assert value_error(run, cfg) < 0.02
+
+
+def test_a_trained_runs_final_hidden_layers_are_what_a_frozen_policy_uses(tmp_path):
+    from mwmr_torch.compare import trained_basis
+    from mwmr_torch.runner import train
+
+    cfg = load(CONFIGS / "vl2010_nonlinear_extrapolation.yaml", [*MLP, "duration=1.0"])
+    run = train(cfg, tmp_path, progress=False)
+    fixed = build(load(CONFIGS / "vl2010_nonlinear_extrapolation.yaml", [*MLP[:3]])).learner.basis
+    got = trained_basis(run, fixed)
+    saved = torch.load(run / "checkpoint.pt", weights_only=False)["extra"]["trainer"]["basis"]
+    assert got is not fixed and all(torch.equal(got.state_dict()[k], v) for k, v in saved.items())
+    assert not torch.equal(got.state_dict()["net.0.weight"], fixed.state_dict()["net.0.weight"])  # it did train
+    assert trained_basis(tmp_path / "nowhere", fixed) is fixed

@@ -14,7 +14,7 @@ EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, c
          compare.metrics, compare.ac29_config, diagnostics.excitation, diagnostics.theorem1_gains, diagnostics.care,
          diagnostics.linearized_error_system, diagnostics.lqr_tracking, report.report, report.load_run,
          report.summary_row, build.build_extrapolation, build.build_trainer, runner.resample_points,
-         runner.check_state, sweep.sweep, sweep.run_group, sweep.simulate] + [getattr(controllers, n) for n in controllers.__all__]
+         runner.check_state, sweep.sweep, sweep.run_group, sweep.simulate, compare.trained_basis] + [getattr(controllers, n) for n in controllers.__all__]
 
 
 def documented_callables():
