@@ -77,6 +77,9 @@ POSITIVE = {
 }
 
 
+# integer keys and their admissible ranges (points: 0 is off)
+INTEGERS = {("basis", "train", "steps"): (1, 1000), ("critic", "extrapolation", "points"): (0, 100_000)}
+
 SCALARS = {("plant", "slip"), ("basis", "coefficient"), ("cost", "lambda_m", "k")}
 
 
@@ -156,12 +159,10 @@ def _validate(cfg: dict, defaults: dict, path: tuple = ()) -> None:
         elif p == ("seed",):
             if not isinstance(value, int) or isinstance(value, bool):
                 raise ConfigError("seed", f"must be an integer, got {value!r}")
-        elif p == ("basis", "train", "steps"):
-            if not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= 1000:
-                raise ConfigError(dotted(p), f"must be an integer from 1 to 1000, got {value!r}")
-        elif p == ("critic", "extrapolation", "points"):
-            if not isinstance(value, int) or isinstance(value, bool) or not 0 <= value <= 100_000:
-                raise ConfigError(dotted(p), f"must be an integer from 0 (off) to 100000, got {value!r}")
+        elif p in INTEGERS:
+            lo, hi = INTEGERS[p]
+            if not isinstance(value, int) or isinstance(value, bool) or not lo <= value <= hi:
+                raise ConfigError(dotted(p), f"must be an integer from {lo} to {hi}, got {value!r}")
         elif isinstance(default, bool):
             if not isinstance(value, bool):
                 raise ConfigError(dotted(p), f"must be true or false, got {value!r}")

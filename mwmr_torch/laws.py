@@ -185,6 +185,12 @@ class GradientCritic(CriticLaw):
         return -_mean_k(sigma * (delta / m2).unsqueeze(-1)), None
 
 
+def _stabilizing_at_points(eta_a, Wc, D1Wa, sigma, m2) -> torch.Tensor:
+    """(ηa/4)(1/K)Σ_k D₁(z_k)Ŵa σ_kᵀŴc/m_k²: both actor laws' stabilizing term at the points."""
+    s = ((sigma * Wc.unsqueeze(1)).sum(-1) / m2).unsqueeze(-1)
+    return _col(eta_a) / 4 * _mean_k(D1Wa * s)
+
+
 class ActorLaw(nn.Module, abc.ABC):
     """Base of actor laws."""
 
@@ -254,8 +260,7 @@ class ModifiedActor(ActorLaw):
             sigma: ``(B, K, N)``.
             m2: ``(B, K)``.
         """
-        s = ((sigma * Wc.unsqueeze(1)).sum(-1) / m2).unsqueeze(-1)
-        return _col(self.eta_a) / 4 * _mean_k(D1Wa * s)
+        return _stabilizing_at_points(self.eta_a, Wc, D1Wa, sigma, m2)
 
 
 class VL2010Actor(ActorLaw):
@@ -297,5 +302,4 @@ class VL2010Actor(ActorLaw):
             sigma: ``(B, K, N)``.
             m2: ``(B, K)``.
         """
-        s = ((sigma * Wc.unsqueeze(1)).sum(-1) / m2).unsqueeze(-1)
-        return _col(self.eta_a) / 4 * _mean_k(D1Wa * s)
+        return _stabilizing_at_points(self.eta_a, Wc, D1Wa, sigma, m2)

@@ -49,6 +49,27 @@ class Evaluation:
     delta_points: torch.Tensor | None = None
 
 
+@dataclass
+class BellmanTerms:
+    """What the learner's model gives at a set of points ``(M, n_z)``.
+
+    Attributes:
+        u_hat: actor output û (26), ``(M, m)``.
+        sigma: σ = ∇φ(F + Gû) − γφ, ``(M, N)``.
+        delta: Bellman error δ (28), ``(M,)``.
+        D1Wa: D₁Ŵa = −2∇φGû, ``(M, N)``.
+        tau_ff: the task's feed-forward input (τ_r (11) for tracking), ``(M, m)``.
+        state_cost: λ_M² + zᵀQ̄z, ``(M,)``.
+    """
+
+    u_hat: torch.Tensor
+    sigma: torch.Tensor
+    delta: torch.Tensor
+    D1Wa: torch.Tensor
+    tau_ff: torch.Tensor
+    state_cost: torch.Tensor
+
+
 class OnlineActorCritic(nn.Module):
     """Synchronous online actor–critic learning on a plant, as one ODE ``dy/dt = self(t, y)``.
 
@@ -114,18 +135,11 @@ class OnlineActorCritic(nn.Module):
         x, xr, Wc, Wa = (self.unpack(y, k) for k in ("x", "xr", "Wc", "Wa"))
         Gamma = self.unpack(y, "Gamma")
         z = self.task.z(x, xr)
-        F, G, tau_ff = self.task.model(z)                          # (12)–(13), (11)
-        phi, dphi = self.basis.value_and_jacobian(z)               # autograd ∇φ
-        dphi_G = dphi @ G                                          # (B, N, m)
-        u_hat = self.actor.control(dphi_G, Wa)                     # (26)
-        Gu = (G @ u_hat.unsqueeze(-1)).squeeze(-1)
-        sigma = (dphi @ (F + Gu).unsqueeze(-1)).squeeze(-1) - self.cost.discount.reshape(-1, 1) * phi
-        r = self.cost.state_cost(z)
-        delta = r + self.cost.control_cost(u_hat) + (sigma * Wc).sum(-1)   # (28); ¼ŴaᵀD₁Ŵa = ûᵀRû
+        bt = self.bellman_terms(z, Wc, Wa)                         # (12)–(13), (26), (28) on the trajectory
+        u_hat, sigma, delta, D1Wa = bt.u_hat, bt.sigma, bt.delta, bt.D1Wa
         Gamma_sigma = (Gamma @ sigma.unsqueeze(-1)).squeeze(-1) if Gamma is not None else None
         m2 = self.critic.law.normalizer(sigma, Gamma_sigma)
         dWc, dGamma = self.critic.law(sigma, delta, Gamma, Gamma_sigma, m2)   # (29)
-        D1Wa = -2 * (dphi_G @ u_hat.unsqueeze(-1)).squeeze(-1)    # D₁Ŵa = −2∇φG û
         dWa = self.actor.law(Wa, Wc, D1Wa, sigma, m2)              # (34)
         delta_points = None
         if self.extrapolation is not None:                         # [24]: δ at sampled points
@@ -135,16 +149,17 @@ class OnlineActorCritic(nn.Module):
             if dGamma is not None:
                 dGamma = dGamma + eta2 * dGamma_x
         u = u_hat + self.probing(t)
-        tau = u + tau_ff
+        tau = u + bt.tau_ff
         parts = [self.plant.dynamics(x, tau), self.task.reference_rhs(xr), dWc, dWa]
         if dGamma is not None:
             parts.append(dGamma.reshape(y.shape[0], -1))
-        parts.append((r + self.cost.control_cost(u)).unsqueeze(-1))  # accumulated U along the run
+        parts.append((bt.state_cost + self.cost.control_cost(u)).unsqueeze(-1))  # accumulated U along the run
         return Evaluation(z, u_hat, u, tau, delta, sigma, m2, torch.cat(parts, -1), delta_points)
 
-    def at_points(self, zk: torch.Tensor, Wc: torch.Tensor, Wa: torch.Tensor, per_member: int = 1,
-                  create_graph: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """σ, δ (28) and D₁Ŵa with the learner's model at arbitrary points (no plant involved).
+    def bellman_terms(self, zk: torch.Tensor, Wc: torch.Tensor, Wa: torch.Tensor, per_member: int = 1,
+                      create_graph: bool = False) -> "BellmanTerms":
+        """û (26), σ, δ (28) and D₁Ŵa with the learner's model at any points: the trajectory
+        (one point per member) or sampled ones (no plant involved).
 
         Args:
             zk: points ``(M, n_z)``; consecutive blocks of ``per_member`` rows belong to one
@@ -154,17 +169,18 @@ class OnlineActorCritic(nn.Module):
             per_member: points per batch member.
             create_graph: keep δ differentiable in the basis' parameters.
         """
-        F, G, _ = self.task.model(zk)                              # the learner's model at z_k
+        F, G, tau_ff = self.task.model(zk)                         # (12)–(13), (11)
         phi, dphi = self.basis.value_and_jacobian(zk, create_graph)
-        dphi_G = dphi @ G
-        u = self.actor.control(dphi_G, Wa)                         # û(z_k) (26)
+        dphi_G = dphi @ G                                          # (M, N, m)
+        u = self.actor.control(dphi_G, Wa)                         # (26)
         gamma = self.cost.discount.reshape(-1, 1)
-        gamma = gamma.repeat_interleave(per_member, 0) if gamma.shape[0] > 1 else gamma
+        gamma = gamma.repeat_interleave(per_member, 0) if per_member > 1 and gamma.shape[0] > 1 else gamma
         Gu = (G @ u.unsqueeze(-1)).squeeze(-1)
         sigma = (dphi @ (F + Gu).unsqueeze(-1)).squeeze(-1) - gamma * phi
-        delta = self.cost.state_cost(zk) + self.cost.control_cost(u) + (sigma * Wc).sum(-1)   # (28)
-        D1Wa = -2 * (dphi_G @ u.unsqueeze(-1)).squeeze(-1)
-        return sigma, delta, D1Wa
+        r = self.cost.state_cost(zk)
+        delta = r + self.cost.control_cost(u) + (sigma * Wc).sum(-1)   # (28); ¼ŴaᵀD₁Ŵa = ûᵀRû
+        D1Wa = -2 * (dphi_G @ u.unsqueeze(-1)).squeeze(-1)        # D₁Ŵa = −2∇φG û
+        return BellmanTerms(u, sigma, delta, D1Wa, tau_ff, r)
 
     def extrapolated(self, z: torch.Tensor, Wc: torch.Tensor, Wa: torch.Tensor, Gamma: torch.Tensor | None):
         """The laws' extrapolation terms (before η_c2) from δ at the K points of every
@@ -181,8 +197,8 @@ class OnlineActorCritic(nn.Module):
         """
         B, K = z.shape[0], self.extrapolation.K
         zk = self.extrapolation.points(z, self.task.error_dim).reshape(B * K, -1)
-        sigma, delta, D1Wa = self.at_points(zk, Wc.repeat_interleave(K, 0), Wa.repeat_interleave(K, 0), K)
-        sigma, delta, D1Wa = sigma.reshape(B, K, -1), delta.reshape(B, K), D1Wa.reshape(B, K, -1)
+        bt = self.bellman_terms(zk, Wc.repeat_interleave(K, 0), Wa.repeat_interleave(K, 0), K)
+        sigma, delta, D1Wa = bt.sigma.reshape(B, K, -1), bt.delta.reshape(B, K), bt.D1Wa.reshape(B, K, -1)
         Gamma_sigma = sigma @ Gamma.transpose(-1, -2) if Gamma is not None else None
         m2 = self.critic.law.normalizer(sigma, Gamma_sigma)
         dWc, dGamma = self.critic.law.extrapolated(sigma, delta, Gamma, Gamma_sigma, m2)

@@ -67,7 +67,7 @@ class BellmanTrainer:
         if L.extrapolation is not None:
             z = torch.cat((z, L.extrapolation.points(z[-1:], L.task.error_dim)[0]))
         M = z.shape[0]
-        _, delta, _ = L.at_points(z, Wc.expand(M, -1), Wa.expand(M, -1), M, create_graph=True)
+        delta = L.bellman_terms(z, Wc.expand(M, -1), Wa.expand(M, -1), M, create_graph=True).delta
         return delta.pow(2).mean()
 
     def update(self, t: float, y: torch.Tensor) -> float:
