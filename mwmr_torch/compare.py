@@ -25,6 +25,7 @@ from .config import ConfigError
 from .controllers import (BacksteppingController, FrozenPolicyController, LQRController, PDController,
                           RobustNNPDController)
 from .runner import new_run_dir, write_json
+from .tblog import RunLogger
 from .solvers import Dopri5
 
 GAIN_SCALES = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
@@ -298,14 +299,11 @@ def _figure(run_dir: Path, t: np.ndarray, results: dict) -> None:
 
 
 def _tensorboard(run_dir: Path, t: np.ndarray, results: dict) -> None:
-    from torch.utils.tensorboard import SummaryWriter
-
     for name, r in results.items():
         safe = "".join(ch if ch.isalnum() else "_" for ch in name).strip("_")
-        w = SummaryWriter(log_dir=str(run_dir / safe))
+        logger = RunLogger(run_dir / safe)
         for k in range(0, len(t), 5):
-            step = int(round(t[k] * 1000))
-            for j in range(3):
-                w.add_scalar(f"control/tau{j + 1}", float(r["tau"][k, j]), step)
-                w.add_scalar(f"tracking/e{j + 1}", float(r["e"][k, j]), step)
-        w.close()
+            values = {f"control/tau{j + 1}": r["tau"][k, j] for j in range(3)}
+            values.update({f"tracking/e{j + 1}": r["e"][k, j] for j in range(3)})
+            logger.scalars(int(round(t[k] * 1000)), values)
+        logger.close()

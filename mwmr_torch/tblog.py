@@ -88,16 +88,6 @@ class RunLogger:
         width = max(2, len(str(len(values) - 1)))
         return {f"{prefix}{i:0{width}d}": v for i, v in enumerate(values)}
 
-    def vector(self, step: int, prefix: str, values: np.ndarray) -> None:
-        """Log each entry of a vector as ``prefix00``, ``prefix01``, ….
-
-        Args:
-            step: global step.
-            prefix: tag prefix, e.g. ``critic/W``.
-            values: ``(N,)`` array.
-        """
-        self.scalars(step, self.vector_tags(prefix, values))
-
     def close(self) -> None:
         """Flush and close the event file (no arguments)."""
         self.writer.flush()
