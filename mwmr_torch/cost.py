@@ -27,6 +27,8 @@ class Cost(nn.Module):
         kappa: κ for ``lambda_m="quadratic"``.
     """
 
+    per_member = ("discount",)
+
     def __init__(self, Q, R, discount=0.0, lambda_m: str = "none", kappa: float = 0.0):
         super().__init__()
         if lambda_m not in ("none", "quadratic"):

@@ -88,6 +88,7 @@ class NormalizedLeastSquares(CriticLaw):
     """
 
     uses_gamma = True
+    per_member = ("eta_c", "beta", "nu")
 
     def __init__(self, eta_c=1.0, beta=0.001, nu=1.0):
         super().__init__()
@@ -146,6 +147,8 @@ class GradientCritic(CriticLaw):
     Args:
         eta_c: ηc > 0 (their a₁).
     """
+
+    per_member = ("eta_c",)
 
     def __init__(self, eta_c=1.0):
         super().__init__()
@@ -231,6 +234,8 @@ class ModifiedActor(ActorLaw):
         eta_a: ηa ≥ 0, the stabilizing term's gain.
     """
 
+    per_member = ("eta_a1", "eta_a2", "eta_a")
+
     def __init__(self, eta_a1=1.0, eta_a2=0.0, eta_a=0.0):
         super().__init__()
         self.register_buffer("eta_a1", _gain(eta_a1))
@@ -273,6 +278,8 @@ class VL2010Actor(ActorLaw):
         eta_a: ηa > 0 (their a₂).
         eta_a1: ηa1 > 0 (their F₂).
     """
+
+    per_member = ("eta_a", "eta_a1")
 
     def __init__(self, eta_a=1.0, eta_a1=1.0):
         super().__init__()

@@ -205,6 +205,20 @@ class OnlineActorCritic(nn.Module):
         dWa = self.actor.law.extrapolated(Wa, Wc, D1Wa, sigma, m2)
         return dWc, dGamma, dWa, delta
 
+    def member_tensors(self) -> dict[str, torch.Tensor]:
+        """The per-member values of the batch (slip, gains, discount, probing scale): every
+        buffer a submodule names in its ``per_member`` tuple that holds one entry per member,
+        by qualified name. A solver evaluates a subset of rows by calling the learner through
+        ``torch.func.functional_call`` with these tensors indexed (no arguments).
+        """
+        out = {}
+        for prefix, module in self.named_modules():
+            for name in getattr(module, "per_member", ()):
+                value = getattr(module, name)
+                if value.dim() and value.shape[0] > 1:  # a shared (scalar) value broadcasts as it is
+                    out[f"{prefix}.{name}" if prefix else name] = value
+        return out
+
     def forward(self, t: float, y: torch.Tensor) -> torch.Tensor:
         """dy/dt, ``(B, D)``.
 

@@ -26,6 +26,8 @@ class ProbingNoise(nn.Module, abc.ABC):
         shift: time shift (s) between inputs for ``channels="shifted"``.
     """
 
+    per_member = ("scale",)
+
     def __init__(self, input_dim: int, scale=1.0, until: float = float("inf"), channels: str = "same", shift: float = 5.0):
         super().__init__()
         if channels not in ("same", "shifted"):

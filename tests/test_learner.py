@@ -26,6 +26,29 @@ def test_batch_equals_members_run_one_by_one():
         torch.testing.assert_close(yb[i], integrate(build(c), 0.3)[0], rtol=1e-11, atol=1e-11)
 
 
+PER_MEMBER_SETS = [["plant.slip=0.1"], ["plant.slip=-0.1", "critic.eta_c=2.0", "actor.eta_a1=1.2"],
+                   ["plant.slip=0.2", "cost.discount=0.01", "critic.beta=0.1", "critic.nu=0.5", "actor.eta_a=0.1",
+                    "actor.eta_a2=0.01", "probing.scale=0.5"]]
+
+
+def test_member_tensors_select_rows_of_the_right_hand_side():
+    from torch.func import functional_call
+
+    cfgs = [load(CONFIGS / "paper_rho_pos.yaml", s) for s in PER_MEMBER_SETS]
+    L, y0 = build(cfgs).learner, build(cfgs).y0
+    tensors = L.member_tensors()
+    assert set(tensors) == {"plant.slip", "cost.discount", "critic.law.eta_c", "critic.law.beta", "critic.law.nu",
+                            "actor.law.eta_a1", "actor.law.eta_a2", "actor.law.eta_a", "probing.scale"}
+    y = y0 + 0.01 * torch.randn_like(y0)
+    t = torch.tensor([[0.3], [1.1], [2.0]], dtype=y.dtype)
+    with torch.no_grad():
+        full = torch.cat([L(float(t[b]), y)[b:b + 1] for b in range(3)])  # each member at its own time
+        rows = torch.tensor([2, 0])
+        picked = functional_call(L, {n: v[rows] for n, v in tensors.items()}, (t[rows], y[rows]))
+    torch.testing.assert_close(picked, full[rows], rtol=1e-14, atol=1e-14)
+    assert build(cfgs[0]).learner.member_tensors() == {}  # a batch of one has nothing to select
+
+
 def test_batch_members_must_share_structure():
     a = load(CONFIGS / "paper_rho_pos.yaml")
     b = load(CONFIGS / "paper_rho_pos.yaml", ["solver.rtol=1e-3"])

@@ -51,6 +51,7 @@ class Mecanum3(ControlAffinePlant):
 
     state_dim = 6
     input_dim = 3
+    per_member = ("slip",)
 
     def __init__(self, params: Mapping[str, float] | None = None, slip: float | torch.Tensor = 0.0):
         super().__init__()
