@@ -362,7 +362,8 @@ def build(cfgs: dict | list[dict], basis: Basis | None = None) -> Problem:
     s = cfg["solver"]
     if s["method"] != "dopri5" and s["dt"] is None:
         raise ConfigError("solver.dt", f"the fixed-step method {s['method']} needs a step dt")
-    solver = make_solver(s["method"], s["dt"], s["rtol"], s["atol"], s["max_step"], s["min_step"], s["compile"])
+    solver = make_solver(s["method"], s["dt"], s["rtol"], s["atol"], s["max_step"], s["min_step"], s["compile"],
+                         s["step_size"])
     xr0 = task.reference.initial_state().expand(len(cfgs), -1) if task.reference_dim else mt["x0"][:, :0]
     y0 = learner.initial_state(mt["x0"], xr0)
     return Problem(learner, solver, y0, cfgs, build_trainer(cfg, learner, len(cfgs)))

@@ -40,7 +40,8 @@ DEFAULTS: dict[str, Any] = {
     "probing": {"kind": "paper", "scale": 1.0, "until": INF, "channels": "same", "shift": 5.0,
                 "amplitudes": None, "frequencies": None, "phases": None, "decay": 0.0},
     "solver": {"method": "dopri5", "dt": None, "rtol": 1e-6, "atol": 1e-8, "max_step": INF,
-               "min_step": 1e-10, "blowup": 1e6, "compile": False},
+               "min_step": 1e-10, "blowup": 1e6, "compile": False,
+               "step_size": "per_member"},
     "logging": {"every": 0.1},
     "checkpoint": {"every": 10.0},
 }
@@ -62,6 +63,7 @@ CHOICES = {
     ("probing", "kind"): ("paper", "sines", "none"),
     ("probing", "channels"): ("same", "shifted"),
     ("solver", "method"): ("euler", "rk4", "dopri5"),
+    ("solver", "step_size"): ("per_member", "shared"),
 }
 
 NON_NEGATIVE = {

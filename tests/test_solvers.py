@@ -48,16 +48,19 @@ def test_fixed_step_order(cls, order, name):
     assert all(abs(r - order) < 0.25 for r in rates), rates
 
 
+@pytest.mark.parametrize("step_size", ["per_member", "shared"])
 @pytest.mark.parametrize("name", PROBLEMS)
-def test_dopri5_error_follows_tolerance(name):
+def test_dopri5_error_follows_tolerance(name, step_size):
     f, y0, exact = PROBLEMS[name]()
     T = 5.0
     errs = {}
     for tol in (1e-4, 1e-6, 1e-8, 1e-10):
-        st = solve(Dopri5(rtol=tol, atol=tol), f, y0, T)
+        solver = Dopri5(rtol=tol, atol=tol, step_size=step_size)
+        st = solve(solver, f, y0, T)
         errs[tol] = float((st.y - exact(T, y0)).abs().max())
         assert errs[tol] < 50 * tol, (tol, errs[tol])
-        assert st.stats.nfev == 1 + 1 + 6 * (st.stats.n_accepted + st.stats.n_rejected)
+        starts = y0.shape[0] if solver.per_member(y0) else 1  # per member: each member's evaluations
+        assert st.stats.nfev == starts * 2 + 6 * (st.stats.n_accepted + st.stats.n_rejected)
     # tolerance-proportional: each 100× tighter tolerance buys at least 10× accuracy
     tols = sorted(errs, reverse=True)
     for a, b in zip(tols, tols[1:]):
@@ -172,3 +175,85 @@ def test_errors_of_the_right_hand_side_are_not_hidden_by_the_fallback():
     # dynamo reports the error as untraceable; the eager retry then raises it as it is
     with pytest.raises(ValueError, match="shape mismatch"), pytest.warns(RuntimeWarning):
         solver.step(bad, state, 1.0)
+
+
+class Decay(torch.nn.Module):
+    """dy/dt = −λ_b y with one rate per batch member, selectable by rows."""
+
+    per_member = ("lam",)
+
+    def __init__(self, lam):
+        super().__init__()
+        self.register_buffer("lam", torch.as_tensor(lam, dtype=torch.float64))
+
+    def forward(self, t, y):
+        return -self.lam.reshape(-1, 1) * y
+
+    def member_tensors(self):
+        return {"lam": self.lam}
+
+
+def test_per_member_steps_are_the_steps_each_member_takes_alone():
+    lam = [0.5, 3.0, 40.0]
+    y0 = torch.tensor([[1.0, -2.0]] * 3, dtype=torch.float64)
+    batch = solve(Dopri5(rtol=1e-8, atol=1e-10), Decay(lam), y0, 2.0)
+    shared = solve(Dopri5(rtol=1e-8, atol=1e-10, step_size="shared"), Decay(lam), y0, 2.0)
+    exact = y0 * torch.exp(-torch.tensor(lam, dtype=torch.float64).reshape(-1, 1) * 2.0)
+    for b, rate in enumerate(lam):
+        alone = solve(Dopri5(rtol=1e-8, atol=1e-10), Decay([rate]), y0[b:b + 1], 2.0)
+        assert int(batch.member_nfev[b]) == alone.stats.nfev
+        torch.testing.assert_close(batch.y[b], alone.y[0], rtol=1e-13, atol=1e-15)
+    torch.testing.assert_close(batch.y, exact, rtol=1e-6, atol=1e-9)
+    # the stiff member no longer sets the others' steps; the sum is what the batch costs
+    assert batch.stats.nfev == int(batch.member_nfev.sum())
+    assert int(batch.member_nfev[0]) < int(batch.member_nfev[2]) / 3
+    assert batch.stats.nfev < 3 * shared.stats.nfev / 2
+
+
+def test_per_member_steps_without_row_selection_idle_the_finished_members():
+    lam = torch.tensor([[0.5], [3.0], [40.0]], dtype=torch.float64)
+    y0 = torch.ones(3, 1, dtype=torch.float64)
+    plain = solve(Dopri5(rtol=1e-8, atol=1e-10), lambda t, y: -lam * y, y0, 2.0)
+    selectable = solve(Dopri5(rtol=1e-8, atol=1e-10), Decay(lam[:, 0]), y0, 2.0)
+    assert torch.equal(plain.member_nfev, selectable.member_nfev)
+    torch.testing.assert_close(plain.y, selectable.y, rtol=1e-13, atol=0)
+
+
+@pytest.mark.parametrize("selectable", [True, False])
+def test_a_member_whose_step_underflows_stops_alone(selectable):
+    class Blowup(Decay):
+        def forward(self, t, y):  # member 1: y' = y², singular at t = 1; the others decay
+            return torch.where(self.lam.reshape(-1, 1) < 0, y * y, -self.lam.reshape(-1, 1) * y)
+
+    f = Blowup([1.0, -1.0, 2.0])
+    if not selectable:
+        f = f.forward
+    solver = Dopri5(rtol=1e-8, atol=1e-8, min_step=1e-8)
+    st = solve(solver, f, torch.ones(3, 1, dtype=torch.float64), 2.0)
+    assert list(st.stopped) == [1] and "fell below the minimum" in st.stopped[1]
+    assert st.active.tolist() == [True, False, True]
+    assert 0.99 < float(st.stopped[1].rsplit("t = ", 1)[1]) <= 1.0
+    torch.testing.assert_close(st.y[[0, 2], 0], torch.exp(-torch.tensor([2.0, 4.0], dtype=torch.float64)),
+                               rtol=1e-6, atol=0)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_per_member_stepping_keeps_the_dtype(dtype):
+    f, y0, exact = oscillator()
+    st = solve(Dopri5(rtol=1e-5, atol=1e-6), f, y0.to(dtype), 1.0)
+    assert st.y.dtype == dtype and st.dt.dtype == dtype
+    assert float((st.y - exact(1.0, y0.to(dtype))).abs().max()) < (1e-4 if dtype == torch.float32 else 1e-5)
+
+
+def test_compiled_per_member_step_equals_the_eager_one():
+    lam = [0.5, 3.0, 40.0, 7.0]
+    y0 = torch.ones(4, 2, dtype=torch.float64)
+    eager = solve(Dopri5(rtol=1e-8, atol=1e-10), Decay(lam), y0, 1.0)
+    compiled = solve(Dopri5(rtol=1e-8, atol=1e-10, compile=True), Decay(lam), y0, 1.0)
+    assert torch.equal(eager.member_nfev, compiled.member_nfev)
+    torch.testing.assert_close(compiled.y, eager.y, rtol=1e-13, atol=1e-15)
+
+
+def test_step_size_choice_is_checked():
+    with pytest.raises(ValueError, match="step_size"):
+        Dopri5(step_size="each")

@@ -5,7 +5,8 @@ from .fixed import RK4, Euler, FixedStep
 
 
 def make_solver(method: str, dt: float | None = None, rtol: float = 1e-6, atol: float = 1e-8,
-                max_step: float = float("inf"), min_step: float = 1e-10, compile: bool = False) -> Solver:
+                max_step: float = float("inf"), min_step: float = 1e-10, compile: bool = False,
+                step_size: str = "per_member") -> Solver:
     """Build a solver by name.
 
     Args:
@@ -17,13 +18,16 @@ def make_solver(method: str, dt: float | None = None, rtol: float = 1e-6, atol: 
         min_step: smallest step before :class:`StepSizeUnderflow` (dopri5).
         compile: compile each whole trial step with torch.compile (dopri5; ignored by the
             fixed-step methods).
+        step_size: ``"per_member"`` (each batch member its own steps) or ``"shared"``
+            (dopri5; fixed-step methods share their step).
     """
     if method == "euler":
         return Euler(dt)
     if method == "rk4":
         return RK4(dt)
     if method == "dopri5":
-        return Dopri5(rtol=rtol, atol=atol, dt=dt, max_step=max_step, min_step=min_step, compile=compile)
+        return Dopri5(rtol=rtol, atol=atol, dt=dt, max_step=max_step, min_step=min_step, compile=compile,
+                      step_size=step_size)
     raise ValueError(f"unknown solver method {method!r}")
 
 

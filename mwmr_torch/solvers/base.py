@@ -8,7 +8,8 @@ from typing import Callable
 import torch
 from torch import nn
 
-#: A right-hand side ``f(t, y) -> dy/dt`` on batched ``(B, D)`` states.
+#: A right-hand side ``f(t, y) -> dy/dt`` on batched ``(B, D)`` states; ``t`` is a float, or
+#: a ``(B, 1)`` tensor of member times when a batch is stepped per member.
 RHS = Callable[[float, torch.Tensor], torch.Tensor]
 
 
@@ -67,13 +68,20 @@ class SolverState:
         dt: step size to try next.
         f: dy/dt at (t, y), kept by first-same-as-last methods (else None).
         stats: the counters so far.
+        active: members still integrated ``(B,)`` bool (None: all); per-member stepping
+            skips the others.
+        stopped: ``{member: reason}`` of the members per-member stepping stopped.
+        member_nfev: evaluations per member ``(B,)`` (per-member stepping; else None).
     """
 
     t: float
     y: torch.Tensor
-    dt: float
+    dt: float | torch.Tensor
     f: torch.Tensor | None = None
     stats: SolverStats = field(default_factory=SolverStats)
+    active: torch.Tensor | None = None
+    stopped: dict = field(default_factory=dict)
+    member_nfev: torch.Tensor | None = None
 
 
 class Solver(nn.Module, abc.ABC):

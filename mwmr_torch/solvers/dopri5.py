@@ -7,7 +7,7 @@ import warnings
 
 import torch
 
-from .base import RHS, Solver, SolverState, StepSizeUnderflow, remaining
+from .base import RHS, Solver, SolverState, StateBlowUp, StepSizeUnderflow, remaining
 
 _C = (0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0)
 _A = (
@@ -28,8 +28,11 @@ class Dopri5(Solver):
     """Dormand–Prince 5(4), first-same-as-last, with an integral step-size controller.
 
     The error of a step is the RMS over each batch member's state of
-    (y₅ − y₄)/(atol + rtol·max(|y|, |y_new|)), maximised over the batch: every member
-    shares the step, so one time grid serves the whole batch.
+    (y₅ − y₄)/(atol + rtol·max(|y|, |y_new|)). With ``step_size="per_member"`` (the
+    default) every member of a batch has its own step size and time grid, exactly the steps
+    it would take alone (:mod:`~mwmr_torch.solvers.per_member`); with ``"shared"`` the error
+    is maximised over the batch and one time grid serves every member. A batch of one steps
+    the same either way.
 
     Args:
         rtol: relative tolerance, > 0.
@@ -45,14 +48,19 @@ class Dopri5(Solver):
             batches (about 40 s to compile the paper problem cold, a few seconds from the
             on-disk cache; per step ~15× faster than eager at B = 1). Falls back to eager
             stepping, with a warning, where compiling fails (no C++ compiler, say).
+        step_size: ``"per_member"`` or ``"shared"``.
     """
 
     order = 5
 
     def __init__(self, rtol: float = 1e-6, atol: float = 1e-8, dt: float | None = None,
                  max_step: float = math.inf, min_step: float = 1e-10, safety: float = 0.9,
-                 min_factor: float = 0.2, max_factor: float = 10.0, compile: bool = False):
+                 min_factor: float = 0.2, max_factor: float = 10.0, compile: bool = False,
+                 step_size: str = "per_member"):
         super().__init__()
+        if step_size not in STEP_SIZES:
+            raise ValueError(f"step_size must be one of {', '.join(STEP_SIZES)}, got {step_size!r}")
+        self.step_size = step_size
         for name, v in (("rtol", rtol), ("atol", atol), ("max_step", max_step)):
             if not v > 0:
                 raise ValueError(f"{name} must be positive, got {v}")
@@ -60,7 +68,7 @@ class Dopri5(Solver):
         self.max_step, self.min_step = float(max_step), float(min_step)
         self.safety, self.min_factor, self.max_factor = safety, min_factor, max_factor
         self.compile = bool(compile)
-        self._compiled = {}  # id(f) -> (f, compiled trial step)
+        self._compiled = {}  # (kind, id(f)) -> (f, compiled function)
 
     def error_norm(self, err: torch.Tensor, y0: torch.Tensor, y1: torch.Tensor) -> float:
         """Scaled RMS error, maximised over the batch (inf when not finite).
@@ -70,9 +78,19 @@ class Dopri5(Solver):
             y0: state at the start of the step ``(B, D)``.
             y1: state at its end ``(B, D)``.
         """
-        scale = self.atol + self.rtol * torch.maximum(y0.abs(), y1.abs())
-        e = float((err / scale).pow(2).mean(-1).max().sqrt())
+        e = float(self.member_norms(err, y0, y1).max())
         return e if math.isfinite(e) else math.inf
+
+    def member_norms(self, err: torch.Tensor, y0: torch.Tensor, y1: torch.Tensor) -> torch.Tensor:
+        """Scaled RMS error of each member, ``(B,)``.
+
+        Args:
+            err: local error estimate ``(B, D)``.
+            y0: state at the start of the step ``(B, D)``.
+            y1: state at its end ``(B, D)``.
+        """
+        scale = self.atol + self.rtol * torch.maximum(y0.abs(), y1.abs())
+        return (err / scale).pow(2).mean(-1).sqrt()
 
     def init(self, f: RHS, t0: float, y0: torch.Tensor) -> SolverState:
         """Evaluate f at t0 and pick the first step.
@@ -88,6 +106,19 @@ class Dopri5(Solver):
         if self.dt0 is not None:
             state.dt = min(float(self.dt0), self.max_step)
             return state
+        if self.per_member(y0):  # Hairer's rule member by member
+            zero = torch.zeros_like(y0)
+            d0, d1 = self.member_norms(y0, zero, y0), self.member_norms(f0, zero, y0)
+            h0 = torch.where((d0 < 1e-5) | (d1 < 1e-5), torch.full_like(d0, 1e-6), 0.01 * d0 / d1)
+            h0 = torch.where(torch.isfinite(h0) & (h0 > 0), h0, torch.full_like(h0, 1e-6)).unsqueeze(-1)
+            f1 = f(torch.full_like(h0, t0) + h0, y0 + h0 * f0)
+            state.stats.nfev += 1
+            state.member_nfev = torch.full((y0.shape[0],), 2, dtype=torch.long)
+            d2 = self.member_norms(f1 - f0, zero, y0).unsqueeze(-1) / h0
+            d12 = torch.maximum(d1.unsqueeze(-1), d2)
+            h1 = torch.where(d12 <= 1e-15, (h0 * 1e-3).clamp(min=1e-6), (0.01 / d12) ** (1 / self.order))
+            state.dt = torch.minimum(torch.minimum(100 * h0, h1), torch.full_like(h0, self.max_step))
+            return state
         zero = torch.zeros_like(y0)
         d0, d1 = self.error_norm(y0, zero, y0), self.error_norm(f0, zero, y0)
         h0 = 1e-6 if d0 < 1e-5 or d1 < 1e-5 else 0.01 * d0 / d1
@@ -100,49 +131,106 @@ class Dopri5(Solver):
         state.dt = min(100 * h0, h1, self.max_step)
         return state
 
-    def attempt(self, f: RHS, t, h, y: torch.Tensor, k1: torch.Tensor):
+    def per_member(self, y: torch.Tensor) -> bool:
+        """Whether a batch ``y`` ``(B, D)`` steps member by member (per_member, B > 1)."""
+        return self.step_size == "per_member" and y.shape[0] > 1
+
+    def attempt(self, f: RHS, t, h, y: torch.Tensor, k1: torch.Tensor, per_member: bool = False):
         """One trial step from (t, y) of size h, branch-free (so it compiles as one graph).
 
         Args:
             f: right-hand side.
-            t: time (float, or 0-d tensor when compiled).
+            t: time (float, 0-d tensor, or ``(B, 1)`` per member).
             h: step size (same kind as t).
             y: state ``(B, D)``.
             k1: f(t, y).
+            per_member: return each member's error ``(B,)`` instead of the batch's maximum.
 
         Returns:
-            (5th-order solution, its derivative (FSAL), scaled RMS error as a 0-d tensor).
+            (5th-order solution, its derivative (FSAL), scaled RMS error: a 0-d tensor, or
+            ``(B,)`` with ``per_member``).
         """
         ks = [k1]
         for i in range(1, 7):
             yi = y + h * sum(a * k for a, k in zip(_A[i], ks) if a)
             ks.append(f(t + _C[i] * h, yi))
         err = h * sum(e * k for e, k in zip(_E, ks) if e)
-        scale = self.atol + self.rtol * torch.maximum(y.abs(), yi.abs())
-        return yi, ks[6], (err / scale).pow(2).mean(-1).max().sqrt()
+        norms = self.member_norms(err, y, yi)
+        return yi, ks[6], (norms if per_member else norms.max())
 
     def _trial(self, f: RHS, t: float, h: float, y: torch.Tensor, k1: torch.Tensor):
         if not self.compile:
             return self.attempt(f, t, h, y, k1)
-        entry = self._compiled.get(id(f))
+        fn = self._compiled_fn("shared", f, lambda t_, h_, y_, k_: self.attempt(f, t_, h_, y_, k_), y)
+        return self._call(fn, lambda: self.attempt(f, t, h, y, k1), torch.tensor(t, dtype=y.dtype),
+                          torch.tensor(h, dtype=y.dtype), y, k1)
+
+    def compiled_member_step(self, f: RHS):
+        """The per-member trial step and controller
+        (:func:`~mwmr_torch.solvers.per_member.controlled_attempt`) as one function of
+        ``(t, h, y, k1, rejected, counts, t_end, tensors)``: compiled once for every batch
+        size when ``compile`` is on (the row count marked dynamic), else eager.
+
+        Args:
+            f: right-hand side.
+        """
+        from .per_member import controlled_attempt
+
+        def eager(*args):
+            return controlled_attempt(self, f, *args)
+
+        def step(*args):
+            if not self.compile:
+                return eager(*args)
+            fn = self._compiled_fn("member", f, eager, args[2])
+            for x in (*args[:6], *(args[7] or {}).values()):  # the rows: a dynamic size, floats kept constant
+                torch._dynamo.mark_dynamic(x, 0)
+            return self._call(fn, lambda: eager(*args), *args)
+        return step
+
+    def _compiled_fn(self, kind: str, f: RHS, fn, y: torch.Tensor):
+        entry = self._compiled.get((kind, id(f)))
         if entry is None or entry[0] is not f:
-            entry = (f, torch.compile(lambda t_, h_, y_, k_: self.attempt(f, t_, h_, y_, k_),
-                                      fullgraph=True, dynamic=False, options=_compile_options(y)))
-            self._compiled[id(f)] = entry
-        tt = torch.tensor(t, dtype=y.dtype)
+            entry = (f, torch.compile(fn, fullgraph=True, dynamic=False, options=_compile_options(y)))
+            self._compiled[(kind, id(f))] = entry
+        return entry[1]
+
+    def _call(self, fn, eager, *args):
         try:
-            return entry[1](tt, torch.tensor(h, dtype=y.dtype), y, k1)
+            return fn(*args)
         except Exception as exc:  # noqa: BLE001 - any compiler failure: step eagerly instead
             if not _is_compile_failure(exc):
                 raise
             warnings.warn(f"torch.compile failed ({type(exc).__name__}: {str(exc).splitlines()[0][:200]}); "
-                          "stepping eagerly", RuntimeWarning, stacklevel=3)
+                          "stepping eagerly", RuntimeWarning, stacklevel=4)
             self.compile = False
             self._compiled.clear()
-            return self.attempt(f, t, h, y, k1)
+            return eager()
+
+    def advance(self, f: RHS, state: SolverState, t_end: float, monitor=None) -> SolverState:
+        """Step until ``t_end`` is reached exactly; per member for a batch with
+        ``step_size="per_member"`` (then ``monitor`` is called once, at ``t_end``).
+
+        Args:
+            f: right-hand side.
+            state: current state.
+            t_end: time to reach.
+            monitor: optional ``monitor(state) -> str | None``; a returned reason stops the
+                integration with :class:`StateBlowUp`.
+        """
+        if not self.per_member(state.y):
+            return super().advance(f, state, t_end, monitor)
+        from .per_member import advance_members
+
+        state = advance_members(self, f, state, t_end)
+        if monitor is not None:
+            reason = monitor(state)
+            if reason:
+                raise StateBlowUp(state.t, reason)
+        return state
 
     def step(self, f: RHS, state: SolverState, t_stop: float) -> SolverState:
-        """One accepted step (retrying smaller ones after rejections).
+        """One accepted step (retrying smaller ones after rejections), shared by the batch.
 
         Args:
             f: right-hand side.
@@ -150,7 +238,7 @@ class Dopri5(Solver):
             t_stop: time not to step past.
         """
         t, y, k1 = state.t, state.y, state.f
-        dt = state.dt
+        dt = float(state.dt.min()) if isinstance(state.dt, torch.Tensor) else state.dt  # one step for all
         rejected = False
         while True:
             if dt < self.min_step:
@@ -173,6 +261,9 @@ class Dopri5(Solver):
             rejected = True
             factor = self.min_factor if not math.isfinite(norm) else max(self.min_factor, self.safety * norm ** (-1 / self.order))
             dt = h * factor
+
+
+STEP_SIZES = ("per_member", "shared")
 
 
 def _compile_options(y: torch.Tensor) -> dict:

@@ -1,0 +1,156 @@
+"""Per-member step sizes for a batch (independent solving, as in torchode): every member keeps
+its own time and step size, is accepted or rejected on its own error, and leaves the batch
+when it lands on the end time; the right-hand side is evaluated on the members still
+stepping only. A member then takes the steps it would take alone, and a batch costs the sum
+of its members' steps instead of the batch size times the stiffest member's.
+
+Rows are selected by calling the right-hand side through ``torch.func.functional_call`` with
+its per-member tensors indexed: a right-hand side that is an ``nn.Module`` with a
+``member_tensors()`` method (``{qualified buffer name: (B, ...) tensor}``, see
+:meth:`mwmr_torch.learner.OnlineActorCritic.member_tensors`). Any other callable is evaluated
+on the whole batch, the finished members idling with a zero step.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from torch.func import functional_call
+
+from .base import RHS, SolverState
+
+
+def member_tensors(f: RHS) -> dict[str, torch.Tensor] | None:
+    """The per-member tensors of a row-selectable right-hand side, or None.
+
+    Args:
+        f: right-hand side.
+    """
+    get = getattr(f, "member_tensors", None)
+    return get() if isinstance(f, torch.nn.Module) and callable(get) else None
+
+
+def controlled_attempt(method, f: RHS, t, h, y, k1, rejected, counts, t_end, tensors: dict | None):
+    """One trial step of every row with its own step size, and the per-row controller;
+    branch-free, so it compiles as one graph.
+
+    Args:
+        method: the :class:`~mwmr_torch.solvers.Dopri5` (tableau, tolerances, controller).
+        f: right-hand side.
+        t: row times ``(n, 1)``.
+        h: row step sizes to try ``(n, 1)``.
+        y: row states ``(n, D)``.
+        k1: f at (t, y), ``(n, D)``.
+        rejected: whether the row's last trial was rejected ``(n, 1)`` (bool).
+        counts: accepted and rejected trials of each row so far ``(n, 2)`` (int64).
+        t_end: the time to land on, 0-d tensor.
+        tensors: the rows' per-member tensors (None: ``f`` is called as it is).
+
+    Returns:
+        (t, h to try next, y, f(t, y), rejected, counts, flags ``(n,)``: 1 landed on
+        ``t_end``, 2 step size below ``min_step``, 0 going on). Accepted rows moved,
+        rejected rows stayed with a smaller h; rows already on ``t_end`` idle, uncounted.
+    """
+    rhs = f if tensors is None else (lambda tt, yy: functional_call(f, tensors, (tt, yy)))
+    moving = t < t_end
+    left = t_end - t
+    land = left <= h * (1 + 1e-9)
+    hs = torch.where(land, left, h)
+    y5, k7, err = method.attempt(rhs, t, hs, y, k1, per_member=True)
+    err = torch.where(torch.isfinite(err), err, torch.full_like(err, math.inf)).unsqueeze(-1)
+    ok = err <= 1
+    grow = (method.safety * err.pow(-1 / method.order)).clamp(method.min_factor, method.max_factor)
+    grow = torch.where(err == 0, torch.full_like(err, method.max_factor), grow)
+    grow = torch.where(rejected, grow.clamp(max=1.0), grow)
+    h_ok = torch.where(hs < h, torch.maximum(h, hs * grow), hs * grow).clamp(max=method.max_step)
+    shrink = (method.safety * err.pow(-1 / method.order)).clamp(min=method.min_factor)
+    h_bad = hs * torch.where(torch.isfinite(err), shrink, torch.full_like(err, method.min_factor))
+    t_new = torch.where(ok, torch.where(land, t_end.expand_as(t), t + hs), t)
+    h_new = torch.where(ok, h_ok, h_bad)
+    counts = counts + (torch.cat((ok, ~ok), -1) & moving).long()
+    done = t_new[:, 0] >= t_end
+    flags = torch.where(done, 1, torch.where(h_new[:, 0] < method.min_step, 2, 0))
+    return t_new, h_new, torch.where(ok, y5, y), torch.where(ok, k7, k1), ~ok, counts, flags
+
+
+def advance_members(method, f: RHS, state: SolverState, t_end: float) -> SolverState:
+    """Step every active member of ``state`` to ``t_end`` with its own step sizes.
+
+    ``state.t`` is the common start (every member is there) and becomes ``t_end``;
+    ``state.dt`` becomes the members' next step sizes ``(B, 1)``. A member whose step falls
+    below ``method.min_step`` stops where it is, leaves ``state.active`` and gets its reason
+    in ``state.stopped``; the others go on. ``state.member_nfev`` counts each member's
+    evaluations, ``state.stats`` the sums.
+
+    Args:
+        method: the :class:`~mwmr_torch.solvers.Dopri5`.
+        f: right-hand side.
+        state: current state (``f`` holds dy/dt at ``t``).
+        t_end: time to reach.
+    """
+    y, k = state.y, state.f
+    B = y.shape[0]
+    if state.active is None:
+        state.active = torch.ones(B, dtype=torch.bool)
+    if state.member_nfev is None:
+        state.member_nfev = torch.zeros(B, dtype=torch.long)
+    dt = state.dt if isinstance(state.dt, torch.Tensor) else torch.full((B, 1), float(state.dt), dtype=y.dtype)
+    if state.t >= t_end or not bool(state.active.any()):
+        state.t, state.dt = max(state.t, float(t_end)), dt
+        return state
+    full = member_tensors(f)
+    selectable = full is not None
+    rows = state.active.nonzero().flatten() if selectable else torch.arange(B)
+    y, k, dt = y.clone(), k.clone(), dt.clone()
+    t_end_ = torch.tensor(float(t_end), dtype=y.dtype)
+    step = method.compiled_member_step(f)
+    t0 = torch.full((B, 1), state.t, dtype=y.dtype)
+    if not selectable:  # the stopped rows of a batch that cannot be split idle at the end time
+        t0[~state.active] = float(t_end)
+    r, cur = rows, _gather(rows, t0, dt, y, k, full)
+    while True:
+        out = step(cur["t"], cur["h"], cur["y"], cur["k"], cur["rej"], cur["counts"], t_end_, cur["tensors"])
+        flags = out[-1][:len(r)]
+        cur.update(zip(("t", "h", "y", "k", "rej", "counts"), out[:-1]))
+        if not bool(flags.any()):  # the one host read per trial
+            continue
+        n = len(r)
+        under = flags == 2
+        for i in under.nonzero().flatten().tolist():
+            b = int(r[i])
+            state.active[b] = False
+            state.stopped[b] = (f"step size {float(cur['h'][i, 0]):.3g} fell below the minimum "
+                                f"at t = {float(cur['t'][i, 0]):.6g}")
+            if not selectable:
+                cur["t"][i] = float(t_end)
+        leave = flags > 0
+        if not selectable and not bool(leave.all()):
+            continue
+        gone = r[leave]
+        y[gone], k[gone], dt[gone] = cur["y"][:n][leave], cur["k"][:n][leave], cur["h"][:n][leave]
+        counts = cur["counts"][:n][leave]
+        state.member_nfev[gone] += 6 * counts.sum(-1)
+        state.stats.n_accepted += int(counts[:, 0].sum())
+        state.stats.n_rejected += int(counts[:, 1].sum())
+        if bool(leave.all()):
+            break
+        keep = (~leave).nonzero().flatten()
+        r = r[keep]
+        cur = _select(cur, keep if len(keep) > 1 else keep.repeat(2))
+    state.stats.nfev = int(state.member_nfev.sum())
+    state.t, state.y, state.f, state.dt = float(t_end), y, k, dt
+    return state
+
+
+def _gather(rows, t, dt, y, k, full):
+    """The stepping rows' data; a lone row is doubled (its copy rides along, never read
+    back) so that the compiled step never sees a batch of one, which it would specialize."""
+    r2 = rows if len(rows) > 1 else rows.repeat(2)
+    return {"t": t[r2], "h": dt[r2], "y": y[r2], "k": k[r2], "rej": torch.zeros(len(r2), 1, dtype=torch.bool),
+            "counts": torch.zeros(len(r2), 2, dtype=torch.long),
+            "tensors": None if full is None else {n: v[r2] for n, v in full.items()}}
+
+
+def _select(cur: dict, idx: torch.Tensor) -> dict:
+    return {key: (None if v is None else {n: x[idx] for n, x in v.items()} if isinstance(v, dict) else v[idx])
+            for key, v in cur.items()}
