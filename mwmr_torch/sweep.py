@@ -16,8 +16,10 @@ A sweep file::
 
 Members that differ only in per-member keys (:data:`mwmr_torch.build.PER_MEMBER`: slip,
 initial state and weights, gains, discount, probing scale) run as one batched simulation;
-the others run one group after another. A member that diverges is frozen at its last good
-state while the rest of its batch goes on; a batch whose shared step underflows is rerun
+the others run one group after another. Every member takes its own steps
+(``solver.step_size: per_member``, the default), so a batch gives each member what it gives
+alone. A member that diverges is frozen at its last good state while the rest of its batch
+goes on; with ``solver.step_size: shared``, a batch whose shared step underflows is rerun
 member by member, so every member gets its own status. Each member gets a run folder under ``OUT/<name>-<time>/`` (config, summary,
 trajectory, TensorBoard), and the sweep writes ``sweep.csv``, ``sweep.md`` and, with
 ``plot``, ``sweep.png``.
@@ -126,24 +128,30 @@ def simulate(cfgs: list[dict]) -> tuple:
     """Integrate a batch of compatible configs together.
 
     A member whose state turns non-finite or passes ``solver.blowup`` at a logging time is
-    marked diverged there, put back to its last good state and frozen (zero derivative, so
-    it no longer steers the shared step); the others go on.
+    marked diverged there, put back to its last good state and frozen; the others go on.
+    With per-member step sizes (``solver.step_size``, the default) a frozen member is no
+    longer integrated, and a member whose step underflows stops alone; with a shared step it
+    gets a zero derivative (so it no longer steers the step), and an underflow ends the
+    whole batch: every member still running is then ``diverged`` with that reason.
 
     Args:
         cfgs: configs that differ only in per-member keys.
 
     Returns:
         (problem, recorder arrays, per-member ``[(status, reason, n_samples)]``, solver
-        stats, wall seconds). A step-size underflow ends the whole batch: every member still
-        running is then ``diverged`` with that reason.
+        stats (with ``member_nfev``, each member's evaluations, when stepped per member),
+        wall seconds).
     """
     problem = build(cfgs)
     L, solver, cfg = problem.learner, problem.solver, cfgs[0]
     B = len(cfgs)
     alive = torch.ones(B, 1, dtype=problem.y0.dtype)
+    per_member = getattr(solver, "per_member", lambda y: False)(problem.y0)
 
-    def rhs(t, y):
+    def frozen(t, y):
         return L(t, y) * alive
+
+    rhs = L if per_member else frozen
 
     recorder = Recorder()
     fate = [("completed", None, None)] * B
@@ -161,12 +169,15 @@ def simulate(cfgs: list[dict]) -> tuple:
             k = L.slices["xr"].stop  # every member checked at once: x and x_r lead the state
             total, peak = state.y.sum(-1), state.y[:, :k].abs().amax(-1)
             bad = (~torch.isfinite(total) | (peak > cfg["solver"]["blowup"])) & (alive[:, 0] > 0)
-            for b in bad.nonzero().flatten().tolist():  # only the members diverging now
-                reason = check_state(state.y[b:b + 1], L, cfg["solver"]["blowup"])
-                fate[b] = ("diverged", f"{reason} at t = {state.t:.6g}", n)
+            stopped = {b: r for b, r in state.stopped.items() if alive[b] > 0}  # step underflow, per member
+            for b in sorted(set(bad.nonzero().flatten().tolist()) | set(stopped)):  # only the members diverging now
+                reason = stopped.get(b) or f"{check_state(state.y[b:b + 1], L, cfg['solver']['blowup'])} at t = {state.t:.6g}"
+                fate[b] = ("diverged", reason, n)
                 alive[b] = 0
                 state.y = state.y.clone()
                 state.y[b] = last_y[b]
+                if state.active is not None:
+                    state.active[b] = False
                 if state.f is not None:
                     state.f = state.f.clone()
                     state.f[b] = 0
@@ -177,7 +188,10 @@ def simulate(cfgs: list[dict]) -> tuple:
             if resample_points(L, n - 1) and state.f is not None:  # the index train uses
                 state.f = rhs(state.t, state.y)
     fate = [(s, r, k if k is not None else n) for s, r, k in fate]
-    return problem, recorder.arrays(), fate, state.stats.as_dict(), time.perf_counter() - t0
+    stats = state.stats.as_dict()
+    if state.member_nfev is not None:
+        stats["member_nfev"] = state.member_nfev.tolist()
+    return problem, recorder.arrays(), fate, stats, time.perf_counter() - t0
 
 
 def _write_member(parent: Path, index: int, swept: dict, cfg: dict, problem, arrays, fate, stats, wall,
@@ -206,7 +220,7 @@ def _write_member(parent: Path, index: int, swept: dict, cfg: dict, problem, arr
 
 def run_group(cfgs: list[dict]) -> tuple[list[tuple], bool]:
     """One job: simulate a group of compatible members (as one batch); when its shared step
-    underflows, rerun its members one by one. Returns plain data only, so the job can run
+    underflows (``solver.step_size: shared``), rerun its members one by one. Returns plain data only, so the job can run
     in another process or on another machine.
 
     Args:
@@ -217,14 +231,24 @@ def run_group(cfgs: list[dict]) -> tuple[list[tuple], bool]:
         members were rerun one by one).
     """
     _, arrays, fate, stats, wall = simulate(cfgs)
-    underflow = any(f[0] == "diverged" and "step size" in (f[1] or "") for f in fate)
+    shared = cfgs[0]["solver"].get("step_size") == "shared"  # per member, an underflow stops one member only
+    underflow = shared and any(f[0] == "diverged" and "step size" in (f[1] or "") for f in fate)
     if underflow and len(cfgs) > 1:
         out = []
         for c in cfgs:
             _, a1, f1, s1, w1 = simulate([c])
             out.append((a1, f1[0], s1, w1, 0, 1))
         return out, True
-    return [(arrays, fate[b], stats, wall, b, len(cfgs)) for b in range(len(cfgs))], False
+    return [(arrays, fate[b], _member_stats(stats, b), wall, b, len(cfgs)) for b in range(len(cfgs))], False
+
+
+def _member_stats(stats: dict, b: int) -> dict:
+    """Member b's counters: its own evaluations when it stepped alone, the batch's besides."""
+    per = stats.get("member_nfev")
+    out = {k: v for k, v in stats.items() if k != "member_nfev"}
+    if per is not None:
+        out["batch_nfev"], out["nfev"] = out["nfev"], per[b]
+    return out
 
 
 def _local_jobs(groups: list[list[dict]], log):

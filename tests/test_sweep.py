@@ -30,7 +30,7 @@ def run_sweep(tmp_path, text, *extra):
     return r, out
 
 
-def check_batch_equals_one_by_one(tmp_path, text, n):
+def check_batch_equals_one_by_one(tmp_path, text, n, rel=1e-9, statuses=None):
     r, out = run_sweep(tmp_path, text)
     assert r.returncode == 0, r.stderr
     r2, out2 = run_sweep(tmp_path, text, "--no-batch")
@@ -39,10 +39,11 @@ def check_batch_equals_one_by_one(tmp_path, text, n):
     ra, rb = rows(a), rows(b)
     assert len(ra) == len(rb) == n
     assert {x["batch_size"] for x in ra} == {str(n)} and {x["batch_size"] for x in rb} == {"1"}
+    assert [x["status"] for x in ra] == [x["status"] for x in rb] == (statuses or ["completed"] * n)
     for x, y in zip(ra, rb):
-        assert x["status"] == y["status"] == "completed"
+        assert x["nfev"] == y["nfev"]  # per-member steps: each member takes the steps it takes alone
         for key in ("error_band_abs_max", "cost", "weight_gap_relative"):
-            assert float(x[key]) == pytest.approx(float(y[key]), rel=1e-4), key
+            assert float(x[key]) == pytest.approx(float(y[key]), rel=rel), key
     members = [p for p in a.iterdir() if p.is_dir()]
     assert len(members) == n and all((m / "summary.json").exists() for m in members)
     assert (a / "sweep.md").exists() and (a / "sweep.png").stat().st_size > 10_000
@@ -56,7 +57,10 @@ def test_small_sweep_batch_matches_one_by_one(tmp_path):
 def test_32_member_paper_sweep_is_one_batch_and_matches(tmp_path):
     text = (CONFIGS / "sweeps" / "slip_gain.yaml").read_text().replace("../repro_rho_pos.yaml",
                                                                       str(CONFIGS / "repro_rho_pos.yaml"))
-    check_batch_equals_one_by_one(tmp_path, text, 32)
+    # slip_gain freezes runaway members at |x| > 1000: ρ = −0.2, −0.1, −0.05 with ηc ≥ 4 run away
+    diverged = {1, 2, 3, 5, 6, 7, 9, 10, 11}
+    statuses = ["diverged" if i in diverged else "completed" for i in range(32)]
+    check_batch_equals_one_by_one(tmp_path, text, 32, statuses=statuses)
 
 
 @pytest.mark.parametrize("text,message", [
@@ -77,10 +81,11 @@ def test_bad_sweep_files(tmp_path, text, message):
     assert not out.exists()
 
 
-def test_a_diverging_member_is_frozen_and_the_rest_of_the_batch_goes_on(tmp_path):
+@pytest.mark.parametrize("step_size", ["per_member", "shared"])
+def test_a_diverging_member_is_frozen_and_the_rest_of_the_batch_goes_on(tmp_path, step_size):
     text = f"""name: div
 base: {CONFIGS / "repro_rho_pos.yaml"}
-set: {{duration: 12.0, solver.blowup: 1000.0}}
+set: {{duration: 12.0, solver.blowup: 1000.0, solver.step_size: {step_size}}}
 grid:
   plant.slip: [-0.1, 0.1]
 """
