@@ -9,8 +9,9 @@ In one process it times, on one config:
   (b) benchmarks/numpy_baseline.py with ``scipy.integrate.solve_ivp`` (RK45, same tolerances);
   (c) torchdiffeq's dopri5 on the project's own right-hand side (eager), same tolerances;
   (d) a batch of ``--members`` configs (slips × critic gains) through ``mwmr_torch.sweep``
-      (member folders, tables and TensorBoard included), against (b) run ``--baseline-runs``
-      times on members spread over the batch, extrapolated to the whole batch.
+      (per-member step sizes; member folders, tables and TensorBoard included), against (b)
+      run ``--baseline-runs`` times on members spread over the batch (extrapolated to the
+      whole batch unless every member is run).
 Before comparing times it checks every result against a tight solution (our dopri5 at
 ``--reference-rtol``) at the sample times and prints how far each one follows it.
 It ends with the time per right-hand-side evaluation and a lower bound from the operation
@@ -164,8 +165,8 @@ def run_batch(config_path: Path, overrides: list[str], pairs, out: Path) -> dict
     runs = sorted(p for p in sweep_dir.iterdir() if p.is_dir())
     summaries = [json.loads((r / "summary.json").read_text()) for r in runs]
     xs = [np.load(r / "trajectory.npz")["x"][:, 0] for r in runs]
-    return {"wall": wall, "nfev": summaries[0]["nfev"], "members": len(runs), "xs": xs,
-            "statuses": [s["status"] for s in summaries]}
+    return {"wall": wall, "nfev": int(sum(s["nfev"] for s in summaries)), "member_nfev": [s["nfev"] for s in summaries],
+            "members": len(runs), "xs": xs, "statuses": [s["status"] for s in summaries]}
 
 
 def op_count(cfg: dict) -> dict:
@@ -224,7 +225,8 @@ def main(argv=None) -> int:
     ap.add_argument("--batch-duration", type=float, default=None,
                     help="simulated seconds of (d) and its SciPy runs (the run's duration by default)")
     ap.add_argument("--threads", type=int, default=1, help="torch threads (default 1: every part on one core)")
-    ap.add_argument("--baseline-runs", type=int, default=2, help="SciPy runs that (d) is compared with")
+    ap.add_argument("--baseline-runs", type=int, default=2,
+                    help="SciPy runs that (d) is compared with (spread over the members; --members runs them all)")
     ap.add_argument("--reference-rtol", type=float, default=1e-10)
     ap.add_argument("--agreement", type=float, default=1e-3, help="relative deviation that ends the horizon")
     ap.add_argument("--no-compile", action="store_true", help="run (a) and (d) eagerly")
@@ -271,6 +273,10 @@ def main(argv=None) -> int:
         if "d" not in skip:
             pairs = batch_members(cfg, args.members)
             bd = cfg["duration"] if args.batch_duration is None else args.batch_duration
+            if not args.no_compile:  # fill the on-disk cache with the per-member step's graph
+                t0 = time.perf_counter()
+                run_batch(config_path, overrides + [f"duration={2 * cfg['logging']['every']}"], pairs, tmp / "d_warmup")
+                res["compile_first_batch"] = time.perf_counter() - t0
             print(f"(d) batch of {len(pairs)}, {bd:g} s ...", flush=True)
             res["d"] = run_batch(config_path, overrides + [f"duration={bd}"], pairs, tmp / "d")
             picks = np.unique(np.linspace(0, len(pairs) - 1, max(1, args.baseline_runs)).round().astype(int))
@@ -309,14 +315,24 @@ def main(argv=None) -> int:
     if "d" in res:
         d = res["d"]
         per = d["wall"] / d["members"]
+        mn = np.array(d["member_nfev"])
         print(f"\n(d) batch of {d['members']} ({d['duration']:g} s simulated): {d['wall']:.1f} s in all, {per:.2f} s per member, "
-              f"{d['nfev']} RHS evaluations of the batch (its shared step follows the stiffest member); "
+              f"{d['nfev']} member RHS evaluations (each member its own steps: {mn.min()}–{mn.max()}, mean {mn.mean():.0f}); "
               f"statuses {sorted(set(d['statuses']))}")
-        for r in d["scipy_runs"]:
-            print(f"    SciPy member {r['member']} (slip {r['slip']:+.3f}, ηc {r['eta_c']:.3g}): {r['wall']:.2f} s, {r['nfev']} RHS")
-        print(f"    NumPy + SciPy: {d['scipy_per_member']:.2f} s per member (mean of {len(d['scipy_runs'])} runs, "
-              f"extrapolated to the batch: {d['scipy_per_member'] * d['members']:.0f} s)")
+        for r in d["scipy_runs"][:8]:
+            print(f"    SciPy member {r['member']} (slip {r['slip']:+.3f}, ηc {r['eta_c']:.3g}): {r['wall']:.2f} s, {r['nfev']} RHS "
+                  f"(the batch's member: {d['member_nfev'][r['member']]} RHS)")
+        if len(d["scipy_runs"]) > 8:
+            print(f"    ... {len(d['scipy_runs']) - 8} more SciPy members")
+        sn = np.array([r["nfev"] for r in d["scipy_runs"]])
+        whole = len(d["scipy_runs"]) == d["members"]
+        print(f"    NumPy + SciPy: {d['scipy_per_member']:.2f} s per member, mean {sn.mean():.0f} RHS "
+              f"({'every member run' if whole else f'mean of {len(sn)} runs, extrapolated'}: "
+              f"{d['scipy_per_member'] * d['members']:.0f} s for the batch)")
         print(f"    per-member speed-up of the batch over SciPy: {d['scipy_per_member'] / per:.1f}×")
+        if "compile_first_batch" in res:
+            print(f"    first batch run (compiling the per-member step, filling the cache): {res['compile_first_batch']:.1f} s, "
+                  "not included; loading the compiled step again is included")
         d["per_member"] = per
 
     print("\n## One right-hand-side evaluation (B = 1)")
