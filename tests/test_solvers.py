@@ -1,4 +1,5 @@
 import math
+import warnings
 
 import pytest
 import torch
@@ -230,9 +231,9 @@ def test_a_member_whose_step_underflows_stops_alone(selectable):
         f = f.forward
     solver = Dopri5(rtol=1e-8, atol=1e-8, min_step=1e-8)
     st = solve(solver, f, torch.ones(3, 1, dtype=torch.float64), 2.0)
-    assert list(st.stopped) == [1] and "fell below the minimum" in st.stopped[1]
+    assert list(st.stopped) == [1] and "fell below the minimum" in st.stopped[1][1]
     assert st.active.tolist() == [True, False, True]
-    assert 0.99 < float(st.stopped[1].rsplit("t = ", 1)[1]) <= 1.0
+    assert 0.99 < st.stopped[1][0] < 1.0
     torch.testing.assert_close(st.y[[0, 2], 0], torch.exp(-torch.tensor([2.0, 4.0], dtype=torch.float64)),
                                rtol=1e-6, atol=0)
 
@@ -249,7 +250,9 @@ def test_compiled_per_member_step_equals_the_eager_one():
     lam = [0.5, 3.0, 40.0, 7.0]
     y0 = torch.ones(4, 2, dtype=torch.float64)
     eager = solve(Dopri5(rtol=1e-8, atol=1e-10), Decay(lam), y0, 1.0)
-    compiled = solve(Dopri5(rtol=1e-8, atol=1e-10, compile=True), Decay(lam), y0, 1.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # no silent fallback to eager stepping
+        compiled = solve(Dopri5(rtol=1e-8, atol=1e-10, compile=True), Decay(lam), y0, 1.0)
     assert torch.equal(eager.member_nfev, compiled.member_nfev)
     torch.testing.assert_close(compiled.y, eager.y, rtol=1e-13, atol=1e-15)
 
@@ -257,3 +260,23 @@ def test_compiled_per_member_step_equals_the_eager_one():
 def test_step_size_choice_is_checked():
     with pytest.raises(ValueError, match="step_size"):
         Dopri5(step_size="each")
+
+
+@pytest.mark.parametrize("selectable", [True, False])
+def test_members_run_through_the_sample_times_without_waiting(selectable):
+    lam = [0.5, 3.0, 40.0]
+    times = [0.25, 0.5, 1.0, 1.5, 2.0]
+    y0 = torch.tensor([[1.0, -2.0]] * 3, dtype=torch.float64)
+    f = Decay(lam) if selectable else (lambda t, y: -torch.tensor(lam, dtype=y.dtype).reshape(-1, 1) * y)
+    solver = Dopri5(rtol=1e-8, atol=1e-10)
+    st, kept = solver.advance_through(f, solver.init(f, 0.0, y0), times)
+    assert kept.shape == (5, 3, 2) and st.t == 2.0 and torch.equal(st.y, kept[-1])
+    for b, rate in enumerate(lam):  # alone, landing on the same times one advance at a time
+        one = Dopri5(rtol=1e-8, atol=1e-10)
+        s1 = one.init(Decay([rate]), 0.0, y0[b:b + 1])
+        for j, t in enumerate(times):
+            s1 = one.advance(Decay([rate]), s1, t)
+            torch.testing.assert_close(kept[j, b], s1.y[0], rtol=1e-13, atol=1e-15)
+        assert int(st.member_nfev[b]) == s1.stats.nfev
+    exact = y0 * torch.exp(-torch.tensor(lam, dtype=torch.float64).reshape(-1, 1) * torch.tensor(times).reshape(-1, 1, 1))
+    torch.testing.assert_close(kept, exact, rtol=1e-6, atol=1e-9)

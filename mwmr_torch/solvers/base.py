@@ -70,7 +70,7 @@ class SolverState:
         stats: the counters so far.
         active: members still integrated ``(B,)`` bool (None: all); per-member stepping
             skips the others.
-        stopped: ``{member: reason}`` of the members per-member stepping stopped.
+        stopped: ``{member: (time, reason)}`` of the members per-member stepping stopped.
         member_nfev: evaluations per member ``(B,)`` (per-member stepping; else None).
     """
 

@@ -183,7 +183,7 @@ class Dopri5(Solver):
             if not self.compile:
                 return eager(*args)
             fn = self._compiled_fn("member", f, eager, args[2])
-            for x in (*args[:6], *(args[7] or {}).values()):  # the rows: a dynamic size, floats kept constant
+            for x in (*args[:7], *(args[7] or {}).values()):  # the rows: a dynamic size, floats kept constant
                 torch._dynamo.mark_dynamic(x, 0)
             return self._call(fn, lambda: eager(*args), *args)
         return step
@@ -222,12 +222,37 @@ class Dopri5(Solver):
             return super().advance(f, state, t_end, monitor)
         from .per_member import advance_members
 
-        state = advance_members(self, f, state, t_end)
+        state = advance_members(self, f, state, [t_end])
         if monitor is not None:
             reason = monitor(state)
             if reason:
                 raise StateBlowUp(state.t, reason)
         return state
+
+    def advance_through(self, f: RHS, state: SolverState, times, check=None) -> tuple[SolverState, torch.Tensor]:
+        """Land on each of ``times`` in turn and return the state at every one of them; with
+        per-member steps, each member runs through the times without waiting for the others
+        (:func:`~mwmr_torch.solvers.per_member.advance_members`).
+
+        Args:
+            f: right-hand side.
+            state: current state.
+            times: increasing times after ``state.t``.
+            check: optional ``check(y) -> bad rows`` on members landing on a time (per-member
+                stepping): a bad member stops there.
+
+        Returns:
+            (state at the last time, states at the times ``(len(times), B, D)``).
+        """
+        if not self.per_member(state.y):
+            kept = []
+            for t in times:
+                state = self.advance(f, state, t)
+                kept.append(state.y)
+            return state, torch.stack(kept)
+        from .per_member import advance_members
+
+        return advance_members(self, f, state, times, keep=True, check=check)
 
     def step(self, f: RHS, state: SolverState, t_stop: float) -> SolverState:
         """One accepted step (retrying smaller ones after rejections), shared by the batch.

@@ -1,8 +1,9 @@
 """Per-member step sizes for a batch (independent solving, as in torchode): every member keeps
-its own time and step size, is accepted or rejected on its own error, and leaves the batch
-when it lands on the end time; the right-hand side is evaluated on the members still
-stepping only. A member then takes the steps it would take alone, and a batch costs the sum
-of its members' steps instead of the batch size times the stiffest member's.
+its own time and step size, is accepted or rejected on its own error, lands on each of the
+given times in turn without waiting for the others, and leaves the batch at the last one;
+the right-hand side is evaluated on the members still stepping only. A member then takes the
+steps it would take alone, and a batch costs the sum of its members' steps instead of the
+batch size times the stiffest member's.
 
 Rows are selected by calling the right-hand side through ``torch.func.functional_call`` with
 its per-member tensors indexed: a right-hand side that is an ``nn.Module`` with a
@@ -43,11 +44,11 @@ def controlled_attempt(method, f: RHS, t, h, y, k1, rejected, counts, t_end, ten
         k1: f at (t, y), ``(n, D)``.
         rejected: whether the row's last trial was rejected ``(n, 1)`` (bool).
         counts: accepted and rejected trials of each row so far ``(n, 2)`` (int64).
-        t_end: the time to land on, 0-d tensor.
+        t_end: the time each row is to land on ``(n, 1)``.
         tensors: the rows' per-member tensors (None: ``f`` is called as it is).
 
     Returns:
-        (t, h to try next, y, f(t, y), rejected, counts, flags ``(n,)``: 1 landed on
+        (t, h to try next, y, f(t, y), rejected, counts, flags ``(n,)``: 1 landed on its
         ``t_end``, 2 step size below ``min_step``, 0 going on). Accepted rows moved,
         rejected rows stayed with a smaller h; rows already on ``t_end`` idle, uncounted.
     """
@@ -65,83 +66,122 @@ def controlled_attempt(method, f: RHS, t, h, y, k1, rejected, counts, t_end, ten
     h_ok = torch.where(hs < h, torch.maximum(h, hs * grow), hs * grow).clamp(max=method.max_step)
     shrink = (method.safety * err.pow(-1 / method.order)).clamp(min=method.min_factor)
     h_bad = hs * torch.where(torch.isfinite(err), shrink, torch.full_like(err, method.min_factor))
-    t_new = torch.where(ok, torch.where(land, t_end.expand_as(t), t + hs), t)
+    t_new = torch.where(ok, torch.where(land, t_end, t + hs), t)
     h_new = torch.where(ok, h_ok, h_bad)
     counts = counts + (torch.cat((ok, ~ok), -1) & moving).long()
-    done = t_new[:, 0] >= t_end
+    done = t_new[:, 0] >= t_end[:, 0]
     flags = torch.where(done, 1, torch.where(h_new[:, 0] < method.min_step, 2, 0))
     return t_new, h_new, torch.where(ok, y5, y), torch.where(ok, k7, k1), ~ok, counts, flags
 
 
-def advance_members(method, f: RHS, state: SolverState, t_end: float) -> SolverState:
-    """Step every active member of ``state`` to ``t_end`` with its own step sizes.
+def advance_members(method, f: RHS, state: SolverState, times, keep: bool = False, check=None):
+    """Step every active member of ``state`` through ``times`` with its own step sizes.
 
-    ``state.t`` is the common start (every member is there) and becomes ``t_end``;
+    Each member lands on every time of ``times`` (increasing, after ``state.t``) in turn,
+    without waiting for the others: a member whose steps are long may be several times
+    ahead of a stiff one. ``state.t`` (the common start) becomes ``times[-1]``;
     ``state.dt`` becomes the members' next step sizes ``(B, 1)``. A member whose step falls
-    below ``method.min_step`` stops where it is, leaves ``state.active`` and gets its reason
-    in ``state.stopped``; the others go on. ``state.member_nfev`` counts each member's
-    evaluations, ``state.stats`` the sums.
+    below ``method.min_step`` stops where it is, leaves ``state.active`` and gets
+    ``(time, reason)`` in ``state.stopped``; the others go on. ``state.member_nfev`` counts
+    each member's evaluations, ``state.stats`` the sums.
 
     Args:
         method: the :class:`~mwmr_torch.solvers.Dopri5`.
         f: right-hand side.
         state: current state (``f`` holds dy/dt at ``t``).
-        t_end: time to reach.
+        times: the times to land on, a sequence of floats.
+        keep: also return every member's state at every time, ``(len(times), B, D)`` (a
+            stopped member's rows after it stopped hold its last state).
+        check: optional ``check(y) -> bad`` on the states ``(n, D)`` of the members that
+            land on a time; a bad member stops there (so a runaway member costs nothing
+            more), with the reason "rejected by the check".
+
+    Returns:
+        ``state``, or ``(state, states at the times)`` with ``keep``.
     """
+    times = [float(t) for t in times]
     y, k = state.y, state.f
-    B = y.shape[0]
+    B, W = y.shape[0], len(times)
     if state.active is None:
         state.active = torch.ones(B, dtype=torch.bool)
     if state.member_nfev is None:
         state.member_nfev = torch.zeros(B, dtype=torch.long)
     dt = state.dt if isinstance(state.dt, torch.Tensor) else torch.full((B, 1), float(state.dt), dtype=y.dtype)
-    if state.t >= t_end or not bool(state.active.any()):
-        state.t, state.dt = max(state.t, float(t_end)), dt
-        return state
+    kept = y.new_empty(W, *y.shape) if keep else None
+    if state.t >= times[-1] or not bool(state.active.any()):
+        state.t, state.dt = max(state.t, times[-1]), dt
+        if keep:
+            kept[:] = y
+        return (state, kept) if keep else state
     full = member_tensors(f)
     selectable = full is not None
     rows = state.active.nonzero().flatten() if selectable else torch.arange(B)
     y, k, dt = y.clone(), k.clone(), dt.clone()
-    t_end_ = torch.tensor(float(t_end), dtype=y.dtype)
+    grid = torch.tensor(times + [times[-1]], dtype=y.dtype)  # a row past the last time aims at it again
+    target = torch.zeros(B, dtype=torch.long)                 # index of the time each member aims at
+    if not selectable:  # the stopped rows of a batch that cannot be split idle at the last time
+        target[~state.active] = W - 1
+    if keep:
+        kept[:, ~state.active] = y[~state.active]
     step = method.compiled_member_step(f)
     t0 = torch.full((B, 1), state.t, dtype=y.dtype)
-    if not selectable:  # the stopped rows of a batch that cannot be split idle at the end time
-        t0[~state.active] = float(t_end)
+    if not selectable:
+        t0[~state.active] = times[-1]
     r, cur = rows, _gather(rows, t0, dt, y, k, full)
+    cur["t_end"] = grid[target[r if len(r) > 1 else r.repeat(2)]].unsqueeze(-1)
     while True:
-        out = step(cur["t"], cur["h"], cur["y"], cur["k"], cur["rej"], cur["counts"], t_end_, cur["tensors"])
+        out = step(cur["t"], cur["h"], cur["y"], cur["k"], cur["rej"], cur["counts"], cur["t_end"], cur["tensors"])
         flags = out[-1][:len(r)]
         cur.update(zip(("t", "h", "y", "k", "rej", "counts"), out[:-1]))
         if not bool(flags.any()):  # the one host read per trial
             continue
         n = len(r)
+        landed = (flags == 1) & (target[r] < W)  # rows idling past the last time land again: not news
         under = flags == 2
+        if bool(landed.any()):
+            at = target[r[landed]]
+            if keep:
+                kept[at, r[landed]] = cur["y"][:n][landed]
+            target[r[landed]] = torch.clamp(at + 1, max=W)
+            if check is not None:
+                bad = torch.zeros_like(landed)
+                bad[landed] = check(cur["y"][:n][landed])
+                if bool(bad.any()):
+                    under = under | bad
+                    for i in bad.nonzero().flatten().tolist():
+                        state.stopped[int(r[i])] = (float(cur["t"][i, 0]), "rejected by the check")
         for i in under.nonzero().flatten().tolist():
-            b = int(r[i])
+            b, tb = int(r[i]), float(cur["t"][i, 0])
             state.active[b] = False
-            state.stopped[b] = (f"step size {float(cur['h'][i, 0]):.3g} fell below the minimum "
-                                f"at t = {float(cur['t'][i, 0]):.6g}")
+            if b not in state.stopped:
+                state.stopped[b] = (tb, f"step size {float(cur['h'][i, 0]):.3g} fell below the minimum at t = {tb:.6g}")
+            if keep:
+                kept[int(target[b]):, b] = cur["y"][i]
+            target[b] = W
             if not selectable:
-                cur["t"][i] = float(t_end)
-        leave = flags > 0
-        if not selectable and not bool(leave.all()):
-            continue
-        gone = r[leave]
-        y[gone], k[gone], dt[gone] = cur["y"][:n][leave], cur["k"][:n][leave], cur["h"][:n][leave]
-        counts = cur["counts"][:n][leave]
-        state.member_nfev[gone] += 6 * counts.sum(-1)
-        state.stats.n_accepted += int(counts[:, 0].sum())
-        state.stats.n_rejected += int(counts[:, 1].sum())
-        if bool(leave.all()):
-            break
-        keep = (~leave).nonzero().flatten()
-        r = r[keep]
-        cur = _select(cur, keep if len(keep) > 1 else keep.repeat(2))
+                cur["t"][i] = times[-1]
+        finished = target[r] >= W
+        if not selectable:
+            finished = finished | ~state.active[r]
+        leave = finished if selectable else (finished if bool(finished.all()) else torch.zeros_like(finished))
+        if bool(leave.any()):
+            gone = r[leave]
+            y[gone], k[gone], dt[gone] = cur["y"][:n][leave], cur["k"][:n][leave], cur["h"][:n][leave]
+            counts = cur["counts"][:n][leave]
+            state.member_nfev[gone] += 6 * counts.sum(-1)
+            state.stats.n_accepted += int(counts[:, 0].sum())
+            state.stats.n_rejected += int(counts[:, 1].sum())
+            if bool(leave.all()):
+                break
+            stay = (~leave).nonzero().flatten()
+            r = r[stay]
+            cur = _select(cur, stay if len(stay) > 1 else stay.repeat(2))
+        if bool(landed.any()):  # the rows that landed aim at their next time
+            r2 = r if len(r) > 1 else r.repeat(2)
+            cur["t_end"] = grid[target[r2]].unsqueeze(-1)
     state.stats.nfev = int(state.member_nfev.sum())
-    state.t, state.y, state.f, state.dt = float(t_end), y, k, dt
-    return state
-
-
+    state.t, state.y, state.f, state.dt = times[-1], y, k, dt
+    return (state, kept) if keep else state
 def _gather(rows, t, dt, y, k, full):
     """The stepping rows' data; a lone row is doubled (its copy rides along, never read
     back) so that the compiled step never sees a batch of one, which it would specialize."""
