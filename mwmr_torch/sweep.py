@@ -129,10 +129,12 @@ def simulate(cfgs: list[dict]) -> tuple:
 
     A member whose state turns non-finite or passes ``solver.blowup`` at a logging time is
     marked diverged there, put back to its last good state and frozen; the others go on.
-    With per-member step sizes (``solver.step_size``, the default) a frozen member is no
-    longer integrated, and a member whose step underflows stops alone; with a shared step it
-    gets a zero derivative (so it no longer steers the step), and an underflow ends the
-    whole batch: every member still running is then ``diverged`` with that reason.
+    With per-member step sizes (``solver.step_size``, the default) every member runs through
+    the logging times without waiting for the others (up to :data:`WINDOW_BYTES` of kept
+    states at a time), a frozen member is no longer integrated, and a member whose step
+    underflows stops alone. With a shared step a frozen member gets a zero derivative (so it
+    no longer steers the step), and an underflow ends the whole batch: every member still
+    running is then ``diverged`` with that reason.
 
     Args:
         cfgs: configs that differ only in per-member keys.
@@ -152,46 +154,65 @@ def simulate(cfgs: list[dict]) -> tuple:
         return L(t, y) * alive
 
     rhs = L if per_member else frozen
-
+    times = list(log_times(cfg["duration"], cfg["logging"]["every"], [cfg["probing"]["until"]]))
+    redrawn = L.extrapolation is not None and L.extrapolation.resample  # the RHS changes at every logging time
+    window = 1 if not per_member or redrawn else max(1, WINDOW_BYTES // problem.y0.numel() // problem.y0.element_size())
     recorder = Recorder()
     fate = [("completed", None, None)] * B
+    lead = L.slices["xr"].stop  # every member checked at once: x and x_r lead the state
+
+    def unusable(y):
+        return ~torch.isfinite(y.sum(-1)) | (y[:, :lead].abs().amax(-1) > cfg["solver"]["blowup"])
     t0 = time.perf_counter()
     with torch.no_grad():
         state = solver.init(rhs, 0.0, problem.y0)
         recorder.add(0.0, L, state.y)
         last_y, n = state.y.clone(), 1
-        for t in log_times(cfg["duration"], cfg["logging"]["every"], [cfg["probing"]["until"]]):
+        for c in range(0, len(times), window):
+            chunk = times[c:c + window]
             try:
-                state = solver.advance(rhs, state, t)
+                if window > 1:  # a runaway member stops where it is found, not at the end of the chunk
+                    state, ys = solver.advance_through(rhs, state, chunk, check=unusable)
+                else:
+                    state = solver.advance(rhs, state, chunk[0])
+                    ys = state.y.unsqueeze(0)
             except StepSizeUnderflow as exc:
                 fate = [f if f[0] != "completed" else ("diverged", str(exc), n) for f in fate]
                 break
-            k = L.slices["xr"].stop  # every member checked at once: x and x_r lead the state
-            total, peak = state.y.sum(-1), state.y[:, :k].abs().amax(-1)
-            bad = (~torch.isfinite(total) | (peak > cfg["solver"]["blowup"])) & (alive[:, 0] > 0)
-            stopped = {b: r for b, r in state.stopped.items() if alive[b] > 0}  # step underflow, per member
-            for b in sorted(set(bad.nonzero().flatten().tolist()) | set(stopped)):  # only the members diverging now
-                reason = stopped.get(b) or f"{check_state(state.y[b:b + 1], L, cfg['solver']['blowup'])} at t = {state.t:.6g}"
-                fate[b] = ("diverged", reason, n)
-                alive[b] = 0
-                state.y = state.y.clone()
-                state.y[b] = last_y[b]
-                if state.active is not None:
-                    state.active[b] = False
-                if state.f is not None:
-                    state.f = state.f.clone()
-                    state.f[b] = 0
+            for j, t in enumerate(chunk):
+                y = ys[j]
+                bad = unusable(y) & (alive[:, 0] > 0)
+                stopped = {b: why for b, (ts, why) in state.stopped.items() if alive[b] > 0 and ts <= t}
+                for b in sorted(set(bad.nonzero().flatten().tolist()) | set(stopped)):  # the members diverging now
+                    reason = (f"{check_state(y[b:b + 1], L, cfg['solver']['blowup'])} at t = {t:.6g}" if bad[b]
+                              else stopped[b])
+                    fate[b] = ("diverged", reason, n)
+                    alive[b] = 0
+                    ys[j:, b] = last_y[b]  # frozen at its last good state from here on
+                    state.y = state.y.clone()
+                    state.y[b] = last_y[b]
+                    if state.active is not None:
+                        state.active[b] = False
+                    if state.f is not None:
+                        state.f = state.f.clone()
+                        state.f[b] = 0
+                if not bool(alive.any()):
+                    break
+                recorder.add(t, L, y)
+                last_y, n = y.clone(), n + 1
+                if resample_points(L, n - 1) and state.f is not None:  # the index train uses
+                    state.f = rhs(state.t, state.y)
             if not bool(alive.any()):
                 break
-            recorder.add(state.t, L, state.y)
-            last_y, n = state.y.clone(), n + 1
-            if resample_points(L, n - 1) and state.f is not None:  # the index train uses
-                state.f = rhs(state.t, state.y)
     fate = [(s, r, k if k is not None else n) for s, r, k in fate]
     stats = state.stats.as_dict()
     if state.member_nfev is not None:
         stats["member_nfev"] = state.member_nfev.tolist()
     return problem, recorder.arrays(), fate, stats, time.perf_counter() - t0
+
+
+#: Memory for the states kept while per-member stepping runs the batch through logging times.
+WINDOW_BYTES = 256 * 2**20
 
 
 def _write_member(parent: Path, index: int, swept: dict, cfg: dict, problem, arrays, fate, stats, wall,
