@@ -26,7 +26,7 @@ from .controllers import (BacksteppingController, FrozenPolicyController, LQRCon
                           RobustNNPDController)
 from .runner import new_run_dir, write_json
 from .tblog import RunLogger
-from .solvers import Dopri5
+from .solvers import Dopri5, StepSizeUnderflow
 
 GAIN_SCALES = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
 SAMPLE = 0.02  # s between samples for the metrics
@@ -106,7 +106,9 @@ def run_controller(controller, problem, t_grid: np.ndarray, batch: int = 1) -> d
     box = {"st": solver.init(rhs, 0.0, y0)}
 
     def advance(t):
-        box["st"] = solver.advance(rhs, box["st"], t)
+        st = box["st"] = solver.advance(rhs, box["st"], t)
+        for b, (ts, _) in st.stopped.items():  # one gain set's step underflowed: as with a shared step, an error
+            raise StepSizeUnderflow(ts, float(st.dt[b]))
 
     def sample(t):
         y = box["st"].y
