@@ -109,3 +109,23 @@ def test_compare_with_frozen_weights_of_a_finished_run(tmp_path):
     assert "learned (frozen weights)" in data and run.name in data["learned (frozen weights)"]["tuning"]
     r = cli("compare", str(CONFIGS / "compare_rho_pos.yaml"), "--frozen", str(tmp_path / "nope"), "--out", str(tmp_path / "x"))
     assert r.returncode == 2 and "actor_weights" in r.stderr and not (tmp_path / "x").exists()
+
+
+def test_a_gain_set_whose_step_underflows_ends_the_comparison(nominal):
+    """Per-member steps would freeze a blowing-up gain set silently; compare raises instead."""
+    from mwmr_torch import StepSizeUnderflow
+    from mwmr_torch.controllers.base import TrackingController
+
+    class Singular(TrackingController):
+        internal_dim = 1
+
+        def initial_state(self, batch):
+            return torch.tensor([[0.0], [1.0]], dtype=torch.float64)[:batch]
+
+        def forward(self, t, x, xr, c):  # member 1: ċ = c², singular at t = 1; member 0 stays put
+            return torch.zeros(x.shape[0], 3, dtype=x.dtype), c * c
+
+    t = np.arange(0, 2.0 + 1e-9, 0.05)
+    with pytest.raises(StepSizeUnderflow) as info:
+        run_controller(Singular(nominal.learner.task), nominal, t, batch=2)
+    assert abs(info.value.t - 1.0) < 1e-3  # the numerical solution's blow-up time, rtol 1e-6
