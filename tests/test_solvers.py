@@ -280,3 +280,14 @@ def test_members_run_through_the_sample_times_without_waiting(selectable):
         assert int(st.member_nfev[b]) == s1.stats.nfev
     exact = y0 * torch.exp(-torch.tensor(lam, dtype=torch.float64).reshape(-1, 1) * torch.tensor(times).reshape(-1, 1, 1))
     torch.testing.assert_close(kept, exact, rtol=1e-6, atol=1e-9)
+
+
+def test_a_member_non_finite_at_the_start_stops_instead_of_stepping_forever():
+    class Poisoned(Decay):
+        def forward(self, t, y):  # member 1 turns NaN as soon as t > 0 (Hairer's probe step)
+            bad = (self.lam.reshape(-1, 1) < 0) & (torch.as_tensor(t) > 0)
+            return torch.where(bad, torch.full_like(y, math.nan), -self.lam.reshape(-1, 1).abs() * y)
+
+    st = solve(Dopri5(rtol=1e-6, atol=1e-8), Poisoned([1.0, -1.0]), torch.ones(2, 1, dtype=torch.float64), 1.0)
+    assert list(st.stopped) == [1] and st.stopped[1][0] == 0.0 and "fell below the minimum" in st.stopped[1][1]
+    torch.testing.assert_close(st.y[0], torch.exp(torch.tensor([-1.0], dtype=torch.float64)), rtol=1e-5, atol=0)

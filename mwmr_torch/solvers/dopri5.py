@@ -70,17 +70,6 @@ class Dopri5(Solver):
         self.compile = bool(compile)
         self._compiled = {}  # (kind, id(f)) -> (f, compiled function)
 
-    def error_norm(self, err: torch.Tensor, y0: torch.Tensor, y1: torch.Tensor) -> float:
-        """Scaled RMS error, maximised over the batch (inf when not finite).
-
-        Args:
-            err: local error estimate ``(B, D)``.
-            y0: state at the start of the step ``(B, D)``.
-            y1: state at its end ``(B, D)``.
-        """
-        e = float(self.member_norms(err, y0, y1).max())
-        return e if math.isfinite(e) else math.inf
-
     def member_norms(self, err: torch.Tensor, y0: torch.Tensor, y1: torch.Tensor) -> torch.Tensor:
         """Scaled RMS error of each member, ``(B,)``.
 
@@ -106,30 +95,36 @@ class Dopri5(Solver):
         if self.dt0 is not None:
             state.dt = min(float(self.dt0), self.max_step)
             return state
-        if self.per_member(y0):  # Hairer's rule member by member
-            zero = torch.zeros_like(y0)
-            d0, d1 = self.member_norms(y0, zero, y0), self.member_norms(f0, zero, y0)
-            h0 = torch.where((d0 < 1e-5) | (d1 < 1e-5), torch.full_like(d0, 1e-6), 0.01 * d0 / d1)
-            h0 = torch.where(torch.isfinite(h0) & (h0 > 0), h0, torch.full_like(h0, 1e-6)).unsqueeze(-1)
-            f1 = f(torch.full_like(h0, t0) + h0, y0 + h0 * f0)
-            state.stats.nfev += 1
-            state.member_nfev = torch.full((y0.shape[0],), 2, dtype=torch.long)
-            d2 = self.member_norms(f1 - f0, zero, y0).unsqueeze(-1) / h0
-            d12 = torch.maximum(d1.unsqueeze(-1), d2)
-            h1 = torch.where(d12 <= 1e-15, (h0 * 1e-3).clamp(min=1e-6), (0.01 / d12) ** (1 / self.order))
-            state.dt = torch.minimum(torch.minimum(100 * h0, h1), torch.full_like(h0, self.max_step))
-            return state
-        zero = torch.zeros_like(y0)
-        d0, d1 = self.error_norm(y0, zero, y0), self.error_norm(f0, zero, y0)
-        h0 = 1e-6 if d0 < 1e-5 or d1 < 1e-5 else 0.01 * d0 / d1
-        if not (math.isfinite(h0) and h0 > 0):  # an overflowing start: let the step control decide
-            h0 = 1e-6
-        f1 = f(t0 + h0, y0 + h0 * f0)
+        per_member = self.per_member(y0)
+        h = self._first_step(f, t0, y0, f0, per_member)
         state.stats.nfev += 1
-        d2 = self.error_norm(f1 - f0, zero, y0) / h0
-        h1 = max(1e-6, h0 * 1e-3) if max(d1, d2) <= 1e-15 else (0.01 / max(d1, d2)) ** (1 / self.order)
-        state.dt = min(100 * h0, h1, self.max_step)
+        if per_member:
+            state.member_nfev = torch.full((y0.shape[0],), 2, dtype=torch.long)
+            state.dt = h.to(y0.dtype)
+        else:
+            state.dt = float(h)
         return state
+
+    def _first_step(self, f: RHS, t0: float, y0: torch.Tensor, f0: torch.Tensor, per_member: bool):
+        """Hairer's starting-step rule (Solving ODEs I, §II.4), on each member's norms
+        ``(B, 1)`` or on the batch's largest ``(1, 1)``; in float64, non-finite norms as inf.
+        Returns the first step, ``(B, 1)`` or ``(1, 1)``."""
+        zero = torch.zeros_like(y0)
+
+        def norm(e):
+            n = self.member_norms(e, zero, y0).to(torch.float64).unsqueeze(-1)
+            n = n if per_member else n.max().reshape(1, 1)
+            return torch.where(torch.isnan(n), math.inf, n)
+
+        d0, d1 = norm(y0), norm(f0)
+        h0 = torch.where((d0 < 1e-5) | (d1 < 1e-5), 1e-6, 0.01 * d0 / d1)
+        h0 = torch.where(torch.isfinite(h0) & (h0 > 0), h0, 1e-6)  # an overflowing start: let the step control decide
+        t1 = t0 + h0.to(y0.dtype) if per_member else t0 + float(h0)
+        f1 = f(t1, y0 + h0.to(y0.dtype) * f0)
+        d2 = norm(f1 - f0) / h0
+        d12 = torch.maximum(d1, d2)
+        h1 = torch.where(d12 <= 1e-15, (h0 * 1e-3).clamp(min=1e-6), (0.01 / d12) ** (1 / self.order))
+        return torch.minimum(torch.minimum(100 * h0, h1), torch.full_like(h0, self.max_step))
 
     def per_member(self, y: torch.Tensor) -> bool:
         """Whether a batch ``y`` ``(B, D)`` steps member by member (per_member, B > 1)."""
