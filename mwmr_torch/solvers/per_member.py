@@ -127,8 +127,7 @@ def advance_members(method, f: RHS, state: SolverState, times, keep: bool = Fals
     t0 = torch.full((B, 1), state.t, dtype=y.dtype)
     if not selectable:
         t0[~state.active] = times[-1]
-    r, cur = rows, _gather(rows, t0, dt, y, k, full)
-    cur["t_end"] = grid[target[r if len(r) > 1 else r.repeat(2)]].unsqueeze(-1)
+    r, cur = rows, _gather(rows, t0, dt, y, k, grid[target].unsqueeze(-1), full)
     while True:
         out = step(cur["t"], cur["h"], cur["y"], cur["k"], cur["rej"], cur["counts"], cur["t_end"], cur["tensors"])
         flags = out[-1][:len(r)]
@@ -175,19 +174,23 @@ def advance_members(method, f: RHS, state: SolverState, times, keep: bool = Fals
                 break
             stay = (~leave).nonzero().flatten()
             r = r[stay]
-            cur = _select(cur, stay if len(stay) > 1 else stay.repeat(2))
+            cur = _select(cur, _padded(stay))
         if bool(landed.any()):  # the rows that landed aim at their next time
-            r2 = r if len(r) > 1 else r.repeat(2)
-            cur["t_end"] = grid[target[r2]].unsqueeze(-1)
+            cur["t_end"] = grid[target[_padded(r)]].unsqueeze(-1)
     state.stats.nfev = int(state.member_nfev.sum())
     state.t, state.y, state.f, state.dt = times[-1], y, k, dt
     return (state, kept) if keep else state
-def _gather(rows, t, dt, y, k, full):
-    """The stepping rows' data; a lone row is doubled (its copy rides along, never read
-    back) so that the compiled step never sees a batch of one, which it would specialize."""
-    r2 = rows if len(rows) > 1 else rows.repeat(2)
+def _padded(idx: torch.Tensor) -> torch.Tensor:
+    """Row indices with a lone row doubled (its copy rides along, never read back), so that
+    the compiled step never sees a batch of one, which it would specialize."""
+    return idx if len(idx) > 1 else idx.repeat(2)
+
+
+def _gather(rows, t, dt, y, k, t_end, full):
+    """The stepping rows' data (padded by :func:`_padded`)."""
+    r2 = _padded(rows)
     return {"t": t[r2], "h": dt[r2], "y": y[r2], "k": k[r2], "rej": torch.zeros(len(r2), 1, dtype=torch.bool),
-            "counts": torch.zeros(len(r2), 2, dtype=torch.long),
+            "counts": torch.zeros(len(r2), 2, dtype=torch.long), "t_end": t_end[r2],
             "tensors": None if full is None else {n: v[r2] for n, v in full.items()}}
 
 
