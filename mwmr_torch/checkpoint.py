@@ -4,10 +4,14 @@ A checkpoint holds the solver state (time, joint state, next step size, the FSAL
 derivative, counters), the logging position (index of the next logging time), the samples
 recorded so far, the random-number state and the wall time spent. It is written to a
 temporary file and renamed over ``checkpoint.pt``: a crash never leaves a half-written one.
+
+A checkpoint holds tensors and plain containers only and is read with
+``torch.load(weights_only=True)`` (:func:`read`): run folders are shared between people, and
+a crafted file must not run code on ``--resume`` or ``compare --frozen``.
 """
 from __future__ import annotations
 
-import os
+import pickle
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -15,14 +19,23 @@ import numpy as np
 import torch
 
 from . import __version__
+from .atomic import atomic_write
 from .solvers import SolverState, SolverStats
 
-FORMAT = 1
+FORMAT = 2  # 2: samples stored as tensors (format 1 pickled numpy arrays)
 FILENAME = "checkpoint.pt"
 
 
 class CheckpointError(ValueError):
     """A checkpoint that cannot be used; the message says why.
+
+    Args:
+        message: what is wrong.
+    """
+
+
+class UnsafeCheckpoint(CheckpointError):
+    """A checkpoint holding objects other than tensors and plain data (refused unread).
 
     Args:
         message: what is wrong.
@@ -61,22 +74,19 @@ class Checkpoint:
 
         Args:
             run_dir: the run folder.
+
+        Raises:
+            WriteError: it could not be written (the previous checkpoint is kept).
         """
         s = self.state
         data = {
             "format": FORMAT, "version": __version__, "t": s.t, "y": s.y, "dt": s.dt, "f": s.f,
             "stats": s.stats.as_dict(), "next_index": self.next_index,
             # stacked: pickling thousands of small arrays one by one made saving O(seconds)
-            "rows": {k: np.stack(v[: self.n_rows]) for k, v in self.rows.items() if self.n_rows},
+            "rows": {k: torch.from_numpy(np.stack(v[: self.n_rows])) for k, v in self.rows.items() if self.n_rows},
             "wall": self.wall, "rng": self.rng, "extra": self.extra,
         }
-        path = Path(run_dir) / FILENAME
-        tmp = path.with_name(path.name + ".tmp")
-        with open(tmp, "wb") as fh:
-            torch.save(data, fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
+        atomic_write(Path(run_dir) / FILENAME, lambda fh: torch.save(data, fh))
 
     @staticmethod
     def load(run_dir: Path, state_dim: int) -> "Checkpoint":
@@ -92,10 +102,7 @@ class Checkpoint:
         path = Path(run_dir) / FILENAME
         if not path.exists():
             raise CheckpointError(f"{run_dir} has no {FILENAME} to resume from")
-        try:
-            data = torch.load(path, map_location="cpu", weights_only=False)
-        except Exception as exc:  # torch raises many kinds for a damaged file
-            raise CheckpointError(f"{path} is corrupted or truncated ({type(exc).__name__})") from None
+        data = read(path)
         if not isinstance(data, dict) or data.get("format") != FORMAT:
             found = data.get("format") if isinstance(data, dict) else None
             raise CheckpointError(f"{path} has checkpoint format {found!r}; this version reads format {FORMAT}")
@@ -104,5 +111,27 @@ class Checkpoint:
             raise CheckpointError(f"{path} does not match the run's config (state width {state_dim})")
         stats = SolverStats(**data["stats"])
         state = SolverState(t=float(data["t"]), y=y, dt=float(data["dt"]), f=data["f"], stats=stats)
-        rows = {k: list(v) for k, v in data["rows"].items()}
+        rows = {k: list(v.numpy()) for k, v in data["rows"].items()}
         return Checkpoint(state, int(data["next_index"]), rows, float(data["wall"]), data["rng"], extra=data.get("extra"))
+
+
+def read(path: Path) -> dict:
+    """Load a checkpoint file with ``weights_only=True``: tensors and plain data only, so no
+    code in the file runs.
+
+    Args:
+        path: a ``checkpoint.pt``.
+
+    Raises:
+        CheckpointError: the file is damaged, or holds objects other than tensors and plain
+            containers (it is then refused unread).
+    """
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        if "weights_only" in str(exc) or "Weights only" in str(exc):
+            raise UnsafeCheckpoint(f"{path} holds objects other than tensors and plain data; "
+                                  "refused (checkpoints are loaded with weights_only=True)") from None
+        raise CheckpointError(f"{path} is corrupted or truncated (UnpicklingError)") from None
+    except Exception as exc:  # torch raises many kinds for a damaged file
+        raise CheckpointError(f"{path} is corrupted or truncated ({type(exc).__name__})") from None

@@ -57,6 +57,10 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+#: exit code of a run stopped because its folder could not be written (sysexits' EX_IOERR)
+EXIT_IO = 74
+
+
 class UsageError(ValueError):
     """A command-line problem that is neither a config nor a run-folder error.
 
@@ -140,6 +144,7 @@ def _compare(args) -> int:
 
 
 def _train(args) -> int:
+    from .atomic import WriteError
     from .runner import Interrupted, resume, train
 
     if (args.config is None) == (args.resume is None):
@@ -153,6 +158,10 @@ def _train(args) -> int:
             run_dir = resume(args.resume, progress)
         else:
             run_dir = train(load(args.config, args.overrides), args.out, progress)
+    except WriteError as exc:  # mid-run (a full disk): the last checkpoint on disk is resumable
+        print(f"mwmr-torch: error: {exc}; the last checkpoint on disk is kept: free space, then "
+              "mwmr-torch train --resume RUN_DIR", file=sys.stderr)
+        return EXIT_IO
     except OSError as exc:
         raise UsageError(f"cannot write the run folder: {exc}") from None
     except (KeyboardInterrupt, Interrupted) as exc:
@@ -189,8 +198,8 @@ def main(argv: list[str] | None = None) -> int:
         argv: arguments (``sys.argv[1:]`` by default).
 
     Returns:
-        Exit code: 0 completed, 1 diverged, 2 bad input, 130 interrupted (Ctrl-C),
-        143 stopped by SIGTERM.
+        Exit code: 0 completed, 1 diverged, 2 bad input, 74 the run folder could not be
+        written mid-run (a full disk; resumable), 130 interrupted (Ctrl-C), 143 stopped by SIGTERM.
     """
     from .checkpoint import CheckpointError
     from .report import RunFolderError

@@ -7,12 +7,16 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import contextlib
+import threading
 import time
 
 import numpy as np
 from tensorboard.compat.proto.summary_pb2 import Summary
 from torch.utils.tensorboard import SummaryWriter
 from torch.utils.tensorboard.summary import hparams as hparams_summary
+
+from .atomic import WriteError
 
 
 def flatten(cfg: dict, prefix: str = "") -> dict:
@@ -36,6 +40,26 @@ def flatten(cfg: dict, prefix: str = "") -> dict:
     return out
 
 
+def _quiet_writer_thread(args, _default=threading.excepthook):
+    """TensorBoard's writer thread dies on a full disk with a traceback of its own; the run
+    reports the same error as one line (:class:`~mwmr_torch.atomic.WriteError`) at its next
+    write, so that thread's OSError is not printed twice."""
+    if issubclass(args.exc_type, OSError) and type(args.thread).__name__ == "_AsyncWriterThread":
+        return
+    _default(args)
+
+
+threading.excepthook = _quiet_writer_thread
+
+
+@contextlib.contextmanager
+def _writing(run_dir: Path):
+    try:
+        yield
+    except OSError as exc:
+        raise WriteError(Path(run_dir) / "events.out.tfevents.*", exc) from None
+
+
 class RunLogger:
     """Scalars and hyper-parameters of one run, all in ``run_dir``'s single event file.
 
@@ -46,7 +70,9 @@ class RunLogger:
     """
 
     def __init__(self, run_dir: Path, purge_step: int | None = None):
-        self.writer = SummaryWriter(log_dir=str(run_dir), purge_step=purge_step)
+        self.run_dir = Path(run_dir)
+        with _writing(self.run_dir):
+            self.writer = SummaryWriter(log_dir=str(run_dir), purge_step=purge_step)
 
     def hparams(self, cfg: dict, metrics: dict) -> None:
         """Write the config as hyper-parameters with the given final metrics.
@@ -59,11 +85,12 @@ class RunLogger:
             metrics: ``{tag: value}`` of final metrics (tags also logged as scalars).
         """
         exp, ssi, sei = hparams_summary(flatten(cfg), metrics)
-        fw = self.writer._get_file_writer()
-        for s in (exp, ssi, sei):
-            fw.add_summary(s)
-        for tag, value in metrics.items():
-            self.writer.add_scalar(tag, value, 0)
+        with _writing(self.run_dir):
+            fw = self.writer._get_file_writer()
+            for s in (exp, ssi, sei):
+                fw.add_summary(s)
+            for tag, value in metrics.items():
+                self.writer.add_scalar(tag, value, 0)
 
     def scalars(self, step: int, values: dict, walltime: float | None = None) -> None:
         """Log ``{tag: float}`` at one step, as one event (one write for all the tags:
@@ -75,7 +102,8 @@ class RunLogger:
             walltime: optional wall time stamp.
         """
         summary = Summary(value=[Summary.Value(tag=tag, simple_value=float(v)) for tag, v in values.items()])
-        self.writer._get_file_writer().add_summary(summary, step, time.time() if walltime is None else walltime)
+        with _writing(self.run_dir):
+            self.writer._get_file_writer().add_summary(summary, step, time.time() if walltime is None else walltime)
 
     @staticmethod
     def vector_tags(prefix: str, values: np.ndarray) -> dict:
@@ -90,5 +118,6 @@ class RunLogger:
 
     def close(self) -> None:
         """Flush and close the event file (no arguments)."""
-        self.writer.flush()
-        self.writer.close()
+        with _writing(self.run_dir):
+            self.writer.flush()
+            self.writer.close()

@@ -90,7 +90,7 @@ def test_a_basis_without_parameters_cannot_be_trained():
 def value_error(run_dir, cfg):
     """Relative L2 error of V̂ = Ŵcᵀφ against V* = 0.5x1² + x2² over a 41×41 grid of [−1, 1]²."""
     p = build(cfg)
-    ck = torch.load(run_dir / "checkpoint.pt", weights_only=False)
+    ck = torch.load(run_dir / "checkpoint.pt", weights_only=True)
     if ck.get("extra"):
         p.learner.basis.load_state_dict(ck["extra"]["trainer"]["basis"])
     Wc = p.learner.unpack(ck["y"], "Wc")[0]
@@ -118,7 +118,7 @@ def test_a_trained_runs_final_hidden_layers_are_what_a_frozen_policy_uses(tmp_pa
     run = train(cfg, tmp_path, progress=False)
     fixed = build(load(CONFIGS / "vl2010_nonlinear_extrapolation.yaml", [*MLP[:3]])).learner.basis
     got = trained_basis(run, fixed)
-    saved = torch.load(run / "checkpoint.pt", weights_only=False)["extra"]["trainer"]["basis"]
+    saved = torch.load(run / "checkpoint.pt", weights_only=True)["extra"]["trainer"]["basis"]
     assert got is not fixed and all(torch.equal(got.state_dict()[k], v) for k, v in saved.items())
     assert not torch.equal(got.state_dict()["net.0.weight"], fixed.state_dict()["net.0.weight"])  # it did train
     assert trained_basis(tmp_path / "nowhere", fixed) is fixed

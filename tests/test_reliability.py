@@ -149,11 +149,53 @@ def test_checkpoint_of_another_format_is_refused(tmp_path):
     s = summary(run)
     s["status"] = "interrupted"
     (run / "summary.json").write_text(json.dumps(s))
-    data = torch.load(run / "checkpoint.pt", weights_only=False)
+    data = torch.load(run / "checkpoint.pt", weights_only=True)
     data["format"] = 99
     torch.save(data, run / "checkpoint.pt")
     r = cli("train", "--resume", str(run))
     assert r.returncode == 2 and "format 99" in r.stderr and "Traceback" not in r.stderr
+
+
+class _Payload:
+    """Unpickling this runs ``touch MARKER``: what a crafted checkpoint.pt could do."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        import os
+
+        return (os.system, (f"touch {self.marker}",))
+
+
+@pytest.mark.parametrize("command", ["resume", "compare"])
+def test_crafted_checkpoint_is_refused_and_its_payload_never_runs(tmp_path, command):
+    import torch
+
+    if command == "resume":
+        run = finished_run(tmp_path)
+    else:  # a run of the compared robot, so that its weights fit the comparison's basis
+        r = cli("train", str(CONFIGS / "compare_rho_pos.yaml"), "--set", "duration=0.1", "--out", str(tmp_path),
+                "--no-progress")
+        assert r.returncode == 0, r.stderr
+        (run,) = tmp_path.iterdir()
+    s = summary(run)
+    s["status"] = "interrupted"
+    (run / "summary.json").write_text(json.dumps(s))
+    marker = tmp_path / "payload-ran"
+    data = torch.load(run / "checkpoint.pt", weights_only=True)
+    data["extra"] = {"trainer": _Payload(marker)}
+    torch.save(data, run / "checkpoint.pt")
+    before = (run / "checkpoint.pt").read_bytes()
+    if command == "resume":
+        r = cli("train", "--resume", str(run))
+    else:
+        r = cli("compare", str(CONFIGS / "compare_rho_pos.yaml"), "--set", "duration=0.1", "--frozen", str(run),
+                "--out", str(tmp_path / "cmp"))
+    assert r.returncode == 2, r.stderr
+    assert "weights_only" in r.stderr and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not marker.exists()  # the payload never ran
+    assert (run / "checkpoint.pt").read_bytes() == before  # and the folder is untouched
 
 
 def test_same_config_same_summary(tmp_path):
@@ -171,7 +213,7 @@ def test_diverged_run_keeps_last_good_checkpoint(tmp_path):
     assert r.returncode == 1
     (run,) = tmp_path.iterdir()
     s = summary(run)
-    ck = torch.load(run / "checkpoint.pt", weights_only=False)
+    ck = torch.load(run / "checkpoint.pt", weights_only=True)
     assert s["status"] == "diverged" and ck["t"] == pytest.approx(s["t_final"])
     assert abs(float(ck["y"][0, 0])) < 1e6  # the last good state, before the blow-up
 
@@ -239,3 +281,29 @@ def test_fuzzed_configs_never_traceback_or_leave_half_folders(tmp_path_factory, 
         assert runs == [] and len(err.getvalue().strip().splitlines()) == 1, err.getvalue()
     else:
         assert len(runs) == 1 and (runs[0] / "summary.json").exists()
+
+
+def test_full_disk_mid_run_is_one_line_and_the_last_checkpoint_resumes(tmp_path):
+    """Every file limited to 200 kB (RLIMIT_FSIZE, as a full disk would): the event file
+    fails to grow at t ≈ 17 s; the run stops with one line and exit 74, no temporary file
+    is left, summary.json says what happened, and the checkpoint on disk resumes."""
+    import resource
+
+    def limited():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit then fails with EFBIG
+        resource.setrlimit(resource.RLIMIT_FSIZE, (200_000, 200_000))
+
+    args = ["train", str(CONFIGS / "repro_rho_neg.yaml"), "--set", "checkpoint.every=2", "--set", "duration=24",
+            "--set", "logging.every=0.2", "--out", str(tmp_path), "--no-progress"]
+    r = subprocess.run([sys.executable, "-m", "mwmr_torch.cli", *args], preexec_fn=limited, capture_output=True,
+                       text=True, timeout=600)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 74 and len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert "cannot write" in lines[0] and "File too large" in lines[0]
+    (run,) = tmp_path.iterdir()
+    assert not list(run.glob("*.tmp"))
+    s = summary(run)
+    assert s["status"] == "interrupted" and "File too large" in s["reason"] and "checkpoint on disk" in s["reason"]
+    r = cli("train", "--resume", str(run), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert summary(run)["status"] == "completed" and summary(run)["t_final"] == 24.0
