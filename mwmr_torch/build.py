@@ -1,39 +1,56 @@
 """From validated configs to a ready-to-integrate problem (one config or a batch of them).
 
-Members of a batch may differ in the per-member keys (:data:`PER_MEMBER`: slip, initial
-state and weights, gains, discount, probing scale); every other key must agree.
+Every component is resolved through its registry (:mod:`mwmr_torch.components`): a built-in
+name or ``module:Name``, called with its section's ``params``. Members of a batch may differ
+in the per-member keys (:func:`per_member_keys`: initial state and weights, Γ₀, discount,
+and whatever each chosen component declares per member — slip, gains, probing scale); every
+other key must agree. Everything is built in float64 on the CPU, checked against its
+contract, then moved to the config's ``device`` and ``dtype``.
 """
 from __future__ import annotations
 
 import copy
-import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
+from torch import nn
 
 from .actor import Actor
-from .bases import Basis, MLPBasis, PolynomialBasis, monomials, paper51
+from .bases import Basis, ModuleBasis
 from .bases.training import BellmanTrainer
-from .config import ConfigError
+from .components import REGISTRIES
+from .config import DEFAULTS, ConfigError, dotted
 from .cost import Cost
 from .critic import Critic
 from .extrapolation import Extrapolation
-from .laws import GradientCritic, ModifiedActor, NormalizedLeastSquares, VL2010Actor
+from .laws import ActorLaw, CriticLaw
 from .learner import OnlineActorCritic
-from .plants import TABLE_I, ControlAffinePlant, LinearPlant, Mecanum3, VL2010Plant
-from .probing import NoProbing, PaperProbing, SinesProbing
-from .reference import HarmonicReference
+from .plants import ControlAffinePlant
+from .probing import ProbingNoise
+from .registry import Component, create
 from .solvers import Solver, make_solver
 from .tasks import RegulationTask, TrackingTask
+from .values import DTYPE, check_psd, matrix, vector
 
-DTYPE = torch.float64
+__all__ = ["Problem", "build", "build_extrapolation", "build_trainer", "per_member_keys", "matrix", "vector"]
 
-PER_MEMBER = [
-    ("plant", "slip"), ("plant", "x0"), ("cost", "discount"),
-    ("critic", "W0"), ("critic", "Gamma0"), ("critic", "eta_c"), ("critic", "beta"), ("critic", "nu"),
-    ("actor", "W0"), ("actor", "eta_a1"), ("actor", "eta_a2"), ("actor", "eta_a"), ("probing", "scale"),
-]
+#: Per-member keys of the framework itself (the learner's initial state and the discount);
+#: a component adds the keyword arguments it lists in its ``per_member`` attribute.
+FRAMEWORK_PER_MEMBER = [("plant", "x0"), ("critic", "W0"), ("critic", "Gamma0"), ("actor", "W0"),
+                        ("cost", "discount")]
 IGNORED_FOR_BATCH = [("name",), ("seed",)]
+
+#: component choice → (its section, the section's keys that the framework consumes itself)
+SECTIONS = {
+    ("plant", "kind"): (("plant",), {"kind", "params", "x0"}),
+    ("task", "reference", "kind"): (("task", "reference"), {"kind", "params"}),
+    ("basis", "kind"): (("basis",), {"kind", "params", "train"}),
+    ("critic", "law"): (("critic",), {"law", "params", "W0", "Gamma0", "extrapolation"}),
+    ("actor", "law"): (("actor",), {"law", "params", "W0"}),
+    ("probing", "kind"): (("probing",), {"kind", "params"}),
+}
+
+DTYPES = {"float64": torch.float64, "float32": torch.float32}
 
 
 @dataclass
@@ -46,6 +63,9 @@ class Problem:
         y0: joint initial state ``(B, D)``.
         configs: the member configs.
         trainer: the slow-time-scale trainer of the basis' hidden layers (None: fixed).
+        components: where each component came from, by config key
+            (``{"builtin": name}`` or ``{"module", "name", "file"}``; ``{"given": class}`` for
+            a basis passed from Python).
     """
 
     learner: OnlineActorCritic
@@ -53,6 +73,7 @@ class Problem:
     y0: torch.Tensor
     configs: list
     trainer: BellmanTrainer | None = None
+    components: dict = field(default_factory=dict)
 
 
 def _get(cfg, path):
@@ -67,200 +88,66 @@ def _set(cfg, path, value):
     cfg[path[-1]] = value
 
 
-def vector(value, n: int, key: str) -> torch.Tensor:
-    """A scalar (repeated) or a list of length n as an ``(n,)`` tensor.
+def resolve_components(cfg: dict) -> dict[tuple, Component]:
+    """Every component choice of a config, resolved (imports plugins; nothing is built).
 
     Args:
-        value: number or list.
-        n: required length.
-        key: config key for messages.
+        cfg: validated config.
+
+    Raises:
+        ConfigError: an unknown name or a ``module:Name`` that cannot be imported.
     """
+    return {key: REGISTRIES[key].resolve(_get(cfg, key), dotted(key), cfg["plugin_path"]) for key in SECTIONS}
+
+
+def per_member_keys(cfg: dict, components: dict | None = None) -> list[tuple]:
+    """The keys batch members may differ in: the framework's (:data:`FRAMEWORK_PER_MEMBER`)
+    and each chosen component's ``per_member`` arguments (section keys or ``params``).
+
+    Args:
+        cfg: validated config.
+        components: its resolved components (resolved here when None).
+    """
+    components = components or resolve_components(cfg)
+    keys = list(FRAMEWORK_PER_MEMBER)
+    for ckey, comp in components.items():
+        path, framework = SECTIONS[ckey]
+        section = _get(cfg, path)
+        for name in comp.per_member:
+            if name in section["params"]:
+                keys.append(path + ("params", name))
+            elif name in section and name not in framework:
+                keys.append(path + (name,))
+    return keys
+
+
+def _per_member_value(cfgs, path):
     try:
-        t = torch.as_tensor(value, dtype=DTYPE)
-    except (ValueError, TypeError):
-        raise ConfigError(key, f"needs a number or a list of {n} numbers") from None
-    if t.ndim == 0:
-        return t.expand(n).clone()
-    if t.shape != (n,):
-        raise ConfigError(key, f"needs a number or a list of {n} numbers, got shape {list(t.shape)}")
-    return t
+        return torch.tensor([float(_get(c, path)) for c in cfgs], dtype=DTYPE)
+    except (TypeError, ValueError):
+        raise ConfigError(dotted(path), "is a per-member value: it must be a single number") from None
 
 
-def matrix(value, n: int, key: str) -> torch.Tensor:
-    """A scalar (times I), a list (diagonal) or an n×n matrix as ``(n, n)``.
-
-    Args:
-        value: number, list or nested list.
-        n: size.
-        key: config key for messages.
-    """
-    try:
-        t = torch.as_tensor(value, dtype=DTYPE)
-    except (ValueError, TypeError):
-        raise ConfigError(key, "must be a number, a list or a matrix (list of equal-length rows)") from None
-    if t.ndim == 0:
-        return t * torch.eye(n, dtype=DTYPE)
-    if t.ndim == 1 and t.shape[0] == n:
-        return torch.diag(t)
-    if t.shape == (n, n):
-        return t
-    raise ConfigError(key, f"needs a number, a list of {n} or a {n}×{n} matrix; got shape {list(t.shape)}")
+def _component(cfgs: list[dict], ckey: tuple, comp: Component, context: dict):
+    """Build one component for a batch: section keys and params, per-member ones stacked."""
+    path, framework = SECTIONS[ckey]
+    section, defaults = _get(cfgs[0], path), _get(DEFAULTS, path)
+    per = set(comp.per_member)
+    kwargs = {}
+    for name in section:
+        if name in framework:
+            continue
+        value = _per_member_value(cfgs, path + (name,)) if name in per else section[name]
+        kwargs[name] = (value, any(_get(c, path)[name] != defaults[name] for c in cfgs))
+    params = {k: (_per_member_value(cfgs, path + ("params", k)) if k in per else v)
+              for k, v in section["params"].items()}
+    return create(comp, dotted(ckey), params, kwargs, {**context, "seed": cfgs[0]["seed"]})
 
 
-def _check_psd(M: torch.Tensor, key: str, strict: bool) -> None:
-    if not torch.allclose(M, M.T, rtol=1e-10, atol=1e-12):
-        raise ConfigError(key, "must be symmetric")
-    low = float(torch.linalg.eigvalsh(M).min())
-    if strict and not low > 0:
-        raise ConfigError(key, f"must be positive definite (smallest eigenvalue {low:.3g})")
-    if not strict and low < -1e-12 * max(1.0, float(M.abs().max())):
-        raise ConfigError(key, f"must be positive semi-definite (smallest eigenvalue {low:.3g})")
-
-
-def build_plant(cfg: dict, slip) -> ControlAffinePlant:
-    """The simulated plant of a config.
-
-    Args:
-        cfg: validated config.
-        slip: slip value(s) (``()`` or ``(B,)``).
-    """
-    p = cfg["plant"]
-    if p["kind"] == "mecanum3":
-        unknown = set(p["params"]) - set(TABLE_I)
-        if unknown:
-            raise ConfigError(f"plant.params.{sorted(unknown)[0]}", f"unknown parameter; known: {', '.join(TABLE_I)}")
-        if not bool(((slip > -1) & (slip < 1)).all()):
-            raise ConfigError("plant.slip", "the slippage ρ must lie in (−1, 1)")
-        for k, v in p["params"].items():
-            if not v > 0:
-                raise ConfigError(f"plant.params.{k}", f"must be positive, got {v}")
-        return Mecanum3(p["params"], slip)
-    if bool((slip != 0).any()):
-        raise ConfigError("plant.slip", f"slip applies to the mecanum3 plant only, not {p['kind']}")
-    if p["params"]:
-        raise ConfigError("plant.params", f"parameters apply to the mecanum3 plant only, not {p['kind']}")
-    if p["kind"] == "vl2010":
-        return VL2010Plant()
-    if p["A"] is None or p["B"] is None:
-        raise ConfigError("plant.A" if p["A"] is None else "plant.B", "the linear plant needs both A and B")
-    A = torch.as_tensor(p["A"], dtype=DTYPE)
-    if A.ndim != 2 or A.shape[0] != A.shape[1]:
-        raise ConfigError("plant.A", f"must be a square matrix, got shape {list(A.shape)}")
-    B = torch.as_tensor(p["B"], dtype=DTYPE)
-    B = B.unsqueeze(-1) if B.ndim == 1 else B
-    if B.ndim != 2 or B.shape[0] != A.shape[0]:
-        raise ConfigError("plant.B", f"must have {A.shape[0]} rows, got shape {list(B.shape)}")
-    return LinearPlant(A, B)
-
-
-def build_task(cfg: dict, model: ControlAffinePlant):
-    """Tracking (augmented system) or regulation task on the nominal model.
-
-    Args:
-        cfg: validated config.
-        model: the learner's nominal plant.
-    """
-    if cfg["task"]["kind"] == "regulation":
-        return RegulationTask(model)
-    r = cfg["task"]["reference"]
-    n = model.state_dim
-    if n % 2:
-        raise ConfigError("task.kind", f"tracking needs a (position, velocity) state; this plant has {n} states")
-    ref = HarmonicReference(vector(r["amplitude"], n // 2, "task.reference.amplitude"),
-                            vector(r["omega"], n // 2, "task.reference.omega"),
-                            vector(r["phase"], n // 2, "task.reference.phase"))
-    return TrackingTask(model, ref)
-
-
-MAX_WIDTH = 4096
-
-
-def _is_number(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
-
-
-def _is_count(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and float(v).is_integer() and 1 <= v <= MAX_WIDTH
-
-
-def build_basis(cfg: dict, z_dim: int) -> Basis:
-    """The basis φ of a config.
-
-    Args:
-        cfg: validated config.
-        z_dim: length of the learner state z.
-    """
-    b = cfg["basis"]
-    if b["kind"] == "mlp":
-        widths = b["widths"] if isinstance(b["widths"], list) else [b["widths"]]
-        if not widths or not all(_is_count(w) for w in widths):
-            raise ConfigError("basis.widths", f"must be integers in [1, {MAX_WIDTH}], got {b['widths']}")
-        if not _is_count(b["size"]):
-            raise ConfigError("basis.size", f"must be an integer in [1, {MAX_WIDTH}], got {b['size']}")
-        vanish = z_dim // 2 if cfg["task"]["kind"] == "tracking" else z_dim
-        return MLPBasis(z_dim, int(b["size"]), [int(w) for w in widths], b["activation"], vanish, cfg["seed"])
-    if b["kind"] == "paper51":
-        if z_dim != 12:
-            raise ConfigError("basis.kind", f"paper51 is a basis over z ∈ R¹² (the Mecanum tracking task); here z ∈ R^{z_dim}")
-        return paper51()
-    if b["exponents"] is not None:
-        try:
-            E = torch.as_tensor(b["exponents"], dtype=torch.float64)
-        except (ValueError, TypeError):
-            E = torch.zeros(0)
-        if E.ndim != 2 or E.shape[1] != z_dim or not 1 <= E.shape[0] <= MAX_WIDTH or (E < 0).any() \
-                or (E > 8).any() or (E != E.round()).any():
-            raise ConfigError("basis.exponents", f"must be rows of {z_dim} integers in [0, 8]")
-        coef = b["coefficients"] if b["coefficients"] is not None else b["coefficient"]
-        try:
-            return PolynomialBasis(E.long(), coef)
-        except ValueError as exc:
-            raise ConfigError("basis.coefficients", str(exc)) from None
-    degrees = b["degrees"] if isinstance(b["degrees"], list) else [b["degrees"]]
-    if not degrees or not all(_is_count(d) and d <= 8 for d in degrees):
-        raise ConfigError("basis.degrees", f"must be integers in [1, 8], got {b['degrees']}")
-    coords = b["coords"]
-    if coords is not None:
-        coords = coords if isinstance(coords, list) else [coords]
-        if not coords or not all(_is_count(c + 1) and c < z_dim for c in coords if _is_number(c)) \
-                or not all(_is_number(c) for c in coords):
-            raise ConfigError("basis.coords", f"must be integers in [0, {z_dim})")
-        coords = [int(c) for c in coords]
-    n_coords = len(coords) if coords is not None else z_dim
-    terms = sum(math.comb(n_coords + int(d) - 1, int(d)) for d in degrees)
-    if terms > MAX_WIDTH:
-        raise ConfigError("basis.degrees", f"gives {terms} terms; at most {MAX_WIDTH} are allowed")
-    return monomials(z_dim, [int(d) for d in degrees], coords, b["coefficient"])
-
-
-def _member_tensors(cfgs: list[dict], n: int, N: int) -> dict:
-    """Stack the per-member values: each ``(B, ...)``."""
-    out = {}
-    out["slip"] = torch.tensor([float(c["plant"]["slip"]) for c in cfgs], dtype=DTYPE)
-    x0s = []
-    for c in cfgs:
-        x0 = c["plant"]["x0"]
-        x0s.append(torch.zeros(n, dtype=DTYPE) if x0 is None else vector(x0, n, "plant.x0"))
-    out["x0"] = torch.stack(x0s)
-    out["Wc0"] = torch.stack([vector(c["critic"]["W0"], N, "critic.W0") for c in cfgs])
-    out["Wa0"] = torch.stack([vector(c["actor"]["W0"], N, "actor.W0") for c in cfgs])
-    gammas = []
-    for c in cfgs:
-        G0 = matrix(c["critic"]["Gamma0"], N, "critic.Gamma0")
-        if c["critic"]["law"] == "normalized_ls":
-            _check_psd(G0, "critic.Gamma0", strict=True)
-        gammas.append(G0)
-    out["Gamma0"] = torch.stack(gammas)
-    for sec, key in [("cost", "discount"), ("critic", "eta_c"), ("critic", "beta"), ("critic", "nu"),
-                     ("actor", "eta_a1"), ("actor", "eta_a2"), ("actor", "eta_a"), ("probing", "scale")]:
-        out[key] = torch.tensor([float(c[sec][key]) for c in cfgs], dtype=DTYPE)
-    return out
-
-
-def _check_shared(cfgs: list[dict]) -> None:
+def _check_shared(cfgs: list[dict], keys: list[tuple]) -> None:
     def strip(c):
         c = copy.deepcopy(c)
-        for path in PER_MEMBER + IGNORED_FOR_BATCH:
+        for path in keys + IGNORED_FOR_BATCH:
             _set(c, path, None)
         return c
 
@@ -269,7 +156,7 @@ def _check_shared(cfgs: list[dict]) -> None:
         other = strip(c)
         if other != first:
             diff = _first_difference(first, other)
-            raise ConfigError(diff, f"differs between batch members 0 and {i}; only {', '.join('.'.join(p) for p in PER_MEMBER)} may")
+            raise ConfigError(diff, f"differs between batch members 0 and {i}; only {', '.join(map(dotted, keys))} may")
 
 
 def _first_difference(a, b, path=()):
@@ -278,6 +165,176 @@ def _first_difference(a, b, path=()):
             if a[k] != b.get(k):
                 return _first_difference(a[k], b.get(k), path + (k,))
     return ".".join(path)
+
+
+def _contract(ok: bool, key: str, spec: str, what: str) -> None:
+    if not ok:
+        raise ConfigError(key, f"{spec} {what}")
+
+
+def _check_plant(plant, spec: str, x0: torch.Tensor) -> None:
+    """A plugin plant keeps its contract: sizes, and f, g, dynamics of the right shapes at x0."""
+    key = "plant.kind"
+    _contract(isinstance(plant, ControlAffinePlant), key, spec, "must build a mwmr_torch.plants.ControlAffinePlant, "
+              f"got {type(plant).__name__}")
+    for attr in ("state_dim", "input_dim"):
+        v = getattr(plant, attr, None)
+        _contract(isinstance(v, int) and not isinstance(v, bool) and v > 0, key, spec,
+                  f"needs a positive integer {attr}, got {v!r}")
+    n, m = plant.state_dim, plant.input_dim
+    x, B = x0, x0.shape[0]  # every member: per-member buffers have one row each
+    calls = (("f(x)", lambda: plant.f(x), (B, n)), ("g(x)", lambda: plant.g(x), (B, n, m)),
+             ("dynamics(x, u)", lambda: plant.dynamics(x, x.new_zeros(B, m)), (B, n)))
+    for name, call, shape in calls:
+        try:
+            value = call()
+        except Exception as exc:  # noqa: BLE001 - the plugin's own error, as one line
+            raise ConfigError(key, f"{spec}: {name} failed on x0: {type(exc).__name__}: "
+                                   f"{str(exc).splitlines()[0] if str(exc) else ''}") from None
+        got = tuple(value.shape) if torch.is_tensor(value) else type(value).__name__
+        _contract(got == shape, key, spec, f"{name} must be {shape} for x of shape ({B}, {n}); got {got}")
+
+
+def _check_reference(ref, spec: str, n: int) -> None:
+    key = "task.reference.kind"
+    _contract(isinstance(ref, nn.Module), key, spec, f"must build an nn.Module, got {type(ref).__name__}")
+    _contract(getattr(ref, "dim", None) == n, key, spec, f"needs dim = {n} (the plant's state size), "
+              f"got {getattr(ref, 'dim', None)!r}")
+    try:
+        xr0 = ref.initial_state()
+        h = ref.h(xr0.reshape(1, -1))
+    except Exception as exc:  # noqa: BLE001
+        raise ConfigError(key, f"{spec} failed: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}") from None
+    _contract(tuple(xr0.shape) == (n,), key, spec, f"initial_state() must be ({n},), got {tuple(xr0.shape)}")
+    _contract(tuple(h.shape) == (1, n), key, spec, f"h(xr) must be (1, {n}), got {tuple(h.shape)}")
+
+
+def _as_basis(obj, spec: str, z_dim: int) -> Basis:
+    """A basis from any nn.Module mapping (B, n_z) to (B, N): N from ``size`` or one trial call."""
+    key = "basis.kind"
+    _contract(isinstance(obj, nn.Module), key, spec, f"must build an nn.Module, got {type(obj).__name__}")
+    try:
+        out = obj(torch.zeros(2, z_dim, dtype=DTYPE) + 0.1)
+    except Exception as exc:  # noqa: BLE001
+        raise ConfigError(key, f"{spec} failed on a (2, {z_dim}) batch: {type(exc).__name__}: "
+                               f"{str(exc).splitlines()[0] if str(exc) else ''}") from None
+    _contract(torch.is_tensor(out) and out.ndim == 2 and out.shape[0] == 2, key, spec,
+              f"must map (B, {z_dim}) to (B, N); got {tuple(out.shape) if torch.is_tensor(out) else type(out).__name__}")
+    size = getattr(obj, "size", None)
+    size = out.shape[1] if not isinstance(size, int) else size
+    _contract(out.shape[1] == size, key, spec, f"says size = {size} but returns {out.shape[1]} features")
+    if isinstance(obj, Basis):
+        _contract(getattr(obj, "in_dim", z_dim) == z_dim, key, spec, f"takes z ∈ R^{obj.in_dim}, the task has n_z = {z_dim}")
+        return obj
+    return ModuleBasis(obj, z_dim, size)
+
+
+def _check_probing(probing, spec: str, m: int, B: int) -> None:
+    key = "probing.kind"
+    _contract(isinstance(probing, nn.Module), key, spec, f"must build an nn.Module, got {type(probing).__name__}")
+    n = probing(0.0)
+    got = tuple(n.shape) if torch.is_tensor(n) else type(n).__name__
+    _contract(got in ((1, m), (B, m)), key, spec, f"forward(t) must be (1, {m}) or ({B}, {m}); got {got}")
+
+
+def build(cfgs: dict | list[dict], basis: Basis | nn.Module | None = None) -> Problem:
+    """Build the problem of one validated config or a batch of them.
+
+    Args:
+        cfgs: a config dict (batch of one) or a list of configs that differ only in
+            :func:`per_member_keys`.
+        basis: a basis to use instead of the config's ``basis`` section (any
+            :class:`~mwmr_torch.bases.Basis` or ``nn.Module`` mapping ``(B, n_z)`` to
+            ``(B, N)``); its ``in_dim`` must be the task's n_z.
+
+    Raises:
+        ConfigError: for any value that does not fit the problem (shapes, definiteness,
+            a plugin that breaks its contract), before anything runs.
+    """
+    cfgs = [cfgs] if isinstance(cfgs, dict) else list(cfgs)
+    cfg = cfgs[0]
+    comps = resolve_components(cfg)
+    _check_shared(cfgs, per_member_keys(cfg, comps))
+    origins = {dotted(k): c.origin for k, c in comps.items()}
+    torch.manual_seed(cfg["seed"])
+    B = len(cfgs)
+
+    plant = _component(cfgs, ("plant", "kind"), comps[("plant", "kind")], {})
+    spec = comps[("plant", "kind")].spec
+    _contract(isinstance(plant, ControlAffinePlant), "plant.kind", spec,
+              f"must build a mwmr_torch.plants.ControlAffinePlant, got {type(plant).__name__}")
+    n = plant.state_dim
+    x0 = torch.stack([torch.zeros(n, dtype=DTYPE) if c["plant"]["x0"] is None else vector(c["plant"]["x0"], n, "plant.x0")
+                      for c in cfgs]) if isinstance(n, int) else None
+    _check_plant(plant, spec, x0)
+    # the learner's model: the nominal plant (a slipping robot's model has no slip)
+    slipping = "slip" in comps[("plant", "kind")].per_member
+    model = _component([dict(c, plant=dict(c["plant"], slip=0.0)) for c in cfgs[:1]], ("plant", "kind"),
+                       comps[("plant", "kind")], {}) if slipping else plant
+    m = plant.input_dim
+
+    if cfg["task"]["kind"] == "regulation":
+        task = RegulationTask(model)
+    else:
+        if n % 2:
+            raise ConfigError("task.kind", f"tracking needs a (position, velocity) state; this plant has {n} states")
+        rspec = comps[("task", "reference", "kind")]
+        ref = _component(cfgs, ("task", "reference", "kind"), rspec, {"dim": n})
+        _check_reference(ref, rspec.spec, n)
+        task = TrackingTask(model, ref)
+
+    if basis is None:
+        bspec = comps[("basis", "kind")]
+        basis = _as_basis(_component(cfgs, ("basis", "kind"), bspec, {"z_dim": task.z_dim, "error_dim": task.error_dim}),
+                          bspec.spec, task.z_dim)
+    else:
+        origins["basis.kind"] = {"given": type(basis).__qualname__}
+        if not isinstance(basis, Basis) and getattr(basis, "in_dim", task.z_dim) == task.z_dim:
+            basis = _as_basis(basis, type(basis).__qualname__, task.z_dim)
+        elif basis.in_dim != task.z_dim:
+            raise ConfigError("basis", f"the given basis takes z ∈ R^{basis.in_dim}, the task has n_z = {task.z_dim}")
+    N = basis.size
+
+    Q = matrix(cfg["cost"]["Q"], task.error_dim, "cost.Q")
+    check_psd(Q, "cost.Q", strict=False)
+    R = matrix(cfg["cost"]["R"], m, "cost.R")
+    check_psd(R, "cost.R", strict=True)
+    lam = cfg["cost"]["lambda_m"]
+    cost = Cost(Q, R, _per_member_value(cfgs, ("cost", "discount")), lam["kind"], lam["k"])
+
+    critic_law = _component(cfgs, ("critic", "law"), comps[("critic", "law")], {})
+    _contract(isinstance(critic_law, CriticLaw), "critic.law", comps[("critic", "law")].spec,
+              "must build a mwmr_torch.laws.CriticLaw")
+    actor_law = _component(cfgs, ("actor", "law"), comps[("actor", "law")], {})
+    _contract(isinstance(actor_law, ActorLaw), "actor.law", comps[("actor", "law")].spec,
+              "must build a mwmr_torch.laws.ActorLaw")
+    Wc0 = torch.stack([vector(c["critic"]["W0"], N, "critic.W0") for c in cfgs])
+    Wa0 = torch.stack([vector(c["actor"]["W0"], N, "actor.W0") for c in cfgs])
+    gammas = []
+    for c in cfgs:
+        G0 = matrix(c["critic"]["Gamma0"], N, "critic.Gamma0")
+        if critic_law.uses_gamma:
+            check_psd(G0, "critic.Gamma0", strict=True)
+        gammas.append(G0)
+    critic = Critic(basis, critic_law, Wc0, torch.stack(gammas))
+    actor = Actor(basis, actor_law, Wa0, cost.R_inv)
+
+    pspec = comps[("probing", "kind")]
+    probing = _component(cfgs, ("probing", "kind"), pspec, {"input_dim": m})
+    _check_probing(probing, pspec.spec, m, B)
+
+    learner = OnlineActorCritic(plant, task, critic, actor, cost, probing, build_extrapolation(cfg, task))
+    s = cfg["solver"]
+    if s["method"] != "dopri5" and s["dt"] is None:
+        raise ConfigError("solver.dt", f"the fixed-step method {s['method']} needs a step dt")
+    solver = make_solver(s["method"], s["dt"], s["rtol"], s["atol"], s["max_step"], s["min_step"], s["compile"],
+                         s["step_size"])
+    xr0 = task.reference.initial_state().expand(B, -1) if task.reference_dim else x0[:, :0]
+    y0 = learner.initial_state(x0, xr0)
+    device, dtype = torch.device(cfg["device"]), DTYPES[cfg["dtype"]]
+    learner.to(device=device, dtype=dtype)
+    y0 = y0.to(device=device, dtype=dtype)
+    return Problem(learner, solver, y0, cfgs, build_trainer(cfg, learner, B), origins)
 
 
 def build_extrapolation(cfg: dict, task) -> Extrapolation | None:
@@ -295,78 +352,6 @@ def build_extrapolation(cfg: dict, task) -> Extrapolation | None:
     if not bool((widths > 0).all()) or not bool(torch.isfinite(widths).all()):
         raise ConfigError("critic.extrapolation.box", "half-widths must be positive and finite")
     return Extrapolation(ex["points"], dim, widths, ex["sampler"], ex["eta_c2"], ex["resample"], cfg["seed"])
-
-
-def build(cfgs: dict | list[dict], basis: Basis | None = None) -> Problem:
-    """Build the problem of one validated config or a batch of them.
-
-    Args:
-        cfgs: a config dict (batch of one) or a list of configs that differ only in
-            :data:`PER_MEMBER` keys.
-        basis: a basis to use instead of the config's ``basis`` section (any
-            :class:`~mwmr_torch.bases.Basis`, e.g. a wrapped user ``nn.Module``); its
-            ``in_dim`` must be the task's n_z.
-
-    Raises:
-        ConfigError: for any value that does not fit the problem (shapes, definiteness).
-    """
-    cfgs = [cfgs] if isinstance(cfgs, dict) else list(cfgs)
-    _check_shared(cfgs)
-    cfg = cfgs[0]
-    torch.manual_seed(cfg["seed"])
-    slip0 = torch.tensor([float(c["plant"]["slip"]) for c in cfgs], dtype=DTYPE)
-    plant = build_plant(cfg, slip0)
-    model = build_plant(cfg, torch.zeros(1, dtype=DTYPE)) if cfg["plant"]["kind"] == "mecanum3" else plant
-    task = build_task(cfg, model)
-    if basis is None:
-        basis = build_basis(cfg, task.z_dim)
-    elif basis.in_dim != task.z_dim:
-        raise ConfigError("basis", f"the given basis takes z ∈ R^{basis.in_dim}, the task has n_z = {task.z_dim}")
-    n, m, N = plant.state_dim, plant.input_dim, basis.size
-    mt = _member_tensors(cfgs, n, N)
-
-    Q = matrix(cfg["cost"]["Q"], task.error_dim, "cost.Q")
-    _check_psd(Q, "cost.Q", strict=False)
-    R = matrix(cfg["cost"]["R"], m, "cost.R")
-    _check_psd(R, "cost.R", strict=True)
-    lam = cfg["cost"]["lambda_m"]
-    cost = Cost(Q, R, mt["discount"], lam["kind"], lam["k"])
-
-    if cfg["critic"]["law"] == "normalized_ls":
-        critic_law = NormalizedLeastSquares(mt["eta_c"], mt["beta"], mt["nu"])
-    else:
-        critic_law = GradientCritic(mt["eta_c"])
-    if cfg["actor"]["law"] == "modified":
-        actor_law = ModifiedActor(mt["eta_a1"], mt["eta_a2"], mt["eta_a"])
-    else:
-        actor_law = VL2010Actor(mt["eta_a"], mt["eta_a1"])
-    critic = Critic(basis, critic_law, mt["Wc0"], mt["Gamma0"])
-    actor = Actor(basis, actor_law, mt["Wa0"], cost.R_inv)
-
-    pr = cfg["probing"]
-    common = dict(scale=mt["scale"], until=pr["until"], channels=pr["channels"], shift=pr["shift"])
-    if pr["kind"] == "none":
-        probing = NoProbing(m)
-    elif pr["kind"] == "paper":
-        probing = PaperProbing(m, **common)
-    else:
-        if pr["amplitudes"] is None or pr["frequencies"] is None:
-            raise ConfigError("probing.amplitudes" if pr["amplitudes"] is None else "probing.frequencies",
-                              "sines probing needs amplitudes and frequencies")
-        try:
-            probing = SinesProbing(m, pr["amplitudes"], pr["frequencies"], pr["phases"], pr["decay"], **common)
-        except ValueError as exc:
-            raise ConfigError("probing.frequencies", str(exc)) from None
-
-    learner = OnlineActorCritic(plant, task, critic, actor, cost, probing, build_extrapolation(cfg, task))
-    s = cfg["solver"]
-    if s["method"] != "dopri5" and s["dt"] is None:
-        raise ConfigError("solver.dt", f"the fixed-step method {s['method']} needs a step dt")
-    solver = make_solver(s["method"], s["dt"], s["rtol"], s["atol"], s["max_step"], s["min_step"], s["compile"],
-                         s["step_size"])
-    xr0 = task.reference.initial_state().expand(len(cfgs), -1) if task.reference_dim else mt["x0"][:, :0]
-    y0 = learner.initial_state(mt["x0"], xr0)
-    return Problem(learner, solver, y0, cfgs, build_trainer(cfg, learner, len(cfgs)))
 
 
 def build_trainer(cfg: dict, learner: OnlineActorCritic, batch: int) -> BellmanTrainer | None:

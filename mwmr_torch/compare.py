@@ -21,12 +21,14 @@ import numpy as np
 import torch
 
 from .build import build, matrix
+from .checkpoint import CheckpointError, UnsafeCheckpoint
+from .checkpoint import read as read_checkpoint
 from .config import ConfigError
 from .controllers import (BacksteppingController, FrozenPolicyController, LQRController, PDController,
                           RobustNNPDController)
 from .runner import new_run_dir, write_json
 from .tblog import RunLogger
-from .solvers import Dopri5, StepSizeUnderflow
+from .solvers import StepSizeUnderflow
 
 GAIN_SCALES = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
 SAMPLE = 0.02  # s between samples for the metrics
@@ -102,7 +104,7 @@ def run_controller(controller, problem, t_grid: np.ndarray, batch: int = 1) -> d
         tau, dc = controller(t, x, xr, c)
         return torch.cat((plant.dynamics(x, tau), task.reference.h(xr), dc), -1)
 
-    solver = Dopri5(rtol=1e-6, atol=1e-8)
+    solver = problem.solver  # the config's solver.* settings, as for the learner
     box = {"st": solver.init(rhs, 0.0, y0)}
 
     def advance(t):
@@ -193,11 +195,14 @@ def trained_basis(run_dir: str | Path, basis):
 
     Raises:
         ConfigError: the saved layers do not fit the config's basis.
+        UnsafeCheckpoint: the checkpoint holds more than tensors and plain data.
     """
     path = Path(run_dir) / "checkpoint.pt"
     try:
-        extra = torch.load(path, map_location="cpu", weights_only=False).get("extra") if path.exists() else None
-    except Exception:  # noqa: BLE001 - an unreadable checkpoint: the summary's weights still apply
+        extra = read_checkpoint(path).get("extra") if path.exists() else None
+    except UnsafeCheckpoint:
+        raise
+    except CheckpointError:  # a damaged checkpoint: the summary's weights still apply
         extra = None
     if not extra or "trainer" not in extra:
         return basis

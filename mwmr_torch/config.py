@@ -23,21 +23,27 @@ DEFAULTS: dict[str, Any] = {
     "name": "run",
     "seed": 0,
     "duration": 10.0,
+    # where the tensors live and in which precision (float64 is the default for simulation)
+    "device": "cpu",
+    "dtype": "float64",
+    # folders searched first for "module:Name" components; load() puts the config file's folder here
+    "plugin_path": [],
     "plant": {"kind": "mecanum3", "slip": 0.0, "params": {}, "A": None, "B": None, "x0": None},
     "task": {
         "kind": "tracking",
-        "reference": {"kind": "harmonic", "amplitude": [0.5, 1.0, 1.0], "omega": [2.0, 1.0, 0.5], "phase": [0.0, 0.0, 0.0]},
+        "reference": {"kind": "harmonic", "params": {}, "amplitude": [0.5, 1.0, 1.0], "omega": [2.0, 1.0, 0.5],
+                      "phase": [0.0, 0.0, 0.0]},
     },
     "cost": {"Q": 1.0, "R": 1.0, "discount": 0.0, "lambda_m": {"kind": "none", "k": 0.0}},
-    "basis": {"kind": "paper51", "degrees": [2], "coords": None, "coefficient": 1.0,
+    "basis": {"kind": "paper51", "params": {}, "degrees": [2], "coords": None, "coefficient": 1.0,
               "exponents": None, "coefficients": None, "widths": [32], "size": 16, "activation": "tanh",
               # hidden layers trained on δ² (slow time scale); lr: 0 keeps them fixed
               "train": {"lr": 0.0, "every": 1.0, "optimizer": "adam", "steps": 1}},
-    "critic": {"law": "normalized_ls", "W0": 0.0, "Gamma0": 1.0, "eta_c": 1.0, "beta": 0.001, "nu": 1.0,
+    "critic": {"law": "normalized_ls", "params": {}, "W0": 0.0, "Gamma0": 1.0, "eta_c": 1.0, "beta": 0.001, "nu": 1.0,
                # Bellman-error extrapolation [24]; points: 0 is off
                "extrapolation": {"points": 0, "sampler": "box", "box": 1.0, "eta_c2": 1.0, "resample": False}},
-    "actor": {"law": "modified", "W0": 0.0, "eta_a1": 1.0, "eta_a2": 0.0, "eta_a": 0.0},
-    "probing": {"kind": "paper", "scale": 1.0, "until": INF, "channels": "same", "shift": 5.0,
+    "actor": {"law": "modified", "params": {}, "W0": 0.0, "eta_a1": 1.0, "eta_a2": 0.0, "eta_a": 0.0},
+    "probing": {"kind": "paper", "params": {}, "scale": 1.0, "until": INF, "channels": "same", "shift": 5.0,
                 "amplitudes": None, "frequencies": None, "phases": None, "decay": 0.0},
     "solver": {"method": "dopri5", "dt": None, "rtol": 1e-6, "atol": 1e-8, "max_step": INF,
                "min_step": 1e-10, "blowup": 1e6, "compile": False,
@@ -46,21 +52,20 @@ DEFAULTS: dict[str, Any] = {
     "checkpoint": {"every": 10.0},
 }
 
-# keys whose value is a free mapping (its own keys are checked by the builder)
-FREE_MAPS = {("plant", "params")}
+# component choices: a built-in name or "module:Name" (resolved by mwmr_torch.registry at build)
+COMPONENTS = {("plant", "kind"), ("task", "reference", "kind"), ("basis", "kind"), ("critic", "law"),
+              ("actor", "law"), ("probing", "kind")}
+
+# keys whose value is a free mapping: a component's keyword arguments, checked by the component
+FREE_MAPS = {path[:-1] + ("params",) for path in COMPONENTS}
 
 CHOICES = {
-    ("plant", "kind"): ("mecanum3", "linear", "vl2010"),
+    ("dtype",): ("float64", "float32"),
     ("task", "kind"): ("tracking", "regulation"),
-    ("task", "reference", "kind"): ("harmonic",),
     ("cost", "lambda_m", "kind"): ("none", "quadratic"),
-    ("basis", "kind"): ("paper51", "polynomial", "mlp"),
     ("basis", "activation"): ("tanh", "softplus", "silu", "sigmoid"),
     ("basis", "train", "optimizer"): ("adam", "sgd"),
-    ("critic", "law"): ("normalized_ls", "gradient"),
     ("critic", "extrapolation", "sampler"): ("box", "reference"),
-    ("actor", "law"): ("modified", "vl2010"),
-    ("probing", "kind"): ("paper", "sines", "none"),
     ("probing", "channels"): ("same", "shifted"),
     ("solver", "method"): ("euler", "rk4", "dopri5"),
     ("solver", "step_size"): ("per_member", "shared"),
@@ -152,7 +157,15 @@ def _validate(cfg: dict, defaults: dict, path: tuple = ()) -> None:
         if isinstance(default, dict) and p not in FREE_MAPS:
             _validate(value, default, p)
             continue
-        if p in CHOICES:
+        if p == ("device",):
+            check_device(value)
+        elif p in COMPONENTS:
+            if not isinstance(value, str) or not value:
+                raise ConfigError(dotted(p), f"must be a built-in name or 'module:Name', got {value!r}")
+        elif p == ("plugin_path",):
+            if not isinstance(value, list) or not all(isinstance(v, str) and v for v in value):
+                raise ConfigError("plugin_path", f"must be a list of folders, got {value!r}")
+        elif p in CHOICES:
             if value not in CHOICES[p]:
                 raise ConfigError(dotted(p), f"must be one of {', '.join(CHOICES[p])}; got {value!r}")
         elif p == ("name",):
@@ -169,9 +182,9 @@ def _validate(cfg: dict, defaults: dict, path: tuple = ()) -> None:
             if not isinstance(value, bool):
                 raise ConfigError(dotted(p), f"must be true or false, got {value!r}")
         elif p in FREE_MAPS:
-            for k, v in value.items():
-                if not _is_number(v):
-                    raise ConfigError(dotted(p + (str(k),)), f"must be a number, got {v!r}")
+            for k in value:
+                if not isinstance(k, str) or not k.isidentifier():
+                    raise ConfigError(dotted(p + (str(k),)), "must be a keyword-argument name")
         else:
             _check_numbers(value, p)
         if p in SCALARS and not _is_number(value):
@@ -185,6 +198,36 @@ def _validate(cfg: dict, defaults: dict, path: tuple = ()) -> None:
                 raise ConfigError(dotted(p), f"must be non-negative, got {value}")
             if math.isnan(value):
                 raise ConfigError(dotted(p), "must not be NaN")
+
+
+def check_device(value) -> None:
+    """A device torch has here: ``cpu``, ``cuda``, ``cuda:N``, ``mps``.
+
+    Args:
+        value: the config's ``device``.
+
+    Raises:
+        ConfigError: not a device name, or one this torch build or machine lacks.
+    """
+    import torch
+
+    if not isinstance(value, str):
+        raise ConfigError("device", f"must be a device name such as cpu, cuda or cuda:0; got {value!r}")
+    try:
+        dev = torch.device(value)
+    except (RuntimeError, ValueError):
+        raise ConfigError("device", f"{value!r} is not a device name (cpu, cuda, cuda:N, mps)") from None
+    if dev.type == "cpu":
+        return
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ConfigError("device", f"{value!r}: this torch has no CUDA device here (torch {torch.__version__})")
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise ConfigError("device", f"{value!r}: only {torch.cuda.device_count()} CUDA device(s) here")
+        return
+    if dev.type == "mps" and getattr(torch.backends, "mps", None) is not None and torch.backends.mps.is_available():
+        return
+    raise ConfigError("device", f"{value!r}: torch has no such device here")
 
 
 def _check_whole(cfg: dict) -> None:
@@ -280,7 +323,13 @@ def load(path: str | Path, overrides: list[str] | None = None) -> dict:
         raise ConfigError("", f"{path} is not valid YAML: {str(exc).splitlines()[0]}") from None
     if not isinstance(user, dict):
         raise ConfigError("", f"{path} must hold a mapping of config keys")
-    return resolve(apply_overrides(user, overrides or []))
+    cfg = resolve(apply_overrides(user, overrides or []))
+    # plugins beside the config file import with nothing installed; absolute, so a run folder's
+    # config.yaml finds them again from any working directory
+    folder = path.resolve().parent
+    cfg["plugin_path"] = [str((folder / p).resolve()) for p in cfg["plugin_path"]] + [str(folder)]
+    cfg["plugin_path"] = list(dict.fromkeys(cfg["plugin_path"]))
+    return cfg
 
 
 def dump(cfg: dict) -> str:

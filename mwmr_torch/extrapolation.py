@@ -53,7 +53,8 @@ class Extrapolation(nn.Module):
             index: the logging index (0 for fixed points).
         """
         g = torch.Generator().manual_seed(self.seed * 1_000_003 + index)
-        return 2 * torch.rand(self.K, self.dim, generator=g, dtype=torch.float64) - 1
+        unit = 2 * torch.rand(self.K, self.dim, generator=g, dtype=torch.float64) - 1
+        return unit.to(self.half_widths)  # drawn on the CPU in float64: the same points on any device
 
     def at_log_time(self, index: int) -> bool:
         """Redraw the points for logging index ``index`` when resampling; True if they changed.

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import torch
 from torch import nn
+from torch.func import functional_call
 
 from .actor import Actor
 from .cost import Cost
@@ -19,6 +20,22 @@ from .critic import Critic
 from .extrapolation import Extrapolation
 from .plants import ControlAffinePlant
 from .probing import ProbingNoise
+
+
+def per_member_tensors(module: nn.Module) -> dict[str, torch.Tensor]:
+    """Every buffer a submodule of ``module`` names in its ``per_member`` tuple that holds one
+    entry per batch member (a shared, scalar value broadcasts as it is), by qualified name.
+
+    Args:
+        module: the module to search (its submodules included).
+    """
+    out = {}
+    for prefix, sub in module.named_modules():
+        for name in getattr(sub, "per_member", ()):
+            value = getattr(sub, name, None)
+            if torch.is_tensor(value) and value.dim() and value.shape[0] > 1:
+                out[f"{prefix}.{name}" if prefix else name] = value
+    return out
 
 
 @dataclass
@@ -169,7 +186,7 @@ class OnlineActorCritic(nn.Module):
             per_member: points per batch member.
             create_graph: keep δ differentiable in the basis' parameters.
         """
-        F, G, tau_ff = self.task.model(zk)                         # (12)–(13), (11)
+        F, G, tau_ff = self._model(zk, per_member)                 # (12)–(13), (11)
         phi, dphi = self.basis.value_and_jacobian(zk, create_graph)
         dphi_G = dphi @ G                                          # (M, N, m)
         u = self.actor.control(dphi_G, Wa)                         # (26)
@@ -181,6 +198,14 @@ class OnlineActorCritic(nn.Module):
         delta = r + self.cost.control_cost(u) + (sigma * Wc).sum(-1)   # (28); ¼ŴaᵀD₁Ŵa = ûᵀRû
         D1Wa = -2 * (dphi_G @ u.unsqueeze(-1)).squeeze(-1)        # D₁Ŵa = −2∇φG û
         return BellmanTerms(u, sigma, delta, D1Wa, tau_ff, r)
+
+    def _model(self, zk: torch.Tensor, per_member: int):
+        """The task's model at the points; a model with per-member buffers (a plugin's
+        per-member parameter) gets each member's values repeated for its points."""
+        tensors = per_member_tensors(self.task) if per_member > 1 else {}
+        if not tensors:
+            return self.task.model(zk)
+        return functional_call(self.task, {k: v.repeat_interleave(per_member, 0) for k, v in tensors.items()}, (zk,))
 
     def extrapolated(self, z: torch.Tensor, Wc: torch.Tensor, Wa: torch.Tensor, Gamma: torch.Tensor | None):
         """The laws' extrapolation terms (before η_c2) from δ at the K points of every
@@ -211,13 +236,7 @@ class OnlineActorCritic(nn.Module):
         by qualified name. A solver evaluates a subset of rows by calling the learner through
         ``torch.func.functional_call`` with these tensors indexed (no arguments).
         """
-        out = {}
-        for prefix, module in self.named_modules():
-            for name in getattr(module, "per_member", ()):
-                value = getattr(module, name)
-                if value.dim() and value.shape[0] > 1:  # a shared (scalar) value broadcasts as it is
-                    out[f"{prefix}.{name}" if prefix else name] = value
-        return out
+        return per_member_tensors(self)
 
     def forward(self, t: float, y: torch.Tensor) -> torch.Tensor:
         """dy/dt, ``(B, D)``.

@@ -54,7 +54,7 @@ class ProbingNoise(nn.Module, abc.ABC):
         Args:
             t: time (s).
         """
-        t = torch.as_tensor(t, dtype=self.offsets.dtype)
+        t = torch.as_tensor(t, dtype=self.offsets.dtype, device=self.offsets.device)
         n = self.signal(self.offsets + t) * self.envelope(t)
         return self.scale.reshape(-1, 1) * torch.where(t < self.until, n, torch.zeros_like(n))
 

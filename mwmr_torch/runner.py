@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import time
 from datetime import datetime
 from pathlib import Path
@@ -22,8 +21,11 @@ import torch
 from tqdm import tqdm
 
 from . import __version__
+from .atomic import WriteError, atomic_write
 from .build import Problem, build
+from .checkpoint import FILENAME as CHECKPOINT_FILE
 from .checkpoint import Checkpoint, CheckpointError
+from .checkpoint import read as read_checkpoint
 from .config import dump, load
 from .learner import OnlineActorCritic
 from .solvers import SolverState, SolverStats, StateBlowUp, StepSizeUnderflow
@@ -56,10 +58,12 @@ def write_json(path: Path, data: dict) -> None:
     Args:
         path: destination.
         data: JSON-serializable dict.
+
+    Raises:
+        WriteError: it could not be written (a previous version is kept).
     """
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, allow_nan=True))
-    os.replace(tmp, path)
+    text = json.dumps(data, indent=2, allow_nan=True)
+    atomic_write(path, lambda fh: fh.write(text), binary=False)
 
 
 def log_times(duration: float, every: float, breaks: list[float]) -> list[float]:
@@ -304,17 +308,64 @@ def train(cfg: dict, out_dir: str | Path = "runs", progress: bool | None = None,
     """
     # build everything first: a bad config fails here, before any folder exists
     problem = build(cfg, basis)
+    cfg = dict(cfg, plugin_path=plugin_roots(cfg["plugin_path"], problem.components))
     run_dir = new_run_dir(out_dir, cfg["name"])
     (run_dir / "config.yaml").write_text(dump(cfg))
     return _run(problem, cfg, run_dir, None, progress)
 
 
-def resume(run_dir: str | Path, progress: bool | None = None) -> Path:
+def plugin_roots(path: list[str], components: dict) -> list[str]:
+    """``plugin_path`` extended by the folder each plugin module was imported from, so that
+    a run folder's config.yaml finds its plugins again from any working directory.
+
+    Args:
+        path: the config's ``plugin_path``.
+        components: :attr:`mwmr_torch.build.Problem.components`.
+    """
+    roots = list(path)
+    for origin in components.values():
+        file = origin.get("file")
+        if file:
+            root = Path(file).parent
+            for _ in range(origin["module"].count(".") + (Path(file).name == "__init__.py")):
+                root = root.parent  # a package's root is above the module's own folder
+            roots.append(str(root))
+    return list(dict.fromkeys(roots))
+
+
+def given_basis(basis) -> dict:
+    """What a checkpoint keeps of a basis passed from Python: class, size and state.
+
+    Args:
+        basis: the basis the run was built with.
+    """
+    inner = getattr(basis, "module", basis)
+    return {"class": f"{type(inner).__module__}.{type(inner).__qualname__}", "size": int(basis.size),
+            "state": {k: v.detach().cpu().clone() for k, v in basis.state_dict().items()}}
+
+
+def _check_given_basis(saved: dict | None, problem: Problem, run_dir: Path) -> None:
+    """Resume with the same φ: a run whose basis came from Python needs that basis again."""
+    if saved is None:
+        if "given" in problem.components.get("basis.kind", {}):
+            raise CheckpointError(f"{run_dir} was run with the basis of its config.yaml; resume it without one")
+        return
+    now = given_basis(problem.learner.basis)
+    same = now["class"] == saved["class"] and now["size"] == saved["size"] and now["state"].keys() == saved["state"].keys() \
+        and all(torch.equal(now["state"][k], saved["state"][k]) for k in now["state"])
+    if not same:
+        raise CheckpointError(f"the given basis ({now['class']}, N = {now['size']}) is not the one {run_dir} ran with "
+                              f"({saved['class']}, N = {saved['size']}, same parameters)")
+
+
+def resume(run_dir: str | Path, progress: bool | None = None, basis=None) -> Path:
     """Continue an interrupted (or killed) run from its last checkpoint, in the same folder.
 
     Args:
         run_dir: the run folder.
         progress: show a progress bar (None: only on a terminal).
+        basis: the basis the run was started with, when it was given from Python (the
+            checkpoint checks that it is the same: class, size and parameters).
 
     Raises:
         CheckpointError: the folder cannot be resumed (the message says why); nothing in
@@ -334,8 +385,14 @@ def resume(run_dir: str | Path, progress: bool | None = None) -> Path:
     if not (run_dir / "config.yaml").exists():
         raise CheckpointError(f"{run_dir} has no config.yaml: is it a run folder?")
     cfg = load(run_dir / "config.yaml")
-    problem = build(cfg)
+    path = run_dir / CHECKPOINT_FILE
+    saved = ((read_checkpoint(path) if path.exists() else {}).get("extra") or {}).get("given_basis")
+    if saved is not None and basis is None:  # config.yaml names another basis: that would be the wrong φ
+        raise CheckpointError(f"{run_dir} was run with a basis given from Python ({saved['class']}, "
+                              f"N = {saved['size']}); resume it from Python: resume(run_dir, basis=...)")
+    problem = build(cfg, basis)
     ck = Checkpoint.load(run_dir, problem.learner.state_dim)
+    _check_given_basis(saved, problem, run_dir)
     return _run(problem, cfg, run_dir, ck, progress)
 
 
@@ -346,6 +403,7 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
     times = log_times(duration, every, [cfg["probing"]["until"]])
     ck_every = cfg["checkpoint"]["every"]
     tracking = L.task.reference_dim > 0
+    given = given_basis(L.basis) if "given" in problem.components.get("basis.kind", {}) else None
 
     # TensorBoard: on resume, drop whatever was logged after the checkpoint
     logger = RunLogger(run_dir, purge_step=int(round(ck.state.t * 1000)) + 1 if ck else None)
@@ -356,7 +414,7 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
         log_sample(logger, t, sample, tracking)
         return sample
 
-    status, reason, t_diverged = "completed", None, None
+    status, reason, t_diverged, io_error, saved_t = "completed", None, None, None, ck.state.t if ck else 0.0
     wall0 = time.perf_counter()
     wall_before = ck.wall if ck else 0.0
     bar = tqdm(total=duration, initial=ck.state.t if ck else 0.0, unit="s sim",
@@ -375,8 +433,8 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
                 if trainer is not None and ck.extra:
                     trainer.load_state_dict(ck.extra["trainer"])
                 resample_points(L, start)  # the points the checkpoint's derivative was taken with
-            last_good = _snapshot(state, start, recorder, wall_before + time.perf_counter() - wall0, trainer)
-            next_save = state.t + ck_every
+            last_good = _snapshot(state, start, recorder, wall_before + time.perf_counter() - wall0, trainer, given)
+            saved_t, next_save = state.t, state.t + ck_every
             blowup = cfg["solver"]["blowup"]
             for i in range(start, len(times)):
                 try:  # every accepted step is checked: a blow-up is caught where it happens
@@ -394,9 +452,10 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
                         changed = True
                 if changed:  # the right-hand side changed: the kept derivative is stale
                     state.f, state.stats.nfev = L(state.t, state.y), state.stats.nfev + 1
-                last_good = _snapshot(state, i + 1, recorder, wall_before + time.perf_counter() - wall0, trainer)
+                last_good = _snapshot(state, i + 1, recorder, wall_before + time.perf_counter() - wall0, trainer, given)
                 if state.t >= next_save - 1e-9:
                     last_good.save(run_dir)
+                    saved_t = state.t
                     next_save += ck_every
                 bar.update(state.t - bar.n)
                 bar.set_postfix_str(f"nfev={state.stats.nfev} |e|max={np.abs(sample['e'][0]).max():.3g}", refresh=False)
@@ -404,36 +463,61 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
         status = "interrupted"
         signum = getattr(exc, "signum", 2)
         reason = "interrupted by the user" if isinstance(exc, KeyboardInterrupt) else f"stopped by {exc}"
+    except WriteError as exc:  # a full disk, say: stop, keep the checkpoint already on disk
+        status, reason, io_error = "interrupted", f"{exc}; the checkpoint on disk (t = {saved_t:g} s) is kept: resume it", exc
     finally:
         bar.close()
     wall = wall_before + time.perf_counter() - wall0
     if last_good is None:  # interrupted before the first sample: nothing worth keeping
-        logger.close()
+        try:
+            logger.close()
+        except WriteError:
+            pass
+        if io_error is not None:
+            raise io_error
         raise Interrupted(signum)
 
     # the end: last good checkpoint, trajectory, summary and (finished runs) hparams
     last_good.wall = wall
-    last_good.save(run_dir)
     recorder.truncate(last_good.n_rows)
     arrays = recorder.arrays()
     stats = (last_good.state if status == "interrupted" else state).stats.as_dict()
     summary = summarize(problem, arrays, status, reason, stats, wall)
     summary["t_diverged"] = t_diverged  # t_final is the last logged (good) sample
-    np.savez_compressed(run_dir / "trajectory.npz", **arrays)
-    if status != "interrupted":
-        metrics = {"final/weight_gap": summary["weight_gap"], "final/cost": summary["cost"],
-                   "final/completed": float(status == "completed")}
-        if summary.get("error_band"):
-            metrics["final/error_band_abs_max"] = summary["error_band"]["abs_max"]
-        logger.hparams(cfg, metrics)
-    logger.close()
-    write_json(run_dir / "summary.json", summary)
+    summary["components"] = problem.components
+    try:
+        if io_error is None:
+            last_good.save(run_dir)
+        atomic_write(run_dir / "trajectory.npz", lambda fh: np.savez_compressed(fh, **arrays))
+        if status != "interrupted":
+            metrics = {"final/weight_gap": summary["weight_gap"], "final/cost": summary["cost"],
+                       "final/completed": float(status == "completed")}
+            if summary.get("error_band"):
+                metrics["final/error_band_abs_max"] = summary["error_band"]["abs_max"]
+            logger.hparams(cfg, metrics)
+    except WriteError as exc:  # the end itself could not be written: resumable from the disk's checkpoint
+        io_error = io_error or exc
+        summary.update(status="interrupted", reason=f"{exc}; the checkpoint on disk (t = {saved_t:g} s) is kept: resume it")
+    try:
+        logger.close()
+    except WriteError as exc:
+        io_error = io_error or exc
+        summary.update(status="interrupted", reason=f"{exc}; the checkpoint on disk (t = {saved_t:g} s) is kept: resume it")
+    try:
+        write_json(run_dir / "summary.json", summary)
+    except WriteError:
+        pass  # nothing more can be written; the error below says what happened
+    if io_error is not None:
+        raise io_error
     if status == "interrupted":
         raise Interrupted(signum)
     return run_dir
 
 
-def _snapshot(state, next_index: int, recorder: "Recorder", wall: float, trainer=None) -> Checkpoint:
+def _snapshot(state, next_index: int, recorder: "Recorder", wall: float, trainer=None, basis=None) -> Checkpoint:
     s = SolverState(t=state.t, y=state.y, dt=state.dt, f=state.f, stats=SolverStats(**state.stats.as_dict()))
+    extra = {"trainer": trainer.state_dict()} if trainer is not None else {}
+    if basis is not None:
+        extra["given_basis"] = basis
     return Checkpoint(s, next_index, recorder.rows, wall, torch.get_rng_state(), n_rows=len(recorder.rows["t"]),
-                      extra={"trainer": trainer.state_dict()} if trainer is not None else None)
+                      extra=extra or None)

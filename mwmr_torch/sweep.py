@@ -14,8 +14,8 @@ A sweep file::
     seeds: [0, 1]              # crossed with the rest (optional)
     plot: {x: plant.slip, metric: error_band_abs_max}   # the figure (optional)
 
-Members that differ only in per-member keys (:data:`mwmr_torch.build.PER_MEMBER`: slip,
-initial state and weights, gains, discount, probing scale) run as one batched simulation;
+Members that differ only in per-member keys (:func:`mwmr_torch.build.per_member_keys`:
+initial state and weights, discount, and what the components declare: slip, gains, probing scale) run as one batched simulation;
 the others run one group after another. Every member takes its own steps
 (``solver.step_size: per_member``, the default), so a batch gives each member what it gives
 alone. A member that diverges is frozen at its last good state while the rest of its batch
@@ -29,13 +29,14 @@ from __future__ import annotations
 import copy
 import csv
 import itertools
+import re
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from .build import PER_MEMBER, build
+from .build import IGNORED_FOR_BATCH, build, per_member_keys
 from .config import ConfigError, apply_overrides, dump, load, parse_yaml
 from .runner import Recorder, check_state, log_sample, log_times, new_run_dir, resample_points, summarize, write_json
 from .solvers import StepSizeUnderflow
@@ -108,6 +109,18 @@ def load_sweep(path: str | Path) -> tuple[dict, list[tuple[dict, dict]]]:
     return spec, members
 
 
+def safe_name(text: str) -> str:
+    """A folder name of shell-safe characters only (letters, digits, ``.``, ``_``, ``-``):
+    ``x0[1.0, 1.0]`` becomes ``x0_1.0_1.0``, ``kind"polynomial"`` becomes ``kindpolynomial``.
+
+    Args:
+        text: any label.
+    """
+    text = re.sub(r"[\"']", "", text)
+    text = re.sub(r"[^A-Za-z0-9._-]+", "_", text).strip("_")
+    return text[:120] or "member"
+
+
 def _yaml(v) -> str:
     import json
 
@@ -116,7 +129,7 @@ def _yaml(v) -> str:
 
 def _structure_key(cfg: dict) -> str:
     c = copy.deepcopy(cfg)
-    for path in PER_MEMBER + [("name",), ("seed",)]:
+    for path in per_member_keys(cfg) + IGNORED_FOR_BATCH:
         node = c
         for p in path[:-1]:
             node = node[p]
@@ -218,7 +231,7 @@ WINDOW_BYTES = 256 * 2**20
 def _write_member(parent: Path, index: int, swept: dict, cfg: dict, problem, arrays, fate, stats, wall,
                   member: int, batch: int) -> dict:
     status, reason, n = fate
-    label = "-".join(f"{k.split('.')[-1]}{v}" for k, v in swept.items())
+    label = safe_name("-".join(f"{k.split('.')[-1]}{_yaml(v)}" for k, v in swept.items()))
     run_dir = new_run_dir(parent, f"{index:03d}-{label}" if label else f"{index:03d}")
     (run_dir / "config.yaml").write_text(dump(cfg))
     arrays = {k: v[:n] for k, v in arrays.items()}

@@ -51,6 +51,14 @@ class RegulationTask(nn.Module):
         f, G = self.plant.f_and_g(z)
         return f, G, G.new_zeros(G.shape[0], G.shape[-1])
 
+    def forward(self, z: torch.Tensor):
+        """The model (so that ``torch.func.functional_call`` can evaluate it with other buffers).
+
+        Args:
+            z: learner state ``(B, n)``.
+        """
+        return self.model(z)
+
     def reference_rhs(self, xr: torch.Tensor) -> torch.Tensor:
         """ẋ_r (empty).
 
@@ -119,6 +127,14 @@ class TrackingTask(nn.Module):
         F = torch.cat((f - hr + _matvec(g, tau_r), hr), -1)
         G = torch.cat((g, torch.zeros_like(g)), -2)
         return F, G, tau_r
+
+    def forward(self, z: torch.Tensor):
+        """The model (so that ``torch.func.functional_call`` can evaluate it with other buffers).
+
+        Args:
+            z: learner state ``(B, 2n)``.
+        """
+        return self.model(z)
 
     def reference_rhs(self, xr: torch.Tensor) -> torch.Tensor:
         """ẋ_r = h_r(x_r)  (9).

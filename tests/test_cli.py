@@ -97,11 +97,11 @@ BAD = [
     (["--set", "cost.R=0"], "cost.R", "positive definite"),
     (["--set", "critic.W0=[1, 2]"], "critic.W0", "3 numbers"),
     (["--set", "solver.method=rk5"], "solver.method", "one of"),
-    (["--set", "plant.slip=0.1"], "plant.slip", "mecanum3"),
+    (["--set", "plant.slip=0.1"], "plant.slip", "does not apply to vl2010"),
     (["--set", "basis.kind=paper51"], "basis.kind", "R¹²"),
     (["--set", "critic.beta=1.5"], "critic.beta", "[0, 1)"),
     (["--set", "nonsense"], "", "key.path=value"),
-    (["--set", "plant.params={m: 3}"], "plant.params", "mecanum3 plant only"),
+    (["--set", "plant.params={m: 3}"], "plant.params.m", "vl2010 takes no such argument"),
     (["--set", "plant.params=3"], "plant.params", "mapping"),
 ]
 

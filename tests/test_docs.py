@@ -64,15 +64,17 @@ def test_readme_custom_basis_example_runs(tmp_path, monkeypatch):
     text = (ROOT / "README.md").read_text()
     code = re.search(r"```python\n(.*?)```", text, re.S).group(1)
     monkeypatch.chdir(tmp_path)
-    torch.manual_seed(0)
+    torch.manual_seed(123)  # the example seeds its own directions: this must not matter
     scope = {}
     exec(compile(code, "README.md", "exec"), scope)
     s = json.loads((scope["run_dir"] / "summary.json").read_text())
     assert s["status"] == "completed" and "basis_exponents" not in s
+    assert s["components"]["basis.kind"] == {"given": "SquaredLinear"}
     x = torch.rand(200, 2) * 2 - 1
-    v_hat = (scope["basis"](x) * torch.tensor(s["critic_weights"])).sum(-1).detach()
+    basis = scope["SquaredLinear"](2, 3)  # the same seeded directions
+    v_hat = (basis(x) * torch.tensor(s["critic_weights"])).sum(-1).detach()
     v_star = 0.5 * x[:, 0] ** 2 + x[:, 1] ** 2
-    assert float(torch.linalg.norm(v_hat - v_star) / torch.linalg.norm(v_star)) < 0.02
+    assert float(torch.linalg.norm(v_hat - v_star) / torch.linalg.norm(v_star)) < 1e-6  # measured: ~1e-8
 
 
 def test_ci_installs_and_tests_exactly_as_the_readme_says():

@@ -40,7 +40,8 @@ def test_f16_converges_to_riccati_weights():
 def test_scalar_paper_noise_is_not_enough_for_f16():
     """The issue's observation: the paper's scalar N(t) leaves the F-16 weights off."""
     _, W = riccati_weights(F16_A, F16_B, np.eye(3), np.eye(1))
-    Wc, _ = learn("vl2010_linear_f16.yaml", 60.0, ["probing.kind=paper", "probing.scale=1.0"])
+    Wc, _ = learn("vl2010_linear_f16.yaml", 60.0, ["probing.kind=paper", "probing.scale=1.0", "probing.amplitudes=null",
+                                                "probing.frequencies=null"])
     assert rel(Wc, W) > 0.05
 
 

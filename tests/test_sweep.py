@@ -43,7 +43,10 @@ def check_batch_equals_one_by_one(tmp_path, text, n, rel=1e-9, statuses=None):
     for x, y in zip(ra, rb):
         assert x["nfev"] == y["nfev"]  # per-member steps: each member takes the steps it takes alone
         for key in ("error_band_abs_max", "cost", "weight_gap_relative"):
-            assert float(x[key]) == pytest.approx(float(y[key]), rel=rel), key
+            if x[key] == "" or y[key] == "":  # a diverged member has no band: both must lack it
+                assert x[key] == y[key] == "", (key, x[key], y[key])
+            else:
+                assert float(x[key]) == pytest.approx(float(y[key]), rel=rel), key
     members = [p for p in a.iterdir() if p.is_dir()]
     assert len(members) == n and all((m / "summary.json").exists() for m in members)
     assert (a / "sweep.md").exists() and (a / "sweep.png").stat().st_size > 10_000
@@ -133,3 +136,15 @@ def test_unreachable_ray_cluster_is_one_clear_error(tmp_path):
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     assert "Ray" in r.stderr.strip().splitlines()[-1]
     assert not out.exists() or not any(out.iterdir())
+
+
+def test_member_folder_names_are_shell_safe():
+    import re
+
+    from mwmr_torch.sweep import _yaml, safe_name
+
+    swept = {"critic.eta_c": 5.0, "basis.kind": "polynomial", "plant.x0": [1.0, -1.0], "name": "a b/c"}
+    label = safe_name("-".join(f"{k.split('.')[-1]}{_yaml(v)}" for k, v in swept.items()))
+    assert label == "eta_c5.0-kindpolynomial-x0_1.0_-1.0_-namea_b_c"
+    assert re.fullmatch(r"[A-Za-z0-9._-]+", label)
+    assert safe_name("[]") == "member"

@@ -99,7 +99,7 @@ class Dopri5(Solver):
         h = self._first_step(f, t0, y0, f0, per_member)
         state.stats.nfev += 1
         if per_member:
-            state.member_nfev = torch.full((y0.shape[0],), 2, dtype=torch.long)
+            state.member_nfev = torch.full((y0.shape[0],), 2, dtype=torch.long, device=y0.device)
             state.dt = h.to(y0.dtype)
         else:
             state.dt = float(h)
@@ -157,8 +157,8 @@ class Dopri5(Solver):
         if not self.compile:
             return self.attempt(f, t, h, y, k1)
         fn = self._compiled_fn("shared", f, lambda t_, h_, y_, k_: self.attempt(f, t_, h_, y_, k_), y)
-        return self._call(fn, lambda: self.attempt(f, t, h, y, k1), torch.tensor(t, dtype=y.dtype),
-                          torch.tensor(h, dtype=y.dtype), y, k1)
+        return self._call(fn, lambda: self.attempt(f, t, h, y, k1), torch.tensor(t, dtype=y.dtype, device=y.device),
+                          torch.tensor(h, dtype=y.dtype, device=y.device), y, k1)
 
     def compiled_member_step(self, f: RHS):
         """The per-member trial step and controller

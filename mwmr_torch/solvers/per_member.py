@@ -103,10 +103,10 @@ def advance_members(method, f: RHS, state: SolverState, times, keep: bool = Fals
     y, k = state.y, state.f
     B, W = y.shape[0], len(times)
     if state.active is None:
-        state.active = torch.ones(B, dtype=torch.bool)
+        state.active = torch.ones(B, dtype=torch.bool, device=y.device)
     if state.member_nfev is None:
-        state.member_nfev = torch.zeros(B, dtype=torch.long)
-    dt = state.dt if isinstance(state.dt, torch.Tensor) else torch.full((B, 1), float(state.dt), dtype=y.dtype)
+        state.member_nfev = torch.zeros(B, dtype=torch.long, device=y.device)
+    dt = state.dt if isinstance(state.dt, torch.Tensor) else torch.full((B, 1), float(state.dt), dtype=y.dtype, device=y.device)
     kept = y.new_empty(W, *y.shape) if keep else None
     if state.t >= times[-1] or not bool(state.active.any()):
         state.t, state.dt = max(state.t, times[-1]), dt
@@ -117,14 +117,14 @@ def advance_members(method, f: RHS, state: SolverState, times, keep: bool = Fals
     selectable = full is not None
     rows = state.active.nonzero().flatten() if selectable else torch.arange(B)
     y, k, dt = y.clone(), k.clone(), dt.clone()
-    grid = torch.tensor(times + [times[-1]], dtype=y.dtype)  # a row past the last time aims at it again
-    target = torch.zeros(B, dtype=torch.long)                 # index of the time each member aims at
+    grid = torch.tensor(times + [times[-1]], dtype=y.dtype, device=y.device)  # a row past the last time aims at it again
+    target = torch.zeros(B, dtype=torch.long, device=y.device)                 # index of the time each member aims at
     if not selectable:  # the stopped rows of a batch that cannot be split idle at the last time
         target[~state.active] = W - 1
     if keep:
         kept[:, ~state.active] = y[~state.active]
     step = method.compiled_member_step(f)
-    t0 = torch.full((B, 1), state.t, dtype=y.dtype)
+    t0 = torch.full((B, 1), state.t, dtype=y.dtype, device=y.device)
     if not selectable:
         t0[~state.active] = times[-1]
     r, cur = rows, _gather(rows, t0, dt, y, k, grid[target].unsqueeze(-1), full)
@@ -189,8 +189,8 @@ def _padded(idx: torch.Tensor) -> torch.Tensor:
 def _gather(rows, t, dt, y, k, t_end, full):
     """The stepping rows' data (padded by :func:`_padded`)."""
     r2 = _padded(rows)
-    return {"t": t[r2], "h": dt[r2], "y": y[r2], "k": k[r2], "rej": torch.zeros(len(r2), 1, dtype=torch.bool),
-            "counts": torch.zeros(len(r2), 2, dtype=torch.long), "t_end": t_end[r2],
+    return {"t": t[r2], "h": dt[r2], "y": y[r2], "k": k[r2], "rej": torch.zeros(len(r2), 1, dtype=torch.bool, device=y.device),
+            "counts": torch.zeros(len(r2), 2, dtype=torch.long, device=y.device), "t_end": t_end[r2],
             "tensors": None if full is None else {n: v[r2] for n, v in full.items()}}
 
 

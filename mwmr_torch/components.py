@@ -1,0 +1,273 @@
+"""The built-in components, registered exactly as a plugin's ``module:Name`` would be used.
+
+Each registry maps a config value to a class or factory; :func:`mwmr_torch.registry.create`
+calls it with the section's ``params`` plus the section keys and context values it names:
+
+==================  ======================  ==============================================
+registry            config key              context a factory may ask for
+==================  ======================  ==============================================
+:data:`PLANTS`      ``plant.kind``          ``seed``
+:data:`REFERENCES`  ``task.reference.kind`` ``dim`` (the plant's state size), ``seed``
+:data:`BASES`       ``basis.kind``          ``z_dim``, ``error_dim``, ``seed``
+:data:`CRITIC_LAWS` ``critic.law``          ``seed``
+:data:`ACTOR_LAWS`  ``actor.law``           ``seed``
+:data:`PROBING`     ``probing.kind``        ``input_dim``, ``seed``
+==================  ======================  ==============================================
+
+Gains and the other per-member keys (``plant.slip``, ``critic.eta_c``, …) arrive as ``(B,)``
+tensors, one entry per batch member; a factory lists such keyword arguments in its
+``per_member`` attribute (a class attribute of the built-in modules), which is also how a
+plugin's own ``params`` become per-member in a sweep.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+
+from .bases import MLPBasis, monomials, paper51 as _paper51
+from .bases import PolynomialBasis
+from .config import ConfigError
+from .laws import GradientCritic, ModifiedActor, NormalizedLeastSquares, VL2010Actor
+from .plants import TABLE_I, LinearPlant, Mecanum3, VL2010Plant
+from .probing import NoProbing, PaperProbing, SinesProbing
+from .reference import HarmonicReference
+from .registry import Registry
+from .values import DTYPE, is_number, vector
+
+PLANTS = Registry("plant")
+REFERENCES = Registry("reference")
+BASES = Registry("basis")
+CRITIC_LAWS = Registry("critic law")
+ACTOR_LAWS = Registry("actor law")
+PROBING = Registry("probing")
+
+MAX_WIDTH = 4096
+
+
+# ---- plants -----------------------------------------------------------------------------
+
+@PLANTS.register("mecanum3")
+def mecanum3(slip=0.0, m=TABLE_I["m"], l=TABLE_I["l"], r=TABLE_I["r"], I_theta=TABLE_I["I_theta"],  # noqa: E741
+             I_phi=TABLE_I["I_phi"], mu=TABLE_I["mu"]) -> Mecanum3:
+    """The paper's robot (1)–(8); Table I values by default (``plant.params``).
+
+    Args:
+        slip: slippage ρ ∈ (−1, 1), ``(B,)`` (``plant.slip``).
+        m: mass (kg).
+        l: wheel distance from the centre (m).
+        r: wheel radius (m).
+        I_theta: moment of inertia of the body.
+        I_phi: moment of inertia of a wheel.
+        mu: friction coefficient.
+    """
+    params = {"m": m, "l": l, "r": r, "I_theta": I_theta, "I_phi": I_phi, "mu": mu}
+    for k, v in params.items():
+        if not is_number(v) or not v > 0:
+            raise ConfigError(f"plant.params.{k}", f"must be a positive number, got {v!r}")
+    slip = torch.as_tensor(slip, dtype=DTYPE)
+    if not bool(((slip > -1) & (slip < 1)).all()):
+        raise ConfigError("plant.slip", "the slippage ρ must lie in (−1, 1)")
+    return Mecanum3(params, slip)
+
+
+mecanum3.per_member = ("slip",)
+
+
+@PLANTS.register("linear")
+def linear(A=None, B=None) -> LinearPlant:
+    """ẋ = Ax + Bu (``plant.A``, ``plant.B``).
+
+    Args:
+        A: ``(n, n)``.
+        B: ``(n, m)`` (a list: one input).
+    """
+    if A is None or B is None:
+        raise ConfigError("plant.A" if A is None else "plant.B", "the linear plant needs both A and B")
+    A = torch.as_tensor(A, dtype=DTYPE)
+    if A.ndim != 2 or A.shape[0] != A.shape[1]:
+        raise ConfigError("plant.A", f"must be a square matrix, got shape {list(A.shape)}")
+    B = torch.as_tensor(B, dtype=DTYPE)
+    B = B.unsqueeze(-1) if B.ndim == 1 else B
+    if B.ndim != 2 or B.shape[0] != A.shape[0]:
+        raise ConfigError("plant.B", f"must have {A.shape[0]} rows, got shape {list(B.shape)}")
+    return LinearPlant(A, B)
+
+
+PLANTS.register("vl2010", VL2010Plant)
+
+
+# ---- references -------------------------------------------------------------------------
+
+@REFERENCES.register("harmonic")
+def harmonic(dim, amplitude=(0.5, 1.0, 1.0), omega=(2.0, 1.0, 0.5), phase=(0.0, 0.0, 0.0)) -> HarmonicReference:
+    """q_r,i = aᵢ cos(ωᵢt + φᵢ) (9), as in ERRATA.md.
+
+    Args:
+        dim: the plant's state size (positions and velocities).
+        amplitude: aᵢ (a number or one per axis).
+        omega: ωᵢ (rad/s).
+        phase: φᵢ (rad).
+    """
+    k = dim // 2
+    return HarmonicReference(vector(amplitude, k, "task.reference.amplitude"),
+                             vector(omega, k, "task.reference.omega"), vector(phase, k, "task.reference.phase"))
+
+
+# ---- bases ------------------------------------------------------------------------------
+
+def _is_count(v) -> bool:
+    return is_number(v) and float(v).is_integer() and 1 <= v <= MAX_WIDTH
+
+
+@BASES.register("paper51")
+def paper51(z_dim) -> PolynomialBasis:
+    """The paper's 51-term basis over z ∈ R¹² (ERRATA.md).
+
+    Args:
+        z_dim: n_z (must be 12).
+    """
+    if z_dim != 12:
+        raise ConfigError("basis.kind", f"paper51 is a basis over z ∈ R¹² (the Mecanum tracking task); here z ∈ R^{z_dim}")
+    return _paper51()
+
+
+@BASES.register("polynomial")
+def polynomial(z_dim, degrees=(2,), coords=None, coefficient=1.0, exponents=None, coefficients=None) -> PolynomialBasis:
+    """Monomials: explicit ``exponents`` (and ``coefficients``), or all of the given
+    ``degrees`` over ``coords``.
+
+    Args:
+        z_dim: n_z.
+        degrees: total degrees (1–8).
+        coords: 0-based coordinates the monomials run over (all by default).
+        coefficient: coefficient of every term.
+        exponents: ``(N, n_z)`` integers in [0, 8].
+        coefficients: ``(N,)`` coefficients (with ``exponents``).
+    """
+    if exponents is not None:
+        try:
+            E = torch.as_tensor(exponents, dtype=torch.float64)
+        except (ValueError, TypeError, RuntimeError):
+            E = torch.zeros(0)
+        if E.ndim != 2 or E.shape[1] != z_dim or not 1 <= E.shape[0] <= MAX_WIDTH or (E < 0).any() \
+                or (E > 8).any() or (E != E.round()).any():
+            raise ConfigError("basis.exponents", f"must be rows of {z_dim} integers in [0, 8]")
+        coef = coefficients if coefficients is not None else coefficient
+        try:
+            return PolynomialBasis(E.long(), coef)
+        except (ValueError, TypeError, RuntimeError) as exc:
+            raise ConfigError("basis.coefficients", str(exc)) from None
+    degrees = degrees if isinstance(degrees, (list, tuple)) else [degrees]
+    if not degrees or not all(_is_count(d) and d <= 8 for d in degrees):
+        raise ConfigError("basis.degrees", f"must be integers in [1, 8], got {degrees}")
+    if coords is not None:
+        coords = coords if isinstance(coords, list) else [coords]
+        if not coords or not all(is_number(c) for c in coords) or not all(_is_count(c + 1) and c < z_dim for c in coords):
+            raise ConfigError("basis.coords", f"must be integers in [0, {z_dim})")
+        coords = [int(c) for c in coords]
+    n_coords = len(coords) if coords is not None else z_dim
+    terms = sum(math.comb(n_coords + int(d) - 1, int(d)) for d in degrees)
+    if terms > MAX_WIDTH:
+        raise ConfigError("basis.degrees", f"gives {terms} terms; at most {MAX_WIDTH} are allowed")
+    if not is_number(coefficient):
+        raise ConfigError("basis.coefficient", f"must be a number, got {coefficient!r}")
+    return monomials(z_dim, [int(d) for d in degrees], coords, coefficient)
+
+
+@BASES.register("mlp")
+def mlp(z_dim, error_dim, seed, widths=(32,), size=16, activation="tanh") -> MLPBasis:
+    """φ = (h(z) − h(z₀))², h an MLP with fixed random (or trained) hidden layers.
+
+    Args:
+        z_dim: n_z.
+        error_dim: leading coordinates of z zeroed in z₀ (the error), so φ(e = 0) = 0.
+        seed: seed of the initialization.
+        widths: hidden widths.
+        size: N.
+        activation: ``tanh``, ``softplus``, ``silu`` or ``sigmoid``.
+    """
+    widths = widths if isinstance(widths, (list, tuple)) else [widths]
+    if not widths or not all(_is_count(w) for w in widths):
+        raise ConfigError("basis.widths", f"must be integers in [1, {MAX_WIDTH}], got {widths}")
+    if not _is_count(size):
+        raise ConfigError("basis.size", f"must be an integer in [1, {MAX_WIDTH}], got {size}")
+    return MLPBasis(z_dim, int(size), [int(w) for w in widths], activation, error_dim, seed)
+
+
+# ---- laws -------------------------------------------------------------------------------
+
+CRITIC_LAWS.register("normalized_ls", NormalizedLeastSquares)
+CRITIC_LAWS.register("gradient", GradientCritic)
+ACTOR_LAWS.register("modified", ModifiedActor)
+ACTOR_LAWS.register("vl2010", VL2010Actor)
+
+
+# ---- probing ----------------------------------------------------------------------------
+
+@PROBING.register("none")
+def none(input_dim, **ignored) -> NoProbing:
+    """No probing noise; the other probing keys are ignored, so that
+    ``--set probing.kind=none`` switches any config's probing off.
+
+    Args:
+        input_dim: m.
+        **ignored: the probing section's other keys.
+    """
+    return NoProbing(input_dim)
+
+
+@PROBING.register("paper")
+def paper(input_dim, scale=1.0, until=math.inf, channels="same", shift=5.0) -> PaperProbing:
+    """The paper's probing signal (Section IV).
+
+    Args:
+        input_dim: m.
+        scale: amplitude factor ``(B,)``.
+        until: switch-off time (s).
+        channels: ``same`` or ``shifted``.
+        shift: time shift between inputs (s).
+    """
+    return PaperProbing(input_dim, scale=scale, until=until, channels=channels, shift=shift)
+
+
+paper.per_member = ("scale",)
+
+
+@PROBING.register("sines")
+def sines(input_dim, amplitudes=None, frequencies=None, phases=None, decay=0.0, scale=1.0, until=math.inf,
+          channels="same", shift=5.0) -> SinesProbing:
+    """A sum of sines with an exponential envelope.
+
+    Args:
+        input_dim: m.
+        amplitudes: a_k.
+        frequencies: ω_k (rad/s).
+        phases: φ_k (rad).
+        decay: decay rate (1/s).
+        scale: amplitude factor ``(B,)``.
+        until: switch-off time (s).
+        channels: ``same`` or ``shifted``.
+        shift: time shift between inputs (s).
+    """
+    if amplitudes is None or frequencies is None:
+        raise ConfigError("probing.amplitudes" if amplitudes is None else "probing.frequencies",
+                          "sines probing needs amplitudes and frequencies")
+    try:
+        return SinesProbing(input_dim, amplitudes, frequencies, phases, decay, scale=scale, until=until,
+                            channels=channels, shift=shift)
+    except (ValueError, TypeError, RuntimeError) as exc:
+        raise ConfigError("probing.frequencies", str(exc)) from None
+
+
+sines.per_member = ("scale",)
+
+#: config key of each component choice → its registry
+REGISTRIES = {
+    ("plant", "kind"): PLANTS,
+    ("task", "reference", "kind"): REFERENCES,
+    ("basis", "kind"): BASES,
+    ("critic", "law"): CRITIC_LAWS,
+    ("actor", "law"): ACTOR_LAWS,
+    ("probing", "kind"): PROBING,
+}

@@ -1,0 +1,75 @@
+"""Config values as tensors: vectors, matrices and definiteness checks, with messages that
+name the config key."""
+from __future__ import annotations
+
+import torch
+
+from .config import ConfigError
+
+DTYPE = torch.float64
+
+
+def vector(value, n: int, key: str) -> torch.Tensor:
+    """A scalar (repeated) or a list of length n as an ``(n,)`` tensor.
+
+    Args:
+        value: number or list.
+        n: required length.
+        key: config key for messages.
+    """
+    try:
+        t = torch.as_tensor(value, dtype=DTYPE)
+    except (ValueError, TypeError, RuntimeError):
+        raise ConfigError(key, f"needs a number or a list of {n} numbers") from None
+    if t.ndim == 0:
+        return t.expand(n).clone()
+    if t.shape != (n,):
+        raise ConfigError(key, f"needs a number or a list of {n} numbers, got shape {list(t.shape)}")
+    return t
+
+
+def matrix(value, n: int, key: str) -> torch.Tensor:
+    """A scalar (times I), a list (diagonal) or an n×n matrix as ``(n, n)``.
+
+    Args:
+        value: number, list or nested list.
+        n: size.
+        key: config key for messages.
+    """
+    try:
+        t = torch.as_tensor(value, dtype=DTYPE)
+    except (ValueError, TypeError, RuntimeError):
+        raise ConfigError(key, "must be a number, a list or a matrix (list of equal-length rows)") from None
+    if t.ndim == 0:
+        return t * torch.eye(n, dtype=DTYPE)
+    if t.ndim == 1 and t.shape[0] == n:
+        return torch.diag(t)
+    if t.shape == (n, n):
+        return t
+    raise ConfigError(key, f"needs a number, a list of {n} or a {n}×{n} matrix; got shape {list(t.shape)}")
+
+
+def check_psd(M: torch.Tensor, key: str, strict: bool) -> None:
+    """Symmetric and positive (semi-)definite, or a ConfigError naming ``key``.
+
+    Args:
+        M: ``(n, n)``.
+        key: config key for messages.
+        strict: positive definite (True) or semi-definite (False).
+    """
+    if not torch.allclose(M, M.T, rtol=1e-10, atol=1e-12):
+        raise ConfigError(key, "must be symmetric")
+    low = float(torch.linalg.eigvalsh(M).min())
+    if strict and not low > 0:
+        raise ConfigError(key, f"must be positive definite (smallest eigenvalue {low:.3g})")
+    if not strict and low < -1e-12 * max(1.0, float(M.abs().max())):
+        raise ConfigError(key, f"must be positive semi-definite (smallest eigenvalue {low:.3g})")
+
+
+def is_number(v) -> bool:
+    """An int or float, not a bool.
+
+    Args:
+        v: any value.
+    """
+    return isinstance(v, (int, float)) and not isinstance(v, bool)

@@ -1,0 +1,223 @@
+"""Components from YAML by import path: a plant and a basis written outside the package,
+named as ``module:Name`` beside the config, get what the built-ins get."""
+import json
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+from mwmr_torch.config import ConfigError, load
+from mwmr_torch.registry import Registry
+
+from conftest import cli
+
+PLUGIN = Path(__file__).parent / "data" / "plugin_lqr"
+
+
+@pytest.fixture
+def plugin(tmp_path):
+    """The plugin folder copied somewhere the package knows nothing of; runs start elsewhere."""
+    folder = tmp_path / "my_plugins"
+    shutil.copytree(PLUGIN, folder)
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    return folder, elsewhere
+
+
+def riccati_weights(k=1.0, c=0.5, b=1.0):
+    """W* = (P11, 2·P12, P22) of V* = xᵀPx for q̈ = −kq − cq̇ + bu, Q = I, R = 1 (SciPy's CARE)."""
+    A = np.array([[0.0, 1.0], [-k, -c]])
+    B = np.array([[0.0], [b]])
+    P = scipy.linalg.solve_continuous_are(A, B, np.eye(2), np.eye(1))
+    return np.array([P[0, 0], 2 * P[0, 1], P[1, 1]])
+
+
+def only_run(parent):
+    (run,) = [p for p in Path(parent).iterdir() if p.is_dir()]
+    return run
+
+
+def summary(run):
+    return json.loads((run / "summary.json").read_text())
+
+
+def train(config, out, cwd, *extra):
+    r = cli("train", str(config), *extra, "--out", str(out), "--no-progress", cwd=cwd)
+    assert r.returncode == 0, r.stderr
+    return only_run(out)
+
+
+def test_plugin_plant_and_basis_learn_riccati_weights(plugin, tmp_path):
+    folder, elsewhere = plugin
+    run = train(folder / "lqr.yaml", tmp_path / "runs", elsewhere)
+    s = summary(run)
+    W = np.array(s["critic_weights"])
+    assert np.abs(W / riccati_weights() - 1).max() < 0.01  # measured: 2e-6
+    assert np.abs(np.array(s["actor_weights"]) / riccati_weights() - 1).max() < 0.01
+    assert s["components"]["plant.kind"] == {"module": "my_plant", "name": "DampedDoubleIntegrator",
+                                             "file": str((folder / "my_plant.py").resolve())}
+    assert s["components"]["basis.kind"]["name"] == "Quadratic"
+    assert s["components"]["critic.law"] == {"builtin": "normalized_ls"}
+
+
+def test_plugin_run_resumes_exactly_from_any_folder(plugin, tmp_path):
+    folder, elsewhere = plugin
+    whole = train(folder / "lqr.yaml", tmp_path / "whole", elsewhere)
+    out = tmp_path / "cut"
+    cmd = [sys.executable, "-m", "mwmr_torch.cli", "train", str(folder / "lqr.yaml"), "--set", "duration=30",
+           "--out", str(out), "--no-progress"]
+    proc = subprocess.Popen(cmd, cwd=elsewhere, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    t0 = time.time()
+    while not list(out.glob("*/checkpoint.pt")):
+        assert proc.poll() is None and time.time() - t0 < 120, proc.communicate()
+        time.sleep(0.05)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=60) == 143
+    run = only_run(out)
+    assert summary(run)["status"] == "interrupted" and summary(run)["t_final"] < 30
+    # the resumed run's config is the 30-s one: compare with an uninterrupted 30-s run
+    (tmp_path / "third").mkdir()
+    r = cli("train", "--resume", str(run), "--no-progress", cwd=tmp_path / "third")
+    assert r.returncode == 0, r.stderr
+    full = train(folder / "lqr.yaml", tmp_path / "full30", elsewhere, "--set", "duration=30")
+    a, b = summary(run), summary(full)
+    for key in ("wall_seconds", "name"):
+        a.pop(key), b.pop(key)
+    assert a == b
+    assert summary(whole)["status"] == "completed"
+
+
+def test_plugin_run_in_float32_completes_within_2_percent(plugin, tmp_path):
+    folder, elsewhere = plugin
+    run = train(folder / "lqr.yaml", tmp_path / "runs", elsewhere, "--set", "dtype=float32")
+    s = summary(run)
+    assert s["status"] == "completed"
+    assert np.abs(np.array(s["critic_weights"]) / riccati_weights() - 1).max() < 0.02
+    assert np.load(run / "trajectory.npz")["Wc"].dtype == np.float32
+
+
+def test_plugin_per_member_parameter_sweeps_as_one_batch(plugin, tmp_path):
+    folder, elsewhere = plugin
+    (folder / "k_sweep.yaml").write_text("name: k\nbase: lqr.yaml\nset: {solver.method: dopri5}\n"
+                                         "grid: {plant.params.k: [1.0, 3.0]}\n")
+    r = cli("sweep", str(folder / "k_sweep.yaml"), "--out", str(tmp_path / "sw"), cwd=elsewhere)
+    assert r.returncode == 0, r.stderr
+    sweep_dir = only_run(tmp_path / "sw")
+    rows = list(__import__("csv").DictReader(open(sweep_dir / "sweep.csv")))
+    assert [row["batch_size"] for row in rows] == ["2", "2"]  # declared per member: one batch
+    for row in rows:
+        s = summary(sweep_dir / row["run"])
+        k = float(row["plant.params.k"])
+        assert np.abs(np.array(s["critic_weights"]) / riccati_weights(k=k) - 1).max() < 0.01
+
+
+BAD_PLUGINS = [
+    ("plant.kind=no_such_module:Plant", "plant.kind", "cannot import 'no_such_module'"),
+    ("plant.kind=my_plant:Nope", "plant.kind", "has no 'Nope'"),
+    ("plant.kind=my_plant", "plant.kind", "'module:Name'"),
+    ("basis.kind=my_basis:Nope", "basis.kind", "has no 'Nope'"),
+    ("plant.params.stiffness=2", "plant.params.stiffness", "takes no such argument"),
+    ("plant.x0=[1, 2, 3]", "plant.x0", "2 numbers"),
+    ("critic.W0=[1, 2]", "critic.W0", "3 numbers"),
+    ("plant.slip=0.1", "plant.slip", "does not apply"),
+]
+
+
+@pytest.mark.parametrize("override,key,text", BAD_PLUGINS)
+def test_bad_plugin_input_is_one_line_exit_2_and_no_folder(plugin, tmp_path, override, key, text):
+    folder, elsewhere = plugin
+    r = cli("train", str(folder / "lqr.yaml"), "--set", override, "--out", str(tmp_path / "runs"), cwd=elsewhere)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert f"'{key}'" in lines[0] and text in lines[0], lines[0]
+    assert not (tmp_path / "runs").exists()
+
+
+def test_plugin_that_breaks_its_contract_is_named(plugin, tmp_path):
+    folder, elsewhere = plugin
+    (folder / "bad_plant.py").write_text(
+        "import torch\nfrom my_plant import DampedDoubleIntegrator\n\n"
+        "class WrongShape(DampedDoubleIntegrator):\n"
+        "    def g(self, x):\n        return torch.ones(x.shape[0], 2)\n\n"
+        "class Broken:\n    pass\n\n"
+        "def raises(**kw):\n    raise RuntimeError('no model here')\n\n"
+        "class NotALaw(torch.nn.Module):\n"
+        "    def __init__(self, eta_c=1.0, beta=0.1, nu=1.0):\n        super().__init__()\n\n"
+        "class Features(torch.nn.Module):\n"
+        "    size = 4\n"
+        "    def forward(self, x):\n        return x * x\n")
+    cases = (("plant.kind=bad_plant:WrongShape", "g(x) must be (1, 2, 1)"),
+             ("plant.kind=bad_plant:Broken", "must build a mwmr_torch.plants.ControlAffinePlant"),
+             ("plant.kind=bad_plant:raises", "RuntimeError: no model here"),
+             ("critic.law=bad_plant:NotALaw", "must build a mwmr_torch.laws.CriticLaw"),
+             ("basis.kind=bad_plant:Features", "says size = 4 but returns 2 features"))
+    for override, text in cases:
+        extra = ["--set", "plant.params={}"] if override.startswith("plant") else []
+        r = cli("train", str(folder / "lqr.yaml"), "--set", override, *extra, "--out", str(tmp_path / "runs"),
+                cwd=elsewhere)
+        assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and text in r.stderr, (override, r.stderr)
+    assert not (tmp_path / "runs").exists()
+
+
+def test_config_folder_is_searched_first_and_recorded(plugin):
+    folder, _ = plugin
+    cfg = load(folder / "lqr.yaml")
+    assert cfg["plugin_path"] == [str(folder.resolve())]
+
+
+def test_registry_resolves_builtins_and_plugins_alike(plugin):
+    folder, _ = plugin
+    reg = Registry("thing")
+
+    @reg.register("double")
+    def double(x=1):
+        return 2 * x
+
+    assert reg.resolve("double", "k").factory(x=3) == 6
+    comp = reg.resolve("my_basis:Quadratic", "k", [str(folder)])
+    assert comp.factory.__name__ == "Quadratic" and comp.origin["file"].endswith("my_basis.py")
+    with pytest.raises(ConfigError, match="must be one of double or 'module:Name'"):
+        reg.resolve("triple", "k")
+    with pytest.raises(ValueError, match="registered twice"):
+        reg.register("double", double)
+
+
+def test_basis_given_from_python_must_be_given_again_to_resume(tmp_path):
+    import torch
+    from torch import nn
+
+    from mwmr_torch.checkpoint import CheckpointError
+    from mwmr_torch.config import resolve
+    from mwmr_torch.runner import resume, train as train_py
+
+    class SquaredLinear(nn.Module):
+        def __init__(self, seed):
+            super().__init__()
+            torch.manual_seed(seed)
+            self.lin = nn.Linear(2, 3, bias=False, dtype=torch.float64)
+
+        def forward(self, z):
+            return self.lin(z) ** 2
+
+    cfg = resolve({"name": "given", "duration": 0.5, "plant": {"kind": "vl2010", "x0": [1.0, 1.0]},
+                   "task": {"kind": "regulation"}, "checkpoint": {"every": 0.2}})
+    run = train_py(cfg, tmp_path, progress=False, basis=SquaredLinear(0))
+    s = summary(run)
+    assert s["components"]["basis.kind"] == {"given": "test_basis_given_from_python_must_be_given_again_to_resume."
+                                                      "<locals>.SquaredLinear"}
+    s["status"] = "interrupted"
+    (run / "summary.json").write_text(json.dumps(s))
+    with pytest.raises(CheckpointError, match="basis given from Python"):
+        resume(run, progress=False)  # config.yaml names the default basis: that would be the wrong φ
+    with pytest.raises(CheckpointError, match="is not the one"):
+        resume(run, progress=False, basis=SquaredLinear(1))  # same class and size, other parameters
+    assert summary(run)["status"] == "interrupted"
+    resume(run, progress=False, basis=SquaredLinear(0))
+    assert summary(run)["status"] == "completed"
