@@ -38,6 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from numpy_baseline import PaperProblem, simulate as scipy_simulate  # noqa: E402
 
 from mwmr_torch.build import build  # noqa: E402
+from mwmr_torch.engine import simulate  # noqa: E402
 from mwmr_torch.config import load  # noqa: E402
 from mwmr_torch.runner import log_times, train  # noqa: E402
 from mwmr_torch.sweep import sweep  # noqa: E402
@@ -73,13 +74,17 @@ def reference(cfg: dict, rtol: float) -> tuple[np.ndarray, dict]:
     problem = build(tight)
     L, solver = problem.learner, problem.solver
     xs, t0 = [], time.perf_counter()
+
+    def on_sample(i, t, y, alive):
+        xs.append(y[0, :6].numpy().copy())
+        return False
+
     with torch.no_grad():
         state = solver.init(L, 0.0, problem.y0)
         xs.append(state.y[0, :6].numpy().copy())
-        for t in sample_times(cfg)[1:]:
-            state = solver.advance(L, state, float(t))
-            xs.append(state.y[0, :6].numpy().copy())
-    return np.array(xs), {"wall": time.perf_counter() - t0, "nfev": state.stats.nfev}
+        out = simulate(L, solver, state, [float(t) for t in sample_times(cfg)[1:]], on_sample,
+                       lead=L.slices["xr"].stop, blowup=cfg["solver"]["blowup"])
+    return np.array(xs), {"wall": time.perf_counter() - t0, "nfev": out.state.stats.nfev}
 
 
 def agreement(x: np.ndarray, x_ref: np.ndarray, t: np.ndarray, tol: float) -> dict:

@@ -28,7 +28,8 @@ from .checkpoint import Checkpoint, CheckpointError
 from .checkpoint import read as read_checkpoint
 from .config import dump, load
 from .learner import OnlineActorCritic
-from .solvers import SolverState, SolverStats, StateBlowUp, StepSizeUnderflow
+from .engine import simulate
+from .solvers import SolverState, SolverStats
 from .tblog import RunLogger
 
 
@@ -250,27 +251,6 @@ def summarize(problem: Problem, arrays: dict, status: str, reason: str | None, s
     return out
 
 
-def check_state(y: torch.Tensor, learner: OnlineActorCritic, blowup: float) -> str | None:
-    """Why the state is unusable, or None: any non-finite entry, or a plant or reference
-    state entry above ``blowup`` in magnitude (weights and Γ may legitimately be large).
-
-    Called after every accepted step, so it reads one pair of numbers: the sum of the
-    whole state (non-finite if any entry is) and the peak of the plant/reference part.
-
-    Args:
-        y: joint state ``(B, D)``.
-        learner: the closed loop (for the state layout).
-        blowup: largest admissible plant/reference state magnitude.
-    """
-    k = learner.slices["xr"].stop  # x and x_r lead the state
-    total, peak = torch.stack((y.sum(), y[:, :k].abs().max())).tolist()
-    if not math.isfinite(total):
-        return "non-finite state"
-    if peak > blowup:
-        return f"plant state magnitude {peak:.3g} exceeded solver.blowup = {blowup:g}"
-    return None
-
-
 def resample_points(learner: OnlineActorCritic, index: int) -> bool:
     """Redraw the extrapolation points for the interval ending at logging time ``index``
     (when ``resample`` is on); True if the right-hand side changed.
@@ -435,30 +415,34 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
                 resample_points(L, start)  # the points the checkpoint's derivative was taken with
             last_good = _snapshot(state, start, recorder, wall_before + time.perf_counter() - wall0, trainer, given)
             saved_t, next_save = state.t, state.t + ck_every
-            blowup = cfg["solver"]["blowup"]
-            for i in range(start, len(times)):
-                try:  # every accepted step is checked: a blow-up is caught where it happens
-                    state = solver.advance(L, state, times[i], monitor=lambda st: check_state(st.y, L, blowup))
-                except (StepSizeUnderflow, StateBlowUp) as exc:
-                    status, reason, t_diverged = "diverged", f"{exc}", exc.t
-                    break
-                sample = record(state.t, state.y)
+
+            def on_sample(i, t, y, alive):
+                sample = record(t, y)
                 changed = resample_points(L, i + 1)
                 if trainer is not None:  # the slow time scale: hidden layers on δ²
-                    trainer.observe(L.task.z(L.unpack(state.y, "x"), L.unpack(state.y, "xr")))
-                    if trainer.due(state.t):
-                        loss = trainer.update(state.t, state.y)
-                        logger.scalars(int(round(state.t * 1000)), {"basis/bellman_loss": loss})
+                    trainer.observe(L.task.z(L.unpack(y, "x"), L.unpack(y, "xr")))
+                    if trainer.due(t):
+                        loss = trainer.update(t, y)
+                        logger.scalars(int(round(t * 1000)), {"basis/bellman_loss": loss})
                         changed = True
-                if changed:  # the right-hand side changed: the kept derivative is stale
-                    state.f, state.stats.nfev = L(state.t, state.y), state.stats.nfev + 1
-                last_good = _snapshot(state, i + 1, recorder, wall_before + time.perf_counter() - wall0, trainer, given)
-                if state.t >= next_save - 1e-9:
-                    last_good.save(run_dir)
-                    saved_t = state.t
-                    next_save += ck_every
-                bar.update(state.t - bar.n)
+                bar.update(t - bar.n)
                 bar.set_postfix_str(f"nfev={state.stats.nfev} |e|max={np.abs(sample['e'][0]).max():.3g}", refresh=False)
+                return changed
+
+            def after_sample(i, st):
+                nonlocal last_good, saved_t, next_save
+                last_good = _snapshot(st, i + 1, recorder, wall_before + time.perf_counter() - wall0, trainer, given)
+                if st.t >= next_save - 1e-9:
+                    last_good.save(run_dir)
+                    saved_t = st.t
+                    next_save += ck_every
+
+            outcome = simulate(L, solver, state, times, on_sample, lead=L.slices["xr"].stop, blowup=cfg["solver"]["blowup"],
+                               start=start, changes_rhs=L.extrapolation is not None or trainer is not None,
+                               after_sample=after_sample)
+            state = outcome.state
+            if outcome.status[0].diverged:
+                status, reason, t_diverged = "diverged", outcome.reason[0], outcome.t_diverged[0]
     except (KeyboardInterrupt, Interrupted) as exc:
         status = "interrupted"
         signum = getattr(exc, "signum", 2)

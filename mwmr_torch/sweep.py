@@ -38,8 +38,9 @@ import torch
 
 from .build import IGNORED_FOR_BATCH, build, per_member_keys
 from .config import ConfigError, apply_overrides, dump, load, parse_yaml
-from .runner import Recorder, check_state, log_sample, log_times, new_run_dir, resample_points, summarize, write_json
-from .solvers import StepSizeUnderflow
+from .engine import simulate as simulate_batch
+from .runner import Recorder, log_sample, log_times, new_run_dir, resample_points, summarize, write_json
+from .solvers import Status
 from .tblog import RunLogger
 
 SWEEP_KEYS = {"name", "base", "set", "grid", "zip", "seeds", "plot"}
@@ -138,105 +139,55 @@ def _structure_key(cfg: dict) -> str:
 
 
 def simulate(cfgs: list[dict]) -> tuple:
-    """Integrate a batch of compatible configs together.
-
-    A member whose state turns non-finite or passes ``solver.blowup`` at a logging time is
-    marked diverged there, put back to its last good state and frozen; the others go on.
-    With per-member step sizes (``solver.step_size``, the default) every member runs through
-    the logging times without waiting for the others (up to :data:`WINDOW_BYTES` of kept
-    states at a time), a frozen member is no longer integrated, and a member whose step
-    underflows stops alone. With a shared step a frozen member gets a zero derivative (so it
-    no longer steers the step), and an underflow ends the whole batch: every member still
-    running is then ``diverged`` with that reason.
+    """Integrate a batch of compatible configs together, through the engine
+    (:func:`mwmr_torch.engine.simulate`): a member that diverges is frozen at its last good
+    sample while the rest of its batch goes on. With per-member step sizes
+    (``solver.step_size``, the default) every member runs through the logging times without
+    waiting for the others and a member whose step underflows stops alone; with a shared
+    step an underflow ends every member still running (``run_group`` then reruns them one by
+    one).
 
     Args:
         cfgs: configs that differ only in per-member keys.
 
     Returns:
-        (problem, recorder arrays, per-member ``[(status, reason, n_samples)]``, solver
-        stats (with ``member_nfev``, each member's evaluations, when stepped per member),
-        wall seconds).
+        (problem, recorder arrays, per-member ``[(status, reason, n_samples, t_diverged)]``
+        with a :class:`~mwmr_torch.solvers.Status`, solver stats (with ``member_nfev``, each
+        member's evaluations, when stepped per member), wall seconds).
     """
     problem = build(cfgs)
     L, solver, cfg = problem.learner, problem.solver, cfgs[0]
-    B = len(cfgs)
-    alive = torch.ones(B, 1, dtype=problem.y0.dtype)
-    per_member = getattr(solver, "per_member", lambda y: False)(problem.y0)
-
-    def frozen(t, y):
-        return L(t, y) * alive
-
-    rhs = L if per_member else frozen
     times = list(log_times(cfg["duration"], cfg["logging"]["every"], [cfg["probing"]["until"]]))
-    redrawn = L.extrapolation is not None and L.extrapolation.resample  # the RHS changes at every logging time
-    window = 1 if not per_member or redrawn else max(1, WINDOW_BYTES // problem.y0.numel() // problem.y0.element_size())
     recorder = Recorder()
-    fate = [("completed", None, None)] * B
-    lead = L.slices["xr"].stop  # every member checked at once: x and x_r lead the state
-
-    def unusable(y):
-        return ~torch.isfinite(y.sum(-1)) | (y[:, :lead].abs().amax(-1) > cfg["solver"]["blowup"])
     t0 = time.perf_counter()
+
+    def on_sample(i, t, y, alive):
+        recorder.add(t, L, y)
+        return resample_points(L, i + 1)
+
     with torch.no_grad():
-        state = solver.init(rhs, 0.0, problem.y0)
+        state = solver.init(L, 0.0, problem.y0)
         recorder.add(0.0, L, state.y)
-        last_y, n = state.y.clone(), 1
-        for c in range(0, len(times), window):
-            chunk = times[c:c + window]
-            try:
-                if window > 1:  # a runaway member stops where it is found, not at the end of the chunk
-                    state, ys = solver.advance_through(rhs, state, chunk, check=unusable)
-                else:
-                    state = solver.advance(rhs, state, chunk[0])
-                    ys = state.y.unsqueeze(0)
-            except StepSizeUnderflow as exc:
-                fate = [f if f[0] != "completed" else ("diverged", str(exc), n) for f in fate]
-                break
-            for j, t in enumerate(chunk):
-                y = ys[j]
-                bad = unusable(y) & (alive[:, 0] > 0)
-                stopped = {b: why for b, (ts, why) in state.stopped.items() if alive[b] > 0 and ts <= t}
-                for b in sorted(set(bad.nonzero().flatten().tolist()) | set(stopped)):  # the members diverging now
-                    reason = (f"{check_state(y[b:b + 1], L, cfg['solver']['blowup'])} at t = {t:.6g}" if bad[b]
-                              else stopped[b])
-                    fate[b] = ("diverged", reason, n)
-                    alive[b] = 0
-                    ys[j:, b] = last_y[b]  # frozen at its last good state from here on
-                    state.y = state.y.clone()
-                    state.y[b] = last_y[b]
-                    if state.active is not None:
-                        state.active[b] = False
-                    if state.f is not None:
-                        state.f = state.f.clone()
-                        state.f[b] = 0
-                if not bool(alive.any()):
-                    break
-                recorder.add(t, L, y)
-                last_y, n = y.clone(), n + 1
-                if resample_points(L, n - 1) and state.f is not None:  # the index train uses
-                    state.f = rhs(state.t, state.y)
-            if not bool(alive.any()):
-                break
-    fate = [(s, r, k if k is not None else n) for s, r, k in fate]
-    stats = state.stats.as_dict()
-    if state.member_nfev is not None:
-        stats["member_nfev"] = state.member_nfev.tolist()
+        out = simulate_batch(L, solver, state, times, on_sample, lead=L.slices["xr"].stop,
+                             blowup=cfg["solver"]["blowup"],
+                             changes_rhs=L.extrapolation is not None and L.extrapolation.resample)
+    fate = [(st, why, 1 + n, td) for st, why, n, td in zip(out.status, out.reason, out.samples, out.t_diverged)]
+    stats = out.state.stats.as_dict()
+    if out.state.member_nfev is not None:
+        stats["member_nfev"] = out.state.member_nfev.tolist()
     return problem, recorder.arrays(), fate, stats, time.perf_counter() - t0
-
-
-#: Memory for the states kept while per-member stepping runs the batch through logging times.
-WINDOW_BYTES = 256 * 2**20
 
 
 def _write_member(parent: Path, index: int, swept: dict, cfg: dict, problem, arrays, fate, stats, wall,
                   member: int, batch: int) -> dict:
-    status, reason, n = fate
+    status, reason, n, t_diverged = fate
+    status = status.label
     label = safe_name("-".join(f"{k.split('.')[-1]}{_yaml(v)}" for k, v in swept.items()))
     run_dir = new_run_dir(parent, f"{index:03d}-{label}" if label else f"{index:03d}")
     (run_dir / "config.yaml").write_text(dump(cfg))
     arrays = {k: v[:n] for k, v in arrays.items()}
     summary = summarize(problem, arrays, status, reason, stats, wall, member=member)
-    summary.update({"batch_size": batch, "swept": swept})
+    summary.update({"t_diverged": t_diverged, "batch_size": batch, "swept": swept})
     member_arrays = {k: (v if k == "t" else v[:, member:member + 1]) for k, v in arrays.items()}
     np.savez_compressed(run_dir / "trajectory.npz", **member_arrays)
     logger = RunLogger(run_dir)
@@ -266,7 +217,7 @@ def run_group(cfgs: list[dict]) -> tuple[list[tuple], bool]:
     """
     _, arrays, fate, stats, wall = simulate(cfgs)
     shared = cfgs[0]["solver"].get("step_size") == "shared"  # per member, an underflow stops one member only
-    underflow = shared and any(f[0] == "diverged" and "step size" in (f[1] or "") for f in fate)
+    underflow = shared and any(f[0] == Status.STEP_UNDERFLOW for f in fate)
     if underflow and len(cfgs) > 1:
         out = []
         for c in cfgs:

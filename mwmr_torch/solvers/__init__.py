@@ -1,5 +1,5 @@
 """Our own batched torch ODE steppers: Euler, RK4 and adaptive Dormand–Prince 5(4)."""
-from .base import RHS, Solver, SolverState, SolverStats, StateBlowUp, StepSizeUnderflow
+from .base import RHS, Solver, SolverState, SolverStats, StateBlowUp, Status, StepSizeUnderflow, judge, verdict
 from .dopri5 import Dopri5
 from .fixed import RK4, Euler, FixedStep
 
@@ -31,5 +31,5 @@ def make_solver(method: str, dt: float | None = None, rtol: float = 1e-6, atol: 
     raise ValueError(f"unknown solver method {method!r}")
 
 
-__all__ = ["RHS", "Solver", "SolverState", "SolverStats", "StateBlowUp", "StepSizeUnderflow", "Dopri5", "RK4", "Euler",
+__all__ = ["RHS", "Solver", "SolverState", "SolverStats", "StateBlowUp", "Status", "StepSizeUnderflow", "judge", "verdict", "Dopri5", "RK4", "Euler",
            "FixedStep", "make_solver"]

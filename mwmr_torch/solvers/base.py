@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import abc
+import enum
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -11,6 +12,59 @@ from torch import nn
 #: A right-hand side ``f(t, y) -> dy/dt`` on batched ``(B, D)`` states; ``t`` is a float, or
 #: a ``(B, 1)`` tensor of member times when a batch is stepped per member.
 RHS = Callable[[float, torch.Tensor], torch.Tensor]
+
+
+class Status(enum.IntEnum):
+    """How an integration ended for one batch member (as torchode's status codes or
+    diffrax's RESULTS)."""
+
+    COMPLETED = 0
+    NON_FINITE = 1      #: diverged: a non-finite value in the state
+    BLOWUP = 2          #: diverged: a plant or reference state entry above ``solver.blowup``
+    STEP_UNDERFLOW = 3  #: diverged: the adaptive step fell below ``min_step``
+    INTERRUPTED = 4     #: stopped from outside (Ctrl-C, SIGTERM, a full disk); resumable
+
+    @property
+    def diverged(self) -> bool:
+        """Whether the member diverged (no arguments)."""
+        return self in (Status.NON_FINITE, Status.BLOWUP, Status.STEP_UNDERFLOW)
+
+    @property
+    def label(self) -> str:
+        """``completed``, ``diverged`` or ``interrupted``, as summary.json writes it (no arguments)."""
+        return "diverged" if self.diverged else self.name.lower()
+
+
+def judge(y: torch.Tensor, lead: int, blowup: float) -> torch.Tensor:
+    """The one divergence criterion of the package, per member and branch-free: 1 where the
+    state holds a non-finite value, 2 where an entry of its first ``lead`` columns (the plant
+    and reference states) exceeds ``blowup`` in magnitude, else 0; ``(B,)`` int64. Weights
+    and Γ may legitimately be large, so only the leading block is bounded.
+
+    Args:
+        y: states ``(B, D)``.
+        lead: columns of the plant and reference states.
+        blowup: largest admissible magnitude there.
+    """
+    nonfinite = ~torch.isfinite(y.sum(-1))
+    big = y[:, :lead].abs().amax(-1) > blowup if lead else torch.zeros_like(nonfinite)
+    return torch.where(nonfinite, 1, torch.where(big, 2, 0))
+
+
+def verdict(code: int, y: torch.Tensor, lead: int, blowup: float, t: float) -> str:
+    """The reason text of a :func:`judge` code for one member.
+
+    Args:
+        code: 1 or 2.
+        y: the member's state ``(D,)``.
+        lead: as in :func:`judge`.
+        blowup: as in :func:`judge`.
+        t: the time it was found.
+    """
+    if code == Status.NON_FINITE:
+        return f"non-finite state at t = {t:.6g}"
+    peak = float(y[:lead].abs().max())
+    return f"plant state magnitude {peak:.3g} exceeded solver.blowup = {blowup:g} at t = {t:.6g}"
 
 
 class StepSizeUnderflow(RuntimeError):
@@ -70,7 +124,7 @@ class SolverState:
         stats: the counters so far.
         active: members still integrated ``(B,)`` bool (None: all); per-member stepping
             skips the others.
-        stopped: ``{member: (time, reason)}`` of the members per-member stepping stopped.
+        stopped: ``{member: (time, reason, Status)}`` of the members per-member stepping stopped.
         member_nfev: evaluations per member ``(B,)`` (per-member stepping; else None).
     """
 

@@ -8,6 +8,7 @@ import warnings
 import torch
 
 from .base import RHS, Solver, SolverState, StateBlowUp, StepSizeUnderflow, remaining
+from .controller import IntegralController
 
 _C = (0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0)
 _A = (
@@ -40,7 +41,8 @@ class Dopri5(Solver):
         dt: first step to try; chosen automatically (Hairer's rule) when None.
         max_step: largest step allowed.
         min_step: a step below this raises :class:`StepSizeUnderflow`.
-        safety: safety factor of the controller.
+        safety: safety factor of the step-size controller
+            (:class:`~mwmr_torch.solvers.controller.IntegralController`).
         min_factor: smallest step-size ratio per step.
         max_factor: largest step-size ratio per step.
         compile: trace one whole trial step (six right-hand sides, the update and the error
@@ -66,7 +68,7 @@ class Dopri5(Solver):
                 raise ValueError(f"{name} must be positive, got {v}")
         self.rtol, self.atol, self.dt0 = float(rtol), float(atol), dt
         self.max_step, self.min_step = float(max_step), float(min_step)
-        self.safety, self.min_factor, self.max_factor = safety, min_factor, max_factor
+        self.controller = IntegralController(self.order, safety, min_factor, max_factor, max_step)
         self.compile = bool(compile)
         self._compiled = {}  # (kind, id(f)) -> (f, compiled function)
 
@@ -127,7 +129,11 @@ class Dopri5(Solver):
         return torch.minimum(torch.minimum(100 * h0, h1), torch.full_like(h0, self.max_step))
 
     def per_member(self, y: torch.Tensor) -> bool:
-        """Whether a batch ``y`` ``(B, D)`` steps member by member (per_member, B > 1)."""
+        """Whether a batch steps member by member (``step_size="per_member"`` and B > 1).
+
+        Args:
+            y: the batch's states ``(B, D)``.
+        """
         return self.step_size == "per_member" and y.shape[0] > 1
 
     def attempt(self, f: RHS, t, h, y: torch.Tensor, k1: torch.Tensor, per_member: bool = False):
@@ -160,7 +166,7 @@ class Dopri5(Solver):
         return self._call(fn, lambda: self.attempt(f, t, h, y, k1), torch.tensor(t, dtype=y.dtype, device=y.device),
                           torch.tensor(h, dtype=y.dtype, device=y.device), y, k1)
 
-    def compiled_member_step(self, f: RHS):
+    def compiled_member_step(self, f: RHS, guard=None):
         """The per-member trial step and controller
         (:func:`~mwmr_torch.solvers.per_member.controlled_attempt`) as one function of
         ``(t, h, y, k1, rejected, counts, t_end, tensors)``: compiled once for every batch
@@ -168,16 +174,17 @@ class Dopri5(Solver):
 
         Args:
             f: right-hand side.
+            guard: ``(lead, blowup)`` of the in-step divergence check, or None.
         """
         from .per_member import controlled_attempt
 
         def eager(*args):
-            return controlled_attempt(self, f, *args)
+            return controlled_attempt(self, f, *args, guard=guard)
 
         def step(*args):
             if not self.compile:
                 return eager(*args)
-            fn = self._compiled_fn("member", f, eager, args[2])
+            fn = self._compiled_fn(("member", guard), f, eager, args[2])
             for x in (*args[:7], *(args[7] or {}).values()):  # the rows: a dynamic size, floats kept constant
                 torch._dynamo.mark_dynamic(x, 0)
             return self._call(fn, lambda: eager(*args), *args)
@@ -224,7 +231,7 @@ class Dopri5(Solver):
                 raise StateBlowUp(state.t, reason)
         return state
 
-    def advance_through(self, f: RHS, state: SolverState, times, check=None) -> tuple[SolverState, torch.Tensor]:
+    def advance_through(self, f: RHS, state: SolverState, times, guard=None) -> tuple[SolverState, torch.Tensor]:
         """Land on each of ``times`` in turn and return the state at every one of them; with
         per-member steps, each member runs through the times without waiting for the others
         (:func:`~mwmr_torch.solvers.per_member.advance_members`).
@@ -233,8 +240,9 @@ class Dopri5(Solver):
             f: right-hand side.
             state: current state.
             times: increasing times after ``state.t``.
-            check: optional ``check(y) -> bad rows`` on members landing on a time (per-member
-                stepping): a bad member stops there.
+            guard: optional ``(lead, blowup)``: per-member stepping judges every accepted
+                state and stops a bad member at that step (see
+                :func:`~mwmr_torch.solvers.per_member.advance_members`).
 
         Returns:
             (state at the last time, states at the times ``(len(times), B, D)``).
@@ -247,7 +255,7 @@ class Dopri5(Solver):
             return state, torch.stack(kept)
         from .per_member import advance_members
 
-        return advance_members(self, f, state, times, keep=True, check=check)
+        return advance_members(self, f, state, times, keep=True, guard=guard)
 
     def step(self, f: RHS, state: SolverState, t_stop: float) -> SolverState:
         """One accepted step (retrying smaller ones after rejections), shared by the batch.
@@ -268,19 +276,14 @@ class Dopri5(Solver):
             state.stats.nfev += 6
             norm = float(norm)  # the one host read per trial: the controller needs it
             norm = norm if math.isfinite(norm) else math.inf
+            h_next = self.controller.propose(norm, h, dt, rejected)
             if norm <= 1.0:
-                factor = self.max_factor if norm == 0 else min(self.max_factor, max(self.min_factor, self.safety * norm ** (-1 / self.order)))
-                if rejected:
-                    factor = min(factor, 1.0)
-                # a step shortened to land on t_stop must not shrink the next one
-                state.dt = min(self.max_step, max(dt, h * factor) if h < dt else h * factor)
+                state.dt = h_next
                 state.t, state.y, state.f = t_new, y_new, k7
                 state.stats.n_accepted += 1
                 return state
             state.stats.n_rejected += 1
-            rejected = True
-            factor = self.min_factor if not math.isfinite(norm) else max(self.min_factor, self.safety * norm ** (-1 / self.order))
-            dt = h * factor
+            rejected, dt = True, h_next
 
 
 STEP_SIZES = ("per_member", "shared")

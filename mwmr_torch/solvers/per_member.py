@@ -18,7 +18,8 @@ import math
 import torch
 from torch.func import functional_call
 
-from .base import RHS, SolverState
+from .base import RHS, SolverState, Status, judge, verdict
+from .controller import TENSORS
 
 
 def member_tensors(f: RHS) -> dict[str, torch.Tensor] | None:
@@ -31,7 +32,7 @@ def member_tensors(f: RHS) -> dict[str, torch.Tensor] | None:
     return get() if isinstance(f, torch.nn.Module) and callable(get) else None
 
 
-def controlled_attempt(method, f: RHS, t, h, y, k1, rejected, counts, t_end, tensors: dict | None):
+def controlled_attempt(method, f: RHS, t, h, y, k1, rejected, counts, t_end, tensors: dict | None, guard=None):
     """One trial step of every row with its own step size, and the per-row controller;
     branch-free, so it compiles as one graph.
 
@@ -46,11 +47,14 @@ def controlled_attempt(method, f: RHS, t, h, y, k1, rejected, counts, t_end, ten
         counts: accepted and rejected trials of each row so far ``(n, 2)`` (int64).
         t_end: the time each row is to land on ``(n, 1)``.
         tensors: the rows' per-member tensors (None: ``f`` is called as it is).
+        guard: ``(lead, blowup)``: judge every accepted state with
+            :func:`~mwmr_torch.solvers.base.judge` inside the step (no extra host read).
 
     Returns:
         (t, h to try next, y, f(t, y), rejected, counts, flags ``(n,)``: 1 landed on its
-        ``t_end``, 2 step size below ``min_step``, 0 going on). Accepted rows moved,
-        rejected rows stayed with a smaller h; rows already on ``t_end`` idle, uncounted.
+        ``t_end``, 2 step size below ``min_step``, 3 non-finite state, 4 state beyond the
+        blow-up bound (with ``guard``), 0 going on). Accepted rows moved, rejected rows
+        stayed with a smaller h; rows already on ``t_end`` idle, uncounted.
     """
     rhs = f if tensors is None else (lambda tt, yy: functional_call(f, tensors, (tt, yy)))
     moving = t < t_end
@@ -60,21 +64,19 @@ def controlled_attempt(method, f: RHS, t, h, y, k1, rejected, counts, t_end, ten
     y5, k7, err = method.attempt(rhs, t, hs, y, k1, per_member=True)
     err = torch.where(torch.isfinite(err), err, torch.full_like(err, math.inf)).unsqueeze(-1)
     ok = err <= 1
-    grow = (method.safety * err.pow(-1 / method.order)).clamp(method.min_factor, method.max_factor)
-    grow = torch.where(err == 0, torch.full_like(err, method.max_factor), grow)
-    grow = torch.where(rejected, grow.clamp(max=1.0), grow)
-    h_ok = torch.where(hs < h, torch.maximum(h, hs * grow), hs * grow).clamp(max=method.max_step)
-    shrink = (method.safety * err.pow(-1 / method.order)).clamp(min=method.min_factor)
-    h_bad = hs * torch.where(torch.isfinite(err), shrink, torch.full_like(err, method.min_factor))
+    h_new = method.controller.propose(err, hs, h, rejected, TENSORS)
     t_new = torch.where(ok, torch.where(land, t_end, t + hs), t)
-    h_new = torch.where(ok, h_ok, h_bad)
     counts = counts + (torch.cat((ok, ~ok), -1) & moving).long()
     done = t_new[:, 0] >= t_end[:, 0]
     flags = torch.where(done, 1, torch.where(h_new[:, 0] < method.min_step, 2, 0))
-    return t_new, h_new, torch.where(ok, y5, y), torch.where(ok, k7, k1), ~ok, counts, flags
+    y_new = torch.where(ok, y5, y)
+    if guard is not None:
+        code = judge(y_new, *guard)
+        flags = torch.where(code > 0, code + 2, flags)
+    return t_new, h_new, y_new, torch.where(ok, k7, k1), ~ok, counts, flags
 
 
-def advance_members(method, f: RHS, state: SolverState, times, keep: bool = False, check=None):
+def advance_members(method, f: RHS, state: SolverState, times, keep: bool = False, guard=None):
     """Step every active member of ``state`` through ``times`` with its own step sizes.
 
     Each member lands on every time of ``times`` (increasing, after ``state.t``) in turn,
@@ -92,9 +94,10 @@ def advance_members(method, f: RHS, state: SolverState, times, keep: bool = Fals
         times: the times to land on, a sequence of floats.
         keep: also return every member's state at every time, ``(len(times), B, D)`` (a
             stopped member's rows after it stopped hold its last state).
-        check: optional ``check(y) -> bad`` on the states ``(n, D)`` of the members that
-            land on a time; a bad member stops there (so a runaway member costs nothing
-            more), with the reason "rejected by the check".
+        guard: optional ``(lead, blowup)``: every accepted state is judged
+            (:func:`~mwmr_torch.solvers.base.judge`) inside the compiled step; a member
+            found non-finite or beyond the bound stops at that step (so a runaway member
+            costs nothing more), with its :class:`~mwmr_torch.solvers.base.Status`.
 
     Returns:
         ``state``, or ``(state, states at the times)`` with ``keep``.
@@ -123,7 +126,7 @@ def advance_members(method, f: RHS, state: SolverState, times, keep: bool = Fals
         target[~state.active] = W - 1
     if keep:
         kept[:, ~state.active] = y[~state.active]
-    step = method.compiled_member_step(f)
+    step = method.compiled_member_step(f, guard)
     t0 = torch.full((B, 1), state.t, dtype=y.dtype, device=y.device)
     if not selectable:
         t0[~state.active] = times[-1]
@@ -136,24 +139,20 @@ def advance_members(method, f: RHS, state: SolverState, times, keep: bool = Fals
             continue
         n = len(r)
         landed = (flags == 1) & (target[r] < W)  # rows idling past the last time land again: not news
-        under = flags == 2
+        under = (flags >= 2) & state.active[r]  # a stopped row idling in an unsplittable batch: not news
         if bool(landed.any()):
             at = target[r[landed]]
             if keep:
                 kept[at, r[landed]] = cur["y"][:n][landed]
             target[r[landed]] = torch.clamp(at + 1, max=W)
-            if check is not None:
-                bad = torch.zeros_like(landed)
-                bad[landed] = check(cur["y"][:n][landed])
-                if bool(bad.any()):
-                    under = under | bad
-                    for i in bad.nonzero().flatten().tolist():
-                        state.stopped[int(r[i])] = (float(cur["t"][i, 0]), "rejected by the check")
         for i in under.nonzero().flatten().tolist():
-            b, tb = int(r[i]), float(cur["t"][i, 0])
+            b, tb, flag = int(r[i]), float(cur["t"][i, 0]), int(flags[i])
             state.active[b] = False
-            if b not in state.stopped:
-                state.stopped[b] = (tb, f"step size {float(cur['h'][i, 0]):.3g} fell below the minimum at t = {tb:.6g}")
+            if flag == 2:
+                why = f"step size {float(cur['h'][i, 0]):.3g} fell below the minimum at t = {tb:.6g}"
+                state.stopped[b] = (tb, why, Status.STEP_UNDERFLOW)
+            else:
+                state.stopped[b] = (tb, verdict(flag - 2, cur["y"][i], *guard, tb), Status(flag - 2))
             if keep:
                 kept[int(target[b]):, b] = cur["y"][i]
             target[b] = W

@@ -1,0 +1,151 @@
+"""The one simulation engine: ``train``, ``sweep``, ``compare`` (the learner and every
+baseline) and the benchmarks integrate through :func:`simulate`.
+
+In: a right-hand side, its solver and state, the logging times and a sample callback. Out:
+per-member :class:`~mwmr_torch.solvers.Status` codes (completed; diverged by a non-finite
+value, a blow-up or a step underflow), the time each member diverged and why, and how many
+samples each member got while it was good. Divergence is judged everywhere by
+:func:`~mwmr_torch.solvers.judge` after every accepted step: by the engine between steps
+when the batch shares its steps, inside the compiled step when members step on their own.
+A member that diverges is frozen at its last good sample while the rest of its batch goes on.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import torch
+
+from .solvers import RHS, Solver, SolverState, Status, StepSizeUnderflow, judge, verdict
+
+#: Memory for the states kept while per-member stepping runs a batch through logging times.
+WINDOW_BYTES = 256 * 2**20
+
+#: ``on_sample(i, t, y, alive) -> bool``: called at logging time ``times[i]`` with the batch's
+#: states ``(B, D)`` (diverged members hold their last good state) and the members still good
+#: ``(B,)``; returns True when it changed the right-hand side (new extrapolation points, new
+#: hidden layers), so that the kept derivative is recomputed.
+OnSample = Callable[[int, float, torch.Tensor, torch.Tensor], bool]
+
+
+@dataclass
+class Outcome:
+    """How a simulation ended, per member.
+
+    Attributes:
+        state: the solver state at the end (diverged members frozen at their last good sample).
+        status: one :class:`~mwmr_torch.solvers.Status` per member.
+        t_diverged: when each member diverged (None if it did not).
+        reason: why (None if it did not).
+        samples: logging samples each member got while good.
+    """
+
+    state: SolverState
+    status: list
+    t_diverged: list
+    reason: list
+    samples: list = field(default_factory=list)
+
+
+def simulate(f: RHS, solver: Solver, state: SolverState, times, on_sample: OnSample, *, lead: int,
+             blowup: float, start: int = 0, changes_rhs: bool = False,
+             after_sample: Callable[[int, SolverState], None] | None = None) -> Outcome:
+    """Integrate from ``state`` through ``times[start:]``, sampling at each logging time.
+
+    Args:
+        f: right-hand side on ``(B, D)`` states.
+        solver: its solver.
+        state: the state at the start (its time is ``times[start - 1]``, or 0).
+        times: the logging times, increasing.
+        on_sample: the sample callback (:data:`OnSample`).
+        lead: columns of the plant and reference states (what ``blowup`` bounds).
+        blowup: ``solver.blowup``.
+        start: index of the first logging time to reach (a resumed run's).
+        changes_rhs: whether ``on_sample`` may change the right-hand side (then members
+            stepping on their own meet at every logging time).
+        after_sample: ``after_sample(i, state)`` once the sample at ``times[i]`` is taken and
+            the derivative is up to date (where a run checkpoints).
+
+    Returns:
+        The :class:`Outcome`. Exceptions of the callback (an interrupt) propagate.
+    """
+    B = state.y.shape[0]
+    out = Outcome(state, [Status.COMPLETED] * B, [None] * B, [None] * B, [0] * B)
+    alive = torch.ones(B, dtype=torch.bool, device=state.y.device)
+    last = state.y.clone()
+    per_member = getattr(solver, "per_member", lambda y: False)(state.y)
+    sample = (on_sample, after_sample or (lambda i, st: None))
+    if per_member:
+        _per_member(f, solver, out, times, start, sample, alive, last, (lead, blowup), changes_rhs)
+    else:
+        _shared(f, solver, out, times, start, sample, alive, last, lead, blowup)
+    return out
+
+
+def _stop(out: Outcome, b: int, status: Status, t: float, reason: str, alive, last) -> None:
+    """Member b diverged: record it and put it back to its last good sample."""
+    out.status[b], out.t_diverged[b], out.reason[b] = status, t, reason
+    alive[b] = False
+    st = out.state
+    st.y = st.y.clone()
+    st.y[b] = last[b]
+    if st.active is not None:
+        st.active[b] = False
+    if st.f is not None:
+        st.f = st.f.clone()
+        st.f[b] = 0
+
+
+def _sampled(out, i, t, sample, alive, last, rhs) -> None:
+    on_sample, after_sample = sample
+    st = out.state
+    changed = on_sample(i, t, st.y, alive)
+    last.copy_(st.y)
+    for b in alive.nonzero().flatten().tolist():
+        out.samples[b] += 1
+    if changed and st.f is not None:  # the right-hand side changed: the kept derivative is stale
+        st.f, st.stats.nfev = rhs(st.t, st.y), st.stats.nfev + 1
+    after_sample(i, st)
+
+
+def _shared(f, solver, out, times, start, sample, alive, last, lead, blowup) -> None:
+    """One time grid for the batch; every accepted step judged (one host read per step)."""
+    B = len(out.status)
+    mask = alive.to(out.state.y.dtype).unsqueeze(-1)
+    rhs = f if B == 1 else (lambda t, y: f(t, y) * mask)  # a frozen member no longer steers the step
+    for i in range(start, len(times)):
+        try:
+            while out.state.t < times[i]:
+                out.state = solver.step(rhs, out.state, times[i])
+                codes = judge(out.state.y, lead, blowup).tolist()
+                for b, code in enumerate(codes):
+                    if code and alive[b]:
+                        _stop(out, b, Status(code), out.state.t,
+                              verdict(code, out.state.y[b], lead, blowup, out.state.t), alive, last)
+                        mask[b] = 0
+                if not bool(alive.any()):
+                    return
+        except StepSizeUnderflow as exc:
+            for b in alive.nonzero().flatten().tolist():
+                _stop(out, b, Status.STEP_UNDERFLOW, exc.t, str(exc), alive, last)
+            return
+        _sampled(out, i, times[i], sample, alive, last, rhs)
+
+
+def _per_member(f, solver, out, times, start, sample, alive, last, guard, changes_rhs) -> None:
+    """Each member its own steps, through up to :data:`WINDOW_BYTES` of logging times at once."""
+    y0 = out.state.y
+    window = 1 if changes_rhs else max(1, WINDOW_BYTES // y0.numel() // y0.element_size())
+    for c in range(start, len(times), window):
+        chunk = times[c:c + window]
+        out.state, ys = solver.advance_through(f, out.state, chunk, guard=guard)
+        for j, t in enumerate(chunk):
+            for b, (ts, why, status) in out.state.stopped.items():
+                if alive[b] and ts <= t:  # the members diverging in this interval
+                    _stop(out, b, status, ts, why, alive, last)
+                    ys[j:, b] = last[b]
+            if not bool(alive.any()):
+                return
+            out.state.y = ys[j]
+            _sampled(out, c + j, t, sample, alive, last, f)
+        out.state.y = ys[-1].clone()
