@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .lqr import care, linearized_error_system  # noqa: F401 - re-exported: the LQR below the controllers
+
 
 def excitation(t: np.ndarray, sigma_bar: np.ndarray, window: float) -> list[dict]:
     """Eigenvalues of ∫_w σ̄σ̄ᵀ dt (trapezoid on the logged grid) for consecutive windows.
@@ -63,46 +65,6 @@ def theorem1_gains(eta_a1: float, eta_a2: float, eta_a: float, beta: float, gamm
             "satisfiable": gamma0_max <= alpha2_max, "violation_factor": gamma0_max / alpha2_max}
 
 
-def care(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """Stabilizing solution P of AᵀP + PA − PBR⁻¹BᵀP + Q = 0 (Hamiltonian eigenvectors).
-
-    Args:
-        A: ``(n, n)``.
-        B: ``(n, m)``.
-        Q: ``(n, n)`` symmetric positive semi-definite.
-        R: ``(m, m)`` symmetric positive definite.
-    """
-    n = A.shape[0]
-    H = np.block([[A, -B @ np.linalg.solve(R, B.T)], [-Q, -A.T]])
-    w, V = np.linalg.eig(H)
-    stable = V[:, w.real < 0]
-    if stable.shape[1] != n:
-        raise ValueError("the Hamiltonian has eigenvalues on the imaginary axis: no stabilizing solution")
-    P = np.real(stable[n:] @ np.linalg.inv(stable[:n]))
-    return (P + P.T) / 2
-
-
-def linearized_error_system(plant) -> tuple[np.ndarray, np.ndarray]:
-    """(A, B) of the Mecanum error dynamics about e = 0 at θ = 0, dropping the θ̇S v term:
-    ė = [[0, I], [0, −μ H M⁻¹ H⁻¹]] e + [[0], [ḡ]] u. With Table I values the friction block
-    is (μ/m1)·I and ḡḡᵀ is constant, so the LQR value eᵀPe does not depend on θ.
-
-    Args:
-        plant: a :class:`~mwmr_torch.plants.Mecanum3`.
-    """
-    import torch
-
-    q0 = torch.zeros(1, 3, dtype=torch.float64)
-    eye = torch.eye(3, dtype=torch.float64)
-    friction = -plant.f_bar_v(q0.expand(3, -1), eye).T  # columns: −f̄ e_j with θ̇ = 0 rows
-    A = np.zeros((6, 6))
-    A[:3, 3:] = np.eye(3)
-    A[3:, 3:] = -friction.numpy()
-    B = np.zeros((6, 3))
-    B[3:] = plant.g_bar(q0)[0].numpy()
-    return A, B
-
-
 def lqr_tracking(cfg: dict, duration: float | None = None) -> dict:
     """The LQR of the linearized error system for the config's Q and R, run on the config's
     (slipping) robot: τ = τ_r(x_r) − R⁻¹ g(x)ᵀ P e, the exact optimum of the undiscounted
@@ -117,8 +79,9 @@ def lqr_tracking(cfg: dict, duration: float | None = None) -> dict:
         third, ``peak_torque`` (max |τ| in the first second), ``cost`` ∫(eᵀQe + uᵀRu)dt.
     """
     from .build import build, matrix
-    from .compare import metrics, run_controller
+    from .compare import run_controller
     from .controllers import LQRController
+    from .metrics import metrics
 
     cfg = dict(cfg, duration=float(duration or cfg["duration"]))
     problem = build(cfg)

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ..diagnostics import care, linearized_error_system
+from ..lqr import care, linearized_error_system
 from .base import TrackingController, col, solve_input
 
 

@@ -1,0 +1,45 @@
+"""The linear-quadratic pieces below the controllers: the continuous algebraic Riccati
+equation and the Mecanum error system linearized about e = 0."""
+from __future__ import annotations
+
+import numpy as np
+
+
+def care(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Stabilizing solution P of AᵀP + PA − PBR⁻¹BᵀP + Q = 0 (Hamiltonian eigenvectors).
+
+    Args:
+        A: ``(n, n)``.
+        B: ``(n, m)``.
+        Q: ``(n, n)`` symmetric positive semi-definite.
+        R: ``(m, m)`` symmetric positive definite.
+    """
+    n = A.shape[0]
+    H = np.block([[A, -B @ np.linalg.solve(R, B.T)], [-Q, -A.T]])
+    w, V = np.linalg.eig(H)
+    stable = V[:, w.real < 0]
+    if stable.shape[1] != n:
+        raise ValueError("the Hamiltonian has eigenvalues on the imaginary axis: no stabilizing solution")
+    P = np.real(stable[n:] @ np.linalg.inv(stable[:n]))
+    return (P + P.T) / 2
+
+
+def linearized_error_system(plant) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B) of the Mecanum error dynamics about e = 0 at θ = 0, dropping the θ̇S v term:
+    ė = [[0, I], [0, −μ H M⁻¹ H⁻¹]] e + [[0], [ḡ]] u. With Table I values the friction block
+    is (μ/m1)·I and ḡḡᵀ is constant, so the LQR value eᵀPe does not depend on θ.
+
+    Args:
+        plant: a :class:`~mwmr_torch.plants.Mecanum3`.
+    """
+    import torch
+
+    q0 = torch.zeros(1, 3, dtype=torch.float64)
+    eye = torch.eye(3, dtype=torch.float64)
+    friction = -plant.f_bar_v(q0.expand(3, -1), eye).T  # columns: −f̄ e_j with θ̇ = 0 rows
+    A = np.zeros((6, 6))
+    A[:3, 3:] = np.eye(3)
+    A[3:, 3:] = -friction.numpy()
+    B = np.zeros((6, 3))
+    B[3:] = plant.g_bar(q0)[0].numpy()
+    return A, B

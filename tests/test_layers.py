@@ -1,0 +1,65 @@
+"""Layering: the package's import graph (every import, lazy ones inside functions included)
+has no cycle."""
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def import_graph() -> dict[str, set[str]]:
+    mods = {}
+    for p in (ROOT / "mwmr_torch").rglob("*.py"):
+        parts = p.relative_to(ROOT).with_suffix("").parts
+        mods[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = p
+    graph = {}
+    for name, p in mods.items():
+        package = name if p.name == "__init__.py" else name.rsplit(".", 1)[0]
+        deps = set()
+        for node in ast.walk(ast.parse(p.read_text())):
+            if isinstance(node, ast.ImportFrom) and (node.level or (node.module or "").startswith("mwmr_torch")):
+                base = package.split(".")[: len(package.split(".")) - (node.level - 1)] if node.level else []
+                target = ".".join(base + ([node.module] if node.module else [])) if node.level else node.module
+                for alias in node.names:
+                    sub = f"{target}.{alias.name}"
+                    deps.add(sub if sub in mods else target)
+            elif isinstance(node, ast.Import):
+                deps |= {a.name for a in node.names if a.name.startswith("mwmr_torch")}
+        graph[name] = {d for d in deps if d in mods and d != name}
+    return graph
+
+
+def cycles(graph):
+    state, stack, found = {}, [], []
+
+    def visit(u):
+        state[u] = 1
+        stack.append(u)
+        for v in sorted(graph[u]):
+            if state.get(v) == 1:
+                found.append(stack[stack.index(v):] + [v])
+            elif not state.get(v):
+                visit(v)
+        stack.pop()
+        state[u] = 2
+
+    for u in sorted(graph):
+        if not state.get(u):
+            visit(u)
+    return found
+
+
+def test_the_graph_finder_finds_a_cycle():
+    assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == [["a", "b", "c", "a"]]
+    assert cycles({"a": {"b"}, "b": set()}) == []
+
+
+def test_package_import_graph_is_acyclic():
+    graph = import_graph()
+    assert "mwmr_torch.engine" in graph and "mwmr_torch.solvers" in graph["mwmr_torch.engine"]
+    assert cycles(graph) == []
+
+
+def test_low_layers_import_nothing_above_them():
+    graph = import_graph()
+    for low in ("mwmr_torch.registry", "mwmr_torch.config", "mwmr_torch.atomic", "mwmr_torch.lqr"):
+        assert graph[low] <= {"mwmr_torch.config"}, (low, graph[low])
