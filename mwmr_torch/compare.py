@@ -2,9 +2,10 @@
 the actor–critic of [29], robust NN PD [36], backstepping, PD and LQR, on the same robot,
 slip, reference, initial state and duration.
 
-Fairness: every fixed-structure baseline gets its gains scaled by each of
-:data:`GAIN_SCALES` (one batched simulation) and keeps the scale with the smallest paper
-cost (14) over the run — each baseline is tuned for the criterion the paper optimises.
+The baselines are ``compare.controllers`` (built-in names or ``module:Name``, see
+:func:`baselines`). Fairness: every controller that takes a ``scale`` gets its gains scaled
+by each of ``compare.scales`` (one batched simulation) and keeps the scale with the smallest
+paper cost (14) over the run — each baseline is tuned for the criterion the paper optimises.
 
 Writes, into a new run folder: ``comparison.json``, ``comparison.md``, ``fig7.png`` (control
 input and tracking error per controller, shared axes) and one TensorBoard sub-run per
@@ -24,13 +25,15 @@ from .build import build, matrix
 from .checkpoint import CheckpointError, UnsafeCheckpoint
 from .checkpoint import read as read_checkpoint
 from .config import ConfigError
-from .controllers import (BacksteppingController, FrozenPolicyController, LQRController, PDController,
-                          RobustNNPDController)
+from .components import CONTROLLERS
+from .controllers import FrozenPolicyController, TrackingController
+from .registry import create
 from .runner import new_run_dir, write_json
 from .tblog import RunLogger
-from .solvers import StepSizeUnderflow
+from .engine import simulate
+from .metrics import metrics
+from .solvers import Status, StepSizeUnderflow
 
-GAIN_SCALES = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
 SAMPLE = 0.02  # s between samples for the metrics
 
 
@@ -49,54 +52,63 @@ def ac29_config(cfg: dict) -> dict:
     return c
 
 
-def _record(t_grid, advance, sample):
-    rows = [sample(0.0)]
-    for t in t_grid[1:]:
-        advance(t)
-        rows.append(sample(t))
-    return {k: np.stack([r[k] for r in rows]) for k in rows[0]}
+def _sampled(f, solver, y0, t_grid: np.ndarray, lead: int, blowup: float, sample) -> tuple[dict, object]:
+    """The closed loop through the engine, ``sample(y)`` at every time of t_grid: stacked
+    samples ``(T, ...)`` and the engine's outcome."""
+    rows = []
+
+    def on_sample(i, t, y, alive):
+        rows.append(sample(t, y))
+        return False
+
+    with torch.no_grad():
+        state = solver.init(f, 0.0, y0)
+        rows.append(sample(0.0, state.y))
+        out = simulate(f, solver, state, [float(t) for t in t_grid[1:]], on_sample, lead=lead, blowup=blowup)
+    while len(rows) < len(t_grid):  # every member diverged before the end: frozen from there
+        rows.append(rows[-1])
+    return {k: np.stack([r[k] for r in rows]) for k in rows[0]}, out
 
 
 def run_learner(cfg: dict, t_grid: np.ndarray) -> dict:
-    """Online learning run sampled on t_grid: e ``(T, 3)``, τ, τ_r (member 0).
+    """Online learning run sampled on t_grid: e ``(T, 6)``, τ, τ_r (member 0), its status.
 
     Args:
         cfg: resolved config.
         t_grid: sample times.
     """
     p = build(cfg)
-    L, solver = p.learner, p.solver
-    box = {"st": solver.init(L, 0.0, p.y0)}
+    L = p.learner
 
-    def advance(t):
-        box["st"] = solver.advance(L, box["st"], t)
+    def sample(t, y):
+        ev = L.evaluate(t, y)
+        return {"e": ev.z[0, :6].cpu().numpy(), "tau": ev.tau[0].cpu().numpy(), "tau_r": (ev.tau - ev.u)[0].cpu().numpy()}
 
-    def sample(t):
-        ev = L.evaluate(t, box["st"].y)
-        return {"e": ev.z[0, :6].numpy(), "tau": ev.tau[0].numpy(), "tau_r": (ev.tau - ev.u)[0].numpy()}
-
-    with torch.no_grad():
-        out = _record(t_grid, advance, sample)
-    out["nfev"] = box["st"].stats.nfev
+    out, outcome = _sampled(L, p.solver, p.y0, t_grid, L.slices["xr"].stop, cfg["solver"]["blowup"], sample)
+    out["nfev"], out["status"] = outcome.state.stats.nfev, outcome.status[0]
     return out
 
 
 def run_controller(controller, problem, t_grid: np.ndarray, batch: int = 1) -> dict:
-    """A controller's batched closed loop on the simulated robot, sampled on t_grid:
-    e ``(T, B, 6)``, τ, τ_r.
+    """A controller's batched closed loop on the simulated robot, sampled on t_grid, with the
+    config's solver: e ``(T, B, 6)``, τ, τ_r, and each gain set's status (a diverged one is
+    frozen at its last good sample).
 
     Args:
         controller: a :class:`~mwmr_torch.controllers.TrackingController` (gains ``(B,)``).
-        problem: the built problem (plant, task, initial state).
+        problem: the built problem (plant, task, initial state, solver).
         t_grid: sample times.
         batch: B, the number of gain sets the controller holds.
+
+    Raises:
+        StepSizeUnderflow: a gain set's step underflowed (as a shared step would).
     """
     L = problem.learner
     plant, task = L.plant, L.task
     B = batch
     x0 = problem.y0[:1, L.slices["x"]].expand(B, -1)
     xr0 = problem.y0[:1, L.slices["xr"]].expand(B, -1)
-    y0 = torch.cat((x0, xr0, controller.initial_state(B)), -1)
+    y0 = torch.cat((x0, xr0, controller.initial_state(B).to(x0)), -1)
     n = x0.shape[-1]
 
     def rhs(t, y):
@@ -104,68 +116,55 @@ def run_controller(controller, problem, t_grid: np.ndarray, batch: int = 1) -> d
         tau, dc = controller(t, x, xr, c)
         return torch.cat((plant.dynamics(x, tau), task.reference.h(xr), dc), -1)
 
-    solver = problem.solver  # the config's solver.* settings, as for the learner
-    box = {"st": solver.init(rhs, 0.0, y0)}
-
-    def advance(t):
-        st = box["st"] = solver.advance(rhs, box["st"], t)
-        for b, (ts, _) in st.stopped.items():  # one gain set's step underflowed: as with a shared step, an error
-            raise StepSizeUnderflow(ts, float(st.dt[b]))
-
-    def sample(t):
-        y = box["st"].y
+    def sample(t, y):
         x, xr, c = y[:, :n], y[:, n:2 * n], y[:, 2 * n:]
         tau, _ = controller(t, x, xr, c)
-        return {"e": (x - xr).numpy(), "tau": tau.numpy(), "tau_r": task.steady_state_control(xr).numpy()}
+        return {"e": (x - xr).cpu().numpy(), "tau": tau.cpu().numpy(),
+                "tau_r": task.steady_state_control(xr).cpu().numpy()}
 
-    with torch.no_grad():
-        out = _record(t_grid, advance, sample)
-    out["nfev"] = box["st"].stats.nfev
+    out, outcome = _sampled(rhs, problem.solver, y0, t_grid, 2 * n, problem.configs[0]["solver"]["blowup"], sample)
+    for b, status in enumerate(outcome.status):
+        if status == Status.STEP_UNDERFLOW:
+            dt = outcome.state.dt
+            raise StepSizeUnderflow(outcome.t_diverged[b], float(dt[b]) if torch.is_tensor(dt) else float(dt))
+    out["nfev"], out["status"] = outcome.state.stats.nfev, outcome.status
     return out
 
 
-def metrics(t: np.ndarray, e: np.ndarray, tau: np.ndarray, tau_r: np.ndarray, cfg: dict) -> dict:
-    """ISE, IAE, band over the last third, peak |τ| in the first second, ∫‖τ‖², cost (14).
+def baselines(cfg: dict, task) -> list[tuple]:
+    """The controllers of ``compare.controllers``, each built for every gain multiplier of
+    ``compare.scales`` when it takes a ``scale`` (once otherwise), through the controller
+    registry (:data:`mwmr_torch.components.CONTROLLERS`): built-ins and ``module:Name`` alike.
 
     Args:
-        t: times ``(T,)``.
-        e: errors ``(T, 6)`` (position errors first).
-        tau: torques ``(T, 3)``.
-        tau_r: steady-state torques ``(T, 3)``.
-        cfg: config (Q, R, discount, λ_M).
+        cfg: the resolved config.
+        task: the tracking task.
+
+    Returns:
+        ``[(label, controller, gain sets, description)]``.
+
+    Raises:
+        ConfigError: an unknown controller, or one that is not a TrackingController.
     """
-    trap = np.trapezoid if hasattr(np, "trapezoid") else np.trapz
-    eq = e[:, :3]
-    Q = matrix(cfg["cost"]["Q"], 6, "cost.Q").numpy()
-    R = matrix(cfg["cost"]["R"], 3, "cost.R").numpy()
-    u = tau - tau_r
-    lam = cfg["cost"]["lambda_m"]
-    U = np.einsum("ti,ij,tj->t", e, Q, e) + np.einsum("ti,ij,tj->t", u, R, u)
-    if lam["kind"] == "quadratic":
-        U = U + lam["k"] * (e * e).sum(-1)
-    late = t >= t[-1] * 2 / 3 - 1e-9
-    first = t <= 1.0 + 1e-9
-    return {
-        "ISE": float(trap((eq * eq).sum(-1), t)),
-        "IAE": float(trap(np.linalg.norm(eq, axis=-1), t)),
-        "band_last_third": np.abs(eq[late]).max(0).tolist(),
-        "band_abs_max": float(np.abs(eq[late]).max()),
-        "peak_torque_first_second": float(np.abs(tau[first]).max()),
-        "control_energy": float(trap((tau * tau).sum(-1), t)),
-        "paper_cost": float(trap(np.exp(-cfg["cost"]["discount"] * t) * U, t)),
-    }
-
-
-def _baselines(task, cfg, scales):
-    s = torch.tensor(scales, dtype=torch.float64)
-    Q = matrix(cfg["cost"]["Q"], 6, "cost.Q").numpy()
-    R = matrix(cfg["cost"]["R"], 3, "cost.R").numpy()
-    return [
-        ("robust NN PD [36]", RobustNNPDController(task, kd=10.0 * s), "kd = 10·s, Λ = 2, 20 tanh units, F = 5, κ = 0.1, k_r = 0.5"),
-        ("backstepping", BacksteppingController(task, k1=2.0 * s, k2=5.0 * s), "k1 = 2·s, k2 = 5·s"),
-        ("PD", PDController(task, kp=25.0 * s * s, kd=10.0 * s), "Kp = 25·s², Kd = 10·s"),
-        ("LQR", LQRController(task, Q, R, scale=s), "LQR(Q, R) gain × s"),
-    ]
+    Q = matrix(cfg["cost"]["Q"], task.error_dim, "cost.Q").numpy()
+    R = matrix(cfg["cost"]["R"], task.plant.input_dim, "cost.R").numpy()
+    out = []
+    for i, entry in enumerate(cfg["compare"]["controllers"]):
+        entry = entry if isinstance(entry, dict) else {"kind": entry}
+        key = f"compare.controllers[{i}]"
+        comp = CONTROLLERS.resolve(entry["kind"], key, cfg["plugin_path"])
+        names, _ = comp.signature()
+        scales = list(cfg["compare"]["scales"]) if "scale" in names else [1.0]
+        scale = torch.tensor(scales, dtype=torch.float64)
+        ctrl = create(comp, f"{key}.kind", dict(entry.get("params") or {}), {},
+                      {"task": task, "scale": scale, "Q": Q, "R": R, "seed": cfg["seed"]})
+        if not isinstance(ctrl, TrackingController):
+            raise ConfigError(key, f"{entry['kind']} must build a mwmr_torch.controllers.TrackingController, "
+                                   f"got {type(ctrl).__name__}")
+        label = entry.get("label") or getattr(comp.factory, "label", None) or getattr(ctrl, "name", None) or entry["kind"]
+        desc = ((comp.factory.__doc__ or "").strip().splitlines() or [entry["kind"]])[0]
+        out.append((label, ctrl, scales, desc))
+    return out
 
 
 def frozen_weights(run_dir: str | Path) -> list[float]:
@@ -238,6 +237,7 @@ def compare(cfg: dict, out_dir: str | Path = "runs", frozen: str | Path | None =
         basis = trained_basis(frozen, L.basis)
         extra.append(("learned (frozen weights)", FrozenPolicyController(L.task, basis, W, L.cost.R_inv),
                       f"Ŵa of {Path(frozen).name}"))
+    controllers = baselines(cfg, problem.learner.task)  # a bad controller fails here, before any folder
     T = cfg["duration"]
     t = np.round(np.arange(0.0, T + 1e-9, SAMPLE), 10)
     run_dir = new_run_dir(out_dir, cfg["name"] + "-compare")
@@ -249,13 +249,14 @@ def compare(cfg: dict, out_dir: str | Path = "runs", frozen: str | Path | None =
         r = run_controller(ctrl, problem, t, 1)
         results[name] = {"e": r["e"][:, 0], "tau": r["tau"][:, 0], "tau_r": r["tau_r"][:, 0], "nfev": r["nfev"],
                          "tuning": desc}
-    for name, ctrl, gains in _baselines(problem.learner.task, cfg, GAIN_SCALES):
-        r = run_controller(ctrl, problem, t, len(GAIN_SCALES))
-        costs = [metrics(t, r["e"][:, b], r["tau"][:, b], r["tau_r"][:, b], cfg)["paper_cost"] for b in range(len(GAIN_SCALES))]
-        costs = [c if math.isfinite(c) else math.inf for c in costs]
+    for name, ctrl, scales, gains in controllers:
+        r = run_controller(ctrl, problem, t, len(scales))
+        costs = [metrics(t, r["e"][:, b], r["tau"][:, b], r["tau_r"][:, b], cfg)["paper_cost"] for b in range(len(scales))]
+        costs = [c if math.isfinite(c) and not st.diverged else math.inf for c, st in zip(costs, r["status"])]
         b = int(np.argmin(costs))
+        tuning = f"{gains}; s = {scales[b]} of {scales} (min paper cost)" if len(scales) > 1 else gains
         results[name] = {"e": r["e"][:, b], "tau": r["tau"][:, b], "tau_r": r["tau_r"][:, b], "nfev": r["nfev"],
-                         "tuning": f"{gains}; s = {GAIN_SCALES[b]} of {list(GAIN_SCALES)} (min paper cost)"}
+                         "tuning": tuning}
     table = {}
     for name, r in results.items():
         table[name] = {**metrics(t, r["e"], r["tau"], r["tau_r"], cfg), "tuning": r["tuning"]}

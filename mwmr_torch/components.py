@@ -12,6 +12,8 @@ registry            config key              context a factory may ask for
 :data:`CRITIC_LAWS` ``critic.law``          ``seed``
 :data:`ACTOR_LAWS`  ``actor.law``           ``seed``
 :data:`PROBING`     ``probing.kind``        ``input_dim``, ``seed``
+:data:`CONTROLLERS` ``compare.controllers`` ``task``, ``scale`` (``(B,)`` gain multipliers),
+                                            ``Q``, ``R`` (numpy), ``seed``
 ==================  ======================  ==============================================
 
 Gains and the other per-member keys (``plant.slip``, ``critic.eta_c``, …) arrive as ``(B,)``
@@ -28,6 +30,7 @@ import torch
 from .bases import MLPBasis, monomials, paper51 as _paper51
 from .bases import PolynomialBasis
 from .config import ConfigError
+from .controllers import BacksteppingController, LQRController, PDController, RobustNNPDController
 from .laws import GradientCritic, ModifiedActor, NormalizedLeastSquares, VL2010Actor
 from .plants import TABLE_I, LinearPlant, Mecanum3, VL2010Plant
 from .probing import NoProbing, PaperProbing, SinesProbing
@@ -41,6 +44,7 @@ BASES = Registry("basis")
 CRITIC_LAWS = Registry("critic law")
 ACTOR_LAWS = Registry("actor law")
 PROBING = Registry("probing")
+CONTROLLERS = Registry("controller")
 
 MAX_WIDTH = 4096
 
@@ -261,6 +265,62 @@ def sines(input_dim, amplitudes=None, frequencies=None, phases=None, decay=0.0, 
 
 
 sines.per_member = ("scale",)
+
+# ---- controllers compared with the learner (compare) ------------------------------------
+
+@CONTROLLERS.register("robust_nn_pd")
+def robust_nn_pd(task, scale, kd=10.0) -> RobustNNPDController:
+    """Robust NN PD [36]: kd = 10·s, Λ = 2, 20 tanh units, F = 5, κ = 0.1, k_r = 0.5.
+
+    Args:
+        task: the tracking task.
+        scale: gain multipliers s ``(B,)``.
+        kd: derivative gain at s = 1.
+    """
+    return RobustNNPDController(task, kd=kd * scale)
+
+
+robust_nn_pd.label = "robust NN PD [36]"  # the comparison table's row name
+
+
+@CONTROLLERS.register("backstepping")
+def backstepping(task, scale, k1=2.0, k2=5.0) -> BacksteppingController:
+    """Backstepping: k1 = 2·s, k2 = 5·s.
+
+    Args:
+        task: the tracking task.
+        scale: gain multipliers s ``(B,)``.
+        k1: first-step gain at s = 1.
+        k2: second-step gain at s = 1.
+    """
+    return BacksteppingController(task, k1=k1 * scale, k2=k2 * scale)
+
+
+@CONTROLLERS.register("pd")
+def pd(task, scale, kp=25.0, kd=10.0) -> PDController:
+    """PD: Kp = 25·s², Kd = 10·s.
+
+    Args:
+        task: the tracking task.
+        scale: gain multipliers s ``(B,)``.
+        kp: proportional gain at s = 1.
+        kd: derivative gain at s = 1.
+    """
+    return PDController(task, kp=kp * scale * scale, kd=kd * scale)
+
+
+@CONTROLLERS.register("lqr")
+def lqr(task, scale, Q, R) -> LQRController:
+    """LQR(Q, R) of the linearized error system, gain × s.
+
+    Args:
+        task: the tracking task.
+        scale: gain multipliers s ``(B,)``.
+        Q: state weight (the config's cost.Q).
+        R: input weight (the config's cost.R).
+    """
+    return LQRController(task, Q, R, scale=scale)
+
 
 #: config key of each component choice → its registry
 REGISTRIES = {

@@ -48,6 +48,10 @@ DEFAULTS: dict[str, Any] = {
     "solver": {"method": "dopri5", "dt": None, "rtol": 1e-6, "atol": 1e-8, "max_step": INF,
                "min_step": 1e-10, "blowup": 1e6, "compile": False,
                "step_size": "per_member"},
+    # the controllers compare runs beside the learner (built-in names, module:Name, or
+    # {kind, params, label}) and the gain multipliers each is tuned over
+    "compare": {"controllers": ["robust_nn_pd", "backstepping", "pd", "lqr"],
+                "scales": [0.25, 0.5, 1.0, 2.0, 4.0, 8.0]},
     "logging": {"every": 0.1},
     "checkpoint": {"every": 10.0},
 }
@@ -162,6 +166,11 @@ def _validate(cfg: dict, defaults: dict, path: tuple = ()) -> None:
         elif p in COMPONENTS:
             if not isinstance(value, str) or not value:
                 raise ConfigError(dotted(p), f"must be a built-in name or 'module:Name', got {value!r}")
+        elif p == ("compare", "controllers"):
+            _check_controllers(value)
+        elif p == ("compare", "scales"):
+            if not isinstance(value, list) or not value or not all(_is_number(v) and v > 0 for v in value):
+                raise ConfigError("compare.scales", f"must be a non-empty list of positive numbers, got {value!r}")
         elif p == ("plugin_path",):
             if not isinstance(value, list) or not all(isinstance(v, str) and v for v in value):
                 raise ConfigError("plugin_path", f"must be a list of folders, got {value!r}")
@@ -198,6 +207,19 @@ def _validate(cfg: dict, defaults: dict, path: tuple = ()) -> None:
                 raise ConfigError(dotted(p), f"must be non-negative, got {value}")
             if math.isnan(value):
                 raise ConfigError(dotted(p), "must not be NaN")
+
+
+def _check_controllers(value) -> None:
+    if not isinstance(value, list):
+        raise ConfigError("compare.controllers", f"must be a list of controllers, got {value!r}")
+    for i, entry in enumerate(value):
+        key = f"compare.controllers[{i}]"
+        if isinstance(entry, dict):
+            unknown = set(entry) - {"kind", "params", "label"}
+            if unknown or not isinstance(entry.get("kind"), str) or not isinstance(entry.get("params", {}), dict):
+                raise ConfigError(key, "must be a name, 'module:Name' or {kind, params, label}")
+        elif not isinstance(entry, str) or not entry:
+            raise ConfigError(key, f"must be a name, 'module:Name' or {{kind, params, label}}, got {entry!r}")
 
 
 def check_device(value) -> None:

@@ -221,3 +221,27 @@ def test_basis_given_from_python_must_be_given_again_to_resume(tmp_path):
     assert summary(run)["status"] == "interrupted"
     resume(run, progress=False, basis=SquaredLinear(0))
     assert summary(run)["status"] == "completed"
+
+
+def test_compare_runs_a_plugin_controller_beside_the_builtins(tmp_path):
+    (tmp_path / "my_ctrl.py").write_text(
+        "from mwmr_torch.controllers import PDController\n\n"
+        "class SoftPD(PDController):\n"
+        "    name = 'soft PD'\n"
+        "    def __init__(self, task, scale, kp=4.0):\n"
+        "        super().__init__(task, kp=kp * scale, kd=2.0 * scale)\n\n"
+        "class NotAController:\n"
+        "    def __init__(self, task):\n        pass\n")
+    config = tmp_path / "cmp.yaml"
+    config.write_text((Path(__file__).parent.parent / "configs" / "compare_rho_pos.yaml").read_text()
+                      + "compare: {controllers: [pd, {kind: 'my_ctrl:SoftPD', params: {kp: 9.0}}], scales: [0.5, 1.0]}\n")
+    r = cli("compare", str(config), "--set", "duration=1.0", "--out", str(tmp_path / "out"), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    (run,) = (tmp_path / "out").iterdir()
+    table = json.loads((run / "comparison.json").read_text())["controllers"]
+    assert list(table) == ["learned (this paper)", "actor–critic [29]", "PD", "soft PD"]
+    assert "of [0.5, 1.0]" in table["soft PD"]["tuning"]
+    bad = cli("compare", str(config), "--set", "duration=1.0", "--set", "compare.controllers=['my_ctrl:NotAController']",
+              "--out", str(tmp_path / "bad"), cwd=tmp_path)
+    assert bad.returncode == 2 and "compare.controllers[0]" in bad.stderr and "TrackingController" in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1 and not (tmp_path / "bad").exists()
