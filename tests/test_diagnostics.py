@@ -59,8 +59,25 @@ def test_lqr_tracking_reference_run():
 
     from conftest import CONFIGS
 
+    import scipy.linalg
+
     r = lqr_tracking(load(CONFIGS / "paper_rho_pos.yaml"), duration=3.0)
-    A, B = linearized_error_system(Mecanum3())
-    np.testing.assert_allclose(np.array(r["P"]), care(A, B, np.eye(6), np.eye(3)))
+    # the linearized error system written out by hand from (4)–(8) at θ = 0 (Table I values),
+    # solved by SciPy's CARE: independent of the package's linearization and Riccati solver
+    m, l, rw, I_th, I_ph, mu = 10.0, 0.5, 0.05, 5.0, 0.1, 1.0
+    m1 = 4 * m * rw**2 / 9 + I_th * rw**2 / (9 * l**2) + I_ph
+    m2 = I_th * rw**2 / (9 * l**2) - 2 * m * rw**2 / 9
+    M = np.full((3, 3), m2) + (m1 - m2) * np.eye(3)
+    H_inv = np.array([[np.sin(np.pi / 3), -np.cos(np.pi / 3), -l], [0.0, 1.0, -l],
+                      [np.sin(-np.pi / 3), -np.cos(-np.pi / 3), -l]])
+    H = np.linalg.inv(H_inv)
+    A = np.block([[np.zeros((3, 3)), np.eye(3)], [np.zeros((3, 3)), -mu * H @ np.linalg.solve(M, H_inv)]])
+    B = np.vstack((np.zeros((3, 3)), rw * H @ np.linalg.inv(M)))
+    P = scipy.linalg.solve_continuous_are(A, B, np.eye(6), np.eye(3))
+    np.testing.assert_allclose(np.array(r["P"]), P, rtol=1e-9, atol=1e-9)
+    A2, B2 = linearized_error_system(Mecanum3())
+    np.testing.assert_allclose(A2, A, atol=1e-12)
+    np.testing.assert_allclose(B2, B, atol=1e-12)
+    np.testing.assert_allclose(care(A, B, np.eye(6), np.eye(3)), P, rtol=1e-9, atol=1e-9)
     assert r["band"]["from"] == pytest.approx(2.0) and len(r["band"]["min"]) == 3
     assert np.isfinite(r["cost"]) and r["cost"] > 0 and 0 < r["peak_torque"] < 100

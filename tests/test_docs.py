@@ -4,8 +4,10 @@ import inspect
 import pytest
 
 import mwmr_torch
-from mwmr_torch import build, checkpoint, compare, config, controllers, diagnostics, report, runner, sweep, tblog
-from mwmr_torch.solvers import make_solver
+from mwmr_torch import (atomic, build, checkpoint, compare, components, config, controllers, diagnostics, engine, lqr,
+                        metrics, registry, report, runner, sweep, tblog)
+from mwmr_torch.solvers import judge, make_solver, verdict
+from mwmr_torch.solvers.controller import IntegralController
 
 PUBLIC = sorted(set(mwmr_torch.__all__))
 EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, config.apply_overrides,
@@ -14,7 +16,13 @@ EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, c
          compare.metrics, compare.ac29_config, diagnostics.excitation, diagnostics.theorem1_gains, diagnostics.care,
          diagnostics.linearized_error_system, diagnostics.lqr_tracking, report.report, report.load_run,
          report.summary_row, build.build_extrapolation, build.build_trainer, runner.resample_points,
-         runner.check_state, sweep.sweep, sweep.run_group, sweep.simulate, compare.trained_basis] + [getattr(controllers, n) for n in controllers.__all__]
+         sweep.sweep, sweep.run_group, sweep.simulate, compare.trained_basis, compare.baselines, sweep.safe_name,
+         registry.Registry, registry.Registry.register, registry.Registry.resolve, registry.create,
+         registry.import_plugin, engine.simulate, build.per_member_keys, build.resolve_components,
+         runner.plugin_roots, runner.given_basis, atomic.atomic_write, atomic.WriteError, metrics.metrics, lqr.care,
+         lqr.linearized_error_system, judge, verdict, IntegralController, IntegralController.propose,
+         checkpoint.read, config.check_device] + [getattr(controllers, n) for n in controllers.__all__] + [
+         r._builtins[n] for r in (*components.REGISTRIES.values(), components.CONTROLLERS) for n in r.names()]
 
 
 def documented_callables():
@@ -48,8 +56,32 @@ def test_documented_with_arguments(name, obj):
     # inherited constructors are documented on the base ("Args: as ...")
     if inspect.isclass(obj) and "__init__" not in vars(obj):
         return
-    missing = [p for p in params_of(obj) if p not in doc and f"**{p}" not in doc]
-    assert not missing, f"{name}: arguments not documented: {missing}"
+    documented = documented_args(doc)
+    missing = [p for p in params_of(obj) if p not in documented]
+    assert not missing, f"{name}: arguments not documented in its Args section: {missing}"
+
+
+def documented_args(doc: str) -> set[str]:
+    """The names an ``Args:`` (or a dataclass's ``Attributes:``) section documents, one ``name: text`` entry per argument (a
+    name merely mentioned in prose does not count)."""
+    import re
+
+    names, inside = set(), False
+    for line in doc.splitlines():
+        if re.match(r"^\s*(Args|Attributes):\s*$", line):  # a dataclass's fields are its arguments
+            inside = True
+            continue
+        if inside and re.match(r"^\S", line):  # the next section (Returns:, Raises:, …) ends it
+            inside = False
+        m = re.match(r"^\s{2,}\*{0,2}(\w+)(\s*\([^)]*\))?:", line) if inside else None
+        if m:
+            names.add(m.group(1))
+    return names
+
+
+def test_documented_args_reads_only_the_args_section():
+    doc = "Do it with t and y.\n\nArgs:\n    x: the state.\n    **kw: more.\n\nReturns:\n    y: no argument."
+    assert documented_args(doc) == {"x", "kw"}
 
 
 def test_readme_custom_basis_example_runs(tmp_path, monkeypatch):

@@ -91,16 +91,14 @@ def test_vl2010_nonlinear_learns_without_probing():
     assert rel(Wc, [0.5, 0.0, 1.0]) < 0.01 and rel(Wa, [0.5, 0.0, 1.0]) < 0.01, (Wc, Wa)
 
 
-def test_f16_learns_riccati_weights_without_probing():
+def test_f16_learns_riccati_weights_from_extrapolation_alone_and_not_without_it():
+    """A pair on one setup with no probing: extrapolation at 30 points converges; without the
+    points (the only change) the weights stay off."""
     _, W = riccati_weights(F16_A, F16_B, np.eye(3), np.eye(1))
     Wc, Wa = learn("vl2010_linear_f16_extrapolation.yaml", 20.0)
     assert rel(Wc, W) < 0.01 and rel(Wa, W) < 0.01, (Wc, W)
-
-
-def test_without_extrapolation_or_probing_f16_does_not_learn():
-    _, W = riccati_weights(F16_A, F16_B, np.eye(3), np.eye(1))
-    Wc, _ = learn("vl2010_linear_f16_extrapolation.yaml", 20.0, ["critic.extrapolation.points=0"])
-    assert rel(Wc, W) > 0.1, Wc
+    Wc_none, _ = learn("vl2010_linear_f16_extrapolation.yaml", 20.0, ["critic.extrapolation.points=0"])
+    assert rel(Wc_none, W) > 0.1, Wc_none
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])

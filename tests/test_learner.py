@@ -84,3 +84,16 @@ def test_initial_torque_and_bellman_error_by_hand():
     delta = e @ e + u @ u + sigma @ torch.full((51,), 200.0)
     torch.testing.assert_close(ev.delta[0], delta)
     torch.testing.assert_close(ev.tau[0], u + tau_r[0] + ev.u[0] - ev.u_hat[0])
+
+
+def test_probing_enters_the_plant_until_its_switch_off_and_not_a_moment_later():
+    p = build(load(CONFIGS / "paper_rho_pos.yaml", ["probing.until=2.0"]))
+    L = p.learner
+    with torch.no_grad():
+        for t, on in ((0.5, True), (1.999, True), (2.0, False), (2.001, False), (3.0, False)):
+            ev = L.evaluate(t, p.y0)
+            noise = (ev.u - ev.u_hat).abs().max()
+            assert (noise > 1e-3) if on else (noise == 0), (t, float(noise))
+        # members stepping on their own pass their times as a (B, 1) column
+        noise = L.probing(torch.tensor([[1.5], [2.5]], dtype=torch.float64))
+        assert noise.shape == (2, 3) and bool((noise[0] != 0).all()) and bool((noise[1] == 0).all())

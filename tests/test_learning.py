@@ -30,19 +30,18 @@ def test_vl2010_nonlinear_converges_with_laws_29_34():
     assert rel(Wc, target) < 0.02 and rel(Wa, target) < 0.02, (Wc, Wa)
 
 
-def test_f16_converges_to_riccati_weights():
+def test_f16_learns_riccati_weights_with_rich_probing_but_not_with_the_papers_scalar_noise():
+    """A pair on one setup: the config's sum of sines converges; the paper's scalar N(t)
+    (the only change) leaves the weights off — so the negative half cannot pass by a learner
+    that does nothing."""
     _, W = riccati_weights(F16_A, F16_B, np.eye(3), np.eye(1))
     Wc, Wa = learn("vl2010_linear_f16.yaml", 60.0)
     assert rel(Wc, W) < 0.02 and rel(Wa, W) < 0.02, (Wc, W)
     assert np.abs(Wc - W).max() < 0.02 * np.abs(W).max()
-
-
-def test_scalar_paper_noise_is_not_enough_for_f16():
-    """The issue's observation: the paper's scalar N(t) leaves the F-16 weights off."""
-    _, W = riccati_weights(F16_A, F16_B, np.eye(3), np.eye(1))
-    Wc, _ = learn("vl2010_linear_f16.yaml", 60.0, ["probing.kind=paper", "probing.scale=1.0", "probing.amplitudes=null",
-                                                "probing.frequencies=null"])
-    assert rel(Wc, W) > 0.05
+    Wc_scalar, _ = learn("vl2010_linear_f16.yaml", 60.0, ["probing.kind=paper", "probing.scale=1.0",
+                                                         "probing.amplitudes=null", "probing.frequencies=null"])
+    assert rel(Wc_scalar, W) > 0.05
+    assert rel(Wc_scalar, np.ones(6)) > 0.05  # it moved from W0 = 1 all the same: it learns, just not enough
 
 
 @pytest.mark.slow

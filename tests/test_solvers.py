@@ -97,12 +97,23 @@ def test_underflow_is_an_error():
 
 def test_non_finite_stage_is_rejected_not_accepted():
     calls = []
+
     def f(t, y):
-        calls.append(t)
+        calls.append(float(t))
         return torch.full_like(y, math.nan) if t > 0.55 else -y
+
     solver = Dopri5(rtol=1e-6, atol=1e-8, min_step=1e-6)
-    with pytest.raises(StepSizeUnderflow):
-        solve(solver, f, torch.ones(1, 1), 1.0)
+    st = solver.init(f, 0.0, torch.ones(1, 1, dtype=torch.float64))
+    accepted = []
+    with pytest.raises(StepSizeUnderflow) as err:
+        while st.t < 1.0:
+            st = solver.step(f, st, 1.0)
+            accepted.append((st.t, float(st.y)))
+    t_last, y_last = accepted[-1]
+    assert all(math.isfinite(y) for _, y in accepted)  # no step with a NaN stage was accepted
+    assert t_last <= 0.55 and err.value.t == t_last  # the steps reaching past 0.55 were all rejected
+    assert y_last == pytest.approx(math.exp(-t_last), rel=1e-6)  # and the accepted ones are right
+    assert sum(c > 0.55 for c in calls) >= 10  # NaN stages were met, again and again, and refused
 
 
 def test_step_interface_lands_on_stops_and_respects_max_step():

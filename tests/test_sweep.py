@@ -1,5 +1,6 @@
 """mwmr-torch sweep: batched members equal the same members run one by one."""
 import csv
+import json
 
 import pytest
 
@@ -99,8 +100,15 @@ grid:
     ra, rb = rows(a), rows(b)
     assert [x["status"] for x in ra] == [x["status"] for x in rb] == ["diverged", "completed"]
     assert ra[0]["batch_size"] == "2"
-    assert float(ra[1]["error_band_abs_max"]) == pytest.approx(float(rb[1]["error_band_abs_max"]), rel=1e-4)
-    assert float(ra[0]["cost"]) == pytest.approx(float(rb[0]["cost"]), rel=1e-3)
+    # per member: each member takes the steps it takes alone (README: to 1e-9); a shared step
+    # is the batch's worst member's, so there the numbers agree to the solver tolerance only
+    rel = 1e-9 if step_size == "per_member" else 1e-3
+    assert float(ra[1]["error_band_abs_max"]) == pytest.approx(float(rb[1]["error_band_abs_max"]), rel=rel)
+    assert float(ra[0]["cost"]) == pytest.approx(float(rb[0]["cost"]), rel=rel)
+    sa, sb = (json.loads((d / r["run"] / "summary.json").read_text()) for d, r in ((a, ra[0]), (b, rb[0])))
+    assert sa["t_diverged"] is not None and "exceeded solver.blowup" in sa["reason"]
+    if step_size == "per_member":
+        assert sa["t_diverged"] == pytest.approx(sb["t_diverged"], rel=1e-9)
 
 
 RAY_SWEEP = """name: on_ray
