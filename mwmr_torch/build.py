@@ -19,14 +19,13 @@ from .actor import Actor
 from .bases import Basis, ModuleBasis
 from .bases.training import BellmanTrainer
 from .components import REGISTRIES
-from .config import DEFAULTS, ConfigError, dotted
+from .config import DEFAULTS, PER_MEMBER, ConfigError, dotted
 from .cost import Cost
 from .critic import Critic
 from .extrapolation import Extrapolation
 from .laws import ActorLaw, CriticLaw
 from .learner import OnlineActorCritic
 from .plants import ControlAffinePlant
-from .probing import ProbingNoise
 from .registry import Component, create
 from .solvers import Solver, make_solver
 from .tasks import RegulationTask, TrackingTask
@@ -34,10 +33,9 @@ from .values import DTYPE, check_psd, matrix, vector
 
 __all__ = ["Problem", "build", "build_extrapolation", "build_trainer", "per_member_keys", "matrix", "vector"]
 
-#: Per-member keys of the framework itself (the learner's initial state and the discount);
-#: a component adds the keyword arguments it lists in its ``per_member`` attribute.
-FRAMEWORK_PER_MEMBER = [("plant", "x0"), ("critic", "W0"), ("critic", "Gamma0"), ("actor", "W0"),
-                        ("cost", "discount")]
+#: Per-member keys of the framework itself (marked in the schema: the learner's initial state
+#: and weights, Γ₀, the discount); a component adds the arguments its ``per_member`` lists.
+FRAMEWORK_PER_MEMBER = PER_MEMBER
 IGNORED_FOR_BATCH = [("name",), ("seed",)]
 
 #: component choice → (its section, the section's keys that the framework consumes itself)

@@ -1,7 +1,8 @@
 """YAML run configurations: defaults, loading, ``--set`` overrides and validation.
 
-A config is a nested dict. :data:`DEFAULTS` lists every key with its default; a user file
-overrides any subset. Unknown keys, wrong types and impossible values raise
+A config is a nested dict. :data:`SCHEMA` declares every key once — its default, choices,
+bounds and whether batch members may differ in it — and :data:`DEFAULTS` is derived from it;
+a user file overrides any subset. Unknown keys, wrong types and impossible values raise
 :class:`ConfigError`, whose message names the key (and suggests a close one for typos).
 Checks that need the problem's sizes (Q's shape, W0's length, …) happen in
 :mod:`mwmr_torch.build`, also before anything runs.
@@ -12,6 +13,7 @@ import copy
 import difflib
 import math
 import re
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -19,79 +21,115 @@ import yaml
 
 INF = math.inf
 
-DEFAULTS: dict[str, Any] = {
-    "name": "run",
-    "seed": 0,
-    "duration": 10.0,
+
+@dataclass(frozen=True)
+class Key:
+    """One config key of :data:`SCHEMA`: its default and how it is checked.
+
+    Attributes:
+        default: the value when the user gives none (None: unset, allowed).
+        kind: ``numbers`` (a number or nested lists of numbers), ``scalar`` (one number),
+            ``choice``, ``integer``, ``bool``, ``name`` (file-name-safe string), ``seed``,
+            ``component`` (a built-in name or ``module:Name``), ``params`` (a component's
+            keyword arguments), ``device``, ``folders``, ``controllers`` or ``scales``.
+        choices: the admissible values of a ``choice``.
+        bound: ``positive`` or ``non_negative`` (numbers), or None.
+        range: ``(lo, hi)`` of an ``integer``.
+        per_member: batch members may differ in it (the framework's own per-member keys; a
+            component adds those it declares, see :func:`mwmr_torch.build.per_member_keys`).
+    """
+
+    default: Any
+    kind: str = "numbers"
+    choices: tuple = ()
+    bound: str | None = None
+    range: tuple | None = None
+    per_member: bool = False
+
+
+def _c(default, *choices):
+    return Key(default, "choice", choices)
+
+
+def _pos(default, kind="numbers"):
+    return Key(default, kind, bound="positive")
+
+
+def _nonneg(default, kind="numbers", per_member=False):
+    return Key(default, kind, bound="non_negative", per_member=per_member)
+
+
+PARAMS = Key({}, "params")
+
+#: Every config key: defaults, choices, bounds and per-member marks in one place.
+SCHEMA: dict[str, Any] = {
+    "name": Key("run", "name"),
+    "seed": Key(0, "seed"),
+    "duration": _pos(10.0),
     # where the tensors live and in which precision (float64 is the default for simulation)
-    "device": "cpu",
-    "dtype": "float64",
+    "device": Key("cpu", "device"),
+    "dtype": _c("float64", "float64", "float32"),
     # folders searched first for "module:Name" components; load() puts the config file's folder here
-    "plugin_path": [],
-    "plant": {"kind": "mecanum3", "slip": 0.0, "params": {}, "A": None, "B": None, "x0": None},
+    "plugin_path": Key([], "folders"),
+    "plant": {"kind": Key("mecanum3", "component"), "slip": Key(0.0, "scalar"), "params": PARAMS,
+              "A": Key(None), "B": Key(None), "x0": Key(None, per_member=True)},
     "task": {
-        "kind": "tracking",
-        "reference": {"kind": "harmonic", "params": {}, "amplitude": [0.5, 1.0, 1.0], "omega": [2.0, 1.0, 0.5],
-                      "phase": [0.0, 0.0, 0.0]},
+        "kind": _c("tracking", "tracking", "regulation"),
+        "reference": {"kind": Key("harmonic", "component"), "params": PARAMS, "amplitude": Key([0.5, 1.0, 1.0]),
+                      "omega": Key([2.0, 1.0, 0.5]), "phase": Key([0.0, 0.0, 0.0])},
     },
-    "cost": {"Q": 1.0, "R": 1.0, "discount": 0.0, "lambda_m": {"kind": "none", "k": 0.0}},
-    "basis": {"kind": "paper51", "params": {}, "degrees": [2], "coords": None, "coefficient": 1.0,
-              "exponents": None, "coefficients": None, "widths": [32], "size": 16, "activation": "tanh",
+    "cost": {"Q": Key(1.0), "R": Key(1.0), "discount": _nonneg(0.0, per_member=True),
+             "lambda_m": {"kind": _c("none", "none", "quadratic"), "k": _nonneg(0.0, "scalar")}},
+    "basis": {"kind": Key("paper51", "component"), "params": PARAMS, "degrees": Key([2]), "coords": Key(None),
+              "coefficient": Key(1.0, "scalar"), "exponents": Key(None), "coefficients": Key(None),
+              "widths": Key([32]), "size": Key(16), "activation": _c("tanh", "tanh", "softplus", "silu", "sigmoid"),
               # hidden layers trained on δ² (slow time scale); lr: 0 keeps them fixed
-              "train": {"lr": 0.0, "every": 1.0, "optimizer": "adam", "steps": 1}},
-    "critic": {"law": "normalized_ls", "params": {}, "W0": 0.0, "Gamma0": 1.0, "eta_c": 1.0, "beta": 0.001, "nu": 1.0,
+              "train": {"lr": _nonneg(0.0), "every": _pos(1.0), "optimizer": _c("adam", "adam", "sgd"),
+                        "steps": Key(1, "integer", range=(1, 1000))}},
+    "critic": {"law": Key("normalized_ls", "component"), "params": PARAMS, "W0": Key(0.0, per_member=True),
+               "Gamma0": Key(1.0, per_member=True), "eta_c": _nonneg(1.0), "beta": _nonneg(0.001), "nu": _nonneg(1.0),
                # Bellman-error extrapolation [24]; points: 0 is off
-               "extrapolation": {"points": 0, "sampler": "box", "box": 1.0, "eta_c2": 1.0, "resample": False}},
-    "actor": {"law": "modified", "params": {}, "W0": 0.0, "eta_a1": 1.0, "eta_a2": 0.0, "eta_a": 0.0},
-    "probing": {"kind": "paper", "params": {}, "scale": 1.0, "until": INF, "channels": "same", "shift": 5.0,
-                "amplitudes": None, "frequencies": None, "phases": None, "decay": 0.0},
-    "solver": {"method": "dopri5", "dt": None, "rtol": 1e-6, "atol": 1e-8, "max_step": INF,
-               "min_step": 1e-10, "blowup": 1e6, "compile": False,
-               "step_size": "per_member"},
+               "extrapolation": {"points": Key(0, "integer", range=(0, 100_000)),
+                                 "sampler": _c("box", "box", "reference"), "box": Key(1.0), "eta_c2": _nonneg(1.0),
+                                 "resample": Key(False, "bool")}},
+    "actor": {"law": Key("modified", "component"), "params": PARAMS, "W0": Key(0.0, per_member=True),
+              "eta_a1": _nonneg(1.0), "eta_a2": _nonneg(0.0), "eta_a": _nonneg(0.0)},
+    "probing": {"kind": Key("paper", "component"), "params": PARAMS, "scale": _nonneg(1.0), "until": _nonneg(INF),
+                "channels": _c("same", "same", "shifted"), "shift": _nonneg(5.0), "amplitudes": Key(None),
+                "frequencies": Key(None), "phases": Key(None), "decay": _nonneg(0.0)},
+    "solver": {"method": _c("dopri5", "euler", "rk4", "dopri5"), "dt": _pos(None), "rtol": _pos(1e-6),
+               "atol": _pos(1e-8), "max_step": _pos(INF), "min_step": _pos(1e-10), "blowup": _pos(1e6),
+               "compile": Key(False, "bool"), "step_size": _c("per_member", "per_member", "shared")},
     # the controllers compare runs beside the learner (built-in names, module:Name, or
     # {kind, params, label}) and the gain multipliers each is tuned over
-    "compare": {"controllers": ["robust_nn_pd", "backstepping", "pd", "lqr"],
-                "scales": [0.25, 0.5, 1.0, 2.0, 4.0, 8.0]},
-    "logging": {"every": 0.1},
-    "checkpoint": {"every": 10.0},
-}
-
-# component choices: a built-in name or "module:Name" (resolved by mwmr_torch.registry at build)
-COMPONENTS = {("plant", "kind"), ("task", "reference", "kind"), ("basis", "kind"), ("critic", "law"),
-              ("actor", "law"), ("probing", "kind")}
-
-# keys whose value is a free mapping: a component's keyword arguments, checked by the component
-FREE_MAPS = {path[:-1] + ("params",) for path in COMPONENTS}
-
-CHOICES = {
-    ("dtype",): ("float64", "float32"),
-    ("task", "kind"): ("tracking", "regulation"),
-    ("cost", "lambda_m", "kind"): ("none", "quadratic"),
-    ("basis", "activation"): ("tanh", "softplus", "silu", "sigmoid"),
-    ("basis", "train", "optimizer"): ("adam", "sgd"),
-    ("critic", "extrapolation", "sampler"): ("box", "reference"),
-    ("probing", "channels"): ("same", "shifted"),
-    ("solver", "method"): ("euler", "rk4", "dopri5"),
-    ("solver", "step_size"): ("per_member", "shared"),
-}
-
-NON_NEGATIVE = {
-    ("cost", "discount"), ("cost", "lambda_m", "k"), ("critic", "eta_c"), ("critic", "beta"), ("critic", "nu"),
-    ("critic", "extrapolation", "eta_c2"), ("basis", "train", "lr"),
-    ("actor", "eta_a1"), ("actor", "eta_a2"), ("actor", "eta_a"), ("probing", "scale"), ("probing", "until"),
-    ("probing", "decay"), ("probing", "shift"),
-}
-POSITIVE = {
-    ("duration",), ("solver", "dt"), ("solver", "rtol"), ("solver", "atol"), ("solver", "max_step"),
-    ("solver", "min_step"), ("solver", "blowup"), ("logging", "every"), ("checkpoint", "every"),
-    ("basis", "train", "every"),
+    "compare": {"controllers": Key(["robust_nn_pd", "backstepping", "pd", "lqr"], "controllers"),
+                "scales": Key([0.25, 0.5, 1.0, 2.0, 4.0, 8.0], "scales")},
+    "logging": {"every": _pos(0.1)},
+    "checkpoint": {"every": _pos(10.0)},
 }
 
 
-# integer keys and their admissible ranges (points: 0 is off)
-INTEGERS = {("basis", "train", "steps"): (1, 1000), ("critic", "extrapolation", "points"): (0, 100_000)}
+def _leaves(schema: dict, path: tuple = ()):
+    for key, value in schema.items():
+        if isinstance(value, Key):
+            yield path + (key,), value
+        else:
+            yield from _leaves(value, path + (key,))
 
-SCALARS = {("plant", "slip"), ("basis", "coefficient"), ("cost", "lambda_m", "k")}
+
+def _defaults(schema: dict) -> dict:
+    return {k: (copy.deepcopy(v.default) if isinstance(v, Key) else _defaults(v)) for k, v in schema.items()}
+
+
+#: the defaults of every key, as a nested config (derived from :data:`SCHEMA`)
+DEFAULTS: dict[str, Any] = _defaults(SCHEMA)
+KEYS: dict[tuple, Key] = dict(_leaves(SCHEMA))
+#: component choices: a built-in name or "module:Name" (resolved by mwmr_torch.registry at build)
+COMPONENTS = {p for p, k in KEYS.items() if k.kind == "component"}
+#: keys whose value is a free mapping: a component's keyword arguments, checked by the component
+FREE_MAPS = {p for p, k in KEYS.items() if k.kind == "params"}
+#: the framework's per-member keys (the learner's initial state and weights, the discount)
+PER_MEMBER = [p for p, k in KEYS.items() if k.per_member]
 
 
 class ConfigError(ValueError):
@@ -152,61 +190,67 @@ def _check_numbers(value, path) -> None:
         raise ConfigError(dotted(path), f"expected a number or a list of numbers, got {value!r}")
 
 
-def _validate(cfg: dict, defaults: dict, path: tuple = ()) -> None:
-    for key, default in defaults.items():
-        p = path + (key,)
-        value = cfg[key]
-        if value is None and default is not None:
-            raise ConfigError(dotted(p), "must be set (null is not allowed here)")
-        if isinstance(default, dict) and p not in FREE_MAPS:
-            _validate(value, default, p)
-            continue
-        if p == ("device",):
-            check_device(value)
-        elif p in COMPONENTS:
-            if not isinstance(value, str) or not value:
-                raise ConfigError(dotted(p), f"must be a built-in name or 'module:Name', got {value!r}")
-        elif p == ("compare", "controllers"):
-            _check_controllers(value)
-        elif p == ("compare", "scales"):
-            if not isinstance(value, list) or not value or not all(_is_number(v) and v > 0 for v in value):
-                raise ConfigError("compare.scales", f"must be a non-empty list of positive numbers, got {value!r}")
-        elif p == ("plugin_path",):
-            if not isinstance(value, list) or not all(isinstance(v, str) and v for v in value):
-                raise ConfigError("plugin_path", f"must be a list of folders, got {value!r}")
-        elif p in CHOICES:
-            if value not in CHOICES[p]:
-                raise ConfigError(dotted(p), f"must be one of {', '.join(CHOICES[p])}; got {value!r}")
-        elif p == ("name",):
-            if not isinstance(value, str) or not value or any(c in value for c in "/\\\0") or value.startswith("."):
-                raise ConfigError("name", f"must be a non-empty file-name-safe string, got {value!r}")
-        elif p == ("seed",):
-            if not isinstance(value, int) or isinstance(value, bool):
-                raise ConfigError("seed", f"must be an integer, got {value!r}")
-        elif p in INTEGERS:
-            lo, hi = INTEGERS[p]
-            if not isinstance(value, int) or isinstance(value, bool) or not lo <= value <= hi:
-                raise ConfigError(dotted(p), f"must be an integer from {lo} to {hi}, got {value!r}")
-        elif isinstance(default, bool):
-            if not isinstance(value, bool):
-                raise ConfigError(dotted(p), f"must be true or false, got {value!r}")
-        elif p in FREE_MAPS:
-            for k in value:
-                if not isinstance(k, str) or not k.isidentifier():
-                    raise ConfigError(dotted(p + (str(k),)), "must be a keyword-argument name")
-        else:
-            _check_numbers(value, p)
-        if p in SCALARS and not _is_number(value):
-            raise ConfigError(dotted(p), f"must be a single number, got {value!r}")
-        if p in NON_NEGATIVE | POSITIVE and value is not None:
-            if not _is_number(value):
-                raise ConfigError(dotted(p), f"must be a single number, got {value!r}")
-            if p in POSITIVE and not value > 0:
-                raise ConfigError(dotted(p), f"must be positive, got {value}")
-            if p in NON_NEGATIVE and not value >= 0:
-                raise ConfigError(dotted(p), f"must be non-negative, got {value}")
-            if math.isnan(value):
-                raise ConfigError(dotted(p), "must not be NaN")
+def _validate(cfg: dict) -> None:
+    for p, key in KEYS.items():
+        node = cfg
+        for part in p:
+            node = node[part]
+        _check(node, key, p)
+
+
+def _check(value, key: Key, p: tuple) -> None:
+    """One value against its :class:`Key`."""
+    name, kind = dotted(p), key.kind
+    if value is None:
+        if key.default is not None:
+            raise ConfigError(name, "must be set (null is not allowed here)")
+        return
+    if kind == "device":
+        check_device(value)
+    elif kind == "component":
+        if not isinstance(value, str) or not value:
+            raise ConfigError(name, f"must be a built-in name or 'module:Name', got {value!r}")
+    elif kind == "folders":
+        if not isinstance(value, list) or not all(isinstance(v, str) and v for v in value):
+            raise ConfigError(name, f"must be a list of folders, got {value!r}")
+    elif kind == "controllers":
+        _check_controllers(value)
+    elif kind == "scales":
+        if not isinstance(value, list) or not value or not all(_is_number(v) and v > 0 for v in value):
+            raise ConfigError(name, f"must be a non-empty list of positive numbers, got {value!r}")
+    elif kind == "choice":
+        if value not in key.choices:
+            raise ConfigError(name, f"must be one of {', '.join(key.choices)}; got {value!r}")
+    elif kind == "name":
+        if not isinstance(value, str) or not value or any(c in value for c in "/\\\0") or value.startswith("."):
+            raise ConfigError(name, f"must be a non-empty file-name-safe string, got {value!r}")
+    elif kind == "seed":
+        if not isinstance(value, int) or isinstance(value, bool):
+            raise ConfigError(name, f"must be an integer, got {value!r}")
+    elif kind == "integer":
+        lo, hi = key.range
+        if not isinstance(value, int) or isinstance(value, bool) or not lo <= value <= hi:
+            raise ConfigError(name, f"must be an integer from {lo} to {hi}, got {value!r}")
+    elif kind == "bool":
+        if not isinstance(value, bool):
+            raise ConfigError(name, f"must be true or false, got {value!r}")
+    elif kind == "params":
+        for k in value:
+            if not isinstance(k, str) or not k.isidentifier():
+                raise ConfigError(dotted(p + (str(k),)), "must be a keyword-argument name")
+    else:
+        _check_numbers(value, p)
+    if kind == "scalar" and not _is_number(value):
+        raise ConfigError(name, f"must be a single number, got {value!r}")
+    if key.bound is not None:
+        if not _is_number(value):
+            raise ConfigError(name, f"must be a single number, got {value!r}")
+        if math.isnan(value):
+            raise ConfigError(name, "must not be NaN")
+        if key.bound == "positive" and not value > 0:
+            raise ConfigError(name, f"must be positive, got {value}")
+        if key.bound == "non_negative" and not value >= 0:
+            raise ConfigError(name, f"must be non-negative, got {value}")
 
 
 def _check_controllers(value) -> None:
@@ -269,7 +313,7 @@ def resolve(user: dict | None) -> dict:
         The full, validated config.
     """
     cfg = _merge(DEFAULTS, user or {}, ())
-    _validate(cfg, DEFAULTS)
+    _validate(cfg)
     _check_whole(cfg)
     return cfg
 
