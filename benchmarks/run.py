@@ -40,7 +40,8 @@ from numpy_baseline import PaperProblem, simulate as scipy_simulate  # noqa: E40
 from mwmr_torch.build import build  # noqa: E402
 from mwmr_torch.engine import simulate  # noqa: E402
 from mwmr_torch.config import load  # noqa: E402
-from mwmr_torch.runner import log_times, train  # noqa: E402
+from mwmr_torch.engine import log_times  # noqa: E402
+from mwmr_torch.runner import train  # noqa: E402
 from mwmr_torch.sweep import sweep  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent

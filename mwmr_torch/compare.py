@@ -28,7 +28,7 @@ from .config import ConfigError
 from .components import CONTROLLERS
 from .controllers import FrozenPolicyController, TrackingController
 from .registry import create
-from .runner import new_run_dir, write_json
+from .rundir import new_run_dir, write_json
 from .tblog import RunLogger
 from .engine import simulate
 from .metrics import metrics
@@ -264,7 +264,7 @@ def compare(cfg: dict, out_dir: str | Path = "runs", frozen: str | Path | None =
                                             "controllers": table})
     (run_dir / "comparison.md").write_text(_markdown(table, cfg))
     _figure(run_dir, t, results)
-    _tensorboard(run_dir, t, results)
+    _tensorboard(run_dir, t, results, table, cfg)
     return run_dir
 
 
@@ -306,12 +306,20 @@ def _figure(run_dir: Path, t: np.ndarray, results: dict) -> None:
     plt.close(fig)
 
 
-def _tensorboard(run_dir: Path, t: np.ndarray, results: dict) -> None:
+def _tensorboard(run_dir: Path, t: np.ndarray, results: dict, table: dict, cfg: dict) -> None:
+    """One sub-run per controller, each with the custom-scalars layout of a run, its metrics
+    as text and as one row of the HPARAMS tab (`tensorboard --logdir COMPARE_DIR`)."""
     for name, r in results.items():
         safe = "".join(ch if ch.isalnum() else "_" for ch in name).strip("_")
         logger = RunLogger(run_dir / safe)
+        logger.layout(6, tracking=True)
         for k in range(0, len(t), 5):
             values = {f"control/tau{j + 1}": r["tau"][k, j] for j in range(3)}
-            values.update({f"tracking/e{j + 1}": r["e"][k, j] for j in range(3)})
+            values.update({f"tracking/e{j + 1}": r["e"][k, j] for j in range(6)})
             logger.scalars(int(round(t[k] * 1000)), values)
+        m = table[name]
+        logger.text("metrics", json.dumps(m, indent=2))
+        logger.hparams({"controller": name, "tuning": m["tuning"], "config": cfg["name"]},
+                       {"final/ISE": m["ISE"], "final/IAE": m["IAE"], "final/band_abs_max": m["band_abs_max"],
+                        "final/paper_cost": m["paper_cost"]})
         logger.close()

@@ -11,6 +11,7 @@ A member that diverges is frozen at its last good sample while the rest of its b
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -45,6 +46,20 @@ class Outcome:
     t_diverged: list
     reason: list
     samples: list = field(default_factory=list)
+
+
+def log_times(duration: float, every: float, breaks: list[float]) -> list[float]:
+    """The logging grid k·every up to duration, plus breakpoints (e.g. probing switch-off).
+
+    Args:
+        duration: final time.
+        every: logging interval.
+        breaks: extra times the solver must land on.
+    """
+    n = int(math.floor(duration / every + 1e-9))
+    grid = {round(k * every, 12) for k in range(1, n + 1)} | {duration}
+    grid |= {b for b in breaks if 0 < b < duration}
+    return sorted(grid)
 
 
 def simulate(f: RHS, solver: Solver, state: SolverState, times, on_sample: OnSample, *, lead: int,

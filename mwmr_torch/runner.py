@@ -1,254 +1,33 @@
-"""Train: one run from a validated config to a run folder, top to bottom.
+"""Train: one run from a validated config to a run folder, top to bottom — build, folder,
+integrate through the engine while recording, logging and checkpointing, then the
+trajectory, the hyper-parameters and the summary (:func:`train`, :func:`resume`).
 
-A run folder ``runs/<name>-<timestamp>/`` holds
-
-* ``config.yaml``     — the resolved config (every key, defaults filled in);
-* ``events.out.tfevents.*`` — TensorBoard scalars (step = simulated time in ms) and hparams;
-* ``checkpoint.pt``   — the last checkpoint (see :mod:`mwmr_torch.checkpoint`);
-* ``trajectory.npz``  — the logged time series (t, x, x_r, e, τ, u, û, δ, σ̄ = σ/m, Ŵc, Ŵa, J);
-* ``summary.json``    — status and final numbers (see :func:`summarize`).
+The pieces it uses each live in their own module: the folder (:mod:`mwmr_torch.rundir`), the
+samples and the summary (:mod:`mwmr_torch.recorder`), TensorBoard (:mod:`mwmr_torch.tblog`),
+checkpoints (:mod:`mwmr_torch.checkpoint`), the integration (:mod:`mwmr_torch.engine`).
 """
 from __future__ import annotations
 
 import json
-import math
 import time
-from datetime import datetime
 from pathlib import Path
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
-from . import __version__
 from .atomic import WriteError, atomic_write
 from .build import Problem, build
 from .checkpoint import FILENAME as CHECKPOINT_FILE
 from .checkpoint import Checkpoint, CheckpointError
 from .checkpoint import read as read_checkpoint
 from .config import dump, load
+from .engine import log_times, simulate
 from .learner import OnlineActorCritic
-from .engine import simulate
+from .recorder import Recorder, summarize
+from .rundir import new_run_dir, plugin_roots, write_json
 from .solvers import SolverState, SolverStats
-from .tblog import RunLogger
-
-
-def new_run_dir(parent: str | Path, name: str) -> Path:
-    """Create a fresh run folder ``parent/name-YYYYmmdd-HHMMSS[-k]``; never reuses one.
-
-    Args:
-        parent: the folder that holds runs.
-        name: the run name.
-    """
-    parent = Path(parent)
-    parent.mkdir(parents=True, exist_ok=True)
-    stem = f"{name}-{datetime.now().strftime('%Y%m%d-%H%M%S')}"
-    for k in range(1000):
-        path = parent / (stem if k == 0 else f"{stem}-{k}")
-        try:
-            path.mkdir()  # atomic: two runs started at once get two folders
-            return path
-        except FileExistsError:
-            continue
-    raise RuntimeError(f"could not create a new run folder under {parent}")
-
-
-def write_json(path: Path, data: dict) -> None:
-    """Write JSON atomically (a temporary file, then rename).
-
-    Args:
-        path: destination.
-        data: JSON-serializable dict.
-
-    Raises:
-        WriteError: it could not be written (a previous version is kept).
-    """
-    text = json.dumps(data, indent=2, allow_nan=True)
-    atomic_write(path, lambda fh: fh.write(text), binary=False)
-
-
-def log_times(duration: float, every: float, breaks: list[float]) -> list[float]:
-    """The logging grid k·every up to duration, plus breakpoints (e.g. probing switch-off).
-
-    Args:
-        duration: final time.
-        every: logging interval.
-        breaks: extra times the solver must land on.
-    """
-    n = int(math.floor(duration / every + 1e-9))
-    grid = {round(k * every, 12) for k in range(1, n + 1)} | {duration}
-    grid |= {b for b in breaks if 0 < b < duration}
-    return sorted(grid)
-
-
-class Recorder:
-    """Samples of the closed loop at the logging times (batched, stored as numpy).
-
-    Args:
-        rows: samples to start from (a checkpoint's), ``{key: [array, ...]}``.
-    """
-
-    def __init__(self, rows: dict | None = None):
-        self.rows: dict[str, list] = {k: list(v) for k, v in (rows or {}).items()}
-
-    def truncate(self, n: int) -> None:
-        """Keep the first n samples.
-
-        Args:
-            n: number of samples to keep.
-        """
-        self.rows = {k: v[:n] for k, v in self.rows.items()}
-
-    def add(self, t: float, learner: OnlineActorCritic, y: torch.Tensor) -> dict:
-        """Evaluate the loop at (t, y) and keep the sample.
-
-        Args:
-            t: time.
-            learner: the closed loop.
-            y: joint state ``(B, D)``.
-        """
-        ev = learner.evaluate(t, y)
-        x, xr = learner.unpack(y, "x"), learner.unpack(y, "xr")
-        sample = {
-            "t": np.array(t), "x": x, "xr": xr, "e": ev.z[:, : learner.task.error_dim],
-            "tau": ev.tau, "u": ev.u, "u_hat": ev.u_hat, "delta": ev.delta,
-            "sigma_bar": ev.sigma / ev.m2.sqrt().unsqueeze(-1),
-            "Wc": learner.unpack(y, "Wc"), "Wa": learner.unpack(y, "Wa"), "J": learner.unpack(y, "J")[:, 0],
-        }
-        if ev.delta_points is not None:  # RMS Bellman error over the extrapolation points
-            sample["delta_points_rms"] = ev.delta_points.pow(2).mean(-1).sqrt()
-        sample = {k: (v.detach().cpu().numpy() if torch.is_tensor(v) else v) for k, v in sample.items()}
-        for k, v in sample.items():
-            self.rows.setdefault(k, []).append(v)
-        return sample
-
-    def arrays(self) -> dict[str, np.ndarray]:
-        """Stacked samples, time first: ``t`` ``(T,)``, others ``(T, B, ...)`` (no arguments)."""
-        return {k: np.stack(v) for k, v in self.rows.items()}
-
-
-def _tb_values(sample: dict, member: int, tracking: bool) -> dict:
-    b = member
-    values = {
-        "critic/bellman_error": sample["delta"][b],
-        "actor/weight_gap": np.linalg.norm(sample["Wc"][b] - sample["Wa"][b]),
-        "critic/weight_norm": np.linalg.norm(sample["Wc"][b]),
-        "cost/accumulated": sample["J"][b],
-    }
-    if "delta_points_rms" in sample:
-        values["critic/bellman_error_points_rms"] = sample["delta_points_rms"][b]
-    for i, e in enumerate(sample["e"][b]):
-        values[f"tracking/e{i + 1}"] = e
-    if tracking:
-        k = sample["x"].shape[-1] // 2
-        for i in range(k):
-            values[f"tracking/q{i + 1}"] = sample["x"][b, i]
-            values[f"tracking/q{i + 1}_ref"] = sample["xr"][b, i]
-    for i, v in enumerate(sample["tau"][b]):
-        values[f"control/tau{i + 1}"] = v
-    for i, v in enumerate(sample["u"][b]):
-        values[f"control/u{i + 1}"] = v
-    return values
-
-
-def versions() -> dict:
-    """Package, torch and (when the package lives in a git checkout) git commit (no arguments)."""
-    import subprocess
-
-    commit = None
-    try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent, capture_output=True,
-                             text=True, timeout=5)
-        commit = out.stdout.strip() or None if out.returncode == 0 else None
-    except (OSError, subprocess.SubprocessError):
-        pass
-    return {"mwmr_torch": __version__, "torch": torch.__version__, "git_commit": commit}
-
-
-def log_sample(logger: RunLogger, t: float, sample: dict, tracking: bool) -> None:
-    """Log one recorded sample (member 0) at step = simulated time in ms.
-
-    Args:
-        logger: the run's logger.
-        t: simulated time (s).
-        sample: a :class:`Recorder` sample.
-        tracking: whether the task tracks a reference.
-    """
-    step = int(round(float(t) * 1000))
-    values = _tb_values(sample, 0, tracking)
-    values.update(logger.vector_tags("critic/W", sample["Wc"][0]))
-    values.update(logger.vector_tags("actor/W", sample["Wa"][0]))
-    logger.scalars(step, values)
-
-
-def summarize(problem: Problem, arrays: dict, status: str, reason: str | None, stats: dict,
-              wall: float, member: int = 0) -> dict:
-    """The machine-readable summary of one member.
-
-    Keys: ``status`` (completed | diverged | interrupted), ``reason``, ``t_final``,
-    ``x_final``, ``critic_weights``, ``actor_weights``, ``weight_gap`` (‖Ŵc − Ŵa‖),
-    ``weight_gap_relative`` (/‖Ŵc‖), ``weight_drift`` (relative change of Ŵc and Ŵa over
-    the last third), ``basis_exponents``, ``basis_coefficients``, ``error_band`` (per
-    axis min/max of the position error over the last third; tracking only),
-    ``bellman_error_final``, ``cost`` (∫U dt), ``nfev``, ``n_accepted``, ``n_rejected``,
-    ``wall_seconds``, ``versions``.
-
-    Args:
-        problem: the built problem.
-        arrays: the recorder's arrays.
-        status: final status.
-        reason: why the run stopped early, if it did.
-        stats: solver counters.
-        wall: wall-clock seconds.
-        member: batch member to summarize.
-    """
-    L = problem.learner
-    t = arrays["t"]
-    b = member
-    Wc, Wa = arrays["Wc"][:, b], arrays["Wa"][:, b]
-    t_final = float(t[-1])
-    duration = problem.configs[b]["duration"]
-    start = duration * 2 / 3
-    window = t >= start - 1e-9
-    norm_c = float(np.linalg.norm(Wc[-1]))
-    gap = float(np.linalg.norm(Wc[-1] - Wa[-1]))
-
-    def drift(W):
-        if t_final < duration - 1e-9 or not window.any():
-            return None
-        i0 = int(np.argmax(window))
-        return float(np.linalg.norm(W[-1] - W[i0]) / max(np.linalg.norm(W[-1]), 1e-300))
-
-    out = {
-        "status": status,
-        "reason": reason,
-        "name": problem.configs[b]["name"],
-        "t_final": t_final,
-        "x_final": arrays["x"][-1, b].tolist(),
-        "critic_weights": Wc[-1].tolist(),
-        "actor_weights": Wa[-1].tolist(),
-        "weight_gap": gap,
-        "weight_gap_relative": gap / norm_c if norm_c > 0 else None,
-        "weight_drift": {"from": start, "critic": drift(Wc), "actor": drift(Wa)},
-        "bellman_error_final": float(arrays["delta"][-1, b]),
-        "cost": float(arrays["J"][-1, b]),
-        **stats,
-        "wall_seconds": wall,
-        "versions": versions(),
-    }
-    basis = L.basis
-    if hasattr(basis, "exponents"):
-        out["basis_exponents"] = basis.exponents.tolist()
-        out["basis_coefficients"] = basis.coefficients.tolist()
-    if L.task.reference_dim:
-        k = L.plant.state_dim // 2
-        if status == "completed" and window.any():
-            e = arrays["e"][window, b, :k]
-            out["error_band"] = {"from": start, "min": e.min(0).tolist(), "max": e.max(0).tolist(),
-                                 "abs_max": float(np.abs(e).max())}
-        else:
-            out["error_band"] = None
-    return out
+from .tblog import RunLogger, close_run, final_metrics, histogram_every, log_sample, open_run
 
 
 def resample_points(learner: OnlineActorCritic, index: int) -> bool:
@@ -261,7 +40,6 @@ def resample_points(learner: OnlineActorCritic, index: int) -> bool:
     """
     return learner.extrapolation is not None and learner.extrapolation.at_log_time(index)
 
-
 class Interrupted(Exception):
     """Raised (from a signal handler) to stop a run cleanly, as Ctrl-C does.
 
@@ -272,7 +50,6 @@ class Interrupted(Exception):
     def __init__(self, signum: int):
         super().__init__(f"signal {signum}")
         self.signum = signum
-
 
 def train(cfg: dict, out_dir: str | Path = "runs", progress: bool | None = None, basis=None) -> Path:
     """Run one config and write its run folder.
@@ -293,26 +70,6 @@ def train(cfg: dict, out_dir: str | Path = "runs", progress: bool | None = None,
     (run_dir / "config.yaml").write_text(dump(cfg))
     return _run(problem, cfg, run_dir, None, progress)
 
-
-def plugin_roots(path: list[str], components: dict) -> list[str]:
-    """``plugin_path`` extended by the folder each plugin module was imported from, so that
-    a run folder's config.yaml finds its plugins again from any working directory.
-
-    Args:
-        path: the config's ``plugin_path``.
-        components: :attr:`mwmr_torch.build.Problem.components`.
-    """
-    roots = list(path)
-    for origin in components.values():
-        file = origin.get("file")
-        if file:
-            root = Path(file).parent
-            for _ in range(origin["module"].count(".") + (Path(file).name == "__init__.py")):
-                root = root.parent  # a package's root is above the module's own folder
-            roots.append(str(root))
-    return list(dict.fromkeys(roots))
-
-
 def given_basis(basis) -> dict:
     """What a checkpoint keeps of a basis passed from Python: class, size and state.
 
@@ -322,7 +79,6 @@ def given_basis(basis) -> dict:
     inner = getattr(basis, "module", basis)
     return {"class": f"{type(inner).__module__}.{type(inner).__qualname__}", "size": int(basis.size),
             "state": {k: v.detach().cpu().clone() for k, v in basis.state_dict().items()}}
-
 
 def _check_given_basis(saved: dict | None, problem: Problem, run_dir: Path) -> None:
     """Resume with the same φ: a run whose basis came from Python needs that basis again."""
@@ -336,7 +92,6 @@ def _check_given_basis(saved: dict | None, problem: Problem, run_dir: Path) -> N
     if not same:
         raise CheckpointError(f"the given basis ({now['class']}, N = {now['size']}) is not the one {run_dir} ran with "
                               f"({saved['class']}, N = {saved['size']}, same parameters)")
-
 
 def resume(run_dir: str | Path, progress: bool | None = None, basis=None) -> Path:
     """Continue an interrupted (or killed) run from its last checkpoint, in the same folder.
@@ -375,7 +130,6 @@ def resume(run_dir: str | Path, progress: bool | None = None, basis=None) -> Pat
     _check_given_basis(saved, problem, run_dir)
     return _run(problem, cfg, run_dir, ck, progress)
 
-
 def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, progress: bool | None) -> Path:
     """Integrate from log time to log time, logging, checkpointing, and finish the folder."""
     L, solver, trainer = problem.learner, problem.solver, problem.trainer
@@ -389,9 +143,13 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
     logger = RunLogger(run_dir, purge_step=int(round(ck.state.t * 1000)) + 1 if ck else None)
     recorder = Recorder(ck.rows if ck else None)
 
+    every_hist = histogram_every(len(times))
+    if ck is None:
+        open_run(logger, cfg, L.task.error_dim, tracking)
+
     def record(t, y):
         sample = recorder.add(t, L, y)
-        log_sample(logger, t, sample, tracking)
+        log_sample(logger, t, sample, tracking, histograms=(len(recorder.rows["t"]) - 1) % every_hist == 0)
         return sample
 
     status, reason, t_diverged, io_error, saved_t = "completed", None, None, None, ck.state.t if ck else 0.0
@@ -410,6 +168,8 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
             else:
                 state, start = ck.state, ck.next_index
                 torch.set_rng_state(ck.rng)
+                if ck.extra and "device_rng" in ck.extra and state.y.is_cuda:  # the device's generator too
+                    torch.cuda.set_rng_state(ck.extra["device_rng"], state.y.device)
                 if trainer is not None and ck.extra:
                     trainer.load_state_dict(ck.extra["trainer"])
                 resample_points(L, start)  # the points the checkpoint's derivative was taken with
@@ -474,11 +234,8 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
             last_good.save(run_dir)
         atomic_write(run_dir / "trajectory.npz", lambda fh: np.savez_compressed(fh, **arrays))
         if status != "interrupted":
-            metrics = {"final/weight_gap": summary["weight_gap"], "final/cost": summary["cost"],
-                       "final/completed": float(status == "completed")}
-            if summary.get("error_band"):
-                metrics["final/error_band_abs_max"] = summary["error_band"]["abs_max"]
-            logger.hparams(cfg, metrics)
+            logger.hparams(cfg, final_metrics(summary))
+        close_run(logger, summary, int(round(summary["t_final"] * 1000)))
     except WriteError as exc:  # the end itself could not be written: resumable from the disk's checkpoint
         io_error = io_error or exc
         summary.update(status="interrupted", reason=f"{exc}; the checkpoint on disk (t = {saved_t:g} s) is kept: resume it")
@@ -497,11 +254,12 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
         raise Interrupted(signum)
     return run_dir
 
-
 def _snapshot(state, next_index: int, recorder: "Recorder", wall: float, trainer=None, basis=None) -> Checkpoint:
     s = SolverState(t=state.t, y=state.y, dt=state.dt, f=state.f, stats=SolverStats(**state.stats.as_dict()))
     extra = {"trainer": trainer.state_dict()} if trainer is not None else {}
     if basis is not None:
         extra["given_basis"] = basis
+    if state.y.is_cuda:  # the random state of the device the run lives on, besides the CPU's
+        extra["device_rng"] = torch.cuda.get_rng_state(state.y.device)
     return Checkpoint(s, next_index, recorder.rows, wall, torch.get_rng_state(), n_rows=len(recorder.rows["t"]),
                       extra=extra or None)

@@ -35,13 +35,18 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
+from .atomic import atomic_write
 from .build import IGNORED_FOR_BATCH, build, per_member_keys
-from .config import ConfigError, apply_overrides, dump, load, parse_yaml
+from .config import ConfigError, dump, load, parse_yaml
 from .engine import simulate as simulate_batch
-from .runner import Recorder, log_sample, log_times, new_run_dir, resample_points, summarize, write_json
+from .engine import log_times
+from .recorder import Recorder, summarize
+from .rundir import new_run_dir, write_json
+from .runner import resample_points
 from .solvers import Status
-from .tblog import RunLogger
+from .tblog import RunLogger, close_run, final_metrics, histogram_every, log_sample, open_run
 
 SWEEP_KEYS = {"name", "base", "set", "grid", "zip", "seeds", "plot"}
 METRICS = ("status", "error_band_abs_max", "weight_gap_relative", "critic_drift", "cost", "nfev", "wall_seconds")
@@ -189,11 +194,16 @@ def _write_member(parent: Path, index: int, swept: dict, cfg: dict, problem, arr
     summary = summarize(problem, arrays, status, reason, stats, wall, member=member)
     summary.update({"t_diverged": t_diverged, "batch_size": batch, "swept": swept})
     member_arrays = {k: (v if k == "t" else v[:, member:member + 1]) for k, v in arrays.items()}
-    np.savez_compressed(run_dir / "trajectory.npz", **member_arrays)
+    atomic_write(run_dir / "trajectory.npz", lambda fh: np.savez_compressed(fh, **member_arrays))
     logger = RunLogger(run_dir)
     tracking = problem.learner.task.reference_dim > 0
+    open_run(logger, cfg, problem.learner.task.error_dim, tracking)
+    every = histogram_every(len(arrays["t"]))
     for k, t in enumerate(arrays["t"]):
-        log_sample(logger, t, {key: v[k] for key, v in member_arrays.items()}, tracking)
+        log_sample(logger, t, {key: v[k] for key, v in member_arrays.items()}, tracking, histograms=k % every == 0)
+    # one row per member in the HPARAMS tab of `tensorboard --logdir SWEEP_DIR`
+    logger.hparams(cfg, final_metrics(summary))
+    close_run(logger, summary, int(round(summary["t_final"] * 1000)))
     logger.close()
     write_json(run_dir / "summary.json", summary)
     band = summary.get("error_band") or {}
@@ -291,7 +301,7 @@ BACKENDS = ("local", "ray")
 
 
 def sweep(path: str | Path, out_dir: str | Path = "runs", batch: bool = True, log=print,
-          backend: str = "local", address: str | None = None) -> Path:
+          backend: str = "local", address: str | None = None, progress: bool | None = None) -> Path:
     """Run a sweep file; returns the sweep folder.
 
     Each group of compatible members is one job: run here one after another (``local``) or
@@ -305,6 +315,7 @@ def sweep(path: str | Path, out_dir: str | Path = "runs", batch: bool = True, lo
         log: where progress lines go.
         backend: ``"local"`` or ``"ray"``.
         address: Ray cluster address (``ray`` backend; None starts a local instance).
+        progress: a progress bar over the members as they are written (None: only on a terminal).
     """
     if backend not in BACKENDS:
         raise ConfigError("", f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
@@ -320,6 +331,7 @@ def sweep(path: str | Path, out_dir: str | Path = "runs", batch: bool = True, lo
     jobs = _local_jobs(group_cfgs, log) if backend == "local" else _ray_jobs(group_cfgs, log, address)
     sweep_dir = None
     rows = [None] * len(members)
+    bar = tqdm(total=len(members), unit="member", desc=spec["name"], disable=progress is False if progress is not None else None)
     for g, (results, reran) in jobs:
         sweep_dir = sweep_dir or new_run_dir(out_dir, spec["name"])  # after the jobs could start
         if reran:
@@ -327,6 +339,9 @@ def sweep(path: str | Path, out_dir: str | Path = "runs", batch: bool = True, lo
         for (arrays, fate, stats, wall, b, size), i in zip(results, index[g]):
             p = problems[g] if not reran else build([members[i][1]])  # the layout and basis of the summaries
             rows[i] = _write_member(sweep_dir, i, members[i][0], members[i][1], p, arrays, fate, stats, wall, b, size)
+            bar.update(1)
+            bar.set_postfix_str(f"{rows[i]['status']} {rows[i]['run']}", refresh=False)
+    bar.close()
     _tables(sweep_dir, rows)
     if spec.get("plot"):
         _plot(sweep_dir, rows, spec["plot"])

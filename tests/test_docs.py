@@ -4,14 +4,14 @@ import inspect
 import pytest
 
 import mwmr_torch
-from mwmr_torch import (atomic, build, checkpoint, compare, components, config, controllers, diagnostics, engine, lqr,
+from mwmr_torch import (atomic, build, recorder, rundir, checkpoint, compare, components, config, controllers, diagnostics, engine, lqr,
                         metrics, registry, report, runner, sweep, tblog)
 from mwmr_torch.solvers import judge, make_solver, verdict
 from mwmr_torch.solvers.controller import IntegralController
 
 PUBLIC = sorted(set(mwmr_torch.__all__))
 EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, config.apply_overrides,
-         runner.train, runner.resume, runner.new_run_dir, runner.summarize, runner.log_times, make_solver,
+         runner.train, runner.resume, rundir.new_run_dir, recorder.summarize, engine.log_times, make_solver,
          tblog.RunLogger, checkpoint.Checkpoint, compare.compare, compare.run_controller, compare.run_learner,
          compare.metrics, compare.ac29_config, diagnostics.excitation, diagnostics.theorem1_gains, diagnostics.care,
          diagnostics.linearized_error_system, diagnostics.lqr_tracking, report.report, report.load_run,
@@ -19,7 +19,7 @@ EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, c
          sweep.sweep, sweep.run_group, sweep.simulate, compare.trained_basis, compare.baselines, sweep.safe_name,
          registry.Registry, registry.Registry.register, registry.Registry.resolve, registry.create,
          registry.import_plugin, engine.simulate, build.per_member_keys, build.resolve_components,
-         runner.plugin_roots, runner.given_basis, atomic.atomic_write, atomic.WriteError, metrics.metrics, lqr.care,
+         rundir.plugin_roots, runner.given_basis, atomic.atomic_write, atomic.WriteError, metrics.metrics, lqr.care,
          lqr.linearized_error_system, judge, verdict, IntegralController, IntegralController.propose,
          checkpoint.read, config.check_device] + [getattr(controllers, n) for n in controllers.__all__] + [
          r._builtins[n] for r in (*components.REGISTRIES.values(), components.CONTROLLERS) for n in r.names()]

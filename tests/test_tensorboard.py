@@ -1,0 +1,105 @@
+"""What a run's event file holds, read back with TensorBoard's own loaders: the custom-scalars
+layout, the config and summary as text, weight histograms, hparams — for train, a sweep's
+members (one HParams row each) and compare's sub-runs."""
+import json
+
+import pytest
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
+from tensorboard.plugins.custom_scalar import layout_pb2
+
+from conftest import CONFIGS, cli
+
+
+def events(run):
+    (f,) = run.glob("events.out.tfevents*")
+    return list(EventFileLoader(str(f)).Load())
+
+
+def layout(run):
+    """The custom-scalars layout: {category: {chart title: [tag regexes]}}."""
+    for ev in events(run):
+        for v in ev.summary.value:
+            if v.metadata.plugin_data.plugin_name == "custom_scalars":
+                pb = layout_pb2.Layout()
+                pb.ParseFromString(v.tensor.string_val[0])
+                return {c.title: {ch.title: list(ch.multiline.tag) for ch in c.chart} for c in pb.category}
+    return None
+
+
+def texts(run):
+    acc = EventAccumulator(str(run), size_guidance={"tensors": 0})
+    acc.Reload()
+    return {tag: [e.tensor_proto.string_val[0].decode() for e in acc.Tensors(tag)] for tag in acc.Tags()["tensors"]
+            if tag.endswith("/text_summary")}
+
+
+@pytest.fixture(scope="module")
+def tracking_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs")
+    r = cli("train", str(CONFIGS / "repro_rho_pos.yaml"), "--set", "duration=2", "--out", str(out), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    (run,) = out.iterdir()
+    return run
+
+
+def test_train_run_holds_the_layout_texts_histograms_and_hparams(tracking_run):
+    charts = layout(tracking_run)
+    assert charts["critic"]["Ŵc: every weight"] == [r"^critic/W\d+$"]
+    assert charts["actor"]["Ŵa: every weight"] == [r"^actor/W\d+$"]
+    assert charts["tracking"]["position errors e_q"] == ["^tracking/e1$", "^tracking/e2$", "^tracking/e3$"]
+    assert charts["tracking"]["q2 and its reference"] == ["^tracking/q2$", "^tracking/q2_ref$"]
+    assert charts["control"]["plant input τ"] == [r"^control/tau\d+$"]
+    assert r"^critic/bellman_error_points_rms$" in charts["critic"]["Bellman error δ, and its RMS at the extrapolation points"]
+    acc = EventAccumulator(str(tracking_run), size_guidance={"histograms": 0, "scalars": 0})
+    acc.Reload()
+    scalars = set(acc.Tags()["scalars"])
+    import re
+    for chart in charts.values():  # every chart's regexes match logged tags
+        for regexes in chart.values():
+            if "points_rms" not in regexes[-1]:
+                assert any(re.match(rx, tag) for rx in regexes for tag in scalars), regexes
+    hist = acc.Histograms("critic/weights")
+    assert 20 <= len(hist) <= 110 and hist[0].histogram_value.num == 51  # ~100 per run, 51 weights each
+    t = texts(tracking_run)
+    assert "name: repro_rho_pos" in t["config/text_summary"][0]
+    summary = json.loads((tracking_run / "summary.json").read_text())
+    assert '"status": "completed"' in t["summary/text_summary"][0] and str(summary["nfev"]) in t["summary/text_summary"][0]
+    plugins = {v.metadata.plugin_data.plugin_name for ev in events(tracking_run) for v in ev.summary.value}
+    assert {"hparams", "custom_scalars", "text", "histograms"} <= plugins
+
+
+def test_sweep_members_are_rows_of_one_hparams_table(tmp_path):
+    f = tmp_path / "s.yaml"
+    f.write_text(f"name: hp\nbase: {CONFIGS / 'vl2010_nonlinear.yaml'}\nset: {{duration: 0.3}}\n"
+                 "grid: {critic.eta_c: [5.0, 10.0, 20.0]}\n")
+    r = cli("sweep", str(f), "--out", str(tmp_path / "out"))
+    assert r.returncode == 0, r.stderr
+    (sweep_dir,) = (tmp_path / "out").iterdir()
+    members = sorted(p for p in sweep_dir.iterdir() if p.is_dir())
+    from tensorboard.plugins.hparams import plugin_data_pb2
+
+    seen = []
+    for m in members:
+        assert layout(m) is not None and "config/text_summary" in texts(m)
+        for ev in events(m):
+            for v in ev.summary.value:
+                if v.tag == "_hparams_/session_start_info":
+                    data = plugin_data_pb2.HParamsPluginData.FromString(v.metadata.plugin_data.content)
+                    seen.append(data.session_start_info.hparams["critic.eta_c"].number_value)
+    assert sorted(seen) == [5.0, 10.0, 20.0]  # one hparams session per member, with its own swept value
+
+
+def test_compare_sub_runs_have_the_layout_and_a_row_each(tmp_path):
+    r = cli("compare", str(CONFIGS / "compare_rho_pos.yaml"), "--set", "duration=1", "--set", "compare.controllers=[pd, lqr]",
+            "--out", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    (run,) = tmp_path.iterdir()
+    subs = sorted(p for p in run.iterdir() if p.is_dir())
+    assert [p.name for p in subs] == ["LQR", "PD", "actor_critic__29", "learned__this_paper"]
+    table = json.loads((run / "comparison.json").read_text())["controllers"]
+    for sub in subs:
+        assert layout(sub)["control"]["plant input τ"] == [r"^control/tau\d+$"]
+        (metrics,) = texts(sub)["metrics/text_summary"]
+        name = next(n for n in table if "".join(ch if ch.isalnum() else "_" for ch in n).strip("_") == sub.name)
+        assert json.loads("\n".join(line[4:] for line in metrics.splitlines()))["ISE"] == table[name]["ISE"]
