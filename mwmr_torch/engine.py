@@ -132,7 +132,11 @@ def _shared(f, solver, out, times, start, sample, alive, last, lead, blowup) -> 
         try:
             while out.state.t < times[i]:
                 out.state = solver.step(rhs, out.state, times[i])
-                codes = judge(out.state.y, lead, blowup).tolist()
+                y = out.state.y
+                total, peak = torch.stack((y.sum(), y[:, :lead].abs().max())).tolist()  # one host read a step
+                if math.isfinite(total) and peak <= blowup:
+                    continue
+                codes = judge(y, lead, blowup).tolist()  # which members, only when one is bad
                 for b, code in enumerate(codes):
                     if code and alive[b]:
                         _stop(out, b, Status(code), out.state.t,
