@@ -17,7 +17,7 @@ from .reference import HarmonicReference
 from .solvers import RK4, Dopri5, Euler, Solver, SolverState, SolverStats, StepSizeUnderflow, make_solver
 from .tasks import RegulationTask, TrackingTask
 
-__version__ = "0.1.0"
+from ._version import __version__  # noqa: E402
 
 __all__ = [
     "Actor", "ActorLaw", "Basis", "BellmanTrainer", "ControlAffinePlant", "Cost", "Critic", "CriticLaw", "Dopri5", "Euler",

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from . import __version__
+from ._version import __version__
 from .atomic import atomic_write
 from .solvers import SolverState, SolverStats
 

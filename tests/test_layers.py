@@ -1,5 +1,5 @@
 """Layering: the package's import graph (every import, lazy ones inside functions included)
-has no cycle."""
+has no cycle, and no module imports from a layer above its own."""
 import ast
 from pathlib import Path
 
@@ -63,3 +63,30 @@ def test_low_layers_import_nothing_above_them():
     graph = import_graph()
     for low in ("mwmr_torch.registry", "mwmr_torch.config", "mwmr_torch.atomic", "mwmr_torch.lqr"):
         assert graph[low] <= {"mwmr_torch.config"}, (low, graph[low])
+
+
+#: the layers, lowest first: a module may import from its own layer and the ones below
+LAYERS = [
+    # values and plumbing
+    ["_version", "config", "values", "registry", "atomic"],
+    # the model: plants, bases, tasks, cost, laws, the learner; the steppers; the LQR pieces
+    ["solvers", "solvers.base", "solvers.controller", "solvers.dopri5", "solvers.fixed", "solvers.per_member",
+     "plants", "plants.base", "plants.linear", "plants.mecanum", "plants.vl2010", "bases", "bases.base",
+     "bases.mlp", "bases.polynomial", "bases.training", "reference", "tasks", "cost", "laws", "probing", "critic",
+     "actor", "extrapolation", "learner", "lqr"],
+    # assembly, the engine, controllers, records
+    ["controllers", "controllers.base", "controllers.classic", "controllers.learned", "controllers.robust_nn_pd",
+     "components", "build", "engine", "metrics", "checkpoint", "tblog", "rundir", "recorder"],
+    # the applications
+    ["runner", "sweep", "compare", "diagnostics", "report", "evaluate"],
+    # entry points and the public API
+    ["cli", ""],
+]
+
+
+def test_every_module_has_a_layer_and_imports_only_downwards():
+    graph = import_graph()
+    layer = {("mwmr_torch." + m).rstrip("."): i for i, mods in enumerate(LAYERS) for m in mods}
+    assert set(graph) == set(layer), set(graph) ^ set(layer)
+    upward = [(u, v) for u, deps in graph.items() for v in deps if layer[v] > layer[u]]
+    assert upward == [], upward
