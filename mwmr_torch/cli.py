@@ -4,8 +4,9 @@
     mwmr-torch train --resume RUN_DIR
     mwmr-torch report RUN_DIR
     mwmr-torch diagnose RUN_DIR [--window S]
+    mwmr-torch evaluate RUN_DIR [--duration T] [--lqr]
     mwmr-torch table RUN_DIR...
-    mwmr-torch sweep SWEEP.yaml [--out DIR] [--no-batch] [--backend local|ray] [--address ADDR]
+    mwmr-torch sweep SWEEP.yaml [--out DIR] [--no-batch] [--backend local|ray] [--address ADDR] [--no-progress]
     mwmr-torch compare CONFIG.yaml [--set ...] [--out DIR] [--frozen RUN_DIR]
 """
 from __future__ import annotations
@@ -49,8 +50,13 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--backend", choices=("local", "ray"), default="local",
                     help="where the jobs (one per batch) run: here, or on Ray (pip install 'mwmr-torch[ray]')")
     sw.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray instance)")
+    sw.add_argument("--no-progress", action="store_true", help="hide the progress bar over members")
     tb = sub.add_parser("table", help="a markdown table of run folders' summaries")
     tb.add_argument("run_dirs", nargs="+", help="run folders (or folders holding run folders)")
+    ev = sub.add_parser("evaluate", help="roll out a finished run's frozen actor (and the LQR) and score it by (14)")
+    ev.add_argument("run_dir", help="a completed run folder")
+    ev.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the run's duration)")
+    ev.add_argument("--lqr", action="store_true", help="require the LQR comparison (Mecanum tracking runs)")
     d = sub.add_parser("diagnose", help="persistence of excitation per window and Theorem 1's gain conditions")
     d.add_argument("run_dir", help="a run folder written by train")
     d.add_argument("--window", type=float, default=10.0, help="window length in simulated seconds (default 10)")
@@ -116,6 +122,21 @@ def _diagnose(args) -> int:
     return 0
 
 
+def _evaluate(args) -> int:
+    from .evaluate import evaluate
+
+    out = evaluate(args.run_dir, args.duration, lqr=True if args.lqr else None)
+    for who in ("learned", "lqr"):
+        if who in out:
+            r = out[who]
+            print(f"{who:>8}: cost {r['cost']:.6g}  band {r['band']:.4g}  ise {r['ise']:.4g}  peak |τ| {r['peak_tau']:.4g}"
+                  f"  ({r['status']})")
+    if "ratio" in out:
+        print(f"   ratio: {out['ratio']:.4f}  (learned cost / LQR cost)")
+    print(f"{args.run_dir.rstrip('/')}/evaluation.json")
+    return 0
+
+
 def _report(args) -> int:
     from .report import report
 
@@ -128,7 +149,7 @@ def _sweep(args) -> int:
     from .sweep import sweep
 
     out = sweep(args.sweep, args.out, batch=not args.no_batch, log=lambda s: print(s, file=sys.stderr),
-                backend=args.backend, address=args.address)
+                backend=args.backend, address=args.address, progress=False if args.no_progress else None)
     print((out / "sweep.md").read_text())
     print(out)
     return 0
@@ -182,7 +203,7 @@ def _train(args) -> int:
 
 
 COMMANDS = {"train": _train, "report": _report, "diagnose": _diagnose, "table": _table, "sweep": _sweep,
-            "compare": _compare}
+            "compare": _compare, "evaluate": _evaluate}
 
 
 def _raise_interrupted(signum, frame):

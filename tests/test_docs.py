@@ -6,6 +6,7 @@ import pytest
 import mwmr_torch
 from mwmr_torch import (atomic, build, recorder, rundir, checkpoint, compare, components, config, controllers, diagnostics, engine, lqr,
                         metrics, registry, report, runner, sweep, tblog)
+from mwmr_torch import evaluate as evaluation
 from mwmr_torch.solvers import judge, make_solver, verdict
 from mwmr_torch.solvers.controller import IntegralController
 
@@ -21,7 +22,7 @@ EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, c
          registry.import_plugin, engine.simulate, build.per_member_keys, build.resolve_components,
          rundir.plugin_roots, runner.given_basis, atomic.atomic_write, atomic.WriteError, metrics.metrics, lqr.care,
          lqr.linearized_error_system, judge, verdict, IntegralController, IntegralController.propose,
-         checkpoint.read, config.check_device] + [getattr(controllers, n) for n in controllers.__all__] + [
+         checkpoint.read, config.check_device, evaluation.evaluate, evaluation.rollout] + [getattr(controllers, n) for n in controllers.__all__] + [
          r._builtins[n] for r in (*components.REGISTRIES.values(), components.CONTROLLERS) for n in r.names()]
 
 
@@ -119,3 +120,4 @@ def test_ci_installs_and_tests_exactly_as_the_readme_says():
     assert commands[0].startswith("python -m pip install") and commands[0] in ci
     assert commands[1] == "python -m pytest -q" and commands[1] in ci
     assert commands[2].startswith("mwmr-torch train configs/")
+    assert "`python -m pytest -q -m slow`" in readme and "python -m pytest -q -m slow" in ci  # the claims run in CI

@@ -1,0 +1,162 @@
+"""``mwmr-torch evaluate RUN_DIR``: the policy a run learned, judged on its own.
+
+The run's final actor Ŵa is frozen (no learning, no probing) and rolled out through the
+engine on the run's simulated plant (its slip), reference and initial state; for tracking
+runs on the Mecanum robot the LQR of the linearized error system for the run's (Q, R) runs
+under the same conditions. Both are scored by the cost (14),
+J = ∫₀ᵀ e^{−γt}(λ_M² + eᵀQe + uᵀRu) dt with u the feedback part of the input (τ = u + τ_r),
+integrated with the plant (band: max |e_q| over the last third of the logging grid; ise:
+∫‖e_q‖² dt; peak_tau: max |τ| over the run), and ``RUN_DIR/evaluation.json`` gets ``{"learned": {cost, band, ise, peak_tau}, "lqr": {…},
+"ratio": learned cost / LQR cost}``, also attached to the run's TensorBoard log.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .build import build
+from .compare import trained_basis
+from .config import load
+from .controllers import LQRController
+from .engine import log_times, simulate
+from .report import RunFolderError
+from .rundir import write_json
+
+def rollout(problem, control, duration: float) -> dict:
+    """The plant under a fixed feedback law, through the engine, with the cost (14) and the
+    ISE integrated as two more states (so they are exact to the solver's tolerance): samples
+    on the run's logging grid for the band.
+
+    Args:
+        problem: the built problem (plant, task, cost, initial state, solver).
+        control: ``control(t, x, xr) -> (u, τ_ff)``, both ``(B, m)``; u is the feedback part.
+        duration: seconds.
+
+    Returns:
+        ``{"t", "e", "tau", "cost", "ise", "status", "t_diverged"}`` (member 0; ``cost`` and
+        ``ise`` at the last good sample).
+    """
+    L = problem.learner
+    plant, task, cost = L.plant, L.task, L.cost
+    n, nr = plant.state_dim, task.reference_dim
+    k = task.error_dim // 2 if nr else task.error_dim  # the position errors (the whole state for regulation)
+    gamma = cost.discount.reshape(-1)[:1]
+
+    def rhs(t, y):
+        x, xr = y[:, :n], y[:, n:n + nr]
+        u, tff = control(t, x, xr)
+        z = task.z(x, xr)
+        e = z[:, :k]
+        dJ = torch.exp(-gamma * torch.as_tensor(t, dtype=y.dtype)).reshape(-1) * (cost.state_cost(z) + cost.control_cost(u))
+        return torch.cat((plant.dynamics(x, u + tff), task.reference_rhs(xr), dJ.reshape(-1, 1),
+                          (e * e).sum(-1, keepdim=True)), -1)
+
+    rows = []
+
+    def record(t, y):
+        x, xr = y[:, :n], y[:, n:n + nr]
+        u, tff = control(t, x, xr)
+        rows.append((t, task.z(x, xr)[0, :k].cpu().numpy(), (u + tff)[0].cpu().numpy(), y[0, -2:].cpu().numpy()))
+
+    cfg = problem.configs[0]
+    times = log_times(duration, cfg["logging"]["every"], [])
+    y0 = torch.cat((problem.y0[:1, : n + nr], problem.y0.new_zeros(1, 2)), -1)
+    solver = problem.solver
+    with torch.no_grad():
+        state = solver.init(rhs, 0.0, y0)
+        record(0.0, state.y)
+        out = simulate(rhs, solver, state, times, lambda i, t, y, alive: record(t, y), lead=n + nr,
+                       blowup=cfg["solver"]["blowup"])
+    t, e, tau, acc = (np.array(c) for c in zip(*rows))
+    return {"t": t, "e": e, "tau": tau, "cost": float(acc[-1, 0]), "ise": float(acc[-1, 1]),
+            "status": out.status[0], "t_diverged": out.t_diverged[0]}
+
+
+def _scores(r: dict) -> dict:
+    late = r["t"] >= r["t"][-1] * 2 / 3 - 1e-9
+    out = {"cost": r["cost"], "band": float(np.abs(r["e"][late]).max()), "ise": r["ise"],
+           "peak_tau": float(np.abs(r["tau"]).max()), "status": r["status"].label, "t_final": float(r["t"][-1])}
+    if r["status"].diverged:
+        out.update(cost=float("inf"), t_diverged=r["t_diverged"])
+    return out
+
+
+def evaluate(run_dir: str | Path, duration: float | None = None, lqr: bool | None = None) -> dict:
+    """Roll out a finished run's frozen actor (and the LQR) and write ``evaluation.json``.
+
+    Args:
+        run_dir: a completed run folder.
+        duration: seconds to roll out (the run's duration by default).
+        lqr: compare with the LQR (None: for Mecanum tracking runs, where it exists).
+
+    Returns:
+        The evaluation (as written to ``RUN_DIR/evaluation.json``).
+
+    Raises:
+        RunFolderError: not a completed run folder, a bad duration, or the LQR asked for a
+            run that is not Mecanum tracking.
+    """
+    run_dir = Path(run_dir)
+    try:
+        summary = json.loads((run_dir / "summary.json").read_text())
+    except (OSError, ValueError):
+        raise RunFolderError(f"{run_dir} has no readable summary.json: is it a run folder?") from None
+    if summary.get("status") != "completed":
+        raise RunFolderError(f"{run_dir} is {summary.get('status')}: evaluate needs a completed run")
+    cfg = load(run_dir / "config.yaml")
+    T = float(duration if duration is not None else cfg["duration"])
+    if not T > 0:
+        raise RunFolderError(f"--duration must be positive, got {T:g}")
+    mecanum = cfg["plant"]["kind"] == "mecanum3" and cfg["task"]["kind"] == "tracking"
+    if lqr and not mecanum:
+        raise RunFolderError(f"{run_dir} is not a tracking run of the Mecanum robot: it has no LQR of the "
+                             "linearized error system to compare with")
+    problem = build(dict(cfg, duration=T))
+    L = problem.learner
+    basis = trained_basis(run_dir, L.basis).to(problem.y0)
+    Wa = torch.as_tensor(summary["actor_weights"]).to(problem.y0).reshape(1, -1)
+
+    def learned(t, x, xr):  # (26) with the final Ŵa, no probing
+        z = L.task.z(x, xr)
+        _, G, tff = L.task.model(z)
+        _, dphi = basis.value_and_jacobian(z)
+        return L.actor.control(dphi @ G, Wa), tff
+
+    out = {"run": run_dir.name, "duration": T, "learned": _scores(rollout(problem, learned, T))}
+    if lqr is not False and mecanum:
+        Q = L.cost.Q.cpu().numpy()
+        R = np.linalg.inv(L.cost.R_inv.cpu().numpy())
+        ctrl = LQRController(L.task, Q, R).to(problem.y0)
+        out["lqr"] = {**_scores(rollout(problem, lambda t, x, xr: _feedback(ctrl, L, t, x, xr), T)),
+                      "P": ctrl.P.tolist()}
+        out["ratio"] = out["learned"]["cost"] / out["lqr"]["cost"]
+    write_json(run_dir / "evaluation.json", out)
+    _attach(run_dir, out)
+    return out
+
+
+def _feedback(ctrl, L, t, x, xr):
+    """An LQRController's τ split into its feedback part and τ_r."""
+    tau, _ = ctrl(t, x, xr, x[:, :0])
+    tff = L.task.steady_state_control(xr)
+    return tau - tff, tff
+
+
+def _attach(run_dir: Path, out: dict) -> None:
+    from .tblog import RunLogger
+
+    logger = RunLogger(run_dir)
+    values = {f"evaluate/{who}_{k}": v for who in ("learned", "lqr") if who in out
+              for k, v in out[who].items() if isinstance(v, float)}
+    if "ratio" in out:
+        values["evaluate/ratio"] = out["ratio"]
+    logger.scalars(int(round(out["duration"] * 1000)), values)
+    logger.text("evaluation", json.dumps({k: v for k, v in out.items() if k != "lqr"} | (
+        {"lqr": {k: v for k, v in out["lqr"].items() if k != "P"}} if "lqr" in out else {}), indent=2))
+    logger.close()
+
+
+__all__ = ["evaluate", "rollout"]

@@ -1,0 +1,146 @@
+"""mwmr-torch evaluate: a run's frozen actor and the LQR, scored by (14), against
+independent closed-loop computations (NumPy/SciPy code that shares nothing with the package)."""
+import json
+import math
+import sys
+
+import numpy as np
+import pytest
+import scipy.linalg
+from scipy.integrate import solve_ivp
+
+from mwmr_torch.config import load
+
+from conftest import CONFIGS, ROOT, cli
+
+T = 4.0
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    """A short learning run of the robot (ρ = +0.1); evaluated over T = 4 s."""
+    out = tmp_path_factory.mktemp("runs")
+    r = cli("train", str(CONFIGS / "repro_rho_pos.yaml"), "--set", "duration=1.0", "--out", str(out), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    (run,) = out.iterdir()
+    r = cli("evaluate", str(run), "--duration", str(T))
+    assert r.returncode == 0, r.stderr
+    assert "ratio" in r.stdout
+    return run, json.loads((run / "evaluation.json").read_text())
+
+
+def mecanum_by_hand(slip):
+    """(4)–(8) in NumPy at Table I: f̄v and ḡ at a state."""
+    m, l, rw, I_th, I_ph, mu = 10.0, 0.5, 0.05, 5.0, 0.1, 1.0
+    m1 = 4 * m * rw**2 / 9 + I_th * rw**2 / (9 * l**2) + I_ph
+    m2 = I_th * rw**2 / (9 * l**2) - 2 * m * rw**2 / 9
+    M = np.full((3, 3), m2) + (m1 - m2) * np.eye(3)
+
+    def H_inv(th):
+        return np.array([[np.sin(th + np.pi / 3), -np.cos(th + np.pi / 3), -l], [-np.sin(th), np.cos(th), -l],
+                         [np.sin(th - np.pi / 3), -np.cos(th - np.pi / 3), -l]])
+
+    def fv_g(s):
+        th, v = s[2], s[3:]
+        Hi = H_inv(th)
+        H = np.linalg.inv(Hi)
+        dHi = np.array([[np.cos(th + np.pi / 3), np.sin(th + np.pi / 3), 0], [-np.cos(th), -np.sin(th), 0],
+                        [np.cos(th - np.pi / 3), np.sin(th - np.pi / 3), 0]]) * v[2]
+        Hdot = -H @ dHi @ H  # d(H)/dt = −H (dH⁻¹/dt) H
+        fbar = Hdot @ Hi - mu * H @ np.linalg.solve(M, Hi)
+        return fbar @ v, rw * H @ np.linalg.inv(M)
+
+    return fv_g, M
+
+
+def lqr_cost_by_hand(cfg):
+    """The LQR of the linearized error system (SciPy's CARE), rolled out with solve_ivp on the
+    slipping robot from the config's x0; returns ∫e^{−γt}(eᵀQe + uᵀRu) dt over T (Q = I, R = I)."""
+    slip = cfg["plant"]["slip"]
+    fv_g, M = mecanum_by_hand(slip)
+    _, g0 = fv_g(np.zeros(6))
+    Hi0 = np.array([[np.sin(np.pi / 3), -np.cos(np.pi / 3), -0.5], [0, 1, -0.5], [-np.sin(np.pi / 3), -np.cos(np.pi / 3), -0.5]])
+    friction = -1.0 * np.linalg.inv(Hi0) @ np.linalg.solve(M, Hi0)  # −μ H M⁻¹ H⁻¹ at θ = 0 (μ = 1)
+    A = np.block([[np.zeros((3, 3)), np.eye(3)], [np.zeros((3, 3)), friction]])
+    B = np.vstack((np.zeros((3, 3)), g0))
+    P = scipy.linalg.solve_continuous_are(A, B, np.eye(6), np.eye(3))
+    a, w = np.array(cfg["task"]["reference"]["amplitude"]), np.array(cfg["task"]["reference"]["omega"])
+    gamma = cfg["cost"]["discount"]
+
+    def rhs(t, y):
+        x, J = y[:6], y[6]
+        xr = np.r_[a * np.cos(w * t), -a * w * np.sin(w * t)]
+        hr_v = -w**2 * xr[:3]
+        fv_r, g_r = fv_g(xr)
+        tau_r = np.linalg.solve(g_r, hr_v - fv_r)  # (11)
+        fv, g = fv_g(x)
+        e = x - xr
+        u = -g.T @ (P @ e)[3:]  # R = I: u = −R⁻¹ gᵀ P e, g = (0; ḡ)
+        acc = (1 - slip) * (fv + g @ (u + tau_r))
+        return np.r_[x[3:], acc, np.exp(-gamma * t) * (e @ e + u @ u)]
+
+    sol = solve_ivp(rhs, (0, T), np.r_[cfg["plant"]["x0"], 0.0], rtol=1e-10, atol=1e-12)
+    return float(sol.y[6, -1]), P
+
+
+def test_lqr_cost_matches_a_hand_built_rollout(finished):
+    run, ev = finished
+    cfg = load(run / "config.yaml")
+    J, P = lqr_cost_by_hand(cfg)
+    np.testing.assert_allclose(np.array(ev["lqr"]["P"]), P, rtol=1e-8, atol=1e-8)
+    assert ev["lqr"]["cost"] == pytest.approx(J, rel=1e-6)
+    assert ev["duration"] == T and ev["lqr"]["status"] == "completed"
+
+
+def test_learned_cost_matches_the_numpy_loop_with_learning_switched_off(finished):
+    """The frozen actor = the paper's loop (benchmarks/numpy_baseline.py, NumPy + SciPy) with
+    every gain zero, no probing and the run's final weights: its J(T) is the learned cost."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from numpy_baseline import simulate
+
+    run, ev = finished
+    s = json.loads((run / "summary.json").read_text())
+    sets = [f"duration={T}", "probing.kind=none", "critic.eta_c=0", "actor.eta_a1=0", "actor.eta_a2=0", "actor.eta_a=0",
+            f"critic.W0={s['critic_weights']}", f"actor.W0={s['actor_weights']}", "solver.rtol=1e-10", "solver.atol=1e-12"]
+    cfg = load(run / "config.yaml", sets)
+    t = np.linspace(0.0, T, 4001)
+    sol, _ = simulate(cfg, t)
+    J = sol.y[-1]  # the loop's undiscounted ∫U dt; by parts, ∫e^{−γt}dJ = e^{−γT}J(T) + γ∫e^{−γt}J dt
+    g = cfg["cost"]["discount"]
+    trap = getattr(np, "trapezoid", None) or np.trapz
+    discounted = np.exp(-g * T) * J[-1] + g * trap(np.exp(-g * t) * J, t)
+    assert ev["learned"]["cost"] == pytest.approx(discounted, rel=1e-6)
+    assert ev["learned"]["status"] == "completed" and math.isfinite(ev["ratio"])
+    assert ev["ratio"] == pytest.approx(ev["learned"]["cost"] / ev["lqr"]["cost"])
+
+
+def test_evaluate_is_attached_to_tensorboard(finished):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    run, ev = finished
+    acc = EventAccumulator(str(run))
+    acc.Reload()
+    assert {"evaluate/ratio", "evaluate/learned_cost", "evaluate/lqr_cost"} <= set(acc.Tags()["scalars"])
+    assert acc.Scalars("evaluate/ratio")[-1].value == pytest.approx(ev["ratio"], rel=1e-6)
+
+
+def test_evaluate_refuses_unfinished_runs_and_an_lqr_that_does_not_exist(tmp_path, finished):
+    run, _ = finished
+    s = json.loads((run / "summary.json").read_text())
+    half = tmp_path / "half"
+    half.mkdir()
+    (half / "config.yaml").write_text((run / "config.yaml").read_text())
+    (half / "summary.json").write_text(json.dumps(dict(s, status="interrupted")))
+    r = cli("evaluate", str(half))
+    assert r.returncode == 2 and "is interrupted" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not (half / "evaluation.json").exists()
+    r = cli("train", str(CONFIGS / "vl2010_nonlinear.yaml"), "--set", "duration=0.5", "--out", str(tmp_path / "vl"),
+            "--no-progress")
+    assert r.returncode == 0
+    (vl,) = (tmp_path / "vl").iterdir()
+    r = cli("evaluate", str(vl), "--lqr")
+    assert r.returncode == 2 and "not a tracking run of the Mecanum robot" in r.stderr
+    r = cli("evaluate", str(vl))  # a regulation run: the learned policy alone
+    assert r.returncode == 0, r.stderr
+    out = json.loads((vl / "evaluation.json").read_text())
+    assert "lqr" not in out and out["learned"]["status"] == "completed" and out["learned"]["cost"] > 0
