@@ -1,0 +1,69 @@
+"""Every command the README and docs show runs as written (shortened where the full run is a
+slow claim), and every config file they name exists and loads: examples that cannot rot."""
+import re
+import shlex
+from pathlib import Path
+
+import pytest
+
+from mwmr_torch.config import load
+
+from conftest import ROOT, cli
+
+DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), *sorted((ROOT / "examples").glob("*/README.md"))]
+
+
+def shell_commands():
+    """``mwmr-torch …`` lines of the docs' ```bash blocks (comments stripped; loops with
+    shell variables skipped), as (document, argv)."""
+    out = []
+    for doc in DOCS:
+        for block in re.findall(r"```bash\n(.*?)```", doc.read_text(), re.S):
+            for line in block.splitlines():
+                line = line.split("#", 1)[0].strip().replace("runs/<run folder>", "RUN_DIR")
+                if line.startswith("mwmr-torch ") and "$" not in line and not line.endswith("\\"):
+                    out.append((doc.relative_to(ROOT).as_posix(), shlex.split(line)[1:]))
+    return out
+
+
+COMMANDS = shell_commands()
+# a compiled run pays torch.compile's ~40–80 s cold start: behind the slow marker
+PARAMS = [pytest.param(d, a, marks=pytest.mark.slow) if "solver.compile=true" in a else (d, a) for d, a in COMMANDS]
+
+
+def test_the_docs_show_commands():
+    assert ("README.md", ["train", "configs/repro_rho_pos.yaml"]) in COMMANDS  # the main job
+    assert len(COMMANDS) >= 6
+
+
+@pytest.mark.parametrize("doc,argv", PARAMS, ids=[f"{d}:{' '.join(a)}" for d, a in COMMANDS])
+def test_documented_command_runs(tmp_path, doc, argv):
+    """Shortened to 0.3 s simulated (the full runs are the slow tests' claims); a RUN_DIR or
+    ``runs/<run folder>`` placeholder gets a fresh short run of the robot."""
+    argv = list(argv)
+    if "RUN_DIR" in argv or argv[0] == "table":  # a folder the docs' earlier commands would have made
+        r = cli("train", "configs/repro_rho_pos.yaml", "--set", "duration=0.3", "--out", str(tmp_path / "r"),
+                "--no-progress", cwd=ROOT)
+        assert r.returncode == 0, r.stderr
+        (run,) = (tmp_path / "r").iterdir()
+        argv = [str(run) if a == "RUN_DIR" else a for a in argv]
+        if argv[0] == "table":
+            argv = ["table", str(tmp_path / "r")]
+    if argv[0] in ("train", "compare") and "--resume" not in argv:
+        argv += ["--set", "duration=0.3", "--out", str(tmp_path / "out")]
+        argv += ["--no-progress"] if argv[0] == "train" else []
+    r = cli(*argv, cwd=ROOT, timeout=900)
+    assert r.returncode == 0, (doc, argv, r.stderr[-2000:])
+
+
+def test_every_config_the_docs_name_exists_and_loads():
+    named = set()
+    for doc in DOCS:
+        named |= set(re.findall(r"\b((?:configs|examples|tests/data)/[\w/.-]+\.yaml)\b", doc.read_text()))
+    assert "configs/repro_rho_pos.yaml" in named and "examples/two_link/two_link.yaml" in named
+    for path in sorted(named):
+        if "sweeps/" in path:
+            assert (ROOT / path).is_file(), path
+            continue
+        cfg = load(ROOT / path)
+        assert cfg["duration"] > 0, path
