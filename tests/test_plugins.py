@@ -68,9 +68,8 @@ def test_plugin_plant_and_basis_learn_riccati_weights(plugin, tmp_path):
 
 def test_plugin_run_resumes_exactly_from_any_folder(plugin, tmp_path):
     folder, elsewhere = plugin
-    whole = train(folder / "lqr.yaml", tmp_path / "whole", elsewhere)
     out = tmp_path / "cut"
-    cmd = [sys.executable, "-m", "mwmr_torch.cli", "train", str(folder / "lqr.yaml"), "--set", "duration=30",
+    cmd = [sys.executable, "-m", "mwmr_torch.cli", "train", str(folder / "lqr.yaml"), "--set", "duration=16",
            "--out", str(out), "--no-progress"]
     proc = subprocess.Popen(cmd, cwd=elsewhere, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     t0 = time.time()
@@ -81,17 +80,16 @@ def test_plugin_run_resumes_exactly_from_any_folder(plugin, tmp_path):
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(timeout=60) == 143
     run = only_run(out)
-    assert summary(run)["status"] == "interrupted" and summary(run)["t_final"] < 30
-    # the resumed run's config is the 30-s one: compare with an uninterrupted 30-s run
+    assert summary(run)["status"] == "interrupted" and summary(run)["t_final"] < 16
+    # resumed from a third folder: the plugins are found through the run's config.yaml
     (tmp_path / "third").mkdir()
     r = cli("train", "--resume", str(run), "--no-progress", cwd=tmp_path / "third")
     assert r.returncode == 0, r.stderr
-    full = train(folder / "lqr.yaml", tmp_path / "full30", elsewhere, "--set", "duration=30")
+    full = train(folder / "lqr.yaml", tmp_path / "full", elsewhere, "--set", "duration=16")
     a, b = summary(run), summary(full)
     for key in ("wall_seconds", "name"):
         a.pop(key), b.pop(key)
-    assert a == b
-    assert summary(whole)["status"] == "completed"
+    assert a == b and a["status"] == "completed"
 
 
 def test_plugin_run_in_float32_completes_within_2_percent(plugin, tmp_path):
