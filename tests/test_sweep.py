@@ -73,10 +73,14 @@ def test_32_member_paper_sweep_is_one_batch_and_matches(tmp_path):
     files, outs = [], []
     for name, part, extra in (("batch", slips, []), ("half0", slips[:4], ["--no-batch"]), ("half1", slips[4:], ["--no-batch"])):
         f = tmp_path / f"{name}.yaml"
-        f.write_text(yaml.safe_dump(dict(spec, grid={**spec["grid"], "plant.slip": part})))
+        f.write_text(yaml.safe_dump(dict(spec, grid={**spec["grid"], "plant.slip": part}), sort_keys=False))
         files.append((f, tmp_path / name, extra))
+    import os
+
+    one_thread = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")  # three processes on two cores
     procs = [subprocess.Popen([sys.executable, "-m", "mwmr_torch.cli", "sweep", str(f), "--out", str(out), *extra],
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for f, out, extra in files]
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=one_thread)
+             for f, out, extra in files]
     for p in procs:
         _, err = p.communicate(timeout=1800)
         assert p.returncode == 0, err
