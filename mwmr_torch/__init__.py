@@ -14,16 +14,18 @@ from .learner import Evaluation, OnlineActorCritic
 from .plants import ControlAffinePlant, LinearPlant, Mecanum3, VL2010Plant
 from .probing import NoProbing, PaperProbing, ProbingNoise, SinesProbing
 from .reference import HarmonicReference
-from .solvers import RK4, Dopri5, Euler, Solver, SolverState, SolverStats, StepSizeUnderflow, make_solver
+from .engine import Outcome, simulate
+from .registry import Registry
+from .solvers import RK4, Dopri5, Euler, Solver, SolverState, SolverStats, Status, StepSizeUnderflow, make_solver
 from .tasks import RegulationTask, TrackingTask
 
-from ._version import __version__  # noqa: E402
+from ._version import __version__
 
 __all__ = [
     "Actor", "ActorLaw", "Basis", "BellmanTrainer", "ControlAffinePlant", "Cost", "Critic", "CriticLaw", "Dopri5", "Euler",
     "Evaluation", "Extrapolation", "GradientCritic", "MLPBasis", "HarmonicReference", "LinearPlant", "Mecanum3", "ModifiedActor",
-    "ModuleBasis", "NoProbing", "NormalizedLeastSquares", "OnlineActorCritic", "PaperProbing",
-    "PolynomialBasis", "ProbingNoise", "RK4", "RegulationTask", "SinesProbing", "Solver", "SolverState",
-    "SolverStats", "StepSizeUnderflow", "TrackingTask", "VL2010Actor", "VL2010Plant", "make_solver",
-    "monomials", "paper51",
+    "ModuleBasis", "NoProbing", "NormalizedLeastSquares", "OnlineActorCritic", "Outcome", "PaperProbing",
+    "PolynomialBasis", "ProbingNoise", "RK4", "Registry", "RegulationTask", "SinesProbing", "Solver", "SolverState",
+    "SolverStats", "Status", "StepSizeUnderflow", "TrackingTask", "VL2010Actor", "VL2010Plant", "make_solver",
+    "monomials", "paper51", "simulate",
 ]
