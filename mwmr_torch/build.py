@@ -26,7 +26,7 @@ from .extrapolation import Extrapolation
 from .laws import ActorLaw, CriticLaw
 from .learner import OnlineActorCritic
 from .plants import ControlAffinePlant
-from .registry import Component, create
+from .registry import Component, create, one_line
 from .solvers import Solver, make_solver
 from .tasks import RegulationTask, TrackingTask
 from .values import DTYPE, check_psd, matrix, vector
@@ -170,8 +170,8 @@ def _contract(ok: bool, key: str, spec: str, what: str) -> None:
         raise ConfigError(key, f"{spec} {what}")
 
 
-def _check_plant(plant, spec: str, x0: torch.Tensor) -> None:
-    """A plugin plant keeps its contract: sizes, and f, g, dynamics of the right shapes at x0."""
+def _check_plant_kind(plant, spec: str) -> None:
+    """A plugin plant is a ControlAffinePlant with positive integer sizes."""
     key = "plant.kind"
     _contract(isinstance(plant, ControlAffinePlant), key, spec, "must build a mwmr_torch.plants.ControlAffinePlant, "
               f"got {type(plant).__name__}")
@@ -179,6 +179,11 @@ def _check_plant(plant, spec: str, x0: torch.Tensor) -> None:
         v = getattr(plant, attr, None)
         _contract(isinstance(v, int) and not isinstance(v, bool) and v > 0, key, spec,
                   f"needs a positive integer {attr}, got {v!r}")
+
+
+def _check_plant(plant, spec: str, x0: torch.Tensor) -> None:
+    """f, g and dynamics of a plant of the right kind give the right shapes at x0."""
+    key = "plant.kind"
     n, m = plant.state_dim, plant.input_dim
     x, B = x0, x0.shape[0]  # every member: per-member buffers have one row each
     calls = (("f(x)", lambda: plant.f(x), (B, n)), ("g(x)", lambda: plant.g(x), (B, n, m)),
@@ -187,8 +192,7 @@ def _check_plant(plant, spec: str, x0: torch.Tensor) -> None:
         try:
             value = call()
         except Exception as exc:  # noqa: BLE001 - the plugin's own error, as one line
-            raise ConfigError(key, f"{spec}: {name} failed on x0: {type(exc).__name__}: "
-                                   f"{str(exc).splitlines()[0] if str(exc) else ''}") from None
+            raise ConfigError(key, f"{spec}: {name} failed on x0: {one_line(exc)}") from None
         got = tuple(value.shape) if torch.is_tensor(value) else type(value).__name__
         _contract(got == shape, key, spec, f"{name} must be {shape} for x of shape ({B}, {n}); got {got}")
 
@@ -202,7 +206,7 @@ def _check_reference(ref, spec: str, n: int) -> None:
         xr0 = ref.initial_state()
         h = ref.h(xr0.reshape(1, -1))
     except Exception as exc:  # noqa: BLE001
-        raise ConfigError(key, f"{spec} failed: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}") from None
+        raise ConfigError(key, f"{spec} failed: {one_line(exc)}") from None
     _contract(tuple(xr0.shape) == (n,), key, spec, f"initial_state() must be ({n},), got {tuple(xr0.shape)}")
     _contract(tuple(h.shape) == (1, n), key, spec, f"h(xr) must be (1, {n}), got {tuple(h.shape)}")
 
@@ -214,8 +218,7 @@ def _as_basis(obj, spec: str, z_dim: int) -> Basis:
     try:
         out = obj(torch.zeros(2, z_dim, dtype=DTYPE) + 0.1)
     except Exception as exc:  # noqa: BLE001
-        raise ConfigError(key, f"{spec} failed on a (2, {z_dim}) batch: {type(exc).__name__}: "
-                               f"{str(exc).splitlines()[0] if str(exc) else ''}") from None
+        raise ConfigError(key, f"{spec} failed on a (2, {z_dim}) batch: {one_line(exc)}") from None
     _contract(torch.is_tensor(out) and out.ndim == 2 and out.shape[0] == 2, key, spec,
               f"must map (B, {z_dim}) to (B, N); got {tuple(out.shape) if torch.is_tensor(out) else type(out).__name__}")
     size = getattr(obj, "size", None)
@@ -259,11 +262,10 @@ def build(cfgs: dict | list[dict], basis: Basis | nn.Module | None = None) -> Pr
 
     plant = _component(cfgs, ("plant", "kind"), comps[("plant", "kind")], {})
     spec = comps[("plant", "kind")].spec
-    _contract(isinstance(plant, ControlAffinePlant), "plant.kind", spec,
-              f"must build a mwmr_torch.plants.ControlAffinePlant, got {type(plant).__name__}")
+    _check_plant_kind(plant, spec)
     n = plant.state_dim
     x0 = torch.stack([torch.zeros(n, dtype=DTYPE) if c["plant"]["x0"] is None else vector(c["plant"]["x0"], n, "plant.x0")
-                      for c in cfgs]) if isinstance(n, int) else None
+                      for c in cfgs])
     _check_plant(plant, spec, x0)
     # the learner's model: the nominal plant (a slipping robot's model has no slip)
     slipping = "slip" in comps[("plant", "kind")].per_member

@@ -118,6 +118,16 @@ class Registry:
                                      "file": str(Path(file).resolve()) if file else None})
 
 
+def one_line(exc: BaseException) -> str:
+    """A plugin's error as ``Type: first line`` (its message may span lines).
+
+    Args:
+        exc: the error.
+    """
+    text = str(exc).splitlines()
+    return f"{type(exc).__name__}: {text[0] if text else ''}"
+
+
 def import_plugin(module_name: str, key: str, search=()):
     """Import a plugin module, the folders in ``search`` put first on ``sys.path``.
 
@@ -138,8 +148,7 @@ def import_plugin(module_name: str, key: str, search=()):
         return importlib.import_module(module_name)
     except Exception as exc:  # noqa: BLE001 - whatever the plugin raises on import is the user's to see
         where = f" (searched {', '.join(map(str, search))} first)" if search else ""
-        first = str(exc).splitlines()[0] if str(exc) else ""
-        raise ConfigError(key, f"cannot import {module_name!r}{where}: {type(exc).__name__}: {first}") from None
+        raise ConfigError(key, f"cannot import {module_name!r}{where}: {one_line(exc)}") from None
 
 
 def create(component: Component, key: str, params: dict, section: dict, context: dict):
@@ -180,6 +189,5 @@ def create(component: Component, key: str, params: dict, section: dict, context:
     except ConfigError:
         raise
     except Exception as exc:  # noqa: BLE001 - a plugin's own error, as one line naming the key
-        first = str(exc).splitlines()[0] if str(exc) else ""
-        raise ConfigError(f"{base}.params" if params else key, f"{component.spec} failed: {type(exc).__name__}: {first}") from None
+        raise ConfigError(f"{base}.params" if params else key, f"{component.spec} failed: {one_line(exc)}") from None
 

@@ -153,6 +153,9 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
         return sample
 
     status, reason, t_diverged, io_error, saved_t = "completed", None, None, None, ck.state.t if ck else 0.0
+
+    def kept_reason(exc):  # a write failed: what summary.json says, with the checkpoint that resumes
+        return f"{exc}; the checkpoint on disk (t = {saved_t:g} s) is kept: resume it"
     wall0 = time.perf_counter()
     wall_before = ck.wall if ck else 0.0
     bar = tqdm(total=duration, initial=ck.state.t if ck else 0.0, unit="s sim",
@@ -208,7 +211,7 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
         signum = getattr(exc, "signum", 2)
         reason = "interrupted by the user" if isinstance(exc, KeyboardInterrupt) else f"stopped by {exc}"
     except WriteError as exc:  # a full disk, say: stop, keep the checkpoint already on disk
-        status, reason, io_error = "interrupted", f"{exc}; the checkpoint on disk (t = {saved_t:g} s) is kept: resume it", exc
+        status, reason, io_error = "interrupted", kept_reason(exc), exc
     finally:
         bar.close()
     wall = wall_before + time.perf_counter() - wall0
@@ -238,12 +241,12 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
         close_run(logger, summary, int(round(summary["t_final"] * 1000)))
     except WriteError as exc:  # the end itself could not be written: resumable from the disk's checkpoint
         io_error = io_error or exc
-        summary.update(status="interrupted", reason=f"{exc}; the checkpoint on disk (t = {saved_t:g} s) is kept: resume it")
+        summary.update(status="interrupted", reason=kept_reason(exc))
     try:
         logger.close()
     except WriteError as exc:
         io_error = io_error or exc
-        summary.update(status="interrupted", reason=f"{exc}; the checkpoint on disk (t = {saved_t:g} s) is kept: resume it")
+        summary.update(status="interrupted", reason=kept_reason(exc))
     try:
         write_json(run_dir / "summary.json", summary)
     except WriteError:

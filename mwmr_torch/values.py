@@ -5,6 +5,7 @@ from __future__ import annotations
 import torch
 
 from .config import ConfigError
+from .config import _is_number as is_number  # noqa: F401 - one definition, re-exported for the builders
 
 DTYPE = torch.float64
 
@@ -64,12 +65,3 @@ def check_psd(M: torch.Tensor, key: str, strict: bool) -> None:
         raise ConfigError(key, f"must be positive definite (smallest eigenvalue {low:.3g})")
     if not strict and low < -1e-12 * max(1.0, float(M.abs().max())):
         raise ConfigError(key, f"must be positive semi-definite (smallest eigenvalue {low:.3g})")
-
-
-def is_number(v) -> bool:
-    """An int or float, not a bool.
-
-    Args:
-        v: any value.
-    """
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
