@@ -3,7 +3,7 @@ NumPy arrays, hand-written ∇φ, SciPy's ``solve_ivp`` (RK45 = Dormand–Prince
 MATLAB's ode45). It is the baseline of ``benchmarks/run.py`` and shares no code with
 ``mwmr_torch`` beyond reading the same config dict.
 
-Same equations and state layout as :class:`mwmr_torch.learner.OnlineActorCritic`:
+Same equations and state layout as :class:`mwmr_torch.learning.learner.OnlineActorCritic`:
 y = [x (6) | x_r (6) | Ŵc (N) | Ŵa (N) | Γ (N²) | J (1)].
 Supported: mecanum3 plant, harmonic tracking, polynomial/paper51 basis, critic (29),
 actor (34), paper or no probing with ``channels: same``.

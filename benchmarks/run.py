@@ -4,11 +4,11 @@
     python benchmarks/run.py --duration 2 --members 2 --baseline-runs 1 --no-compile   # smoke
 
 In one process it times, on one config:
-  (a) ``mwmr_torch.runner.train`` (what ``mwmr-torch train`` runs: logging, TensorBoard,
+  (a) ``mwmr_torch.apps.train.train`` (what ``mwmr-torch train`` runs: logging, TensorBoard,
       checkpoints included), dopri5 at the config's tolerances, ``solver.compile`` on;
   (b) benchmarks/numpy_baseline.py with ``scipy.integrate.solve_ivp`` (RK45, same tolerances);
   (c) torchdiffeq's dopri5 on the project's own right-hand side (eager), same tolerances;
-  (d) a batch of ``--members`` configs (slips × critic gains) through ``mwmr_torch.sweep``
+  (d) a batch of ``--members`` configs (slips × critic gains) through ``mwmr_torch.apps.sweep``
       (per-member step sizes; member folders, tables and TensorBoard included), against (b)
       run ``--baseline-runs`` times on members spread over the batch (extrapolated to the
       whole batch unless every member is run).
@@ -35,14 +35,17 @@ import torch
 import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from numpy_baseline import PaperProblem, simulate as scipy_simulate  # noqa: E402
+from numpy_baseline import PaperProblem  # noqa: E402
+from numpy_baseline import simulate as scipy_simulate
 
-from mwmr_torch.build import build  # noqa: E402
-from mwmr_torch.engine import simulate  # noqa: E402
-from mwmr_torch.config import load  # noqa: E402
-from mwmr_torch.engine import log_times  # noqa: E402
-from mwmr_torch.runner import train  # noqa: E402
-from mwmr_torch.sweep import sweep  # noqa: E402
+from mwmr_torch.apps.sweep import sweep  # noqa: E402
+from mwmr_torch.apps.train import train  # noqa: E402
+from mwmr_torch.core.config import load  # noqa: E402
+from mwmr_torch.engine.problem import build  # noqa: E402
+from mwmr_torch.engine.simulation import (
+    log_times,  # noqa: E402
+    simulate,  # noqa: E402
+)
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -2,30 +2,46 @@
 
 The flagship problem is robust optimal tracking of a three-wheel Mecanum robot with slip
 (Zhang, Wang & Wu, IEEE TNNLS 2022). Equation numbers in comments refer to that paper.
+
+The folders are the layers, lowest first: ``core`` (config schema, registries, values, atomic
+writes); the model — ``plants``, ``bases``, ``tasks`` (reference, task, cost), ``learning``
+(critic, actor, laws, probing, extrapolation, the learner) — and ``solvers``; then
+``controllers`` (with the LQR), ``engine`` (components, build, the simulation loop, rollouts),
+``io`` (run folders, recorder, TensorBoard, checkpoints) and ``analysis`` (metrics,
+diagnostics); ``apps`` (one module per command) and ``cli`` on top.
 """
-from .actor import Actor
+from ._version import __version__
 from .bases import Basis, MLPBasis, ModuleBasis, PolynomialBasis, monomials, paper51
 from .bases.training import BellmanTrainer
-from .cost import Cost
-from .critic import Critic
-from .extrapolation import Extrapolation
-from .laws import ActorLaw, CriticLaw, GradientCritic, ModifiedActor, NormalizedLeastSquares, VL2010Actor
-from .learner import Evaluation, OnlineActorCritic
+from .core import ConfigError, load
+from .core.registry import Registry
+from .engine import Outcome, Problem, build, simulate
+from .learning import (
+    Actor,
+    ActorLaw,
+    Critic,
+    CriticLaw,
+    Evaluation,
+    Extrapolation,
+    GradientCritic,
+    ModifiedActor,
+    NoProbing,
+    NormalizedLeastSquares,
+    OnlineActorCritic,
+    PaperProbing,
+    ProbingNoise,
+    SinesProbing,
+    VL2010Actor,
+)
 from .plants import ControlAffinePlant, LinearPlant, Mecanum3, VL2010Plant
-from .probing import NoProbing, PaperProbing, ProbingNoise, SinesProbing
-from .reference import HarmonicReference
-from .engine import Outcome, simulate
-from .registry import Registry
 from .solvers import RK4, Dopri5, Euler, Solver, SolverState, SolverStats, Status, StepSizeUnderflow, make_solver
-from .tasks import RegulationTask, TrackingTask
-
-from ._version import __version__
+from .tasks import Cost, HarmonicReference, RegulationTask, TrackingTask
 
 __all__ = [
-    "Actor", "ActorLaw", "Basis", "BellmanTrainer", "ControlAffinePlant", "Cost", "Critic", "CriticLaw", "Dopri5", "Euler",
-    "Evaluation", "Extrapolation", "GradientCritic", "MLPBasis", "HarmonicReference", "LinearPlant", "Mecanum3", "ModifiedActor",
-    "ModuleBasis", "NoProbing", "NormalizedLeastSquares", "OnlineActorCritic", "Outcome", "PaperProbing",
-    "PolynomialBasis", "ProbingNoise", "RK4", "Registry", "RegulationTask", "SinesProbing", "Solver", "SolverState",
-    "SolverStats", "Status", "StepSizeUnderflow", "TrackingTask", "VL2010Actor", "VL2010Plant", "make_solver",
-    "monomials", "paper51", "simulate",
+    "Actor", "ActorLaw", "Basis", "BellmanTrainer", "ConfigError", "ControlAffinePlant", "Cost", "Critic", "CriticLaw",
+    "Dopri5", "Euler", "Evaluation", "Extrapolation", "GradientCritic", "MLPBasis", "HarmonicReference", "LinearPlant",
+    "Mecanum3", "ModifiedActor", "ModuleBasis", "NoProbing", "NormalizedLeastSquares", "OnlineActorCritic", "Outcome",
+    "PaperProbing", "PolynomialBasis", "Problem", "ProbingNoise", "RK4", "Registry", "RegulationTask", "SinesProbing",
+    "Solver", "SolverState", "SolverStats", "Status", "StepSizeUnderflow", "TrackingTask", "VL2010Actor", "VL2010Plant",
+    "build", "load", "make_solver", "monomials", "paper51", "simulate",
 ]

@@ -16,7 +16,7 @@ import json
 import signal
 import sys
 
-from .config import ConfigError, load
+from .core.config import ConfigError, load
 
 
 class _Parser(argparse.ArgumentParser):
@@ -78,7 +78,7 @@ class UsageError(ValueError):
 def _table(args) -> int:
     from pathlib import Path
 
-    from .report import summary_row
+    from .apps.report import summary_row
 
     runs = []
     for p in map(Path, args.run_dirs):
@@ -98,9 +98,9 @@ def _table(args) -> int:
 def _diagnose(args) -> int:
     import numpy as np
 
-    from .build import matrix
-    from .diagnostics import excitation, theorem1_gains
-    from .report import load_run
+    from .analysis.diagnostics import excitation, theorem1_gains
+    from .apps.report import load_run
+    from .engine.problem import matrix
 
     cfg, summary, arrays = load_run(args.run_dir)
     if "sigma_bar" not in arrays:
@@ -123,7 +123,7 @@ def _diagnose(args) -> int:
 
 
 def _evaluate(args) -> int:
-    from .evaluate import evaluate
+    from .apps.evaluate import evaluate
 
     out = evaluate(args.run_dir, args.duration, lqr=True if args.lqr else None)
     for who in ("learned", "lqr"):
@@ -138,7 +138,7 @@ def _evaluate(args) -> int:
 
 
 def _report(args) -> int:
-    from .report import report
+    from .apps.report import report
 
     for p in report(args.run_dir):
         print(p)
@@ -146,7 +146,7 @@ def _report(args) -> int:
 
 
 def _sweep(args) -> int:
-    from .sweep import sweep
+    from .apps.sweep import sweep
 
     out = sweep(args.sweep, args.out, batch=not args.no_batch, log=lambda s: print(s, file=sys.stderr),
                 backend=args.backend, address=args.address, progress=False if args.no_progress else None)
@@ -156,7 +156,7 @@ def _sweep(args) -> int:
 
 
 def _compare(args) -> int:
-    from .compare import compare
+    from .apps.compare import compare
 
     run_dir = compare(load(args.config, args.overrides), args.out, args.frozen)
     print((run_dir / "comparison.md").read_text())
@@ -165,8 +165,8 @@ def _compare(args) -> int:
 
 
 def _train(args) -> int:
-    from .atomic import WriteError
-    from .runner import Interrupted, resume, train
+    from .apps.train import Interrupted, resume, train
+    from .core.atomic import WriteError
 
     if (args.config is None) == (args.resume is None):
         raise UsageError("give either CONFIG or --resume RUN_DIR")
@@ -207,7 +207,7 @@ COMMANDS = {"train": _train, "report": _report, "diagnose": _diagnose, "table": 
 
 
 def _raise_interrupted(signum, frame):
-    from .runner import Interrupted
+    from .apps.train import Interrupted
 
     raise Interrupted(signum)
 
@@ -222,8 +222,8 @@ def main(argv: list[str] | None = None) -> int:
         Exit code: 0 completed, 1 diverged, 2 bad input, 74 the run folder could not be
         written mid-run (a full disk; resumable), 130 interrupted (Ctrl-C), 143 stopped by SIGTERM.
     """
-    from .checkpoint import CheckpointError
-    from .report import RunFolderError
+    from .apps.report import RunFolderError
+    from .io.checkpoint import CheckpointError
 
     args = _parser().parse_args(argv)
     try:

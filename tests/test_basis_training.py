@@ -1,11 +1,10 @@
 """The slow time scale: hidden layers of an MLP basis trained on the squared Bellman error."""
 import pytest
 import torch
-
-from mwmr_torch.build import build
-from mwmr_torch.config import ConfigError, load
-
 from conftest import CONFIGS
+
+from mwmr_torch.core.config import ConfigError, load
+from mwmr_torch.engine.problem import build
 
 MLP = ["basis.kind=mlp", "basis.size=6", "basis.widths=[8]", "basis.train.lr=0.01", "basis.train.every=0.5"]
 
@@ -103,7 +102,7 @@ def value_error(run_dir, cfg):
 @pytest.mark.slow
 @pytest.mark.parametrize("lr", [0.003, 0.0])  # trained hidden layers (measured 1.1 %), fixed (1.9 %)
 def test_mlp_basis_learns_the_vl2010_value_within_2_percent(tmp_path, lr):
-    from mwmr_torch.runner import train
+    from mwmr_torch.apps.train import train
 
     cfg = load(CONFIGS / "vl2010_nonlinear_mlp.yaml", [f"basis.train.lr={lr}"])
     run = train(cfg, tmp_path, progress=False)
@@ -111,8 +110,8 @@ def test_mlp_basis_learns_the_vl2010_value_within_2_percent(tmp_path, lr):
 
 
 def test_a_trained_runs_final_hidden_layers_are_what_a_frozen_policy_uses(tmp_path):
-    from mwmr_torch.compare import trained_basis
-    from mwmr_torch.runner import train
+    from mwmr_torch.apps.compare import trained_basis
+    from mwmr_torch.apps.train import train
 
     cfg = load(CONFIGS / "vl2010_nonlinear_extrapolation.yaml", [*MLP, "duration=1.0"])
     run = train(cfg, tmp_path, progress=False)

@@ -36,8 +36,8 @@ def test_numpy_baseline_right_hand_side_equals_the_projects():
     sys.path.insert(0, str(ROOT / "benchmarks"))
     from numpy_baseline import PaperProblem
 
-    from mwmr_torch.build import build
-    from mwmr_torch.config import load
+    from mwmr_torch.core.config import load
+    from mwmr_torch.engine.problem import build
 
     cfg = load(ROOT / "configs" / "paper_rho_pos.yaml")
     L, y = build(cfg).learner, build(cfg).y0.clone()

@@ -5,9 +5,8 @@ import sys
 
 import numpy as np
 import pytest
-from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-
 from conftest import CONFIGS, UNSTABLE_PLANT, cli
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 SUMMARY_KEYS = {"status", "t_final", "x_final", "critic_weights", "actor_weights", "basis_exponents",
                 "basis_coefficients", "cost", "nfev", "wall_seconds", "weight_gap", "n_accepted", "n_rejected"}
@@ -56,8 +55,8 @@ def test_hparams_are_in_the_run_event_file(tmp_path):
     r = cli("train", str(CONFIGS / "vl2010_nonlinear.yaml"), "--set", "duration=0.2", "--out", str(tmp_path), "--no-progress")
     assert r.returncode == 0, r.stderr
     run = only_run(tmp_path)
-    from tensorboard.compat.proto.event_pb2 import Event
     from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
+    from tensorboard.compat.proto.event_pb2 import Event
     (event_file,) = run.glob("events.out.tfevents*")
     plugin_tags = {v.tag for ev in EventFileLoader(str(event_file)).Load() for v in ev.summary.value}
     assert "_hparams_/experiment" in plugin_tags and "_hparams_/session_start_info" in plugin_tags

@@ -4,14 +4,19 @@ import json
 import numpy as np
 import pytest
 import torch
-
-from mwmr_torch.build import build
-from mwmr_torch.compare import ac29_config, metrics, run_controller
-from mwmr_torch.config import load
-from mwmr_torch.controllers import (BacksteppingController, FrozenPolicyController, LQRController, PDController,
-                                    RobustNNPDController)
-
 from conftest import CONFIGS, cli
+
+from mwmr_torch.apps.compare import ac29_config, metrics
+from mwmr_torch.controllers import (
+    BacksteppingController,
+    FrozenPolicyController,
+    LQRController,
+    PDController,
+    RobustNNPDController,
+)
+from mwmr_torch.core.config import load
+from mwmr_torch.engine.problem import build
+from mwmr_torch.engine.rollout import run_controller
 
 
 @pytest.fixture(scope="module")

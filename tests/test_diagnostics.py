@@ -2,10 +2,9 @@ import math
 
 import numpy as np
 import pytest
-
-from mwmr_torch.diagnostics import excitation, theorem1_gains
-
 from conftest import CONFIGS, cli
+
+from mwmr_torch.analysis.diagnostics import excitation, theorem1_gains
 
 
 def test_excitation_of_known_signals():
@@ -39,7 +38,7 @@ def test_diagnose_command(tmp_path):
 def test_care_matches_scipy_and_the_mecanum_structure():
     scipy_linalg = pytest.importorskip("scipy.linalg")
     from mwmr_torch import Mecanum3
-    from mwmr_torch.diagnostics import care, linearized_error_system
+    from mwmr_torch.analysis.diagnostics import care, linearized_error_system
 
     A, B = linearized_error_system(Mecanum3())
     m1 = float(Mecanum3().M[0, 0])
@@ -53,13 +52,12 @@ def test_care_matches_scipy_and_the_mecanum_structure():
 
 
 def test_lqr_tracking_reference_run():
-    from mwmr_torch import Mecanum3
-    from mwmr_torch.config import load
-    from mwmr_torch.diagnostics import care, linearized_error_system, lqr_tracking
-
+    import scipy.linalg
     from conftest import CONFIGS
 
-    import scipy.linalg
+    from mwmr_torch import Mecanum3
+    from mwmr_torch.analysis.diagnostics import care, linearized_error_system, lqr_tracking
+    from mwmr_torch.core.config import load
 
     r = lqr_tracking(load(CONFIGS / "paper_rho_pos.yaml"), duration=3.0)
     # the linearized error system written out by hand from (4)–(8) at θ = 0 (Table I values),

@@ -4,16 +4,24 @@ import inspect
 import pytest
 
 import mwmr_torch
-from mwmr_torch import (atomic, build, recorder, rundir, checkpoint, compare, components, config, controllers, diagnostics, engine, lqr,
-                        metrics, registry, report, runner, sweep, tblog)
-from mwmr_torch import evaluate as evaluation
+from mwmr_torch import controllers
+from mwmr_torch.analysis import diagnostics, metrics
+from mwmr_torch.apps import compare, report, sweep
+from mwmr_torch.apps import evaluate as evaluation
+from mwmr_torch.apps import train as runner
+from mwmr_torch.controllers import lqr
+from mwmr_torch.core import atomic, config, registry
+from mwmr_torch.engine import components, rollout
+from mwmr_torch.engine import problem as build
+from mwmr_torch.engine import simulation as engine
+from mwmr_torch.io import checkpoint, recorder, rundir, tblog
 from mwmr_torch.solvers import judge, make_solver, verdict
 from mwmr_torch.solvers.controller import IntegralController
 
 PUBLIC = sorted(set(mwmr_torch.__all__))
 EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, config.apply_overrides,
          runner.train, runner.resume, rundir.new_run_dir, recorder.summarize, engine.log_times, make_solver,
-         tblog.RunLogger, checkpoint.Checkpoint, compare.compare, compare.run_controller, compare.run_learner,
+         tblog.RunLogger, checkpoint.Checkpoint, compare.compare, rollout.run_controller, rollout.run_learner,
          compare.metrics, compare.ac29_config, diagnostics.excitation, diagnostics.theorem1_gains, diagnostics.care,
          diagnostics.linearized_error_system, diagnostics.lqr_tracking, report.report, report.load_run,
          report.summary_row, build.build_extrapolation, build.build_trainer, runner.resample_points,
@@ -91,7 +99,6 @@ def test_readme_custom_basis_example_runs(tmp_path, monkeypatch):
     import re
 
     import torch
-
     from conftest import ROOT
 
     text = (ROOT / "README.md").read_text()

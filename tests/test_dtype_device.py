@@ -2,11 +2,10 @@
 a CUDA run where CUDA exists."""
 import pytest
 import torch
-
-from mwmr_torch.build import build
-from mwmr_torch.config import ConfigError, load
-
 from conftest import CONFIGS
+
+from mwmr_torch.core.config import ConfigError, load
+from mwmr_torch.engine.problem import build
 
 PROBLEMS = {
     "mecanum3 paper51": ("paper_rho_pos.yaml", []),

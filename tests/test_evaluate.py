@@ -7,11 +7,10 @@ import sys
 import numpy as np
 import pytest
 import scipy.linalg
+from conftest import CONFIGS, ROOT, cli
 from scipy.integrate import solve_ivp
 
-from mwmr_torch.config import load
-
-from conftest import CONFIGS, ROOT, cli
+from mwmr_torch.core.config import load
 
 T = 4.0
 

@@ -5,10 +5,9 @@ import shlex
 from pathlib import Path
 
 import pytest
-
-from mwmr_torch.config import load
-
 from conftest import ROOT, cli
+
+from mwmr_torch.core.config import load
 
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), *sorted((ROOT / "examples").glob("*/README.md"))]
 

@@ -2,14 +2,13 @@
 import numpy as np
 import pytest
 import torch
-
-from mwmr_torch.build import build
-from mwmr_torch.config import ConfigError, load, resolve
-from mwmr_torch.laws import GradientCritic, ModifiedActor, NormalizedLeastSquares
-
 from conftest import CONFIGS
 from test_laws import F16_A, F16_B, riccati_weights
 from test_learning import learn, rel
+
+from mwmr_torch.core.config import ConfigError, load, resolve
+from mwmr_torch.engine.problem import build
+from mwmr_torch.learning.laws import GradientCritic, ModifiedActor, NormalizedLeastSquares
 
 G = torch.Generator().manual_seed(5)
 

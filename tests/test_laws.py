@@ -2,12 +2,11 @@
 import numpy as np
 import pytest
 import torch
+from conftest import CONFIGS
 
 from mwmr_torch import GradientCritic, ModifiedActor, NormalizedLeastSquares, VL2010Actor
-from mwmr_torch.build import build
-from mwmr_torch.config import load
-
-from conftest import CONFIGS
+from mwmr_torch.core.config import load
+from mwmr_torch.engine.problem import build
 
 scipy_linalg = pytest.importorskip("scipy.linalg")
 
@@ -60,7 +59,7 @@ def test_discounted_bellman_error_on_a_scalar_system():
     cfg = {"plant": {"kind": "linear", "A": [[a]], "B": [b]}, "task": {"kind": "regulation"},
            "basis": {"kind": "polynomial", "degrees": [2]}, "cost": {"Q": q, "R": r, "discount": g},
            "critic": {"W0": p}, "actor": {"W0": p}, "probing": {"kind": "none"}}
-    from mwmr_torch.config import resolve
+    from mwmr_torch.core.config import resolve
     L = build(resolve(cfg)).learner
     y = L.initial_state(torch.tensor([[0.7], [-1.3]]), torch.zeros(2, 0))
     assert L.evaluate(0.0, y).delta.abs().max() < 1e-12

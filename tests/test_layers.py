@@ -55,33 +55,48 @@ def test_the_graph_finder_finds_a_cycle():
 
 def test_package_import_graph_is_acyclic():
     graph = import_graph()
-    assert "mwmr_torch.engine" in graph and "mwmr_torch.solvers" in graph["mwmr_torch.engine"]
+    assert "mwmr_torch.engine.simulation" in graph and "mwmr_torch.solvers" in graph["mwmr_torch.engine.simulation"]
     assert cycles(graph) == []
 
 
 def test_low_layers_import_nothing_above_them():
     graph = import_graph()
-    for low in ("mwmr_torch.registry", "mwmr_torch.config", "mwmr_torch.atomic", "mwmr_torch.lqr"):
-        assert graph[low] <= {"mwmr_torch.config"}, (low, graph[low])
+    for low in ("mwmr_torch.core.registry", "mwmr_torch.core.config", "mwmr_torch.core.atomic", "mwmr_torch.controllers.lqr"):
+        assert graph[low] <= {"mwmr_torch.core.config"}, (low, graph[low])
 
 
-#: the layers, lowest first: a module may import from its own layer and the ones below
+#: the layers, lowest first: a module may import from its own layer and the ones below; the
+#: folders are the layers (a folder's modules sit in its layer)
 LAYERS = [
     # values and plumbing
-    ["_version", "config", "values", "registry", "atomic"],
-    # the model: plants, bases, tasks, cost, laws, the learner; the steppers; the LQR pieces
+    ["_version", "core", "core.config", "core.values", "core.registry", "core.atomic"],
+    # the model: plants, bases, tasks, the learner; the steppers
     ["solvers", "solvers.base", "solvers.controller", "solvers.dopri5", "solvers.fixed", "solvers.per_member",
      "plants", "plants.base", "plants.linear", "plants.mecanum", "plants.vl2010", "bases", "bases.base",
-     "bases.mlp", "bases.polynomial", "bases.training", "reference", "tasks", "cost", "laws", "probing", "critic",
-     "actor", "extrapolation", "learner", "lqr"],
-    # assembly, the engine, controllers, records
-    ["controllers", "controllers.base", "controllers.classic", "controllers.learned", "controllers.robust_nn_pd",
-     "components", "build", "engine", "metrics", "checkpoint", "tblog", "rundir", "recorder"],
+     "bases.mlp", "bases.polynomial", "bases.training", "tasks", "tasks.reference", "tasks.task", "tasks.cost",
+     "learning", "learning.laws", "learning.probing", "learning.critic", "learning.actor",
+     "learning.extrapolation", "learning.learner"],
+    # assembly, the engine, controllers, records, analysis
+    ["controllers", "controllers.lqr", "controllers.base", "controllers.classic", "controllers.learned",
+     "controllers.robust_nn_pd", "engine", "engine.components", "engine.problem", "engine.simulation",
+     "engine.rollout", "io", "io.checkpoint", "io.tblog", "io.rundir", "io.recorder", "analysis",
+     "analysis.metrics", "analysis.diagnostics"],
     # the applications
-    ["runner", "sweep", "compare", "diagnostics", "report", "evaluate"],
+    ["apps", "apps.train", "apps.sweep", "apps.compare", "apps.report", "apps.evaluate"],
     # entry points and the public API
     ["cli", ""],
 ]
+
+
+def test_the_folders_are_the_layers():
+    folder_layer = {}
+    for i, mods in enumerate(LAYERS):
+        for m in mods:
+            if "." in m:
+                folder_layer.setdefault(m.split(".")[0], set()).add(i)
+    assert all(len(v) == 1 for v in folder_layer.values()), folder_layer
+    loose = [p.name for p in (ROOT / "mwmr_torch").glob("*.py")]
+    assert sorted(loose) == ["__init__.py", "_version.py", "cli.py"], loose
 
 
 def test_every_module_has_a_layer_and_imports_only_downwards():

@@ -1,12 +1,11 @@
 """The closed loop ODE: batching, dtypes, and its pieces against the paper's definitions."""
 import pytest
 import torch
+from conftest import CONFIGS
 
 from mwmr_torch import RK4
-from mwmr_torch.build import build
-from mwmr_torch.config import ConfigError, load
-
-from conftest import CONFIGS
+from mwmr_torch.core.config import ConfigError, load
+from mwmr_torch.engine.problem import build
 
 
 def integrate(problem, T, solver=None):

@@ -4,12 +4,11 @@ import json
 import numpy as np
 import pytest
 import torch
-
-from mwmr_torch.build import build
-from mwmr_torch.config import load
-
 from conftest import CONFIGS, cli
 from test_laws import F16_A, F16_B, riccati_weights
+
+from mwmr_torch.core.config import load
+from mwmr_torch.engine.problem import build
 
 
 def learn(config, duration, overrides=()):

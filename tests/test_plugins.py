@@ -11,11 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import scipy.linalg
-
-from mwmr_torch.config import ConfigError, load
-from mwmr_torch.registry import Registry
-
 from conftest import cli
+
+from mwmr_torch.core.config import ConfigError, load
+from mwmr_torch.core.registry import Registry
 
 PLUGIN = Path(__file__).parent / "data" / "plugin_lqr"
 
@@ -154,7 +153,7 @@ def test_plugin_that_breaks_its_contract_is_named(plugin, tmp_path):
     cases = (("plant.kind=bad_plant:WrongShape", "g(x) must be (1, 2, 1)"),
              ("plant.kind=bad_plant:Broken", "must build a mwmr_torch.plants.ControlAffinePlant"),
              ("plant.kind=bad_plant:raises", "RuntimeError: no model here"),
-             ("critic.law=bad_plant:NotALaw", "must build a mwmr_torch.laws.CriticLaw"),
+             ("critic.law=bad_plant:NotALaw", "must build a mwmr_torch.learning.laws.CriticLaw"),
              ("basis.kind=bad_plant:Features", "says size = 4 but returns 2 features"))
     for override, text in cases:
         extra = ["--set", "plant.params={}"] if override.startswith("plant") else []
@@ -191,9 +190,10 @@ def test_basis_given_from_python_must_be_given_again_to_resume(tmp_path):
     import torch
     from torch import nn
 
-    from mwmr_torch.checkpoint import CheckpointError
-    from mwmr_torch.config import resolve
-    from mwmr_torch.runner import resume, train as train_py
+    from mwmr_torch.apps.train import resume
+    from mwmr_torch.apps.train import train as train_py
+    from mwmr_torch.core.config import resolve
+    from mwmr_torch.io.checkpoint import CheckpointError
 
     class SquaredLinear(nn.Module):
         def __init__(self, seed):

@@ -8,9 +8,8 @@ import time
 
 import pytest
 import yaml
-from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-
 from conftest import CONFIGS, UNSTABLE_PLANT, cli
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 SLOW_RUN = ["--set", "duration=3", "--set", "checkpoint.every=0.5", "--set", "logging.every=0.05"]
 
@@ -221,9 +220,10 @@ def test_diverged_run_keeps_last_good_checkpoint(tmp_path):
 # ---- property-based fuzzing over mutated valid configs -------------------------------------
 
 hypothesis = pytest.importorskip("hypothesis")
-from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st
 
-from mwmr_torch.config import DEFAULTS  # noqa: E402
+from mwmr_torch.core.config import DEFAULTS  # noqa: E402
 
 
 def leaf_paths(d, prefix=()):

@@ -6,6 +6,7 @@ import torch
 
 from mwmr_torch import RK4, Dopri5, Euler, StepSizeUnderflow, make_solver
 
+
 # problems with known solutions: (rhs, y0 (B, D), exact(t, y0))
 def decay():
     lam = torch.tensor([[-1.0, -0.3, -2.0]])
@@ -145,10 +146,10 @@ def test_dopri5_start_with_an_overflowing_derivative_does_not_crash():
 
 
 def _learn_half_second(*overrides):
-    from mwmr_torch.build import build
-    from mwmr_torch.config import load
-
     from conftest import CONFIGS
+
+    from mwmr_torch.core.config import load
+    from mwmr_torch.engine.problem import build
     p = build(load(CONFIGS / "vl2010_nonlinear.yaml", ["duration=0.5", *overrides]))
     with torch.no_grad():
         st = p.solver.advance(p.learner, p.solver.init(p.learner, 0.0, p.y0), 0.5)

@@ -3,7 +3,6 @@ import csv
 import json
 
 import pytest
-
 from conftest import CONFIGS, cli
 
 SWEEP = """name: small
@@ -184,7 +183,7 @@ def test_unreachable_ray_cluster_is_one_clear_error(tmp_path):
 def test_member_folder_names_are_shell_safe():
     import re
 
-    from mwmr_torch.sweep import _yaml, safe_name
+    from mwmr_torch.apps.sweep import _yaml, safe_name
 
     swept = {"critic.eta_c": 5.0, "basis.kind": "polynomial", "plant.x0": [1.0, -1.0], "name": "a b/c"}
     label = safe_name("-".join(f"{k.split('.')[-1]}{_yaml(v)}" for k, v in swept.items()))

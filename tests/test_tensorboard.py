@@ -4,11 +4,10 @@ members (one HParams row each) and compare's sub-runs."""
 import json
 
 import pytest
+from conftest import CONFIGS, cli
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
 from tensorboard.plugins.custom_scalar import layout_pb2
-
-from conftest import CONFIGS, cli
 
 
 def events(run):

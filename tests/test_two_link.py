@@ -6,11 +6,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
-from mwmr_torch.build import build
-from mwmr_torch.config import load
-
 from conftest import ROOT, cli
+
+from mwmr_torch.core.config import load
+from mwmr_torch.engine.problem import build
 
 EXAMPLE = ROOT / "examples" / "two_link" / "two_link.yaml"
 

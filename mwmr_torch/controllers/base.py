@@ -10,7 +10,7 @@ import abc
 import torch
 from torch import nn
 
-from ..tasks import TrackingTask
+from ..tasks.task import TrackingTask
 
 
 def col(gain) -> torch.Tensor:
@@ -23,7 +23,7 @@ def col(gain) -> torch.Tensor:
 
 
 class TrackingController(nn.Module, abc.ABC):
-    """Base of tracking controllers for a :class:`~mwmr_torch.tasks.TrackingTask`.
+    """Base of tracking controllers for a :class:`~mwmr_torch.tasks.task.TrackingTask`.
 
     Args:
         task: the tracking task (nominal model and reference).

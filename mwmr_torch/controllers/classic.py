@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ..lqr import care, linearized_error_system
 from .base import TrackingController, col, solve_input
+from .lqr import care, linearized_error_system
 
 
 class PDController(TrackingController):
@@ -31,7 +31,7 @@ class PDController(TrackingController):
 
 class LQRController(TrackingController):
     """LQR of the linearized error system for the cost's Q and R: τ = τ_r − R⁻¹g(x)ᵀPe
-    (see :func:`mwmr_torch.diagnostics.lqr_tracking`); ``scale`` multiplies the gain.
+    (see :func:`mwmr_torch.analysis.diagnostics.lqr_tracking`); ``scale`` multiplies the gain.
 
     Args:
         task: tracking task.

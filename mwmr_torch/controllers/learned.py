@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import torch
 
-from ..actor import policy
+from ..learning.actor import policy
 from .base import TrackingController
 
 

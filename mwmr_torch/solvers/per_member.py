@@ -8,7 +8,7 @@ batch size times the stiffest member's.
 Rows are selected by calling the right-hand side through ``torch.func.functional_call`` with
 its per-member tensors indexed: a right-hand side that is an ``nn.Module`` with a
 ``member_tensors()`` method (``{qualified buffer name: (B, ...) tensor}``, see
-:meth:`mwmr_torch.learner.OnlineActorCritic.member_tensors`). Any other callable is evaluated
+:meth:`mwmr_torch.learning.learner.OnlineActorCritic.member_tensors`). Any other callable is evaluated
 on the whole batch, the finished members idling with a zero step.
 """
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """From validated configs to a ready-to-integrate problem (one config or a batch of them).
 
-Every component is resolved through its registry (:mod:`mwmr_torch.components`): a built-in
+Every component is resolved through its registry (:mod:`mwmr_torch.engine.components`): a built-in
 name or ``module:Name``, called with its section's ``params``. Members of a batch may differ
 in the per-member keys (:func:`per_member_keys`: initial state and weights, Γ₀, discount,
 and whatever each chosen component declares per member — slip, gains, probing scale); every
@@ -15,21 +15,21 @@ from dataclasses import dataclass, field
 import torch
 from torch import nn
 
-from .actor import Actor
-from .bases import Basis, ModuleBasis
-from .bases.training import BellmanTrainer
+from ..bases import Basis, ModuleBasis
+from ..bases.training import BellmanTrainer
+from ..core.config import DEFAULTS, PER_MEMBER, ConfigError, dotted
+from ..core.registry import Component, create, one_line
+from ..core.values import DTYPE, check_psd, matrix, vector
+from ..learning.actor import Actor
+from ..learning.critic import Critic
+from ..learning.extrapolation import Extrapolation
+from ..learning.laws import ActorLaw, CriticLaw
+from ..learning.learner import OnlineActorCritic
+from ..plants import ControlAffinePlant
+from ..solvers import Solver, make_solver
+from ..tasks.cost import Cost
+from ..tasks.task import RegulationTask, TrackingTask
 from .components import REGISTRIES
-from .config import DEFAULTS, PER_MEMBER, ConfigError, dotted
-from .cost import Cost
-from .critic import Critic
-from .extrapolation import Extrapolation
-from .laws import ActorLaw, CriticLaw
-from .learner import OnlineActorCritic
-from .plants import ControlAffinePlant
-from .registry import Component, create, one_line
-from .solvers import Solver, make_solver
-from .tasks import RegulationTask, TrackingTask
-from .values import DTYPE, check_psd, matrix, vector
 
 __all__ = ["Problem", "build", "build_extrapolation", "build_trainer", "per_member_keys", "matrix", "vector"]
 
@@ -304,10 +304,10 @@ def build(cfgs: dict | list[dict], basis: Basis | nn.Module | None = None) -> Pr
 
     critic_law = _component(cfgs, ("critic", "law"), comps[("critic", "law")], {})
     _contract(isinstance(critic_law, CriticLaw), "critic.law", comps[("critic", "law")].spec,
-              "must build a mwmr_torch.laws.CriticLaw")
+              "must build a mwmr_torch.learning.laws.CriticLaw")
     actor_law = _component(cfgs, ("actor", "law"), comps[("actor", "law")], {})
     _contract(isinstance(actor_law, ActorLaw), "actor.law", comps[("actor", "law")].spec,
-              "must build a mwmr_torch.laws.ActorLaw")
+              "must build a mwmr_torch.learning.laws.ActorLaw")
     Wc0 = torch.stack([vector(c["critic"]["W0"], N, "critic.W0") for c in cfgs])
     Wa0 = torch.stack([vector(c["actor"]["W0"], N, "actor.W0") for c in cfgs])
     gammas = []

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .values import matrix
+from ..core.values import matrix
 
 
 def metrics(t: np.ndarray, e: np.ndarray, tau: np.ndarray, tau_r: np.ndarray, cfg: dict,

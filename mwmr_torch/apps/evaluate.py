@@ -17,13 +17,14 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .build import build
+from ..controllers import LQRController
+from ..core.config import load
+from ..engine.problem import build
+from ..engine.simulation import log_times, simulate
+from ..io.rundir import write_json
 from .compare import trained_basis
-from .config import load
-from .controllers import LQRController
-from .engine import log_times, simulate
 from .report import RunFolderError
-from .rundir import write_json
+
 
 def rollout(problem, control, duration: float) -> dict:
     """The plant under a fixed feedback law, through the engine, with the cost (14) and the
@@ -146,7 +147,7 @@ def _feedback(ctrl, L, t, x, xr):
 
 
 def _attach(run_dir: Path, out: dict) -> None:
-    from .tblog import RunLogger
+    from ..io.tblog import RunLogger
 
     logger = RunLogger(run_dir)
     values = {f"evaluate/{who}_{k}": v for who in ("learned", "lqr") if who in out

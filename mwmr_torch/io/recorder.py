@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .build import Problem
-from .learner import OnlineActorCritic
+from ..engine.problem import Problem
+from ..learning.learner import OnlineActorCritic
 from .rundir import versions
 
 

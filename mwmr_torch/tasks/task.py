@@ -8,7 +8,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .plants import ControlAffinePlant
+from ..plants import ControlAffinePlant
 from .reference import HarmonicReference
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .bases import Basis
+from ..bases import Basis
 from .laws import ActorLaw
 
 

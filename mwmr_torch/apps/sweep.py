@@ -14,7 +14,7 @@ A sweep file::
     seeds: [0, 1]              # crossed with the rest (optional)
     plot: {x: plant.slip, metric: error_band_abs_max}   # the figure (optional)
 
-Members that differ only in per-member keys (:func:`mwmr_torch.build.per_member_keys`:
+Members that differ only in per-member keys (:func:`mwmr_torch.engine.problem.per_member_keys`:
 initial state and weights, discount, and what the components declare: slip, gains, probing scale) run as one batched simulation;
 the others run one group after another. Every member takes its own steps
 (``solver.step_size: per_member``, the default), so a batch gives each member what it gives
@@ -37,16 +37,16 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from .atomic import atomic_write
-from .build import IGNORED_FOR_BATCH, build, per_member_keys
-from .config import ConfigError, dump, load, parse_yaml
-from .engine import simulate as simulate_batch
-from .engine import log_times
-from .recorder import Recorder, summarize
-from .rundir import new_run_dir, write_json
-from .runner import resample_points
-from .solvers import Status
-from .tblog import RunLogger, close_run, final_metrics, histogram_every, log_sample, open_run
+from ..core.atomic import atomic_write
+from ..core.config import ConfigError, dump, load, parse_yaml
+from ..engine.problem import IGNORED_FOR_BATCH, build, per_member_keys
+from ..engine.simulation import log_times
+from ..engine.simulation import simulate as simulate_batch
+from ..io.recorder import Recorder, summarize
+from ..io.rundir import new_run_dir, write_json
+from ..io.tblog import RunLogger, close_run, final_metrics, histogram_every, log_sample, open_run
+from ..solvers import Status
+from .train import resample_points
 
 SWEEP_KEYS = {"name", "base", "set", "grid", "zip", "seeds", "plot"}
 METRICS = ("status", "error_band_abs_max", "weight_gap_relative", "critic_drift", "cost", "nfev", "wall_seconds")
@@ -145,7 +145,7 @@ def _structure_key(cfg: dict) -> str:
 
 def simulate(cfgs: list[dict]) -> tuple:
     """Integrate a batch of compatible configs together, through the engine
-    (:func:`mwmr_torch.engine.simulate`): a member that diverges is frozen at its last good
+    (:func:`mwmr_torch.engine.simulation.simulate`): a member that diverges is frozen at its last good
     sample while the rest of its batch goes on. With per-member step sizes
     (``solver.step_size``, the default) every member runs through the logging times without
     waiting for the others and a member whose step underflows stops alone; with a shared

@@ -14,11 +14,11 @@ import torch
 from torch import nn
 from torch.func import functional_call
 
+from ..plants import ControlAffinePlant
+from ..tasks.cost import Cost
 from .actor import Actor
-from .cost import Cost
 from .critic import Critic
 from .extrapolation import Extrapolation
-from .plants import ControlAffinePlant
 from .probing import ProbingNoise
 
 
@@ -92,7 +92,7 @@ class OnlineActorCritic(nn.Module):
 
     Args:
         plant: the simulated plant (its ``dynamics``; may slip).
-        task: a :class:`~mwmr_torch.tasks.TrackingTask` or ``RegulationTask``; its
+        task: a :class:`~mwmr_torch.tasks.task.TrackingTask` or ``RegulationTask``; its
             ``model`` (the nominal plant) is what the learner knows.
         critic: the critic (basis, law, initial Ŵc and Γ).
         actor: the actor (same basis, law, initial Ŵa).

@@ -16,7 +16,7 @@ from torch.utils.tensorboard import SummaryWriter
 from torch.utils.tensorboard.summary import custom_scalars
 from torch.utils.tensorboard.summary import hparams as hparams_summary
 
-from .atomic import WriteError
+from ..core.atomic import WriteError
 
 
 def flatten(cfg: dict, prefix: str = "") -> dict:
@@ -42,7 +42,7 @@ def flatten(cfg: dict, prefix: str = "") -> dict:
 
 def _quiet_writer_thread(args, _default=threading.excepthook):
     """TensorBoard's writer thread dies on a full disk with a traceback of its own; the run
-    reports the same error as one line (:class:`~mwmr_torch.atomic.WriteError`) at its next
+    reports the same error as one line (:class:`~mwmr_torch.core.atomic.WriteError`) at its next
     write, so that thread's OSError is not printed twice."""
     if issubclass(args.exc_type, OSError) and type(args.thread).__name__ == "_AsyncWriterThread":
         return
@@ -208,7 +208,7 @@ def log_sample(logger: RunLogger, t: float, sample: dict, tracking: bool, histog
     Args:
         logger: the run's logger.
         t: simulated time (s).
-        sample: a :class:`~mwmr_torch.recorder.Recorder` sample.
+        sample: a :class:`~mwmr_torch.io.recorder.Recorder` sample.
         tracking: whether the task tracks a reference.
         histograms: also the histograms of Ŵc and Ŵa (``critic/weights``, ``actor/weights``).
     """

@@ -17,7 +17,7 @@ from typing import Callable
 
 import torch
 
-from .solvers import RHS, Solver, SolverState, Status, StepSizeUnderflow, judge, verdict
+from ..solvers import RHS, Solver, SolverState, Status, StepSizeUnderflow, judge, verdict
 
 #: Memory for the states kept while per-member stepping runs a batch through logging times.
 WINDOW_BYTES = 256 * 2**20

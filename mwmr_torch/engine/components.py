@@ -1,6 +1,6 @@
 """The built-in components, registered exactly as a plugin's ``module:Name`` would be used.
 
-Each registry maps a config value to a class or factory; :func:`mwmr_torch.registry.create`
+Each registry maps a config value to a class or factory; :func:`mwmr_torch.core.registry.create`
 calls it with the section's ``params`` plus the section keys and context values it names:
 
 ==================  ======================  ==============================================
@@ -27,16 +27,16 @@ import math
 
 import torch
 
-from .bases import MLPBasis, monomials, paper51 as _paper51
-from .bases import PolynomialBasis
-from .config import ConfigError
-from .controllers import BacksteppingController, LQRController, PDController, RobustNNPDController
-from .laws import GradientCritic, ModifiedActor, NormalizedLeastSquares, VL2010Actor
-from .plants import TABLE_I, LinearPlant, Mecanum3, VL2010Plant
-from .probing import NoProbing, PaperProbing, SinesProbing
-from .reference import HarmonicReference
-from .registry import Registry
-from .values import DTYPE, is_number, vector
+from ..bases import MLPBasis, PolynomialBasis, monomials
+from ..bases import paper51 as _paper51
+from ..controllers import BacksteppingController, LQRController, PDController, RobustNNPDController
+from ..core.config import ConfigError
+from ..core.registry import Registry
+from ..core.values import DTYPE, is_number, vector
+from ..learning.laws import GradientCritic, ModifiedActor, NormalizedLeastSquares, VL2010Actor
+from ..learning.probing import NoProbing, PaperProbing, SinesProbing
+from ..plants import TABLE_I, LinearPlant, Mecanum3, VL2010Plant
+from ..tasks.reference import HarmonicReference
 
 PLANTS = Registry("plant")
 REFERENCES = Registry("reference")

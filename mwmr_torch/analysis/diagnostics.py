@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .lqr import care, linearized_error_system  # noqa: F401 - re-exported: the LQR below the controllers
+from ..controllers.lqr import care, linearized_error_system  # noqa: F401 - re-exported: the LQR below the controllers
 
 
 def excitation(t: np.ndarray, sigma_bar: np.ndarray, window: float) -> list[dict]:
@@ -78,9 +78,9 @@ def lqr_tracking(cfg: dict, duration: float | None = None) -> dict:
         ``P`` (6×6 list), ``band`` {``from``, ``min``, ``max``, ``abs_max``} over the last
         third, ``peak_torque`` (max |τ| in the first second), ``cost`` ∫(eᵀQe + uᵀRu)dt.
     """
-    from .build import build, matrix
-    from .compare import run_controller
-    from .controllers import LQRController
+    from ..controllers import LQRController
+    from ..engine.problem import build, matrix
+    from ..engine.rollout import run_controller
     from .metrics import metrics
 
     cfg = dict(cfg, duration=float(duration or cfg["duration"]))

@@ -5,9 +5,9 @@ A run folder ``runs/<name>-<timestamp>/`` holds
 
 * ``config.yaml``     — the resolved config (every key, defaults filled in);
 * ``events.out.tfevents.*`` — TensorBoard scalars (step = simulated time in ms) and hparams;
-* ``checkpoint.pt``   — the last checkpoint (see :mod:`mwmr_torch.checkpoint`);
+* ``checkpoint.pt``   — the last checkpoint (see :mod:`mwmr_torch.io.checkpoint`);
 * ``trajectory.npz``  — the logged time series (t, x, x_r, e, τ, u, û, δ, σ̄ = σ/m, Ŵc, Ŵa, J);
-* ``summary.json``    — status and final numbers (see :func:`mwmr_torch.recorder.summarize`).
+* ``summary.json``    — status and final numbers (see :func:`mwmr_torch.io.recorder.summarize`).
 """
 from __future__ import annotations
 
@@ -17,8 +17,8 @@ from pathlib import Path
 
 import torch
 
-from ._version import __version__
-from .atomic import atomic_write
+from .._version import __version__
+from ..core.atomic import atomic_write
 
 
 def new_run_dir(parent: str | Path, name: str) -> Path:
@@ -72,7 +72,7 @@ def plugin_roots(path: list[str], components: dict) -> list[str]:
 
     Args:
         path: the config's ``plugin_path``.
-        components: :attr:`mwmr_torch.build.Problem.components`.
+        components: :attr:`mwmr_torch.engine.problem.Problem.components`.
     """
     roots = list(path)
     for origin in components.values():

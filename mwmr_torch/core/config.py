@@ -5,7 +5,7 @@ bounds and whether batch members may differ in it — and :data:`DEFAULTS` is de
 a user file overrides any subset. Unknown keys, wrong types and impossible values raise
 :class:`ConfigError`, whose message names the key (and suggests a close one for typos).
 Checks that need the problem's sizes (Q's shape, W0's length, …) happen in
-:mod:`mwmr_torch.build`, also before anything runs.
+:mod:`mwmr_torch.engine.problem`, also before anything runs.
 """
 from __future__ import annotations
 
@@ -36,7 +36,7 @@ class Key:
         bound: ``positive`` or ``non_negative`` (numbers), or None.
         range: ``(lo, hi)`` of an ``integer``.
         per_member: batch members may differ in it (the framework's own per-member keys; a
-            component adds those it declares, see :func:`mwmr_torch.build.per_member_keys`).
+            component adds those it declares, see :func:`mwmr_torch.engine.problem.per_member_keys`).
     """
 
     default: Any
@@ -124,7 +124,7 @@ def _defaults(schema: dict) -> dict:
 #: the defaults of every key, as a nested config (derived from :data:`SCHEMA`)
 DEFAULTS: dict[str, Any] = _defaults(SCHEMA)
 KEYS: dict[tuple, Key] = dict(_leaves(SCHEMA))
-#: component choices: a built-in name or "module:Name" (resolved by mwmr_torch.registry at build)
+#: component choices: a built-in name or "module:Name" (resolved by mwmr_torch.core.registry at build)
 COMPONENTS = {p for p, k in KEYS.items() if k.kind == "component"}
 #: keys whose value is a free mapping: a component's keyword arguments, checked by the component
 FREE_MAPS = {p for p, k in KEYS.items() if k.kind == "params"}

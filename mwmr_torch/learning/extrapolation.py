@@ -6,7 +6,7 @@ learner's model at K sampled points z_k, where no excitation of the plant is nee
     δ_k = r(z_k, û_k) + Ŵcᵀσ_k,   σ_k = ∇φ(z_k)(F(z_k) + G(z_k)û_k) − γφ(z_k),   û_k = û(z_k)
 
 and each law adds its own term averaged over the points with gain η_c2 (see
-:meth:`~mwmr_torch.laws.CriticLaw.extrapolated`, :meth:`~mwmr_torch.laws.ActorLaw.extrapolated`).
+:meth:`~mwmr_torch.learning.laws.CriticLaw.extrapolated`, :meth:`~mwmr_torch.learning.laws.ActorLaw.extrapolated`).
 
 Samplers (``critic.extrapolation.sampler``):
 

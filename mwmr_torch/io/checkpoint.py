@@ -18,9 +18,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ._version import __version__
-from .atomic import atomic_write
-from .solvers import SolverState, SolverStats
+from .._version import __version__
+from ..core.atomic import atomic_write
+from ..solvers import SolverState, SolverStats
 
 FORMAT = 2  # 2: samples stored as tensors (format 1 pickled numpy arrays)
 FILENAME = "checkpoint.pt"

@@ -2,9 +2,9 @@
 integrate through the engine while recording, logging and checkpointing, then the
 trajectory, the hyper-parameters and the summary (:func:`train`, :func:`resume`).
 
-The pieces it uses each live in their own module: the folder (:mod:`mwmr_torch.rundir`), the
-samples and the summary (:mod:`mwmr_torch.recorder`), TensorBoard (:mod:`mwmr_torch.tblog`),
-checkpoints (:mod:`mwmr_torch.checkpoint`), the integration (:mod:`mwmr_torch.engine`).
+The pieces it uses each live in their own module: the folder (:mod:`mwmr_torch.io.rundir`), the
+samples and the summary (:mod:`mwmr_torch.io.recorder`), TensorBoard (:mod:`mwmr_torch.io.tblog`),
+checkpoints (:mod:`mwmr_torch.io.checkpoint`), the integration (:mod:`mwmr_torch.engine.simulation`).
 """
 from __future__ import annotations
 
@@ -16,18 +16,18 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from .atomic import WriteError, atomic_write
-from .build import Problem, build
-from .checkpoint import FILENAME as CHECKPOINT_FILE
-from .checkpoint import Checkpoint, CheckpointError
-from .checkpoint import read as read_checkpoint
-from .config import dump, load
-from .engine import log_times, simulate
-from .learner import OnlineActorCritic
-from .recorder import Recorder, summarize
-from .rundir import new_run_dir, plugin_roots, write_json
-from .solvers import SolverState, SolverStats
-from .tblog import RunLogger, close_run, final_metrics, histogram_every, log_sample, open_run
+from ..core.atomic import WriteError, atomic_write
+from ..core.config import dump, load
+from ..engine.problem import Problem, build
+from ..engine.simulation import log_times, simulate
+from ..io.checkpoint import FILENAME as CHECKPOINT_FILE
+from ..io.checkpoint import Checkpoint, CheckpointError
+from ..io.checkpoint import read as read_checkpoint
+from ..io.recorder import Recorder, summarize
+from ..io.rundir import new_run_dir, plugin_roots, write_json
+from ..io.tblog import RunLogger, close_run, final_metrics, histogram_every, log_sample, open_run
+from ..learning.learner import OnlineActorCritic
+from ..solvers import SolverState, SolverStats
 
 
 def resample_points(learner: OnlineActorCritic, index: int) -> bool:
@@ -55,10 +55,10 @@ def train(cfg: dict, out_dir: str | Path = "runs", progress: bool | None = None,
     """Run one config and write its run folder.
 
     Args:
-        cfg: a resolved config (see :func:`mwmr_torch.config.load`).
+        cfg: a resolved config (see :func:`mwmr_torch.core.config.load`).
         out_dir: parent folder of the new run folder.
         progress: show a progress bar (None: only on a terminal).
-        basis: optional basis replacing the config's (see :func:`mwmr_torch.build.build`).
+        basis: optional basis replacing the config's (see :func:`mwmr_torch.engine.problem.build`).
 
     Returns:
         The run folder.
