@@ -5,6 +5,7 @@
     mwmr-torch report RUN_DIR
     mwmr-torch diagnose RUN_DIR [--window S]
     mwmr-torch evaluate RUN_DIR [--duration T] [--lqr]
+    mwmr-torch iterate CONFIG.yaml [--set ...] [--iterations N] [--points K] [--out FILE]
     mwmr-torch table RUN_DIR...
     mwmr-torch sweep SWEEP.yaml [--out DIR] [--no-batch] [--backend local|ray] [--address ADDR] [--no-progress]
     mwmr-torch compare CONFIG.yaml [--set ...] [--out DIR] [--frozen RUN_DIR]
@@ -57,6 +58,12 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("run_dir", help="a completed run folder")
     ev.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the run's duration)")
     ev.add_argument("--lqr", action="store_true", help="require the LQR comparison (Mecanum tracking runs)")
+    it = sub.add_parser("iterate", help="offline policy iteration on the config's basis and sampler (what it can hold)")
+    it.add_argument("config", help="YAML config with critic.extrapolation (its sampler draws the points)")
+    it.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE")
+    it.add_argument("--iterations", type=int, default=5, help="policy evaluations (default 5)")
+    it.add_argument("--points", type=int, default=4000, help="sampled points per evaluation (default 4000)")
+    it.add_argument("--out", default=None, metavar="FILE", help="also write the rows as JSON")
     d = sub.add_parser("diagnose", help="persistence of excitation per window and Theorem 1's gain conditions")
     d.add_argument("run_dir", help="a run folder written by train")
     d.add_argument("--window", type=float, default=10.0, help="window length in simulated seconds (default 10)")
@@ -119,6 +126,30 @@ def _diagnose(args) -> int:
     print(f"{'window (s)':>16} {'λ_min':>11} {'λ_max':>11} {'rank':>5}")
     for row in excitation(arrays["t"], arrays["sigma_bar"][:, 0], args.window):
         print(f"{row['start']:7.1f}–{row['end']:<7.1f} {row['lambda_min']:11.3e} {row['lambda_max']:11.3e} {row['rank']:5d}")
+    return 0
+
+
+def _iterate(args) -> int:
+    from .apps.iterate import iterate, write
+
+    if args.iterations < 1 or args.points < 1:
+        print("mwmr-torch: error: --iterations and --points must be positive", file=sys.stderr)
+        return 2
+    cfg = load(args.config, args.overrides)
+    if not cfg["critic"]["extrapolation"]["points"]:
+        raise ConfigError("critic.extrapolation.points", "iterate draws its points from the extrapolation sampler: set it > 0")
+
+    def show(row):
+        res = "      —" if row["residual"] is None else f"{row['residual']:7.3f}"
+        ratio = f"  ratio {row['ratio']:.4f}" if "ratio" in row else ""
+        print(f"iteration {row['iteration']:2d}  residual {res}  cost {row['cost']:.6g}{ratio}  band {row['band']:.4g}"
+              f"  ({row['status']})", flush=True)
+
+    out = iterate(cfg, args.iterations, args.points, cfg["seed"], show)
+    if "lqr" in out:
+        print(f"     LQR: cost {out['lqr']['cost']:.6g}  band {out['lqr']['band']:.4g}")
+    if args.out:
+        write(out, args.out)
     return 0
 
 
@@ -203,7 +234,8 @@ def _train(args) -> int:
 
 
 COMMANDS = {"train": _train, "report": _report, "diagnose": _diagnose, "table": _table, "sweep": _sweep,
-            "compare": _compare, "evaluate": _evaluate}
+            "compare": _compare, "evaluate": _evaluate,
+            "iterate": _iterate}
 
 
 def _raise_interrupted(signum, frame):

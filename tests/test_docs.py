@@ -5,10 +5,12 @@ import pytest
 
 import mwmr_torch
 from mwmr_torch import controllers
-from mwmr_torch.analysis import diagnostics, metrics
-from mwmr_torch.apps import compare, report, sweep
+from mwmr_torch.analysis import diagnostics, metrics, policy_iteration
+from mwmr_torch.apps import compare, iterate, report, sweep
 from mwmr_torch.apps import evaluate as evaluation
 from mwmr_torch.apps import train as runner
+from mwmr_torch.bases import QuadraticMLPBasis
+from mwmr_torch.bases.polynomial import quadratic_form_weights
 from mwmr_torch.controllers import lqr
 from mwmr_torch.core import atomic, config, registry
 from mwmr_torch.engine import components, rollout
@@ -30,7 +32,10 @@ EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, c
          registry.import_plugin, engine.simulate, build.per_member_keys, build.resolve_components,
          rundir.plugin_roots, runner.given_basis, atomic.atomic_write, atomic.WriteError, metrics.metrics, lqr.care,
          lqr.linearized_error_system, judge, verdict, IntegralController, IntegralController.propose,
-         checkpoint.read, config.check_device, evaluation.evaluate, evaluation.rollout] + [getattr(controllers, n) for n in controllers.__all__] + [
+         checkpoint.read, config.check_device, evaluation.evaluate, evaluation.rollout,
+         evaluation.policy_scores, evaluation.lqr_scores, iterate.iterate, iterate.write, policy_iteration.sample_points,
+         policy_iteration.evaluate_policy, policy_iteration.policy_iteration, build.initial_weights, build.lqr_value,
+         build.reference_orbit, quadratic_form_weights, QuadraticMLPBasis, QuadraticMLPBasis.quadratic_index] + [getattr(controllers, n) for n in controllers.__all__] + [
          r._builtins[n] for r in (*components.REGISTRIES.values(), components.CONTROLLERS) for n in r.names()]
 
 

@@ -51,6 +51,8 @@ def test_documented_command_runs(tmp_path, doc, argv):
     if argv[0] in ("train", "compare") and "--resume" not in argv:
         argv += ["--set", "duration=0.3", "--out", str(tmp_path / "out")]
         argv += ["--no-progress"] if argv[0] == "train" else []
+    if argv[0] == "iterate":
+        argv += ["--set", "duration=0.3", "--iterations", "1", "--points", "200"]
     r = cli(*argv, cwd=ROOT, timeout=900)
     assert r.returncode == 0, (doc, argv, r.stderr[-2000:])
 

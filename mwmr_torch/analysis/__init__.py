@@ -1,2 +1,3 @@
-"""Numbers computed from runs: rollout metrics (:mod:`.metrics`) and the paper's diagnostics
-(excitation, Theorem 1's gain conditions, the LQR reference run) (:mod:`.diagnostics`)."""
+"""Numbers computed from runs and problems: rollout metrics (:mod:`.metrics`), the paper's
+diagnostics (excitation, Theorem 1's gain conditions, the LQR reference run)
+(:mod:`.diagnostics`), and offline least-squares policy iteration (:mod:`.policy_iteration`)."""

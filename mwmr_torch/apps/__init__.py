@@ -1,2 +1,2 @@
-"""The commands, one module each: ``train`` (:mod:`.train`), ``sweep``, ``compare``, ``evaluate``
-and ``report``; :mod:`mwmr_torch.cli` parses the command line and calls them."""
+"""The commands, one module each: ``train`` (:mod:`.train`), ``sweep``, ``compare``, ``evaluate``,
+``iterate`` and ``report``; :mod:`mwmr_torch.cli` parses the command line and calls them."""

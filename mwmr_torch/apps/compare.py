@@ -25,8 +25,8 @@ from ..analysis.metrics import metrics
 from ..controllers import FrozenPolicyController, TrackingController
 from ..core.config import ConfigError
 from ..core.registry import create
-from ..engine.problem import build, matrix
 from ..engine.components import CONTROLLERS
+from ..engine.problem import build, matrix
 from ..engine.rollout import run_controller, run_learner  # noqa: F401 - the rollouts compare runs
 from ..io.checkpoint import CheckpointError, UnsafeCheckpoint
 from ..io.checkpoint import read as read_checkpoint

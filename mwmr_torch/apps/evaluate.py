@@ -116,27 +116,53 @@ def evaluate(run_dir: str | Path, duration: float | None = None, lqr: bool | Non
         raise RunFolderError(f"{run_dir} is not a tracking run of the Mecanum robot: it has no LQR of the "
                              "linearized error system to compare with")
     problem = build(dict(cfg, duration=T))
-    L = problem.learner
-    basis = trained_basis(run_dir, L.basis).to(problem.y0)
-    Wa = torch.as_tensor(summary["actor_weights"]).to(problem.y0).reshape(1, -1)
+    basis = trained_basis(run_dir, problem.learner.basis).to(problem.y0)
+    Wa = torch.as_tensor(summary["actor_weights"]).to(problem.y0).reshape(-1)
+    out = {"run": run_dir.name, "duration": T, "learned": policy_scores(problem, Wa, T, basis)}
+    if lqr is not False and mecanum:
+        out["lqr"] = lqr_scores(problem, T)
+        out["ratio"] = out["learned"]["cost"] / out["lqr"]["cost"]
+    write_json(run_dir / "evaluation.json", out)
+    _attach(run_dir, out)
+    return out
 
-    def learned(t, x, xr):  # (26) with the final Ŵa, no probing
+
+def policy_scores(problem, Wa: torch.Tensor, duration: float, basis=None) -> dict:
+    """The frozen actor Ŵa (26) rolled out on the problem's plant (no learning, no probing),
+    scored: ``cost`` J of (14), ``band``, ``ise``, ``peak_tau``, ``status``.
+
+    Args:
+        problem: the built problem.
+        Wa: actor weights ``(N,)``.
+        duration: seconds.
+        basis: the basis (the problem's by default; a run's trained one for ``evaluate``).
+    """
+    L = problem.learner
+    basis = L.basis if basis is None else basis
+    Wa = Wa.to(problem.y0).reshape(1, -1)
+
+    def learned(t, x, xr):  # (26) with Ŵa frozen
         z = L.task.z(x, xr)
         _, G, tff = L.task.model(z)
         _, dphi = basis.value_and_jacobian(z)
         return L.actor.control(dphi @ G, Wa), tff
 
-    out = {"run": run_dir.name, "duration": T, "learned": _scores(rollout(problem, learned, T))}
-    if lqr is not False and mecanum:
-        Q = L.cost.Q.cpu().numpy()
-        R = np.linalg.inv(L.cost.R_inv.cpu().numpy())
-        ctrl = LQRController(L.task, Q, R).to(problem.y0)
-        out["lqr"] = {**_scores(rollout(problem, lambda t, x, xr: _feedback(ctrl, L, t, x, xr), T)),
-                      "P": ctrl.P.tolist()}
-        out["ratio"] = out["learned"]["cost"] / out["lqr"]["cost"]
-    write_json(run_dir / "evaluation.json", out)
-    _attach(run_dir, out)
-    return out
+    return _scores(rollout(problem, learned, duration))
+
+
+def lqr_scores(problem, duration: float) -> dict:
+    """The LQR of the linearized error system for the problem's (Q, R), rolled out and scored
+    as :func:`policy_scores`, with its ``P``.
+
+    Args:
+        problem: a built Mecanum tracking problem.
+        duration: seconds.
+    """
+    L = problem.learner
+    Q = L.cost.Q.cpu().numpy()
+    R = L.cost.R.cpu().numpy()
+    ctrl = LQRController(L.task, Q, R).to(problem.y0)
+    return {**_scores(rollout(problem, lambda t, x, xr: _feedback(ctrl, L, t, x, xr), duration)), "P": ctrl.P.tolist()}
 
 
 def _feedback(ctrl, L, t, x, xr):
@@ -160,4 +186,4 @@ def _attach(run_dir: Path, out: dict) -> None:
     logger.close()
 
 
-__all__ = ["evaluate", "rollout"]
+__all__ = ["evaluate", "lqr_scores", "policy_scores", "rollout"]

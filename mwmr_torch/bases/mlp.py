@@ -58,3 +58,70 @@ class MLPBasis(Basis):
         """
         d = self.net(z) - self.net(z * self.anchor_mask.to(z.dtype))
         return d * d
+
+
+class QuadraticMLPBasis(Basis):
+    """A quadratic form in the error whose coefficients are functions of the reference state:
+    φ(z) = (e_i e_j)_{i≤j} ⊗ (1, h(x_r)) (or ⊗ (1, x_r, h(x_r)) with ``linear``), so V̂ = Σ_{ij} e_i e_j (w_ij + Σ_f w_ijf h_f(x_r)) with
+    h an MLP of x_r (fixed random features). V̂(0, x_r) = 0 and ∇_e V̂(0, x_r) = 0 by
+    construction; the LQR's eᵀPe is the first block (h's weights 0), and a value that
+    depends on where the reference is (the flagship's, where the heading error rotates the
+    feed-forward torque) is within reach.
+
+    Args:
+        in_dim: n_z = n_e + n_r.
+        error_dim: n_e, the leading error coordinates.
+        size: F, the number of features h of x_r (N = n_e(n_e + 1)/2 · (1 + F)).
+        widths: hidden-layer widths of h.
+        activation: ``tanh``, ``softplus``, ``silu`` or ``sigmoid``.
+        seed: seed of the random initialization.
+        linear: also x_r itself among the features (a skip connection: (1, x_r, h(x_r)), so
+            the span holds every coefficient linear in x_r, which random features alone do not).
+    """
+
+    def __init__(self, in_dim: int, error_dim: int, size: int = 6, widths: Sequence[int] = (16,),
+                 activation: str = "tanh", seed: int = 0, linear: bool = False):
+        super().__init__()
+        if activation not in ACTIVATIONS:
+            raise ValueError(f"unknown activation {activation!r}; known: {', '.join(ACTIVATIONS)}")
+        if not 0 < error_dim < in_dim:
+            raise ValueError(f"needs reference coordinates after the {error_dim} error coordinates; n_z = {in_dim}")
+        gen = torch.random.fork_rng(devices=[])
+        with gen:
+            torch.manual_seed(seed)
+            layers, width = [], in_dim - error_dim
+            for w in widths:
+                layers += [nn.Linear(width, int(w), dtype=torch.float64), ACTIVATIONS[activation]()]
+                width = int(w)
+            layers.append(nn.Linear(width, int(size), dtype=torch.float64))
+            self.h = nn.Sequential(*layers)
+        for p in self.h.parameters():
+            p.requires_grad_(False)
+        I, J = torch.triu_indices(error_dim, error_dim)
+        self.register_buffer("pair_i", I)
+        self.register_buffer("pair_j", J)
+        self.error_dim, self.in_dim, self.linear = error_dim, in_dim, bool(linear)
+        self.pairs = len(I)
+        self.size = self.pairs * (1 + int(size) + (in_dim - error_dim if linear else 0))
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        """φ(z), feature-major: the e_i e_j block first, then the block times h_1, ….
+
+        Args:
+            z: ``(B, n_z)``.
+        """
+        e, xr = z[:, : self.error_dim], z[:, self.error_dim:]
+        quad = e[:, self.pair_i] * e[:, self.pair_j]                          # (B, P)
+        h = torch.cat((torch.ones_like(xr[:, :1]), *((xr,) if self.linear else ()), self.h(xr)), -1)  # (B, 1 [+ n_r] + F)
+        return (h.unsqueeze(-1) * quad.unsqueeze(1)).reshape(z.shape[0], -1)
+
+    def quadratic_index(self, i: int, j: int) -> tuple[int, float] | None:
+        """Where the term e_i e_j (no other factor) is, and its coefficient.
+
+        Args:
+            i: error coordinate.
+            j: error coordinate.
+        """
+        i, j = min(i, j), max(i, j)
+        hit = torch.nonzero((self.pair_i == i) & (self.pair_j == j)).flatten()
+        return (int(hit[0]), 1.0) if len(hit) else None

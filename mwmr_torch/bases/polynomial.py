@@ -44,8 +44,8 @@ class PolynomialBasis(Basis):
         self.register_buffer("factor_index", index)
         # for the closed-form ∇φ: slot k of term n is z_j^e with j = index % n_z, e = index // n_z
         self.register_buffer("factor_power", (index // self.in_dim).to(torch.float64))
-        self.register_buffer("factor_coord", torch.nn.functional.one_hot(index % self.in_dim, self.in_dim).to(torch.float64)
-                             * (index // self.in_dim > 0).unsqueeze(-1))   # (N, active, n_z); pads are 0
+        # the coordinate each slot differentiates; a pad (power 0) adds its 0 to coordinate 0
+        self.register_buffer("factor_col", index % self.in_dim)
 
     def _powers(self, z: torch.Tensor) -> torch.Tensor:
         """The power table [z⁰ | z¹ | … | z^K], ``(B, (K + 1)·n_z)``."""
@@ -97,7 +97,8 @@ class PolynomialBasis(Basis):
         others = torch.stack([p * q for p, q in zip(prefix, suffix)], -1)   # (B, N, a)
         phi = c * prefix[-1] * factors[..., -1]
         slot_d = c.unsqueeze(-1) * self.factor_power.to(z.dtype) * lower * others    # (B, N, a)
-        dphi = (slot_d.unsqueeze(-1) * self.factor_coord.to(z.dtype)).sum(-2)          # (B, N, n_z)
+        col = self.factor_col.expand(slot_d.shape)                                     # (B, N, a)
+        dphi = slot_d.new_zeros(*slot_d.shape[:2], self.in_dim).scatter_add(-1, col, slot_d)  # (B, N, n_z)
         return phi, dphi
 
 
@@ -142,3 +143,41 @@ def paper51_exponents() -> torch.Tensor:
 def paper51() -> PolynomialBasis:
     """The paper's basis φ(z) = ½[z1², …, z6²z12²] over z = (e, x_r) ∈ R¹² (no arguments)."""
     return PolynomialBasis(paper51_exponents(), 0.5)
+
+
+def quadratic_form_weights(basis, P: torch.Tensor) -> torch.Tensor:
+    """The weights W with Wᵀφ(z) = eᵀPe, e the first ``len(P)`` coordinates of z: the term
+    c·e_i² gets P_ii/c, the term c·e_i e_j gets 2P_ij/c, every other term 0. Used to start a
+    learner from a known quadratic value (an LQR's, a PD law's).
+
+    Args:
+        basis: a :class:`PolynomialBasis`, or any basis with ``quadratic_index(i, j)`` giving
+            the index and coefficient of its term e_i e_j (None if it has none); it must have
+            that term for every P_ij ≠ 0.
+        P: symmetric ``(n_e, n_e)``.
+
+    Raises:
+        ValueError: a nonzero P_ij has no term of its own in the basis.
+    """
+    n = P.shape[0]
+    index = getattr(basis, "quadratic_index", None) or (lambda i, j: _monomial_index(basis, i, j))
+    W = torch.zeros(basis.size, dtype=P.dtype)
+    tiny = 1e-12 * float(P.abs().max())  # a Riccati solver's round-off is not a term
+    for i in range(n):  # once, at build time
+        for j in range(i, n):
+            if abs(float(P[i, j])) <= tiny:
+                continue
+            hit = index(i, j)
+            if hit is None:
+                raise ValueError(f"P[{i}, {j}] ≠ 0 but the basis has no term e{i + 1}·e{j + 1} alone")
+            k, c = hit
+            W[k] = (P[i, i] if i == j else 2 * P[i, j]) / c
+    return W
+
+
+def _monomial_index(basis: PolynomialBasis, i: int, j: int) -> tuple[int, float] | None:
+    row = torch.zeros(basis.exponents.shape[1], dtype=basis.exponents.dtype)
+    row[i] += 1
+    row[j] += 1
+    hits = torch.nonzero((basis.exponents == row).all(1)).flatten()
+    return (int(hits[0]), float(basis.coefficients[hits[0]])) if len(hits) else None

@@ -31,7 +31,8 @@ class Key:
         kind: ``numbers`` (a number or nested lists of numbers), ``scalar`` (one number),
             ``choice``, ``integer``, ``bool``, ``name`` (file-name-safe string), ``seed``,
             ``component`` (a built-in name or ``module:Name``), ``params`` (a component's
-            keyword arguments), ``device``, ``folders``, ``controllers`` or ``scales``.
+            keyword arguments), ``weights`` (numbers, ``lqr`` or ``{P: matrix}``), ``device``,
+            ``folders``, ``controllers`` or ``scales``.
         choices: the admissible values of a ``choice``.
         bound: ``positive`` or ``non_negative`` (numbers), or None.
         range: ``(lo, hi)`` of an ``integer``.
@@ -82,17 +83,22 @@ SCHEMA: dict[str, Any] = {
              "lambda_m": {"kind": _c("none", "none", "quadratic"), "k": _nonneg(0.0, "scalar")}},
     "basis": {"kind": Key("paper51", "component"), "params": PARAMS, "degrees": Key([2]), "coords": Key(None),
               "coefficient": Key(1.0, "scalar"), "exponents": Key(None), "coefficients": Key(None),
+              # polynomial: every monomial times each of these (degree 0 = the constant 1)
+              "times": {"degrees": Key(None), "coords": Key(None)},
               "widths": Key([32]), "size": Key(16), "activation": _c("tanh", "tanh", "softplus", "silu", "sigmoid"),
               # hidden layers trained on δ² (slow time scale); lr: 0 keeps them fixed
               "train": {"lr": _nonneg(0.0), "every": _pos(1.0), "optimizer": _c("adam", "adam", "sgd"),
                         "steps": Key(1, "integer", range=(1, 1000))}},
-    "critic": {"law": Key("normalized_ls", "component"), "params": PARAMS, "W0": Key(0.0, per_member=True),
+    "critic": {"law": Key("normalized_ls", "component"), "params": PARAMS, "W0": Key(0.0, "weights", per_member=True),
                "Gamma0": Key(1.0, per_member=True), "eta_c": _nonneg(1.0), "beta": _nonneg(0.001), "nu": _nonneg(1.0),
                # Bellman-error extrapolation [24]; points: 0 is off
                "extrapolation": {"points": Key(0, "integer", range=(0, 100_000)),
-                                 "sampler": _c("box", "box", "reference"), "box": Key(1.0), "eta_c2": _nonneg(1.0),
-                                 "resample": Key(False, "bool")}},
-    "actor": {"law": Key("modified", "component"), "params": PARAMS, "W0": Key(0.0, per_member=True),
+                                 "sampler": _c("box", "box", "reference", "orbit"), "box": Key(1.0), "eta_c2": _nonneg(1.0),
+                                 "resample": Key(False, "bool"),
+                                 # β₂: forgetting of Γ that comes with the points' term (29)'s βΓ is
+                                 # scaled by ηc, so with ηc = 0 nothing else forgets)
+                                 "forgetting": _nonneg(0.0)}},
+    "actor": {"law": Key("modified", "component"), "params": PARAMS, "W0": Key(0.0, "weights", per_member=True),
               "eta_a1": _nonneg(1.0), "eta_a2": _nonneg(0.0), "eta_a": _nonneg(0.0)},
     "probing": {"kind": Key("paper", "component"), "params": PARAMS, "scale": _nonneg(1.0), "until": _nonneg(INF),
                 "channels": _c("same", "same", "shifted"), "shift": _nonneg(5.0), "amplitudes": Key(None),
@@ -234,6 +240,13 @@ def _check(value, key: Key, p: tuple) -> None:
     elif kind == "bool":
         if not isinstance(value, bool):
             raise ConfigError(name, f"must be true or false, got {value!r}")
+    elif kind == "weights":
+        if isinstance(value, dict):
+            if set(value) != {"P"}:
+                raise ConfigError(name, f"a mapping must be {{P: matrix}} (V₀ = eᵀPe), got keys {sorted(value)}")
+            _check_numbers(value["P"], p + ("P",))
+        elif value != "lqr":
+            _check_numbers(value, p)
     elif kind == "params":
         for k in value:
             if not isinstance(k, str) or not k.isidentifier():

@@ -27,7 +27,7 @@ import math
 
 import torch
 
-from ..bases import MLPBasis, PolynomialBasis, monomials
+from ..bases import MLPBasis, PolynomialBasis, QuadraticMLPBasis, monomials
 from ..bases import paper51 as _paper51
 from ..controllers import BacksteppingController, LQRController, PDController, RobustNNPDController
 from ..core.config import ConfigError
@@ -137,9 +137,12 @@ def paper51(z_dim) -> PolynomialBasis:
 
 
 @BASES.register("polynomial")
-def polynomial(z_dim, degrees=(2,), coords=None, coefficient=1.0, exponents=None, coefficients=None) -> PolynomialBasis:
+def polynomial(z_dim, degrees=(2,), coords=None, coefficient=1.0, exponents=None, coefficients=None,
+               times=None) -> PolynomialBasis:
     """Monomials: explicit ``exponents`` (and ``coefficients``), or all of the given
-    ``degrees`` over ``coords``.
+    ``degrees`` over ``coords``, each multiplied by every monomial of ``times`` (a product basis:
+    e.g. every e_i e_j times 1 and each reference coordinate, so that the weights of the
+    quadratic form in e may depend on x_r).
 
     Args:
         z_dim: n_z.
@@ -148,7 +151,13 @@ def polynomial(z_dim, degrees=(2,), coords=None, coefficient=1.0, exponents=None
         coefficient: coefficient of every term.
         exponents: ``(N, n_z)`` integers in [0, 8].
         coefficients: ``(N,)`` coefficients (with ``exponents``).
+        times: ``{degrees, coords}``: the factor monomials (degree 0 is the constant 1),
+            feature by feature, each followed by all the base terms (so with degree 0 first the
+            base terms come first); None or ``degrees: null`` for none.
     """
+    times = times or {}
+    if exponents is not None and times.get("degrees") is not None:
+        raise ConfigError("basis.times", "multiplies the monomials of degrees/coords, not explicit exponents")
     if exponents is not None:
         try:
             E = torch.as_tensor(exponents, dtype=torch.float64)
@@ -172,11 +181,63 @@ def polynomial(z_dim, degrees=(2,), coords=None, coefficient=1.0, exponents=None
         coords = [int(c) for c in coords]
     n_coords = len(coords) if coords is not None else z_dim
     terms = sum(math.comb(n_coords + int(d) - 1, int(d)) for d in degrees)
-    if terms > MAX_WIDTH:
-        raise ConfigError("basis.degrees", f"gives {terms} terms; at most {MAX_WIDTH} are allowed")
+    factors = _factors(z_dim, times)
+    if terms * len(factors) > MAX_WIDTH:
+        raise ConfigError("basis.degrees", f"gives {terms * len(factors)} terms; at most {MAX_WIDTH} are allowed")
     if not is_number(coefficient):
         raise ConfigError("basis.coefficient", f"must be a number, got {coefficient!r}")
-    return monomials(z_dim, [int(d) for d in degrees], coords, coefficient)
+    base = monomials(z_dim, [int(d) for d in degrees], coords, coefficient)
+    if times.get("degrees") is None:
+        return base
+    E = (factors.unsqueeze(1) + base.exponents.unsqueeze(0)).reshape(-1, z_dim)
+    if E.max() > 8:
+        raise ConfigError("basis.times", "gives an exponent above 8")
+    return PolynomialBasis(E, coefficient)
+
+
+def _factors(z_dim: int, times: dict) -> torch.Tensor:
+    """The exponent rows of ``basis.times`` (one zero row when there is none), ``(F, n_z)``."""
+    degrees, coords = times.get("degrees"), times.get("coords")
+    if degrees is None:
+        return torch.zeros(1, z_dim, dtype=torch.long)
+    degrees = degrees if isinstance(degrees, list) else [degrees]
+    if not degrees or not all(is_number(d) and float(d).is_integer() and 0 <= d <= 8 for d in degrees):
+        raise ConfigError("basis.times.degrees", f"must be integers in [0, 8], got {degrees}")
+    if coords is not None:
+        coords = coords if isinstance(coords, list) else [coords]
+        if not coords or not all(is_number(c) and float(c).is_integer() and 0 <= c < z_dim for c in coords):
+            raise ConfigError("basis.times.coords", f"must be integers in [0, {z_dim})")
+        coords = [int(c) for c in coords]
+    n = len(coords) if coords is not None else z_dim
+    if sum(math.comb(n + int(d) - 1, int(d)) for d in degrees) > MAX_WIDTH:
+        raise ConfigError("basis.times.degrees", f"gives more than {MAX_WIDTH} factors")
+    return monomials(z_dim, [int(d) for d in degrees], coords).exponents
+
+
+@BASES.register("quadratic_mlp")
+def quadratic_mlp(z_dim, error_dim, seed, widths=(16,), size=6, activation="tanh", linear=False) -> QuadraticMLPBasis:
+    """A quadratic form in e with coefficients linear in MLP features of x_r
+    (:class:`~mwmr_torch.bases.mlp.QuadraticMLPBasis`), for tracking tasks.
+
+    Args:
+        z_dim: n_z.
+        error_dim: n_e.
+        seed: the run's seed (the random features).
+        widths: hidden-layer widths of the x_r network.
+        size: number of x_r features F (N = n_e(n_e + 1)/2 · (1 + F)).
+        activation: tanh, softplus, silu or sigmoid.
+        linear: x_r itself among the features too (a skip connection).
+    """
+    if error_dim >= z_dim:
+        raise ConfigError("basis.kind", "quadratic_mlp needs reference coordinates in z (a tracking task)")
+    widths = widths if isinstance(widths, list) else [widths]
+    if not widths or not all(_is_count(w) for w in widths):
+        raise ConfigError("basis.widths", f"must be positive integers, got {widths}")
+    if not _is_count(size) or size * (error_dim * (error_dim + 1) // 2 + 1) > MAX_WIDTH:
+        raise ConfigError("basis.size", f"must be a positive integer giving at most {MAX_WIDTH} terms, got {size}")
+    if not isinstance(linear, bool):
+        raise ConfigError("basis.params.linear", f"must be true or false, got {linear!r}")
+    return QuadraticMLPBasis(z_dim, error_dim, int(size), [int(w) for w in widths], activation, seed, linear)
 
 
 @BASES.register("mlp")

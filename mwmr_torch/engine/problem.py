@@ -10,12 +10,15 @@ contract, then moved to the config's ``device`` and ``dtype``.
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass, field
 
+import numpy as np
 import torch
 from torch import nn
 
 from ..bases import Basis, ModuleBasis
+from ..bases.polynomial import quadratic_form_weights
 from ..bases.training import BellmanTrainer
 from ..core.config import DEFAULTS, PER_MEMBER, ConfigError, dotted
 from ..core.registry import Component, create, one_line
@@ -308,8 +311,8 @@ def build(cfgs: dict | list[dict], basis: Basis | nn.Module | None = None) -> Pr
     actor_law = _component(cfgs, ("actor", "law"), comps[("actor", "law")], {})
     _contract(isinstance(actor_law, ActorLaw), "actor.law", comps[("actor", "law")].spec,
               "must build a mwmr_torch.learning.laws.ActorLaw")
-    Wc0 = torch.stack([vector(c["critic"]["W0"], N, "critic.W0") for c in cfgs])
-    Wa0 = torch.stack([vector(c["actor"]["W0"], N, "actor.W0") for c in cfgs])
+    Wc0 = torch.stack([initial_weights(c["critic"]["W0"], basis, task, cost, c, "critic.W0") for c in cfgs])
+    Wa0 = torch.stack([initial_weights(c["actor"]["W0"], basis, task, cost, c, "actor.W0") for c in cfgs])
     gammas = []
     for c in cfgs:
         G0 = matrix(c["critic"]["Gamma0"], N, "critic.Gamma0")
@@ -323,6 +326,8 @@ def build(cfgs: dict | list[dict], basis: Basis | nn.Module | None = None) -> Pr
     probing = _component(cfgs, ("probing", "kind"), pspec, {"input_dim": m})
     _check_probing(probing, pspec.spec, m, B)
 
+    if cfg["critic"]["extrapolation"]["forgetting"] and not critic_law.uses_gamma:
+        raise ConfigError("critic.extrapolation.forgetting", "forgets Γ, and this critic law has none")
     learner = OnlineActorCritic(plant, task, critic, actor, cost, probing, build_extrapolation(cfg, task))
     s = cfg["solver"]
     if s["method"] != "dopri5" and s["dt"] is None:
@@ -335,6 +340,69 @@ def build(cfgs: dict | list[dict], basis: Basis | nn.Module | None = None) -> Pr
     learner.to(device=device, dtype=dtype)
     y0 = y0.to(device=device, dtype=dtype)
     return Problem(learner, solver, y0, cfgs, build_trainer(cfg, learner, B), origins)
+
+
+def initial_weights(value, basis: Basis, task, cost: Cost, cfg: dict, key: str) -> torch.Tensor:
+    """Ŵ(0) from ``critic.W0`` / ``actor.W0``: a number (every weight), a list of N, ``{P: …}``
+    (the weights of V₀ = eᵀPe on a polynomial basis' e_i e_j terms; P a number, a diagonal or
+    a matrix) or ``lqr`` (the same with the P of the LQR of the linearized error system for the
+    config's Q, R and discount: a start AT the answer, named as such in the config).
+
+    Args:
+        value: the config value.
+        basis: the built basis.
+        task: the built task (the error dimension, the model for ``lqr``).
+        cost: the built cost (Q, R, γ for ``lqr``).
+        cfg: the member's config.
+        key: the config key, for messages.
+    """
+    if not isinstance(value, (str, dict)):
+        return vector(value, basis.size, key)
+    ne = task.error_dim
+    if isinstance(value, str):
+        if value != "lqr":
+            raise ConfigError(key, f"must be a number, a list of {basis.size}, {{P: matrix}} or lqr; got {value!r}")
+        P = torch.as_tensor(lqr_value(task, cost, cfg, key))
+    else:
+        if set(value) != {"P"}:
+            raise ConfigError(key, f"a mapping must be {{P: matrix}} (V₀ = eᵀPe); got keys {sorted(value)}")
+        P = matrix(value["P"], ne, f"{key}.P")
+        if not torch.allclose(P, P.T):
+            raise ConfigError(f"{key}.P", "must be symmetric")
+    if not hasattr(basis, "exponents") and not hasattr(basis, "quadratic_index"):
+        raise ConfigError(key, "a quadratic start (P or lqr) needs a basis with e_i e_j terms (polynomial, quadratic_mlp)")
+    try:
+        return quadratic_form_weights(basis, P.to(DTYPE))
+    except ValueError as exc:
+        raise ConfigError(key, str(exc)) from None
+
+
+def lqr_value(task, cost: Cost, cfg: dict, key: str):
+    """P of the LQR of the task's linearized error system for the config's Q, R and discount
+    γ (the CARE of (A − γI/2, B)): the Mecanum robot's tracking error system, or a linear
+    plant's regulation.
+
+    Args:
+        task: the built task.
+        cost: the built cost.
+        cfg: the member's config (for γ).
+        key: the config key, for messages.
+    """
+    from ..controllers.lqr import care, linearized_error_system
+    from ..plants import LinearPlant, Mecanum3
+
+    plant = task.plant
+    if isinstance(plant, Mecanum3) and isinstance(task, TrackingTask):
+        A, B = linearized_error_system(plant)
+    elif isinstance(plant, LinearPlant) and isinstance(task, RegulationTask):
+        A, B = plant.A.cpu().numpy(), plant.B.cpu().numpy()
+    else:
+        raise ConfigError(key, "lqr needs the Mecanum tracking task or a linear plant's regulation")
+    gamma = float(cfg["cost"]["discount"])
+    try:
+        return care(A - gamma / 2 * np.eye(len(A)), B, cost.Q.cpu().numpy(), cost.R.cpu().numpy())
+    except ValueError as exc:
+        raise ConfigError(key, f"lqr: {exc}") from None
 
 
 def build_extrapolation(cfg: dict, task) -> Extrapolation | None:
@@ -351,7 +419,39 @@ def build_extrapolation(cfg: dict, task) -> Extrapolation | None:
     widths = vector(ex["box"], dim, "critic.extrapolation.box")
     if not bool((widths > 0).all()) or not bool(torch.isfinite(widths).all()):
         raise ConfigError("critic.extrapolation.box", "half-widths must be positive and finite")
-    return Extrapolation(ex["points"], dim, widths, ex["sampler"], ex["eta_c2"], ex["resample"], cfg["seed"])
+    orbit = None
+    if ex["sampler"] == "orbit":
+        if not task.reference_dim:
+            raise ConfigError("critic.extrapolation.sampler", "orbit draws reference states: it needs a tracking task")
+        orbit = reference_orbit(task.reference, float(cfg["duration"]))
+    if not ex["forgetting"] < 1:
+        raise ConfigError("critic.extrapolation.forgetting", f"must be in [0, 1), got {ex['forgetting']}")
+    return Extrapolation(ex["points"], dim, widths, ex["sampler"], ex["eta_c2"], ex["resample"], cfg["seed"], orbit,
+                         ex["forgetting"])
+
+
+def reference_orbit(reference, duration: float, every: float = 0.05) -> torch.Tensor:
+    """The reference's states x_r(t) on a grid over [0, duration] (RK4 at ``every`` s, any
+    reference that has ``h`` and ``initial_state``), ``(M, n_r)``.
+
+    Args:
+        reference: the task's reference.
+        duration: the run's duration.
+        every: grid step (s).
+    """
+    steps = max(1, int(math.ceil(duration / every)))
+    dt = duration / steps
+    with torch.no_grad():
+        y = reference.initial_state().to(DTYPE).reshape(1, -1)
+        rows = [y]
+        for _ in range(steps):  # classical RK4, once at build time
+            k1 = reference.h(y)
+            k2 = reference.h(y + dt / 2 * k1)
+            k3 = reference.h(y + dt / 2 * k2)
+            k4 = reference.h(y + dt * k3)
+            y = y + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            rows.append(y)
+    return torch.cat(rows)
 
 
 def build_trainer(cfg: dict, learner: OnlineActorCritic, batch: int) -> BellmanTrainer | None:

@@ -13,6 +13,10 @@ Samplers (``critic.extrapolation.sampler``):
 * ``box``: z_k uniform in the box |z_j| ≤ b_j around the origin of z.
 * ``reference``: z_k = (e_k, x_r(t)) with e_k uniform in |e_j| ≤ b_j: points around the
   reference state each member is at (regulation: the same as ``box``).
+* ``orbit``: z_k = (e_k, x_r(s_k)) with e_k as for ``reference`` and s_k uniform over the run:
+  points around the states the reference visits, all of them at every instant. A value whose
+  weights depend on x_r is identified only this way: at one x_r (``reference``) the x_r
+  factors are constants and their weights cannot be told apart.
 
 Points are drawn once from ``seed`` (``resample: false``) or redrawn at every logging time
 from (seed, logging index) (``resample: true``), so a resumed run draws the same points.
@@ -30,31 +34,47 @@ class Extrapolation(nn.Module):
         points: K ≥ 1.
         dim: coordinates sampled (n_z for ``box``, the error dimension for ``reference``).
         half_widths: ``(dim,)`` box half-widths b.
-        sampler: ``"box"`` or ``"reference"``.
+        sampler: ``"box"``, ``"reference"`` or ``"orbit"``.
         eta_c2: the extrapolation gain η_c2 ≥ 0.
         resample: redraw the points at every logging time.
         seed: seed of the draws.
+        orbit: for ``"orbit"``, the reference states to draw x_r from, ``(M, n_r)`` (the
+            reference's trajectory on a time grid over the run).
+        forgetting: β₂ ≥ 0, forgetting of Γ that comes with the points' term: Γ̇ gains
+            η_c2·β₂·Γ (the points' term then has the form of (29), whose own βΓ is scaled by ηc
+            and vanishes for a critic that learns from the points alone, ηc = 0).
     """
 
     def __init__(self, points: int, dim: int, half_widths: torch.Tensor, sampler: str = "box",
-                 eta_c2: float = 1.0, resample: bool = False, seed: int = 0):
+                 eta_c2: float = 1.0, resample: bool = False, seed: int = 0, orbit: torch.Tensor | None = None,
+                 forgetting: float = 0.0):
         super().__init__()
-        if sampler not in ("box", "reference"):
+        if sampler not in ("box", "reference", "orbit"):
             raise ValueError(f"unknown extrapolation sampler {sampler!r}")
+        if (sampler == "orbit") != (orbit is not None):
+            raise ValueError("the orbit sampler needs the reference states (orbit), and only it takes them")
         self.K, self.dim, self.sampler = int(points), int(dim), sampler
         self.eta_c2, self.resample, self.seed = float(eta_c2), bool(resample), int(seed)
+        self.forgetting = float(forgetting)
         self.register_buffer("half_widths", torch.as_tensor(half_widths, dtype=torch.float64).reshape(dim))
-        self.register_buffer("unit", self.draw(0))
+        self.register_buffer("orbit", torch.as_tensor(orbit, dtype=torch.float64) if orbit is not None else None)
+        unit, rows = self.draw(0)
+        self.register_buffer("unit", unit)
+        self.register_buffer("rows", rows)
 
-    def draw(self, index: int) -> torch.Tensor:
-        """Unit samples in [−1, 1]^dim for logging index ``index``, ``(K, dim)``.
+    def draw(self, index: int) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Unit samples in [−1, 1]^dim for logging index ``index``, ``(K, dim)``, and for the
+        orbit sampler the rows of the orbit drawn, ``(K,)`` (else None).
 
         Args:
             index: the logging index (0 for fixed points).
         """
         g = torch.Generator().manual_seed(self.seed * 1_000_003 + index)
         unit = 2 * torch.rand(self.K, self.dim, generator=g, dtype=torch.float64) - 1
-        return unit.to(self.half_widths)  # drawn on the CPU in float64: the same points on any device
+        rows = None
+        if self.orbit is not None:
+            rows = torch.randint(self.orbit.shape[0], (self.K,), generator=g).to(self.orbit.device)
+        return unit.to(self.half_widths), rows  # drawn on the CPU in float64: the same points on any device
 
     def at_log_time(self, index: int) -> bool:
         """Redraw the points for logging index ``index`` when resampling; True if they changed.
@@ -64,7 +84,10 @@ class Extrapolation(nn.Module):
         """
         if not self.resample:
             return False
-        self.unit.copy_(self.draw(index))
+        unit, rows = self.draw(index)
+        self.unit.copy_(unit)
+        if rows is not None:
+            self.rows.copy_(rows)
         return True
 
     def points(self, z: torch.Tensor, error_dim: int) -> torch.Tensor:
@@ -78,5 +101,8 @@ class Extrapolation(nn.Module):
         B = z.shape[0]
         if self.sampler == "box":
             return offsets.to(z.dtype).expand(B, -1, -1)
-        rest = z[:, error_dim:].unsqueeze(1).expand(-1, self.K, -1)  # x_r of each member
+        if self.sampler == "orbit":
+            rest = self.orbit[self.rows].to(z.dtype).expand(B, -1, -1)  # the same visited x_r for every member
+        else:
+            rest = z[:, error_dim:].unsqueeze(1).expand(-1, self.K, -1)  # x_r of each member
         return torch.cat((offsets.to(z.dtype).expand(B, -1, -1), rest), -1)
