@@ -40,6 +40,7 @@ def resample_points(learner: OnlineActorCritic, index: int) -> bool:
     """
     return learner.extrapolation is not None and learner.extrapolation.at_log_time(index)
 
+
 class Interrupted(Exception):
     """Raised (from a signal handler) to stop a run cleanly, as Ctrl-C does.
 
