@@ -262,3 +262,16 @@ def test_optimal_q1_learns_online_a_controller_within_5_percent_of_the_lqr(tmp_p
     W0 = build(load(CONFIGS / "optimal_q1.yaml")).learner.critic.W.reshape(-1)
     assert (W - W0).norm() > 0.5 * W0.norm()  # learned, far from where it started
     assert (W[21:] != 0).any()  # and the x_r-dependent terms (0 at the start) carry weight
+
+
+@pytest.mark.parametrize("sets, key", [
+    (["basis.kind=quadratic_mlp", "basis.size=200"], "basis.size"),  # 21 · 201 terms > 4096
+    (["basis.kind=quadratic_mlp", "basis.params.linear=1"], "basis.params.linear"),
+    (["basis.kind=quadratic_mlp", "task.kind=regulation"], "basis.kind"),
+])
+def test_quadratic_mlp_is_checked(sets, key):
+    with pytest.raises(ConfigError) as err:
+        build(load(CONFIGS / "repro_rho_pos.yaml", sets))
+    assert key in str(err.value)
+    assert build(load(CONFIGS / "repro_rho_pos.yaml", ["basis.kind=quadratic_mlp", "basis.size=4",
+                                                       "basis.params.linear=true"])).learner.basis.size == 21 * 11

@@ -95,8 +95,8 @@ SCHEMA: dict[str, Any] = {
                "extrapolation": {"points": Key(0, "integer", range=(0, 100_000)),
                                  "sampler": _c("box", "box", "reference", "orbit"), "box": Key(1.0), "eta_c2": _nonneg(1.0),
                                  "resample": Key(False, "bool"),
-                                 # β₂: forgetting of Γ that comes with the points' term (29)'s βΓ is
-                                 # scaled by ηc, so with ηc = 0 nothing else forgets)
+                                 # β₂: the points' own forgetting of Γ ((29)'s βΓ is scaled by ηc:
+                                 # with ηc = 0 nothing else forgets)
                                  "forgetting": _nonneg(0.0)}},
     "actor": {"law": Key("modified", "component"), "params": PARAMS, "W0": Key(0.0, "weights", per_member=True),
               "eta_a1": _nonneg(1.0), "eta_a2": _nonneg(0.0), "eta_a": _nonneg(0.0)},

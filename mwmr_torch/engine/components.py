@@ -224,7 +224,7 @@ def quadratic_mlp(z_dim, error_dim, seed, widths=(16,), size=6, activation="tanh
         error_dim: n_e.
         seed: the run's seed (the random features).
         widths: hidden-layer widths of the x_r network.
-        size: number of x_r features F (N = n_e(n_e + 1)/2 · (1 + F)).
+        size: number of x_r features F (N = n_e(n_e + 1)/2 · (1 + F), plus n_r with ``linear``).
         activation: tanh, softplus, silu or sigmoid.
         linear: x_r itself among the features too (a skip connection).
     """
@@ -233,10 +233,11 @@ def quadratic_mlp(z_dim, error_dim, seed, widths=(16,), size=6, activation="tanh
     widths = widths if isinstance(widths, list) else [widths]
     if not widths or not all(_is_count(w) for w in widths):
         raise ConfigError("basis.widths", f"must be positive integers, got {widths}")
-    if not _is_count(size) or size * (error_dim * (error_dim + 1) // 2 + 1) > MAX_WIDTH:
-        raise ConfigError("basis.size", f"must be a positive integer giving at most {MAX_WIDTH} terms, got {size}")
     if not isinstance(linear, bool):
         raise ConfigError("basis.params.linear", f"must be true or false, got {linear!r}")
+    pairs = error_dim * (error_dim + 1) // 2
+    if not _is_count(size) or pairs * (1 + size + (z_dim - error_dim if linear else 0)) > MAX_WIDTH:
+        raise ConfigError("basis.size", f"must be a positive integer giving at most {MAX_WIDTH} terms, got {size}")
     return QuadraticMLPBasis(z_dim, error_dim, int(size), [int(w) for w in widths], activation, seed, linear)
 
 
