@@ -16,6 +16,32 @@ from .base import Basis
 ACTIVATIONS = {"tanh": nn.Tanh, "softplus": nn.Softplus, "silu": nn.SiLU, "sigmoid": nn.Sigmoid}
 
 
+def random_mlp(in_dim: int, widths: Sequence[int], out_dim: int, activation: str, seed: int) -> nn.Sequential:
+    """A float64 MLP drawn from ``seed`` (without touching the global random state), its
+    parameters fixed (random features; ``basis.train`` switches them on to train them).
+
+    Args:
+        in_dim: input width.
+        widths: hidden-layer widths.
+        out_dim: output width.
+        activation: ``tanh``, ``softplus``, ``silu`` or ``sigmoid``.
+        seed: seed of the initialization.
+    """
+    if activation not in ACTIVATIONS:
+        raise ValueError(f"unknown activation {activation!r}; known: {', '.join(ACTIVATIONS)}")
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        layers, width = [], in_dim
+        for w in widths:
+            layers += [nn.Linear(width, int(w), dtype=torch.float64), ACTIVATIONS[activation]()]
+            width = int(w)
+        layers.append(nn.Linear(width, out_dim, dtype=torch.float64))
+        net = nn.Sequential(*layers)
+    for p in net.parameters():
+        p.requires_grad_(False)
+    return net
+
+
 class MLPBasis(Basis):
     """An MLP feature map made to vanish where the value must.
 
@@ -31,19 +57,7 @@ class MLPBasis(Basis):
     def __init__(self, in_dim: int, size: int, widths: Sequence[int] = (32,), activation: str = "tanh",
                  vanish_dims: int | None = None, seed: int = 0):
         super().__init__()
-        if activation not in ACTIVATIONS:
-            raise ValueError(f"unknown activation {activation!r}; known: {', '.join(ACTIVATIONS)}")
-        gen = torch.random.fork_rng(devices=[])
-        with gen:
-            torch.manual_seed(seed)
-            layers, width = [], in_dim
-            for w in widths:
-                layers += [nn.Linear(width, int(w), dtype=torch.float64), ACTIVATIONS[activation]()]
-                width = int(w)
-            layers.append(nn.Linear(width, size, dtype=torch.float64))
-            self.net = nn.Sequential(*layers)
-        for p in self.net.parameters():  # random features: the hidden layers stay fixed
-            p.requires_grad_(False)
+        self.net = random_mlp(in_dim, widths, size, activation, seed)
         self.in_dim, self.size = in_dim, size
         self.vanish_dims = in_dim if vanish_dims is None else vanish_dims
         mask = torch.ones(in_dim, dtype=torch.float64)
@@ -82,21 +96,9 @@ class QuadraticMLPBasis(Basis):
     def __init__(self, in_dim: int, error_dim: int, size: int = 6, widths: Sequence[int] = (16,),
                  activation: str = "tanh", seed: int = 0, linear: bool = False):
         super().__init__()
-        if activation not in ACTIVATIONS:
-            raise ValueError(f"unknown activation {activation!r}; known: {', '.join(ACTIVATIONS)}")
         if not 0 < error_dim < in_dim:
             raise ValueError(f"needs reference coordinates after the {error_dim} error coordinates; n_z = {in_dim}")
-        gen = torch.random.fork_rng(devices=[])
-        with gen:
-            torch.manual_seed(seed)
-            layers, width = [], in_dim - error_dim
-            for w in widths:
-                layers += [nn.Linear(width, int(w), dtype=torch.float64), ACTIVATIONS[activation]()]
-                width = int(w)
-            layers.append(nn.Linear(width, int(size), dtype=torch.float64))
-            self.h = nn.Sequential(*layers)
-        for p in self.h.parameters():
-            p.requires_grad_(False)
+        self.h = random_mlp(in_dim - error_dim, widths, int(size), activation, seed)
         I, J = torch.triu_indices(error_dim, error_dim)
         self.register_buffer("pair_i", I)
         self.register_buffer("pair_j", J)

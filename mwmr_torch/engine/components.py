@@ -124,6 +124,14 @@ def _is_count(v) -> bool:
     return is_number(v) and float(v).is_integer() and 1 <= v <= MAX_WIDTH
 
 
+def _integers(value, lo: int, hi: int, key: str, message: str) -> list[int]:
+    """One integer or a non-empty list of them, each in [lo, hi], as ints; else the key's error."""
+    values = list(value) if isinstance(value, (list, tuple)) else [value]
+    if not values or not all(is_number(v) and float(v).is_integer() and lo <= v <= hi for v in values):
+        raise ConfigError(key, message)
+    return [int(v) for v in values]
+
+
 @BASES.register("paper51")
 def paper51(z_dim) -> PolynomialBasis:
     """The paper's 51-term basis over z ∈ R¹² (ERRATA.md).
@@ -171,14 +179,10 @@ def polynomial(z_dim, degrees=(2,), coords=None, coefficient=1.0, exponents=None
             return PolynomialBasis(E.long(), coef)
         except (ValueError, TypeError, RuntimeError) as exc:
             raise ConfigError("basis.coefficients", str(exc)) from None
-    degrees = degrees if isinstance(degrees, (list, tuple)) else [degrees]
-    if not degrees or not all(_is_count(d) and d <= 8 for d in degrees):
-        raise ConfigError("basis.degrees", f"must be integers in [1, 8], got {degrees}")
+    shown = list(degrees) if isinstance(degrees, (list, tuple)) else [degrees]
+    degrees = _integers(degrees, 1, 8, "basis.degrees", f"must be integers in [1, 8], got {shown}")
     if coords is not None:
-        coords = coords if isinstance(coords, list) else [coords]
-        if not coords or not all(is_number(c) for c in coords) or not all(_is_count(c + 1) and c < z_dim for c in coords):
-            raise ConfigError("basis.coords", f"must be integers in [0, {z_dim})")
-        coords = [int(c) for c in coords]
+        coords = _integers(coords, 0, z_dim - 1, "basis.coords", f"must be integers in [0, {z_dim})")
     n_coords = len(coords) if coords is not None else z_dim
     terms = sum(math.comb(n_coords + int(d) - 1, int(d)) for d in degrees)
     factors = _factors(z_dim, times)
@@ -200,18 +204,14 @@ def _factors(z_dim: int, times: dict) -> torch.Tensor:
     degrees, coords = times.get("degrees"), times.get("coords")
     if degrees is None:
         return torch.zeros(1, z_dim, dtype=torch.long)
-    degrees = degrees if isinstance(degrees, list) else [degrees]
-    if not degrees or not all(is_number(d) and float(d).is_integer() and 0 <= d <= 8 for d in degrees):
-        raise ConfigError("basis.times.degrees", f"must be integers in [0, 8], got {degrees}")
+    shown = degrees if isinstance(degrees, list) else [degrees]
+    degrees = _integers(degrees, 0, 8, "basis.times.degrees", f"must be integers in [0, 8], got {shown}")
     if coords is not None:
-        coords = coords if isinstance(coords, list) else [coords]
-        if not coords or not all(is_number(c) and float(c).is_integer() and 0 <= c < z_dim for c in coords):
-            raise ConfigError("basis.times.coords", f"must be integers in [0, {z_dim})")
-        coords = [int(c) for c in coords]
+        coords = _integers(coords, 0, z_dim - 1, "basis.times.coords", f"must be integers in [0, {z_dim})")
     n = len(coords) if coords is not None else z_dim
-    if sum(math.comb(n + int(d) - 1, int(d)) for d in degrees) > MAX_WIDTH:
+    if sum(math.comb(n + d - 1, d) for d in degrees) > MAX_WIDTH:
         raise ConfigError("basis.times.degrees", f"gives more than {MAX_WIDTH} factors")
-    return monomials(z_dim, [int(d) for d in degrees], coords).exponents
+    return monomials(z_dim, degrees, coords).exponents
 
 
 @BASES.register("quadratic_mlp")
@@ -230,15 +230,13 @@ def quadratic_mlp(z_dim, error_dim, seed, widths=(16,), size=6, activation="tanh
     """
     if error_dim >= z_dim:
         raise ConfigError("basis.kind", "quadratic_mlp needs reference coordinates in z (a tracking task)")
-    widths = widths if isinstance(widths, list) else [widths]
-    if not widths or not all(_is_count(w) for w in widths):
-        raise ConfigError("basis.widths", f"must be positive integers, got {widths}")
+    widths = _integers(widths, 1, MAX_WIDTH, "basis.widths", f"must be integers in [1, {MAX_WIDTH}], got {widths}")
     if not isinstance(linear, bool):
         raise ConfigError("basis.params.linear", f"must be true or false, got {linear!r}")
     pairs = error_dim * (error_dim + 1) // 2
     if not _is_count(size) or pairs * (1 + size + (z_dim - error_dim if linear else 0)) > MAX_WIDTH:
         raise ConfigError("basis.size", f"must be a positive integer giving at most {MAX_WIDTH} terms, got {size}")
-    return QuadraticMLPBasis(z_dim, error_dim, int(size), [int(w) for w in widths], activation, seed, linear)
+    return QuadraticMLPBasis(z_dim, error_dim, int(size), widths, activation, seed, linear)
 
 
 @BASES.register("mlp")
@@ -253,12 +251,11 @@ def mlp(z_dim, error_dim, seed, widths=(32,), size=16, activation="tanh") -> MLP
         size: N.
         activation: ``tanh``, ``softplus``, ``silu`` or ``sigmoid``.
     """
-    widths = widths if isinstance(widths, (list, tuple)) else [widths]
-    if not widths or not all(_is_count(w) for w in widths):
-        raise ConfigError("basis.widths", f"must be integers in [1, {MAX_WIDTH}], got {widths}")
+    shown = list(widths) if isinstance(widths, (list, tuple)) else [widths]
+    widths = _integers(widths, 1, MAX_WIDTH, "basis.widths", f"must be integers in [1, {MAX_WIDTH}], got {shown}")
     if not _is_count(size):
         raise ConfigError("basis.size", f"must be an integer in [1, {MAX_WIDTH}], got {size}")
-    return MLPBasis(z_dim, int(size), [int(w) for w in widths], activation, error_dim, seed)
+    return MLPBasis(z_dim, int(size), widths, activation, error_dim, seed)
 
 
 # ---- laws -------------------------------------------------------------------------------

@@ -29,7 +29,7 @@ from ..learning.extrapolation import Extrapolation
 from ..learning.laws import ActorLaw, CriticLaw
 from ..learning.learner import OnlineActorCritic
 from ..plants import ControlAffinePlant
-from ..solvers import Solver, make_solver
+from ..solvers import RK4, Solver, make_solver
 from ..tasks.cost import Cost
 from ..tasks.task import RegulationTask, TrackingTask
 from .components import REGISTRIES
@@ -441,16 +441,17 @@ def reference_orbit(reference, duration: float, every: float = 0.05) -> torch.Te
     """
     steps = max(1, int(math.ceil(duration / every)))
     dt = duration / steps
+    solver = RK4(dt)
+
+    def h(t, y):
+        return reference.h(y)
+
     with torch.no_grad():
-        y = reference.initial_state().to(DTYPE).reshape(1, -1)
-        rows = [y]
-        for _ in range(steps):  # classical RK4, once at build time
-            k1 = reference.h(y)
-            k2 = reference.h(y + dt / 2 * k1)
-            k3 = reference.h(y + dt / 2 * k2)
-            k4 = reference.h(y + dt * k3)
-            y = y + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-            rows.append(y)
+        st = solver.init(h, 0.0, reference.initial_state().to(DTYPE).reshape(1, -1))
+        rows = [st.y]
+        for k in range(1, steps + 1):  # once, at build time
+            st = solver.step(h, st, k * dt)
+            rows.append(st.y)
     return torch.cat(rows)
 
 
