@@ -168,3 +168,31 @@ def simulate(cfg: dict, t_eval: np.ndarray, rtol: float | None = None, atol: flo
     atol = cfg["solver"]["atol"] if atol is None else atol
     sol = solve_ivp(prob, (0.0, float(t_eval[-1])), prob.y0, method=method, t_eval=t_eval, rtol=rtol, atol=atol)
     return sol, prob
+
+
+def main(argv: list[str]) -> int:
+    """``python numpy_baseline.py CONFIGS.json OUT.json``: run every resolved config of the
+    list one after another (a fresh process without torch, as a researcher's script) and
+    write ``{"nfev": [...], "status": [...], "x": the first one's plant states at the logging
+    times}``."""
+    import json
+
+    cfgs = json.loads(open(argv[0]).read())
+    out = {"nfev": [], "status": [], "x": None}
+    for cfg in cfgs:
+        every = cfg["logging"]["every"]
+        t = np.arange(0.0, cfg["duration"] + 1e-9 * every, every)
+        sol, prob = simulate(cfg, t)
+        out["nfev"].append(int(sol.nfev))
+        out["status"].append("completed" if sol.success else sol.message)
+        if out["x"] is None:
+            out["x"] = sol.y[:6].T.tolist()
+    with open(argv[1], "w") as fh:
+        json.dump(out, fh)
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main(sys.argv[1:]))

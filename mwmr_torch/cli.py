@@ -244,6 +244,20 @@ def _raise_interrupted(signum, frame):
     raise Interrupted(signum)
 
 
+def _one_line_messages(quiet: bool) -> None:
+    """Warnings as one ``mwmr-torch: warning: …`` line each; the package's notices (compiling
+    the stepping loop, say) as ``mwmr-torch: …`` lines, hidden with ``--no-progress``."""
+    import logging
+    import warnings
+
+    warnings.formatwarning = lambda message, category, *a, **k: f"mwmr-torch: warning: {message}\n"
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("mwmr-torch: %(message)s"))
+    log = logging.getLogger("mwmr_torch")
+    log.addHandler(handler)
+    log.setLevel(logging.WARNING if quiet else logging.INFO)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``mwmr-torch`` command.
 
@@ -258,6 +272,7 @@ def main(argv: list[str] | None = None) -> int:
     from .io.checkpoint import CheckpointError
 
     args = _parser().parse_args(argv)
+    _one_line_messages(quiet=getattr(args, "no_progress", False))
     try:
         return COMMANDS[args.command](args)
     except (ConfigError, RunFolderError, CheckpointError, UsageError) as exc:

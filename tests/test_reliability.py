@@ -297,9 +297,12 @@ def test_full_disk_mid_run_is_one_line_and_the_last_checkpoint_resumes(tmp_path)
             "--set", "logging.every=0.2", "--out", str(tmp_path), "--no-progress"]
     r = subprocess.run([sys.executable, "-m", "mwmr_torch.cli", *args], preexec_fn=limited, capture_output=True,
                        text=True, timeout=600)
-    lines = r.stderr.strip().splitlines()
-    assert r.returncode == 74 and len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
-    assert "cannot write" in lines[0] and "File too large" in lines[0]
+    *before, line = r.stderr.strip().splitlines()
+    assert r.returncode == 74 and "Traceback" not in r.stderr, r.stderr
+    assert "cannot write" in line and "File too large" in line
+    # the limit also stops the stepping loop's compile (a 2-MB package): one warning line, then eager steps
+    assert all(b.startswith("mwmr-torch: warning: compiling the stepping loop failed") and "File too large" in b
+               for b in before) and len(before) <= 1, r.stderr
     (run,) = tmp_path.iterdir()
     assert not list(run.glob("*.tmp"))
     s = summary(run)

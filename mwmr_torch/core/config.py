@@ -29,7 +29,7 @@ class Key:
     Attributes:
         default: the value when the user gives none (None: unset, allowed).
         kind: ``numbers`` (a number or nested lists of numbers), ``scalar`` (one number),
-            ``choice``, ``integer``, ``bool``, ``name`` (file-name-safe string), ``seed``,
+            ``choice``, ``integer``, ``bool``, ``compile`` (true, false or auto), ``name`` (file-name-safe string), ``seed``,
             ``component`` (a built-in name or ``module:Name``), ``params`` (a component's
             keyword arguments), ``weights`` (numbers, ``lqr`` or ``{P: matrix}``), ``device``,
             ``folders``, ``controllers`` or ``scales``.
@@ -105,7 +105,7 @@ SCHEMA: dict[str, Any] = {
                 "frequencies": Key(None), "phases": Key(None), "decay": _nonneg(0.0)},
     "solver": {"method": _c("dopri5", "euler", "rk4", "dopri5"), "dt": _pos(None), "rtol": _pos(1e-6),
                "atol": _pos(1e-8), "max_step": _pos(INF), "min_step": _pos(1e-10), "blowup": _pos(1e6),
-               "compile": Key(False, "bool"), "step_size": _c("per_member", "per_member", "shared")},
+               "compile": Key("auto", "compile"), "step_size": _c("per_member", "per_member", "shared")},
     # the controllers compare runs beside the learner (built-in names, module:Name, or
     # {kind, params, label}) and the gain multipliers each is tuned over
     "compare": {"controllers": Key(["robust_nn_pd", "backstepping", "pd", "lqr"], "controllers"),
@@ -237,6 +237,9 @@ def _check(value, key: Key, p: tuple) -> None:
         lo, hi = key.range
         if not isinstance(value, int) or isinstance(value, bool) or not lo <= value <= hi:
             raise ConfigError(name, f"must be an integer from {lo} to {hi}, got {value!r}")
+    elif kind == "compile":
+        if not (isinstance(value, bool) or value == "auto"):
+            raise ConfigError(name, f"must be true, false or auto, got {value!r}")
     elif kind == "bool":
         if not isinstance(value, bool):
             raise ConfigError(name, f"must be true or false, got {value!r}")

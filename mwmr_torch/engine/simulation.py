@@ -18,6 +18,7 @@ from typing import Callable
 import torch
 
 from ..solvers import RHS, Solver, SolverState, Status, StepSizeUnderflow, judge, verdict
+from ..solvers.loop import loop_for
 
 #: Memory for the states kept while per-member stepping runs a batch through logging times.
 WINDOW_BYTES = 256 * 2**20
@@ -90,8 +91,11 @@ def simulate(f: RHS, solver: Solver, state: SolverState, times, on_sample: OnSam
     last = state.y.clone()
     per_member = getattr(solver, "per_member", lambda y: False)(state.y)
     sample = (on_sample, after_sample or (lambda i, st: None))
+    loop = None if per_member or not times[start:] else loop_for(solver, f, state.y, lead, times[-1])
     if per_member:
         _per_member(f, solver, out, times, start, sample, alive, last, (lead, blowup), changes_rhs)
+    elif loop is not None:
+        _looped(f, loop, out, times, start, sample, alive, last, blowup)
     else:
         _shared(f, solver, out, times, start, sample, alive, last, lead, blowup)
     return out
@@ -149,6 +153,24 @@ def _shared(f, solver, out, times, start, sample, alive, last, lead, blowup) -> 
                 _stop(out, b, Status.STEP_UNDERFLOW, exc.t, str(exc), alive, last)
             return
         _sampled(out, i, times[i], sample, alive, last, rhs)
+
+
+_FLAG_STATUS = {2: Status.STEP_UNDERFLOW, 3: Status.NON_FINITE, 4: Status.BLOWUP}
+
+
+def _looped(f, loop, out, times, start, sample, alive, last, blowup) -> None:
+    """A batch of one through the compiled loop: one call and one host read per logging
+    interval; the loop judges every accepted step itself."""
+    lead = loop.loop.lead
+    for i in range(start, len(times)):
+        out.state, flag = loop.advance(f, out.state, times[i], blowup)
+        if flag != 1:
+            st, status = out.state, _FLAG_STATUS[flag]
+            why = (f"step size {st.dt:.3g} fell below the minimum at t = {st.t:.6g}" if flag == 2
+                   else verdict(flag - 2, st.y[0], lead, blowup, st.t))
+            _stop(out, 0, status, st.t, why, alive, last)
+            return
+        _sampled(out, i, times[i], sample, alive, last, f)
 
 
 def _per_member(f, solver, out, times, start, sample, alive, last, guard, changes_rhs) -> None:

@@ -5,7 +5,7 @@ from .fixed import RK4, Euler, FixedStep
 
 
 def make_solver(method: str, dt: float | None = None, rtol: float = 1e-6, atol: float = 1e-8,
-                max_step: float = float("inf"), min_step: float = 1e-10, compile: bool = False,
+                max_step: float = float("inf"), min_step: float = 1e-10, compile: bool | str = "auto",
                 step_size: str = "per_member") -> Solver:
     """Build a solver by name.
 
@@ -16,15 +16,16 @@ def make_solver(method: str, dt: float | None = None, rtol: float = 1e-6, atol: 
         atol: absolute tolerance (dopri5).
         max_step: largest step (dopri5).
         min_step: smallest step before :class:`StepSizeUnderflow` (dopri5).
-        compile: compile each whole trial step with torch.compile (dopri5; ignored by the
-            fixed-step methods).
+        compile: ``"auto"``, ``True`` or ``False``: the compiled stepping loop for a batch of
+            one (every method; :func:`~mwmr_torch.solvers.loop.loop_for`), and with ``True`` the
+            compiled trial step of a larger batch (dopri5).
         step_size: ``"per_member"`` (each batch member its own steps) or ``"shared"``
             (dopri5; fixed-step methods share their step).
     """
     if method == "euler":
-        return Euler(dt)
+        return Euler(dt, compile)
     if method == "rk4":
-        return RK4(dt)
+        return RK4(dt, compile)
     if method == "dopri5":
         return Dopri5(rtol=rtol, atol=atol, dt=dt, max_step=max_step, min_step=min_step, compile=compile,
                       step_size=step_size)

@@ -163,6 +163,11 @@ class Solver(nn.Module, abc.ABC):
             t_stop: time not to step past.
         """
 
+    #: the method's tableau (:mod:`~mwmr_torch.solvers.tableau`), for the compiled loop
+    tableau = None
+    #: ``True``, ``False`` or ``"auto"`` (see :func:`~mwmr_torch.solvers.loop.loop_for`)
+    compile = False
+
     def advance(self, f: RHS, state: SolverState, t_end: float, monitor=None) -> SolverState:
         """Step until ``t_end`` is reached exactly.
 

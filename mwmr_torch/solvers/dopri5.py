@@ -9,6 +9,7 @@ import torch
 
 from .base import RHS, Solver, SolverState, StateBlowUp, StepSizeUnderflow, remaining
 from .controller import IntegralController
+from .tableau import Tableau
 
 _C = (0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0)
 _A = (
@@ -23,6 +24,7 @@ _A = (
 _B5 = _A[6] + (0.0,)
 # difference between the 5th- and the embedded 4th-order weights
 _E = (71 / 57600, 0.0, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525, -1 / 40)
+DOPRI5 = Tableau("dopri5", a=_A, b=_B5, c=_C, e=_E, fsal=True)
 
 
 class Dopri5(Solver):
@@ -45,11 +47,12 @@ class Dopri5(Solver):
             (:class:`~mwmr_torch.solvers.controller.IntegralController`).
         min_factor: smallest step-size ratio per step.
         max_factor: largest step-size ratio per step.
-        compile: trace one whole trial step (six right-hand sides, the update and the error
-            norm) with ``torch.compile`` into one C++ kernel; pays on long runs of small
-            batches (about 40 s to compile the paper problem cold, a few seconds from the
-            on-disk cache; per step ~15× faster than eager at B = 1). Falls back to eager
-            stepping, with a warning, where compiling fails (no C++ compiler, say).
+        compile: ``"auto"``, ``True`` or ``False``. A batch of one runs through the compiled
+            stepping loop (:mod:`~mwmr_torch.solvers.loop`: a whole logging interval per
+            call, cached on disk per structure; :func:`~mwmr_torch.solvers.loop.loop_for` says when ``"auto"``
+            compiles it). A larger batch with ``True`` traces one whole trial step with
+            ``torch.compile`` (per member, or shared). Either falls back to eager stepping,
+            with a warning, where compiling fails (no C++ compiler, say).
         step_size: ``"per_member"`` or ``"shared"``.
     """
 
@@ -57,7 +60,7 @@ class Dopri5(Solver):
 
     def __init__(self, rtol: float = 1e-6, atol: float = 1e-8, dt: float | None = None,
                  max_step: float = math.inf, min_step: float = 1e-10, safety: float = 0.9,
-                 min_factor: float = 0.2, max_factor: float = 10.0, compile: bool = False,
+                 min_factor: float = 0.2, max_factor: float = 10.0, compile: bool | str = "auto",
                  step_size: str = "per_member"):
         super().__init__()
         if step_size not in STEP_SIZES:
@@ -69,7 +72,7 @@ class Dopri5(Solver):
         self.rtol, self.atol, self.dt0 = float(rtol), float(atol), dt
         self.max_step, self.min_step = float(max_step), float(min_step)
         self.controller = IntegralController(self.order, safety, min_factor, max_factor, max_step)
-        self.compile = bool(compile)
+        self.compile = check_compile(compile)
         self._compiled = {}  # (kind, id(f)) -> (f, compiled function)
 
     def member_norms(self, err: torch.Tensor, y0: torch.Tensor, y1: torch.Tensor) -> torch.Tensor:
@@ -159,8 +162,10 @@ class Dopri5(Solver):
         norms = self.member_norms(err, y, yi)
         return yi, ks[6], (norms if per_member else norms.max())
 
+    tableau = DOPRI5
+
     def _trial(self, f: RHS, t: float, h: float, y: torch.Tensor, k1: torch.Tensor):
-        if not self.compile:
+        if self.compile is not True:
             return self.attempt(f, t, h, y, k1)
         fn = self._compiled_fn("shared", f, lambda t_, h_, y_, k_: self.attempt(f, t_, h_, y_, k_), y)
         return self._call(fn, lambda: self.attempt(f, t, h, y, k1), torch.tensor(t, dtype=y.dtype, device=y.device),
@@ -182,7 +187,7 @@ class Dopri5(Solver):
             return controlled_attempt(self, f, *args, guard=guard)
 
         def step(*args):
-            if not self.compile:
+            if self.compile is not True:
                 return eager(*args)
             fn = self._compiled_fn(("member", guard), f, eager, args[2])
             for x in (*args[:7], *(args[7] or {}).values()):  # the rows: a dynamic size, floats kept constant
@@ -287,6 +292,17 @@ class Dopri5(Solver):
 
 
 STEP_SIZES = ("per_member", "shared")
+
+
+def check_compile(value) -> bool | str:
+    """``True``, ``False`` or ``"auto"``, else a ``ValueError``.
+
+    Args:
+        value: the ``compile`` setting.
+    """
+    if value is True or value is False or value == "auto":
+        return value
+    raise ValueError(f"compile must be true, false or auto, got {value!r}")
 
 
 def _compile_options(y: torch.Tensor) -> dict:

@@ -4,6 +4,7 @@ from __future__ import annotations
 import torch
 
 from .base import RHS, Solver, SolverState, remaining
+from .tableau import EULER, RK4_TABLEAU
 
 
 class FixedStep(Solver):
@@ -11,13 +12,18 @@ class FixedStep(Solver):
 
     Args:
         dt: step size (s), > 0.
+        compile: ``"auto"``, ``True`` or ``False``: whether a batch of one runs through the
+            compiled stepping loop (:func:`~mwmr_torch.solvers.loop.loop_for`).
     """
 
-    def __init__(self, dt: float):
+    def __init__(self, dt: float, compile: bool | str = "auto"):
+        from .dopri5 import check_compile
+
         super().__init__()
         if not dt > 0:
             raise ValueError(f"dt must be positive, got {dt}")
         self.dt = float(dt)
+        self.compile = check_compile(compile)
 
     def init(self, f: RHS, t0: float, y0: torch.Tensor) -> SolverState:
         """Start at (t0, y0).
@@ -49,7 +55,10 @@ class Euler(FixedStep):
 
     Args:
         dt: step size (s).
+        compile: as in :class:`FixedStep`.
     """
+
+    tableau = EULER
 
     def update(self, f: RHS, t: float, y: torch.Tensor, h: float, state: SolverState) -> torch.Tensor:
         """One Euler step.
@@ -70,7 +79,10 @@ class RK4(FixedStep):
 
     Args:
         dt: step size (s).
+        compile: as in :class:`FixedStep`.
     """
+
+    tableau = RK4_TABLEAU
 
     def update(self, f: RHS, t: float, y: torch.Tensor, h: float, state: SolverState) -> torch.Tensor:
         """One RK4 step.

@@ -1,0 +1,410 @@
+"""The compiled stepping loop: a whole logging interval in one call, no Python per step.
+
+:class:`SteppingLoop` is a ``torch.while_loop`` that evaluates one Runge–Kutta stage per
+iteration (so the right-hand side appears once in the graph, and compiles in a sixth of the
+time of a graph of the whole step) and, after a step's last stage, accepts or rejects it with
+the integral controller, lands on ``t_end`` exactly and judges the accepted state
+(:func:`~mwmr_torch.solvers.base.judge`). It returns when a row lands on ``t_end``, its step
+underflows or its state diverges, with one flag per row: the caller reads the flags and the
+counters once per call, so no host synchronisation happens per step (on a GPU too).
+
+The loop is exported (``torch.export``) and compiled ahead of time by AOTInductor into a
+package (a shared library) that is cached on disk, keyed by the problem's *structure*
+(:func:`structure_key`): the classes and the non-tensor settings of every module of the
+right-hand side, the names, shapes and dtypes of its tensors, the method and its
+tolerances, the versions of torch and of this package. Tensor *values* (weights, slips,
+gains, extrapolation points) are inputs of the package, so one compiled loop serves every
+slip, gain and seed of a structure, and loading it costs milliseconds. The cache lives in
+``$MWMR_TORCH_CACHE`` (default ``~/.cache/mwmr_torch``), under ``loops/``; deleting it is safe.
+"""
+from __future__ import annotations
+
+import hashlib
+import inspect
+import logging
+import math
+import os
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import torch
+from torch import nn
+from torch._higher_order_ops.while_loop import while_loop_op
+from torch.func import functional_call
+
+from .base import RHS, SolverState, judge
+from .controller import TENSORS
+from .tableau import Tableau
+
+_log = logging.getLogger(__name__)
+
+#: flags of a row, as :func:`~mwmr_torch.solvers.per_member.controlled_attempt` writes them
+LANDED, UNDERFLOW, NON_FINITE, BLOWUP = 1, 2, 3, 4
+
+#: ``solver.compile: auto`` compiles a loop that is not cached yet only for runs at least
+#: this long (simulated seconds): a shorter run costs less eagerly than the ~10–30 s compile.
+AUTO_COMPILE_AFTER = 20.0
+
+
+def cache_dir() -> Path:
+    """Where compiled loops are kept: ``$MWMR_TORCH_CACHE/loops`` (default
+    ``~/.cache/mwmr_torch/loops``); no arguments."""
+    root = os.environ.get("MWMR_TORCH_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "mwmr_torch")
+    return Path(root) / "loops"
+
+
+def rhs_tensors(f: nn.Module) -> tuple[list[str], tuple[torch.Tensor, ...]]:
+    """The right-hand side's buffers and parameters (tied ones once), by qualified name: the
+    inputs through which the compiled loop sees their current values.
+
+    Args:
+        f: the right-hand side module.
+    """
+    named = list(f.named_buffers()) + list(f.named_parameters())
+    return [n for n, _ in named], tuple(v.detach() for _, v in named)
+
+
+class SteppingLoop(nn.Module):
+    """Step ``y`` towards ``t_end`` until a row lands, underflows or diverges (see the module).
+
+    Args:
+        f: the right-hand side, an ``nn.Module`` evaluated through ``functional_call`` with
+            its tensors as inputs.
+        tableau: the method.
+        names: the qualified names of those tensors (:func:`rhs_tensors`).
+        lead: columns that the blow-up bound applies to (:func:`~mwmr_torch.solvers.base.judge`).
+        controller: the :class:`~mwmr_torch.solvers.controller.IntegralController`, or None
+            for a fixed-step method (its step stays the wished one).
+        max_iterations: stages evaluated per call at most (the caller calls again).
+    """
+
+    def __init__(self, f: nn.Module, tableau: Tableau, names: list[str], lead: int, controller=None,
+                 max_iterations: int = 1_000_000):
+        super().__init__()
+        self._f = [f]  # not a submodule: its tensors come in as inputs
+        self.tableau, self.names, self.lead = tableau, list(names), int(lead)
+        self.controller, self.max_iterations = controller, int(max_iterations)
+
+    def forward(self, tensors: tuple, t, h, y, K, s0, rej, counts, t_end, settings):
+        """Run the loop.
+
+        Args:
+            tensors: the right-hand side's tensors, in the order of ``names``.
+            t: row times ``(n, 1)``.
+            h: row steps to try ``(n, 1)``.
+            y: row states ``(n, D)``.
+            K: the stages ``(S, n, D)``; ``K[0]`` is f(t, y) for a first-same-as-last method.
+            s0: the stage to start from, 0-d int64 (1 with ``K[0]`` given, else 0).
+            rej: whether each row's last trial was rejected ``(n, 1)`` bool.
+            counts: accepted and rejected steps per row ``(n, 2)`` int64 (added to).
+            t_end: the time each row lands on ``(n, 1)``.
+            settings: ``(rtol, atol, min_step, blowup)`` ``(4,)`` (inputs, so that one compiled
+                loop serves every tolerance; the first three unused by fixed-step methods).
+
+        Returns:
+            ``(t, h, y, K, stage, rej, counts, flags (n,), iterations)``: the same quantities
+            after the loop, the row flags (:data:`LANDED`, :data:`UNDERFLOW`,
+            :data:`NON_FINITE`, :data:`BLOWUP`, 0 still going) and the right-hand sides
+            evaluated.
+        """
+        f, tab, names = self._f[0], self.tableau, self.names
+        A, b, c, e = tab.tensors(y.dtype, y.device)
+        S, adaptive = tab.stages, tab.e is not None
+        stage_ids = torch.arange(S, device=y.device)
+        first = 1 if tab.fsal else 0
+
+        def cond(t, h, y, K, s, rej, counts, flags, it, *tens):
+            return (flags == 0).all() & (it < self.max_iterations)
+
+        def body(t, h, y, K, s, rej, counts, flags, it, *extra):
+            *tens, settings = extra  # inputs of the body itself: a view of an outer tensor would alias
+            rtol, atol, min_step, blowup = settings.unbind()
+            left = t_end - t
+            land = left <= h * (1 + 1e-9)
+            hs = torch.where(land, left, h)
+            sel = (stage_ids == s).to(y.dtype)
+            yi = y + hs * torch.einsum("j,jnd->nd", sel @ A, K)
+            k = functional_call(f, dict(zip(names, tens)), (t + (sel @ c) * hs, yi))
+            K = torch.where((stage_ids == s).view(S, 1, 1), k.unsqueeze(0), K)
+            last = s == S - 1
+            y_new = yi if tab.fsal else y + hs * torch.einsum("j,jnd->nd", b, K)
+            if adaptive:  # (y₅ − y₄)'s scaled RMS norm, as Dopri5.member_norms
+                err = hs * torch.einsum("j,jnd->nd", e, K)
+                err = (err / (atol + rtol * torch.maximum(y.abs(), y_new.abs()))).pow(2).mean(-1).sqrt()
+                err = torch.where(torch.isfinite(err), err, torch.full_like(err, math.inf)).unsqueeze(-1)
+                ok = (err <= 1) & last
+                h_next = torch.where(last, self.controller.propose(err, hs, h, rej, TENSORS), h)
+            else:
+                ok = last & torch.ones_like(land)
+                h_next = h
+            t_new = torch.where(ok, torch.where(land, t_end, t + hs), t)
+            counts = counts + torch.cat((ok, ~ok & last), -1).long()
+            y_new = torch.where(ok, y_new, y)
+            # as the eager step: a diverged accepted state first, then landing (the sample is
+            # taken before a too-small next step is refused, at the next call)
+            code = judge(y_new, self.lead, blowup)
+            flags = torch.where(h_next[:, 0] < min_step, UNDERFLOW, 0) if adaptive else torch.zeros_like(code)
+            flags = torch.where(code > 0, code + 2, torch.where(t_new[:, 0] >= t_end[:, 0], LANDED, flags))
+            # a finished step: its first stage is the last one's f (FSAL, accepted) or the
+            # old one (rejected); the scratch stages are cleared so that a non-finite stage
+            # of a rejected step cannot leak into the next one through a zero coefficient
+            keep0 = torch.where(ok.unsqueeze(0), K[S - 1:S], K[0:1]) if tab.fsal else K[0:1]
+            K = torch.where(last, torch.cat((keep0, torch.zeros_like(K[1:])), 0), K)
+            rej = torch.where(last, ~ok, rej)
+            s = torch.where(last, first, s + 1)
+            return t_new, h_next, y_new, K, s, rej, counts, flags, it + 1
+
+        flags = torch.zeros(t.shape[0], dtype=torch.long, device=y.device)
+        it = torch.zeros((), dtype=torch.long, device=y.device)
+        return while_loop_op(cond, body, (t, h, y, K, s0, rej, counts, flags, it), (*tensors, settings))
+
+
+def structure_key(f: nn.Module, loop: SteppingLoop, y: torch.Tensor) -> str:
+    """A hash of everything the compiled loop bakes in: the classes and source files of the
+    right-hand side's modules, their non-tensor attributes (and the values of tensors held
+    outside buffers), the names, shapes and dtypes of its tensors, the state's shape, the
+    method and its step-size controller, torch's and this package's versions and sources
+    (not the tolerances: they are inputs).
+
+    Args:
+        f: the right-hand side module.
+        loop: the :class:`SteppingLoop`.
+        y: the state ``(B, D)``.
+    """
+    from .._version import __version__
+
+    h = hashlib.sha256()
+
+    def add(*parts):
+        h.update(repr(parts).encode())
+
+    add(torch.__version__, __version__, sys.version_info[:2], loop.tableau, loop.lead, loop.max_iterations,
+        tuple(y.shape), str(y.dtype), str(y.device))
+    if loop.controller is not None:
+        add(sorted((k, v) for k, v in vars(loop.controller).items() if not k.startswith("_")))
+    files = {Path(__file__).resolve().parent.parent}  # this package's sources
+    for name, m in f.named_modules():
+        files.add(_source_of(type(m)))
+        attrs = []
+        for k, v in sorted(vars(m).items()):
+            if k.startswith("_") or k == "training":
+                continue
+            if torch.is_tensor(v):
+                attrs.append((k, tuple(v.shape), str(v.dtype), hashlib.sha256(v.detach().cpu().numpy().tobytes()).hexdigest()))
+            else:
+                attrs.append((k, repr(v)))
+        add(name, type(m).__module__, type(m).__qualname__, attrs)
+    for n, v in list(f.named_buffers()) + list(f.named_parameters()):
+        add(n, tuple(v.shape), str(v.dtype))
+    for p in sorted(files - {None}):
+        for src in (sorted(p.rglob("*.py")) if p.is_dir() else [p]):
+            try:
+                h.update(src.read_bytes())
+            except OSError:
+                pass
+    for cls in {type(m) for m in f.modules()}:  # classes without a file (a plugin loaded from a path): their source
+        if _source_of(cls) is None:
+            h.update(inspect.getsource(cls).encode())
+    return h.hexdigest()[:24]
+
+
+def _source_of(cls) -> Path | None:
+    """The file that defines a class, or None (defined from a path outside ``sys.modules``,
+    interactively, ...)."""
+    mod = sys.modules.get(cls.__module__)
+    file = getattr(mod, "__file__", None) if mod is not None else None
+    return Path(file).resolve() if file else None
+
+
+class CompiledLoop:
+    """A :class:`SteppingLoop` compiled into a cached AOTInductor package.
+
+    Args:
+        run: the loaded package (called like :meth:`SteppingLoop.forward`).
+        loop: the :class:`SteppingLoop` it was compiled from.
+        settings: ``(rtol, atol, min_step)`` of the solver (0 for a fixed-step method).
+        path: the package file.
+        compiled_now: whether this process compiled it (False: loaded from the cache).
+        seconds: the time it took to compile or load.
+    """
+
+    def __init__(self, run, loop: SteppingLoop, settings: tuple, path: Path, compiled_now: bool, seconds: float):
+        self.run, self.loop, self.settings, self.path = run, loop, tuple(float(v) for v in settings), path
+        self.compiled_now, self.seconds = compiled_now, seconds
+
+    def _refs(self, f: nn.Module) -> list:
+        """Where each of :func:`rhs_tensors`' tensors lives (its module's ``_buffers`` or
+        ``_parameters`` dict and key), so that a call reads them without walking the modules."""
+        if getattr(self, "_refs_of", (None,))[0] is not f:
+            refs = []
+            for name in rhs_tensors(f)[0]:
+                owner, _, key = name.rpartition(".")
+                m = f.get_submodule(owner) if owner else f
+                refs.append((m._buffers if key in m._buffers else m._parameters, key))
+            self._refs_of = (f, refs)
+        return self._refs_of[1]
+
+    def advance(self, f: nn.Module, state: SolverState, t_end: float, blowup: float) -> tuple[SolverState, int]:
+        """Step a batch of one from ``state`` until it lands on ``t_end`` (or stops).
+
+        Args:
+            f: the right-hand side (its current tensors are read at every call).
+            state: current state (``state.f`` holds f(t, y) for a first-same-as-last method).
+            t_end: the time to land on.
+            blowup: the divergence bound.
+
+        Returns:
+            (the state, the row's flag: :data:`LANDED`, :data:`UNDERFLOW`, :data:`NON_FINITE`
+            or :data:`BLOWUP`).
+        """
+        y = state.y
+        tab = self.loop.tableau
+        if tab.e is not None and float(state.dt) < self.settings[2]:  # as the eager step: refused before trying
+            return state, UNDERFLOW
+        dtype, dev = y.dtype, y.device
+        K = torch.zeros(tab.stages, *y.shape, dtype=dtype, device=dev)
+        if tab.fsal:
+            K[0] = state.f
+        t = torch.full((1, 1), state.t, dtype=dtype, device=dev)
+        h = torch.full((1, 1), float(state.dt), dtype=dtype, device=dev)
+        args = (torch.tensor(1 if tab.fsal else 0, device=dev), torch.zeros(1, 1, dtype=torch.bool, device=dev),
+                torch.zeros(1, 2, dtype=torch.long, device=dev), torch.full((1, 1), t_end, dtype=dtype, device=dev),
+                torch.tensor((*self.settings, blowup), dtype=dtype, device=dev))
+        refs = self._refs(f)
+        while True:
+            tensors = tuple(d[k].detach() for d, k in refs)  # their current values, cheaply
+            t, h, y, K, s, rej, counts, flags, it = self.run(tensors, t, h, y, K, *args)
+            flag, n_it, acc, rejc = torch.cat((flags, it.view(1), counts.view(-1))).tolist()  # one host read a call
+            state.stats.nfev += n_it
+            state.stats.n_accepted += acc
+            state.stats.n_rejected += rejc
+            if flag:
+                break
+            args = (s, rej, torch.zeros_like(counts)) + args[3:]  # the iteration cap: go on where it stopped
+        state.t = t_end if flag == LANDED else float(t)
+        state.y, state.dt = y, float(h)
+        state.f = K[0] if tab.fsal else None
+        return state, int(flag)
+
+
+class Package:
+    """A compiled loop's package, called with flat tensors (torch's own loader without the
+    ~2.5 s it spends importing the export machinery and probing the CPU on every load).
+
+    Args:
+        path: the ``.pt2`` file.
+    """
+
+    def __init__(self, path: Path):
+        self.loader = torch._C._aoti.AOTIModelPackageLoader(str(path), "model", False, 1, -1)
+
+    def __call__(self, tensors: tuple, *args: torch.Tensor) -> list[torch.Tensor]:
+        """The loop's outputs (:meth:`SteppingLoop.forward`).
+
+        Args:
+            tensors: the right-hand side's tensors.
+            *args: the other inputs, in order.
+        """
+        return self.loader.boxed_run([*tensors, *args])
+
+
+def _inductor_options(y: torch.Tensor) -> dict:
+    """One OpenMP thread below ~10⁵ state entries (its start-up costs more than it saves)."""
+    return {"cpp.threads": 1} if y.numel() < 100_000 else {}
+
+
+def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple = (0.0, 0.0, 0.0),
+                  build: bool = True) -> CompiledLoop | None:
+    """The compiled :class:`SteppingLoop` of this structure: loaded from the cache, else
+    compiled (``build``) and cached. Returns None where it is not cached and ``build`` is
+    False, where ``f`` is not an ``nn.Module``, and where compiling fails (with a
+    ``RuntimeWarning``: the caller steps eagerly).
+
+    Args:
+        f: the right-hand side.
+        loop: the loop to compile.
+        y: the state ``(B, D)`` (its shape, dtype and device are compiled in).
+        settings: ``(rtol, atol, min_step)`` the loop is called with.
+        build: compile when not cached.
+    """
+    if not isinstance(f, nn.Module):
+        return None
+    try:
+        path = cache_dir() / f"{loop.tableau.name}-{structure_key(f, loop, y)}.pt2"
+    except Exception as exc:  # noqa: BLE001 - a plugin whose source cannot be read: no cache, no compile
+        if build:
+            warnings.warn(f"cannot key the compiled loop ({type(exc).__name__}: {exc}); stepping eagerly",
+                          RuntimeWarning, stacklevel=3)
+        return None
+    t0 = time.perf_counter()
+    if path.exists():
+        try:
+            return CompiledLoop(Package(path), loop, settings, path, False, time.perf_counter() - t0)
+        except Exception:  # noqa: BLE001 - a damaged or foreign package: compile it again
+            path.unlink(missing_ok=True)
+    if not build:
+        return None
+    _log.info("compiling the stepping loop of this problem (%s; once per structure, cached in %s)",
+              loop.tableau.name, path.parent)
+    try:
+        with torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)  # torch's own deprecations inside export
+            args = _example_args(f, loop, y)
+            program = torch.export.export(loop, args, strict=True)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.pt2")
+            torch._inductor.aoti_compile_and_package(program, package_path=str(tmp),
+                                                     inductor_configs=_inductor_options(y))
+            os.replace(tmp, path)
+        run = Package(path)
+    except Exception as exc:  # noqa: BLE001 - any failure of the compiler stack: step eagerly
+        warnings.warn(f"compiling the stepping loop failed ({type(exc).__name__}: "
+                      f"{(str(exc).splitlines() or [''])[0][:200]}); stepping eagerly", RuntimeWarning, stacklevel=3)
+        return None
+    seconds = time.perf_counter() - t0
+    _log.info("compiled in %.0f s: %s", seconds, path.name)
+    return CompiledLoop(run, loop, settings, path, True, seconds)
+
+
+def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float) -> CompiledLoop | None:
+    """The compiled stepping loop of ``solver`` for a batch of one, or None (then the engine
+    steps eagerly): with ``solver.compile`` True always (compiled now if it is not cached; a
+    failure warns and steps eagerly), with ``"auto"`` when it is cached or the run lasts at
+    least :data:`AUTO_COMPILE_AFTER` simulated seconds, with False never. Asked again for the
+    same right-hand side, it answers from the solver's memory (a failed compile is not retried).
+
+    Args:
+        solver: a :class:`~mwmr_torch.solvers.base.Solver` with a ``tableau``.
+        f: the right-hand side (an ``nn.Module``; other callables step eagerly).
+        y: the state ``(1, D)``.
+        lead: columns that the divergence bound applies to.
+        duration: the time the run ends at (s).
+    """
+    mode, tab = getattr(solver, "compile", False), getattr(solver, "tableau", None)
+    if mode is False or tab is None or y.shape[0] != 1 or not isinstance(f, nn.Module):
+        return None
+    memory = solver.__dict__.setdefault("_loops", {})
+    if id(f) in memory and memory[id(f)][0] is f:
+        return memory[id(f)][1]
+    names = rhs_tensors(f)[0]
+    adaptive = tab.e is not None
+    loop = SteppingLoop(f, tab, names, lead, solver.controller if adaptive else None)
+    settings = (solver.rtol, solver.atol, solver.min_step) if adaptive else (0.0, 0.0, 0.0)
+    build = mode is True or duration >= AUTO_COMPILE_AFTER
+    compiled = compiled_loop(f, loop, y, settings, build)
+    if compiled is not None or build:
+        memory[id(f)] = (f, compiled)
+    return compiled
+
+
+def _example_args(f: nn.Module, loop: SteppingLoop, y: torch.Tensor) -> tuple:
+    """Inputs of the right shapes and dtypes for tracing (their values do not matter)."""
+    _, tensors = rhs_tensors(f)
+    n, dtype, dev = y.shape[0], y.dtype, y.device
+    col = torch.zeros(n, 1, dtype=dtype, device=dev)
+    return (tensors, col, col + 1e-3, y.clone(), torch.zeros(loop.tableau.stages, *y.shape, dtype=dtype, device=dev),
+            torch.tensor(0, device=dev), torch.zeros(n, 1, dtype=torch.bool, device=dev),
+            torch.zeros(n, 2, dtype=torch.long, device=dev), col + 1.0,
+            torch.tensor((1e-6, 1e-8, 1e-10, 1e6), dtype=dtype, device=dev))

@@ -1,0 +1,163 @@
+"""The compiled stepping loop (mwmr_torch/solvers/loop.py) gives what the eager steppers give:
+the loop's logic run eagerly against Dopri5/RK4/Euler step by step (every method, with and
+without divergence), then the compiled package against the eager engine, its cache (one
+package for every slip and gain of a structure) and its fallback."""
+from __future__ import annotations
+
+import math
+import warnings
+from pathlib import Path
+
+import pytest
+import torch
+
+from mwmr_torch.core.config import load
+from mwmr_torch.engine.problem import build
+from mwmr_torch.engine.simulation import log_times, simulate
+from mwmr_torch.solvers import Status
+from mwmr_torch.solvers import loop as loop_mod
+from mwmr_torch.solvers.loop import SteppingLoop, loop_for, rhs_tensors
+
+CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+
+
+UNSTABLE = ("plant.A=[[2.0]]", "plant.B=[1.0]", "plant.x0=[1.0]", "critic.W0=0", "actor.W0=0", "critic.eta_c=0",
+            "actor.eta_a1=0", "probing.kind=none")  # x = e^{2t}
+
+
+def problem(*overrides, config="vl2010_nonlinear.yaml"):
+    if overrides and overrides[0] == "unstable":
+        overrides, config = UNSTABLE + overrides[1:], "vl2010_linear_f16.yaml"
+    return build(load(CONFIGS / config, list(overrides)))
+
+
+def run(p, duration, every=0.1, compiled=None):
+    """The engine's outcome; ``compiled``: a CompiledLoop-like object forced in (else eager)."""
+    cfg = p.configs[0]
+    with torch.no_grad():
+        state = p.solver.init(p.learner, 0.0, p.y0)
+        if compiled is not None:
+            p.solver.__dict__["_loops"] = {id(p.learner): (p.learner, compiled)}
+        else:
+            p.solver.compile = False
+        return simulate(p.learner, p.solver, state, log_times(duration, every, []), lambda *a: False,
+                        lead=p.learner.slices["xr"].stop, blowup=cfg["solver"]["blowup"])
+
+
+class EagerLoop(loop_mod.CompiledLoop):
+    """The loop's own logic, run eagerly (``torch.while_loop`` as a Python loop)."""
+
+    def __init__(self, p, max_iterations=1_000_000):
+        s, f = p.solver, p.learner
+        names = rhs_tensors(f)[0]
+        lead = f.slices["xr"].stop
+        adaptive = s.tableau.e is not None
+        lp = SteppingLoop(f, s.tableau, names, lead, s.controller if adaptive else None, max_iterations)
+        settings = (s.rtol, s.atol, s.min_step) if adaptive else (0.0, 0.0, 0.0)
+        super().__init__(lambda tensors, *args: lp(tensors, *args), lp, settings, None, False, 0.0)
+
+
+METHODS = [("dopri5", []), ("rk4", ["solver.dt=0.01"]), ("euler", ["solver.dt=0.002"])]
+
+
+@pytest.mark.parametrize("method,extra", METHODS)
+def test_the_loop_takes_the_eager_steps(method, extra):
+    sets = [f"solver.method={method}", *extra]
+    eager = run(problem(*sets), 3.0)
+    looped = run(problem(*sets), 3.0, compiled=EagerLoop(problem(*sets)))
+    assert looped.state.stats.as_dict() == eager.state.stats.as_dict()
+    assert looped.status == eager.status == [Status.COMPLETED]
+    torch.testing.assert_close(looped.state.y, eager.state.y, rtol=1e-12, atol=1e-14)
+
+
+def test_an_iteration_cap_only_splits_the_call():
+    eager = run(problem(), 1.0)
+    looped = run(problem(), 1.0, compiled=EagerLoop(problem(), max_iterations=7))  # stops mid-step, goes on
+    assert looped.state.stats.as_dict() == eager.state.stats.as_dict()
+    torch.testing.assert_close(looped.state.y, eager.state.y, rtol=1e-12, atol=1e-14)
+
+
+@pytest.mark.parametrize("sets,status", [
+    (["unstable", "solver.blowup=100"], Status.BLOWUP),                  # e^{2t} passes 100 at t = 2.30
+    (["solver.min_step=0.5", "solver.dt=0.1"], Status.STEP_UNDERFLOW),  # refused before the first trial
+    (["solver.min_step=0.01"], Status.STEP_UNDERFLOW),                  # refused after a rejection
+])
+def test_the_loop_stops_where_the_eager_engine_stops(sets, status):
+    eager = run(problem(*sets), 5.0)
+    looped = run(problem(*sets), 5.0, compiled=EagerLoop(problem(*sets)))
+    assert eager.status == looped.status == [status]
+    assert looped.t_diverged == eager.t_diverged and looped.reason == eager.reason
+    assert looped.samples == eager.samples
+    if status == Status.BLOWUP:
+        assert math.log(100) / 2 <= eager.t_diverged[0] < math.log(100) / 2 + 0.1  # the step that crosses
+    torch.testing.assert_close(looped.state.y, eager.state.y, rtol=1e-12, atol=1e-14)
+
+
+def test_a_non_finite_stage_of_a_rejected_step_does_not_leak():
+    p = problem()
+    names, tensors = rhs_tensors(p.learner)
+    lp = SteppingLoop(p.learner, p.solver.tableau, names, 2, p.solver.controller)
+    y = p.y0.clone()
+    K = torch.full((7, *y.shape), math.nan, dtype=y.dtype)  # scratch stages holding NaN: 0 × NaN = NaN
+    K[0] = p.learner(0.0, y)
+    col = torch.zeros(1, 1, dtype=y.dtype)
+    t, h, y1, K1, s, rej, counts, flags, it = lp(
+        tensors, col, col + 1e-3, y, K, torch.tensor(1), torch.zeros(1, 1, dtype=torch.bool),
+        torch.zeros(1, 2, dtype=torch.long), col + 0.1, torch.tensor((1e-6, 1e-8, 1e-10, 1e6), dtype=y.dtype))
+    # the poisoned trial is rejected, its stages cleared, and the loop then lands normally
+    assert int(flags[0]) == loop_mod.LANDED and float(t) == pytest.approx(0.1)
+    assert int(counts[0, 1]) >= 1 and bool(torch.isfinite(y1).all()) and bool(torch.isfinite(K1).all())
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    d = tmp_path_factory.mktemp("mwmr_cache")
+    mp = pytest.MonkeyPatch()
+    mp.setenv("MWMR_TORCH_CACHE", str(d))
+    yield d
+    mp.undo()
+
+
+def test_the_compiled_loop_equals_the_eager_engine_and_is_cached_per_structure(cache):
+    p = problem()
+    compiled = loop_for(p.solver, p.learner, p.y0, p.learner.slices["xr"].stop, 100.0)
+    assert compiled is not None and compiled.compiled_now and compiled.path.parent == cache / "loops"
+    looped = run(p, 3.0, compiled=compiled)
+    eager = run(problem(), 3.0)
+    assert looped.state.stats.as_dict() == eager.state.stats.as_dict()
+    torch.testing.assert_close(looped.state.y, eager.state.y, rtol=1e-11, atol=1e-13)
+    # other values of the same structure: the same package, loaded, not compiled
+    sets = ["critic.eta_c=3.0", "actor.eta_a1=2.0", "plant.x0=[0.5, -1.0]", "probing.scale=0.5", "solver.rtol=1e-7"]
+    q = problem(*sets)
+    again = loop_for(q.solver, q.learner, q.y0, q.learner.slices["xr"].stop, 1.0)  # auto, short, but cached
+    assert again is not None and not again.compiled_now and again.path == compiled.path and again.seconds < 1.0
+    looped = run(q, 3.0, compiled=again)
+    eager = run(problem(*sets), 3.0)
+    assert looped.state.stats.as_dict() == eager.state.stats.as_dict()
+    torch.testing.assert_close(looped.state.y, eager.state.y, rtol=1e-11, atol=1e-13)
+    # a structural change (another basis) is another package
+    r = problem("basis.degrees=[2, 4]", "critic.W0=0.5", "actor.W0=0.5")
+    assert loop_for(r.solver, r.learner, r.y0, r.learner.slices["xr"].stop, 1.0) is None  # auto: short, not cached
+
+
+def test_a_failing_compiler_warns_and_the_run_steps_eagerly(cache, monkeypatch):
+    def broken(*a, **k):
+        raise RuntimeError("no C++ compiler here")
+
+    monkeypatch.setattr(torch.export, "export", broken)
+    p = problem("solver.compile=true", "solver.method=rk4", "solver.dt=0.01")  # not cached
+    with pytest.warns(RuntimeWarning, match="compiling the stepping loop failed.*stepping eagerly"):
+        assert loop_for(p.solver, p.learner, p.y0, p.learner.slices["xr"].stop, 1.0) is None
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # asked again: no second try, no second warning
+        assert loop_for(p.solver, p.learner, p.y0, p.learner.slices["xr"].stop, 1.0) is None
+
+
+def test_compile_settings_are_checked():
+    from mwmr_torch.core.config import ConfigError
+
+    with pytest.raises(ConfigError, match="solver.compile.*true, false or auto"):
+        load(CONFIGS / "vl2010_nonlinear.yaml", ["solver.compile=sometimes"])
+    assert load(CONFIGS / "vl2010_nonlinear.yaml")["solver"]["compile"] == "auto"
+    p = problem("solver.compile=false")
+    assert loop_for(p.solver, p.learner, p.y0, 2, 100.0) is None
