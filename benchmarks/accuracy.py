@@ -1,7 +1,8 @@
-"""Benchmark: the project's train path against NumPy + SciPy and torchdiffeq, at matched accuracy.
+"""Accuracy benchmark: the project's train path against NumPy + SciPy and torchdiffeq, in one
+process, each checked against a tight solution (benchmarks/run.py times whole processes).
 
-    python benchmarks/run.py                       # the paper's ρ = +0.1 config, 150 s (~20 min)
-    python benchmarks/run.py --duration 2 --members 2 --baseline-runs 1 --no-compile   # smoke
+    python benchmarks/accuracy.py                  # the paper's ρ = +0.1 config, 150 s (~20 min)
+    python benchmarks/accuracy.py --duration 2 --members 2 --baseline-runs 1 --no-compile   # smoke
 
 In one process it times, on one config:
   (a) ``mwmr_torch.apps.train.train`` (what ``mwmr-torch train`` runs: logging, TensorBoard,
@@ -23,8 +24,6 @@ import argparse
 import copy
 import json
 import math
-import os
-import platform
 import sys
 import tempfile
 import time
@@ -37,6 +36,7 @@ import yaml
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from numpy_baseline import PaperProblem  # noqa: E402
 from numpy_baseline import simulate as scipy_simulate
+from run import machine  # noqa: E402
 
 from mwmr_torch.apps.sweep import sweep  # noqa: E402
 from mwmr_torch.apps.train import train  # noqa: E402
@@ -48,22 +48,6 @@ from mwmr_torch.engine.simulation import (
 )
 
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def machine() -> dict:
-    """CPU model, core count, versions (no arguments)."""
-    model = platform.processor()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    import scipy
-    return {"cpu": model, "cores": os.cpu_count(), "torch_threads": torch.get_num_threads(),
-            "python": platform.python_version(), "torch": torch.__version__, "numpy": np.__version__,
-            "scipy": scipy.__version__}
 
 
 def sample_times(cfg: dict) -> np.ndarray:
@@ -301,7 +285,7 @@ def main(argv=None) -> int:
 
     # accuracy first
     print("\n## Agreement with the reference (plant state at the sample times)")
-    print(f"| run | max deviation | followed until (s) | max deviation until then |\n|---|---|---|---|")
+    print("| run | max deviation | followed until (s) | max deviation until then |\n|---|---|---|---|")
     acc = {}
     for key, label in (("a", "(a) mwmr-torch train"), ("b", "(b) NumPy + SciPy RK45"), ("c", "(c) torchdiffeq dopri5")):
         if key in res:

@@ -170,11 +170,17 @@ def simulate(cfg: dict, t_eval: np.ndarray, rtol: float | None = None, atol: flo
     return sol, prob
 
 
-def main(argv: list[str]) -> int:
-    """``python numpy_baseline.py CONFIGS.json OUT.json``: run every resolved config of the
-    list one after another (a fresh process without torch, as a researcher's script) and
-    write ``{"nfev": [...], "status": [...], "x": the first one's plant states at the logging
-    times}``."""
+def run_configs(argv: list[str], simulate, n: int) -> int:
+    """``SCRIPT CONFIGS.json OUT.json``: run every resolved config of the list one after
+    another with ``simulate(cfg, t_eval)`` (a fresh process without torch, as a researcher's
+    script) and write ``{"nfev": [...], "status": [...], "x": the first one's first n state
+    columns at the logging times}``.
+
+    Args:
+        argv: the two paths.
+        simulate: ``simulate(cfg, t_eval) -> (solve_ivp result, problem)``.
+        n: plant state columns to write.
+    """
     import json
 
     cfgs = json.loads(open(argv[0]).read())
@@ -186,7 +192,7 @@ def main(argv: list[str]) -> int:
         out["nfev"].append(int(sol.nfev))
         out["status"].append("completed" if sol.success else sol.message)
         if out["x"] is None:
-            out["x"] = sol.y[:6].T.tolist()
+            out["x"] = sol.y[:n].T.tolist()
     with open(argv[1], "w") as fh:
         json.dump(out, fh)
     return 0
@@ -195,4 +201,4 @@ def main(argv: list[str]) -> int:
 if __name__ == "__main__":
     import sys
 
-    sys.exit(main(sys.argv[1:]))
+    sys.exit(run_configs(sys.argv[1:], simulate, 6))

@@ -116,24 +116,8 @@ def simulate(cfg: dict, t_eval: np.ndarray, method: str = "RK45"):
     return sol, prob
 
 
-def main(argv: list[str]) -> int:
-    """``python numpy_regulation.py CONFIGS.json OUT.json``: as benchmarks/numpy_baseline.py."""
-    import json
-
-    cfgs = json.loads(open(argv[0]).read())
-    out = {"nfev": [], "status": [], "x": None}
-    for cfg in cfgs:
-        every = cfg["logging"]["every"]
-        t = np.arange(0.0, cfg["duration"] + 1e-9 * every, every)
-        sol, prob = simulate(cfg, t)
-        out["nfev"].append(int(sol.nfev))
-        out["status"].append("completed" if sol.success else sol.message)
-        if out["x"] is None:
-            out["x"] = sol.y[:prob.n].T.tolist()
-    with open(argv[1], "w") as fh:
-        json.dump(out, fh)
-    return 0
-
-
 if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))
+    from numpy_baseline import run_configs  # the same command line as the paper's baseline
+
+    cfg0 = __import__("json").loads(open(sys.argv[1]).read())[0]
+    sys.exit(run_configs(sys.argv[1:], simulate, len(cfg0["plant"]["x0"])))

@@ -1,4 +1,6 @@
-"""Smoke test of benchmarks/run.py: every part runs on a tiny duration and prints its tables."""
+"""Smoke tests of the benchmarks: benchmarks/accuracy.py (every part on a tiny duration) and
+benchmarks/run.py (the whole-process targets, short); the NumPy baselines' right-hand sides
+equal the project's."""
 import json
 import subprocess
 import sys
@@ -13,7 +15,7 @@ def test_benchmark_runs_every_part_and_reports_matched_accuracy(tmp_path):
     pytest.importorskip("scipy")
     pytest.importorskip("torchdiffeq")
     out = tmp_path / "bench.json"
-    r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "run.py"), "--duration", "0.5", "--members", "2",
+    r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "accuracy.py"), "--duration", "0.5", "--members", "2",
                         "--baseline-runs", "1", "--no-compile", "--json", str(out)],
                        capture_output=True, text=True, timeout=600, cwd=tmp_path)
     assert r.returncode == 0, r.stderr[-3000:]
@@ -48,3 +50,37 @@ def test_numpy_baseline_right_hand_side_equals_the_projects():
     for t in (0.3, 60.0):  # probing on, and off
         a, b = L(t, y)[0].numpy(), prob(t, y[0].numpy())
         assert np.abs(a - b).max() <= 1e-12 * np.abs(a).max()
+
+
+def test_targets_benchmark_prints_each_ratio_with_its_evaluations(tmp_path):
+    pytest.importorskip("scipy")
+    out = tmp_path / "targets.json"
+    r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "run.py"), "--quick", "--only", "b,e",
+                        "--json", str(out)], capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "| (b) | VL2010 nonlinear, 10 s (quick)" in r.stdout and "(e) " in r.stdout
+    rows = json.loads(out.read_text())["rows"]
+    assert [row["run"].split(",")[0] for row in rows] == ["VL2010 nonlinear", "F-16 (VL2010 linear)"]
+    for row in rows:  # both sides ran the same equations: they agree over the whole run, at tolerance
+        assert row["nfev"] > 0 and row["scipy_nfev"] > 0 and row["ratio"] == pytest.approx(row["ours"] / row["scipy"])
+        assert row["agree_until"] == pytest.approx(10.0) and row["max_dev_until"] < 1e-5
+
+
+def test_numpy_regulation_right_hand_side_equals_the_projects():
+    pytest.importorskip("scipy")
+    import numpy as np
+    import torch
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from numpy_regulation import RegulationProblem
+
+    from mwmr_torch.core.config import load
+    from mwmr_torch.engine.problem import build
+
+    for name in ("vl2010_nonlinear.yaml", "vl2010_linear_f16.yaml"):
+        cfg = load(ROOT / "configs" / name)
+        p, prob = build(cfg), RegulationProblem(cfg)
+        y = p.y0[0].numpy() + 0.1 * np.random.default_rng(0).standard_normal(p.y0.shape[1])
+        for t in (0.3, 90.0):  # probing on, and off
+            a, b = p.learner(t, torch.tensor(y)[None])[0].numpy(), prob(t, y)
+            assert np.abs(a - b).max() <= 1e-12 * np.abs(a).max()
