@@ -161,3 +161,23 @@ def test_compile_settings_are_checked():
     assert load(CONFIGS / "vl2010_nonlinear.yaml")["solver"]["compile"] == "auto"
     p = problem("solver.compile=false")
     assert loop_for(p.solver, p.learner, p.y0, 2, 100.0) is None
+
+
+def test_a_per_member_batch_through_the_compiled_loop_takes_each_members_eager_steps(cache):
+    """Three members (different critic gains and starts) through one compiled loop for any
+    row count: each takes the steps it takes eagerly, down to the last one stepping alone."""
+    cfgs = [load(CONFIGS / "vl2010_nonlinear.yaml", [f"critic.eta_c={g}", f"plant.x0=[{x}, 1.0]"])
+            for g, x in ((10.0, 1.0), (3.0, -0.5), (30.0, 2.0))]
+
+    def batch(compile):
+        p = build([dict(c, solver=dict(c["solver"], compile=compile)) for c in cfgs])
+        with torch.no_grad():
+            state = p.solver.init(p.learner, 0.0, p.y0)
+            return simulate(p.learner, p.solver, state, log_times(3.0, 0.1, []), lambda *a: False,
+                            lead=p.learner.slices["xr"].stop, blowup=1e6)
+
+    eager, looped = batch(False), batch(True)
+    assert any(p.name.startswith("dopri5-rows-") for p in (cache / "loops").iterdir())
+    assert torch.equal(looped.state.member_nfev, eager.state.member_nfev)
+    assert len(set(eager.state.member_nfev.tolist())) == 3  # the members do differ
+    torch.testing.assert_close(looped.state.y, eager.state.y, rtol=1e-11, atol=1e-13)

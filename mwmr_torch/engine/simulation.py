@@ -18,7 +18,8 @@ from typing import Callable
 import torch
 
 from ..solvers import RHS, Solver, SolverState, Status, StepSizeUnderflow, judge, verdict
-from ..solvers.loop import loop_for
+from ..solvers.loop import loop_for, member_step
+from ..solvers.per_member import member_tensors
 
 #: Memory for the states kept while per-member stepping runs a batch through logging times.
 WINDOW_BYTES = 256 * 2**20
@@ -91,9 +92,12 @@ def simulate(f: RHS, solver: Solver, state: SolverState, times, on_sample: OnSam
     last = state.y.clone()
     per_member = getattr(solver, "per_member", lambda y: False)(state.y)
     sample = (on_sample, after_sample or (lambda i, st: None))
-    loop = None if per_member or not times[start:] else loop_for(solver, f, state.y, lead, times[-1])
+    members = member_tensors(f) if per_member else None
+    loop = None if not times[start:] or (per_member and members is None) else \
+        loop_for(solver, f, state.y, lead, times[-1], None if members is None else list(members))
     if per_member:
-        _per_member(f, solver, out, times, start, sample, alive, last, (lead, blowup), changes_rhs)
+        step = member_step(loop, f, blowup) if loop is not None else None
+        _per_member(f, solver, out, times, start, sample, alive, last, (lead, blowup), changes_rhs, step)
     elif loop is not None:
         _looped(f, loop, out, times, start, sample, alive, last, blowup)
     else:
@@ -173,13 +177,13 @@ def _looped(f, loop, out, times, start, sample, alive, last, blowup) -> None:
         _sampled(out, i, times[i], sample, alive, last, f)
 
 
-def _per_member(f, solver, out, times, start, sample, alive, last, guard, changes_rhs) -> None:
+def _per_member(f, solver, out, times, start, sample, alive, last, guard, changes_rhs, step) -> None:
     """Each member its own steps, through up to :data:`WINDOW_BYTES` of logging times at once."""
     y0 = out.state.y
     window = 1 if changes_rhs else max(1, WINDOW_BYTES // y0.numel() // y0.element_size())
     for c in range(start, len(times), window):
         chunk = times[c:c + window]
-        out.state, ys = solver.advance_through(f, out.state, chunk, guard=guard)
+        out.state, ys = solver.advance_through(f, out.state, chunk, guard=guard, step=step)
         for j, t in enumerate(chunk):
             for b, (ts, why, status) in out.state.stopped.items():
                 if alive[b] and ts <= t:  # the members diverging in this interval

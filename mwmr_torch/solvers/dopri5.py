@@ -236,7 +236,8 @@ class Dopri5(Solver):
                 raise StateBlowUp(state.t, reason)
         return state
 
-    def advance_through(self, f: RHS, state: SolverState, times, guard=None) -> tuple[SolverState, torch.Tensor]:
+    def advance_through(self, f: RHS, state: SolverState, times, guard=None,
+                        step=None) -> tuple[SolverState, torch.Tensor]:
         """Land on each of ``times`` in turn and return the state at every one of them; with
         per-member steps, each member runs through the times without waiting for the others
         (:func:`~mwmr_torch.solvers.per_member.advance_members`).
@@ -248,6 +249,8 @@ class Dopri5(Solver):
             guard: optional ``(lead, blowup)``: per-member stepping judges every accepted
                 state and stops a bad member at that step (see
                 :func:`~mwmr_torch.solvers.per_member.advance_members`).
+            step: the per-member step to use instead of :meth:`compiled_member_step` (the
+                compiled loop's :func:`~mwmr_torch.solvers.loop.member_step`), or None.
 
         Returns:
             (state at the last time, states at the times ``(len(times), B, D)``).
@@ -260,7 +263,7 @@ class Dopri5(Solver):
             return state, torch.stack(kept)
         from .per_member import advance_members
 
-        return advance_members(self, f, state, times, keep=True, guard=guard)
+        return advance_members(self, f, state, times, keep=True, guard=guard, step=step)
 
     def step(self, f: RHS, state: SolverState, t_stop: float) -> SolverState:
         """One accepted step (retrying smaller ones after rejections), shared by the batch.

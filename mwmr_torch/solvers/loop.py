@@ -161,7 +161,7 @@ class SteppingLoop(nn.Module):
         return while_loop_op(cond, body, (t, h, y, K, s0, rej, counts, flags, it), (*tensors, settings))
 
 
-def structure_key(f: nn.Module, loop: SteppingLoop, y: torch.Tensor) -> str:
+def structure_key(f: nn.Module, loop: SteppingLoop, y: torch.Tensor, members: tuple | None = None) -> str:
     """A hash of everything the compiled loop bakes in: the classes and source files of the
     right-hand side's modules, their non-tensor attributes (and the values of tensors held
     outside buffers), the names, shapes and dtypes of its tensors, the state's shape, the
@@ -172,6 +172,8 @@ def structure_key(f: nn.Module, loop: SteppingLoop, y: torch.Tensor) -> str:
         f: the right-hand side module.
         loop: the :class:`SteppingLoop`.
         y: the state ``(B, D)``.
+        members: the per-member tensors' names of a loop compiled for any row count (then
+            the row count is not part of the key); None for a fixed row count.
     """
     from .._version import __version__
 
@@ -180,8 +182,10 @@ def structure_key(f: nn.Module, loop: SteppingLoop, y: torch.Tensor) -> str:
     def add(*parts):
         h.update(repr(parts).encode())
 
+    rows = "any" if members is not None else y.shape[0]
+    members = tuple(members or ())
     add(torch.__version__, __version__, sys.version_info[:2], loop.tableau, loop.lead, loop.max_iterations,
-        tuple(y.shape), str(y.dtype), str(y.device))
+        rows, members, y.shape[1], str(y.dtype), str(y.device))
     if loop.controller is not None:
         add(sorted((k, v) for k, v in vars(loop.controller).items() if not k.startswith("_")))
     files = {Path(__file__).resolve().parent.parent}  # this package's sources
@@ -197,7 +201,7 @@ def structure_key(f: nn.Module, loop: SteppingLoop, y: torch.Tensor) -> str:
                 attrs.append((k, repr(v)))
         add(name, type(m).__module__, type(m).__qualname__, attrs)
     for n, v in list(f.named_buffers()) + list(f.named_parameters()):
-        add(n, tuple(v.shape), str(v.dtype))
+        add(n, tuple(v.shape[1:]) if n in members else tuple(v.shape), str(v.dtype))
     for p in sorted(files - {None}):
         for src in (sorted(p.rglob("*.py")) if p.is_dir() else [p]):
             try:
@@ -310,13 +314,42 @@ class Package:
         return self.loader.boxed_run([*tensors, *args])
 
 
+def member_step(compiled: CompiledLoop, f: nn.Module, blowup: float):
+    """A drop-in for the per-member trial step
+    (:func:`~mwmr_torch.solvers.per_member.controlled_attempt`) that runs the compiled loop
+    over the rows until one of them lands, stops or diverges: the same arguments and
+    results, many trials per call.
+
+    Args:
+        compiled: a loop compiled for any number of rows (``members`` given).
+        f: the right-hand side.
+        blowup: the divergence bound.
+    """
+    refs = compiled._refs(f)
+    names = compiled.loop.names
+    S = compiled.loop.tableau.stages
+
+    def step(t, h, y, k, rej, counts, t_end, tensors):
+        tensors = tensors or {}
+        values = tuple(tensors[n] if n in tensors else d[key].detach() for n, (d, key) in zip(names, refs))
+        K = torch.zeros(S, *y.shape, dtype=y.dtype, device=y.device)
+        K[0] = k
+        s = torch.tensor(1, device=y.device)
+        settings = torch.tensor((*compiled.settings, blowup), dtype=y.dtype, device=y.device)
+        while True:
+            t, h, y, K, s, rej, counts, flags, it = compiled.run(values, t, h, y, K, s, rej, counts, t_end, settings)
+            if int(s) == 1:  # between trials: a flag, or the iteration cap at a step's end
+                return t, h, y, K[0], rej, counts, flags
+    return step
+
+
 def _inductor_options(y: torch.Tensor) -> dict:
     """One OpenMP thread below ~10⁵ state entries (its start-up costs more than it saves)."""
     return {"cpp.threads": 1} if y.numel() < 100_000 else {}
 
 
 def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple = (0.0, 0.0, 0.0),
-                  build: bool = True) -> CompiledLoop | None:
+                  build: bool = True, members: tuple | None = None) -> CompiledLoop | None:
     """The compiled :class:`SteppingLoop` of this structure: loaded from the cache, else
     compiled (``build``) and cached. Returns None where it is not cached and ``build`` is
     False, where ``f`` is not an ``nn.Module``, and where compiling fails (with a
@@ -327,12 +360,15 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
         loop: the loop to compile.
         y: the state ``(B, D)`` (its shape, dtype and device are compiled in).
         settings: ``(rtol, atol, min_step)`` the loop is called with.
+        members: for a loop over any number (≥ 2) of rows, the names of the right-hand
+            side's per-member tensors (their first dimension is the rows'); None: ``y``'s rows.
         build: compile when not cached.
     """
     if not isinstance(f, nn.Module):
         return None
     try:
-        path = cache_dir() / f"{loop.tableau.name}-{structure_key(f, loop, y)}.pt2"
+        kind = "rows-" if members is not None else ""
+        path = cache_dir() / f"{loop.tableau.name}-{kind}{structure_key(f, loop, y, members)}.pt2"
     except Exception as exc:  # noqa: BLE001 - a plugin whose source cannot be read: no cache, no compile
         if build:
             warnings.warn(f"cannot key the compiled loop ({type(exc).__name__}: {exc}); stepping eagerly",
@@ -352,7 +388,7 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
         with torch.no_grad(), warnings.catch_warnings():
             warnings.simplefilter("ignore", FutureWarning)  # torch's own deprecations inside export
             args = _example_args(f, loop, y)
-            program = torch.export.export(loop, args, strict=True)
+            program = torch.export.export(loop, args, strict=True, dynamic_shapes=_rows_dynamic(f, members))
             path.parent.mkdir(parents=True, exist_ok=True)
             tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.pt2")
             torch._inductor.aoti_compile_and_package(program, package_path=str(tmp),
@@ -368,8 +404,10 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
     return CompiledLoop(run, loop, settings, path, True, seconds)
 
 
-def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float) -> CompiledLoop | None:
-    """The compiled stepping loop of ``solver`` for a batch of one, or None (then the engine
+def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
+             members: list[str] | None = None) -> CompiledLoop | None:
+    """The compiled stepping loop of ``solver`` for a batch of one (or, with ``members``, for
+    any number of rows of a per-member batch), or None (then the engine
     steps eagerly): with ``solver.compile`` True always (compiled now if it is not cached; a
     failure warns and steps eagerly), with ``"auto"`` when it is cached or the run lasts at
     least :data:`AUTO_COMPILE_AFTER` simulated seconds, with False never. Asked again for the
@@ -381,22 +419,35 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float) -> Com
         y: the state ``(1, D)``.
         lead: columns that the divergence bound applies to.
         duration: the time the run ends at (s).
+        members: the names of the per-member tensors of a batch stepped member by member
+            (:func:`~mwmr_torch.solvers.per_member.member_tensors`); None for a batch of one.
     """
     mode, tab = getattr(solver, "compile", False), getattr(solver, "tableau", None)
-    if mode is False or tab is None or y.shape[0] != 1 or not isinstance(f, nn.Module):
+    if mode is False or tab is None or (y.shape[0] != 1 and members is None) or not isinstance(f, nn.Module):
         return None
     memory = solver.__dict__.setdefault("_loops", {})
-    if id(f) in memory and memory[id(f)][0] is f:
-        return memory[id(f)][1]
+    mkey = (id(f), members is not None)
+    if mkey in memory and memory[mkey][0] is f:
+        return memory[mkey][1]
     names = rhs_tensors(f)[0]
     adaptive = tab.e is not None
     loop = SteppingLoop(f, tab, names, lead, solver.controller if adaptive else None)
     settings = (solver.rtol, solver.atol, solver.min_step) if adaptive else (0.0, 0.0, 0.0)
     build = mode is True or duration >= AUTO_COMPILE_AFTER
-    compiled = compiled_loop(f, loop, y, settings, build)
+    compiled = compiled_loop(f, loop, y, settings, build, None if members is None else tuple(members))
     if compiled is not None or build:
-        memory[id(f)] = (f, compiled)
+        memory[mkey] = (f, compiled)
     return compiled
+
+
+def _rows_dynamic(f: nn.Module, members) -> tuple | None:
+    """The export's dynamic shapes: every row dimension one symbol (≥ 2 rows), or None."""
+    if members is None:
+        return None
+    rows = torch.export.Dim("rows", min=2, max=1 << 20)
+    r0 = {0: rows}
+    tensors = tuple(r0 if n in members else None for n in rhs_tensors(f)[0])
+    return (tensors, r0, r0, r0, {1: rows}, None, r0, r0, r0, None)
 
 
 def _example_args(f: nn.Module, loop: SteppingLoop, y: torch.Tensor) -> tuple:

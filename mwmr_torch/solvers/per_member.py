@@ -76,7 +76,7 @@ def controlled_attempt(method, f: RHS, t, h, y, k1, rejected, counts, t_end, ten
     return t_new, h_new, y_new, torch.where(ok, k7, k1), ~ok, counts, flags
 
 
-def advance_members(method, f: RHS, state: SolverState, times, keep: bool = False, guard=None):
+def advance_members(method, f: RHS, state: SolverState, times, keep: bool = False, guard=None, step=None):
     """Step every active member of ``state`` through ``times`` with its own step sizes.
 
     Each member lands on every time of ``times`` (increasing, after ``state.t``) in turn,
@@ -98,6 +98,9 @@ def advance_members(method, f: RHS, state: SolverState, times, keep: bool = Fals
             (:func:`~mwmr_torch.solvers.base.judge`) inside the compiled step; a member
             found non-finite or beyond the bound stops at that step (so a runaway member
             costs nothing more), with its :class:`~mwmr_torch.solvers.base.Status`.
+        step: a step with the arguments and results of :func:`controlled_attempt` to use
+            instead of the method's (the compiled loop's, which runs trials until a row
+            flags), or None.
 
     Returns:
         ``state``, or ``(state, states at the times)`` with ``keep``.
@@ -126,7 +129,7 @@ def advance_members(method, f: RHS, state: SolverState, times, keep: bool = Fals
         target[~state.active] = W - 1
     if keep:
         kept[:, ~state.active] = y[~state.active]
-    step = method.compiled_member_step(f, guard)
+    step = step if step is not None and selectable else method.compiled_member_step(f, guard)
     t0 = torch.full((B, 1), state.t, dtype=y.dtype, device=y.device)
     if not selectable:
         t0[~state.active] = times[-1]
