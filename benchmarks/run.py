@@ -164,7 +164,7 @@ def batch(env, tmp, duration, quick) -> dict:
     spec = {"name": "bench_sweep", "base": str(base), "set": {"duration": duration},
             "grid": {"plant.slip": slips, "critic.eta_c": gains}}
     (tmp / "sweep.yaml").write_text(yaml.safe_dump(spec))
-    ours(["sweep", str(tmp / "sweep.yaml")], env, tmp / "sweeps")
+    first, _ = ours(["sweep", str(tmp / "sweep.yaml")], env, tmp / "sweeps")
     wall, folder = ours(["sweep", str(tmp / "sweep.yaml")], env, tmp / "sweeps")
     runs = sorted(p for p in folder.iterdir() if (p / "summary.json").exists())
     nfev = [json.loads((r / "summary.json").read_text())["nfev"] for r in runs]
@@ -173,8 +173,29 @@ def batch(env, tmp, duration, quick) -> dict:
     m = len(cfgs)
     return {"target": "d", "run": f"sweep of {m} (repro_rho_pos, {duration:g} s)", "members": m, "ours": wall,
             "nfev": int(sum(nfev)), "scipy": s_wall, "scipy_nfev": int(sum(s_out["nfev"])),
-            "ratio": wall / s_wall, "goal": 0.1, "per_member": wall / m, "scipy_per_member": s_wall / m,
+            "ratio": wall / s_wall, "goal": 0.1, "per_member": wall / m, "ours_first": first, "scipy_per_member": s_wall / m,
             "folders": len(runs), "tb_logs": sum(1 for r in runs if list(r.glob("events.out.tfevents*")))}
+
+
+def table_row(r: dict) -> str:
+    """The summary table's row of a result (and whether its goal is met, into ``r``)."""
+    goal = f"≥ {1 / r['goal']:.0f}× cheaper" if r["target"] == "d" else f"≤ {r['goal']:g}×"
+    ratio = f"{1 / r['ratio']:.1f}× cheaper" if r["target"] == "d" else f"{r['ratio']:.2f}×"
+    r["met"] = r["ratio"] <= r["goal"]
+    return (f"| ({r['target']}) | {r['run']} | {r['ours']:.2f} | {r['nfev']} | {r['scipy']:.2f} | {r['scipy_nfev']} | "
+            f"{ratio} | {goal} | {'yes' if r['met'] else 'NO'} |")
+
+
+def details(r: dict) -> str:
+    """What a result's table row leaves out."""
+    if r["target"] == "d":
+        return (f"(d) {r['per_member']:.3f} s per member (SciPy {r['scipy_per_member']:.3f} s), {r['folders']} run "
+                f"folders, {r['tb_logs']} TensorBoard logs; first run {r['ours_first']:.1f} s")
+    if "agree_until" not in r:
+        return f"({r['target']}) {r['run']}: compiling included"
+    return (f"({r['target']}) {r['run']}: the two solutions agree until t = {r['agree_until']:.2f} s of "
+            f"{r['duration']:g} (largest difference until then {r['max_dev_until']:.2g}); arithmetic floor of "
+            f"our {r['nfev']} evaluations {r['floor']:.3f} s; first run {r['ours_first']:.1f} s; {r['status']}")
 
 
 def main(argv=None) -> int:
@@ -200,32 +221,21 @@ def main(argv=None) -> int:
                 label = label.rsplit(",", 1)[0] + f", {short:g} s (quick)"
             print(f"{label} ...", flush=True)
             row = single(label, target, config, overrides, goal, env, tmp, cold=cold)
-            cold = row.pop("cold", None)
-            if target in only:
-                rows.append(row)
-            if cold and "c" in only:
-                rows.append(cold)
+            for r in (row if target in only else None, row.pop("cold", None) if "c" in only else None):
+                if r is not None:
+                    rows.append(r)
+                    print("   ", table_row(r), flush=True)
         if "d" in only:
             print("sweep ...", flush=True)
             rows.append(batch(env, tmp, 1.0 if args.quick else 10.0, args.quick))
+            print("   ", table_row(rows[-1]), flush=True)
     print("\n| target | run | mwmr-torch (s) | nfev | NumPy + SciPy (s) | nfev | ratio | goal | met |")
     print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        goal = f"≥ {1 / r['goal']:.0f}× cheaper" if r["target"] == "d" else f"≤ {r['goal']:g}×"
-        met = r["ratio"] <= r["goal"]
-        ratio = f"{1 / r['ratio']:.1f}× cheaper" if r["target"] == "d" else f"{r['ratio']:.2f}×"
-        r["met"] = met
-        print(f"| ({r['target']}) | {r['run']} | {r['ours']:.2f} | {r['nfev']} | {r['scipy']:.2f} | {r['scipy_nfev']} | "
-              f"{ratio} | {goal} | {'yes' if met else 'NO'} |")
+        print(table_row(r))
     print()
     for r in rows:
-        if "agree_until" in r:
-            print(f"({r['target']}) {r['run']}: the two solutions agree until t = {r['agree_until']:.2f} s of "
-                  f"{r['duration']:g} (largest difference until then {r['max_dev_until']:.2g}); arithmetic floor of "
-                  f"our {r['nfev']} evaluations {r['floor']:.3f} s; first run {r['ours_first']:.1f} s; {r['status']}")
-        if r["target"] == "d":
-            print(f"(d) {r['per_member']:.3f} s per member (SciPy {r['scipy_per_member']:.3f} s), "
-                  f"{r['folders']} run folders, {r['tb_logs']} TensorBoard logs")
+        print(details(r))
     if "e" in only:
         print("(e) " + (f"GPU {info['gpu']}: not measured by this script yet" if info["gpu"] else
                         "no GPU on this machine: (e) not measured"))

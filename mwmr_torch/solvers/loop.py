@@ -43,8 +43,9 @@ _log = logging.getLogger(__name__)
 #: flags of a row, as :func:`~mwmr_torch.solvers.per_member.controlled_attempt` writes them
 LANDED, UNDERFLOW, NON_FINITE, BLOWUP = 1, 2, 3, 4
 
-#: ``solver.compile: auto`` compiles a loop that is not cached yet only for runs at least
-#: this long (simulated seconds): a shorter run costs less eagerly than the ~10–30 s compile.
+#: ``solver.compile: auto`` compiles a loop that is not cached yet only for runs of at least
+#: this many simulated member-seconds (members × duration): a smaller run costs less eagerly
+#: than the 20–40 s compile.
 AUTO_COMPILE_AFTER = 20.0
 
 
@@ -349,7 +350,7 @@ def _inductor_options(y: torch.Tensor) -> dict:
 
 
 def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple = (0.0, 0.0, 0.0),
-                  build: bool = True, members: tuple | None = None) -> CompiledLoop | None:
+                  build: bool = True, members: tuple | None = None, quiet: bool = False) -> CompiledLoop | None:
     """The compiled :class:`SteppingLoop` of this structure: loaded from the cache, else
     compiled (``build``) and cached. Returns None where it is not cached and ``build`` is
     False, where ``f`` is not an ``nn.Module``, and where compiling fails (with a
@@ -362,6 +363,8 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
         settings: ``(rtol, atol, min_step)`` the loop is called with.
         members: for a loop over any number (≥ 2) of rows, the names of the right-hand
             side's per-member tensors (their first dimension is the rows'); None: ``y``'s rows.
+        quiet: no warning where the structure cannot be keyed (a class without readable
+            source, defined interactively); a failing compile always warns.
         build: compile when not cached.
     """
     if not isinstance(f, nn.Module):
@@ -370,7 +373,7 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
         kind = "rows-" if members is not None else ""
         path = cache_dir() / f"{loop.tableau.name}-{kind}{structure_key(f, loop, y, members)}.pt2"
     except Exception as exc:  # noqa: BLE001 - a plugin whose source cannot be read: no cache, no compile
-        if build:
+        if build and not quiet:
             warnings.warn(f"cannot key the compiled loop ({type(exc).__name__}: {exc}); stepping eagerly",
                           RuntimeWarning, stacklevel=3)
         return None
@@ -409,8 +412,8 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
     """The compiled stepping loop of ``solver`` for a batch of one (or, with ``members``, for
     any number of rows of a per-member batch), or None (then the engine
     steps eagerly): with ``solver.compile`` True always (compiled now if it is not cached; a
-    failure warns and steps eagerly), with ``"auto"`` when it is cached or the run lasts at
-    least :data:`AUTO_COMPILE_AFTER` simulated seconds, with False never. Asked again for the
+    failure warns and steps eagerly), with ``"auto"`` when it is cached or the run's members ×
+    duration reach :data:`AUTO_COMPILE_AFTER` simulated seconds, with False never. Asked again for the
     same right-hand side, it answers from the solver's memory (a failed compile is not retried).
 
     Args:
@@ -433,8 +436,9 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
     adaptive = tab.e is not None
     loop = SteppingLoop(f, tab, names, lead, solver.controller if adaptive else None)
     settings = (solver.rtol, solver.atol, solver.min_step) if adaptive else (0.0, 0.0, 0.0)
-    build = mode is True or duration >= AUTO_COMPILE_AFTER
-    compiled = compiled_loop(f, loop, y, settings, build, None if members is None else tuple(members))
+    build = mode is True or y.shape[0] * duration >= AUTO_COMPILE_AFTER
+    compiled = compiled_loop(f, loop, y, settings, build, None if members is None else tuple(members),
+                             quiet=mode == "auto")
     if compiled is not None or build:
         memory[mkey] = (f, compiled)
     return compiled
