@@ -8,6 +8,21 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
 
 
+@pytest.fixture(autouse=True, scope="session")
+def _own_loop_cache(tmp_path_factory):
+    """The suite's compiled stepping loops in a folder of its own (also for the CLI
+    subprocesses, which inherit it), not in the user's ~/.cache/mwmr_torch."""
+    import os
+
+    old = os.environ.get("MWMR_TORCH_CACHE")
+    os.environ["MWMR_TORCH_CACHE"] = str(tmp_path_factory.mktemp("mwmr_torch_cache"))
+    yield
+    if old is None:
+        os.environ.pop("MWMR_TORCH_CACHE", None)
+    else:
+        os.environ["MWMR_TORCH_CACHE"] = old
+
+
 @pytest.fixture(autouse=True)
 def _float64():
     old = torch.get_default_dtype()

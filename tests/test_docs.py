@@ -18,7 +18,9 @@ from mwmr_torch.engine import problem as build
 from mwmr_torch.engine import simulation as engine
 from mwmr_torch.io import checkpoint, recorder, rundir, tblog
 from mwmr_torch.solvers import judge, make_solver, verdict
+from mwmr_torch.solvers import loop as steploop
 from mwmr_torch.solvers.controller import IntegralController
+from mwmr_torch.solvers.tableau import Tableau
 
 PUBLIC = sorted(set(mwmr_torch.__all__))
 EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, config.apply_overrides,
@@ -35,7 +37,10 @@ EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, c
          checkpoint.read, config.check_device, evaluation.evaluate, evaluation.rollout,
          evaluation.policy_scores, evaluation.lqr_scores, iterate.iterate, iterate.write, policy_iteration.sample_points,
          policy_iteration.evaluate_policy, policy_iteration.policy_iteration, build.initial_weights, build.lqr_value,
-         build.reference_orbit, quadratic_form_weights, QuadraticMLPBasis, QuadraticMLPBasis.quadratic_index] + [getattr(controllers, n) for n in controllers.__all__] + [
+         build.reference_orbit, quadratic_form_weights, QuadraticMLPBasis, QuadraticMLPBasis.quadratic_index,
+         steploop.SteppingLoop, steploop.SteppingLoop.forward, steploop.loop_for, steploop.compiled_loop,
+         steploop.member_step, steploop.structure_key, steploop.rhs_tensors, steploop.cache_dir, steploop.CompiledLoop,
+         steploop.CompiledLoop.advance, steploop.Package, Tableau, Tableau.tensors] + [getattr(controllers, n) for n in controllers.__all__] + [
          r._builtins[n] for r in (*components.REGISTRIES.values(), components.CONTROLLERS) for n in r.names()]
 
 

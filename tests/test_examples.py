@@ -26,7 +26,7 @@ def shell_commands():
 
 
 COMMANDS = shell_commands()
-# a compiled run pays torch.compile's ~40–80 s cold start: behind the slow marker
+# solver.compile=true compiles the stepping loop (~20–40 s the first time): behind the slow marker
 PARAMS = [pytest.param(d, a, marks=pytest.mark.slow) if "solver.compile=true" in a else (d, a) for d, a in COMMANDS]
 
 
