@@ -181,3 +181,26 @@ def test_a_per_member_batch_through_the_compiled_loop_takes_each_members_eager_s
     assert torch.equal(looped.state.member_nfev, eager.state.member_nfev)
     assert len(set(eager.state.member_nfev.tolist())) == 3  # the members do differ
     torch.testing.assert_close(looped.state.y, eager.state.y, rtol=1e-11, atol=1e-13)
+
+
+def test_a_structure_that_fails_to_compile_is_noted_and_not_retried(cache, monkeypatch):
+    calls = []
+
+    def unsupported(*a, **k):
+        calls.append(1)
+        raise NotImplementedError("autograd.grad inside a while_loop")
+
+    monkeypatch.setattr(torch.export, "export", unsupported)
+    p = problem("solver.method=euler", "solver.dt=0.01")  # not cached
+    with pytest.warns(RuntimeWarning, match="compiling the stepping loop failed"):
+        assert loop_for(p.solver, p.learner, p.y0, p.learner.slices["xr"].stop, 100.0) is None
+    (note,) = (cache / "loops").glob("euler-*.failed")
+    assert "autograd.grad inside a while_loop" in note.read_text()
+    q = problem("solver.method=euler", "solver.dt=0.01")  # a later run of the structure: quiet under auto
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert loop_for(q.solver, q.learner, q.y0, q.learner.slices["xr"].stop, 100.0) is None
+    r = problem("solver.method=euler", "solver.dt=0.01", "solver.compile=true")  # asked for: told why
+    with pytest.warns(RuntimeWarning, match="did not compile before.*autograd.grad"):
+        assert loop_for(r.solver, r.learner, r.y0, r.learner.slices["xr"].stop, 1.0) is None
+    assert len(calls) == 1

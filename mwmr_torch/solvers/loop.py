@@ -364,7 +364,8 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
         members: for a loop over any number (≥ 2) of rows, the names of the right-hand
             side's per-member tensors (their first dimension is the rows'); None: ``y``'s rows.
         quiet: no warning where the structure cannot be keyed (a class without readable
-            source, defined interactively); a failing compile always warns.
+            source, defined interactively) or failed to compile in an earlier run (a
+            ``.failed`` note beside the package says why); a compile failing now always warns.
         build: compile when not cached.
     """
     if not isinstance(f, nn.Module):
@@ -375,6 +376,12 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
     except Exception as exc:  # noqa: BLE001 - a plugin whose source cannot be read: no cache, no compile
         if build and not quiet:
             warnings.warn(f"cannot key the compiled loop ({type(exc).__name__}: {exc}); stepping eagerly",
+                          RuntimeWarning, stacklevel=3)
+        return None
+    failed = path.with_suffix(".failed")  # a structure that cannot be compiled: say so once, not at every run
+    if failed.exists():
+        if not quiet:
+            warnings.warn(f"this structure did not compile before ({failed.read_text().strip()}); stepping eagerly",
                           RuntimeWarning, stacklevel=3)
         return None
     t0 = time.perf_counter()
@@ -390,17 +397,22 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
     try:
         with torch.no_grad(), warnings.catch_warnings():
             warnings.simplefilter("ignore", FutureWarning)  # torch's own deprecations inside export
+            path.parent.mkdir(parents=True, exist_ok=True)
             args = _example_args(f, loop, y)
             program = torch.export.export(loop, args, strict=True, dynamic_shapes=_rows_dynamic(f, members))
-            path.parent.mkdir(parents=True, exist_ok=True)
             tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.pt2")
             torch._inductor.aoti_compile_and_package(program, package_path=str(tmp),
                                                      inductor_configs=_inductor_options(y))
             os.replace(tmp, path)
         run = Package(path)
     except Exception as exc:  # noqa: BLE001 - any failure of the compiler stack: step eagerly
-        warnings.warn(f"compiling the stepping loop failed ({type(exc).__name__}: "
-                      f"{(str(exc).splitlines() or [''])[0][:200]}); stepping eagerly", RuntimeWarning, stacklevel=3)
+        why = f"{type(exc).__name__}: {(str(exc).splitlines() or [''])[0][:200]}"
+        warnings.warn(f"compiling the stepping loop failed ({why}); stepping eagerly", RuntimeWarning, stacklevel=3)
+        if not isinstance(exc, OSError) and "OSError" not in why:  # a full disk may pass; the structure will not
+            try:
+                failed.write_text(why + "\n")
+            except OSError:
+                pass
         return None
     seconds = time.perf_counter() - t0
     _log.info("compiled in %.0f s: %s", seconds, path.name)
