@@ -5,9 +5,11 @@ In: a right-hand side, its solver and state, the logging times and a sample call
 per-member :class:`~mwmr_torch.solvers.Status` codes (completed; diverged by a non-finite
 value, a blow-up or a step underflow), the time each member diverged and why, and how many
 samples each member got while it was good. Divergence is judged everywhere by
-:func:`~mwmr_torch.solvers.judge` after every accepted step: by the engine between steps
-when the batch shares its steps, inside the compiled step when members step on their own.
-A member that diverges is frozen at its last good sample while the rest of its batch goes on.
+:func:`~mwmr_torch.solvers.judge` after every accepted step: inside the compiled stepping
+loop (:mod:`~mwmr_torch.solvers.loop`: a batch of one, or members on their own steps, when
+``solver.compile`` says so), inside the per-member step otherwise, and by the engine between
+steps when the batch shares its steps. A member that diverges is frozen at its last good
+sample while the rest of its batch goes on.
 """
 from __future__ import annotations
 
