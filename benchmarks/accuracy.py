@@ -36,7 +36,7 @@ import yaml
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from numpy_baseline import PaperProblem  # noqa: E402
 from numpy_baseline import simulate as scipy_simulate
-from run import machine  # noqa: E402
+from run import machine, op_count  # noqa: E402
 
 from mwmr_torch.apps.sweep import sweep  # noqa: E402
 from mwmr_torch.apps.train import train  # noqa: E402
@@ -160,29 +160,6 @@ def run_batch(config_path: Path, overrides: list[str], pairs, out: Path) -> dict
     xs = [np.load(r / "trajectory.npz")["x"][:, 0] for r in runs]
     return {"wall": wall, "nfev": int(sum(s["nfev"] for s in summaries)), "member_nfev": [s["nfev"] for s in summaries],
             "members": len(runs), "xs": xs, "statuses": [s["status"] for s in summaries]}
-
-
-def op_count(cfg: dict) -> dict:
-    """Operations of one eager right-hand-side evaluation (B = 1): aten calls and the
-    elements they write, i.e. a lower bound on arithmetic (each written element costs at
-    least one operation)."""
-    from torch.utils._python_dispatch import TorchDispatchMode
-
-    class Count(TorchDispatchMode):
-        calls, elements = 0, 0
-
-        def __torch_dispatch__(self, func, types, args=(), kwargs=None):
-            out = func(*args, **(kwargs or {}))
-            Count.calls += 1
-            for o in (out if isinstance(out, (tuple, list)) else (out,)):
-                if isinstance(o, torch.Tensor):
-                    Count.elements += o.numel()
-            return out
-
-    problem = build(cfg)
-    with torch.no_grad(), Count():
-        problem.learner(0.3, problem.y0)
-    return {"aten_calls": Count.calls, "elements_written": Count.elements}
 
 
 def per_rhs_times(cfg: dict, n: int = 300) -> dict:

@@ -71,6 +71,7 @@ class PaperProblem:
         else:
             raise ValueError("the NumPy baseline needs basis kind paper51 or explicit polynomial exponents")
         self.N = N = len(self.E)
+        self.n = 6  # plant states
         self.Em1 = np.maximum(self.E - 1, 0)
         Q, R = cfg["cost"]["Q"], cfg["cost"]["R"]
         self.Q = np.eye(6) * Q if np.ndim(Q) == 0 else (np.diag(Q) if np.ndim(Q) == 1 else np.asarray(Q))
@@ -170,16 +171,15 @@ def simulate(cfg: dict, t_eval: np.ndarray, rtol: float | None = None, atol: flo
     return sol, prob
 
 
-def run_configs(argv: list[str], simulate, n: int) -> int:
+def run_configs(argv: list[str], simulate) -> int:
     """``SCRIPT CONFIGS.json OUT.json``: run every resolved config of the list one after
     another with ``simulate(cfg, t_eval)`` (a fresh process without torch, as a researcher's
-    script) and write ``{"nfev": [...], "status": [...], "x": the first one's first n state
-    columns at the logging times}``.
+    script) and write ``{"nfev": [...], "status": [...], "x": the first one's plant states
+    (the problem's first ``n`` columns) at the logging times}``.
 
     Args:
         argv: the two paths.
         simulate: ``simulate(cfg, t_eval) -> (solve_ivp result, problem)``.
-        n: plant state columns to write.
     """
     import json
 
@@ -192,7 +192,7 @@ def run_configs(argv: list[str], simulate, n: int) -> int:
         out["nfev"].append(int(sol.nfev))
         out["status"].append("completed" if sol.success else sol.message)
         if out["x"] is None:
-            out["x"] = sol.y[:n].T.tolist()
+            out["x"] = sol.y[:prob.n].T.tolist()
     with open(argv[1], "w") as fh:
         json.dump(out, fh)
     return 0
@@ -201,4 +201,4 @@ def run_configs(argv: list[str], simulate, n: int) -> int:
 if __name__ == "__main__":
     import sys
 
-    sys.exit(run_configs(sys.argv[1:], simulate, 6))
+    sys.exit(run_configs(sys.argv[1:], simulate))

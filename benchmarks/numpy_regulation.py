@@ -119,5 +119,4 @@ def simulate(cfg: dict, t_eval: np.ndarray, method: str = "RK45"):
 if __name__ == "__main__":
     from numpy_baseline import run_configs  # the same command line as the paper's baseline
 
-    cfg0 = __import__("json").loads(open(sys.argv[1]).read())[0]
-    sys.exit(run_configs(sys.argv[1:], simulate, len(cfg0["plant"]["x0"])))
+    sys.exit(run_configs(sys.argv[1:], simulate))

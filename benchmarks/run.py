@@ -109,27 +109,36 @@ def agreement(x: np.ndarray, y: np.ndarray, every: float) -> tuple[float, float]
     return (k - 1) * every, float(dev[:k].max()) if k else float("nan")
 
 
-def floor_seconds(cfg: dict, nfev: int) -> float:
-    """nfev × (elements one eager right-hand side writes) / 3e9: a lower bound at one
-    operation per written element on one 3-GHz core."""
+def op_count(cfg: dict) -> dict:
+    """Operations of one eager right-hand-side evaluation of the config's first member: aten
+    calls and the elements they write, i.e. a lower bound on arithmetic (each written element
+    costs at least one operation)."""
     from torch.utils._python_dispatch import TorchDispatchMode
 
     from mwmr_torch.engine.problem import build
 
     class Count(TorchDispatchMode):
-        elements = 0
+        calls, elements = 0, 0
 
         def __torch_dispatch__(self, func, types, args=(), kwargs=None):
             out = func(*args, **(kwargs or {}))
+            Count.calls += 1
             for o in (out if isinstance(out, (tuple, list)) else (out,)):
                 if isinstance(o, torch.Tensor):
                     Count.elements += o.numel()
             return out
 
-    p = build(cfg)
+    problem = build(cfg)
     with torch.no_grad(), Count():
-        p.learner(0.3, p.y0)
-    return nfev * Count.elements / p.y0.shape[0] / 3e9
+        problem.learner(0.3, problem.y0)
+    B = problem.y0.shape[0]
+    return {"aten_calls": Count.calls, "elements_written": Count.elements // B}
+
+
+def floor_seconds(cfg: dict, nfev: int) -> float:
+    """nfev × (elements one eager right-hand side writes) / 3e9: a lower bound at one
+    operation per written element on one 3-GHz core."""
+    return nfev * op_count(cfg)["elements_written"] / 3e9
 
 
 def single(label, target, config, overrides, goal, env, tmp, cold=False) -> dict:
@@ -142,7 +151,7 @@ def single(label, target, config, overrides, goal, env, tmp, cold=False) -> dict
     first, run1 = ours(["train", str(path), *sets], env, tmp / "ours")
     wall, run = ours(["train", str(path), *sets], env, tmp / "ours")
     summary = json.loads((run / "summary.json").read_text())
-    n = cfg["plant"]["x0"] and len(cfg["plant"]["x0"]) or 6
+    n = len(s_out["x"][0])  # the plant's states, as the baseline wrote them
     x = np.load(run / "trajectory.npz")["x"][:, 0, :n]
     horizon, dev = agreement(x, np.asarray(s_out["x"])[:, :n], cfg["logging"]["every"])
     row = {"target": target, "run": label, "ours": wall, "ours_first": first, "nfev": summary["nfev"],
