@@ -251,10 +251,14 @@ def _one_line_messages(quiet: bool) -> None:
     import warnings
 
     warnings.formatwarning = lambda message, category, *a, **k: f"mwmr-torch: warning: {message}\n"
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(logging.Formatter("mwmr-torch: %(message)s"))
     log = logging.getLogger("mwmr_torch")
-    log.addHandler(handler)
+    handler = next((h for h in log.handlers if getattr(h, "mwmr_cli", False)), None)
+    if handler is None:  # main() may run more than once in a process: one handler, today's stderr
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("mwmr-torch: %(message)s"))
+        handler.mwmr_cli = True
+        log.addHandler(handler)
+    handler.setStream(sys.stderr)
     log.setLevel(logging.WARNING if quiet else logging.INFO)
 
 

@@ -187,6 +187,17 @@ class Solver(nn.Module, abc.ABC):
         return state
 
 
+def check_compile(value) -> bool | str:
+    """A solver's ``compile`` setting: ``True``, ``False`` or ``"auto"``, else a ``ValueError``.
+
+    Args:
+        value: the ``compile`` setting.
+    """
+    if value is True or value is False or value == "auto":
+        return value
+    raise ValueError(f"compile must be true, false or auto, got {value!r}")
+
+
 def remaining(t: float, dt: float, t_stop: float) -> tuple[float, float]:
     """The step to take from t with a wish dt, landing on t_stop when within 1e-9·dt.
 

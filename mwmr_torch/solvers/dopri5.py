@@ -7,7 +7,7 @@ import warnings
 
 import torch
 
-from .base import RHS, Solver, SolverState, StateBlowUp, StepSizeUnderflow, remaining
+from .base import RHS, Solver, SolverState, StateBlowUp, StepSizeUnderflow, check_compile, remaining
 from .controller import IntegralController
 from .tableau import Tableau
 
@@ -295,17 +295,6 @@ class Dopri5(Solver):
 
 
 STEP_SIZES = ("per_member", "shared")
-
-
-def check_compile(value) -> bool | str:
-    """``True``, ``False`` or ``"auto"``, else a ``ValueError``.
-
-    Args:
-        value: the ``compile`` setting.
-    """
-    if value is True or value is False or value == "auto":
-        return value
-    raise ValueError(f"compile must be true, false or auto, got {value!r}")
 
 
 def _compile_options(y: torch.Tensor) -> dict:

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import torch
 
-from .base import RHS, Solver, SolverState, remaining
+from .base import RHS, Solver, SolverState, check_compile, remaining
 from .tableau import EULER, RK4_TABLEAU
 
 
@@ -17,8 +17,6 @@ class FixedStep(Solver):
     """
 
     def __init__(self, dt: float, compile: bool | str = "auto"):
-        from .dopri5 import check_compile
-
         super().__init__()
         if not dt > 0:
             raise ValueError(f"dt must be positive, got {dt}")

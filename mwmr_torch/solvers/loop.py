@@ -11,10 +11,11 @@ counters once per call, so no host synchronisation happens per step (on a GPU to
 The loop is exported (``torch.export``) and compiled ahead of time by AOTInductor into a
 package (a shared library) that is cached on disk, keyed by the problem's *structure*
 (:func:`structure_key`): the classes and the non-tensor settings of every module of the
-right-hand side, the names, shapes and dtypes of its tensors, the method and its
-tolerances, the versions of torch and of this package. Tensor *values* (weights, slips,
-gains, extrapolation points) are inputs of the package, so one compiled loop serves every
-slip, gain and seed of a structure, and loading it costs milliseconds. The cache lives in
+right-hand side, the names, shapes and dtypes of its tensors, the method and its step-size
+controller, the versions of torch and of this package. Tensor *values* (weights, slips,
+gains, extrapolation points) and the tolerances are inputs of the package, so one compiled
+loop serves every slip, gain, tolerance and seed of a structure, and loading it costs
+milliseconds. The cache lives in
 ``$MWMR_TORCH_CACHE`` (default ``~/.cache/mwmr_torch``), under ``loops/``; deleting it is safe.
 """
 from __future__ import annotations
@@ -251,6 +252,28 @@ class CompiledLoop:
             self._refs_of = (f, refs)
         return self._refs_of[1]
 
+    def inputs(self, f: nn.Module, k: torch.Tensor | None, y: torch.Tensor, blowup: float, rows: dict | None = None):
+        """What a call takes besides the state: the right-hand side's current tensors (the
+        per-member ones replaced by ``rows``, ``{name: (n, ...)}``), the stage stack with
+        ``k`` = f(t, y) as its first stage (first-same-as-last methods) and the stage to start
+        from, and the settings tensor.
+
+        Args:
+            f: the right-hand side.
+            k: f(t, y) ``(n, D)``, or None for a method that evaluates it itself.
+            y: the states ``(n, D)``.
+            blowup: the divergence bound.
+            rows: the per-member tensors of the rows, or None.
+        """
+        rows = rows or {}
+        values = tuple(rows[n] if n in rows else d[key].detach() for n, (d, key) in zip(self.loop.names, self._refs(f)))
+        tab = self.loop.tableau
+        K = torch.zeros(tab.stages, *y.shape, dtype=y.dtype, device=y.device)
+        if tab.fsal:
+            K[0] = k
+        s0 = torch.tensor(1 if tab.fsal else 0, device=y.device)
+        return values, K, s0, torch.tensor((*self.settings, blowup), dtype=y.dtype, device=y.device)
+
     def advance(self, f: nn.Module, state: SolverState, t_end: float, blowup: float) -> tuple[SolverState, int]:
         """Step a batch of one from ``state`` until it lands on ``t_end`` (or stops).
 
@@ -269,25 +292,20 @@ class CompiledLoop:
         if tab.e is not None and float(state.dt) < self.settings[2]:  # as the eager step: refused before trying
             return state, UNDERFLOW
         dtype, dev = y.dtype, y.device
-        K = torch.zeros(tab.stages, *y.shape, dtype=dtype, device=dev)
-        if tab.fsal:
-            K[0] = state.f
+        values, K, s, settings = self.inputs(f, state.f, y, blowup)
         t = torch.full((1, 1), state.t, dtype=dtype, device=dev)
         h = torch.full((1, 1), float(state.dt), dtype=dtype, device=dev)
-        args = (torch.tensor(1 if tab.fsal else 0, device=dev), torch.zeros(1, 1, dtype=torch.bool, device=dev),
-                torch.zeros(1, 2, dtype=torch.long, device=dev), torch.full((1, 1), t_end, dtype=dtype, device=dev),
-                torch.tensor((*self.settings, blowup), dtype=dtype, device=dev))
-        refs = self._refs(f)
+        rej = torch.zeros(1, 1, dtype=torch.bool, device=dev)
+        t_end_ = torch.full((1, 1), t_end, dtype=dtype, device=dev)
         while True:
-            tensors = tuple(d[k].detach() for d, k in refs)  # their current values, cheaply
-            t, h, y, K, s, rej, counts, flags, it = self.run(tensors, t, h, y, K, *args)
+            counts = torch.zeros(1, 2, dtype=torch.long, device=dev)
+            t, h, y, K, s, rej, counts, flags, it = self.run(values, t, h, y, K, s, rej, counts, t_end_, settings)
             flag, n_it, acc, rejc = torch.cat((flags, it.view(1), counts.view(-1))).tolist()  # one host read a call
             state.stats.nfev += n_it
             state.stats.n_accepted += acc
             state.stats.n_rejected += rejc
             if flag:
-                break
-            args = (s, rej, torch.zeros_like(counts)) + args[3:]  # the iteration cap: go on where it stopped
+                break  # else the iteration cap: go on where it stopped
         state.t = t_end if flag == LANDED else float(t)
         state.y, state.dt = y, float(h)
         state.f = K[0] if tab.fsal else None
@@ -326,17 +344,8 @@ def member_step(compiled: CompiledLoop, f: nn.Module, blowup: float):
         f: the right-hand side.
         blowup: the divergence bound.
     """
-    refs = compiled._refs(f)
-    names = compiled.loop.names
-    S = compiled.loop.tableau.stages
-
     def step(t, h, y, k, rej, counts, t_end, tensors):
-        tensors = tensors or {}
-        values = tuple(tensors[n] if n in tensors else d[key].detach() for n, (d, key) in zip(names, refs))
-        K = torch.zeros(S, *y.shape, dtype=y.dtype, device=y.device)
-        K[0] = k
-        s = torch.tensor(1, device=y.device)
-        settings = torch.tensor((*compiled.settings, blowup), dtype=y.dtype, device=y.device)
+        values, K, s, settings = compiled.inputs(f, k, y, blowup, tensors)
         while True:
             t, h, y, K, s, rej, counts, flags, it = compiled.run(values, t, h, y, K, s, rej, counts, t_end, settings)
             if int(s) == 1:  # between trials: a flag, or the iteration cap at a step's end
@@ -361,12 +370,12 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
         loop: the loop to compile.
         y: the state ``(B, D)`` (its shape, dtype and device are compiled in).
         settings: ``(rtol, atol, min_step)`` the loop is called with.
+        build: compile when not cached.
         members: for a loop over any number (≥ 2) of rows, the names of the right-hand
             side's per-member tensors (their first dimension is the rows'); None: ``y``'s rows.
         quiet: no warning where the structure cannot be keyed (a class without readable
             source, defined interactively) or failed to compile in an earlier run (a
             ``.failed`` note beside the package says why); a compile failing now always warns.
-        build: compile when not cached.
     """
     if not isinstance(f, nn.Module):
         return None
@@ -437,7 +446,7 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
         members: the names of the per-member tensors of a batch stepped member by member
             (:func:`~mwmr_torch.solvers.per_member.member_tensors`); None for a batch of one.
     """
-    mode, tab = getattr(solver, "compile", False), getattr(solver, "tableau", None)
+    mode, tab = solver.compile, solver.tableau
     if mode is False or tab is None or (y.shape[0] != 1 and members is None) or not isinstance(f, nn.Module):
         return None
     memory = solver.__dict__.setdefault("_loops", {})
