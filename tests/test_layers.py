@@ -79,7 +79,7 @@ LAYERS = [
     # assembly, the engine, controllers, records, analysis
     ["controllers", "controllers.lqr", "controllers.base", "controllers.classic", "controllers.learned",
      "controllers.robust_nn_pd", "engine", "engine.components", "engine.problem", "engine.simulation",
-     "engine.rollout", "io", "io.checkpoint", "io.tblog", "io.rundir", "io.recorder", "analysis",
+     "engine.rollout", "io", "io.checkpoint", "io.events", "io.tblog", "io.rundir", "io.recorder", "analysis",
      "analysis.metrics", "analysis.diagnostics", "analysis.policy_iteration"],
     # the applications
     ["apps", "apps.train", "apps.sweep", "apps.compare", "apps.report", "apps.evaluate", "apps.iterate"],

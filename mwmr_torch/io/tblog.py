@@ -6,17 +6,16 @@ Tags use uniform namespaces: ``critic/…``, ``actor/…``, ``tracking/…``, ``
 from __future__ import annotations
 
 import contextlib
-import threading
-import time
+import functools
 from pathlib import Path
 
 import numpy as np
 from tensorboard.compat.proto.summary_pb2 import Summary
-from torch.utils.tensorboard import SummaryWriter
-from torch.utils.tensorboard.summary import custom_scalars
+from torch.utils.tensorboard.summary import custom_scalars, histogram, text
 from torch.utils.tensorboard.summary import hparams as hparams_summary
 
 from ..core.atomic import WriteError
+from .events import EventFile, ScalarEncoder
 
 
 def flatten(cfg: dict, prefix: str = "") -> dict:
@@ -40,18 +39,6 @@ def flatten(cfg: dict, prefix: str = "") -> dict:
     return out
 
 
-def _quiet_writer_thread(args, _default=threading.excepthook):
-    """TensorBoard's writer thread dies on a full disk with a traceback of its own; the run
-    reports the same error as one line (:class:`~mwmr_torch.core.atomic.WriteError`) at its next
-    write, so that thread's OSError is not printed twice."""
-    if issubclass(args.exc_type, OSError) and type(args.thread).__name__ == "_AsyncWriterThread":
-        return
-    _default(args)
-
-
-threading.excepthook = _quiet_writer_thread
-
-
 @contextlib.contextmanager
 def _writing(run_dir: Path):
     try:
@@ -72,7 +59,12 @@ class RunLogger:
     def __init__(self, run_dir: Path, purge_step: int | None = None):
         self.run_dir = Path(run_dir)
         with _writing(self.run_dir):
-            self.writer = SummaryWriter(log_dir=str(run_dir), purge_step=purge_step)
+            self.file = EventFile(self.run_dir, purge_step=purge_step)
+        self._encoders: dict[tuple, ScalarEncoder] = {}
+
+    def _write(self, summary: Summary, step: int = 0, walltime: float | None = None) -> None:
+        with _writing(self.run_dir):
+            self.file.summary(summary.SerializeToString(), step, walltime)
 
     def hparams(self, cfg: dict, metrics: dict) -> None:
         """Write the config as hyper-parameters with the given final metrics.
@@ -84,13 +76,9 @@ class RunLogger:
             cfg: the resolved config.
             metrics: ``{tag: value}`` of final metrics (tags also logged as scalars).
         """
-        exp, ssi, sei = hparams_summary(flatten(cfg), metrics)
-        with _writing(self.run_dir):
-            fw = self.writer._get_file_writer()
-            for s in (exp, ssi, sei):
-                fw.add_summary(s)
-            for tag, value in metrics.items():
-                self.writer.add_scalar(tag, value, 0)
+        for s in hparams_summary(flatten(cfg), metrics):
+            self._write(s)
+        self.scalars(0, metrics)
 
     def scalars(self, step: int, values: dict, walltime: float | None = None) -> None:
         """Log ``{tag: float}`` at one step, as one event (one write for all the tags:
@@ -101,9 +89,24 @@ class RunLogger:
             values: tag → value.
             walltime: optional wall time stamp.
         """
-        summary = Summary(value=[Summary.Value(tag=tag, simple_value=float(v)) for tag, v in values.items()])
+        self._write(Summary(value=[Summary.Value(tag=tag, simple_value=float(v)) for tag, v in values.items()]),
+                    step, walltime)
+
+    def scalar_vector(self, step: int, tags: tuple, values, walltime: float | None = None) -> None:
+        """Log one value per tag at one step: :meth:`scalars` for a fixed tag list, encoded from
+        a byte template made once per list (a sample's ~130 scalars in microseconds).
+
+        Args:
+            step: global step.
+            tags: the tags (the same tuple at every call of a run).
+            values: one number per tag.
+            walltime: optional wall time stamp.
+        """
+        encode = self._encoders.get(tags)
+        if encode is None:
+            encode = self._encoders[tags] = ScalarEncoder(tags)
         with _writing(self.run_dir):
-            self.writer._get_file_writer().add_summary(summary, step, time.time() if walltime is None else walltime)
+            self.file.summary(encode(values), step, walltime)
 
     def layout(self, error_dim: int, tracking: bool) -> None:
         """Write the custom-scalars layout (TensorBoard's CUSTOM SCALARS tab): one multi-line
@@ -136,8 +139,7 @@ class RunLogger:
                         "learner input u (with probing)": ["Multiline", [r"^control/u\d+$"]]},
             "cost": {"∫U dt": ["Multiline", [r"^cost/accumulated$"]]},
         }
-        with _writing(self.run_dir):
-            self.writer._get_file_writer().add_summary(custom_scalars(charts))
+        self._write(custom_scalars(charts))
 
     def text(self, tag: str, body: str, step: int = 0) -> None:
         """A text summary (TensorBoard's TEXT tab), shown as preformatted text.
@@ -147,8 +149,7 @@ class RunLogger:
             body: the text (YAML, JSON, …).
             step: global step.
         """
-        with _writing(self.run_dir):
-            self.writer.add_text(tag, "\n".join("    " + line for line in body.splitlines()), step)
+        self._write(text(tag, "\n".join("    " + line for line in body.splitlines())), step)
 
     def histograms(self, step: int, values: dict) -> None:
         """Histograms of vectors at one step (TensorBoard's HISTOGRAMS and DISTRIBUTIONS tabs).
@@ -157,50 +158,57 @@ class RunLogger:
             step: global step.
             values: ``{tag: array}``.
         """
-        with _writing(self.run_dir):
-            for tag, v in values.items():
-                self.writer.add_histogram(tag, np.asarray(v, dtype=np.float64), step)
-
-    @staticmethod
-    def vector_tags(prefix: str, values: np.ndarray) -> dict:
-        """``{prefix00: v0, prefix01: v1, …}`` for one vector.
-
-        Args:
-            prefix: tag prefix, e.g. ``critic/W``.
-            values: ``(N,)`` array.
-        """
-        width = max(2, len(str(len(values) - 1)))
-        return {f"{prefix}{i:0{width}d}": v for i, v in enumerate(values)}
+        for tag, v in values.items():
+            self._write(histogram(tag, np.asarray(v, dtype=np.float64), bins=HISTOGRAM_BINS), step)
 
     def close(self) -> None:
         """Flush and close the event file (no arguments)."""
         with _writing(self.run_dir):
-            self.writer.flush()
-            self.writer.close()
+            self.file.close()
 
 
-def _tb_values(sample: dict, member: int, tracking: bool) -> dict:
+@functools.lru_cache(maxsize=64)
+def sample_tags(n_e: int, n_q: int, n_tau: int, n_u: int, n_w: int, points: bool) -> tuple:
+    """The scalar tags of a sample, in the order of :func:`sample_scalars`' values.
+
+    Args:
+        n_e: entries of the error e.
+        n_q: tracked positions (0 without a reference).
+        n_tau: plant inputs.
+        n_u: learner inputs.
+        n_w: basis size N (weights of the critic and of the actor).
+        points: whether the run has extrapolation points (their RMS Bellman error).
+    """
+    tags = ["critic/bellman_error", "actor/weight_gap", "critic/weight_norm", "cost/accumulated"]
+    tags += ["critic/bellman_error_points_rms"] * points
+    tags += [f"tracking/e{i + 1}" for i in range(n_e)]
+    tags += [tag for i in range(n_q) for tag in (f"tracking/q{i + 1}", f"tracking/q{i + 1}_ref")]
+    tags += [f"control/tau{i + 1}" for i in range(n_tau)] + [f"control/u{i + 1}" for i in range(n_u)]
+    width = max(2, len(str(n_w - 1)))
+    tags += [f"critic/W{i:0{width}d}" for i in range(n_w)] + [f"actor/W{i:0{width}d}" for i in range(n_w)]
+    return tuple(tags)
+
+
+def sample_scalars(sample: dict, member: int, tracking: bool) -> tuple[tuple, np.ndarray]:
+    """A member's scalars of one sample: the tags (:func:`sample_tags`) and their values.
+
+    Args:
+        sample: a :class:`~mwmr_torch.io.recorder.Recorder` sample.
+        member: the batch member.
+        tracking: whether the task tracks a reference (then q_i and its reference are logged).
+    """
     b = member
-    values = {
-        "critic/bellman_error": sample["delta"][b],
-        "actor/weight_gap": np.linalg.norm(sample["Wc"][b] - sample["Wa"][b]),
-        "critic/weight_norm": np.linalg.norm(sample["Wc"][b]),
-        "cost/accumulated": sample["J"][b],
-    }
-    if "delta_points_rms" in sample:
-        values["critic/bellman_error_points_rms"] = sample["delta_points_rms"][b]
-    for i, e in enumerate(sample["e"][b]):
-        values[f"tracking/e{i + 1}"] = e
-    if tracking:
-        k = sample["x"].shape[-1] // 2
-        for i in range(k):
-            values[f"tracking/q{i + 1}"] = sample["x"][b, i]
-            values[f"tracking/q{i + 1}_ref"] = sample["xr"][b, i]
-    for i, v in enumerate(sample["tau"][b]):
-        values[f"control/tau{i + 1}"] = v
-    for i, v in enumerate(sample["u"][b]):
-        values[f"control/u{i + 1}"] = v
-    return values
+    Wc, Wa, e = np.asarray(sample["Wc"][b]), np.asarray(sample["Wa"][b]), np.asarray(sample["e"][b])
+    points = "delta_points_rms" in sample
+    k = sample["x"].shape[-1] // 2 if tracking else 0
+    head = [sample["delta"][b], np.linalg.norm(Wc - Wa), np.linalg.norm(Wc), sample["J"][b]]
+    if points:
+        head.append(sample["delta_points_rms"][b])
+    q = np.stack((sample["x"][b, :k], sample["xr"][b, :k]), -1).reshape(-1)  # q1, q1_ref, q2, …
+    tau, u = np.asarray(sample["tau"][b]), np.asarray(sample["u"][b])
+    values = np.concatenate((np.asarray(head, dtype=np.float64), e, q, tau, u, Wc, Wa))
+    return sample_tags(e.shape[0], k, tau.shape[0], u.shape[0], Wc.shape[0], points), values
+
 
 def log_sample(logger: RunLogger, t: float, sample: dict, tracking: bool, histograms: bool = False) -> None:
     """Log one recorded sample (member 0) at step = simulated time in ms.
@@ -213,16 +221,16 @@ def log_sample(logger: RunLogger, t: float, sample: dict, tracking: bool, histog
         histograms: also the histograms of Ŵc and Ŵa (``critic/weights``, ``actor/weights``).
     """
     step = int(round(float(t) * 1000))
-    values = _tb_values(sample, 0, tracking)
-    values.update(logger.vector_tags("critic/W", sample["Wc"][0]))
-    values.update(logger.vector_tags("actor/W", sample["Wa"][0]))
-    logger.scalars(step, values)
+    logger.scalar_vector(step, *sample_scalars(sample, 0, tracking))
     if histograms:
         logger.histograms(step, {"critic/weights": sample["Wc"][0], "actor/weights": sample["Wa"][0]})
 
 
 #: about this many weight histograms per run (one per sample would dominate the event file)
 HISTOGRAMS = 100
+
+#: buckets of a weight histogram (torch's default, ~1,500 exponential buckets, cost 1 ms each)
+HISTOGRAM_BINS = 64
 
 
 def histogram_every(samples: int) -> int:
