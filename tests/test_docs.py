@@ -16,7 +16,7 @@ from mwmr_torch.core import atomic, config, registry
 from mwmr_torch.engine import components, rollout
 from mwmr_torch.engine import problem as build
 from mwmr_torch.engine import simulation as engine
-from mwmr_torch.io import checkpoint, recorder, rundir, tblog
+from mwmr_torch.io import checkpoint, events, recorder, rundir, tblog
 from mwmr_torch.solvers import judge, make_solver, verdict
 from mwmr_torch.solvers import loop as steploop
 from mwmr_torch.solvers.controller import IntegralController
@@ -40,7 +40,10 @@ EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, c
          build.reference_orbit, quadratic_form_weights, QuadraticMLPBasis, QuadraticMLPBasis.quadratic_index,
          steploop.SteppingLoop, steploop.SteppingLoop.forward, steploop.loop_for, steploop.compiled_loop,
          steploop.member_step, steploop.structure_key, steploop.rhs_tensors, steploop.cache_dir, steploop.CompiledLoop,
-         steploop.CompiledLoop.advance, steploop.Package, Tableau, Tableau.tensors] + [getattr(controllers, n) for n in controllers.__all__] + [
+         steploop.CompiledLoop.advance, steploop.Package, Tableau, Tableau.tensors, events.EventFile, events.EventFile.write,
+         events.EventFile.summary, events.ScalarEncoder, events.event_bytes, events.masked_crc32c, events.varint,
+         recorder.Recorder, recorder.Recorder.keep, recorder.Recorder.flush, tblog.sample_scalars, tblog.sample_tags,
+         tblog.RunLogger.scalar_vector] + [getattr(controllers, n) for n in controllers.__all__] + [
          r._builtins[n] for r in (*components.REGISTRIES.values(), components.CONTROLLERS) for n in r.names()]
 
 

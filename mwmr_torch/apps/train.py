@@ -41,6 +41,11 @@ def resample_points(learner: OnlineActorCritic, index: int) -> bool:
     return learner.extrapolation is not None and learner.extrapolation.at_log_time(index)
 
 
+#: samples kept for one batched evaluation at most, and the longest they wait (TensorBoard
+#: follows a run this far behind)
+FLUSH_SAMPLES, FLUSH_SECONDS = 256, 1.0
+
+
 class Interrupted(Exception):
     """Raised (from a signal handler) to stop a run cleanly, as Ctrl-C does.
 
@@ -148,10 +153,30 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
     if ck is None:
         open_run(logger, cfg, L.task.error_dim, tracking)
 
+    # samples are evaluated in batches of rows (one evaluation per sample was the larger part of a
+    # mild run), where the right-hand side stays the same between them: a batch of one without
+    # redrawn extrapolation points or a hidden-layer trainer
+    batched = problem.y0.shape[0] == 1 and trainer is None and not getattr(L.extrapolation, "resample", False)
+    flushed = [time.perf_counter()]
+
+    def log_recorded(samples):
+        first = len(recorder) - len(samples)
+        for j, sample in enumerate(samples):
+            log_sample(logger, float(sample["t"]), sample, tracking, histograms=(first + j) % every_hist == 0)
+        if samples:
+            bar.set_postfix_str(f"nfev={state.stats.nfev} |e|max={np.abs(samples[-1]['e'][0]).max():.3g}", refresh=False)
+
+    def flush():
+        flushed[0] = time.perf_counter()
+        log_recorded(recorder.flush(L))
+
     def record(t, y):
-        sample = recorder.add(t, L, y)
-        log_sample(logger, t, sample, tracking, histograms=(len(recorder.rows["t"]) - 1) % every_hist == 0)
-        return sample
+        if not batched:
+            log_recorded([recorder.add(t, L, y)])
+            return
+        recorder.keep(t, y)
+        if len(recorder.pending) >= FLUSH_SAMPLES or time.perf_counter() - flushed[0] > FLUSH_SECONDS:
+            flush()
 
     status, reason, t_diverged, io_error, saved_t = "completed", None, None, None, ck.state.t if ck else 0.0
 
@@ -181,7 +206,7 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
             saved_t, next_save = state.t, state.t + ck_every
 
             def on_sample(i, t, y, alive):
-                sample = record(t, y)
+                record(t, y)
                 changed = resample_points(L, i + 1)
                 if trainer is not None:  # the slow time scale: hidden layers on δ²
                     trainer.observe(L.task.z(L.unpack(y, "x"), L.unpack(y, "xr")))
@@ -190,13 +215,13 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
                         logger.scalars(int(round(t * 1000)), {"basis/bellman_loss": loss})
                         changed = True
                 bar.update(t - bar.n)
-                bar.set_postfix_str(f"nfev={state.stats.nfev} |e|max={np.abs(sample['e'][0]).max():.3g}", refresh=False)
                 return changed
 
             def after_sample(i, st):
                 nonlocal last_good, saved_t, next_save
                 last_good = _snapshot(st, i + 1, recorder, wall_before + time.perf_counter() - wall0, trainer, given)
                 if st.t >= next_save - 1e-9:
+                    flush()  # a checkpoint holds every sample up to it
                     last_good.save(run_dir)
                     saved_t = st.t
                     next_save += ck_every
@@ -215,6 +240,13 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
         status, reason, io_error = "interrupted", kept_reason(exc), exc
     finally:
         bar.close()
+    if recorder.pending:  # samples taken before the end, not evaluated yet
+        if io_error is None:
+            try:
+                flush()
+            except WriteError as exc:
+                status, reason, io_error = "interrupted", kept_reason(exc), exc
+        recorder.flush(L)  # recorded even where they could not be logged
     wall = wall_before + time.perf_counter() - wall0
     if last_good is None:  # interrupted before the first sample: nothing worth keeping
         try:
@@ -265,5 +297,5 @@ def _snapshot(state, next_index: int, recorder: "Recorder", wall: float, trainer
         extra["given_basis"] = basis
     if state.y.is_cuda:  # the random state of the device the run lives on, besides the CPU's
         extra["device_rng"] = torch.cuda.get_rng_state(state.y.device)
-    return Checkpoint(s, next_index, recorder.rows, wall, torch.get_rng_state(), n_rows=len(recorder.rows["t"]),
+    return Checkpoint(s, next_index, recorder.rows, wall, torch.get_rng_state(), n_rows=len(recorder),
                       extra=extra or None)

@@ -13,19 +13,31 @@ from .rundir import versions
 class Recorder:
     """Samples of the closed loop at the logging times (batched, stored as numpy).
 
+    A sample is evaluated at once (:meth:`add`), or its state is kept (:meth:`keep`) and many
+    are evaluated later in one batch of rows (:meth:`flush`): one evaluation of 256 rows costs
+    about what one of a single row does, and one per sample was the larger part of a mild run.
+
     Args:
         rows: samples to start from (a checkpoint's), ``{key: [array, ...]}``.
     """
 
     def __init__(self, rows: dict | None = None):
         self.rows: dict[str, list] = {k: list(v) for k, v in (rows or {}).items()}
+        self.pending: list[tuple[float, torch.Tensor]] = []
+        self._rows_at_once = True
+
+    def __len__(self) -> int:
+        """Samples taken: recorded ones and kept ones (no arguments)."""
+        return len(self.rows.get("t", ())) + len(self.pending)
 
     def truncate(self, n: int) -> None:
-        """Keep the first n samples.
+        """Keep the first n samples (evaluate the kept ones first: :meth:`flush`).
 
         Args:
             n: number of samples to keep.
         """
+        if self.pending:
+            raise RuntimeError("truncate() with samples still to evaluate: flush() first")
         self.rows = {k: v[:n] for k, v in self.rows.items()}
 
     def add(self, t: float, learner: OnlineActorCritic, y: torch.Tensor) -> dict:
@@ -36,20 +48,64 @@ class Recorder:
             learner: the closed loop.
             y: joint state ``(B, D)``.
         """
-        ev = learner.evaluate(t, y)
+        sample = self._sample(learner, learner.evaluate(t, y), y, np.array(t))
+        self._append(sample)
+        return sample
+
+    def keep(self, t: float, y: torch.Tensor) -> None:
+        """Keep a state of a batch of one for a later evaluation (:meth:`flush`).
+
+        Args:
+            t: time.
+            y: joint state ``(1, D)``.
+        """
+        if y.shape[0] != 1:
+            raise ValueError(f"keep() takes the state of a batch of one, not {tuple(y.shape)}")
+        self.pending.append((float(t), y.detach().clone()))
+
+    def flush(self, learner: OnlineActorCritic) -> list[dict]:
+        """Evaluate the kept states in one batch of rows (each at its own time) and record their
+        samples in order; returns those samples.
+
+        Args:
+            learner: the closed loop (its right-hand side must not have changed since the
+                states were kept).
+        """
+        if not self.pending:
+            return []
+        ts, ys = zip(*self.pending)
+        samples = None
+        if self._rows_at_once:
+            y = torch.cat(ys)
+            t = torch.tensor(ts, dtype=y.dtype, device=y.device).unsqueeze(-1)
+            try:
+                rows = self._sample(learner, learner.evaluate(t, y), y, np.array(ts))
+                samples = [{k: v[i] if k == "t" else v[i:i + 1] for k, v in rows.items()} for i in range(len(ts))]
+            except (TypeError, RuntimeError, ValueError, IndexError):  # a plugin that takes a float time only
+                self._rows_at_once = False
+        if samples is None:
+            samples = [self._sample(learner, learner.evaluate(t, y), y, np.array(t)) for t, y in self.pending]
+        for sample in samples:
+            self._append(sample)
+        self.pending = []
+        return samples
+
+    def _append(self, sample: dict) -> None:
+        for k, v in sample.items():
+            self.rows.setdefault(k, []).append(v)
+
+    @staticmethod
+    def _sample(learner: OnlineActorCritic, ev, y: torch.Tensor, t: np.ndarray) -> dict:
         x, xr = learner.unpack(y, "x"), learner.unpack(y, "xr")
         sample = {
-            "t": np.array(t), "x": x, "xr": xr, "e": ev.z[:, : learner.task.error_dim],
+            "t": t, "x": x, "xr": xr, "e": ev.z[:, : learner.task.error_dim],
             "tau": ev.tau, "u": ev.u, "u_hat": ev.u_hat, "delta": ev.delta,
             "sigma_bar": ev.sigma / ev.m2.sqrt().unsqueeze(-1),
             "Wc": learner.unpack(y, "Wc"), "Wa": learner.unpack(y, "Wa"), "J": learner.unpack(y, "J")[:, 0],
         }
         if ev.delta_points is not None:  # RMS Bellman error over the extrapolation points
             sample["delta_points_rms"] = ev.delta_points.pow(2).mean(-1).sqrt()
-        sample = {k: (v.detach().cpu().numpy() if torch.is_tensor(v) else v) for k, v in sample.items()}
-        for k, v in sample.items():
-            self.rows.setdefault(k, []).append(v)
-        return sample
+        return {k: (v.detach().cpu().numpy() if torch.is_tensor(v) else v) for k, v in sample.items()}
 
     def arrays(self) -> dict[str, np.ndarray]:
         """Stacked samples, time first: ``t`` ``(T,)``, others ``(T, B, ...)`` (no arguments)."""

@@ -1,0 +1,150 @@
+"""The event-file writer against TensorBoard's own protos, checksum and reader, and the
+recorder's batched evaluation against evaluating every sample alone."""
+import numpy as np
+import pytest
+import torch
+from conftest import CONFIGS
+from tensorboard.backend.event_processing.event_file_loader import RawEventFileLoader
+from tensorboard.compat.proto.event_pb2 import Event
+from tensorboard.compat.proto.summary_pb2 import Summary
+from tensorboard.compat.tensorflow_stub.pywrap_tensorflow import masked_crc32c as reference_crc
+
+from mwmr_torch.core.config import load
+from mwmr_torch.engine.problem import build
+from mwmr_torch.io.events import EventFile, ScalarEncoder, event_bytes, masked_crc32c, varint
+from mwmr_torch.io.recorder import Recorder
+from mwmr_torch.io.tblog import sample_scalars
+
+
+@pytest.mark.parametrize("n", [0, 1, 127, 128, 300, 16_383, 16_384, 2**35 + 7])
+def test_varint_is_protobufs(n):
+    ev = Event.FromString(b"\x10" + varint(n))  # field 2 (step) is a varint
+    assert ev.step == n
+
+
+def test_varint_refuses_a_negative_number():
+    with pytest.raises(ValueError, match="negative"):
+        varint(-1)
+
+
+@pytest.mark.parametrize("size", [0, 1, 7, 64, 3_000])
+def test_checksum_is_tensorboards(size):
+    data = np.random.default_rng(size).integers(0, 256, size, dtype=np.uint8).tobytes()
+    assert masked_crc32c(data) == reference_crc(data)
+
+
+def test_encoded_scalars_are_the_summary_proto():
+    tags = ["critic/W00", "tracking/e1", "a" * 200, "control/tau3"]  # a tag longer than one varint byte
+    values = [0.5, -3.25e-7, 1e30, float("nan")]
+    got = Summary.FromString(ScalarEncoder(tags)(values))
+    want = Summary(value=[Summary.Value(tag=t, simple_value=v) for t, v in zip(tags, values)])
+    assert [v.tag for v in got.value] == tags
+    assert [v.simple_value for v in got.value][:3] == [v.simple_value for v in want.value][:3]
+    assert np.isnan(got.value[3].simple_value)
+    same = Summary(value=[Summary.Value(tag=t, simple_value=v) for t, v in zip(tags, [1, 2.5, -3, 4])])
+    assert ScalarEncoder(tags)([1, 2.5, -3, 4]) == same.SerializeToString()  # byte for byte
+
+
+def test_encoder_refuses_a_wrong_count():
+    with pytest.raises(ValueError, match="3 values for 2 tags"):
+        ScalarEncoder(["a", "b"])([1, 2, 3])
+
+
+def test_event_bytes_are_the_event_proto():
+    s = Summary(value=[Summary.Value(tag="x", simple_value=2.0)]).SerializeToString()
+    ev = Event.FromString(event_bytes(s, 123_456, 1.7e9 + 0.25))
+    assert (ev.step, ev.wall_time, ev.summary.value[0].tag, ev.summary.value[0].simple_value) == \
+        (123_456, 1.7e9 + 0.25, "x", 2.0)
+
+
+def test_event_file_reads_back_with_tensorboards_loader(tmp_path):
+    f = EventFile(tmp_path / "run", purge_step=7)
+    enc = ScalarEncoder(["a", "b"])
+    for step in range(5):
+        f.summary(enc([step, -step]), step, wall_time=100.0 + step)
+    f.close()
+    events = [Event.FromString(r) for r in RawEventFileLoader(str(f.path)).Load()]  # checks both checksums
+    assert events[0].file_version == "brain.Event:2"
+    assert events[2].session_log.status == events[2].session_log.START and events[2].step == 7
+    scalars = [(e.step, [v.simple_value for v in e.summary.value]) for e in events[3:]]
+    assert scalars == [(s, [float(s), float(-s)]) for s in range(5)]
+    assert f.path.name.startswith("events.out.tfevents.")
+
+
+def test_a_flipped_byte_fails_tensorboards_checksum(tmp_path):
+    """TensorBoard checks both checksums of every record: the intact file gives both events,
+    one flipped payload byte loses the record (it reads as a truncated file)."""
+    f = EventFile(tmp_path)
+    f.summary(ScalarEncoder(["a"])([1.0]), 1)
+    f.close()
+    assert len(list(RawEventFileLoader(str(f.path)).Load())) == 2
+    data = bytearray(f.path.read_bytes())
+    data[-6] ^= 0xFF
+    f.path.write_bytes(bytes(data))
+    assert len(list(RawEventFileLoader(str(f.path)).Load())) == 1
+
+
+@pytest.mark.parametrize("config, probing", [("repro_rho_pos.yaml", True), ("vl2010_nonlinear_extrapolation.yaml", False)])
+def test_batched_samples_equal_samples_evaluated_alone(config, probing):
+    """Probing on (each row at its own time), the extrapolation points' δ, every recorded key."""
+    cfg = load(CONFIGS / config)
+    L = build(cfg).learner
+    y0 = build(cfg).y0
+    gen = torch.Generator().manual_seed(0)
+    states = [(0.37 * i + 0.01, y0 + 0.05 * torch.randn(y0.shape, generator=gen, dtype=y0.dtype)) for i in range(9)]
+    alone, batched = Recorder(), Recorder()
+    for t, y in states:
+        alone.add(t, L, y)
+        batched.keep(t, y)
+    assert len(batched) == 9 and batched.rows == {}
+    samples = batched.flush(L)
+    assert len(samples) == 9 and len(batched) == 9 and not batched.pending
+    a, b = alone.arrays(), batched.arrays()
+    assert a.keys() == b.keys() and "u" in a
+    for k in a:
+        assert a[k].shape == b[k].shape, k
+        np.testing.assert_allclose(b[k], a[k], rtol=1e-12, atol=1e-13, err_msg=k)
+    noise = np.ptp(a["u"][:, 0, 0] - a["u_hat"][:, 0, 0])  # the probing noise differs from row to row
+    assert noise > 1e-3 if probing else noise == 0
+    if not probing:
+        assert "delta_points_rms" in a
+
+
+def test_a_float_only_time_falls_back_to_one_sample_at_a_time():
+    cfg = load(CONFIGS / "repro_rho_pos.yaml")
+    L = build(cfg).learner
+    y0 = build(cfg).y0
+    evaluate = L.evaluate
+
+    def float_only(t, y):
+        return evaluate(float(t), y)  # a tensor of many times cannot become a float
+    L.evaluate = float_only
+    r = Recorder()
+    for t in (0.1, 0.2, 0.3):
+        r.keep(t, y0)
+    samples = r.flush(L)
+    assert [float(s["t"]) for s in samples] == [0.1, 0.2, 0.3]
+    want = Recorder().add(0.2, L, y0)
+    np.testing.assert_allclose(samples[1]["u"], want["u"], rtol=0, atol=0)
+
+
+def test_truncate_refuses_unevaluated_samples():
+    r = Recorder()
+    r.keep(0.0, torch.zeros(1, 3))
+    with pytest.raises(RuntimeError, match="flush"):
+        r.truncate(0)
+    with pytest.raises(ValueError, match="batch of one"):
+        r.keep(0.0, torch.zeros(2, 3))
+
+
+def test_sample_scalars_tags_line_up_with_values():
+    cfg = load(CONFIGS / "repro_rho_pos.yaml")
+    p = build(cfg)
+    sample = Recorder().add(0.5, p.learner, p.y0)
+    tags, values = sample_scalars(sample, 0, tracking=True)
+    got = dict(zip(tags, values))
+    assert len(tags) == len(values) == len(set(tags))
+    assert got["tracking/q2"] == sample["x"][0, 1] and got["tracking/q2_ref"] == sample["xr"][0, 1]
+    assert got["critic/W00"] == sample["Wc"][0, 0] and got["actor/W50"] == sample["Wa"][0, 50]
+    assert got["control/u3"] == sample["u"][0, 2] and got["tracking/e6"] == sample["e"][0, 5]
+    assert got["actor/weight_gap"] == pytest.approx(np.linalg.norm(sample["Wc"][0] - sample["Wa"][0]))
