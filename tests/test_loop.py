@@ -37,7 +37,7 @@ def run(p, duration, every=0.1, compiled=None):
     with torch.no_grad():
         state = p.solver.init(p.learner, 0.0, p.y0)
         if compiled is not None:
-            p.solver.__dict__["_loops"] = {id(p.learner): (p.learner, compiled)}
+            p.solver.__dict__["_loops"] = {(id(p.learner), False): (p.learner, compiled)}
         else:
             p.solver.compile = False
         return simulate(p.learner, p.solver, state, log_times(duration, every, []), lambda *a: False,
@@ -47,32 +47,44 @@ def run(p, duration, every=0.1, compiled=None):
 class EagerLoop(loop_mod.CompiledLoop):
     """The loop's own logic, run eagerly (``torch.while_loop`` as a Python loop)."""
 
-    def __init__(self, p, max_iterations=1_000_000):
+    def __init__(self, p, max_iterations=1_000_000, unroll=False):
         s, f = p.solver, p.learner
         names = rhs_tensors(f)[0]
         lead = f.slices["xr"].stop
         adaptive = s.tableau.e is not None
-        lp = SteppingLoop(f, s.tableau, names, lead, s.controller if adaptive else None, max_iterations)
+        lp = SteppingLoop(f, s.tableau, names, lead, s.controller if adaptive else None, max_iterations, unroll)
         settings = (s.rtol, s.atol, s.min_step) if adaptive else (0.0, 0.0, 0.0)
-        super().__init__(lambda tensors, *args: lp(tensors, *args), lp, settings, None, False, 0.0)
+        self.calls = 0
+
+        def call(tensors, *args):
+            self.calls += 1
+            return lp(tensors, *args)
+        super().__init__(call, lp, settings, None, False, 0.0)
 
 
 METHODS = [("dopri5", []), ("rk4", ["solver.dt=0.01"]), ("euler", ["solver.dt=0.002"])]
+BODIES = pytest.mark.parametrize("unroll", [False, True], ids=["stage", "step"])
 
 
+@BODIES
 @pytest.mark.parametrize("method,extra", METHODS)
-def test_the_loop_takes_the_eager_steps(method, extra):
+def test_the_loop_takes_the_eager_steps(method, extra, unroll):
     sets = [f"solver.method={method}", *extra]
     eager = run(problem(*sets), 3.0)
-    looped = run(problem(*sets), 3.0, compiled=EagerLoop(problem(*sets)))
+    loop = EagerLoop(problem(*sets), unroll=unroll)
+    looped = run(problem(*sets), 3.0, compiled=loop)
+    assert loop.calls >= 30  # one call per logging interval: the loop did run
     assert looped.state.stats.as_dict() == eager.state.stats.as_dict()
     assert looped.status == eager.status == [Status.COMPLETED]
     torch.testing.assert_close(looped.state.y, eager.state.y, rtol=1e-12, atol=1e-14)
 
 
-def test_an_iteration_cap_only_splits_the_call():
+@BODIES
+def test_an_iteration_cap_only_splits_the_call(unroll):
     eager = run(problem(), 1.0)
-    looped = run(problem(), 1.0, compiled=EagerLoop(problem(), max_iterations=7))  # stops mid-step, goes on
+    loop = EagerLoop(problem(), max_iterations=7, unroll=unroll)  # stops mid-step (or after a step), goes on
+    looped = run(problem(), 1.0, compiled=loop)
+    assert loop.calls > 10 * 2
     assert looped.state.stats.as_dict() == eager.state.stats.as_dict()
     torch.testing.assert_close(looped.state.y, eager.state.y, rtol=1e-12, atol=1e-14)
 
@@ -82,9 +94,10 @@ def test_an_iteration_cap_only_splits_the_call():
     (["solver.min_step=0.5", "solver.dt=0.1"], Status.STEP_UNDERFLOW),  # refused before the first trial
     (["solver.min_step=0.01"], Status.STEP_UNDERFLOW),                  # refused after a rejection
 ])
-def test_the_loop_stops_where_the_eager_engine_stops(sets, status):
+@BODIES
+def test_the_loop_stops_where_the_eager_engine_stops(sets, status, unroll):
     eager = run(problem(*sets), 5.0)
-    looped = run(problem(*sets), 5.0, compiled=EagerLoop(problem(*sets)))
+    looped = run(problem(*sets), 5.0, compiled=EagerLoop(problem(*sets), unroll=unroll))
     assert eager.status == looped.status == [status]
     assert looped.t_diverged == eager.t_diverged and looped.reason == eager.reason
     assert looped.samples == eager.samples
@@ -204,3 +217,43 @@ def test_a_structure_that_fails_to_compile_is_noted_and_not_retried(cache, monke
     with pytest.warns(RuntimeWarning, match="did not compile before.*autograd.grad"):
         assert loop_for(r.solver, r.learner, r.y0, r.learner.slices["xr"].stop, 1.0) is None
     assert len(calls) == 1
+
+
+def test_the_whole_step_body_compiled_equals_the_eager_engine_and_auto_prefers_it_once_cached(cache):
+    p = problem("solver.loop=step")
+    lead = p.learner.slices["xr"].stop
+    compiled = loop_for(p.solver, p.learner, p.y0, lead, 100.0)
+    assert compiled is not None and compiled.loop.unroll and compiled.compiled_now
+    looped, eager = run(p, 3.0, compiled=compiled), run(problem(), 3.0)
+    assert looped.state.stats.as_dict() == eager.state.stats.as_dict()
+    torch.testing.assert_close(looped.state.y, eager.state.y, rtol=1e-11, atol=1e-13)
+    q = problem("critic.eta_c=3.0")  # auto and short, with the whole step cached: that one
+    again = loop_for(q.solver, q.learner, q.y0, lead, 1.0)
+    assert again is not None and again.path == compiled.path and not again.compiled_now
+    r = problem("solver.loop=stage")
+    staged = loop_for(r.solver, r.learner, r.y0, lead, 100.0)
+    assert staged is not None and not staged.loop.unroll and staged.path != compiled.path
+
+
+@pytest.mark.parametrize("sets,duration,asked", [
+    ([], 300.0, [(True, False), (False, False), (True, True), (False, True)]),  # big: the whole step (stage if it fails)
+    ([], 50.0, [(True, False), (False, False), (False, True)]),                 # mid-sized: the stage body
+    ([], 10.0, [(True, False), (False, False)]),                                # small: only what is cached
+    (["solver.loop=stage"], 300.0, [(False, True)]),
+    (["solver.loop=step"], 10.0, [(True, False)]),
+])
+def test_auto_picks_the_loop_body_by_the_runs_size(monkeypatch, sets, duration, asked):
+    seen = []
+    monkeypatch.setattr(loop_mod, "compiled_loop", lambda f, loop, y, settings, build, members, quiet:
+                        seen.append((loop.unroll, build)))
+    p = problem(*sets)
+    assert loop_for(p.solver, p.learner, p.y0, 2, duration) is None
+    assert seen == asked
+
+
+def test_the_loop_setting_is_checked():
+    from mwmr_torch.core.config import ConfigError
+
+    with pytest.raises(ConfigError, match="solver.loop"):
+        load(CONFIGS / "vl2010_nonlinear.yaml", ["solver.loop=sometimes"])
+    assert load(CONFIGS / "vl2010_nonlinear.yaml")["solver"]["loop"] == "auto"

@@ -105,7 +105,8 @@ SCHEMA: dict[str, Any] = {
                 "frequencies": Key(None), "phases": Key(None), "decay": _nonneg(0.0)},
     "solver": {"method": _c("dopri5", "euler", "rk4", "dopri5"), "dt": _pos(None), "rtol": _pos(1e-6),
                "atol": _pos(1e-8), "max_step": _pos(INF), "min_step": _pos(1e-10), "blowup": _pos(1e6),
-               "compile": Key("auto", "compile"), "step_size": _c("per_member", "per_member", "shared")},
+               "compile": Key("auto", "compile"), "loop": _c("auto", "auto", "stage", "step"),
+               "step_size": _c("per_member", "per_member", "shared")},
     # the controllers compare runs beside the learner (built-in names, module:Name, or
     # {kind, params, label}) and the gain multipliers each is tuned over
     "compare": {"controllers": Key(["robust_nn_pd", "backstepping", "pd", "lqr"], "controllers"),

@@ -167,6 +167,8 @@ class Solver(nn.Module, abc.ABC):
     tableau = None
     #: ``True``, ``False`` or ``"auto"`` (see :func:`~mwmr_torch.solvers.loop.loop_for`)
     compile = False
+    #: the compiled loop's body: ``"auto"``, ``"stage"`` or ``"step"`` (see :func:`~mwmr_torch.solvers.loop.loop_for`)
+    loop = "auto"
 
     def advance(self, f: RHS, state: SolverState, t_end: float, monitor=None) -> SolverState:
         """Step until ``t_end`` is reached exactly.
@@ -196,6 +198,17 @@ def check_compile(value) -> bool | str:
     if value is True or value is False or value == "auto":
         return value
     raise ValueError(f"compile must be true, false or auto, got {value!r}")
+
+
+def check_loop(value) -> str:
+    """A solver's ``loop`` setting: ``"auto"``, ``"stage"`` or ``"step"``, else a ``ValueError``.
+
+    Args:
+        value: the ``loop`` setting.
+    """
+    if value in ("auto", "stage", "step"):
+        return value
+    raise ValueError(f"loop must be auto, stage or step, got {value!r}")
 
 
 def remaining(t: float, dt: float, t_stop: float) -> tuple[float, float]:

@@ -1,9 +1,11 @@
 """The compiled stepping loop: a whole logging interval in one call, no Python per step.
 
-:class:`SteppingLoop` is a ``torch.while_loop`` that evaluates one Runge–Kutta stage per
-iteration (so the right-hand side appears once in the graph, and compiles in a sixth of the
-time of a graph of the whole step) and, after a step's last stage, accepts or rejects it with
-the integral controller, lands on ``t_end`` exactly and judges the accepted state
+:class:`SteppingLoop` is a ``torch.while_loop`` whose body is one Runge–Kutta stage (the
+right-hand side appears once in the graph: the cheaper compile) or, unrolled, one whole trial
+step (the right-hand side once per stage: about twice the compile, 1.6–2× faster, since no stack
+of stages is carried and copied from iteration to iteration; ``solver.loop`` picks, see
+:func:`loop_for`). After a step's last stage it accepts or rejects the step with the integral
+controller, lands on ``t_end`` exactly and judges the accepted state
 (:func:`~mwmr_torch.solvers.base.judge`). It returns when a row lands on ``t_end``, its step
 underflows or its state diverges, with one flag per row: the caller reads the flags and the
 counters once per call, so no host synchronisation happens per step (on a GPU too).
@@ -49,6 +51,10 @@ LANDED, UNDERFLOW, NON_FINITE, BLOWUP = 1, 2, 3, 4
 #: than the 20–40 s compile.
 AUTO_COMPILE_AFTER = 20.0
 
+#: ``solver.loop: auto`` compiles the whole-step body (a step per iteration: 1.6–2× faster
+#: runs for about twice the compile) for runs of at least this many simulated member-seconds,
+#: or wherever that body is cached already; the stage-by-stage body otherwise.
+STEP_LOOP_AFTER = 200.0
 
 def cache_dir() -> Path:
     """Where compiled loops are kept: ``$MWMR_TORCH_CACHE/loops`` (default
@@ -79,15 +85,23 @@ class SteppingLoop(nn.Module):
         lead: columns that the blow-up bound applies to (:func:`~mwmr_torch.solvers.base.judge`).
         controller: the :class:`~mwmr_torch.solvers.controller.IntegralController`, or None
             for a fixed-step method (its step stays the wished one).
-        max_iterations: stages evaluated per call at most (the caller calls again).
+        max_iterations: right-hand sides evaluated per call at most (the caller calls again).
+        unroll: a whole step per iteration (the right-hand side traced once per stage: about
+            twice the compile time, 1.6–2× faster runs, no stage stack carried between
+            iterations) instead of one stage per iteration.
     """
 
     def __init__(self, f: nn.Module, tableau: Tableau, names: list[str], lead: int, controller=None,
-                 max_iterations: int = 1_000_000):
+                 max_iterations: int = 1_000_000, unroll: bool = False):
         super().__init__()
         self._f = [f]  # not a submodule: its tensors come in as inputs
         self.tableau, self.names, self.lead = tableau, list(names), int(lead)
-        self.controller, self.max_iterations = controller, int(max_iterations)
+        self.controller, self.max_iterations, self.unroll = controller, int(max_iterations), bool(unroll)
+
+    @property
+    def stack(self) -> int:
+        """Stages kept between iterations: all of them stage by stage, the first (FSAL) unrolled."""
+        return 1 if self.unroll else self.tableau.stages
 
     def forward(self, tensors: tuple, t, h, y, K, s0, rej, counts, t_end, settings):
         """Run the loop.
@@ -97,7 +111,8 @@ class SteppingLoop(nn.Module):
             t: row times ``(n, 1)``.
             h: row steps to try ``(n, 1)``.
             y: row states ``(n, D)``.
-            K: the stages ``(S, n, D)``; ``K[0]`` is f(t, y) for a first-same-as-last method.
+            K: the stages ``(S, n, D)`` (``(1, n, D)`` unrolled: :attr:`stack`); ``K[0]`` is
+                f(t, y) for a first-same-as-last method.
             s0: the stage to start from, 0-d int64 (1 with ``K[0]`` given, else 0).
             rej: whether each row's last trial was rejected ``(n, 1)`` bool.
             counts: accepted and rejected steps per row ``(n, 2)`` int64 (added to).
@@ -158,9 +173,42 @@ class SteppingLoop(nn.Module):
             s = torch.where(last, first, s + 1)
             return t_new, h_next, y_new, K, s, rej, counts, flags, it + 1
 
+        def whole_step(t, h, y, K, s, rej, counts, flags, it, *extra):
+            # one trial step per iteration, as Dopri5.attempt writes it (its sums in its order)
+            *tens, settings = extra
+            rtol, atol, min_step, blowup = settings.unbind()
+            params = dict(zip(names, tens))
+            left = t_end - t
+            land = left <= h * (1 + 1e-9)
+            hs = torch.where(land, left, h)
+            ks = [K[0]] if tab.fsal else []
+            yi = y
+            for i in range(len(ks), S):
+                yi = y + hs * sum(a * k for a, k in zip(tab.a[i], ks) if a) if i else y
+                ks.append(functional_call(f, params, (t + tab.c[i] * hs, yi)))
+            y_new = yi if tab.fsal else y + hs * sum(b_ * k for b_, k in zip(tab.b, ks) if b_)
+            if adaptive:
+                err = hs * sum(e_ * k for e_, k in zip(tab.e, ks) if e_)
+                err = (err / (atol + rtol * torch.maximum(y.abs(), y_new.abs()))).pow(2).mean(-1).sqrt()
+                err = torch.where(torch.isfinite(err), err, torch.full_like(err, math.inf)).unsqueeze(-1)
+                ok = err <= 1
+                h_next = self.controller.propose(err, hs, h, rej, TENSORS)
+            else:
+                ok = torch.ones_like(land)
+                h_next = h
+            t_new = torch.where(ok, torch.where(land, t_end, t + hs), t)
+            counts = counts + torch.cat((ok, ~ok), -1).long()
+            y_new = torch.where(ok, y_new, y)
+            code = judge(y_new, self.lead, blowup)
+            flags = torch.where(h_next[:, 0] < min_step, UNDERFLOW, 0) if adaptive else torch.zeros_like(code)
+            flags = torch.where(code > 0, code + 2, torch.where(t_new[:, 0] >= t_end[:, 0], LANDED, flags))
+            K = torch.where(ok.unsqueeze(0), ks[-1].unsqueeze(0), K) if tab.fsal else K
+            return t_new, h_next, y_new, K, s.clone(), ~ok, counts, flags, it + (S - first)
+
         flags = torch.zeros(t.shape[0], dtype=torch.long, device=y.device)
         it = torch.zeros((), dtype=torch.long, device=y.device)
-        return while_loop_op(cond, body, (t, h, y, K, s0, rej, counts, flags, it), (*tensors, settings))
+        return while_loop_op(cond, whole_step if self.unroll else body, (t, h, y, K, s0, rej, counts, flags, it),
+                             (*tensors, settings))
 
 
 def structure_key(f: nn.Module, loop: SteppingLoop, y: torch.Tensor, members: tuple | None = None) -> str:
@@ -187,7 +235,7 @@ def structure_key(f: nn.Module, loop: SteppingLoop, y: torch.Tensor, members: tu
     rows = "any" if members is not None else y.shape[0]
     members = tuple(members or ())
     add(torch.__version__, __version__, sys.version_info[:2], loop.tableau, loop.lead, loop.max_iterations,
-        rows, members, y.shape[1], str(y.dtype), str(y.device))
+        loop.unroll, rows, members, y.shape[1], str(y.dtype), str(y.device))
     if loop.controller is not None:
         add(sorted((k, v) for k, v in vars(loop.controller).items() if not k.startswith("_")))
     files = {Path(__file__).resolve().parent.parent}  # this package's sources
@@ -268,7 +316,7 @@ class CompiledLoop:
         rows = rows or {}
         values = tuple(rows[n] if n in rows else d[key].detach() for n, (d, key) in zip(self.loop.names, self._refs(f)))
         tab = self.loop.tableau
-        K = torch.zeros(tab.stages, *y.shape, dtype=y.dtype, device=y.device)
+        K = torch.zeros(self.loop.stack, *y.shape, dtype=y.dtype, device=y.device)
         if tab.fsal:
             K[0] = k
         s0 = torch.tensor(1 if tab.fsal else 0, device=y.device)
@@ -434,8 +482,12 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
     any number of rows of a per-member batch), or None (then the engine
     steps eagerly): with ``solver.compile`` True always (compiled now if it is not cached; a
     failure warns and steps eagerly), with ``"auto"`` when it is cached or the run's members ×
-    duration reach :data:`AUTO_COMPILE_AFTER` simulated seconds, with False never. Asked again for the
-    same right-hand side, it answers from the solver's memory (a failed compile is not retried).
+    duration reach :data:`AUTO_COMPILE_AFTER` simulated seconds, with False never. Its body is
+    ``solver.loop``'s: ``"step"`` (a whole step per iteration), ``"stage"`` (a stage per
+    iteration) or ``"auto"``: the cached one (the whole step first), else the whole step for runs
+    of :data:`STEP_LOOP_AFTER` member-seconds or more and the stage body below that. Asked again
+    for the same right-hand side, it answers from the solver's memory (a failed compile is not
+    retried).
 
     Args:
         solver: a :class:`~mwmr_torch.solvers.base.Solver` with a ``tableau``.
@@ -446,7 +498,7 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
         members: the names of the per-member tensors of a batch stepped member by member
             (:func:`~mwmr_torch.solvers.per_member.member_tensors`); None for a batch of one.
     """
-    mode, tab = solver.compile, solver.tableau
+    mode, tab, body = solver.compile, solver.tableau, getattr(solver, "loop", "auto")
     if mode is False or tab is None or (y.shape[0] != 1 and members is None) or not isinstance(f, nn.Module):
         return None
     memory = solver.__dict__.setdefault("_loops", {})
@@ -455,14 +507,23 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
         return memory[mkey][1]
     names = rhs_tensors(f)[0]
     adaptive = tab.e is not None
-    loop = SteppingLoop(f, tab, names, lead, solver.controller if adaptive else None)
     settings = (solver.rtol, solver.atol, solver.min_step) if adaptive else (0.0, 0.0, 0.0)
-    build = mode is True or y.shape[0] * duration >= AUTO_COMPILE_AFTER
-    compiled = compiled_loop(f, loop, y, settings, build, None if members is None else tuple(members),
-                             quiet=mode == "auto")
-    if compiled is not None or build:
-        memory[mkey] = (f, compiled)
-    return compiled
+    work = y.shape[0] * duration
+    rows = None if members is None else tuple(members)
+
+    def compiled(unroll: bool, build: bool):
+        loop = SteppingLoop(f, tab, names, lead, solver.controller if adaptive else None, unroll=unroll)
+        return compiled_loop(f, loop, y, settings, build, rows, quiet=mode == "auto")
+    build = mode is True or work >= AUTO_COMPILE_AFTER
+    if body == "auto":
+        found = compiled(True, False) or compiled(False, False)  # whichever is cached, the whole step first
+        step = work >= STEP_LOOP_AFTER
+        out = found or ((step and compiled(True, True)) or compiled(False, True) if build else None)
+    else:
+        out = compiled(body == "step", build)
+    if out is not None or build:
+        memory[mkey] = (f, out)
+    return out
 
 
 def _rows_dynamic(f: nn.Module, members) -> tuple | None:
@@ -480,7 +541,7 @@ def _example_args(f: nn.Module, loop: SteppingLoop, y: torch.Tensor) -> tuple:
     _, tensors = rhs_tensors(f)
     n, dtype, dev = y.shape[0], y.dtype, y.device
     col = torch.zeros(n, 1, dtype=dtype, device=dev)
-    return (tensors, col, col + 1e-3, y.clone(), torch.zeros(loop.tableau.stages, *y.shape, dtype=dtype, device=dev),
+    return (tensors, col, col + 1e-3, y.clone(), torch.zeros(loop.stack, *y.shape, dtype=dtype, device=dev),
             torch.tensor(0, device=dev), torch.zeros(n, 1, dtype=torch.bool, device=dev),
             torch.zeros(n, 2, dtype=torch.long, device=dev), col + 1.0,
             torch.tensor((1e-6, 1e-8, 1e-10, 1e6), dtype=dtype, device=dev))
