@@ -49,6 +49,9 @@ RUNS = [
     ("a", "paper ρ = +0.1, 30 s", "paper_rho_pos.yaml", ["duration=30"], 0.5, 3.0),
     ("a", "paper ρ = +0.1, 150 s", "paper_rho_pos.yaml", [], 0.5, 3.0),
     ("a", "repro_rho_pos, 150 s", "repro_rho_pos.yaml", [], 0.5, 3.0),
+    # not the default for a single run (auto takes the whole-step body from 200 member-seconds): what it gives
+    ("a", "paper ρ = +0.1, 150 s, solver.loop=step", "paper_rho_pos.yaml", ["solver.loop=step"], 0.5, 3.0),
+    ("a", "repro_rho_pos, 150 s, solver.loop=step", "repro_rho_pos.yaml", ["solver.loop=step"], 0.5, 3.0),
     ("b", "VL2010 nonlinear, 100 s", "vl2010_nonlinear.yaml", [], 1.0, 10.0),
     ("b", "F-16 (VL2010 linear), 100 s", "vl2010_linear_f16.yaml", [], 1.0, 10.0),
 ]
