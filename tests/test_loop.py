@@ -257,3 +257,15 @@ def test_the_loop_setting_is_checked():
     with pytest.raises(ConfigError, match="solver.loop"):
         load(CONFIGS / "vl2010_nonlinear.yaml", ["solver.loop=sometimes"])
     assert load(CONFIGS / "vl2010_nonlinear.yaml")["solver"]["loop"] == "auto"
+
+
+@pytest.mark.parametrize("method,body", [("rk4", "stage"), ("euler", "step")])
+def test_the_fixed_step_methods_compile_and_equal_the_eager_engine(cache, method, body):
+    """(Their step is carried unchanged: an input returned as an output stopped the export.)"""
+    sets = [f"solver.method={method}", "solver.dt=0.01", f"solver.loop={body}"]
+    p = problem(*sets, "solver.compile=true")
+    compiled = loop_for(p.solver, p.learner, p.y0, p.learner.slices["xr"].stop, 3.0)
+    assert compiled is not None and compiled.loop.unroll == (body == "step")
+    looped, eager = run(p, 3.0, compiled=compiled), run(problem(*sets), 3.0)
+    assert looped.state.stats.as_dict() == eager.state.stats.as_dict()
+    torch.testing.assert_close(looped.state.y, eager.state.y, rtol=1e-11, atol=1e-13)

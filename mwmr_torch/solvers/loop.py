@@ -155,7 +155,7 @@ class SteppingLoop(nn.Module):
                 h_next = torch.where(last, self.controller.propose(err, hs, h, rej, TENSORS), h)
             else:
                 ok = last & torch.ones_like(land)
-                h_next = h
+                h_next = h.clone()  # an output may not be an input: a fixed step is carried as a copy
             t_new = torch.where(ok, torch.where(land, t_end, t + hs), t)
             counts = counts + torch.cat((ok, ~ok & last), -1).long()
             y_new = torch.where(ok, y_new, y)
@@ -182,7 +182,6 @@ class SteppingLoop(nn.Module):
             land = left <= h * (1 + 1e-9)
             hs = torch.where(land, left, h)
             ks = [K[0]] if tab.fsal else []
-            yi = y
             for i in range(len(ks), S):
                 yi = y + hs * sum(a * k for a, k in zip(tab.a[i], ks) if a) if i else y
                 ks.append(functional_call(f, params, (t + tab.c[i] * hs, yi)))
@@ -195,14 +194,14 @@ class SteppingLoop(nn.Module):
                 h_next = self.controller.propose(err, hs, h, rej, TENSORS)
             else:
                 ok = torch.ones_like(land)
-                h_next = h
+                h_next = h.clone()  # an output may not be an input: a fixed step is carried as a copy
             t_new = torch.where(ok, torch.where(land, t_end, t + hs), t)
             counts = counts + torch.cat((ok, ~ok), -1).long()
             y_new = torch.where(ok, y_new, y)
             code = judge(y_new, self.lead, blowup)
             flags = torch.where(h_next[:, 0] < min_step, UNDERFLOW, 0) if adaptive else torch.zeros_like(code)
             flags = torch.where(code > 0, code + 2, torch.where(t_new[:, 0] >= t_end[:, 0], LANDED, flags))
-            K = torch.where(ok.unsqueeze(0), ks[-1].unsqueeze(0), K) if tab.fsal else K
+            K = torch.where(ok.unsqueeze(0), ks[-1].unsqueeze(0), K) if tab.fsal else K.clone()
             return t_new, h_next, y_new, K, s.clone(), ~ok, counts, flags, it + (S - first)
 
         flags = torch.zeros(t.shape[0], dtype=torch.long, device=y.device)
