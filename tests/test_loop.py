@@ -260,8 +260,10 @@ def test_the_loop_setting_is_checked():
 
 
 @pytest.mark.parametrize("method,body", [("rk4", "stage"), ("euler", "step")])
-def test_the_fixed_step_methods_compile_and_equal_the_eager_engine(cache, method, body):
-    """(Their step is carried unchanged: an input returned as an output stopped the export.)"""
+def test_the_fixed_step_methods_compile_and_equal_the_eager_engine(tmp_path, monkeypatch, method, body):
+    """(Their step is carried unchanged: an input returned as an output stopped the export.) A
+    cache of its own: the failing-compiler test above leaves a note for the rk4 structure."""
+    monkeypatch.setenv("MWMR_TORCH_CACHE", str(tmp_path))
     sets = [f"solver.method={method}", "solver.dt=0.01", f"solver.loop={body}"]
     p = problem(*sets, "solver.compile=true")
     compiled = loop_for(p.solver, p.learner, p.y0, p.learner.slices["xr"].stop, 3.0)
