@@ -62,9 +62,10 @@ class RunLogger:
             self.file = EventFile(self.run_dir, purge_step=purge_step)
         self._encoders: dict[tuple, ScalarEncoder] = {}
 
-    def _write(self, summary: Summary, step: int = 0, walltime: float | None = None) -> None:
+    def _write(self, summary: Summary | bytes, step: int = 0, walltime: float | None = None) -> None:
+        data = summary if isinstance(summary, bytes) else summary.SerializeToString()
         with _writing(self.run_dir):
-            self.file.summary(summary.SerializeToString(), step, walltime)
+            self.file.summary(data, step, walltime)
 
     def hparams(self, cfg: dict, metrics: dict) -> None:
         """Write the config as hyper-parameters with the given final metrics.
@@ -105,8 +106,7 @@ class RunLogger:
         encode = self._encoders.get(tags)
         if encode is None:
             encode = self._encoders[tags] = ScalarEncoder(tags)
-        with _writing(self.run_dir):
-            self.file.summary(encode(values), step, walltime)
+        self._write(encode(values), step, walltime)
 
     def layout(self, error_dim: int, tracking: bool) -> None:
         """Write the custom-scalars layout (TensorBoard's CUSTOM SCALARS tab): one multi-line

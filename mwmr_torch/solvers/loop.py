@@ -56,6 +56,7 @@ AUTO_COMPILE_AFTER = 20.0
 #: or wherever that body is cached already; the stage-by-stage body otherwise.
 STEP_LOOP_AFTER = 200.0
 
+
 def cache_dir() -> Path:
     """Where compiled loops are kept: ``$MWMR_TORCH_CACHE/loops`` (default
     ``~/.cache/mwmr_torch/loops``); no arguments."""
@@ -135,20 +136,12 @@ class SteppingLoop(nn.Module):
         def cond(t, h, y, K, s, rej, counts, flags, it, *tens):
             return (flags == 0).all() & (it < self.max_iterations)
 
-        def body(t, h, y, K, s, rej, counts, flags, it, *extra):
-            *tens, settings = extra  # inputs of the body itself: a view of an outer tensor would alias
+        def finish(t, h, hs, land, y, y_new, err, rej, counts, last, settings):
+            """A trial's end where ``last`` (the step's last stage): accept or reject on the
+            scaled RMS of ``err`` (y₅ − y₄, as Dopri5.member_norms; None: a fixed step), land
+            on t_end, judge; returns (ok, t, h to try next, y, counts, flags)."""
             rtol, atol, min_step, blowup = settings.unbind()
-            left = t_end - t
-            land = left <= h * (1 + 1e-9)
-            hs = torch.where(land, left, h)
-            sel = (stage_ids == s).to(y.dtype)
-            yi = y + hs * torch.einsum("j,jnd->nd", sel @ A, K)
-            k = functional_call(f, dict(zip(names, tens)), (t + (sel @ c) * hs, yi))
-            K = torch.where((stage_ids == s).view(S, 1, 1), k.unsqueeze(0), K)
-            last = s == S - 1
-            y_new = yi if tab.fsal else y + hs * torch.einsum("j,jnd->nd", b, K)
-            if adaptive:  # (y₅ − y₄)'s scaled RMS norm, as Dopri5.member_norms
-                err = hs * torch.einsum("j,jnd->nd", e, K)
+            if adaptive:
                 err = (err / (atol + rtol * torch.maximum(y.abs(), y_new.abs()))).pow(2).mean(-1).sqrt()
                 err = torch.where(torch.isfinite(err), err, torch.full_like(err, math.inf)).unsqueeze(-1)
                 ok = (err <= 1) & last
@@ -164,6 +157,21 @@ class SteppingLoop(nn.Module):
             code = judge(y_new, self.lead, blowup)
             flags = torch.where(h_next[:, 0] < min_step, UNDERFLOW, 0) if adaptive else torch.zeros_like(code)
             flags = torch.where(code > 0, code + 2, torch.where(t_new[:, 0] >= t_end[:, 0], LANDED, flags))
+            return ok, t_new, h_next, y_new, counts, flags
+
+        def body(t, h, y, K, s, rej, counts, flags, it, *extra):
+            *tens, settings = extra  # inputs of the body itself: a view of an outer tensor would alias
+            left = t_end - t
+            land = left <= h * (1 + 1e-9)
+            hs = torch.where(land, left, h)
+            sel = (stage_ids == s).to(y.dtype)
+            yi = y + hs * torch.einsum("j,jnd->nd", sel @ A, K)
+            k = functional_call(f, dict(zip(names, tens)), (t + (sel @ c) * hs, yi))
+            K = torch.where((stage_ids == s).view(S, 1, 1), k.unsqueeze(0), K)
+            last = s == S - 1
+            y_new = yi if tab.fsal else y + hs * torch.einsum("j,jnd->nd", b, K)
+            err = hs * torch.einsum("j,jnd->nd", e, K) if adaptive else None
+            ok, t_new, h_next, y_new, counts, flags = finish(t, h, hs, land, y, y_new, err, rej, counts, last, settings)
             # a finished step: its first stage is the last one's f (FSAL, accepted) or the
             # old one (rejected); the scratch stages are cleared so that a non-finite stage
             # of a rejected step cannot leak into the next one through a zero coefficient
@@ -176,7 +184,6 @@ class SteppingLoop(nn.Module):
         def whole_step(t, h, y, K, s, rej, counts, flags, it, *extra):
             # one trial step per iteration, as Dopri5.attempt writes it (its sums in its order)
             *tens, settings = extra
-            rtol, atol, min_step, blowup = settings.unbind()
             params = dict(zip(names, tens))
             left = t_end - t
             land = left <= h * (1 + 1e-9)
@@ -186,21 +193,9 @@ class SteppingLoop(nn.Module):
                 yi = y + hs * sum(a * k for a, k in zip(tab.a[i], ks) if a) if i else y
                 ks.append(functional_call(f, params, (t + tab.c[i] * hs, yi)))
             y_new = yi if tab.fsal else y + hs * sum(b_ * k for b_, k in zip(tab.b, ks) if b_)
-            if adaptive:
-                err = hs * sum(e_ * k for e_, k in zip(tab.e, ks) if e_)
-                err = (err / (atol + rtol * torch.maximum(y.abs(), y_new.abs()))).pow(2).mean(-1).sqrt()
-                err = torch.where(torch.isfinite(err), err, torch.full_like(err, math.inf)).unsqueeze(-1)
-                ok = err <= 1
-                h_next = self.controller.propose(err, hs, h, rej, TENSORS)
-            else:
-                ok = torch.ones_like(land)
-                h_next = h.clone()  # an output may not be an input: a fixed step is carried as a copy
-            t_new = torch.where(ok, torch.where(land, t_end, t + hs), t)
-            counts = counts + torch.cat((ok, ~ok), -1).long()
-            y_new = torch.where(ok, y_new, y)
-            code = judge(y_new, self.lead, blowup)
-            flags = torch.where(h_next[:, 0] < min_step, UNDERFLOW, 0) if adaptive else torch.zeros_like(code)
-            flags = torch.where(code > 0, code + 2, torch.where(t_new[:, 0] >= t_end[:, 0], LANDED, flags))
+            err = hs * sum(e_ * k for e_, k in zip(tab.e, ks) if e_) if adaptive else None
+            last = torch.ones((), dtype=torch.bool, device=y.device)  # every iteration ends a trial
+            ok, t_new, h_next, y_new, counts, flags = finish(t, h, hs, land, y, y_new, err, rej, counts, last, settings)
             K = torch.where(ok.unsqueeze(0), ks[-1].unsqueeze(0), K) if tab.fsal else K.clone()
             return t_new, h_next, y_new, K, s.clone(), ~ok, counts, flags, it + (S - first)
 
