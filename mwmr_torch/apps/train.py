@@ -157,7 +157,7 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
     # mild run), where the right-hand side stays the same between them: a batch of one without
     # redrawn extrapolation points or a hidden-layer trainer
     batched = problem.y0.shape[0] == 1 and trainer is None and not getattr(L.extrapolation, "resample", False)
-    flushed = [time.perf_counter()]
+    flushed_at = time.perf_counter()
 
     def log_recorded(samples):
         first = len(recorder) - len(samples)
@@ -167,7 +167,8 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
             bar.set_postfix_str(f"nfev={state.stats.nfev} |e|max={np.abs(samples[-1]['e'][0]).max():.3g}", refresh=False)
 
     def flush():
-        flushed[0] = time.perf_counter()
+        nonlocal flushed_at
+        flushed_at = time.perf_counter()
         log_recorded(recorder.flush(L))
 
     def record(t, y):
@@ -175,7 +176,7 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
             log_recorded([recorder.add(t, L, y)])
             return
         recorder.keep(t, y)
-        if len(recorder.pending) >= FLUSH_SAMPLES or time.perf_counter() - flushed[0] > FLUSH_SECONDS:
+        if len(recorder.pending) >= FLUSH_SAMPLES or time.perf_counter() - flushed_at > FLUSH_SECONDS:
             flush()
 
     status, reason, t_diverged, io_error, saved_t = "completed", None, None, None, ck.state.t if ck else 0.0
