@@ -148,3 +148,29 @@ def test_sample_scalars_tags_line_up_with_values():
     assert got["critic/W00"] == sample["Wc"][0, 0] and got["actor/W50"] == sample["Wa"][0, 50]
     assert got["control/u3"] == sample["u"][0, 2] and got["tracking/e6"] == sample["e"][0, 5]
     assert got["actor/weight_gap"] == pytest.approx(np.linalg.norm(sample["Wc"][0] - sample["Wa"][0]))
+
+
+def test_stacked_rows_equal_a_fresh_stack_through_appends_and_truncation():
+    rng = np.random.default_rng(0)
+    rec = Recorder()
+
+    def append(k):
+        for _ in range(k):
+            rec._append({"t": np.array(rng.random()), "x": rng.random((1, 3))})
+
+    def fresh(n):
+        return {k: np.stack(v[:n]) for k, v in rec.rows.items()}
+    append(5)
+    for n in (3, 5):  # a prefix, then the rest on top of it
+        got, want = rec.stacked(n), fresh(n)
+        assert set(got) == {"t", "x"} and all(np.array_equal(got[k], want[k]) for k in want)
+    append(4)
+    rec.truncate(7)  # drops two rows the next stack has not seen, keeps the five it has
+    append(3)
+    got, want = rec.stacked(10), fresh(10)
+    assert got["x"].shape == (10, 1, 3) and all(np.array_equal(got[k], want[k]) for k in want)
+    rec.truncate(4)  # below what was stacked: stacked again from the rows
+    append(2)
+    got, want = rec.stacked(6), fresh(6)
+    assert all(np.array_equal(got[k], want[k]) for k in want)
+    assert rec.stacked(99)["t"].shape == (6,)  # no more rows than recorded

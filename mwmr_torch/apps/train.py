@@ -299,4 +299,4 @@ def _snapshot(state, next_index: int, recorder: "Recorder", wall: float, trainer
     if state.y.is_cuda:  # the random state of the device the run lives on, besides the CPU's
         extra["device_rng"] = torch.cuda.get_rng_state(state.y.device)
     return Checkpoint(s, next_index, recorder.rows, wall, torch.get_rng_state(), n_rows=len(recorder),
-                      extra=extra or None)
+                      extra=extra or None, stack=recorder.stacked)

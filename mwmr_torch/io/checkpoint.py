@@ -12,6 +12,7 @@ a crafted file must not run code on ``--resume`` or ``compare --frozen``.
 from __future__ import annotations
 
 import pickle
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -55,6 +56,9 @@ class Checkpoint:
         rng: ``torch.get_rng_state()`` at that point.
         n_rows: number of samples up to and including ``state.t`` (all of ``rows`` if None).
         extra: state outside the ODE (the hidden-layer trainer's), or None.
+        stack: ``stack(n)`` gives the first n rows stacked (a live recorder's
+            :meth:`~mwmr_torch.io.recorder.Recorder.stacked`, which reuses what it stacked for
+            the previous save); None: ``rows`` are stacked here. Not saved.
     """
 
     state: SolverState
@@ -64,10 +68,18 @@ class Checkpoint:
     rng: torch.Tensor
     n_rows: int | None = None
     extra: dict | None = None
+    stack: Callable[[int], dict] | None = None
 
     def __post_init__(self):
         if self.n_rows is None:
             self.n_rows = len(self.rows.get("t", []))
+
+    def _stacked(self) -> dict:
+        if not self.n_rows:
+            return {}
+        if self.stack is not None:
+            return self.stack(self.n_rows)
+        return {k: np.stack(v[: self.n_rows]) for k, v in self.rows.items()}
 
     def save(self, run_dir: Path) -> None:
         """Write ``run_dir/checkpoint.pt`` atomically.
@@ -83,7 +95,7 @@ class Checkpoint:
             "format": FORMAT, "version": __version__, "t": s.t, "y": s.y, "dt": s.dt, "f": s.f,
             "stats": s.stats.as_dict(), "next_index": self.next_index,
             # stacked: pickling thousands of small arrays one by one made saving O(seconds)
-            "rows": {k: torch.from_numpy(np.stack(v[: self.n_rows])) for k, v in self.rows.items() if self.n_rows},
+            "rows": {k: torch.from_numpy(v) for k, v in self._stacked().items()},
             "wall": self.wall, "rng": self.rng, "extra": self.extra,
         }
         atomic_write(Path(run_dir) / FILENAME, lambda fh: torch.save(data, fh))

@@ -25,6 +25,7 @@ class Recorder:
         self.rows: dict[str, list] = {k: list(v) for k, v in (rows or {}).items()}
         self.pending: list[tuple[float, torch.Tensor]] = []
         self._rows_at_once = True
+        self._stack, self._stack_n = {}, 0  # the last stacked() answer and its row count
 
     def __len__(self) -> int:
         """Samples taken: recorded ones and kept ones (no arguments)."""
@@ -39,6 +40,8 @@ class Recorder:
         if self.pending:
             raise RuntimeError("truncate() with samples still to evaluate: flush() first")
         self.rows = {k: v[:n] for k, v in self.rows.items()}
+        if n < self._stack_n:
+            self._stack, self._stack_n = {}, 0
 
     def add(self, t: float, learner: OnlineActorCritic, y: torch.Tensor) -> dict:
         """Evaluate the loop at (t, y) and keep the sample.
@@ -110,6 +113,27 @@ class Recorder:
     def arrays(self) -> dict[str, np.ndarray]:
         """Stacked samples, time first: ``t`` ``(T,)``, others ``(T, B, ...)`` (no arguments)."""
         return {k: np.stack(v) for k, v in self.rows.items()}
+
+    def stacked(self, n: int) -> dict[str, np.ndarray]:
+        """The first ``n`` recorded samples stacked as :meth:`arrays` stacks them, the rows
+        stacked by the previous call reused: a run's checkpoints then stack each sample once
+        instead of every sample so far at every save (which grew with the square of the run's
+        length). The arrays are shared with the next call's: read them, do not write.
+
+        Args:
+            n: how many samples (the first n recorded ones).
+        """
+        n = min(n, len(self.rows.get("t", ())))
+        have = self._stack_n if n >= self._stack_n else 0
+        out = {}
+        for k, v in self.rows.items():
+            prev = self._stack.get(k)
+            if prev is None or have == 0:
+                out[k] = np.stack(v[:n])
+            else:
+                out[k] = np.concatenate((prev, np.stack(v[have:n]))) if n > have else prev
+        self._stack, self._stack_n = out, n
+        return out
 
 def summarize(problem: Problem, arrays: dict, status: str, reason: str | None, stats: dict,
               wall: float, member: int = 0) -> dict:
