@@ -308,13 +308,18 @@ class CompiledLoop:
             rows: the per-member tensors of the rows, or None.
         """
         rows = rows or {}
-        values = tuple(rows[n] if n in rows else d[key].detach() for n, (d, key) in zip(self.loop.names, self._refs(f)))
+        # the tensors themselves, not detached copies: the package only reads them (and a
+        # detach per tensor per call was half of a call's Python)
+        values = tuple(rows[n] if n in rows else d[key] for n, (d, key) in zip(self.loop.names, self._refs(f)))
         tab = self.loop.tableau
         K = torch.zeros(self.loop.stack, *y.shape, dtype=y.dtype, device=y.device)
         if tab.fsal:
             K[0] = k
-        s0 = torch.tensor(1 if tab.fsal else 0, device=y.device)
-        return values, K, s0, torch.tensor((*self.settings, blowup), dtype=y.dtype, device=y.device)
+        if getattr(self, "_consts", (None,))[0] != (blowup, y.dtype, y.device):
+            s0 = torch.tensor(1 if tab.fsal else 0, device=y.device)
+            settings = torch.tensor((*self.settings, blowup), dtype=y.dtype, device=y.device)
+            self._consts = ((blowup, y.dtype, y.device), s0, settings)
+        return (values, K, *self._consts[1:])
 
     def advance(self, f: nn.Module, state: SolverState, t_end: float, blowup: float) -> tuple[SolverState, int]:
         """Step a batch of one from ``state`` until it lands on ``t_end`` (or stops).
