@@ -144,6 +144,16 @@ def floor_seconds(cfg: dict, nfev: int) -> float:
     return nfev * op_count(cfg)["elements_written"] / 3e9
 
 
+def startup(env: dict, tmp: Path, code: str, repeat: int = 3) -> float:
+    """The shortest wall time of ``repeat`` fresh processes that only import (``code``): the
+    part of every whole-process time that no work inside the run can remove."""
+    return min(timed([sys.executable, "-c", code], env, tmp) for _ in range(repeat))
+
+
+#: what each side imports before its first step: our CLI (torch with it), the baseline's NumPy and SciPy
+STARTUP = {"ours": "import mwmr_torch.cli", "scipy": "import numpy, scipy.integrate"}
+
+
 def single(label, target, config, overrides, goal, env, tmp, cold=False) -> dict:
     """One config: SciPy once, ours twice (the second timed; the first is (c) when cold)."""
     path = ROOT / "configs" / config
@@ -160,7 +170,7 @@ def single(label, target, config, overrides, goal, env, tmp, cold=False) -> dict
     row = {"target": target, "run": label, "ours": wall, "ours_first": first, "nfev": summary["nfev"],
            "status": summary["status"], "scipy": s_wall, "scipy_nfev": s_out["nfev"][0], "goal": goal,
            "agree_until": horizon, "duration": cfg["duration"], "max_dev_until": dev,
-           "floor": floor_seconds(cfg, summary["nfev"])}
+           "floor": floor_seconds(cfg, summary["nfev"]), "in_run": summary["wall_seconds"]}
     row["ratio"] = wall / s_wall
     if cold:
         row["cold"] = {"target": "c", "run": label + ", empty caches", "ours": first, "scipy": s_wall,
@@ -207,7 +217,9 @@ def details(r: dict) -> str:
         return f"({r['target']}) {r['run']}: compiling included"
     return (f"({r['target']}) {r['run']}: the two solutions agree until t = {r['agree_until']:.2f} s of "
             f"{r['duration']:g} (largest difference until then {r['max_dev_until']:.2g}); arithmetic floor of "
-            f"our {r['nfev']} evaluations {r['floor']:.3f} s; first run {r['ours_first']:.1f} s; {r['status']}")
+            f"our {r['nfev']} evaluations {r['floor']:.3f} s; first run {r['ours_first']:.1f} s; {r['status']}; "
+            f"{r['in_run']:.2f} s inside the run; start-up alone {r['startup']:.2f} s against SciPy's "
+            f"{r['scipy_startup']:.2f} s, so no work done faster gives below {r['startup'] / r['scipy']:.2f}×")
 
 
 def main(argv=None) -> int:
@@ -224,6 +236,9 @@ def main(argv=None) -> int:
         tmp = Path(tmp)
         env = dict(os.environ, MWMR_TORCH_CACHE=str(tmp / "cache"), TORCHINDUCTOR_CACHE_DIR=str(tmp / "inductor"),
                    PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+        floors = (startup(env, tmp, STARTUP["ours"]), startup(env, tmp, STARTUP["scipy"]))
+        print(f"# start-up alone (fresh processes that only import): ours {floors[0]:.2f} s, "
+              f"NumPy + SciPy {floors[1]:.2f} s", flush=True)
         for i, (target, label, config, overrides, goal, short) in enumerate(RUNS):
             cold = i == 0  # the paper's 30 s, first of all: its first run is (c)
             if target not in only and not (cold and "c" in only):
@@ -233,6 +248,7 @@ def main(argv=None) -> int:
                 label = label.rsplit(",", 1)[0] + f", {short:g} s (quick)"
             print(f"{label} ...", flush=True)
             row = single(label, target, config, overrides, goal, env, tmp, cold=cold)
+            row["startup"], row["scipy_startup"] = floors
             for r in (row if target in only else None, row.pop("cold", None) if "c" in only else None):
                 if r is not None:
                     rows.append(r)
