@@ -1,13 +1,16 @@
 """Every command the README and docs show runs as written (shortened where the full run is a
-slow claim), and every config file they name exists and loads: examples that cannot rot."""
+slow claim), and every config file they name exists and loads (and is written back as the
+pure-Python YAML emitter writes it): examples that cannot rot."""
+import math
 import re
 import shlex
 from pathlib import Path
 
 import pytest
-from conftest import ROOT, cli
+import yaml
+from conftest import CONFIGS, ROOT, cli
 
-from mwmr_torch.core.config import load
+from mwmr_torch.core.config import dump, load, parse_yaml
 
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")), *sorted((ROOT / "examples").glob("*/README.md"))]
 
@@ -68,3 +71,14 @@ def test_every_config_the_docs_name_exists_and_loads():
             continue
         cfg = load(ROOT / path)
         assert cfg["duration"] > 0, path
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in CONFIGS.glob("*.yaml")))
+def test_config_text_is_the_pure_python_emitters_and_reads_back(name):
+    # dump() takes libyaml's emitter where it exists: the text must be what yaml.safe_dump writes
+    cfg = load(CONFIGS / name)
+    cfg["extra"] = {"inf": math.inf, "neg": -math.inf, "s": "a: b # c", "nested": [[1.0, 2], {"k": None}]}
+    text = dump(cfg)
+    assert text == yaml.safe_dump(cfg, sort_keys=False, default_flow_style=None)
+    back = parse_yaml(text)
+    assert back["extra"]["inf"] == math.inf and back["extra"]["s"] == "a: b # c" and back["duration"] == cfg["duration"]

@@ -415,10 +415,15 @@ def load(path: str | Path, overrides: list[str] | None = None) -> dict:
     return cfg
 
 
+#: libyaml's emitter where PyYAML has it: the same text as the pure-Python one (every shipped
+#: config dumps byte for byte alike), ~5× faster — a sweep writes each member's config twice
+_Dumper = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+
+
 def dump(cfg: dict) -> str:
     """The config as YAML text (infinite values written as .inf).
 
     Args:
         cfg: a config dict.
     """
-    return yaml.safe_dump(cfg, sort_keys=False, default_flow_style=None)
+    return yaml.dump(cfg, Dumper=_Dumper, sort_keys=False, default_flow_style=None)

@@ -15,6 +15,7 @@ from torch.utils.tensorboard.summary import custom_scalars, histogram, text
 from torch.utils.tensorboard.summary import hparams as hparams_summary
 
 from ..core.atomic import WriteError
+from ..core.config import dump
 from .events import EventFile, ScalarEncoder
 
 
@@ -252,10 +253,8 @@ def open_run(logger: RunLogger, cfg: dict, error_dim: int, tracking: bool) -> No
         error_dim: entries of the error e.
         tracking: whether the task tracks a reference.
     """
-    import yaml
-
     logger.layout(error_dim, tracking)
-    logger.text("config", yaml.safe_dump(cfg, sort_keys=False, default_flow_style=None))
+    logger.text("config", dump(cfg))
 
 
 def close_run(logger: RunLogger, summary: dict, step: int) -> None:
