@@ -281,11 +281,13 @@ class CompiledLoop:
     def __init__(self, run, loop: SteppingLoop, settings: tuple, path: Path, compiled_now: bool, seconds: float):
         self.run, self.loop, self.settings, self.path = run, loop, tuple(float(v) for v in settings), path
         self.compiled_now, self.seconds = compiled_now, seconds
+        self._refs_of = (None, [])  # (the right-hand side, where its tensors live): see _refs
+        self._consts = (None, None, None)  # ((blowup, dtype, device), stage-0 tensor, settings tensor)
 
     def _refs(self, f: nn.Module) -> list:
         """Where each of :func:`rhs_tensors`' tensors lives (its module's ``_buffers`` or
         ``_parameters`` dict and key), so that a call reads them without walking the modules."""
-        if getattr(self, "_refs_of", (None,))[0] is not f:
+        if self._refs_of[0] is not f:
             refs = []
             for name in rhs_tensors(f)[0]:
                 owner, _, key = name.rpartition(".")
@@ -315,7 +317,7 @@ class CompiledLoop:
         K = torch.zeros(self.loop.stack, *y.shape, dtype=y.dtype, device=y.device)
         if tab.fsal:
             K[0] = k
-        if getattr(self, "_consts", (None,))[0] != (blowup, y.dtype, y.device):
+        if self._consts[0] != (blowup, y.dtype, y.device):
             s0 = torch.tensor(1 if tab.fsal else 0, device=y.device)
             settings = torch.tensor((*self.settings, blowup), dtype=y.dtype, device=y.device)
             self._consts = ((blowup, y.dtype, y.device), s0, settings)
