@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..core.config import ConfigError
 from ..core.values import matrix
 
 
@@ -31,6 +32,8 @@ def metrics(t: np.ndarray, e: np.ndarray, tau: np.ndarray, tau_r: np.ndarray, cf
     U = np.einsum("ti,ij,tj->t", e, Q, e) + np.einsum("ti,ij,tj->t", u, R, u)
     if lam["kind"] == "quadratic":
         U = U + lam["k"] * (e * e).sum(-1)
+    elif lam["kind"] != "none":
+        raise ConfigError("cost.lambda_m.kind", f"these metrics take λ_M² none or quadratic, not {lam['kind']!r}")
     late = t >= t[-1] * 2 / 3 - 1e-9
     first = t <= 1.0 + 1e-9
     return {

@@ -45,7 +45,7 @@ def ac29_config(cfg: dict) -> dict:
     """
     c = copy.deepcopy(cfg)
     c["cost"]["discount"] = 0.0
-    c["cost"]["lambda_m"] = {"kind": "none", "k": 0.0}
+    c["cost"]["lambda_m"] = {"kind": "none", "params": {}, "k": 0.0}
     c["actor"]["eta_a"] = 0.0
     c["actor"]["law"] = "modified"
     return c

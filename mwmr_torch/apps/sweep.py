@@ -163,7 +163,7 @@ def simulate(cfgs: list[dict]) -> tuple:
     problem = build(cfgs)
     L, solver, cfg = problem.learner, problem.solver, cfgs[0]
     times = list(log_times(cfg["duration"], cfg["logging"]["every"], [cfg["probing"]["until"]]))
-    recorder = Recorder()
+    recorder = Recorder(optimum=problem.optimum)
     t0 = time.perf_counter()
 
     def on_sample(i, t, y, alive):

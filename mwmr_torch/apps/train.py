@@ -147,7 +147,7 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
 
     # TensorBoard: on resume, drop whatever was logged after the checkpoint
     logger = RunLogger(run_dir, purge_step=int(round(ck.state.t * 1000)) + 1 if ck else None)
-    recorder = Recorder(ck.rows if ck else None)
+    recorder = Recorder(ck.rows if ck else None, problem.optimum)
 
     every_hist = histogram_every(len(times))
     if ck is None:

@@ -80,20 +80,31 @@ SCHEMA: dict[str, Any] = {
                       "omega": Key([2.0, 1.0, 0.5]), "phase": Key([0.0, 0.0, 0.0])},
     },
     "cost": {"Q": Key(1.0), "R": Key(1.0), "discount": _nonneg(0.0, per_member=True),
-             "lambda_m": {"kind": _c("none", "none", "quadratic"), "k": _nonneg(0.0, "scalar")}},
+             # λ_M²(z): none, quadratic (κ‖e‖²) or module:Name (an nn.Module z → (B,), ≥ 0)
+             "lambda_m": {"kind": Key("none", "component"), "params": PARAMS, "k": _nonneg(0.0, "scalar")}},
     "basis": {"kind": Key("paper51", "component"), "params": PARAMS, "degrees": Key([2]), "coords": Key(None),
               "coefficient": Key(1.0, "scalar"), "exponents": Key(None), "coefficients": Key(None),
               # polynomial: every monomial times each of these (degree 0 = the constant 1)
               "times": {"degrees": Key(None), "coords": Key(None)},
               "widths": Key([32]), "size": Key(16), "activation": _c("tanh", "tanh", "softplus", "silu", "sigmoid"),
+              # staf: σᵢ = exp(xᵀ(x + ν(x)dᵢ)) − 1, ν = (xᵀx + d̄)/(1 + v₂xᵀx)
+              "offsets": Key(None), "dbar": _pos(1e-5), "v2": _nonneg(1.0),
+              # rbf: centres (a list, {grid: k, box: b} or {random: K, box: b}), one width
+              "centres": Key(None), "width": _pos(1.0), "normalized": Key(False, "bool"),
+              "vanish": _c("product", "product", "subtract"),
               # hidden layers trained on δ² (slow time scale); lr: 0 keeps them fixed
               "train": {"lr": _nonneg(0.0), "every": _pos(1.0), "optimizer": _c("adam", "adam", "sgd"),
                         "steps": Key(1, "integer", range=(1, 1000))}},
     "critic": {"law": Key("normalized_ls", "component"), "params": PARAMS, "W0": Key(0.0, "weights", per_member=True),
                "Gamma0": Key(1.0, per_member=True), "eta_c": _nonneg(1.0), "beta": _nonneg(0.001), "nu": _nonneg(1.0),
+               # Γ̄: Γ̇ stops while ‖Γ‖₂ > Γ̄ (the StaF code's GammaBar); inf: unbounded as (29)
+               "gamma_bar": _pos(INF),
                # Bellman-error extrapolation [24]; points: 0 is off
                "extrapolation": {"points": Key(0, "integer", range=(0, 100_000)),
-                                 "sampler": _c("box", "box", "reference", "orbit"), "box": Key(1.0), "eta_c2": _nonneg(1.0),
+                                 "sampler": _c("box", "box", "grid", "reference", "orbit", "state"), "box": Key(1.0),
+                                 # state: half-widths box·(‖e‖² + dbar)/(1 + v2‖e‖²) (the StaF
+                                 # code's rule) when dbar is set, else box
+                                 "spread": {"dbar": _pos(None), "v2": _nonneg(1.0)}, "eta_c2": _nonneg(1.0),
                                  "resample": Key(False, "bool"),
                                  # β₂: the points' own forgetting of Γ ((29)'s βΓ is scaled by ηc:
                                  # with ηc = 0 nothing else forgets)
@@ -314,7 +325,7 @@ def check_device(value) -> None:
 
 
 def _check_whole(cfg: dict) -> None:
-    if not cfg["critic"]["beta"] < 1:
+    if cfg["critic"]["law"] == "normalized_ls" and not cfg["critic"]["beta"] < 1:
         raise ConfigError("critic.beta", f"the forgetting factor must be in [0, 1), got {cfg['critic']['beta']}")
     if not math.isfinite(cfg["duration"]):
         raise ConfigError("duration", "must be finite")

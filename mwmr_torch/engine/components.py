@@ -12,6 +12,7 @@ registry            config key              context a factory may ask for
 :data:`CRITIC_LAWS` ``critic.law``          ``seed``
 :data:`ACTOR_LAWS`  ``actor.law``           ``seed``
 :data:`PROBING`     ``probing.kind``        ``input_dim``, ``seed``
+:data:`LAMBDA_M`    ``cost.lambda_m.kind``  ``error_dim``, ``z_dim``, ``seed``
 :data:`CONTROLLERS` ``compare.controllers`` ``task``, ``scale`` (``(B,)`` gain multipliers),
                                             ``Q``, ``R`` (numpy), ``seed``
 ==================  ======================  ==============================================
@@ -27,15 +28,17 @@ import math
 
 import torch
 
-from ..bases import MLPBasis, PolynomialBasis, QuadraticMLPBasis, monomials
+from ..bases import MLPBasis, PolynomialBasis, QuadraticMLPBasis, RBFBasis, StaFBasis, grid_centres, monomials
+from ..bases import random_centres
 from ..bases import paper51 as _paper51
 from ..controllers import BacksteppingController, LQRController, PDController, RobustNNPDController
 from ..core.config import ConfigError
 from ..core.registry import Registry
 from ..core.values import DTYPE, is_number, vector
-from ..learning.laws import GradientCritic, ModifiedActor, NormalizedLeastSquares, VL2010Actor
+from ..learning.laws import GradientCritic, ModifiedActor, NormalizedLeastSquares, StaFActor, StaFCritic, VL2010Actor
 from ..learning.probing import NoProbing, PaperProbing, SinesProbing
-from ..plants import TABLE_I, LinearPlant, Mecanum3, VL2010Plant
+from ..plants import TABLE_I, LinearPlant, Mecanum3, OscillatorPlant, VL2010Plant, Vrabie2009Plant
+from ..tasks.cost import NoStateCost, QuadraticStateCost
 from ..tasks.reference import HarmonicReference
 
 PLANTS = Registry("plant")
@@ -45,6 +48,7 @@ CRITIC_LAWS = Registry("critic law")
 ACTOR_LAWS = Registry("actor law")
 PROBING = Registry("probing")
 CONTROLLERS = Registry("controller")
+LAMBDA_M = Registry("λ_M² state cost")
 
 MAX_WIDTH = 4096
 
@@ -99,6 +103,24 @@ def linear(A=None, B=None) -> LinearPlant:
 
 
 PLANTS.register("vl2010", VL2010Plant)
+PLANTS.register("vrabie2009", Vrabie2009Plant)
+PLANTS.register("oscillator", OscillatorPlant)
+
+
+# ---- λ_M²(z) of the cost (14) -----------------------------------------------------------
+
+LAMBDA_M.register("none", NoStateCost)
+
+
+@LAMBDA_M.register("quadratic")
+def quadratic(error_dim, k=0.0) -> QuadraticStateCost:
+    """λ_M² = κ‖e‖² (``cost.lambda_m.k``).
+
+    Args:
+        error_dim: n_e.
+        k: κ ≥ 0.
+    """
+    return QuadraticStateCost(k, error_dim)
 
 
 # ---- references -------------------------------------------------------------------------
@@ -258,12 +280,82 @@ def mlp(z_dim, error_dim, seed, widths=(32,), size=16, activation="tanh") -> MLP
     return MLPBasis(z_dim, int(size), widths, activation, error_dim, seed)
 
 
+@BASES.register("staf")
+def staf(z_dim, offsets=None, dbar=1e-5, v2=1.0) -> StaFBasis:
+    """State-following kernels (Kamalapurkar, Rosenfeld & Dixon 2016), one per offset.
+
+    Args:
+        z_dim: n_z.
+        offsets: ``(L, n_z)`` offsets dᵢ (required).
+        dbar: d̄ > 0.
+        v2: v₂ ≥ 0.
+    """
+    if offsets is None:
+        raise ConfigError("basis.offsets", "the staf basis needs its offsets dᵢ, e.g. [[0, 0.7], [0.606, -0.35], ...]")
+    try:
+        d = torch.as_tensor(offsets, dtype=DTYPE)
+    except (ValueError, TypeError, RuntimeError):
+        d = torch.zeros(0)
+    if d.ndim != 2 or d.shape[1] != z_dim or not 1 <= d.shape[0] <= MAX_WIDTH or not bool(torch.isfinite(d).all()):
+        raise ConfigError("basis.offsets", f"must be 1 to {MAX_WIDTH} rows of {z_dim} finite numbers")
+    return StaFBasis(d, dbar, v2)
+
+
+@BASES.register("rbf")
+def rbf(z_dim, seed, centres=None, width=1.0, normalized=False, vanish="product") -> RBFBasis:
+    """Gaussian RBFs, made to vanish at the origin (``vanish``).
+
+    Args:
+        z_dim: n_z.
+        seed: the run's seed (for drawn centres).
+        centres: a list of centres, ``{grid: k, box: b}`` (kⁿ grid points in |z_j| ≤ b) or
+            ``{random: K, box: b}`` (K drawn uniform in the box) (required).
+        width: w > 0.
+        normalized: divide by the sum of the Gaussians.
+        vanish: ``product`` (‖z‖²·g, value and gradient zero at 0) or ``subtract`` (g − g(0)).
+    """
+    key = "basis.centres"
+    if isinstance(centres, dict):
+        unknown = set(centres) - {"grid", "random", "box"}
+        if unknown or len({"grid", "random"} & set(centres)) != 1:
+            raise ConfigError(key, "a mapping must be {grid: k, box: b} or {random: K, box: b}")
+        box = centres.get("box", 1.0)
+        try:
+            b = vector(box, z_dim, f"{key}.box")
+        except ConfigError:
+            raise
+        if not bool((b > 0).all()):
+            raise ConfigError(f"{key}.box", "half-widths must be positive")
+        if "grid" in centres:
+            k = centres["grid"]
+            if not _is_count(k) or k ** z_dim > MAX_WIDTH:
+                raise ConfigError(f"{key}.grid", f"must be a positive integer with grid**{z_dim} ≤ {MAX_WIDTH}, got {k!r}")
+            c = grid_centres(z_dim, int(k), b)
+        else:
+            k = centres["random"]
+            if not _is_count(k):
+                raise ConfigError(f"{key}.random", f"must be an integer in [1, {MAX_WIDTH}], got {k!r}")
+            c = random_centres(z_dim, int(k), b, seed)
+    elif centres is None:
+        raise ConfigError(key, "the rbf basis needs centres: a list, {grid: k, box: b} or {random: K, box: b}")
+    else:
+        try:
+            c = torch.as_tensor(centres, dtype=DTYPE)
+        except (ValueError, TypeError, RuntimeError):
+            c = torch.zeros(0)
+        if c.ndim != 2 or c.shape[1] != z_dim or not 1 <= c.shape[0] <= MAX_WIDTH:
+            raise ConfigError(key, f"must be 1 to {MAX_WIDTH} rows of {z_dim} numbers")
+    return RBFBasis(c, width, normalized, vanish)
+
+
 # ---- laws -------------------------------------------------------------------------------
 
 CRITIC_LAWS.register("normalized_ls", NormalizedLeastSquares)
 CRITIC_LAWS.register("gradient", GradientCritic)
 ACTOR_LAWS.register("modified", ModifiedActor)
 ACTOR_LAWS.register("vl2010", VL2010Actor)
+CRITIC_LAWS.register("staf", StaFCritic)
+ACTOR_LAWS.register("staf", StaFActor)
 
 
 # ---- probing ----------------------------------------------------------------------------
@@ -389,4 +481,5 @@ REGISTRIES = {
     ("critic", "law"): CRITIC_LAWS,
     ("actor", "law"): ACTOR_LAWS,
     ("probing", "kind"): PROBING,
+    ("cost", "lambda_m", "kind"): LAMBDA_M,
 }

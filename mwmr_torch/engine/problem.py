@@ -31,6 +31,7 @@ from ..learning.learner import OnlineActorCritic
 from ..plants import ControlAffinePlant
 from ..solvers import RK4, Solver, make_solver
 from ..tasks.cost import Cost
+from ..tasks.optimum import KnownOptimum, known_optimum
 from ..tasks.task import RegulationTask, TrackingTask
 from .components import REGISTRIES
 
@@ -49,6 +50,7 @@ SECTIONS = {
     ("critic", "law"): (("critic",), {"law", "params", "W0", "Gamma0", "extrapolation"}),
     ("actor", "law"): (("actor",), {"law", "params", "W0"}),
     ("probing", "kind"): (("probing",), {"kind", "params"}),
+    ("cost", "lambda_m", "kind"): (("cost", "lambda_m"), {"kind", "params"}),
 }
 
 DTYPES = {"float64": torch.float64, "float32": torch.float32}
@@ -67,6 +69,8 @@ class Problem:
         components: where each component came from, by config key
             (``{"builtin": name}`` or ``{"module", "name", "file"}``; ``{"given": class}`` for
             a basis passed from Python).
+        optimum: the problem's known optimum V*, u* (:mod:`mwmr_torch.tasks.optimum`), or None.
+        optimum_note: where the optimum comes from, or why there is none.
     """
 
     learner: OnlineActorCritic
@@ -75,6 +79,8 @@ class Problem:
     configs: list
     trainer: BellmanTrainer | None = None
     components: dict = field(default_factory=dict)
+    optimum: KnownOptimum | None = None
+    optimum_note: str = ""
 
 
 def _get(cfg, path):
@@ -233,6 +239,21 @@ def _as_basis(obj, spec: str, z_dim: int) -> Basis:
     return ModuleBasis(obj, z_dim, size)
 
 
+def _check_lambda_m(lam, spec: str, z_dim: int) -> None:
+    """λ_M² is an nn.Module mapping (B, n_z) to (B,), non-negative at a few trial states."""
+    key = "cost.lambda_m.kind"
+    _contract(isinstance(lam, nn.Module), key, spec, f"must build an nn.Module, got {type(lam).__name__}")
+    z = (2 * torch.rand(8, z_dim, generator=torch.Generator().manual_seed(0), dtype=DTYPE) - 1)
+    try:
+        with torch.no_grad():
+            v = lam(z)
+    except Exception as exc:  # noqa: BLE001
+        raise ConfigError(key, f"{spec} failed on a (8, {z_dim}) batch: {one_line(exc)}") from None
+    got = tuple(v.shape) if torch.is_tensor(v) else type(v).__name__
+    _contract(got == (8,), key, spec, f"must map (B, {z_dim}) to (B,); got {got}")
+    _contract(bool(torch.isfinite(v).all() and (v >= 0).all()), key, spec, "must be finite and ≥ 0 (a state cost)")
+
+
 def _check_probing(probing, spec: str, m: int, B: int) -> None:
     key = "probing.kind"
     _contract(isinstance(probing, nn.Module), key, spec, f"must build an nn.Module, got {type(probing).__name__}")
@@ -302,8 +323,10 @@ def build(cfgs: dict | list[dict], basis: Basis | nn.Module | None = None) -> Pr
     check_psd(Q, "cost.Q", strict=False)
     R = matrix(cfg["cost"]["R"], m, "cost.R")
     check_psd(R, "cost.R", strict=True)
-    lam = cfg["cost"]["lambda_m"]
-    cost = Cost(Q, R, _per_member_value(cfgs, ("cost", "discount")), lam["kind"], lam["k"])
+    lspec = comps[("cost", "lambda_m", "kind")]
+    lam = _component(cfgs, ("cost", "lambda_m", "kind"), lspec, {"error_dim": task.error_dim, "z_dim": task.z_dim})
+    _check_lambda_m(lam, lspec.spec, task.z_dim)
+    cost = Cost(Q, R, _per_member_value(cfgs, ("cost", "discount")), lam)
 
     critic_law = _component(cfgs, ("critic", "law"), comps[("critic", "law")], {})
     _contract(isinstance(critic_law, CriticLaw), "critic.law", comps[("critic", "law")].spec,
@@ -329,6 +352,7 @@ def build(cfgs: dict | list[dict], basis: Basis | nn.Module | None = None) -> Pr
     if cfg["critic"]["extrapolation"]["forgetting"] and not critic_law.uses_gamma:
         raise ConfigError("critic.extrapolation.forgetting", "forgets Γ, and this critic law has none")
     learner = OnlineActorCritic(plant, task, critic, actor, cost, probing, build_extrapolation(cfg, task))
+    optimum, optimum_note = known_optimum(task, cost)
     s = cfg["solver"]
     if s["method"] != "dopri5" and s["dt"] is None:
         raise ConfigError("solver.dt", f"the fixed-step method {s['method']} needs a step dt")
@@ -339,7 +363,7 @@ def build(cfgs: dict | list[dict], basis: Basis | nn.Module | None = None) -> Pr
     device, dtype = torch.device(cfg["device"]), DTYPES[cfg["dtype"]]
     learner.to(device=device, dtype=dtype)
     y0 = y0.to(device=device, dtype=dtype)
-    return Problem(learner, solver, y0, cfgs, build_trainer(cfg, learner, B), origins)
+    return Problem(learner, solver, y0, cfgs, build_trainer(cfg, learner, B), origins, optimum, optimum_note)
 
 
 def initial_weights(value, basis: Basis, task, cost: Cost, cfg: dict, key: str) -> torch.Tensor:
@@ -415,7 +439,10 @@ def build_extrapolation(cfg: dict, task) -> Extrapolation | None:
     ex = cfg["critic"]["extrapolation"]
     if not ex["points"]:
         return None
-    dim = task.z_dim if ex["sampler"] == "box" else task.error_dim
+    dim = task.z_dim if ex["sampler"] in ("box", "grid") else task.error_dim
+    if ex["sampler"] == "grid" and round(ex["points"] ** (1 / dim)) ** dim != ex["points"]:
+        raise ConfigError("critic.extrapolation.points", f"the grid sampler needs k**{dim} points (k per axis), "
+                                                         f"got {ex['points']}")
     widths = vector(ex["box"], dim, "critic.extrapolation.box")
     if not bool((widths > 0).all()) or not bool(torch.isfinite(widths).all()):
         raise ConfigError("critic.extrapolation.box", "half-widths must be positive and finite")
@@ -426,8 +453,11 @@ def build_extrapolation(cfg: dict, task) -> Extrapolation | None:
         orbit = reference_orbit(task.reference, float(cfg["duration"]))
     if not ex["forgetting"] < 1:
         raise ConfigError("critic.extrapolation.forgetting", f"must be in [0, 1), got {ex['forgetting']}")
+    spread = ex["spread"]
+    if spread["dbar"] is not None and ex["sampler"] != "state":
+        raise ConfigError("critic.extrapolation.spread.dbar", "scales the points of the state sampler only")
     return Extrapolation(ex["points"], dim, widths, ex["sampler"], ex["eta_c2"], ex["resample"], cfg["seed"], orbit,
-                         ex["forgetting"])
+                         ex["forgetting"], None if spread["dbar"] is None else (spread["dbar"], spread["v2"]))
 
 
 def reference_orbit(reference, duration: float, every: float = 0.05) -> torch.Tensor:

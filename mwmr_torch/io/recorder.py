@@ -17,11 +17,16 @@ class Recorder:
     are evaluated later in one batch of rows (:meth:`flush`): one evaluation of 256 rows costs
     about what one of a single row does, and one per sample was the larger part of a mild run.
 
+    Where the problem has a known optimum, each sample also holds ``value_error`` V̂(z) − V*(x)
+    ``(B,)`` and ``control_error`` û − u*(x) ``(B, m)`` at the state it was taken at.
+
     Args:
         rows: samples to start from (a checkpoint's), ``{key: [array, ...]}``.
+        optimum: the problem's :class:`~mwmr_torch.tasks.optimum.KnownOptimum` (None: none).
     """
 
-    def __init__(self, rows: dict | None = None):
+    def __init__(self, rows: dict | None = None, optimum=None):
+        self.optimum = optimum
         self.rows: dict[str, list] = {k: list(v) for k, v in (rows or {}).items()}
         self.pending: list[tuple[float, torch.Tensor]] = []
         self._rows_at_once = True
@@ -97,8 +102,7 @@ class Recorder:
         for k, v in sample.items():
             self.rows.setdefault(k, []).append(v)
 
-    @staticmethod
-    def _sample(learner: OnlineActorCritic, ev, y: torch.Tensor, t: np.ndarray) -> dict:
+    def _sample(self, learner: OnlineActorCritic, ev, y: torch.Tensor, t: np.ndarray) -> dict:
         x, xr = learner.unpack(y, "x"), learner.unpack(y, "xr")
         sample = {
             "t": t, "x": x, "xr": xr, "e": ev.z[:, : learner.task.error_dim],
@@ -108,6 +112,10 @@ class Recorder:
         }
         if ev.delta_points is not None:  # RMS Bellman error over the extrapolation points
             sample["delta_points_rms"] = ev.delta_points.pow(2).mean(-1).sqrt()
+        if self.optimum is not None:
+            V_hat = (learner.basis(ev.z) * sample["Wc"]).sum(-1)
+            sample["value_error"] = V_hat - self.optimum.value(x)
+            sample["control_error"] = ev.u_hat - self.optimum.control(x)
         return {k: (v.detach().cpu().numpy() if torch.is_tensor(v) else v) for k, v in sample.items()}
 
     def arrays(self) -> dict[str, np.ndarray]:

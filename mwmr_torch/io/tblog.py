@@ -132,8 +132,10 @@ class RunLogger:
             "critic": {"Ŵc: every weight": ["Multiline", [r"^critic/W\d+$"]],
                        "Bellman error δ, and its RMS at the extrapolation points":
                            ["Multiline", [r"^critic/bellman_error$", r"^critic/bellman_error_points_rms$"]],
-                       "‖Ŵc‖": ["Multiline", [r"^critic/weight_norm$"]]},
+                       "‖Ŵc‖": ["Multiline", [r"^critic/weight_norm$"]],
+                       "V̂(x(t)) − V*(x(t)) (problems with a known optimum)": ["Multiline", [r"^critic/value_error$"]]},
             "actor": {"Ŵa: every weight": ["Multiline", [r"^actor/W\d+$"]],
+                      "û − u* along the run (problems with a known optimum)": ["Multiline", [r"^actor/control_error\d+$"]],
                       "‖Ŵc − Ŵa‖": ["Multiline", [r"^actor/weight_gap$"]]},
             "tracking": tracking_charts,
             "control": {"plant input τ": ["Multiline", [r"^control/tau\d+$"]],
@@ -169,7 +171,7 @@ class RunLogger:
 
 
 @functools.lru_cache(maxsize=64)
-def sample_tags(n_e: int, n_q: int, n_tau: int, n_u: int, n_w: int, points: bool) -> tuple:
+def sample_tags(n_e: int, n_q: int, n_tau: int, n_u: int, n_w: int, points: bool, optimal: bool = False) -> tuple:
     """The scalar tags of a sample, in the order of :func:`sample_scalars`' values.
 
     Args:
@@ -179,9 +181,11 @@ def sample_tags(n_e: int, n_q: int, n_tau: int, n_u: int, n_w: int, points: bool
         n_u: learner inputs.
         n_w: basis size N (weights of the critic and of the actor).
         points: whether the run has extrapolation points (their RMS Bellman error).
+        optimal: whether the problem has a known optimum (V̂ − V* and û − u* along the run).
     """
     tags = ["critic/bellman_error", "actor/weight_gap", "critic/weight_norm", "cost/accumulated"]
     tags += ["critic/bellman_error_points_rms"] * points
+    tags += (["critic/value_error"] + [f"actor/control_error{i + 1}" for i in range(n_u)]) * optimal
     tags += [f"tracking/e{i + 1}" for i in range(n_e)]
     tags += [tag for i in range(n_q) for tag in (f"tracking/q{i + 1}", f"tracking/q{i + 1}_ref")]
     tags += [f"control/tau{i + 1}" for i in range(n_tau)] + [f"control/u{i + 1}" for i in range(n_u)]
@@ -205,10 +209,13 @@ def sample_scalars(sample: dict, member: int, tracking: bool) -> tuple[tuple, np
     head = [sample["delta"][b], np.linalg.norm(Wc - Wa), np.linalg.norm(Wc), sample["J"][b]]
     if points:
         head.append(sample["delta_points_rms"][b])
+    optimal = "value_error" in sample
+    if optimal:
+        head += [sample["value_error"][b], *np.asarray(sample["control_error"][b])]
     q = np.stack((sample["x"][b, :k], sample["xr"][b, :k]), -1).reshape(-1)  # q1, q1_ref, q2, …
     tau, u = np.asarray(sample["tau"][b]), np.asarray(sample["u"][b])
     values = np.concatenate((np.asarray(head, dtype=np.float64), e, q, tau, u, Wc, Wa))
-    return sample_tags(e.shape[0], k, tau.shape[0], u.shape[0], Wc.shape[0], points), values
+    return sample_tags(e.shape[0], k, tau.shape[0], u.shape[0], Wc.shape[0], points, optimal), values
 
 
 def log_sample(logger: RunLogger, t: float, sample: dict, tracking: bool, histograms: bool = False) -> None:

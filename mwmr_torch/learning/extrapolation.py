@@ -11,12 +11,23 @@ and each law adds its own term averaged over the points with gain η_c2 (see
 Samplers (``critic.extrapolation.sampler``):
 
 * ``box``: z_k uniform in the box |z_j| ≤ b_j around the origin of z.
+* ``grid``: z_k on the regular grid of k points per axis in that box (``points`` = kⁿ; fixed,
+  as the concurrent-learning points of the StaF authors' model without StaF).
 * ``reference``: z_k = (e_k, x_r(t)) with e_k uniform in |e_j| ≤ b_j: points around the
   reference state each member is at (regulation: the same as ``box``).
 * ``orbit``: z_k = (e_k, x_r(s_k)) with e_k as for ``reference`` and s_k uniform over the run:
   points around the states the reference visits, all of them at every instant. A value whose
   weights depend on x_r is identified only this way: at one x_r (``reference``) the x_r
   factors are constants and their weights cannot be told apart.
+
+* ``state``: z_k = (e + ρ(e)·e_k, x_r) with e_k uniform in |e_j| ≤ b_j around each member's
+  *current* error e (its state, for regulation): the points follow the state, as the StaF
+  method needs (Kamalapurkar, Rosenfeld & Dixon 2016). ρ(e) = (‖e‖² + d̄)/(1 + v₂‖e‖²) with
+  ``spread: {dbar: d̄, v2: v₂}`` (their code's rule, x + unifrnd(−3sν(x), 3sν(x)), is b = 3s with
+  the basis' d̄, v₂), else ρ = 1. Their code draws a new point at every evaluation of the
+  right-hand side; an adaptive solver needs a right-hand side that is a function of the
+  state, so here the unit draws e_k are held between logging times (``resample: true``
+  redraws them at each one) and only their centre and scale move with the state.
 
 Points are drawn once from ``seed`` (``resample: false``) or redrawn at every logging time
 from (seed, logging index) (``resample: true``), so a resumed run draws the same points.
@@ -43,19 +54,21 @@ class Extrapolation(nn.Module):
         forgetting: β₂ ≥ 0, forgetting of Γ that comes with the points' term: Γ̇ gains
             η_c2·β₂·Γ (the points' term then has the form of (29), whose own βΓ is scaled by ηc
             and vanishes for a critic that learns from the points alone, ηc = 0).
+        spread: for ``"state"``, (d̄, v₂) of the scale ρ(e) (None: ρ = 1).
     """
 
     def __init__(self, points: int, dim: int, half_widths: torch.Tensor, sampler: str = "box",
                  eta_c2: float = 1.0, resample: bool = False, seed: int = 0, orbit: torch.Tensor | None = None,
-                 forgetting: float = 0.0):
+                 forgetting: float = 0.0, spread: tuple[float, float] | None = None):
         super().__init__()
-        if sampler not in ("box", "reference", "orbit"):
+        if sampler not in ("box", "grid", "reference", "orbit", "state"):
             raise ValueError(f"unknown extrapolation sampler {sampler!r}")
         if (sampler == "orbit") != (orbit is not None):
             raise ValueError("the orbit sampler needs the reference states (orbit), and only it takes them")
         self.K, self.dim, self.sampler = int(points), int(dim), sampler
         self.eta_c2, self.resample, self.seed = float(eta_c2), bool(resample), int(seed)
         self.forgetting = float(forgetting)
+        self.spread = None if spread is None else (float(spread[0]), float(spread[1]))
         self.register_buffer("half_widths", torch.as_tensor(half_widths, dtype=torch.float64).reshape(dim))
         self.register_buffer("orbit", torch.as_tensor(orbit, dtype=torch.float64) if orbit is not None else None)
         unit, rows = self.draw(0)
@@ -69,6 +82,10 @@ class Extrapolation(nn.Module):
         Args:
             index: the logging index (0 for fixed points).
         """
+        if self.sampler == "grid":
+            from ..bases.rbf import grid_centres
+
+            return grid_centres(self.dim, round(self.K ** (1 / self.dim)), 1.0).to(self.half_widths), None
         g = torch.Generator().manual_seed(self.seed * 1_000_003 + index)
         unit = 2 * torch.rand(self.K, self.dim, generator=g, dtype=torch.float64) - 1
         rows = None
@@ -82,7 +99,7 @@ class Extrapolation(nn.Module):
         Args:
             index: the logging index.
         """
-        if not self.resample:
+        if not self.resample or self.sampler == "grid":
             return False
         unit, rows = self.draw(index)
         self.unit.copy_(unit)
@@ -99,8 +116,16 @@ class Extrapolation(nn.Module):
         """
         offsets = self.unit * self.half_widths                     # (K, dim)
         B = z.shape[0]
-        if self.sampler == "box":
+        if self.sampler in ("box", "grid"):
             return offsets.to(z.dtype).expand(B, -1, -1)
+        if self.sampler == "state":
+            e = z[:, :error_dim].unsqueeze(1)                        # (B, 1, n_e)
+            if self.spread is not None:
+                dbar, v2 = self.spread
+                r = (e * e).sum(-1, keepdim=True)
+                offsets = offsets.to(z.dtype) * ((r + dbar) / (1 + v2 * r))
+            pts = e + offsets.to(z.dtype)
+            return torch.cat((pts, z[:, error_dim:].unsqueeze(1).expand(-1, self.K, -1)), -1)
         if self.sampler == "orbit":
             rest = self.orbit[self.rows].to(z.dtype).expand(B, -1, -1)  # the same visited x_r for every member
         else:

@@ -6,11 +6,14 @@ Critic laws (``Ŵ̇c, Γ̇`` from σ = ∇φ(F + Gû) − γφ and the Bellman e
 
 * :class:`NormalizedLeastSquares` — eq. (29), after Kamalapurkar et al. [29].
 * :class:`GradientCritic` — normalized gradient descent of Vamvoudakis & Lewis (2010).
+* :class:`StaFCritic` — the law of Kamalapurkar, Rosenfeld & Dixon (2016) as their StaF code
+  has it (normalizer 1 + νσᵀσ, Γ̇ unscaled by ηc, ρ² in Γ̇, Γ bounded by Γ̄).
 
 Actor laws (``Ŵ̇a``):
 
 * :class:`ModifiedActor` — eq. (34).
 * :class:`VL2010Actor` — the actor law of Vamvoudakis & Lewis (2010).
+* :class:`StaFActor` — the actor law of the same StaF code.
 
 Both actor laws use the critic law's normalizer m² (m_σ² for (29), (σᵀσ + 1)² for the
 gradient law), so ``σᵀŴc/m²`` is σ̄ᵀŴc/m_σ in (34) and m̄ᵀŴc in VL2010.
@@ -36,6 +39,23 @@ class CriticLaw(nn.Module, abc.ABC):
     """Base of critic laws. ``uses_gamma`` says whether Γ is part of the state."""
 
     uses_gamma: bool = False
+    #: whether the learner multiplies the points' Γ̇ term by η_c2 (as it does their Ŵ̇c term)
+    gamma_points_scaled: bool = True
+
+    #: Γ̄: Γ̇ stops while ‖Γ‖₂ > Γ̄ (``critic.gamma_bar``; inf: no bound)
+    gamma_bar: float = float("inf")
+
+    def bound(self, Gamma: torch.Tensor, dGamma: torch.Tensor) -> torch.Tensor:
+        """The total Γ̇ times 1[‖Γ‖₂ ≤ Γ̄] (the StaF code's ``GammaBar``; no bound by default).
+
+        Args:
+            Gamma: ``(B, N, N)``.
+            dGamma: the total Γ̇, ``(B, N, N)``.
+        """
+        if self.gamma_bar == float("inf"):
+            return dGamma
+        keep = torch.linalg.matrix_norm(Gamma, ord=2) <= self.gamma_bar
+        return dGamma * keep.to(dGamma.dtype).reshape(-1, 1, 1)
 
     def extrapolated(self, sigma, delta, Gamma, Gamma_sigma, m2):
         """Bellman-error extrapolation terms (Ŵ̇c, Γ̇) over K points, before the gain η_c2;
@@ -85,13 +105,15 @@ class NormalizedLeastSquares(CriticLaw):
         eta_c: ηc > 0.
         beta: forgetting factor β ∈ [0, 1).
         nu: ν > 0.
+        gamma_bar: Γ̄ > 0: Γ̇ stops while ‖Γ‖₂ > Γ̄ (inf: no bound, as (29)).
     """
 
     uses_gamma = True
     per_member = ("eta_c", "beta", "nu")
 
-    def __init__(self, eta_c=1.0, beta=0.001, nu=1.0):
+    def __init__(self, eta_c=1.0, beta=0.001, nu=1.0, gamma_bar=float("inf")):
         super().__init__()
+        self.gamma_bar = float(gamma_bar)
         self.register_buffer("eta_c", _gain(eta_c))
         self.register_buffer("beta", _gain(beta))
         self.register_buffer("nu", _gain(nu))
@@ -186,6 +208,83 @@ class GradientCritic(CriticLaw):
             m2: ``(B, K)``.
         """
         return -_mean_k(sigma * (delta / m2).unsqueeze(-1)), None
+
+
+class StaFCritic(CriticLaw):
+    """The critic law of Kamalapurkar, Rosenfeld & Dixon (2016) as their code has it
+    (``Two-State-System``, scc-lab/publications-code), with ω = σ (no discount):
+
+        Ŵ̇c = −ηc1 Γσδ/ρ − (η_c2/K)Σ_k Γσ_kδ_k/ρ_k
+        Γ̇  = (βΓ − ΓσσᵀΓ/ρ² − (1/K)Σ_k Γσ_kσ_kᵀΓ/ρ_k²)·1[‖Γ‖₂ ≤ Γ̄]
+
+    with ρ = 1 + νσᵀσ (``normalizer: plain``, their StaF model) or 1 + νσᵀΓσ
+    (``normalizer: gamma``, their model without StaF). Where it differs from (29): Γ̇ is not
+    scaled by ηc, it divides by ρ² not m², the points' Γ̇ term has no gain η_c2 (and with
+    ``gamma_points: false``, as in their model without StaF, none at all), and Γ stops growing
+    once its spectral norm passes Γ̄.
+
+    Args:
+        eta_c: ηc1 ≥ 0 (the trajectory's gain).
+        beta: β ≥ 0 (Γ's growth; not scaled by ηc).
+        nu: ν ≥ 0.
+        gamma_bar: Γ̄ > 0 (inf: no bound).
+        normalizer: ``plain`` or ``gamma``.
+        gamma_points: the points' term in Γ̇.
+    """
+
+    uses_gamma = True
+    gamma_points_scaled = False
+    per_member = ("eta_c", "beta", "nu")
+
+    def __init__(self, eta_c=1.0, beta=0.0, nu=1.0, gamma_bar=float("inf"), normalizer="plain", gamma_points=True):
+        super().__init__()
+        if normalizer not in ("plain", "gamma"):
+            raise ValueError(f"normalizer must be plain or gamma, got {normalizer!r}")
+        self.register_buffer("eta_c", _gain(eta_c))
+        self.register_buffer("beta", _gain(beta))
+        self.register_buffer("nu", _gain(nu))
+        self.gamma_bar, self.plain, self.gamma_points = float(gamma_bar), normalizer == "plain", bool(gamma_points)
+
+    def normalizer(self, sigma, Gamma_sigma):
+        """ρ = 1 + νσᵀσ (plain) or 1 + νσᵀΓσ (gamma).
+
+        Args:
+            sigma: ``(B, N)`` (or ``(B, K, N)``).
+            Gamma_sigma: Γσ, same shape.
+        """
+        nu = self.nu.reshape(-1, *[1] * (sigma.dim() - 2))
+        return 1 + nu * (sigma * (sigma if self.plain else Gamma_sigma)).sum(-1)
+
+    def forward(self, sigma, delta, Gamma, Gamma_sigma, m2):
+        """The trajectory's rates (Γ's growth βΓ included here).
+
+        Args:
+            sigma: ``(B, N)``.
+            delta: ``(B,)``.
+            Gamma: ``(B, N, N)``.
+            Gamma_sigma: ``(B, N)``.
+            m2: ρ, ``(B,)``.
+        """
+        dW = -_col(self.eta_c) * Gamma_sigma * (delta / m2).unsqueeze(-1)
+        outer = Gamma_sigma.unsqueeze(-1) * Gamma_sigma.unsqueeze(-2) / (m2 * m2).reshape(-1, 1, 1)
+        return dW, self.beta.reshape(-1, 1, 1) * Gamma - outer
+
+    def extrapolated(self, sigma, delta, Gamma, Gamma_sigma, m2):
+        """−(1/K)Σ_k Γσ_kδ_k/ρ_k (the learner multiplies it by η_c2) and −(1/K)Σ_k Γσ_kσ_kᵀΓ/ρ_k²
+        (not multiplied; zero with ``gamma_points: false``).
+
+        Args:
+            sigma: ``(B, K, N)``.
+            delta: ``(B, K)``.
+            Gamma: ``(B, N, N)``.
+            Gamma_sigma: ``(B, K, N)``.
+            m2: ρ_k, ``(B, K)``.
+        """
+        dW = -_mean_k(Gamma_sigma * (delta / m2).unsqueeze(-1))
+        if not self.gamma_points:
+            return dW, torch.zeros_like(Gamma)
+        dGamma = -(Gamma_sigma / (m2 * m2).unsqueeze(-1)).transpose(1, 2) @ Gamma_sigma / sigma.shape[1]
+        return dW, dGamma
 
 
 def _stabilizing_at_points(eta_a, Wc, D1Wa, sigma, m2) -> torch.Tensor:
@@ -310,3 +409,57 @@ class VL2010Actor(ActorLaw):
             m2: ``(B, K)``.
         """
         return _stabilizing_at_points(self.eta_a, Wc, D1Wa, sigma, m2)
+
+
+class StaFActor(ActorLaw):
+    """The actor law of Kamalapurkar, Rosenfeld & Dixon (2016) as their StaF code has it:
+
+        Ŵ̇a = −ηa1(Ŵa − Ŵc) − ηa2Ŵa + ηc1 D₁Ŵa σᵀŴc/(4ρ) + (η_c2/K)Σ_k D₁(z_k)Ŵa σ_kᵀŴc/(4ρ_k)
+
+    (D₁Ŵa = G_σŴa, G_σ = ∇φGR⁻¹Gᵀ∇φᵀ). The points' term has gain η_c2 alone, the trajectory's
+    ηc1 (``actor.eta_a``: set it to the critic's ηc1). Their model without StaF has the
+    opposite sign on the trajectory term (``trajectory_sign: -1``).
+
+    Args:
+        eta_a1: ηa1 ≥ 0.
+        eta_a2: ηa2 ≥ 0.
+        eta_a: ηc1 ≥ 0, the trajectory term's gain.
+        trajectory_sign: +1 (their StaF model, the paper) or −1 (their model without StaF).
+    """
+
+    per_member = ("eta_a1", "eta_a2", "eta_a")
+
+    def __init__(self, eta_a1=1.0, eta_a2=0.0, eta_a=0.0, trajectory_sign=1):
+        super().__init__()
+        if trajectory_sign not in (1, -1):
+            raise ValueError(f"trajectory_sign must be 1 or -1, got {trajectory_sign!r}")
+        self.register_buffer("eta_a1", _gain(eta_a1))
+        self.register_buffer("eta_a2", _gain(eta_a2))
+        self.register_buffer("eta_a", _gain(eta_a))
+        self.sign = float(trajectory_sign)
+
+    def forward(self, Wa, Wc, D1Wa, sigma, m2):
+        """The trajectory's rate.
+
+        Args:
+            Wa: ``(B, N)``.
+            Wc: ``(B, N)``.
+            D1Wa: ``(B, N)``.
+            sigma: ``(B, N)``.
+            m2: ρ, ``(B,)``.
+        """
+        s = ((sigma * Wc).sum(-1) / m2).unsqueeze(-1)
+        return (-_col(self.eta_a1) * (Wa - Wc) - _col(self.eta_a2) * Wa
+                + self.sign * _col(self.eta_a) / 4 * D1Wa * s)
+
+    def extrapolated(self, Wa, Wc, D1Wa, sigma, m2):
+        """(1/K)Σ_k D₁(z_k)Ŵa σ_kᵀŴc/(4ρ_k), before η_c2.
+
+        Args:
+            Wa: ``(B, N)``.
+            Wc: ``(B, N)``.
+            D1Wa: ``(B, K, N)``.
+            sigma: ``(B, K, N)``.
+            m2: ``(B, K)``.
+        """
+        return _stabilizing_at_points(self.eta_a.new_ones(()), Wc, D1Wa, sigma, m2)

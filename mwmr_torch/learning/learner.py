@@ -164,9 +164,11 @@ class OnlineActorCritic(nn.Module):
             eta2 = self.extrapolation.eta_c2
             dWc, dWa = dWc + eta2 * dWc_x, dWa + eta2 * dWa_x
             if dGamma is not None:
-                dGamma = dGamma + eta2 * dGamma_x
+                dGamma = dGamma + (eta2 * dGamma_x if self.critic.law.gamma_points_scaled else dGamma_x)
                 if self.extrapolation.forgetting:  # β₂: the points' own forgetting, Γ̇ += η_c2 β₂ Γ
                     dGamma = dGamma + (eta2 * self.extrapolation.forgetting) * Gamma
+        if dGamma is not None:
+            dGamma = self.critic.law.bound(Gamma, dGamma)
         u = u_hat + self.probing(t)
         tau = u + bt.tau_ff
         parts = [self.plant.dynamics(x, tau), self.task.reference_rhs(xr), dWc, dWa]

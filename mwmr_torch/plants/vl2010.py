@@ -38,6 +38,9 @@ class VL2010Plant(ControlAffinePlant):
         c = torch.cos(2 * x[..., 0]) + 2
         return torch.stack((torch.zeros_like(c), c), -1).unsqueeze(-1)
 
+    #: the cost V* is optimal for: U = xᵀQx + uᵀRu
+    optimal_cost = {"Q": [[1.0, 0.0], [0.0, 1.0]], "R": [[1.0]]}
+
     @staticmethod
     def optimal_value(x: torch.Tensor) -> torch.Tensor:
         """V*(x) = 0.5 x1² + x2².
@@ -46,3 +49,12 @@ class VL2010Plant(ControlAffinePlant):
             x: state, ``(..., 2)``.
         """
         return 0.5 * x[..., 0] ** 2 + x[..., 1] ** 2
+
+    @staticmethod
+    def optimal_control(x: torch.Tensor) -> torch.Tensor:
+        """u*(x) = −(cos 2x1 + 2) x2, ``(..., 1)``.
+
+        Args:
+            x: state, ``(..., 2)``.
+        """
+        return (-(torch.cos(2 * x[..., 0]) + 2) * x[..., 1]).unsqueeze(-1)

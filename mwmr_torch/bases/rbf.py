@@ -1,0 +1,84 @@
+"""Gaussian radial basis functions with fixed centres, made to vanish at the origin.
+
+    gᵢ(z) = exp(−‖z − cᵢ‖²/(2w²))          (normalized: gᵢ/Σⱼgⱼ)
+
+A value function of a regulation problem is zero at the origin, and the policy
+û = −½R⁻¹Gᵀ∇φᵀŴa must vanish there too or the origin stops being an equilibrium and the
+cost grows without bound. ``vanish`` says how φ(0) = 0 is made:
+
+* ``product`` (default): φᵢ = ‖z‖²·gᵢ(z). φ and ∇φ both vanish at 0, so û(0) = 0 for any
+  weights; φ is then a Gaussian-windowed quadratic.
+* ``subtract``: φᵢ = gᵢ(z) − gᵢ(0). φ(0) = 0 but ∇φ(0) ≠ 0: unless the weights cancel the
+  gradient, û(0) ≠ 0 (the classic RBF network; kept to show why the product is the default).
+"""
+from __future__ import annotations
+
+import torch
+
+from .base import Basis
+
+
+class RBFBasis(Basis):
+    """Gaussian RBFs over z ∈ R^n.
+
+    Args:
+        centres: ``(N, n)`` fixed centres cᵢ.
+        width: w > 0 (one width for every centre).
+        normalized: divide by Σⱼgⱼ (a normalized RBF network).
+        vanish: ``product`` or ``subtract`` (see the module).
+    """
+
+    def __init__(self, centres, width: float = 1.0, normalized: bool = False, vanish: str = "product"):
+        super().__init__()
+        c = torch.as_tensor(centres, dtype=torch.float64)
+        if c.ndim != 2 or c.shape[0] < 1:
+            raise ValueError("centres must be an (N, n) matrix")
+        if vanish not in ("product", "subtract"):
+            raise ValueError(f"vanish must be product or subtract, got {vanish!r}")
+        self.size, self.in_dim = c.shape
+        self.register_buffer("centres", c)
+        self.width, self.normalized, self.vanish = float(width), bool(normalized), vanish
+
+    def _g(self, z: torch.Tensor) -> torch.Tensor:
+        d2 = ((z.unsqueeze(1) - self.centres.to(z)) ** 2).sum(-1)   # (B, N)
+        g = torch.exp(-d2 / (2 * self.width ** 2))
+        return g / g.sum(-1, keepdim=True) if self.normalized else g
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        """φ(z), ``(B, N)``.
+
+        Args:
+            z: ``(B, n)``.
+        """
+        g = self._g(z)
+        if self.vanish == "product":
+            return (z * z).sum(-1, keepdim=True) * g
+        return g - self._g(torch.zeros_like(z[:1]))
+
+
+def grid_centres(n: int, per_axis: int, half_width) -> torch.Tensor:
+    """A regular grid of ``per_axis``ⁿ centres in the box |z_j| ≤ b_j, ``(per_axis**n, n)``.
+
+    Args:
+        n: dimension.
+        per_axis: points per axis (≥ 1; 1 puts the one centre at the origin).
+        half_width: b, a number or ``(n,)``.
+    """
+    b = torch.as_tensor(half_width, dtype=torch.float64).expand(n)
+    axis = torch.linspace(-1, 1, per_axis, dtype=torch.float64) if per_axis > 1 else torch.zeros(1, dtype=torch.float64)
+    mesh = torch.stack(torch.meshgrid(*[axis] * n, indexing="ij"), -1).reshape(-1, n)
+    return mesh * b
+
+
+def random_centres(n: int, count: int, half_width, seed: int) -> torch.Tensor:
+    """``count`` centres uniform in the box |z_j| ≤ b_j, drawn from ``seed``, ``(count, n)``.
+
+    Args:
+        n: dimension.
+        count: number of centres.
+        half_width: b, a number or ``(n,)``.
+        seed: the draw's seed.
+    """
+    b = torch.as_tensor(half_width, dtype=torch.float64).expand(n)
+    g = torch.Generator().manual_seed(int(seed))
+    return (2 * torch.rand(count, n, generator=g, dtype=torch.float64) - 1) * b
