@@ -11,7 +11,7 @@ writes); the model — ``plants``, ``bases``, ``tasks`` (reference, task, cost),
 diagnostics); ``apps`` (one module per command) and ``cli`` on top.
 """
 from ._version import __version__
-from .bases import Basis, MLPBasis, ModuleBasis, PolynomialBasis, monomials, paper51
+from .bases import Basis, MLPBasis, ModuleBasis, PolynomialBasis, RBFBasis, StaFBasis, monomials, paper51
 from .bases.training import BellmanTrainer
 from .core import ConfigError, load
 from .core.registry import Registry
@@ -31,11 +31,13 @@ from .learning import (
     PaperProbing,
     ProbingNoise,
     SinesProbing,
+    StaFActor,
+    StaFCritic,
     VL2010Actor,
 )
-from .plants import ControlAffinePlant, LinearPlant, Mecanum3, VL2010Plant
+from .plants import ControlAffinePlant, LinearPlant, Mecanum3, OscillatorPlant, VL2010Plant, Vrabie2009Plant
 from .solvers import RK4, Dopri5, Euler, Solver, SolverState, SolverStats, Status, StepSizeUnderflow, make_solver
-from .tasks import Cost, HarmonicReference, RegulationTask, TrackingTask
+from .tasks import Cost, HarmonicReference, KnownOptimum, RegulationTask, TrackingTask, hjb_residual, known_optimum
 
 __all__ = [
     "Actor", "ActorLaw", "Basis", "BellmanTrainer", "ConfigError", "ControlAffinePlant", "Cost", "Critic", "CriticLaw",
@@ -44,4 +46,6 @@ __all__ = [
     "PaperProbing", "PolynomialBasis", "Problem", "ProbingNoise", "RK4", "Registry", "RegulationTask", "SinesProbing",
     "Solver", "SolverState", "SolverStats", "Status", "StepSizeUnderflow", "TrackingTask", "VL2010Actor", "VL2010Plant",
     "build", "load", "make_solver", "monomials", "paper51", "simulate",
+    "KnownOptimum", "OscillatorPlant", "RBFBasis", "StaFActor", "StaFBasis", "StaFCritic", "Vrabie2009Plant",
+    "hjb_residual", "known_optimum",
 ]

@@ -9,6 +9,7 @@
     mwmr-torch table RUN_DIR...
     mwmr-torch sweep SWEEP.yaml [--out DIR] [--no-batch] [--backend local|ray] [--address ADDR] [--no-progress]
     mwmr-torch compare CONFIG.yaml [--set ...] [--out DIR] [--frozen RUN_DIR]
+    mwmr-torch bench SUITE.yaml [--out DIR] [--backend local|ray] [--address ADDR] [--no-progress]
 """
 from __future__ import annotations
 
@@ -52,6 +53,13 @@ def _parser() -> argparse.ArgumentParser:
                     help="where the jobs (one per batch) run: here, or on Ray (pip install 'mwmr-torch[ray]')")
     sw.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray instance)")
     sw.add_argument("--no-progress", action="store_true", help="hide the progress bar over members")
+    be = sub.add_parser("bench", help="run a bench suite (problems × bases × seeds) and rank the bases")
+    be.add_argument("suite", help="bench suite YAML file (e.g. configs/bench/bases.yaml)")
+    be.add_argument("--out", default="runs", help="parent folder of the bench folder (default: runs)")
+    be.add_argument("--backend", choices=("local", "ray"), default="local",
+                    help="where the batches of cells run: here, or on Ray (pip install 'mwmr-torch[ray]')")
+    be.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray instance)")
+    be.add_argument("--no-progress", action="store_true", help="hide the progress bar over cells")
     tb = sub.add_parser("table", help="a markdown table of run folders' summaries")
     tb.add_argument("run_dirs", nargs="+", help="run folders (or folders holding run folders)")
     ev = sub.add_parser("evaluate", help="roll out a finished run's frozen actor (and the LQR) and score it by (14)")
@@ -162,8 +170,12 @@ def _evaluate(args) -> int:
             r = out[who]
             print(f"{who:>8}: cost {r['cost']:.6g}  band {r['band']:.4g}  ise {r['ise']:.4g}  peak |τ| {r['peak_tau']:.4g}"
                   f"  ({r['status']})")
-    if "ratio" in out:
+    if "lqr" in out:
         print(f"   ratio: {out['ratio']:.4f}  (learned cost / LQR cost)")
+    elif "optimal" in out:
+        print(f" optimal: V*(x0) {out['optimal']['cost']:.6g}  ({out['optimal']['note']})")
+        print(f"   ratio: {out['ratio']:.6f}  (learned cost / V*(x0), horizon {out['horizon']:g} s, "
+              f"V*(x(T))/V*(x0) = {out['tail']:.2g})")
     print(f"{args.run_dir.rstrip('/')}/evaluation.json")
     return 0
 
@@ -182,6 +194,16 @@ def _sweep(args) -> int:
     out = sweep(args.sweep, args.out, batch=not args.no_batch, log=lambda s: print(s, file=sys.stderr),
                 backend=args.backend, address=args.address, progress=False if args.no_progress else None)
     print((out / "sweep.md").read_text())
+    print(out)
+    return 0
+
+
+def _bench(args) -> int:
+    from .apps.bench import bench
+
+    out = bench(args.suite, args.out, log=lambda s: print(s, file=sys.stderr), backend=args.backend,
+                address=args.address, progress=False if args.no_progress else None)
+    print((out / "bench.md").read_text())
     print(out)
     return 0
 
@@ -234,7 +256,7 @@ def _train(args) -> int:
 
 
 COMMANDS = {"train": _train, "report": _report, "diagnose": _diagnose, "table": _table, "sweep": _sweep,
-            "compare": _compare, "evaluate": _evaluate,
+            "compare": _compare, "evaluate": _evaluate, "bench": _bench,
             "iterate": _iterate}
 
 

@@ -6,10 +6,11 @@ import pytest
 import mwmr_torch
 from mwmr_torch import controllers
 from mwmr_torch.analysis import diagnostics, metrics, policy_iteration
-from mwmr_torch.apps import compare, iterate, report, sweep
+from mwmr_torch.apps import bench, compare, iterate, report, sweep
 from mwmr_torch.apps import evaluate as evaluation
 from mwmr_torch.apps import train as runner
 from mwmr_torch.bases import QuadraticMLPBasis
+from mwmr_torch.bases import grid_centres, random_centres
 from mwmr_torch.bases.polynomial import quadratic_form_weights
 from mwmr_torch.controllers import lqr
 from mwmr_torch.core import atomic, config, registry
@@ -21,6 +22,7 @@ from mwmr_torch.solvers import judge, make_solver, verdict
 from mwmr_torch.solvers import loop as steploop
 from mwmr_torch.solvers.controller import IntegralController
 from mwmr_torch.solvers.tableau import Tableau
+from mwmr_torch.tasks import optimum
 
 PUBLIC = sorted(set(mwmr_torch.__all__))
 EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, config.apply_overrides,
@@ -43,7 +45,9 @@ EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, c
          steploop.CompiledLoop.advance, steploop.Package, Tableau, Tableau.tensors, events.EventFile, events.EventFile.write,
          events.EventFile.summary, events.ScalarEncoder, events.event_bytes, events.masked_crc32c, events.varint,
          recorder.Recorder, recorder.Recorder.keep, recorder.Recorder.flush, tblog.sample_scalars, tblog.sample_tags,
-         tblog.RunLogger.scalar_vector] + [getattr(controllers, n) for n in controllers.__all__] + [
+         tblog.RunLogger.scalar_vector, bench.bench, bench.load_suite, bench.score_cell, bench.write_tables,
+         bench.evaluation_points, evaluation.optimal_scores, build.fitted_quadratic_weights, optimum.hjb_control,
+         optimum.value_gradient, optimum.quadratic_state_cost, grid_centres, random_centres] + [getattr(controllers, n) for n in controllers.__all__] + [
          r._builtins[n] for r in (*components.REGISTRIES.values(), components.CONTROLLERS) for n in r.names()]
 
 

@@ -76,7 +76,7 @@ def test_reference_sampler_moves_with_each_members_reference():
 
 @pytest.mark.parametrize("over, key", [(["critic.extrapolation.points=-1"], "critic.extrapolation.points"),
                                        (["critic.extrapolation.points=2.5"], "critic.extrapolation.points"),
-                                       (["critic.extrapolation.sampler=grid"], "critic.extrapolation.sampler"),
+                                       (["critic.extrapolation.sampler=lattice"], "critic.extrapolation.sampler"),
                                        (["critic.extrapolation.eta_c2=-1"], "critic.extrapolation.eta_c2"),
                                        (["critic.extrapolation.box=[1, 2, 3]"], "critic.extrapolation.box"),
                                        (["critic.extrapolation.box=0"], "critic.extrapolation.box")])

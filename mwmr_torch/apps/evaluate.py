@@ -8,6 +8,15 @@ J = ∫₀ᵀ e^{−γt}(λ_M² + eᵀQe + uᵀRu) dt with u the feedback part o
 integrated with the plant (band: max |e_q| over the last third of the logging grid; ise:
 ∫‖e_q‖² dt; peak_tau: max |τ| over the run), and ``RUN_DIR/evaluation.json`` gets ``{"learned": {cost, band, ise, peak_tau}, "lqr": {…},
 "ratio": learned cost / LQR cost}``, also attached to the run's TensorBoard log.
+
+Where the problem has a known optimum (:mod:`mwmr_torch.tasks.optimum`: a plant's
+``optimal_value``, or a linear plant's CARE), the evaluation gets ``"optimal": {cost: V*(x0),
+source, note}`` and ``ratio`` is the learned cost / V*(x0) instead. That cost is undiscounted
+and over a horizon long enough that the state has settled: the run's duration (or
+``--duration``), doubled (at most :data:`MAX_DOUBLINGS` times) until what V* says is left
+from the final state, V*(x(T)), is below :data:`SETTLED` · V*(x0); ``horizon`` and
+``tail`` (V*(x(T))/V*(x0)) are reported. A policy with J < V* would mean a wrong evaluator
+(or a wrong V*): the bench checks ratio ≥ 0.999.
 """
 from __future__ import annotations
 
@@ -24,6 +33,11 @@ from ..engine.simulation import log_times, simulate
 from ..io.rundir import write_json
 from .compare import trained_basis
 from .report import RunFolderError
+
+
+#: the rollout is long enough when V*(x(T)) ≤ SETTLED · V*(x0)
+SETTLED = 1e-9
+MAX_DOUBLINGS = 3
 
 
 def rollout(problem, control, duration: float) -> dict:
@@ -79,7 +93,8 @@ def rollout(problem, control, duration: float) -> dict:
 def _scores(r: dict) -> dict:
     late = r["t"] >= r["t"][-1] * 2 / 3 - 1e-9
     out = {"cost": r["cost"], "band": float(np.abs(r["e"][late]).max()), "ise": r["ise"],
-           "peak_tau": float(np.abs(r["tau"]).max()), "status": r["status"].label, "t_final": float(r["t"][-1])}
+           "peak_tau": float(np.abs(r["tau"]).max()), "status": r["status"].label, "t_final": float(r["t"][-1]),
+           "e_final": r["e"][-1].tolist()}
     if r["status"].diverged:
         out.update(cost=float("inf"), t_diverged=r["t_diverged"])
     return out
@@ -118,7 +133,10 @@ def evaluate(run_dir: str | Path, duration: float | None = None, lqr: bool | Non
     problem = build(dict(cfg, duration=T))
     basis = trained_basis(run_dir, problem.learner.basis).to(problem.y0)
     Wa = torch.as_tensor(summary["actor_weights"]).to(problem.y0).reshape(-1)
-    out = {"run": run_dir.name, "duration": T, "learned": policy_scores(problem, Wa, T, basis)}
+    if problem.optimum is not None:
+        out = {"run": run_dir.name, **optimal_scores(problem, Wa, T, basis)}
+    else:
+        out = {"run": run_dir.name, "duration": T, "learned": policy_scores(problem, Wa, T, basis)}
     if lqr is not False and mecanum:
         out["lqr"] = lqr_scores(problem, T)
         out["ratio"] = out["learned"]["cost"] / out["lqr"]["cost"]
@@ -150,6 +168,35 @@ def policy_scores(problem, Wa: torch.Tensor, duration: float, basis=None) -> dic
     return _scores(rollout(problem, learned, duration))
 
 
+def optimal_scores(problem, Wa: torch.Tensor, duration: float, basis=None) -> dict:
+    """The frozen actor's cost from x0 against the known optimum V*(x0), over a horizon
+    that starts at ``duration`` and doubles until the state has settled (the module's rule).
+
+    Args:
+        problem: a built problem with a known optimum (``problem.optimum``).
+        Wa: actor weights ``(N,)``.
+        duration: the first horizon (s).
+        basis: the basis (the problem's by default).
+
+    Returns:
+        ``{"duration", "learned", "optimal": {cost, source, note}, "ratio", "horizon", "tail"}``.
+    """
+    opt = problem.optimum
+    x0 = problem.y0[:1, : problem.learner.plant.state_dim]
+    V0 = float(opt.value(x0).reshape(-1)[0])
+    T = float(duration)
+    for k in range(MAX_DOUBLINGS + 1):
+        scores = policy_scores(problem, Wa, T, basis)
+        xT = torch.as_tensor(scores["e_final"], dtype=x0.dtype, device=x0.device).reshape(1, -1)
+        tail = float(opt.value(xT).reshape(-1)[0]) / V0 if V0 > 0 else 0.0
+        if scores["status"] != "completed" or tail <= SETTLED or k == MAX_DOUBLINGS:
+            break
+        T *= 2
+    ratio = scores["cost"] / V0 if V0 > 0 else float("nan")
+    return {"duration": T, "learned": scores, "optimal": {"cost": V0, "source": opt.source, "note": problem.optimum_note},
+            "ratio": ratio, "horizon": T, "tail": tail, "settled": tail <= SETTLED}
+
+
 def lqr_scores(problem, duration: float) -> dict:
     """The LQR of the linearized error system for the problem's (Q, R), rolled out and scored
     as :func:`policy_scores`, with its ``P``.
@@ -176,7 +223,7 @@ def _attach(run_dir: Path, out: dict) -> None:
     from ..io.tblog import RunLogger
 
     logger = RunLogger(run_dir)
-    values = {f"evaluate/{who}_{k}": v for who in ("learned", "lqr") if who in out
+    values = {f"evaluate/{who}_{k}": v for who in ("learned", "lqr", "optimal") if who in out
               for k, v in out[who].items() if isinstance(v, float)}
     if "ratio" in out:
         values["evaluate/ratio"] = out["ratio"]
@@ -186,4 +233,4 @@ def _attach(run_dir: Path, out: dict) -> None:
     logger.close()
 
 
-__all__ = ["evaluate", "lqr_scores", "policy_scores", "rollout"]
+__all__ = ["evaluate", "lqr_scores", "optimal_scores", "policy_scores", "rollout"]

@@ -15,8 +15,9 @@ A sweep file::
     plot: {x: plant.slip, metric: error_band_abs_max}   # the figure (optional)
 
 Members that differ only in per-member keys (:func:`mwmr_torch.engine.problem.per_member_keys`:
-initial state and weights, discount, and what the components declare: slip, gains, probing scale) run as one batched simulation;
-the others run one group after another. Every member takes its own steps
+initial state and weights, discount, and what the components declare: slip, gains, probing scale) and share a seed
+run as one batched simulation (the seed draws what a batch shares: random centres and features, extrapolation
+points); the others run one group after another. Every member takes its own steps
 (``solver.step_size: per_member``, the default), so a batch gives each member what it gives
 alone. A member that diverges is frozen at its last good state while the rest of its batch
 goes on; with ``solver.step_size: shared``, a batch whose shared step underflows is rerun
@@ -184,10 +185,11 @@ def simulate(cfgs: list[dict]) -> tuple:
 
 
 def _write_member(parent: Path, index: int, swept: dict, cfg: dict, problem, arrays, fate, stats, wall,
-                  member: int, batch: int) -> dict:
+                  member: int, batch: int, score=None, label: str | None = None) -> dict:
     status, reason, n, t_diverged = fate
     status = status.label
-    label = safe_name("-".join(f"{k.split('.')[-1]}{_yaml(v)}" for k, v in swept.items()))
+    if label is None:
+        label = safe_name("-".join(f"{k.split('.')[-1]}{_yaml(v)}" for k, v in swept.items()))
     run_dir = new_run_dir(parent, f"{index:03d}-{label}" if label else f"{index:03d}")
     (run_dir / "config.yaml").write_text(dump(cfg))
     arrays = {k: v[:n] for k, v in arrays.items()}
@@ -197,12 +199,14 @@ def _write_member(parent: Path, index: int, swept: dict, cfg: dict, problem, arr
     atomic_write(run_dir / "trajectory.npz", lambda fh: np.savez_compressed(fh, **member_arrays))
     logger = RunLogger(run_dir)
     tracking = problem.learner.task.reference_dim > 0
-    open_run(logger, cfg, problem.learner.task.error_dim, tracking)
+    open_run(logger, cfg, problem.learner.task.error_dim, tracking, problem.optimum is not None)
     every = histogram_every(len(arrays["t"]))
     for k, t in enumerate(arrays["t"]):
         log_sample(logger, t, {key: v[k] for key, v in member_arrays.items()}, tracking, histograms=k % every == 0)
+    # score(run_dir, summary, arrays) → extra final metrics (the bench's scores)
+    extra = score(run_dir, summary, member_arrays) if score is not None else {}
     # one row per member in the HPARAMS tab of `tensorboard --logdir SWEEP_DIR`
-    logger.hparams(cfg, final_metrics(summary))
+    logger.hparams(cfg, final_metrics(summary) | {k: v for k, v in extra.items() if isinstance(v, (int, float))})
     close_run(logger, summary, int(round(summary["t_final"] * 1000)))
     logger.close()
     write_json(run_dir / "summary.json", summary)
@@ -210,7 +214,7 @@ def _write_member(parent: Path, index: int, swept: dict, cfg: dict, problem, arr
     return {**swept, "status": status, "error_band_abs_max": band.get("abs_max"),
             "weight_gap_relative": summary["weight_gap_relative"],
             "critic_drift": (summary.get("weight_drift") or {}).get("critic"), "cost": summary["cost"],
-            "nfev": stats["nfev"], "wall_seconds": wall, "batch_size": batch, "run": run_dir.name}
+            "nfev": stats["nfev"], "wall_seconds": wall, "batch_size": batch, "run": run_dir.name, **extra}
 
 
 def run_group(cfgs: list[dict]) -> tuple[list[tuple], bool]:
@@ -320,9 +324,10 @@ def sweep(path: str | Path, out_dir: str | Path = "runs", batch: bool = True, lo
     if backend not in BACKENDS:
         raise ConfigError("", f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
     spec, members = load_sweep(path)
-    groups: dict[str, list[int]] = {}
+    groups: dict = {}
     for i, (_, cfg) in enumerate(members):
-        groups.setdefault(_structure_key(cfg) if batch else str(i), []).append(i)
+        # the seed draws what a batch shares (random centres and features, extrapolation points): one seed a batch
+        groups.setdefault((_structure_key(cfg), cfg["seed"]) if batch else str(i), []).append(i)
     index = list(groups.values())
     group_cfgs = [[members[i][1] for i in idx] for idx in index]
     problems = [build(cfgs) for cfgs in group_cfgs]  # any config error surfaces here, before a job starts

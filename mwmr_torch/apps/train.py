@@ -151,7 +151,7 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
 
     every_hist = histogram_every(len(times))
     if ck is None:
-        open_run(logger, cfg, L.task.error_dim, tracking)
+        open_run(logger, cfg, L.task.error_dim, tracking, problem.optimum is not None)
 
     # samples are evaluated in batches of rows (one evaluation per sample was the larger part of a
     # mild run), where the right-hand side stays the same between them: a batch of one without

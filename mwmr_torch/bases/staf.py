@@ -29,6 +29,8 @@ class StaFBasis(Basis):
         v2: v₂ ≥ 0 (how fast the offsets' scale saturates at 1/v₂).
     """
 
+    local = True  # one weight vector fits V* near the current state only (the bench scores it along the run)
+
     def __init__(self, offsets, dbar: float = 1e-5, v2: float = 1.0):
         super().__init__()
         d = torch.as_tensor(offsets, dtype=torch.float64)

@@ -90,7 +90,7 @@ SCHEMA: dict[str, Any] = {
               # staf: σᵢ = exp(xᵀ(x + ν(x)dᵢ)) − 1, ν = (xᵀx + d̄)/(1 + v₂xᵀx)
               "offsets": Key(None), "dbar": _pos(1e-5), "v2": _nonneg(1.0),
               # rbf: centres (a list, {grid: k, box: b} or {random: K, box: b}), one width
-              "centres": Key(None), "width": _pos(1.0), "normalized": Key(False, "bool"),
+              "centres": Key(None, "numbers_or_mapping"), "width": _pos(1.0), "normalized": Key(False, "bool"),
               "vanish": _c("product", "product", "subtract"),
               # hidden layers trained on δ² (slow time scale); lr: 0 keeps them fixed
               "train": {"lr": _nonneg(0.0), "every": _pos(1.0), "optimizer": _c("adam", "adam", "sgd"),
@@ -261,6 +261,9 @@ def _check(value, key: Key, p: tuple) -> None:
                 raise ConfigError(name, f"a mapping must be {{P: matrix}} (V₀ = eᵀPe), got keys {sorted(value)}")
             _check_numbers(value["P"], p + ("P",))
         elif value != "lqr":
+            _check_numbers(value, p)
+    elif kind == "numbers_or_mapping":  # a mapping is checked by the component that takes it
+        if not isinstance(value, dict):
             _check_numbers(value, p)
     elif kind == "params":
         for k in value:

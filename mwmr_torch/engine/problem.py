@@ -394,11 +394,47 @@ def initial_weights(value, basis: Basis, task, cost: Cost, cfg: dict, key: str) 
         if not torch.allclose(P, P.T):
             raise ConfigError(f"{key}.P", "must be symmetric")
     if not hasattr(basis, "exponents") and not hasattr(basis, "quadratic_index"):
-        raise ConfigError(key, "a quadratic start (P or lqr) needs a basis with e_i e_j terms (polynomial, quadratic_mlp)")
+        return fitted_quadratic_weights(basis, task, P.to(DTYPE), cfg, key)
     try:
         return quadratic_form_weights(basis, P.to(DTYPE))
     except ValueError as exc:
         raise ConfigError(key, str(exc)) from None
+
+
+#: points of the least-squares fit of a quadratic start on a basis without e_i e_j terms
+FIT_POINTS = 2048
+
+
+def fitted_quadratic_weights(basis: Basis, task, P: torch.Tensor, cfg: dict, key: str) -> torch.Tensor:
+    """The least-squares weights W with Wᵀφ(z) ≈ eᵀPe, for a basis without e_i e_j terms of its
+    own (RBF, StaF, MLP): fitted at 2,048 seeded points z = (e, x_r(0)), e uniform in the
+    box of ``critic.extrapolation.box`` (half-widths; where that box is over all of z, its
+    error part) — the region the learner is asked to know. The fit's relative rms error
+    is not zero: a start near, not at, V₀.
+
+    Args:
+        basis: the built basis.
+        task: the built task.
+        P: symmetric ``(n_e, n_e)``.
+        cfg: the member's config.
+        key: the config key, for messages.
+    """
+    ne = task.error_dim
+    raw = torch.as_tensor(cfg["critic"]["extrapolation"]["box"], dtype=DTYPE).reshape(-1)
+    box = raw.expand(ne) if raw.numel() == 1 else raw[:ne]
+    if box.numel() != ne or not bool((box > 0).all()):
+        raise ConfigError("critic.extrapolation.box", f"a fitted quadratic start needs {ne} positive half-widths")
+    g = torch.Generator().manual_seed(int(cfg["seed"]))
+    e = (2 * torch.rand(FIT_POINTS, ne, generator=g, dtype=DTYPE) - 1) * box
+    xr = task.reference.initial_state().to(DTYPE).expand(FIT_POINTS, -1) if task.reference_dim else e[:, :0]
+    z = torch.cat((e, xr), -1)
+    with torch.no_grad():
+        Phi = basis(z).to(DTYPE)
+        target = ((e @ P) * e).sum(-1, keepdim=True)
+        W = torch.linalg.lstsq(Phi, target, driver="gelsd").solution.reshape(-1)
+    if not bool(torch.isfinite(W).all()):
+        raise ConfigError(key, "the least-squares fit of eᵀPe on this basis failed (non-finite weights)")
+    return W
 
 
 def lqr_value(task, cost: Cost, cfg: dict, key: str):

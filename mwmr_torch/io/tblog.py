@@ -109,7 +109,7 @@ class RunLogger:
             encode = self._encoders[tags] = ScalarEncoder(tags)
         self._write(encode(values), step, walltime)
 
-    def layout(self, error_dim: int, tracking: bool) -> None:
+    def layout(self, error_dim: int, tracking: bool, optimal: bool = False) -> None:
         """Write the custom-scalars layout (TensorBoard's CUSTOM SCALARS tab): one multi-line
         chart per quantity instead of one chart per tag — every critic weight together, every
         actor weight, the errors, each q_i against its reference, the torques, the Bellman
@@ -118,6 +118,7 @@ class RunLogger:
         Args:
             error_dim: entries of the error e (the plant state size).
             tracking: whether the task tracks a reference (position and velocity halves).
+            optimal: whether the problem has a known optimum (V̂ − V* and û − u* charts).
         """
         k = error_dim // 2 if tracking else error_dim
         axes = [f"q{i + 1}" for i in range(k)]
@@ -132,16 +133,17 @@ class RunLogger:
             "critic": {"Ŵc: every weight": ["Multiline", [r"^critic/W\d+$"]],
                        "Bellman error δ, and its RMS at the extrapolation points":
                            ["Multiline", [r"^critic/bellman_error$", r"^critic/bellman_error_points_rms$"]],
-                       "‖Ŵc‖": ["Multiline", [r"^critic/weight_norm$"]],
-                       "V̂(x(t)) − V*(x(t)) (problems with a known optimum)": ["Multiline", [r"^critic/value_error$"]]},
+                       "‖Ŵc‖": ["Multiline", [r"^critic/weight_norm$"]]},
             "actor": {"Ŵa: every weight": ["Multiline", [r"^actor/W\d+$"]],
-                      "û − u* along the run (problems with a known optimum)": ["Multiline", [r"^actor/control_error\d+$"]],
                       "‖Ŵc − Ŵa‖": ["Multiline", [r"^actor/weight_gap$"]]},
             "tracking": tracking_charts,
             "control": {"plant input τ": ["Multiline", [r"^control/tau\d+$"]],
                         "learner input u (with probing)": ["Multiline", [r"^control/u\d+$"]]},
             "cost": {"∫U dt": ["Multiline", [r"^cost/accumulated$"]]},
         }
+        if optimal:
+            charts["critic"]["V̂(x(t)) − V*(x(t))"] = ["Multiline", [r"^critic/value_error$"]]
+            charts["actor"]["û − u*(x(t))"] = ["Multiline", [r"^actor/control_error\d+$"]]
         self._write(custom_scalars(charts))
 
     def text(self, tag: str, body: str, step: int = 0) -> None:
@@ -250,7 +252,7 @@ def histogram_every(samples: int) -> int:
     return max(1, samples // HISTOGRAMS)
 
 
-def open_run(logger: RunLogger, cfg: dict, error_dim: int, tracking: bool) -> None:
+def open_run(logger: RunLogger, cfg: dict, error_dim: int, tracking: bool, optimal: bool = False) -> None:
     """What every run's event file starts with: the custom-scalars layout and the resolved
     config as text.
 
@@ -259,8 +261,9 @@ def open_run(logger: RunLogger, cfg: dict, error_dim: int, tracking: bool) -> No
         cfg: the resolved config.
         error_dim: entries of the error e.
         tracking: whether the task tracks a reference.
+        optimal: whether the problem has a known optimum.
     """
-    logger.layout(error_dim, tracking)
+    logger.layout(error_dim, tracking, optimal)
     logger.text("config", dump(cfg))
 
 

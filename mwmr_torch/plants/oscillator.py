@@ -26,6 +26,10 @@ class OscillatorPlant(ControlAffinePlant):
     #: the cost V* is optimal for: U = xᵀQx + uᵀRu
     optimal_cost = {"Q": [[0.0, 0.0], [0.0, 1.0]], "R": [[1.0]]}
 
+    def __init__(self):
+        super().__init__()
+        self.register_buffer("G", torch.tensor([[0.0], [3.0]], dtype=torch.float64))
+
     def f(self, x: torch.Tensor) -> torch.Tensor:
         """Drift.
 
@@ -42,7 +46,7 @@ class OscillatorPlant(ControlAffinePlant):
         Args:
             x: state, ``(B, 2)``.
         """
-        return x.new_tensor([[0.0], [3.0]]).expand(x.shape[0], -1, -1)
+        return self.G.expand(x.shape[0], -1, -1)
 
     @staticmethod
     def optimal_value(x: torch.Tensor) -> torch.Tensor:

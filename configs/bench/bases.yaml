@@ -1,0 +1,32 @@
+# The basis bench: every basis on every problem with a known optimum (mwmr-torch bench).
+# Each problem's config is run with the basis entry's overrides; the problem's gains are kept,
+# and its start is a quadratic V₀ ({P: …}: exact on polynomial bases, a least-squares fit on
+# the others). Results and timings: docs/BASES.md.
+name: bases
+problems:
+  # the same start V₀ = xᵀx on every basis (on a polynomial basis its exact weights, else a
+  # least-squares fit): the configs' own W0 = 1 means a different V₀ on every basis
+  vl2010: {config: ../vl2010_nonlinear_extrapolation.yaml, set: {critic.W0: {P: 1.0}, actor.W0: {P: 1.0}}}
+  vrabie2009: {config: ../vrabie2009.yaml, set: {critic.W0: {P: 1.0}, actor.W0: {P: 1.0}}}
+  oscillator: ../oscillator.yaml     # its own start V₀ = x1² + 0.5x2² (u = −1.5x2 stabilizes)
+  f16: {config: ../vl2010_linear_f16_extrapolation.yaml, set: {critic.W0: {P: 1.0}, actor.W0: {P: 1.0}}}
+bases:
+  poly2: {basis: {kind: polynomial, degrees: [2]}}
+  # deliberately short: x1², x1x2 and no x2² (so no quadratic start either: every weight 1)
+  poly2_short: {basis: {kind: polynomial, exponents: [[2, 0], [1, 1]]}, critic: {W0: 1.0}, actor: {W0: 1.0}}
+  poly24: {basis: {kind: polynomial, degrees: [2, 4]}}
+  poly246: {basis: {kind: polynomial, degrees: [2, 4, 6]}}
+  rbf9: {basis: {kind: rbf, centres: {grid: 3, box: 1.0}, width: 0.75}}
+  rbf25: {basis: {kind: rbf, centres: {grid: 5, box: 1.0}, width: 0.5}}
+  mlp8: {basis: {kind: mlp, size: 8, widths: [16]}}
+  staf3:
+    basis: {kind: staf, offsets: [[0.0, 0.7], [0.6062, -0.35], [-0.6062, -0.35]], dbar: 1.0e-5, v2: 1.0}
+    critic: {extrapolation: {sampler: state, box: 2.1, spread: {dbar: 1.0e-5, v2: 1.0}, resample: true}}
+seeds: [0]
+set:
+  # a regulation run from |x0| ≤ 1 whose state leaves |x| ≤ 100 has diverged: stop it there (with the 1e6
+  # default, and 1000, a short basis run crawled on for many minutes with ever smaller steps)
+  solver.blowup: 100.0
+  # every cell is a structure of its own: compiling each (~40 s cold here) costs more than
+  # stepping it eagerly (~5–15 s a cell); see docs/BASES.md
+  solver.compile: false

@@ -1,0 +1,376 @@
+"""``mwmr-torch bench SUITE.yaml``: which basis learns the optimal controller on which problem.
+
+A suite names problems and bases; every cell (problem × basis × seed) is that problem's config
+with the basis entry's overrides applied, run through the sweep machinery (cells that differ
+only in per-member keys run as one batch; ``--backend ray`` sends the batches to Ray) and
+scored against the problem's known optimum (:mod:`mwmr_torch.tasks.optimum`)::
+
+    name: bases
+    problems:            # name: a config file (relative to the suite) or {config, set, region}
+      vl2010: ../vl2010_nonlinear_extrapolation.yaml
+      oscillator: {config: ../oscillator.yaml, set: {duration: 20.0}, region: 1.0}
+    bases:               # name: overrides for every problem (the basis section replaced whole)
+      quad: {basis: {kind: polynomial, degrees: [2]}}
+      rbf9: {basis: {kind: rbf, centres: {grid: 3, box: 1.0}}, critic: {W0: {P: 1.0}}}
+    seeds: [0]           # optional
+    set: {}              # optional, applied to every cell last
+
+Overrides are applied in the order problem ``set``, basis entry, suite ``set``, seed; a
+basis entry's ``basis`` replaces the problem's whole basis section, its other keys merge.
+
+Scores of a cell (``bench.csv``, ``bench.md``, ``bench.json``, one row per cell; the HPARAMS
+tab of ``tensorboard --logdir BENCH_DIR`` one row per cell, as ``bench/…``):
+
+* ``cost_ratio``: the frozen final actor's cost from x0 / V*(x0) (``evaluate``'s rule for
+  the horizon), or / the LQR's cost where the problem is scored against its LQR;
+* ``value_error``: rms |V̂ − V*| / rms V* over the problem's region (``region``: half-widths
+  of a box, default ‖x0‖∞; a 41×41 grid in two dimensions, 4,096 seeded uniform points
+  otherwise) with the final Ŵc — or, for a basis whose approximation is local (StaF,
+  ``local = True``), along the learning trajectory with Ŵc(t) at x(t) after the first tenth
+  of the run (the start's weights are not the basis' doing; ``value_error_on`` says which);
+* ``online_cost_ratio``: the learning run's own ∫U dt (probing included) / V*(x0);
+* ``bellman_error``: rms δ over the last third of the run;
+* ``terms``, ``wall_seconds`` (the batch's, for a batched cell), ``nfev``, ``status``, ``run_dir``.
+
+A cell that diverges is a row with its status. A completed cell with cost_ratio < 0.999 would
+mean a wrong evaluator or a wrong V*; ``bench.md`` flags any.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from ..core.config import DEFAULTS, ConfigError, load, parse_yaml
+from ..core.values import DTYPE, vector
+from ..engine.problem import build
+from ..io.rundir import new_run_dir, versions, write_json
+from .evaluate import lqr_scores, optimal_scores
+from .sweep import BACKENDS, _local_jobs, _ray_jobs, _structure_key, _write_member, _yaml, safe_name
+
+SUITE_KEYS = {"name", "problems", "bases", "seeds", "set"}
+PROBLEM_KEYS = {"config", "set", "region"}
+COLUMNS = ("problem", "basis", "seed", "status", "reason", "terms", "cost_ratio", "value_error", "value_error_on",
+           "online_cost_ratio", "bellman_error", "wall_seconds", "nfev", "batch_size", "run_dir")
+#: a completed cell below this ratio means the evaluator (or V*) is wrong
+FLOOR = 0.999
+GRID_2D = 41
+RANDOM_POINTS = 4096
+
+
+def _mapping(value, key: str) -> dict:
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise ConfigError(key, "must be a mapping")
+    return value
+
+
+def _sets(overrides: dict, defaults=DEFAULTS, prefix: str = "") -> list[str]:
+    """``key=value`` strings from a nested mapping: nested mappings merge key by key where
+    the schema has a section there; anything else (a whole ``basis`` section, W0: {P: …}) is one
+    value."""
+    out = []
+    for k, v in overrides.items():
+        key = f"{prefix}{k}"
+        sub = defaults.get(k) if isinstance(defaults, dict) else None
+        if isinstance(v, dict) and isinstance(sub, dict) and key != "basis":
+            out += _sets(v, sub, key + ".")
+        else:
+            out.append(f"{key}={_yaml(v)}")
+    return out
+
+
+def load_suite(path: str | Path) -> tuple[dict, list[dict]]:
+    """Read a bench suite and expand it into cells.
+
+    Args:
+        path: the suite YAML file.
+
+    Returns:
+        (the suite spec, ``[{problem, basis, seed, cfg, region, error}, ...]`` in problem, basis,
+        seed order; a cell whose config is invalid — a basis that does not fit a problem's
+        dimension, say — has ``cfg`` None and the message in ``error``).
+
+    Raises:
+        ConfigError: a malformed suite.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError("", f"bench suite not found: {path}")
+    try:
+        spec = parse_yaml(path.read_text()) or {}
+    except Exception as exc:  # yaml errors
+        raise ConfigError("", f"{path} is not valid YAML: {str(exc).splitlines()[0]}") from None
+    if not isinstance(spec, dict):
+        raise ConfigError("", f"{path} must hold a mapping")
+    unknown = set(spec) - SUITE_KEYS
+    if unknown:
+        raise ConfigError(f"bench.{sorted(unknown)[0]}", f"unknown suite key; known: {', '.join(sorted(SUITE_KEYS))}")
+    problems, bases = _mapping(spec.get("problems"), "bench.problems"), _mapping(spec.get("bases"), "bench.bases")
+    if not problems or not bases:
+        raise ConfigError("bench.problems" if not problems else "bench.bases", "needs at least one entry")
+    seeds = spec.get("seeds") or [None]
+    if not isinstance(seeds, list) or not all(s is None or (isinstance(s, int) and not isinstance(s, bool)) for s in seeds):
+        raise ConfigError("bench.seeds", "must be a list of integers")
+    every = _sets(_mapping(spec.get("set"), "bench.set"))
+    cells = []
+    for pname, entry in problems.items():
+        entry = {"config": entry} if isinstance(entry, str) else entry
+        if not isinstance(entry, dict) or "config" not in entry or set(entry) - PROBLEM_KEYS:
+            raise ConfigError(f"bench.problems.{pname}", "must be a config file or {config: FILE, set: {…}, region: b}")
+        file = (path.parent / str(entry["config"])).resolve()
+        if not file.is_file():
+            raise ConfigError(f"bench.problems.{pname}", f"config not found: {file}")
+        pset = _sets(_mapping(entry.get("set"), f"bench.problems.{pname}.set"))
+        for bname, over in bases.items():
+            if not isinstance(over, dict) or "basis" not in over or not isinstance(over["basis"], dict):
+                raise ConfigError(f"bench.bases.{bname}", "must be a mapping with at least a basis section")
+            for seed in seeds:
+                sets = pset + _sets(over) + every + ([f"seed={seed}"] if seed is not None else [])
+                cell = {"problem": pname, "basis": bname, "seed": seed, "cfg": None, "region": None, "error": None}
+                try:
+                    cfg = load(file, sets)
+                except ConfigError as exc:
+                    cells.append(dict(cell, error=str(exc)))
+                    continue
+                cfg["plugin_path"] = list(dict.fromkeys(cfg["plugin_path"] + [str(path.parent.resolve())]))
+                cfg["name"] = safe_name(f"{pname}-{bname}")
+                region = entry.get("region")
+                if region is None:
+                    x0 = cfg["plant"]["x0"]
+                    region = max(abs(float(v)) for v in x0) if x0 else 1.0
+                cells.append(dict(cell, seed=cfg["seed"], cfg=cfg, region=region))
+    return dict(spec, name=str(spec.get("name") or path.stem)), cells
+
+
+def evaluation_points(n: int, region, seed: int = 0) -> torch.Tensor:
+    """The fixed evaluation set of a problem's region: a 41×41 grid for n = 2 (61 points
+    on a line for n = 1), else 4,096 seeded uniform points, ``(M, n)``.
+
+    Args:
+        n: the state dimension.
+        region: the box half-widths (a number or n of them).
+        seed: the draw's seed (n > 2).
+    """
+    b = vector(region, n, "bench.problems.region")
+    if not bool((b > 0).all()):
+        raise ConfigError("bench.problems.region", "half-widths must be positive")
+    if n <= 2:
+        axis = torch.linspace(-1, 1, GRID_2D if n == 2 else 61, dtype=DTYPE)
+        unit = torch.stack(torch.meshgrid(*[axis] * n, indexing="ij"), -1).reshape(-1, n)
+    else:
+        g = torch.Generator().manual_seed(seed)
+        unit = 2 * torch.rand(RANDOM_POINTS, n, generator=g, dtype=DTYPE) - 1
+    return unit * b
+
+
+def _rms(v) -> float:
+    v = np.asarray(v, dtype=np.float64)
+    return float(np.sqrt(np.mean(v * v))) if v.size else float("nan")
+
+
+def score_cell(cell: dict, run_dir: Path, summary: dict, arrays: dict) -> dict:
+    """Score one finished cell (see the module) and write its ``evaluation.json``.
+
+    Args:
+        cell: the cell (its config and region).
+        run_dir: its run folder.
+        summary: its summary.
+        arrays: its recorded samples (time first, one member).
+    """
+    cfg = cell["cfg"]
+    problem = build([cfg])
+    L = problem.learner
+    t, delta = arrays["t"], arrays["delta"][:, 0]
+    late = t >= t[-1] * 2 / 3 - 1e-9
+    out = {"terms": L.basis.size, "cost_ratio": None, "value_error": None, "value_error_on": None,
+           "online_cost_ratio": None, "bellman_error": _rms(delta[late])}
+    if summary["status"] != "completed":
+        return out
+    Wa = torch.as_tensor(summary["actor_weights"], dtype=problem.y0.dtype)
+    Wc = torch.as_tensor(summary["critic_weights"], dtype=problem.y0.dtype)
+    duration = float(cfg["duration"])
+    if problem.optimum is not None:
+        ev = optimal_scores(problem, Wa, duration)
+        V0 = ev["optimal"]["cost"]
+        out["cost_ratio"] = ev["ratio"]
+        out["online_cost_ratio"] = summary["cost"] / V0 if V0 > 0 else None
+        with torch.no_grad():
+            if getattr(L.basis, "local", False):  # after the first tenth: the start's weights are not the basis' fault
+                after = t >= t[-1] / 10 - 1e-9
+                x = torch.as_tensor(arrays["x"][after, 0], dtype=DTYPE)
+                out["value_error"] = _rms(arrays["value_error"][after, 0]) / _rms(problem.optimum.value(x).numpy())
+                out["value_error_on"] = "trajectory"
+            else:
+                xs = evaluation_points(L.plant.state_dim, cell["region"], cfg["seed"]).to(problem.y0)
+                V_hat = L.basis(L.task.z(xs, xs[:, :0])) @ Wc
+                V = problem.optimum.value(xs)
+                out["value_error"] = _rms((V_hat - V).cpu().numpy()) / _rms(V.cpu().numpy())
+                out["value_error_on"] = "region"
+        evaluation = {"run": run_dir.name, **ev}
+    elif cfg["plant"]["kind"] == "mecanum3" and cfg["task"]["kind"] == "tracking":
+        from .evaluate import policy_scores
+
+        learned, lqr = policy_scores(problem, Wa, duration), lqr_scores(problem, duration)
+        out["cost_ratio"] = learned["cost"] / lqr["cost"]
+        evaluation = {"run": run_dir.name, "duration": duration, "learned": learned, "lqr": lqr,
+                      "ratio": out["cost_ratio"]}
+    else:
+        evaluation = {"run": run_dir.name, "duration": duration, "note": problem.optimum_note}
+    write_json(run_dir / "evaluation.json", evaluation)
+    return out
+
+
+def bench(path: str | Path, out_dir: str | Path = "runs", log=print, backend: str = "local",
+          address: str | None = None, progress: bool | None = None) -> Path:
+    """Run a bench suite; returns its folder ``OUT/<name>-<time>/``.
+
+    Args:
+        path: the suite YAML file.
+        out_dir: parent of the bench folder.
+        log: where progress lines go.
+        backend: ``"local"`` or ``"ray"``.
+        address: Ray cluster address (``ray`` backend; None starts a local instance).
+        progress: a progress bar over the cells (None: only on a terminal).
+
+    Raises:
+        ConfigError: a malformed suite or an invalid cell, before anything runs.
+    """
+    if backend not in BACKENDS:
+        raise ConfigError("", f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
+    spec, cells = load_suite(path)
+    for c in cells:  # a cell that does not build is a row saying why, not the end of the bench
+        if c["cfg"] is not None:
+            try:
+                if build([c["cfg"]]).trainer is not None:
+                    raise ConfigError("basis.train.lr", "benches keep the hidden layers fixed")
+            except ConfigError as exc:
+                c["error"] = str(exc)
+        if c["error"] is not None:
+            log(f"cell {c['problem']} × {c['basis']}: invalid: {c['error']}")
+    valid = [i for i, c in enumerate(cells) if c["error"] is None]
+    if not valid:
+        raise ConfigError("bench", f"no cell of {path} builds: " + cells[0]["error"])
+    groups: dict = {}
+    for i in valid:
+        # one seed a batch: the seed draws what a batch shares (random centres, features, points)
+        groups.setdefault((_structure_key(cells[i]["cfg"]), cells[i]["seed"]), []).append(i)
+    index = list(groups.values())
+    group_cfgs = [[cells[i]["cfg"] for i in idx] for idx in index]
+    problems = [build(cfgs) for cfgs in group_cfgs]
+    log(f"{len(valid)} cell(s) in {len(index)} batch(es)" + (f", {len(cells) - len(valid)} invalid" if len(valid) < len(cells) else ""))
+    t0 = time.perf_counter()
+    jobs = _local_jobs(group_cfgs, log) if backend == "local" else _ray_jobs(group_cfgs, log, address)
+    bench_dir = new_run_dir(out_dir, spec["name"])
+    rows = [None if c["error"] is None else {"problem": c["problem"], "basis": c["basis"], "seed": c["seed"],
+                                             "status": "invalid", "reason": c["error"]} for c in cells]
+    bar = tqdm(total=len(valid), unit="cell", desc=spec["name"], disable=progress is False if progress is not None else None)
+    for g, (results, reran) in jobs:
+        for (arrays, fate, stats, wall, b, size), i in zip(results, index[g]):
+            cell = cells[i]
+            p = problems[g] if not reran else build([cell["cfg"]])
+            scores = {}
+
+            def score(run_dir, summary, member_arrays, _cell=cell):
+                scores.update(score_cell(_cell, run_dir, summary, member_arrays))
+                return {f"bench/{k}": v for k, v in scores.items() if isinstance(v, (int, float)) and v is not None}
+
+            label = safe_name(f"{cell['problem']}-{cell['basis']}-seed{cell['seed']}")
+            row = _write_member(bench_dir, i, {}, cell["cfg"], p, arrays, fate, stats, wall, b, size, score, label)
+            rows[i] = {"problem": cell["problem"], "basis": cell["basis"], "seed": cell["seed"], "status": row["status"],
+                       "reason": fate[1], **scores, "wall_seconds": wall, "nfev": row["nfev"], "batch_size": size,
+                       "run_dir": row["run"]}
+            bar.update(1)
+            ratio = rows[i].get("cost_ratio")
+            bar.set_postfix_str(f"{cell['problem']}×{cell['basis']} {row['status']}"
+                                + (f" ratio {ratio:.4f}" if isinstance(ratio, float) else ""), refresh=False)
+    bar.close()
+    write_tables(bench_dir, spec, rows, time.perf_counter() - t0)
+    return bench_dir
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, float):
+        return "inf" if math.isinf(v) else f"{v:.6g}"
+    return str(v)
+
+
+def _mean(values) -> float | None:
+    vals = [v for v in values if isinstance(v, (int, float)) and v is not None]
+    return float(np.mean(vals)) if vals else None
+
+
+def write_tables(bench_dir: Path, spec: dict, rows: list[dict], wall: float) -> None:
+    """``bench.csv``, ``bench.json``, ``bench.md`` and ``bench.png`` (heat map of cost_ratio).
+
+    Args:
+        bench_dir: the bench folder.
+        spec: the suite.
+        rows: one row per cell.
+        wall: the bench's wall seconds.
+    """
+    with open(bench_dir / "bench.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(COLUMNS), extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    write_json(bench_dir / "bench.json", {"suite": spec, "rows": rows, "wall_seconds": wall, "versions": versions()})
+    problems = list(dict.fromkeys(r["problem"] for r in rows))
+    bases = list(dict.fromkeys(r["basis"] for r in rows))
+    grid = {(r["problem"], r["basis"]): [] for r in rows}
+    terms = {}
+    for r in rows:
+        grid[(r["problem"], r["basis"])].append(r.get("cost_ratio") if r["status"] == "completed" else None)
+        terms[(r["problem"], r["basis"])] = r.get("terms")
+    lines = [f"# bench {spec['name']}", "", f"{len(rows)} cell(s), {wall:.0f} s wall.", "",
+             "cost_ratio (mean over seeds; – where no seed completed), terms in brackets:", "",
+             "| problem | " + " | ".join(bases) + " |", "|---|" + "---|" * len(bases)]
+    for p in problems:
+        cells = [(_fmt(_mean(grid.get((p, b), []))) + f" ({terms.get((p, b))})") if (p, b) in grid else "" for b in bases]
+        lines.append(f"| {p} | " + " | ".join(cells) + " |")
+    low = [r for r in rows if r["status"] == "completed" and isinstance(r.get("cost_ratio"), float)
+           and r["cost_ratio"] < FLOOR]
+    if low:
+        lines += ["", f"**Warning**: {len(low)} completed cell(s) have cost_ratio < {FLOOR} — a policy cannot beat V*: "
+                      "check the problem's optimum and its cost: " + ", ".join(f"{r['problem']}×{r['basis']}" for r in low)]
+    lines += ["", "| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
+    lines += ["| " + " | ".join(_fmt(r.get(k)) for k in COLUMNS) + " |" for r in rows]
+    (bench_dir / "bench.md").write_text("\n".join(lines) + "\n")
+    _heat_map(bench_dir, problems, bases, grid)
+
+
+def _heat_map(bench_dir: Path, problems: list, bases: list, grid: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    M = np.full((len(problems), len(bases)), np.nan)
+    for i, p in enumerate(problems):
+        for j, b in enumerate(bases):
+            m = _mean(grid.get((p, b), []))
+            M[i, j] = m if m is not None and math.isfinite(m) else np.nan
+    excess = np.log10(np.clip(M - 1, 1e-6, None))  # how far above V*: 1e-6 … 1e+1
+    fig, ax = plt.subplots(figsize=(1.6 + 1.3 * len(bases), 1.2 + 0.6 * len(problems)), constrained_layout=True)
+    im = ax.imshow(excess, cmap="viridis_r", vmin=-6, vmax=1, aspect="auto")
+    for i in range(len(problems)):
+        for j in range(len(bases)):
+            ax.text(j, i, "–" if np.isnan(M[i, j]) else f"{M[i, j]:.4g}", ha="center", va="center", fontsize=8,
+                    color="white" if np.isnan(excess[i, j]) or excess[i, j] > -2.5 else "black")
+    ax.set_xticks(range(len(bases)), bases, rotation=30, ha="right")
+    ax.set_yticks(range(len(problems)), problems)
+    fig.colorbar(im, ax=ax, label="log10(cost_ratio − 1)")
+    ax.set_title("cost ratio: frozen learned actor / optimum")
+    fig.savefig(bench_dir / "bench.png", dpi=110)
+    plt.close(fig)
+
+
+__all__ = ["bench", "evaluation_points", "load_suite", "score_cell", "write_tables"]

@@ -1,0 +1,104 @@
+"""``mwmr-torch bench`` end to end on a tiny suite: a built-in problem and a plugin problem
+(plugin plant with optimal_value and plugin λ_M²), polynomial, StaF and a short basis."""
+import csv
+import json
+
+import pytest
+from conftest import CONFIGS, cli
+from test_known_optima import PLUGIN, PLUGIN_CONFIG
+
+SUITE = f"""
+name: tiny
+problems:
+  vl2010: {{config: {CONFIGS / 'vl2010_nonlinear_extrapolation.yaml'}, set: {{duration: 8.0}}}}
+  cubic: cubic.yaml
+bases:
+  poly2: {{basis: {{kind: polynomial, degrees: [2]}}}}
+  short: {{basis: {{kind: polynomial, exponents: [[2, 0], [1, 1]]}}}}
+  staf3:
+    basis: {{kind: staf, offsets: [[0.0, 0.7], [0.6062, -0.35], [-0.6062, -0.35]]}}
+    critic: {{extrapolation: {{sampler: state, box: 2.1, spread: {{dbar: 1.0e-5, v2: 1.0}}, resample: true}}}}
+seeds: [0]
+set: {{solver.compile: false, solver.blowup: 100.0, logging.every: 0.2}}
+"""
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    d = tmp_path_factory.mktemp("bench")
+    (d / "cubic.py").write_text(PLUGIN)
+    (d / "cubic.yaml").write_text(PLUGIN_CONFIG)
+    (d / "tiny.yaml").write_text(SUITE)
+    r = cli("bench", str(d / "tiny.yaml"), "--out", str(d / "out"), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    (bench_dir,) = (d / "out").iterdir()
+    return bench_dir, r
+
+
+def test_bench_writes_its_tables_and_one_row_per_cell(tiny):
+    bench_dir, r = tiny
+    for f in ("bench.csv", "bench.md", "bench.json", "bench.png"):
+        assert (bench_dir / f).is_file(), f
+    rows = {(x["problem"], x["basis"]): x for x in json.loads((bench_dir / "bench.json").read_text())["rows"]}
+    assert len(rows) == 6
+    with open(bench_dir / "bench.csv") as fh:
+        head = next(csv.reader(fh))
+    for col in ("problem", "basis", "seed", "status", "terms", "cost_ratio", "value_error", "online_cost_ratio",
+                "bellman_error", "wall_seconds", "nfev", "run_dir"):
+        assert col in head
+    assert "| vl2010 |" in (bench_dir / "bench.md").read_text() and str(bench_dir) in r.stdout
+
+
+def _rows(bench_dir):
+    return {(x["problem"], x["basis"]): x for x in json.loads((bench_dir / "bench.json").read_text())["rows"]}
+
+
+def test_exact_bases_reach_the_optimum_and_nothing_beats_it(tiny):
+    rows = _rows(tiny[0])
+    for problem in ("vl2010", "cubic"):
+        row = rows[(problem, "poly2")]
+        assert row["status"] == "completed"
+        assert 0.999 <= row["cost_ratio"] <= 1.005, row
+        assert row["value_error"] < 1e-3 and row["value_error_on"] == "region"
+        assert row["online_cost_ratio"] > 1.0  # learning from a wrong start costs more than V*
+    assert rows[("cubic", "poly2")]["terms"] == 1 and rows[("vl2010", "poly2")]["terms"] == 3
+    for row in rows.values():
+        if row["status"] == "completed" and row.get("cost_ratio") is not None:
+            assert row["cost_ratio"] >= 0.999, row
+
+
+def test_a_diverging_cell_and_a_cell_that_does_not_fit_are_rows(tiny):
+    rows = _rows(tiny[0])
+    short = rows[("vl2010", "short")]
+    assert short["status"] == "diverged" and short["cost_ratio"] is None and "blowup" in short["reason"]
+    bad = rows[("cubic", "staf3")]  # 2-D offsets on a 1-D plant
+    assert bad["status"] == "invalid" and "basis.offsets" in bad["reason"]
+    assert "invalid" in tiny[1].stderr
+
+
+def test_staf_is_scored_along_its_trajectory_and_every_cell_has_an_hparams_row(tiny):
+    bench_dir = tiny[0]
+    rows = _rows(bench_dir)
+    staf = rows[("vl2010", "staf3")]
+    assert staf["status"] == "completed" and staf["value_error_on"] == "trajectory" and staf["terms"] == 3
+    for row in rows.values():
+        if row["status"] == "invalid":
+            continue
+        run = bench_dir / row["run_dir"]
+        events = b"".join(p.read_bytes() for p in run.glob("events.out.tfevents.*"))
+        assert b"_hparams_/session_start_info" in events and b"bench/bellman_error" in events, row["run_dir"]
+        if row["status"] == "completed":
+            assert b"bench/cost_ratio" in events
+            assert json.loads((run / "evaluation.json").read_text())["ratio"] == pytest.approx(row["cost_ratio"])
+
+
+def test_ray_backend_gives_the_local_cells(tiny, tmp_path):
+    pytest.importorskip("ray")
+    suite = SUITE.replace("  cubic: cubic.yaml\n", "").split("  short:")[0] + "seeds: [0]\n" + SUITE.split("seeds: [0]\n")[1]
+    (tmp_path / "ray.yaml").write_text(suite)
+    r = cli("bench", str(tmp_path / "ray.yaml"), "--out", str(tmp_path / "out"), "--backend", "ray", "--no-progress")
+    assert r.returncode == 0, r.stderr
+    (bench_dir,) = (tmp_path / "out").iterdir()
+    (row,) = _rows(bench_dir).values()
+    local = _rows(tiny[0])[("vl2010", "poly2")]
+    assert row["cost_ratio"] == pytest.approx(local["cost_ratio"], rel=1e-12) and row["nfev"] == local["nfev"]
