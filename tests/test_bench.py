@@ -102,3 +102,24 @@ def test_ray_backend_gives_the_local_cells(tiny, tmp_path):
     (row,) = _rows(bench_dir).values()
     local = _rows(tiny[0])[("vl2010", "poly2")]
     assert row["cost_ratio"] == pytest.approx(local["cost_ratio"], rel=1e-12) and row["nfev"] == local["nfev"]
+
+
+def test_a_batch_past_the_budget_is_stopped_and_is_a_timeout_row(tmp_path):
+    suite = f"""
+name: budget
+problems:
+  vl2010: {CONFIGS / 'vl2010_nonlinear_extrapolation.yaml'}
+bases:
+  poly2: {{basis: {{kind: polynomial, degrees: [2]}}}}
+set: {{solver.compile: false, duration: 1000.0}}
+budget: 2
+"""
+    (tmp_path / "b.yaml").write_text(suite)
+    r = cli("bench", str(tmp_path / "b.yaml"), "--out", str(tmp_path / "out"), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    (bench_dir,) = (tmp_path / "out").iterdir()
+    (row,) = _rows(bench_dir).values()
+    assert row["status"] == "timeout" and "budget of 2 s" in row["reason"]
+    (tmp_path / "c.yaml").write_text(suite.replace("budget: 2", "budget: -1"))
+    r = cli("bench", str(tmp_path / "c.yaml"), "--out", str(tmp_path / "out2"))
+    assert r.returncode == 2 and "bench.budget" in r.stderr and not (tmp_path / "out2").exists()

@@ -30,3 +30,5 @@ set:
   # every cell is a structure of its own: compiling each (~40 s cold here) costs more than
   # stepping it eagerly (~5–15 s a cell); see docs/BASES.md
   solver.compile: false
+# a batch still running after this many wall seconds is stopped: its cells are `timeout` rows
+budget: 240

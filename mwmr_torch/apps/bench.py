@@ -14,6 +14,7 @@ scored against the problem's known optimum (:mod:`mwmr_torch.tasks.optimum`)::
       rbf9: {basis: {kind: rbf, centres: {grid: 3, box: 1.0}}, critic: {W0: {P: 1.0}}}
     seeds: [0]           # optional
     set: {}              # optional, applied to every cell last
+    budget: 300          # optional: wall seconds a batch of cells may take (local backend)
 
 Overrides are applied in the order problem ``set``, basis entry, suite ``set``, seed; a
 basis entry's ``basis`` replaces the problem's whole basis section, its other keys merge.
@@ -32,7 +33,10 @@ tab of ``tensorboard --logdir BENCH_DIR`` one row per cell, as ``bench/…``):
 * ``bellman_error``: rms δ over the last third of the run;
 * ``terms``, ``wall_seconds`` (the batch's, for a batched cell), ``nfev``, ``status``, ``run_dir``.
 
-A cell that diverges is a row with its status. A completed cell with cost_ratio < 0.999 would
+A cell that diverges is a row with its status. With ``budget``, each batch runs in a process of
+its own (local backend) and one that is still running after ``budget`` wall seconds is stopped:
+its cells are rows with status ``timeout`` (an adaptive step that crawls towards a blow-up
+never reaches ``solver.blowup``; this is what ends it). Ray jobs are not budgeted. A completed cell with cost_ratio < 0.999 would
 mean a wrong evaluator or a wrong V*; ``bench.md`` flags any.
 """
 from __future__ import annotations
@@ -52,9 +56,9 @@ from ..core.values import DTYPE, vector
 from ..engine.problem import build
 from ..io.rundir import new_run_dir, versions, write_json
 from .evaluate import lqr_scores, optimal_scores
-from .sweep import BACKENDS, _local_jobs, _ray_jobs, _structure_key, _write_member, _yaml, safe_name
+from .sweep import BACKENDS, _local_jobs, _ray_jobs, _structure_key, _write_member, _yaml, run_group, safe_name
 
-SUITE_KEYS = {"name", "problems", "bases", "seeds", "set"}
+SUITE_KEYS = {"name", "problems", "bases", "seeds", "set", "budget"}
 PROBLEM_KEYS = {"config", "set", "region"}
 COLUMNS = ("problem", "basis", "seed", "status", "reason", "terms", "cost_ratio", "value_error", "value_error_on",
            "online_cost_ratio", "bellman_error", "wall_seconds", "nfev", "batch_size", "run_dir")
@@ -267,12 +271,29 @@ def bench(path: str | Path, out_dir: str | Path = "runs", log=print, backend: st
     problems = [build(cfgs) for cfgs in group_cfgs]
     log(f"{len(valid)} cell(s) in {len(index)} batch(es)" + (f", {len(cells) - len(valid)} invalid" if len(valid) < len(cells) else ""))
     t0 = time.perf_counter()
-    jobs = _local_jobs(group_cfgs, log) if backend == "local" else _ray_jobs(group_cfgs, log, address)
+    budget = spec.get("budget")
+    if budget is not None and not (isinstance(budget, (int, float)) and not isinstance(budget, bool) and budget > 0):
+        raise ConfigError("bench.budget", f"must be a positive number of seconds, got {budget!r}")
+    if backend == "ray":
+        jobs = _ray_jobs(group_cfgs, log, address)
+    else:
+        jobs = _local_jobs(group_cfgs, log) if budget is None else _budgeted_jobs(group_cfgs, log, float(budget))
     bench_dir = new_run_dir(out_dir, spec["name"])
     rows = [None if c["error"] is None else {"problem": c["problem"], "basis": c["basis"], "seed": c["seed"],
                                              "status": "invalid", "reason": c["error"]} for c in cells]
     bar = tqdm(total=len(valid), unit="cell", desc=spec["name"], disable=progress is False if progress is not None else None)
-    for g, (results, reran) in jobs:
+    for g, job in jobs:
+        if isinstance(job, str):  # past the budget, or the batch's process failed
+            for i in index[g]:
+                c = cells[i]
+                timeout = job == "timeout"
+                rows[i] = {"problem": c["problem"], "basis": c["basis"], "seed": c["seed"],
+                           "status": "timeout" if timeout else "error",
+                           "reason": f"its batch ran past the budget of {budget:g} s and was stopped" if timeout else job,
+                           "wall_seconds": float(budget) if timeout else None, "batch_size": len(index[g])}
+                bar.update(1)
+            continue
+        results, reran = job
         for (arrays, fate, stats, wall, b, size), i in zip(results, index[g]):
             cell = cells[i]
             p = problems[g] if not reran else build([cell["cfg"]])
@@ -294,6 +315,44 @@ def bench(path: str | Path, out_dir: str | Path = "runs", log=print, backend: st
     bar.close()
     write_tables(bench_dir, spec, rows, time.perf_counter() - t0)
     return bench_dir
+
+
+def _run_group_into(queue, cfgs):
+    try:
+        queue.put(("ok", run_group(cfgs)))
+    except BaseException as exc:  # noqa: BLE001 - reported as the batch's rows
+        queue.put(("error", f"{type(exc).__name__}: {exc}".splitlines()[0]))
+
+
+def _budgeted_jobs(groups: list[list[dict]], log, budget: float):
+    """Each batch in a spawned process of its own, stopped after ``budget`` seconds: yields
+    ``(g, result)``, ``(g, "timeout")`` or ``(g, "error: …")``."""
+    import multiprocessing
+    import queue as queues
+
+    ctx = multiprocessing.get_context("spawn")
+    for g, cfgs in enumerate(groups):
+        log(f"group {g + 1}/{len(groups)}: {len(cfgs)} member(s)")
+        q = ctx.Queue()
+        proc = ctx.Process(target=_run_group_into, args=(q, cfgs), daemon=True)
+        proc.start()
+        deadline, result = time.monotonic() + budget, None
+        try:
+            while result is None:
+                try:  # read before join: a large result blocks the child's exit until it is read
+                    kind, value = q.get(timeout=0.5)
+                    result = value if kind == "ok" else f"error: {value}"
+                except queues.Empty:
+                    if not proc.is_alive() and q.empty():
+                        result = f"error: the batch's process died (exit code {proc.exitcode})"
+                    elif time.monotonic() > deadline:
+                        result = "timeout"
+                        log(f"group {g + 1}/{len(groups)}: past the budget of {budget:g} s, stopped")
+        finally:
+            if proc.is_alive():
+                proc.terminate()
+            proc.join()
+        yield g, result
 
 
 def _fmt(v) -> str:
