@@ -37,7 +37,8 @@ from .learning import (
 )
 from .plants import ControlAffinePlant, LinearPlant, Mecanum3, OscillatorPlant, VL2010Plant, Vrabie2009Plant
 from .solvers import RK4, Dopri5, Euler, Solver, SolverState, SolverStats, Status, StepSizeUnderflow, make_solver
-from .tasks import Cost, HarmonicReference, KnownOptimum, RegulationTask, TrackingTask, hjb_residual, known_optimum
+from .analysis.optimum import KnownOptimum, hjb_residual, known_optimum
+from .tasks import Cost, HarmonicReference, RegulationTask, TrackingTask
 
 __all__ = [
     "Actor", "ActorLaw", "Basis", "BellmanTrainer", "ConfigError", "ControlAffinePlant", "Cost", "Critic", "CriticLaw",

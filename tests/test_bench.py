@@ -92,6 +92,7 @@ def test_staf_is_scored_along_its_trajectory_and_every_cell_has_an_hparams_row(t
             assert json.loads((run / "evaluation.json").read_text())["ratio"] == pytest.approx(row["cost_ratio"])
 
 
+@pytest.mark.slow  # Ray's start-up: ~30 s (the sweep's Ray tests already cover the backend by default)
 def test_ray_backend_gives_the_local_cells(tiny, tmp_path):
     pytest.importorskip("ray")
     suite = SUITE.replace("  cubic: cubic.yaml\n", "").split("  short:")[0] + "seeds: [0]\n" + SUITE.split("seeds: [0]\n")[1]

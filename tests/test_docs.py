@@ -22,7 +22,7 @@ from mwmr_torch.solvers import judge, make_solver, verdict
 from mwmr_torch.solvers import loop as steploop
 from mwmr_torch.solvers.controller import IntegralController
 from mwmr_torch.solvers.tableau import Tableau
-from mwmr_torch.tasks import optimum
+from mwmr_torch.analysis import optimum
 
 PUBLIC = sorted(set(mwmr_torch.__all__))
 EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, config.apply_overrides,

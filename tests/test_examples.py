@@ -56,8 +56,23 @@ def test_documented_command_runs(tmp_path, doc, argv):
         argv += ["--no-progress"] if argv[0] == "train" else []
     if argv[0] == "iterate":
         argv += ["--set", "duration=0.3", "--iterations", "1", "--points", "200"]
+    if argv[0] == "bench":  # the suite's first problem × first basis, 0.3 s
+        argv = ["bench", str(_short_suite(ROOT / argv[1], tmp_path)), "--out", str(tmp_path / "out"), "--no-progress"]
     r = cli(*argv, cwd=ROOT, timeout=900)
     assert r.returncode == 0, (doc, argv, r.stderr[-2000:])
+
+
+def _short_suite(path, tmp_path):
+    import yaml
+
+    spec = yaml.safe_load(path.read_text())
+    (name, problem), (bname, basis) = next(iter(spec["problems"].items())), next(iter(spec["bases"].items()))
+    problem = {"config": problem} if isinstance(problem, str) else dict(problem)
+    problem["config"] = str((path.parent / problem["config"]).resolve())
+    problem["set"] = {**problem.get("set", {}), "duration": 0.3}
+    out = tmp_path / "short_suite.yaml"
+    out.write_text(yaml.safe_dump(dict(spec, problems={name: problem}, bases={bname: basis})))
+    return out
 
 
 def test_every_config_the_docs_name_exists_and_loads():
@@ -66,7 +81,7 @@ def test_every_config_the_docs_name_exists_and_loads():
         named |= set(re.findall(r"\b((?:configs|examples|tests/data)/[\w/.-]+\.yaml)\b", doc.read_text()))
     assert "configs/repro_rho_pos.yaml" in named and "examples/two_link/two_link.yaml" in named
     for path in sorted(named):
-        if "sweeps/" in path:
+        if "sweeps/" in path or "bench/" in path:  # a sweep file or a bench suite, not a config
             assert (ROOT / path).is_file(), path
             continue
         cfg = load(ROOT / path)

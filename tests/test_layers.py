@@ -72,17 +72,17 @@ LAYERS = [
     ["_version", "core", "core.config", "core.values", "core.registry", "core.atomic"],
     # the model: plants, bases, tasks, the learner; the steppers
     ["solvers", "solvers.base", "solvers.controller", "solvers.dopri5", "solvers.fixed", "solvers.per_member", "solvers.loop", "solvers.tableau",
-     "plants", "plants.base", "plants.linear", "plants.mecanum", "plants.vl2010", "bases", "bases.base",
-     "bases.mlp", "bases.polynomial", "bases.training", "tasks", "tasks.reference", "tasks.task", "tasks.cost",
+     "plants", "plants.base", "plants.linear", "plants.mecanum", "plants.vl2010", "plants.vrabie2009", "plants.oscillator",
+     "bases", "bases.base", "bases.mlp", "bases.rbf", "bases.staf", "bases.polynomial", "bases.training", "tasks", "tasks.reference", "tasks.task", "tasks.cost",
      "learning", "learning.laws", "learning.probing", "learning.critic", "learning.actor",
      "learning.extrapolation", "learning.learner"],
     # assembly, the engine, controllers, records, analysis
     ["controllers", "controllers.lqr", "controllers.base", "controllers.classic", "controllers.learned",
      "controllers.robust_nn_pd", "engine", "engine.components", "engine.problem", "engine.simulation",
      "engine.rollout", "io", "io.checkpoint", "io.events", "io.tblog", "io.rundir", "io.recorder", "analysis",
-     "analysis.metrics", "analysis.diagnostics", "analysis.policy_iteration"],
+     "analysis.metrics", "analysis.diagnostics", "analysis.policy_iteration", "analysis.optimum"],
     # the applications
-    ["apps", "apps.train", "apps.sweep", "apps.compare", "apps.report", "apps.evaluate", "apps.iterate"],
+    ["apps", "apps.train", "apps.sweep", "apps.bench", "apps.compare", "apps.report", "apps.evaluate", "apps.iterate"],
     # entry points and the public API
     ["cli", ""],
 ]

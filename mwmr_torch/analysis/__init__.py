@@ -1,3 +1,4 @@
 """Numbers computed from runs and problems: rollout metrics (:mod:`.metrics`), the paper's
 diagnostics (excitation, Theorem 1's gain conditions, the LQR reference run)
-(:mod:`.diagnostics`), and offline least-squares policy iteration (:mod:`.policy_iteration`)."""
+(:mod:`.diagnostics`), offline least-squares policy iteration (:mod:`.policy_iteration`), and
+known optima V*, u* of regulation problems with the HJB residual (:mod:`.optimum`)."""

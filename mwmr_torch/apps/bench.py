@@ -3,7 +3,7 @@
 A suite names problems and bases; every cell (problem × basis × seed) is that problem's config
 with the basis entry's overrides applied, run through the sweep machinery (cells that differ
 only in per-member keys run as one batch; ``--backend ray`` sends the batches to Ray) and
-scored against the problem's known optimum (:mod:`mwmr_torch.tasks.optimum`)::
+scored against the problem's known optimum (:mod:`mwmr_torch.analysis.optimum`)::
 
     name: bases
     problems:            # name: a config file (relative to the suite) or {config, set, region}

@@ -9,7 +9,7 @@ integrated with the plant (band: max |e_q| over the last third of the logging gr
 ∫‖e_q‖² dt; peak_tau: max |τ| over the run), and ``RUN_DIR/evaluation.json`` gets ``{"learned": {cost, band, ise, peak_tau}, "lqr": {…},
 "ratio": learned cost / LQR cost}``, also attached to the run's TensorBoard log.
 
-Where the problem has a known optimum (:mod:`mwmr_torch.tasks.optimum`: a plant's
+Where the problem has a known optimum (:mod:`mwmr_torch.analysis.optimum`: a plant's
 ``optimal_value``, or a linear plant's CARE), the evaluation gets ``"optimal": {cost: V*(x0),
 source, note}`` and ``ratio`` is the learned cost / V*(x0) instead. That cost is undiscounted
 and over a horizon long enough that the state has settled: the run's duration (or

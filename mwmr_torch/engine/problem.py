@@ -31,7 +31,7 @@ from ..learning.learner import OnlineActorCritic
 from ..plants import ControlAffinePlant
 from ..solvers import RK4, Solver, make_solver
 from ..tasks.cost import Cost
-from ..tasks.optimum import KnownOptimum, known_optimum
+from ..analysis.optimum import KnownOptimum, known_optimum
 from ..tasks.task import RegulationTask, TrackingTask
 from .components import REGISTRIES
 
@@ -69,7 +69,7 @@ class Problem:
         components: where each component came from, by config key
             (``{"builtin": name}`` or ``{"module", "name", "file"}``; ``{"given": class}`` for
             a basis passed from Python).
-        optimum: the problem's known optimum V*, u* (:mod:`mwmr_torch.tasks.optimum`), or None.
+        optimum: the problem's known optimum V*, u* (:mod:`mwmr_torch.analysis.optimum`), or None.
         optimum_note: where the optimum comes from, or why there is none.
     """
 

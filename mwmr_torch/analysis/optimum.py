@@ -64,7 +64,7 @@ def known_optimum(task, cost) -> tuple[KnownOptimum | None, str]:
     Returns:
         (the optimum or None, a one-line reason or note).
     """
-    from .task import RegulationTask
+    from ..tasks.task import RegulationTask
 
     if not isinstance(task, RegulationTask):
         return None, "only regulation tasks have a known optimum here (tracking is scored against its LQR)"
