@@ -46,7 +46,7 @@ EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, c
          events.EventFile.summary, events.ScalarEncoder, events.event_bytes, events.masked_crc32c, events.varint,
          recorder.Recorder, recorder.Recorder.keep, recorder.Recorder.flush, tblog.sample_scalars, tblog.sample_tags,
          tblog.RunLogger.scalar_vector, bench.bench, bench.load_suite, bench.score_cell, bench.write_tables,
-         bench.evaluation_points, evaluation.optimal_scores, build.fitted_quadratic_weights, optimum.hjb_control,
+         bench.evaluation_points, sweep.read_spec, evaluation.optimal_scores, build.fitted_quadratic_weights, optimum.hjb_control,
          optimum.value_gradient, optimum.quadratic_state_cost, grid_centres, random_centres] + [getattr(controllers, n) for n in controllers.__all__] + [
          r._builtins[n] for r in (*components.REGISTRIES.values(), components.CONTROLLERS) for n in r.names()]
 

@@ -51,12 +51,12 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ..core.config import DEFAULTS, ConfigError, load, parse_yaml
+from ..core.config import DEFAULTS, ConfigError, load
 from ..core.values import DTYPE, vector
 from ..engine.problem import build
 from ..io.rundir import new_run_dir, versions, write_json
 from .evaluate import lqr_scores, optimal_scores
-from .sweep import BACKENDS, _local_jobs, _ray_jobs, _structure_key, _write_member, _yaml, run_group, safe_name
+from .sweep import BACKENDS, _local_jobs, _ray_jobs, _structure_key, _write_member, _yaml, read_spec, run_group, safe_name
 
 SUITE_KEYS = {"name", "problems", "bases", "seeds", "set", "budget"}
 PROBLEM_KEYS = {"config", "set", "region"}
@@ -106,17 +106,7 @@ def load_suite(path: str | Path) -> tuple[dict, list[dict]]:
         ConfigError: a malformed suite.
     """
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError("", f"bench suite not found: {path}")
-    try:
-        spec = parse_yaml(path.read_text()) or {}
-    except Exception as exc:  # yaml errors
-        raise ConfigError("", f"{path} is not valid YAML: {str(exc).splitlines()[0]}") from None
-    if not isinstance(spec, dict):
-        raise ConfigError("", f"{path} must hold a mapping")
-    unknown = set(spec) - SUITE_KEYS
-    if unknown:
-        raise ConfigError(f"bench.{sorted(unknown)[0]}", f"unknown suite key; known: {', '.join(sorted(SUITE_KEYS))}")
+    spec = read_spec(path, "bench suite", "bench", "suite", SUITE_KEYS)
     problems, bases = _mapping(spec.get("problems"), "bench.problems"), _mapping(spec.get("bases"), "bench.bases")
     if not problems or not bases:
         raise ConfigError("bench.problems" if not problems else "bench.bases", "needs at least one entry")

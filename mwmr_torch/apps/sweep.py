@@ -66,17 +66,7 @@ def load_sweep(path: str | Path) -> tuple[dict, list[tuple[dict, dict]]]:
         ConfigError: a malformed sweep file or an invalid member config (naming the key).
     """
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError("", f"sweep file not found: {path}")
-    try:
-        spec = parse_yaml(path.read_text()) or {}
-    except Exception as exc:  # yaml errors
-        raise ConfigError("", f"{path} is not valid YAML: {str(exc).splitlines()[0]}") from None
-    if not isinstance(spec, dict):
-        raise ConfigError("", f"{path} must hold a mapping")
-    unknown = set(spec) - SWEEP_KEYS
-    if unknown:
-        raise ConfigError(f"sweep.{sorted(unknown)[0]}", f"unknown sweep key; known: {', '.join(sorted(SWEEP_KEYS))}")
+    spec = read_spec(path, "sweep file", "sweep", "sweep", SWEEP_KEYS)
     if "base" not in spec:
         raise ConfigError("sweep.base", "the base config is required")
     base = (path.parent / str(spec["base"])).resolve()
@@ -114,6 +104,31 @@ def load_sweep(path: str | Path) -> tuple[dict, list[tuple[dict, dict]]]:
                 members.append((swept, cfg))
     spec = dict(spec, name=str(spec.get("name") or path.stem))
     return spec, members
+
+
+def read_spec(path: Path, what: str, prefix: str, noun: str, keys: set) -> dict:
+    """A sweep file's or a bench suite's mapping, each problem one line: missing, not YAML,
+    not a mapping, or an unknown top-level key (``prefix.key``).
+
+    Args:
+        path: the YAML file.
+        what: what it is, for messages (``sweep file``, ``bench suite``).
+        prefix: the key prefix of messages (``sweep``, ``bench``).
+        noun: the key's noun in messages (``sweep``, ``suite``).
+        keys: the known top-level keys.
+    """
+    if not path.is_file():
+        raise ConfigError("", f"{what} not found: {path}")
+    try:
+        spec = parse_yaml(path.read_text()) or {}
+    except Exception as exc:  # yaml errors
+        raise ConfigError("", f"{path} is not valid YAML: {str(exc).splitlines()[0]}") from None
+    if not isinstance(spec, dict):
+        raise ConfigError("", f"{path} must hold a mapping")
+    unknown = set(spec) - keys
+    if unknown:
+        raise ConfigError(f"{prefix}.{sorted(unknown)[0]}", f"unknown {noun} key; known: {', '.join(sorted(keys))}")
+    return spec
 
 
 def safe_name(text: str) -> str:
