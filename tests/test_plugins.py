@@ -243,3 +243,27 @@ def test_compare_runs_a_plugin_controller_beside_the_builtins(tmp_path):
               "--out", str(tmp_path / "bad"), cwd=tmp_path)
     assert bad.returncode == 2 and "compare.controllers[0]" in bad.stderr and "TrackingController" in bad.stderr
     assert len(bad.stderr.strip().splitlines()) == 1 and not (tmp_path / "bad").exists()
+
+
+def test_a_plugin_plant_that_is_also_the_tasks_model_keeps_each_members_values_across_windows(plugin):
+    """Per-member stepping selects rows through functional_call; the plugin plant is reachable as
+    `plant` and `task.plant`, and torch's tie handling once left the last row subset's stiffness in
+    the module after a window: every member then ran on that one k (found by batch checkpoints)."""
+    import torch
+
+    from mwmr_torch.engine.problem import build
+    from mwmr_torch.engine.simulation import log_times, simulate
+
+    folder, _ = plugin
+    cfgs = [load(folder / "lqr.yaml", ["solver.method=dopri5", f"plant.params.k={k}", "duration=3"]) for k in (1.0, 3.0)]
+
+    def run(window):
+        p = build(cfgs)
+        L = p.learner
+        with torch.no_grad():
+            out = simulate(L, p.solver, p.solver.init(L, 0.0, p.y0), log_times(3.0, 0.1, []), lambda *a: False,
+                           lead=L.slices["xr"].stop, blowup=1e6, window=window)
+        assert L.plant.k.tolist() == [1.0, 3.0]
+        return L.unpack(out.state.y, "Wc"), out.state.member_nfev.tolist()
+    (w_one, n_one), (w_many, n_many) = run(None), run(3)
+    assert n_one == n_many and torch.equal(w_one, w_many)

@@ -209,7 +209,8 @@ class OnlineActorCritic(nn.Module):
         tensors = per_member_tensors(self.task) if per_member > 1 else {}
         if not tensors:
             return self.task.model(zk)
-        return functional_call(self.task, {k: v.repeat_interleave(per_member, 0) for k, v in tensors.items()}, (zk,))
+        return functional_call(self.task, {k: v.repeat_interleave(per_member, 0) for k, v in tensors.items()}, (zk,),
+                               tie_weights=False)  # as in per-member stepping: a module at two paths is restored
 
     def extrapolated(self, z: torch.Tensor, Wc: torch.Tensor, Wa: torch.Tensor, Gamma: torch.Tensor | None):
         """The laws' extrapolation terms (before η_c2) from δ at the K points of every

@@ -56,7 +56,9 @@ def controlled_attempt(method, f: RHS, t, h, y, k1, rejected, counts, t_end, ten
         blow-up bound (with ``guard``), 0 going on). Accepted rows moved, rejected rows
         stayed with a smaller h; rows already on ``t_end`` idle, uncounted.
     """
-    rhs = f if tensors is None else (lambda tt, yy: functional_call(f, tensors, (tt, yy)))
+    # tie_weights=False: a module reachable at two paths (a plugin plant that is also the task's
+    # model) is named once; with ties torch restored the swapped-in rows there, not the batch's
+    rhs = f if tensors is None else (lambda tt, yy: functional_call(f, tensors, (tt, yy), tie_weights=False))
     moving = t < t_end
     left = t_end - t
     land = left <= h * (1 + 1e-9)
