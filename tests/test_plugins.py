@@ -267,3 +267,16 @@ def test_a_plugin_plant_that_is_also_the_tasks_model_keeps_each_members_values_a
         return L.unpack(out.state.y, "Wc"), out.state.member_nfev.tolist()
     (w_one, n_one), (w_many, n_many) = run(None), run(3)
     assert n_one == n_many and torch.equal(w_one, w_many)
+
+
+def test_a_class_keeping_nn_modules_constructor_takes_no_arguments_after_dynamo_wrapped_it():
+    """torch._dynamo, once it has compiled something, wraps nn.Module.__init__ in a
+    (*args, **kwargs) function: a plant without a constructor of its own then looked as if it
+    took any keyword, and a wrong key reached it as a TypeError instead of this message."""
+    import torch
+
+    torch.compile(lambda x: x + 1)(torch.ones(1))
+    from mwmr_torch.engine.problem import build
+
+    with pytest.raises(ConfigError, match="plant.params.m.*takes no such argument"):
+        build(load(Path(__file__).parents[1] / "configs" / "vl2010_nonlinear.yaml", ["plant.params.m=1"]))

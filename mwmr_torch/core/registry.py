@@ -49,9 +49,13 @@ class Component:
 
     def signature(self) -> tuple[set[str], bool]:
         """(the keyword names the factory lists, whether it also takes any ``**kwargs``)."""
-        init = getattr(self.factory, "__init__", None) if inspect.isclass(self.factory) else None
-        if init is not None and getattr(init, "__qualname__", "") in ("Module.__init__", "object.__init__"):
-            return set(), False  # a class that keeps nn.Module's constructor takes no arguments
+        if inspect.isclass(self.factory):
+            # the class whose constructor it keeps: nn.Module's (or object's) takes no arguments. Asked
+            # by owner, not by the function: torch._dynamo, once imported, wraps nn.Module.__init__ in a
+            # function whose signature is (*args, **kwargs)
+            owner = next((k for k in self.factory.__mro__ if "__init__" in vars(k)), object)
+            if owner is object or owner.__module__.startswith("torch."):
+                return set(), False
         try:
             sig = inspect.signature(self.factory)
         except (TypeError, ValueError):
