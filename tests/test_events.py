@@ -150,27 +150,40 @@ def test_sample_scalars_tags_line_up_with_values():
     assert got["actor/weight_gap"] == pytest.approx(np.linalg.norm(sample["Wc"][0] - sample["Wa"][0]))
 
 
-def test_stacked_rows_equal_a_fresh_stack_through_appends_and_truncation():
+def test_sample_chunks_hold_exactly_the_rows_through_appends_truncation_and_a_crash(tmp_path):
+    from mwmr_torch.io.checkpoint import CheckpointError, SampleLog
+
     rng = np.random.default_rng(0)
-    rec = Recorder()
+    rows = {"t": [], "x": []}
 
     def append(k):
         for _ in range(k):
-            rec._append({"t": np.array(rng.random()), "x": rng.random((1, 3))})
+            rows["t"].append(np.array(rng.random()))
+            rows["x"].append(rng.random((1, 3)))
 
-    def fresh(n):
-        return {k: np.stack(v[:n]) for k, v in rec.rows.items()}
+    def same(got, n):
+        return set(got) == {"t", "x"} and all(np.array_equal(np.stack(got[k]), np.stack(rows[k][:n])) for k in rows)
+    log = SampleLog(tmp_path)
     append(5)
-    for n in (3, 5):  # a prefix, then the rest on top of it
-        got, want = rec.stacked(n), fresh(n)
-        assert set(got) == {"t", "x"} and all(np.array_equal(got[k], want[k]) for k in want)
+    (first,) = log.write(rows, 3)
+    assert first[:3] == [0, 3, 0]
+    log.saved()
+    size = (tmp_path / "samples.bin").stat().st_size
+    log.write(rows, 5)  # only rows 3..5 are appended: a save costs its own rows
+    log.saved()
+    assert [c[:2] for c in log.chunks] == [[0, 3], [3, 5]] and same(log.read(), 5)
+    assert (tmp_path / "samples.bin").stat().st_size < 2.2 * size
     append(4)
-    rec.truncate(7)  # drops two rows the next stack has not seen, keeps the five it has
-    append(3)
-    got, want = rec.stacked(10), fresh(10)
-    assert got["x"].shape == (10, 1, 3) and all(np.array_equal(got[k], want[k]) for k in want)
-    rec.truncate(4)  # below what was stacked: stacked again from the rows
+    chunks = log.write(rows, 9)
+    log.saved()  # the checkpoint listing rows 0..9 is on disk
     append(2)
-    got, want = rec.stacked(6), fresh(6)
-    assert all(np.array_equal(got[k], want[k]) for k in want)
-    assert rec.stacked(99)["t"].shape == (6,)  # no more rows than recorded
+    SampleLog(tmp_path, chunks).write(rows, 11)  # a crash after this chunk, before its checkpoint
+    resumed = SampleLog(tmp_path, chunks)  # what the checkpoint on disk lists
+    assert same(resumed.read(), 9)
+    resumed.write(rows, 11)  # over the unlisted chunk
+    assert same(resumed.read(), 11) and (tmp_path / "samples.bin").stat().st_size == sum(c[3] for c in resumed.chunks)
+    resumed.write(rows, 4)  # fewer rows than saved (a truncation): from the chunks within them on
+    assert resumed.n == 4 and same(resumed.read(), 4) and same(SampleLog(tmp_path, chunks).read(), 9)
+    (tmp_path / "samples.bin").write_bytes((tmp_path / "samples.bin").read_bytes()[:10])
+    with pytest.raises(CheckpointError, match="truncated"):
+        SampleLog(tmp_path, chunks).read()

@@ -48,7 +48,7 @@ def same_apart_from_wall(a, b):
     return a == b
 
 
-@pytest.mark.parametrize("solver", [["--set", "solver.method=rk4", "--set", "solver.dt=0.002"],
+@pytest.mark.parametrize("solver", [["--set", "solver.method=rk4", "--set", "solver.dt=0.004"],
                                     ["--set", "solver.method=dopri5", "--set", "solver.max_step=0.01"],
                                     # state outside the ODE: trained hidden layers, resampled points
                                     ["--set", "solver.max_step=0.01", "--set", "basis.kind=mlp", "--set", "basis.size=8",
@@ -78,10 +78,10 @@ def test_sigterm_then_resume_equals_an_uninterrupted_run(tmp_path, solver):
 
 
 def test_kill_9_loses_at_most_one_interval_and_resumes(tmp_path):
-    full = start(tmp_path, "full", "--set", "solver.method=rk4", "--set", "solver.dt=0.002")
+    full = start(tmp_path, "full", "--set", "solver.method=rk4", "--set", "solver.dt=0.004")
     assert full.wait(timeout=300) == 0
     (full_run,) = tmp_path.glob("full-*")
-    proc = start(tmp_path, "killed", "--set", "solver.method=rk4", "--set", "solver.dt=0.002")
+    proc = start(tmp_path, "killed", "--set", "solver.method=rk4", "--set", "solver.dt=0.004")
     run = wait_for_checkpoint(tmp_path, "killed", proc)
     proc.kill()
     proc.wait()
@@ -294,15 +294,13 @@ def test_full_disk_mid_run_is_one_line_and_the_last_checkpoint_resumes(tmp_path)
         resource.setrlimit(resource.RLIMIT_FSIZE, (200_000, 200_000))
 
     args = ["train", str(CONFIGS / "repro_rho_neg.yaml"), "--set", "checkpoint.every=2", "--set", "duration=24",
-            "--set", "logging.every=0.2", "--out", str(tmp_path), "--no-progress"]
+            "--set", "logging.every=0.2", "--set", "solver.compile=false", "--out", str(tmp_path), "--no-progress"]
     r = subprocess.run([sys.executable, "-m", "mwmr_torch.cli", *args], preexec_fn=limited, capture_output=True,
                        text=True, timeout=600)
     *before, line = r.stderr.strip().splitlines()
     assert r.returncode == 74 and "Traceback" not in r.stderr, r.stderr
     assert "cannot write" in line and "File too large" in line
-    # the limit also stops the stepping loop's compile (a 2-MB package): one warning line, then eager steps
-    assert all(b.startswith("mwmr-torch: warning: compiling the stepping loop failed") and "File too large" in b
-               for b in before) and len(before) <= 1, r.stderr
+    assert before == [], r.stderr  # eager steps: nothing to compile (a compile the limit stops is test_loop's)
     (run,) = tmp_path.iterdir()
     assert not list(run.glob("*.tmp"))
     s = summary(run)
@@ -310,3 +308,47 @@ def test_full_disk_mid_run_is_one_line_and_the_last_checkpoint_resumes(tmp_path)
     r = cli("train", "--resume", str(run), "--no-progress")
     assert r.returncode == 0, r.stderr
     assert summary(run)["status"] == "completed" and summary(run)["t_final"] == 24.0
+
+
+RANDOM_PROBING = '''
+import torch
+from torch import nn
+
+
+class RandomKicks(nn.Module):
+    """Probing drawn from torch's generator at every evaluation: what a run's resume must replay."""
+
+    def __init__(self, input_dim, scale=1.0, until=float("inf")):
+        super().__init__()
+        self.input_dim, self.until = input_dim, float(until)
+        self.register_buffer("scale", torch.as_tensor(scale, dtype=torch.float64))
+
+    def forward(self, t):
+        t = float(t)
+        n = torch.randn(1, self.input_dim, dtype=torch.float64) if t < self.until else torch.zeros(1, self.input_dim)
+        return 0.1 * self.scale.reshape(-1, 1) * n
+'''
+
+
+def test_a_component_drawing_from_torchs_generator_resumes_identically(tmp_path):
+    (tmp_path / "kicks.py").write_text(RANDOM_PROBING)
+    sets = [a for kv in ("probing.kind=kicks:RandomKicks", f"plugin_path=[{tmp_path}]", "solver.method=rk4",
+                         "solver.dt=0.005", "solver.compile=false", "duration=8", "checkpoint.every=0.25",
+                         "logging.every=0.05") for a in ("--set", kv)]
+
+    def run(name):
+        return subprocess.Popen([sys.executable, "-m", "mwmr_torch.cli", "train", str(CONFIGS / "vl2010_nonlinear.yaml"),
+                                 *sets, "--set", f"name={name}", "--out", str(tmp_path), "--no-progress"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    full = run("full")
+    assert full.wait(timeout=300) == 0, full.communicate()
+    (full_run,) = tmp_path.glob("full-*")
+    cut = run("cut")
+    cut_run = wait_for_checkpoint(tmp_path, "cut", cut)
+    cut.send_signal(signal.SIGTERM)
+    assert cut.wait(timeout=120) == 143, cut.communicate()
+    assert summary(cut_run)["t_final"] < 8
+    r = cli("train", "--resume", str(cut_run), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    a, b = summary(cut_run), summary(full_run)
+    assert a["critic_weights"] == b["critic_weights"] and same_apart_from_wall(a, b)

@@ -21,7 +21,7 @@ from ..core.config import dump, load
 from ..engine.problem import Problem, build
 from ..engine.simulation import log_times, simulate
 from ..io.checkpoint import FILENAME as CHECKPOINT_FILE
-from ..io.checkpoint import Checkpoint, CheckpointError
+from ..io.checkpoint import Checkpoint, CheckpointError, SampleLog
 from ..io.checkpoint import read as read_checkpoint
 from ..io.recorder import Recorder, summarize
 from ..io.rundir import new_run_dir, plugin_roots, write_json
@@ -46,8 +46,10 @@ def resample_points(learner: OnlineActorCritic, index: int) -> bool:
 FLUSH_SAMPLES, FLUSH_SECONDS = 256, 1.0
 
 
-class Interrupted(Exception):
-    """Raised (from a signal handler) to stop a run cleanly, as Ctrl-C does.
+class Interrupted(BaseException):
+    """Raised (from a signal handler) to stop a run cleanly, as Ctrl-C does: like
+    KeyboardInterrupt not an ``Exception``, so that no ``except Exception`` on the way (a
+    component's contract check, say) mistakes it for that component's failure.
 
     Args:
         signum: the signal number.
@@ -148,6 +150,7 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
     # TensorBoard: on resume, drop whatever was logged after the checkpoint
     logger = RunLogger(run_dir, purge_step=int(round(ck.state.t * 1000)) + 1 if ck else None)
     recorder = Recorder(ck.rows if ck else None, problem.optimum)
+    samples = SampleLog(run_dir, ck.chunks if ck else ())  # checkpoints append the rows taken since the last one
 
     every_hist = histogram_every(len(times))
     if ck is None:
@@ -203,7 +206,7 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
                 if trainer is not None and ck.extra:
                     trainer.load_state_dict(ck.extra["trainer"])
                 resample_points(L, start)  # the points the checkpoint's derivative was taken with
-            last_good = _snapshot(state, start, recorder, wall_before + time.perf_counter() - wall0, trainer, given)
+            last_good = _snapshot(state, start, recorder, wall_before + time.perf_counter() - wall0, samples, trainer, given)
             saved_t, next_save = state.t, state.t + ck_every
 
             def on_sample(i, t, y, alive):
@@ -218,9 +221,10 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
                 bar.update(t - bar.n)
                 return changed
 
-            def after_sample(i, st):
+            def after_sample(i, out):
                 nonlocal last_good, saved_t, next_save
-                last_good = _snapshot(st, i + 1, recorder, wall_before + time.perf_counter() - wall0, trainer, given)
+                st = out.state
+                last_good = _snapshot(st, i + 1, recorder, wall_before + time.perf_counter() - wall0, samples, trainer, given)
                 if st.t >= next_save - 1e-9:
                     flush()  # a checkpoint holds every sample up to it
                     last_good.save(run_dir)
@@ -291,7 +295,8 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
         raise Interrupted(signum)
     return run_dir
 
-def _snapshot(state, next_index: int, recorder: "Recorder", wall: float, trainer=None, basis=None) -> Checkpoint:
+def _snapshot(state, next_index: int, recorder: "Recorder", wall: float, samples: SampleLog, trainer=None,
+              basis=None) -> Checkpoint:
     s = SolverState(t=state.t, y=state.y, dt=state.dt, f=state.f, stats=SolverStats(**state.stats.as_dict()))
     extra = {"trainer": trainer.state_dict()} if trainer is not None else {}
     if basis is not None:
@@ -299,4 +304,4 @@ def _snapshot(state, next_index: int, recorder: "Recorder", wall: float, trainer
     if state.y.is_cuda:  # the random state of the device the run lives on, besides the CPU's
         extra["device_rng"] = torch.cuda.get_rng_state(state.y.device)
     return Checkpoint(s, next_index, recorder.rows, wall, torch.get_rng_state(), n_rows=len(recorder),
-                      extra=extra or None, stack=recorder.stacked)
+                      extra=extra or None, log=samples)

@@ -68,7 +68,8 @@ def log_times(duration: float, every: float, breaks: list[float]) -> list[float]
 
 def simulate(f: RHS, solver: Solver, state: SolverState, times, on_sample: OnSample, *, lead: int,
              blowup: float, start: int = 0, changes_rhs: bool = False,
-             after_sample: Callable[[int, SolverState], None] | None = None) -> Outcome:
+             after_sample: Callable[[int, "Outcome"], None] | None = None, prior: Outcome | None = None,
+             window: int | None = None) -> Outcome:
     """Integrate from ``state`` through ``times[start:]``, sampling at each logging time.
 
     Args:
@@ -82,15 +83,25 @@ def simulate(f: RHS, solver: Solver, state: SolverState, times, on_sample: OnSam
         start: index of the first logging time to reach (a resumed run's).
         changes_rhs: whether ``on_sample`` may change the right-hand side (then members
             stepping on their own meet at every logging time).
-        after_sample: ``after_sample(i, state)`` once the sample at ``times[i]`` is taken and
-            the derivative is up to date (where a run checkpoints).
+        after_sample: ``after_sample(i, outcome)`` once the sample at ``times[i]`` is taken and
+            the derivative is up to date, wherever ``outcome.state`` is one to resume from (where a
+            run checkpoints): after every sample, except with per-member steps, where it is
+            after the last sample of each window of logging times.
+        prior: the outcome so far of a resumed batch (status, divergence times, reasons,
+            sample counts per member); None: every member starts good.
+        window: most logging intervals per-member stepping runs at once (so that
+            ``after_sample`` comes at least that often); None: as memory allows.
 
     Returns:
         The :class:`Outcome`. Exceptions of the callback (an interrupt) propagate.
     """
     B = state.y.shape[0]
-    out = Outcome(state, [Status.COMPLETED] * B, [None] * B, [None] * B, [0] * B)
-    alive = torch.ones(B, dtype=torch.bool, device=state.y.device)
+    if prior is None:
+        out = Outcome(state, [Status.COMPLETED] * B, [None] * B, [None] * B, [0] * B)
+    else:
+        out = Outcome(state, [Status(s) for s in prior.status], list(prior.t_diverged), list(prior.reason),
+                      list(prior.samples))
+    alive = torch.tensor([not s.diverged for s in out.status], dtype=torch.bool, device=state.y.device)
     last = state.y.clone()
     per_member = getattr(solver, "per_member", lambda y: False)(state.y)
     sample = (on_sample, after_sample or (lambda i, st: None))
@@ -99,7 +110,7 @@ def simulate(f: RHS, solver: Solver, state: SolverState, times, on_sample: OnSam
         loop_for(solver, f, state.y, lead, times[-1], None if members is None else list(members))
     if per_member:
         step = member_step(loop, f, blowup) if loop is not None else None
-        _per_member(f, solver, out, times, start, sample, alive, last, (lead, blowup), changes_rhs, step)
+        _per_member(f, solver, out, times, start, sample, alive, last, (lead, blowup), changes_rhs, step, window)
     elif loop is not None:
         _looped(f, loop, out, times, start, sample, alive, last, blowup)
     else:
@@ -121,7 +132,7 @@ def _stop(out: Outcome, b: int, status: Status, t: float, reason: str, alive, la
         st.f[b] = 0
 
 
-def _sampled(out, i, t, sample, alive, last, rhs) -> None:
+def _sampled(out, i, t, sample, alive, last, rhs, resumable: bool = True) -> None:
     on_sample, after_sample = sample
     st = out.state
     changed = on_sample(i, t, st.y, alive)
@@ -130,7 +141,8 @@ def _sampled(out, i, t, sample, alive, last, rhs) -> None:
         out.samples[b] += 1
     if changed and st.f is not None:  # the right-hand side changed: the kept derivative is stale
         st.f, st.stats.nfev = rhs(st.t, st.y), st.stats.nfev + 1
-    after_sample(i, st)
+    if resumable:
+        after_sample(i, out)
 
 
 def _shared(f, solver, out, times, start, sample, alive, last, lead, blowup) -> None:
@@ -179,10 +191,12 @@ def _looped(f, loop, out, times, start, sample, alive, last, blowup) -> None:
         _sampled(out, i, times[i], sample, alive, last, f)
 
 
-def _per_member(f, solver, out, times, start, sample, alive, last, guard, changes_rhs, step) -> None:
-    """Each member its own steps, through up to :data:`WINDOW_BYTES` of logging times at once."""
+def _per_member(f, solver, out, times, start, sample, alive, last, guard, changes_rhs, step, most=None) -> None:
+    """Each member its own steps, through up to :data:`WINDOW_BYTES` of logging times at once
+    (and at most ``most``); the state is one to resume from at the end of each window only."""
     y0 = out.state.y
     window = 1 if changes_rhs else max(1, WINDOW_BYTES // y0.numel() // y0.element_size())
+    window = min(window, most) if most else window
     for c in range(start, len(times), window):
         chunk = times[c:c + window]
         out.state, ys = solver.advance_through(f, out.state, chunk, guard=guard, step=step)
@@ -193,6 +207,5 @@ def _per_member(f, solver, out, times, start, sample, alive, last, guard, change
                     ys[j:, b] = last[b]
             if not bool(alive.any()):
                 return
-            out.state.y = ys[j]
-            _sampled(out, c + j, t, sample, alive, last, f)
-        out.state.y = ys[-1].clone()
+            out.state.y = ys[j] if j < len(chunk) - 1 else ys[j].clone()
+            _sampled(out, c + j, t, sample, alive, last, f, resumable=j == len(chunk) - 1)

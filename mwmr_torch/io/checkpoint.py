@@ -1,9 +1,16 @@
 """Checkpoints of a run: everything needed to continue it exactly, written atomically.
 
 A checkpoint holds the solver state (time, joint state, next step size, the FSAL
-derivative, counters), the logging position (index of the next logging time), the samples
-recorded so far, the random-number state and the wall time spent. It is written to a
+derivative, counters; with per-member steps each member's step size, activity and
+evaluations), the logging position (index of the next logging time), the random-number
+state, the wall time spent and the list of sample chunks it covers. It is written to a
 temporary file and renamed over ``checkpoint.pt``: a crash never leaves a half-written one.
+
+The samples live beside it in ``samples.bin``, one chunk appended per save holding only the
+rows taken since the previous save (:class:`SampleLog`): a save costs the new rows, not every
+row so far (which made a run's saves grow with the square of its length). A chunk written
+after the last checkpoint (a crash between the two writes) is not listed and is ignored, then
+overwritten.
 
 A checkpoint holds tensors and plain containers only and is read with
 ``torch.load(weights_only=True)`` (:func:`read`): run folders are shared between people, and
@@ -12,7 +19,6 @@ a crafted file must not run code on ``--resume`` or ``compare --frozen``.
 from __future__ import annotations
 
 import pickle
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,10 +27,12 @@ import torch
 
 from .._version import __version__
 from ..core.atomic import atomic_write
-from ..solvers import SolverState, SolverStats
+from ..solvers import SolverState, SolverStats, Status
 
-FORMAT = 2  # 2: samples stored as tensors (format 1 pickled numpy arrays)
+FORMAT = 3  # 3: samples in appended chunks (2: every sample inside checkpoint.pt; 1: pickled numpy)
+READS = (2, 3)
 FILENAME = "checkpoint.pt"
+SAMPLES = "samples.bin"
 
 
 class CheckpointError(ValueError):
@@ -43,6 +51,102 @@ class UnsafeCheckpoint(CheckpointError):
     """
 
 
+class SampleLog:
+    """A run's samples on disk: ``samples.bin``, one chunk appended per save with the rows
+    taken since the previous one (each chunk a ``torch.save`` of tensors, read back with
+    ``weights_only=True``); the checkpoint lists each chunk's rows, offset and length.
+
+    A chunk is only ever written past every byte the checkpoint on disk may list, so a crash
+    mid-save leaves that checkpoint's samples intact; what lies past the listed chunks is
+    dropped at the next save.
+
+    Args:
+        run_dir: the run (or batch) folder.
+        chunks: the chunks the checkpoint on disk lists, ``[[start, stop, offset, length], ...]``.
+    """
+
+    def __init__(self, run_dir: Path, chunks=()):
+        self.path = Path(run_dir) / SAMPLES
+        self.chunks = [list(c) for c in chunks]
+        self._high = self._end()  # bytes the checkpoint on disk may list
+
+    @property
+    def n(self) -> int:
+        """Rows on disk (no arguments)."""
+        return self.chunks[-1][1] if self.chunks else 0
+
+    def _end(self) -> int:
+        return self.chunks[-1][2] + self.chunks[-1][3] if self.chunks else 0
+
+    def write(self, rows: dict, n: int) -> list:
+        """Bring the chunks to the first ``n`` rows of ``rows`` (``{key: [array, ...]}``):
+        append the new ones as one chunk (after dropping listed rows past ``n``); returns the
+        chunk list for the checkpoint.
+
+        Args:
+            rows: the recorder's rows.
+            n: rows the checkpoint covers.
+
+        Raises:
+            WriteError: the chunk could not be written.
+        """
+        import io
+        import os
+
+        from ..core.atomic import WriteError
+
+        while self.chunks and self.chunks[-1][1] > n:  # fewer rows than saved: from an earlier chunk on
+            self.chunks.pop()
+        start = self.n
+        if n > start:
+            buf = io.BytesIO()
+            torch.save({k: torch.from_numpy(np.stack(v[start:n])) for k, v in rows.items()}, buf)
+            data, at = buf.getvalue(), max(self._high, self._end())
+            try:
+                with open(self.path, "r+b" if self.path.exists() else "wb") as fh:
+                    fh.seek(at)
+                    fh.write(data)
+                    fh.truncate()
+                    fh.flush()
+                    os.fsync(fh.fileno())
+            except OSError as exc:
+                raise WriteError(self.path, exc) from None
+            self.chunks.append([start, n, at, len(data)])
+        return [list(c) for c in self.chunks]
+
+    def saved(self) -> None:
+        """The checkpoint listing the current chunks is on disk (no arguments)."""
+        self._high = self._end()
+
+    def read(self) -> dict:
+        """The listed rows, ``{key: [array, ...]}`` (no arguments).
+
+        Raises:
+            CheckpointError: the file is missing, short or damaged.
+        """
+        import io
+
+        parts: dict[str, list] = {}
+        if not self.chunks:
+            return parts
+        try:
+            blob = self.path.read_bytes()
+        except OSError:
+            raise CheckpointError(f"{self.path} is missing: the checkpoint's samples are incomplete") from None
+        for start, stop, at, length in self.chunks:
+            if at + length > len(blob):
+                raise CheckpointError(f"{self.path} is truncated: rows {start}..{stop} are not all there")
+            try:
+                data = torch.load(io.BytesIO(blob[at:at + length]), map_location="cpu", weights_only=True)
+            except Exception:  # torch raises many kinds for damaged bytes
+                raise CheckpointError(f"{self.path} is corrupted (rows {start}..{stop})") from None
+            if not isinstance(data, dict) or any(not torch.is_tensor(v) or v.shape[0] != stop - start for v in data.values()):
+                raise CheckpointError(f"{self.path} does not hold rows {start}..{stop}")
+            for k, v in data.items():
+                parts.setdefault(k, []).extend(v.numpy())
+        return parts
+
+
 @dataclass
 class Checkpoint:
     """A resumable point of a run.
@@ -55,10 +159,11 @@ class Checkpoint:
         wall: wall-clock seconds spent so far.
         rng: ``torch.get_rng_state()`` at that point.
         n_rows: number of samples up to and including ``state.t`` (all of ``rows`` if None).
-        extra: state outside the ODE (the hidden-layer trainer's), or None.
-        stack: ``stack(n)`` gives the first n rows stacked (a live recorder's
-            :meth:`~mwmr_torch.io.recorder.Recorder.stacked`, which reuses what it stacked for
-            the previous save); None: ``rows`` are stacked here. Not saved.
+        extra: state outside the ODE (the hidden-layer trainer's, a batch's per-member
+            outcome), or None.
+        log: where its samples go on :meth:`save` (None: a fresh :class:`SampleLog` of the
+            run folder, writing every row); not saved.
+        chunks: the sample chunks a loaded checkpoint listed.
     """
 
     state: SolverState
@@ -68,21 +173,15 @@ class Checkpoint:
     rng: torch.Tensor
     n_rows: int | None = None
     extra: dict | None = None
-    stack: Callable[[int], dict] | None = None
+    log: SampleLog | None = None
+    chunks: list | None = None
 
     def __post_init__(self):
         if self.n_rows is None:
             self.n_rows = len(self.rows.get("t", []))
 
-    def _stacked(self) -> dict:
-        if not self.n_rows:
-            return {}
-        if self.stack is not None:
-            return self.stack(self.n_rows)
-        return {k: np.stack(v[: self.n_rows]) for k, v in self.rows.items()}
-
     def save(self, run_dir: Path) -> None:
-        """Write ``run_dir/checkpoint.pt`` atomically.
+        """Write the new samples' chunk, then ``run_dir/checkpoint.pt``, atomically.
 
         Args:
             run_dir: the run folder.
@@ -91,18 +190,22 @@ class Checkpoint:
             WriteError: it could not be written (the previous checkpoint is kept).
         """
         s = self.state
+        log = self.log if self.log is not None else SampleLog(run_dir)
+        chunks = log.write(self.rows, self.n_rows)
         data = {
             "format": FORMAT, "version": __version__, "t": s.t, "y": s.y, "dt": s.dt, "f": s.f,
-            "stats": s.stats.as_dict(), "next_index": self.next_index,
-            # stacked: pickling thousands of small arrays one by one made saving O(seconds)
-            "rows": {k: torch.from_numpy(v) for k, v in self._stacked().items()},
+            "stats": s.stats.as_dict(), "next_index": self.next_index, "chunks": chunks,
             "wall": self.wall, "rng": self.rng, "extra": self.extra,
+            # per-member stepping: which members still step, why the others stopped, their evaluations
+            "active": s.active, "member_nfev": s.member_nfev,
+            "stopped": {int(b): [float(t), str(why), int(code)] for b, (t, why, code) in s.stopped.items()},
         }
         atomic_write(Path(run_dir) / FILENAME, lambda fh: torch.save(data, fh))
+        log.saved()
 
     @staticmethod
     def load(run_dir: Path, state_dim: int) -> "Checkpoint":
-        """Read and check ``run_dir/checkpoint.pt``.
+        """Read and check ``run_dir/checkpoint.pt`` and its samples.
 
         Args:
             run_dir: the run folder.
@@ -115,16 +218,23 @@ class Checkpoint:
         if not path.exists():
             raise CheckpointError(f"{run_dir} has no {FILENAME} to resume from")
         data = read(path)
-        if not isinstance(data, dict) or data.get("format") != FORMAT:
+        if not isinstance(data, dict) or data.get("format") not in READS:
             found = data.get("format") if isinstance(data, dict) else None
             raise CheckpointError(f"{path} has checkpoint format {found!r}; this version reads format {FORMAT}")
         y = data.get("y")
         if not torch.is_tensor(y) or y.ndim != 2 or y.shape[1] != state_dim:
             raise CheckpointError(f"{path} does not match the run's config (state width {state_dim})")
         stats = SolverStats(**data["stats"])
-        state = SolverState(t=float(data["t"]), y=y, dt=float(data["dt"]), f=data["f"], stats=stats)
-        rows = {k: list(v.numpy()) for k, v in data["rows"].items()}
-        return Checkpoint(state, int(data["next_index"]), rows, float(data["wall"]), data["rng"], extra=data.get("extra"))
+        state = SolverState(t=float(data["t"]), y=y, dt=data["dt"] if torch.is_tensor(data["dt"]) else float(data["dt"]),
+                            f=data["f"], stats=stats, active=data.get("active"), member_nfev=data.get("member_nfev"),
+                            stopped={int(b): (t, why, Status(code)) for b, (t, why, code) in (data.get("stopped") or {}).items()})
+        if data["format"] == 2:  # every sample inside the checkpoint
+            rows, chunks = {k: list(v.numpy()) for k, v in data["rows"].items()}, []
+        else:
+            chunks = data.get("chunks") or []
+            rows = SampleLog(run_dir, chunks).read()
+        return Checkpoint(state, int(data["next_index"]), rows, float(data["wall"]), data["rng"], extra=data.get("extra"),
+                          chunks=chunks)
 
 
 def read(path: Path) -> dict:

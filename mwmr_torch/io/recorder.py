@@ -10,6 +10,14 @@ from ..learning.learner import OnlineActorCritic
 from .rundir import versions
 
 
+def _evaluate(learner: OnlineActorCritic, t, y: torch.Tensor):
+    """The loop's quantities at a sample, drawing nothing from the run's random stream: a
+    component that draws from torch's generator (random probing, a plugin) then sees the same
+    draws whenever, and however many at once, samples are evaluated — and on resume."""
+    with torch.random.fork_rng(devices=[]):
+        return learner.evaluate(t, y)
+
+
 class Recorder:
     """Samples of the closed loop at the logging times (batched, stored as numpy).
 
@@ -30,7 +38,6 @@ class Recorder:
         self.rows: dict[str, list] = {k: list(v) for k, v in (rows or {}).items()}
         self.pending: list[tuple[float, torch.Tensor]] = []
         self._rows_at_once = True
-        self._stack, self._stack_n = {}, 0  # the last stacked() answer and its row count
 
     def __len__(self) -> int:
         """Samples taken: recorded ones and kept ones (no arguments)."""
@@ -45,8 +52,6 @@ class Recorder:
         if self.pending:
             raise RuntimeError("truncate() with samples still to evaluate: flush() first")
         self.rows = {k: v[:n] for k, v in self.rows.items()}
-        if n < self._stack_n:
-            self._stack, self._stack_n = {}, 0
 
     def add(self, t: float, learner: OnlineActorCritic, y: torch.Tensor) -> dict:
         """Evaluate the loop at (t, y) and keep the sample.
@@ -56,7 +61,7 @@ class Recorder:
             learner: the closed loop.
             y: joint state ``(B, D)``.
         """
-        sample = self._sample(learner, learner.evaluate(t, y), y, np.array(t))
+        sample = self._sample(learner, _evaluate(learner, t, y), y, np.array(t))
         self._append(sample)
         return sample
 
@@ -87,12 +92,12 @@ class Recorder:
             y = torch.cat(ys)
             t = torch.tensor(ts, dtype=y.dtype, device=y.device).unsqueeze(-1)
             try:
-                rows = self._sample(learner, learner.evaluate(t, y), y, np.array(ts))
+                rows = self._sample(learner, _evaluate(learner, t, y), y, np.array(ts))
                 samples = [{k: v[i] if k == "t" else v[i:i + 1] for k, v in rows.items()} for i in range(len(ts))]
             except (TypeError, RuntimeError, ValueError, IndexError):  # a plugin that takes a float time only
                 self._rows_at_once = False
         if samples is None:
-            samples = [self._sample(learner, learner.evaluate(t, y), y, np.array(t)) for t, y in self.pending]
+            samples = [self._sample(learner, _evaluate(learner, t, y), y, np.array(t)) for t, y in self.pending]
         for sample in samples:
             self._append(sample)
         self.pending = []
@@ -121,27 +126,6 @@ class Recorder:
     def arrays(self) -> dict[str, np.ndarray]:
         """Stacked samples, time first: ``t`` ``(T,)``, others ``(T, B, ...)`` (no arguments)."""
         return {k: np.stack(v) for k, v in self.rows.items()}
-
-    def stacked(self, n: int) -> dict[str, np.ndarray]:
-        """The first ``n`` recorded samples stacked as :meth:`arrays` stacks them, the rows
-        stacked by the previous call reused: a run's checkpoints then stack each sample once
-        instead of every sample so far at every save (which grew with the square of the run's
-        length). The arrays are shared with the next call's: read them, do not write.
-
-        Args:
-            n: how many samples (the first n recorded ones).
-        """
-        n = min(n, len(self.rows.get("t", ())))
-        have = self._stack_n if n >= self._stack_n else 0
-        out = {}
-        for k, v in self.rows.items():
-            prev = self._stack.get(k)
-            if prev is None or have == 0:
-                out[k] = np.stack(v[:n])
-            else:
-                out[k] = np.concatenate((prev, np.stack(v[have:n]))) if n > have else prev
-        self._stack, self._stack_n = out, n
-        return out
 
 def summarize(problem: Problem, arrays: dict, status: str, reason: str | None, stats: dict,
               wall: float, member: int = 0) -> dict:
