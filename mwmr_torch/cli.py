@@ -8,8 +8,10 @@
     mwmr-torch iterate CONFIG.yaml [--set ...] [--iterations N] [--points K] [--out FILE]
     mwmr-torch table RUN_DIR...
     mwmr-torch sweep SWEEP.yaml [--out DIR] [--no-batch] [--backend local|ray] [--address ADDR] [--no-progress]
+    mwmr-torch sweep --resume SWEEP_DIR [--backend local|ray] [--address ADDR] [--no-progress]
     mwmr-torch compare CONFIG.yaml [--set ...] [--out DIR] [--frozen RUN_DIR]
     mwmr-torch bench SUITE.yaml [--out DIR] [--backend local|ray] [--address ADDR] [--no-progress]
+    mwmr-torch bench --resume BENCH_DIR [--backend local|ray] [--address ADDR] [--no-progress]
 """
 from __future__ import annotations
 
@@ -46,7 +48,8 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--out", default="runs", help="parent folder of the new run folder (default: runs)")
     c.add_argument("--frozen", metavar="RUN_DIR", help="also run the learned policy with this run's final weights")
     sw = sub.add_parser("sweep", help="run a sweep file (grid/zip over config keys), batched where possible")
-    sw.add_argument("sweep", help="sweep YAML file")
+    sw.add_argument("sweep", nargs="?", help="sweep YAML file")
+    sw.add_argument("--resume", metavar="SWEEP_DIR", help="finish an interrupted sweep in its folder")
     sw.add_argument("--out", default="runs", help="parent folder of the sweep folder (default: runs)")
     sw.add_argument("--no-batch", action="store_true", help="run every member on its own (for comparison)")
     sw.add_argument("--backend", choices=("local", "ray"), default="local",
@@ -54,7 +57,8 @@ def _parser() -> argparse.ArgumentParser:
     sw.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray instance)")
     sw.add_argument("--no-progress", action="store_true", help="hide the progress bar over members")
     be = sub.add_parser("bench", help="run a bench suite (problems × bases × seeds) and rank the bases")
-    be.add_argument("suite", help="bench suite YAML file (e.g. configs/bench/bases.yaml)")
+    be.add_argument("suite", nargs="?", help="bench suite YAML file (e.g. configs/bench/bases.yaml)")
+    be.add_argument("--resume", metavar="BENCH_DIR", help="finish an interrupted bench in its folder")
     be.add_argument("--out", default="runs", help="parent folder of the bench folder (default: runs)")
     be.add_argument("--backend", choices=("local", "ray"), default="local",
                     help="where the batches of cells run: here, or on Ray (pip install 'mwmr-torch[ray]')")
@@ -189,23 +193,66 @@ def _report(args) -> int:
 
 
 def _sweep(args) -> int:
-    from .apps.sweep import sweep
+    from .apps.sweep import resume, sweep
 
-    out = sweep(args.sweep, args.out, batch=not args.no_batch, log=lambda s: print(s, file=sys.stderr),
-                backend=args.backend, address=args.address, progress=False if args.no_progress else None)
+    if (args.sweep is None) == (args.resume is None):
+        raise UsageError("give either SWEEP.yaml or --resume SWEEP_DIR")
+    if args.resume and args.no_batch:
+        raise UsageError("--no-batch cannot change a sweep being resumed")
+    kw = dict(log=lambda s: print(s, file=sys.stderr), backend=args.backend, address=args.address,
+              progress=False if args.no_progress else None)
+    out = _long_work("sweep", lambda: resume(args.resume, **kw) if args.resume else
+                     sweep(args.sweep, args.out, batch=not args.no_batch, **kw))
+    if isinstance(out, int):
+        return out
     print((out / "sweep.md").read_text())
     print(out)
     return 0
 
 
 def _bench(args) -> int:
-    from .apps.bench import bench
+    from .apps.bench import bench, resume
 
-    out = bench(args.suite, args.out, log=lambda s: print(s, file=sys.stderr), backend=args.backend,
-                address=args.address, progress=False if args.no_progress else None)
+    if (args.suite is None) == (args.resume is None):
+        raise UsageError("give either SUITE.yaml or --resume BENCH_DIR")
+    kw = dict(log=lambda s: print(s, file=sys.stderr), backend=args.backend, address=args.address,
+              progress=False if args.no_progress else None)
+    out = _long_work("bench", lambda: resume(args.resume, **kw) if args.resume else bench(args.suite, args.out, **kw))
+    if isinstance(out, int):
+        return out
     print((out / "bench.md").read_text())
     print(out)
     return 0
+
+
+#: exit code of a sweep or bench whose Ray cluster went away (sysexits' EX_TEMPFAIL: resume it later)
+EXIT_LOST = 75
+
+
+def _long_work(command: str, run):
+    """A sweep or bench with SIGTERM and Ctrl-C stopping it cleanly (its running batch
+    checkpointed, its finished members' tables written): the folder, or an exit code."""
+    from .apps.jobs import ClusterLost
+    from .apps.train import Interrupted
+    from .core.atomic import WriteError
+
+    previous = signal.signal(signal.SIGTERM, _raise_interrupted)
+    try:
+        return run()
+    except (KeyboardInterrupt, Interrupted) as exc:
+        print(f"mwmr-torch: interrupted; checkpoint written, finish it with mwmr-torch {command} --resume "
+              f"{getattr(exc, 'folder', command.upper() + '_DIR')}", file=sys.stderr)
+        return 128 + int(getattr(exc, "signum", signal.SIGINT))
+    except ClusterLost as exc:
+        print(f"mwmr-torch: error: {exc}; finish it later with mwmr-torch {command} --resume "
+              f"{getattr(exc, 'folder', command.upper() + '_DIR')}", file=sys.stderr)
+        return EXIT_LOST
+    except WriteError as exc:
+        print(f"mwmr-torch: error: {exc}; the last checkpoint on disk is kept: free space, then "
+              f"mwmr-torch {command} --resume {command.upper()}_DIR", file=sys.stderr)
+        return EXIT_IO
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _compare(args) -> int:
@@ -292,7 +339,8 @@ def main(argv: list[str] | None = None) -> int:
 
     Returns:
         Exit code: 0 completed, 1 diverged, 2 bad input, 74 the run folder could not be
-        written mid-run (a full disk; resumable), 130 interrupted (Ctrl-C), 143 stopped by SIGTERM.
+        written mid-run (a full disk; resumable), 75 a sweep's or bench's Ray cluster went away
+        (resumable), 130 interrupted (Ctrl-C), 143 stopped by SIGTERM.
     """
     from .apps.report import RunFolderError
     from .io.checkpoint import CheckpointError

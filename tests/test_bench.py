@@ -124,3 +124,33 @@ budget: 2
     (tmp_path / "c.yaml").write_text(suite.replace("budget: 2", "budget: -1"))
     r = cli("bench", str(tmp_path / "c.yaml"), "--out", str(tmp_path / "out2"))
     assert r.returncode == 2 and "bench.budget" in r.stderr and not (tmp_path / "out2").exists()
+
+
+def test_a_stopped_bench_resumed_gives_the_uninterrupted_cells(tiny, tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    suite = tiny[0].parents[1] / "tiny.yaml"
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "mwmr_torch.cli", "bench", str(suite), "--out", str(out), "--no-progress"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    t0 = time.time()
+    while not list(out.glob("*/.batches/000/rows.json")):  # the first batch is done, the rest is not
+        assert proc.poll() is None and time.time() - t0 < 300, proc.communicate()
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, err
+    (bench_dir,) = out.iterdir()
+    assert (bench_dir / "bench.csv").exists() and f"bench --resume {bench_dir}" in err
+    r = cli("bench", "--resume", str(bench_dir), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    want, got = _rows(tiny[0]), _rows(bench_dir)
+    assert got.keys() == want.keys()
+    for key, row in want.items():
+        for col in ("status", "reason", "cost_ratio", "value_error", "nfev", "terms", "bellman_error"):
+            assert got[key].get(col) == row.get(col), (key, col)
+    r = cli("sweep", "--resume", str(bench_dir))
+    assert r.returncode == 2 and "is a bench folder" in r.stderr

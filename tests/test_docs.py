@@ -6,7 +6,7 @@ import pytest
 import mwmr_torch
 from mwmr_torch import controllers
 from mwmr_torch.analysis import diagnostics, metrics, policy_iteration
-from mwmr_torch.apps import bench, compare, iterate, report, sweep
+from mwmr_torch.apps import batch, bench, compare, iterate, jobs, report, sweep
 from mwmr_torch.apps import evaluate as evaluation
 from mwmr_torch.apps import train as runner
 from mwmr_torch.bases import QuadraticMLPBasis
@@ -31,7 +31,9 @@ EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, c
          compare.metrics, compare.ac29_config, diagnostics.excitation, diagnostics.theorem1_gains, diagnostics.care,
          diagnostics.linearized_error_system, diagnostics.lqr_tracking, report.report, report.load_run,
          report.summary_row, build.build_extrapolation, build.build_trainer, runner.resample_points,
-         sweep.sweep, sweep.run_group, sweep.simulate, compare.trained_basis, compare.baselines, sweep.safe_name,
+         sweep.sweep, sweep.resume, bench.resume, batch.run_group, batch.simulate, batch.finish_member, batch.LiveLogs,
+         batch.LiveLogs.log, batch.write_config, checkpoint.SampleLog, checkpoint.SampleLog.write, checkpoint.SampleLog.read,
+         checkpoint.SampleLog.saved, *[getattr(jobs, n) for n in jobs.__all__], jobs.RayJobs.run, jobs.job_threads, jobs.local_jobs, compare.trained_basis, compare.baselines, sweep.safe_name,
          registry.Registry, registry.Registry.register, registry.Registry.resolve, registry.create,
          registry.import_plugin, engine.simulate, build.per_member_keys, build.resolve_components,
          rundir.plugin_roots, runner.given_basis, atomic.atomic_write, atomic.WriteError, metrics.metrics, lqr.care,

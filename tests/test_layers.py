@@ -69,7 +69,7 @@ def test_low_layers_import_nothing_above_them():
 #: folders are the layers (a folder's modules sit in its layer)
 LAYERS = [
     # values and plumbing
-    ["_version", "core", "core.config", "core.values", "core.registry", "core.atomic"],
+    ["_version", "core", "core.config", "core.config_doc", "core.values", "core.registry", "core.atomic"],
     # the model: plants, bases, tasks, the learner; the steppers
     ["solvers", "solvers.base", "solvers.controller", "solvers.dopri5", "solvers.fixed", "solvers.per_member", "solvers.loop", "solvers.tableau",
      "plants", "plants.base", "plants.linear", "plants.mecanum", "plants.vl2010", "plants.vrabie2009", "plants.oscillator",
@@ -82,7 +82,7 @@ LAYERS = [
      "engine.rollout", "io", "io.checkpoint", "io.events", "io.tblog", "io.rundir", "io.recorder", "analysis",
      "analysis.metrics", "analysis.diagnostics", "analysis.policy_iteration", "analysis.optimum"],
     # the applications
-    ["apps", "apps.train", "apps.sweep", "apps.bench", "apps.compare", "apps.report", "apps.evaluate", "apps.iterate"],
+    ["apps", "apps.train", "apps.batch", "apps.jobs", "apps.sweep", "apps.bench", "apps.compare", "apps.report", "apps.evaluate", "apps.iterate"],
     # entry points and the public API
     ["cli", ""],
 ]

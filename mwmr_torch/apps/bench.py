@@ -42,9 +42,9 @@ mean a wrong evaluator or a wrong V*; ``bench.md`` flags any.
 from __future__ import annotations
 
 import csv
-import json
 import math
 import time
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -54,9 +54,11 @@ from tqdm import tqdm
 from ..core.config import DEFAULTS, ConfigError, load
 from ..core.values import DTYPE, vector
 from ..engine.problem import build
-from ..io.rundir import new_run_dir, versions, write_json
+from ..io.rundir import versions, write_json
 from .evaluate import lqr_scores, optimal_scores
-from .sweep import BACKENDS, _local_jobs, _ray_jobs, _structure_key, _write_member, _yaml, read_spec, run_group, safe_name
+from .jobs import Backend, ClusterLost, budgeted_jobs, check_backend, done, jobs_of, local_jobs, make_folder, record, reopen
+from .sweep import _structure_key, _yaml, read_spec, safe_name
+from .train import Interrupted
 
 SUITE_KEYS = {"name", "problems", "bases", "seeds", "set", "budget"}
 PROBLEM_KEYS = {"config", "set", "region"}
@@ -226,6 +228,10 @@ def bench(path: str | Path, out_dir: str | Path = "runs", log=print, backend: st
           address: str | None = None, progress: bool | None = None) -> Path:
     """Run a bench suite; returns its folder ``OUT/<name>-<time>/``.
 
+    The folder, its ``plan.json`` and every valid cell's run folder are made before the first
+    batch runs; batches checkpoint and log live as a sweep's do (:mod:`mwmr_torch.apps.jobs`),
+    and :func:`resume` finishes an interrupted bench.
+
     Args:
         path: the suite YAML file.
         out_dir: parent of the bench folder.
@@ -235,10 +241,9 @@ def bench(path: str | Path, out_dir: str | Path = "runs", log=print, backend: st
         progress: a progress bar over the cells (None: only on a terminal).
 
     Raises:
-        ConfigError: a malformed suite or an invalid cell, before anything runs.
+        ConfigError: a malformed suite, before anything runs.
     """
-    if backend not in BACKENDS:
-        raise ConfigError("", f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
+    check_backend(backend)
     spec, cells = load_suite(path)
     for c in cells:  # a cell that does not build is a row saying why, not the end of the bench
         if c["cfg"] is not None:
@@ -249,100 +254,108 @@ def bench(path: str | Path, out_dir: str | Path = "runs", log=print, backend: st
                 c["error"] = str(exc)
         if c["error"] is not None:
             log(f"cell {c['problem']} × {c['basis']}: invalid: {c['error']}")
-    valid = [i for i, c in enumerate(cells) if c["error"] is None]
+    valid = [c for c in cells if c["error"] is None]
     if not valid:
         raise ConfigError("bench", f"no cell of {path} builds: " + cells[0]["error"])
+    _check_budget(spec.get("budget"))
     groups: dict = {}
-    for i in valid:
+    for i, c in enumerate(valid):
         # one seed a batch: the seed draws what a batch shares (random centres, features, points)
-        groups.setdefault((_structure_key(cells[i]["cfg"]), cells[i]["seed"]), []).append(i)
-    index = list(groups.values())
-    group_cfgs = [[cells[i]["cfg"] for i in idx] for idx in index]
-    problems = [build(cfgs) for cfgs in group_cfgs]
-    log(f"{len(valid)} cell(s) in {len(index)} batch(es)" + (f", {len(cells) - len(valid)} invalid" if len(valid) < len(cells) else ""))
-    t0 = time.perf_counter()
-    budget = spec.get("budget")
+        groups.setdefault((_structure_key(c["cfg"]), c["seed"]), []).append(i)
+    members = [{"label": safe_name(f"{c['problem']}-{c['basis']}-seed{c['seed']}"), "cfg": c["cfg"], "swept": {},
+                "cell": {k: c[k] for k in ("problem", "basis", "seed", "region")}} for c in valid]
+    invalid = [{k: c[k] for k in ("problem", "basis", "seed", "error")} for c in cells if c["error"] is not None]
+    log(f"{len(valid)} cell(s) in {len(groups)} batch(es)" + (f", {len(invalid)} invalid" if invalid else ""))
+    with Backend(backend, address) as run:  # Ray reached before the folder is made
+        folder, plan = make_folder(out_dir, spec["name"], "bench", path, members, list(groups.values()),
+                                   dict(spec, invalid=invalid))
+        return _run(folder, plan, [c["cfg"] for c in valid], run, log, progress)
+
+
+def resume(bench_dir: str | Path, log=print, backend: str = "local", address: str | None = None,
+           progress: bool | None = None) -> Path:
+    """Finish an interrupted (or killed) bench in its folder: finished batches are kept, an
+    interrupted one continues from its checkpoint, the rest run.
+
+    Args:
+        bench_dir: the bench folder.
+        log: where progress lines go.
+        backend: ``"local"`` or ``"ray"``.
+        address: Ray cluster address.
+        progress: a progress bar over the cells (None: only on a terminal).
+
+    Raises:
+        ResumeError: not a bench folder, complete, or damaged (one line; nothing changed).
+    """
+    check_backend(backend)
+    folder, plan, cfgs = reopen(bench_dir, "bench")
+    with Backend(backend, address) as run:
+        return _run(folder, plan, cfgs, run, log, progress)
+
+
+def _check_budget(budget) -> None:
     if budget is not None and not (isinstance(budget, (int, float)) and not isinstance(budget, bool) and budget > 0):
         raise ConfigError("bench.budget", f"must be a positive number of seconds, got {budget!r}")
-    if backend == "ray":
-        jobs = _ray_jobs(group_cfgs, log, address)
-    else:
-        jobs = _local_jobs(group_cfgs, log) if budget is None else _budgeted_jobs(group_cfgs, log, float(budget))
-    bench_dir = new_run_dir(out_dir, spec["name"])
-    rows = [None if c["error"] is None else {"problem": c["problem"], "basis": c["basis"], "seed": c["seed"],
-                                             "status": "invalid", "reason": c["error"]} for c in cells]
-    bar = tqdm(total=len(valid), unit="cell", desc=spec["name"], disable=progress is False if progress is not None else None)
-    for g, job in jobs:
-        if isinstance(job, str):  # past the budget, or the batch's process failed
-            for i in index[g]:
-                c = cells[i]
-                timeout = job == "timeout"
-                rows[i] = {"problem": c["problem"], "basis": c["basis"], "seed": c["seed"],
-                           "status": "timeout" if timeout else "error",
-                           "reason": f"its batch ran past the budget of {budget:g} s and was stopped" if timeout else job,
-                           "wall_seconds": float(budget) if timeout else None, "batch_size": len(index[g])}
-                bar.update(1)
-            continue
-        results, reran = job
-        for (arrays, fate, stats, wall, b, size), i in zip(results, index[g]):
-            cell = cells[i]
-            p = problems[g] if not reran else build([cell["cfg"]])
-            scores = {}
-
-            def score(run_dir, summary, member_arrays, _cell=cell):
-                scores.update(score_cell(_cell, run_dir, summary, member_arrays))
-                return {f"bench/{k}": v for k, v in scores.items() if isinstance(v, (int, float)) and v is not None}
-
-            label = safe_name(f"{cell['problem']}-{cell['basis']}-seed{cell['seed']}")
-            row = _write_member(bench_dir, i, {}, cell["cfg"], p, arrays, fate, stats, wall, b, size, score, label)
-            rows[i] = {"problem": cell["problem"], "basis": cell["basis"], "seed": cell["seed"], "status": row["status"],
-                       "reason": fate[1], **scores, "wall_seconds": wall, "nfev": row["nfev"], "batch_size": size,
-                       "run_dir": row["run"]}
-            bar.update(1)
-            ratio = rows[i].get("cost_ratio")
-            bar.set_postfix_str(f"{cell['problem']}×{cell['basis']} {row['status']}"
-                                + (f" ratio {ratio:.4f}" if isinstance(ratio, float) else ""), refresh=False)
-    bar.close()
-    write_tables(bench_dir, spec, rows, time.perf_counter() - t0)
-    return bench_dir
 
 
-def _run_group_into(queue, cfgs):
+def _scores(cells: list[dict], b: int, run_dir, summary: dict, arrays: dict) -> dict:
+    """A batch's scorer (picklable: it runs where the batch runs): member b's scores, as ``bench/…``."""
+    return {f"bench/{k}": v for k, v in score_cell(cells[b], Path(run_dir), summary, arrays).items()}
+
+
+def _run(folder: Path, plan: dict, cfgs: list[dict], run, log, progress) -> Path:
+    """Run the folder's unfinished batches, then its tables (after an interruption: the cells
+    finished so far)."""
+    spec, groups, members = plan["spec"], plan["groups"], plan["members"]
+    budget = spec.get("budget")
+    if budget is not None and run is local_jobs:
+        def run(jobs, log):
+            return budgeted_jobs(jobs, log, float(budget))
+    cells = [dict(m["cell"], cfg=cfg) for m, cfg in zip(members, cfgs)]
+    jobs = jobs_of(folder, plan, cfgs, lambda g: partial(_scores, [cells[i] for i in groups[g]]))
+    rows = [None] * len(members)
+    t0 = time.perf_counter()
+    bar = tqdm(total=len(members), unit="cell", desc=spec["name"], disable=progress is False if progress is not None else None)
     try:
-        queue.put(("ok", run_group(cfgs)))
-    except BaseException as exc:  # noqa: BLE001 - reported as the batch's rows
-        queue.put(("error", f"{type(exc).__name__}: {exc}".splitlines()[0]))
+        for g, job in run(jobs, log):
+            if isinstance(job, str):  # past the budget, or the batch's process failed: final rows
+                timeout = job == "timeout"
+                results = [{"status": "timeout" if timeout else "error",
+                            "reason": f"its batch ran past the budget of {budget:g} s and was stopped" if timeout else job,
+                            "wall_seconds": float(budget) if timeout else None, "batch_size": len(groups[g])}
+                           for _ in groups[g]]
+                record(jobs[g], results)
+            else:
+                results, _ = job
+            for row, i in zip(results, groups[g]):
+                c = members[i]["cell"]
+                scores = {k[len("bench/"):]: v for k, v in row.items() if k.startswith("bench/")}
+                rows[i] = {"problem": c["problem"], "basis": c["basis"], "seed": c["seed"], "status": row["status"],
+                           "reason": row.get("reason"), **scores, "wall_seconds": row.get("wall_seconds"),
+                           "nfev": row.get("nfev"), "batch_size": row.get("batch_size"), "run_dir": row.get("run")}
+                bar.update(1)
+                ratio = rows[i].get("cost_ratio")
+                bar.set_postfix_str(f"{c['problem']}×{c['basis']} {row['status']}"
+                                    + (f" ratio {ratio:.4f}" if isinstance(ratio, float) else ""), refresh=False)
+    except (KeyboardInterrupt, Interrupted, ClusterLost) as exc:
+        exc.folder = folder  # what to resume
+        raise
+    finally:
+        bar.close()
+        invalid = [dict(r, status="invalid", reason=r["error"]) for r in spec.get("invalid", [])]
+        got = [r for r in rows if r is not None]
+        if got:
+            write_tables(folder, {k: v for k, v in spec.items() if k != "invalid"}, _ordered(got + invalid, spec),
+                         time.perf_counter() - t0)
+    done(folder, plan)
+    return folder
 
 
-def _budgeted_jobs(groups: list[list[dict]], log, budget: float):
-    """Each batch in a spawned process of its own, stopped after ``budget`` seconds: yields
-    ``(g, result)``, ``(g, "timeout")`` or ``(g, "error: …")``."""
-    import multiprocessing
-    import queue as queues
-
-    ctx = multiprocessing.get_context("spawn")
-    for g, cfgs in enumerate(groups):
-        log(f"group {g + 1}/{len(groups)}: {len(cfgs)} member(s)")
-        q = ctx.Queue()
-        proc = ctx.Process(target=_run_group_into, args=(q, cfgs), daemon=True)
-        proc.start()
-        deadline, result = time.monotonic() + budget, None
-        try:
-            while result is None:
-                try:  # read before join: a large result blocks the child's exit until it is read
-                    kind, value = q.get(timeout=0.5)
-                    result = value if kind == "ok" else f"error: {value}"
-                except queues.Empty:
-                    if not proc.is_alive() and q.empty():
-                        result = f"error: the batch's process died (exit code {proc.exitcode})"
-                    elif time.monotonic() > deadline:
-                        result = "timeout"
-                        log(f"group {g + 1}/{len(groups)}: past the budget of {budget:g} s, stopped")
-        finally:
-            if proc.is_alive():
-                proc.terminate()
-            proc.join()
-        yield g, result
+def _ordered(rows: list[dict], spec: dict) -> list[dict]:
+    """Rows in the suite's problem, basis, seed order (invalid cells among the others)."""
+    p, b = list(spec.get("problems") or {}), list(spec.get("bases") or {})
+    return sorted(rows, key=lambda r: (p.index(r["problem"]) if r["problem"] in p else len(p),
+                                       b.index(r["basis"]) if r["basis"] in b else len(b), str(r["seed"])))
 
 
 def _fmt(v) -> str:
@@ -422,4 +435,4 @@ def _heat_map(bench_dir: Path, problems: list, bases: list, grid: dict) -> None:
     plt.close(fig)
 
 
-__all__ = ["bench", "evaluation_points", "load_suite", "score_cell", "write_tables"]
+__all__ = ["bench", "evaluation_points", "load_suite", "resume", "score_cell", "write_tables"]

@@ -21,9 +21,16 @@ points); the others run one group after another. Every member takes its own step
 (``solver.step_size: per_member``, the default), so a batch gives each member what it gives
 alone. A member that diverges is frozen at its last good state while the rest of its batch
 goes on; with ``solver.step_size: shared``, a batch whose shared step underflows is rerun
-member by member, so every member gets its own status. Each member gets a run folder under ``OUT/<name>-<time>/`` (config, summary,
-trajectory, TensorBoard), and the sweep writes ``sweep.csv``, ``sweep.md`` and, with
-``plot``, ``sweep.png``.
+member by member, so every member gets its own status. Each member gets a run folder under
+``OUT/<name>-<time>/`` (config from the start, TensorBoard events as its batch runs, trajectory
+and summary when it ends), and the sweep writes ``sweep.csv``, ``sweep.md`` and, with ``plot``,
+``sweep.png``.
+
+Long sweeps survive: each batch checkpoints every ``checkpoint.every`` simulated seconds;
+SIGTERM or Ctrl-C stops the sweep with the running batch checkpointed and the tables of the
+members finished so far written (exit 143 / 130), and ``mwmr-torch sweep --resume SWEEP_DIR``
+runs only what is unfinished, to the summaries the uninterrupted sweep writes (see
+:mod:`mwmr_torch.apps.jobs` for the folder).
 """
 from __future__ import annotations
 
@@ -31,23 +38,15 @@ import copy
 import csv
 import itertools
 import re
-import time
 from pathlib import Path
 
 import numpy as np
-import torch
 from tqdm import tqdm
 
-from ..core.atomic import atomic_write
 from ..core.config import ConfigError, dump, load, parse_yaml
 from ..engine.problem import IGNORED_FOR_BATCH, build, per_member_keys
-from ..engine.simulation import log_times
-from ..engine.simulation import simulate as simulate_batch
-from ..io.recorder import Recorder, summarize
-from ..io.rundir import new_run_dir, write_json
-from ..io.tblog import RunLogger, close_run, final_metrics, histogram_every, log_sample, open_run
-from ..solvers import Status
-from .train import resample_points
+from .jobs import Backend, ClusterLost, check_backend, done, jobs_of, make_folder, reopen
+from .train import Interrupted
 
 SWEEP_KEYS = {"name", "base", "set", "grid", "zip", "seeds", "plot"}
 METRICS = ("status", "error_band_abs_max", "weight_gap_relative", "critic_drift", "cost", "nfev", "wall_seconds")
@@ -159,173 +158,25 @@ def _structure_key(cfg: dict) -> str:
     return dump(c)
 
 
-def simulate(cfgs: list[dict]) -> tuple:
-    """Integrate a batch of compatible configs together, through the engine
-    (:func:`mwmr_torch.engine.simulation.simulate`): a member that diverges is frozen at its last good
-    sample while the rest of its batch goes on. With per-member step sizes
-    (``solver.step_size``, the default) every member runs through the logging times without
-    waiting for the others and a member whose step underflows stops alone; with a shared
-    step an underflow ends every member still running (``run_group`` then reruns them one by
-    one).
-
-    Args:
-        cfgs: configs that differ only in per-member keys.
-
-    Returns:
-        (problem, recorder arrays, per-member ``[(status, reason, n_samples, t_diverged)]``
-        with a :class:`~mwmr_torch.solvers.Status`, solver stats (with ``member_nfev``, each
-        member's evaluations, when stepped per member), wall seconds).
-    """
-    problem = build(cfgs)
-    L, solver, cfg = problem.learner, problem.solver, cfgs[0]
-    times = list(log_times(cfg["duration"], cfg["logging"]["every"], [cfg["probing"]["until"]]))
-    recorder = Recorder(optimum=problem.optimum)
-    t0 = time.perf_counter()
-
-    def on_sample(i, t, y, alive):
-        recorder.add(t, L, y)
-        return resample_points(L, i + 1)
-
-    with torch.no_grad():
-        state = solver.init(L, 0.0, problem.y0)
-        recorder.add(0.0, L, state.y)
-        out = simulate_batch(L, solver, state, times, on_sample, lead=L.slices["xr"].stop,
-                             blowup=cfg["solver"]["blowup"],
-                             changes_rhs=L.extrapolation is not None and L.extrapolation.resample)
-    fate = [(st, why, 1 + n, td) for st, why, n, td in zip(out.status, out.reason, out.samples, out.t_diverged)]
-    stats = out.state.stats.as_dict()
-    if out.state.member_nfev is not None:
-        stats["member_nfev"] = out.state.member_nfev.tolist()
-    return problem, recorder.arrays(), fate, stats, time.perf_counter() - t0
-
-
-def _write_member(parent: Path, index: int, swept: dict, cfg: dict, problem, arrays, fate, stats, wall,
-                  member: int, batch: int, score=None, label: str | None = None) -> dict:
-    status, reason, n, t_diverged = fate
-    status = status.label
-    if label is None:
-        label = safe_name("-".join(f"{k.split('.')[-1]}{_yaml(v)}" for k, v in swept.items()))
-    run_dir = new_run_dir(parent, f"{index:03d}-{label}" if label else f"{index:03d}")
-    (run_dir / "config.yaml").write_text(dump(cfg))
-    arrays = {k: v[:n] for k, v in arrays.items()}
-    summary = summarize(problem, arrays, status, reason, stats, wall, member=member)
-    summary.update({"t_diverged": t_diverged, "batch_size": batch, "swept": swept})
-    member_arrays = {k: (v if k == "t" else v[:, member:member + 1]) for k, v in arrays.items()}
-    atomic_write(run_dir / "trajectory.npz", lambda fh: np.savez_compressed(fh, **member_arrays))
-    logger = RunLogger(run_dir)
-    tracking = problem.learner.task.reference_dim > 0
-    open_run(logger, cfg, problem.learner.task.error_dim, tracking, problem.optimum is not None)
-    every = histogram_every(len(arrays["t"]))
-    for k, t in enumerate(arrays["t"]):
-        log_sample(logger, t, {key: v[k] for key, v in member_arrays.items()}, tracking, histograms=k % every == 0)
-    # score(run_dir, summary, arrays) → extra final metrics (the bench's scores)
-    extra = score(run_dir, summary, member_arrays) if score is not None else {}
-    # one row per member in the HPARAMS tab of `tensorboard --logdir SWEEP_DIR`
-    logger.hparams(cfg, final_metrics(summary) | {k: v for k, v in extra.items() if isinstance(v, (int, float))})
-    close_run(logger, summary, int(round(summary["t_final"] * 1000)))
-    logger.close()
-    write_json(run_dir / "summary.json", summary)
-    band = summary.get("error_band") or {}
-    return {**swept, "status": status, "error_band_abs_max": band.get("abs_max"),
-            "weight_gap_relative": summary["weight_gap_relative"],
-            "critic_drift": (summary.get("weight_drift") or {}).get("critic"), "cost": summary["cost"],
-            "nfev": stats["nfev"], "wall_seconds": wall, "batch_size": batch, "run": run_dir.name, **extra}
-
-
-def run_group(cfgs: list[dict]) -> tuple[list[tuple], bool]:
-    """One job: simulate a group of compatible members (as one batch); when its shared step
-    underflows (``solver.step_size: shared``), rerun its members one by one. Returns plain data only, so the job can run
-    in another process or on another machine.
-
-    Args:
-        cfgs: the group's configs.
-
-    Returns:
-        (per member ``(arrays, fate, stats, wall, index in arrays, batch size)``, whether the
-        members were rerun one by one).
-    """
-    _, arrays, fate, stats, wall = simulate(cfgs)
-    shared = cfgs[0]["solver"].get("step_size") == "shared"  # per member, an underflow stops one member only
-    underflow = shared and any(f[0] == Status.STEP_UNDERFLOW for f in fate)
-    if underflow and len(cfgs) > 1:
-        out = []
-        for c in cfgs:
-            _, a1, f1, s1, w1 = simulate([c])
-            out.append((a1, f1[0], s1, w1, 0, 1))
-        return out, True
-    return [(arrays, fate[b], _member_stats(stats, b), wall, b, len(cfgs)) for b in range(len(cfgs))], False
-
-
-def _member_stats(stats: dict, b: int) -> dict:
-    """Member b's counters: its own evaluations when it stepped alone, the batch's besides."""
-    per = stats.get("member_nfev")
-    out = {k: v for k, v in stats.items() if k != "member_nfev"}
-    if per is not None:
-        out["batch_nfev"], out["nfev"] = out["nfev"], per[b]
-    return out
-
-
-def _local_jobs(groups: list[list[dict]], log):
-    for g, cfgs in enumerate(groups):
-        log(f"group {g + 1}/{len(groups)}: {len(cfgs)} member(s)")
-        yield g, run_group(cfgs)
-
-
-def _ray_jobs(groups: list[list[dict]], log, address: str | None):
-    try:
-        import ray
-    except ImportError:
-        raise ConfigError("", "--backend ray needs Ray: pip install 'mwmr-torch[ray]'") from None
-    _check_reachable(address)
-    started = not ray.is_initialized()
-    if started:
-        try:
-            ray.init(address=address, include_dashboard=False, log_to_driver=False)
-        except (ConnectionError, RuntimeError, ValueError) as exc:
-            raise ConfigError("", f"cannot reach the Ray cluster at {address!r}: {exc}") from None
-    try:
-        job = ray.remote(run_group)
-        pending = {job.remote(cfgs): g for g, cfgs in enumerate(groups)}
-        log(f"{len(groups)} job(s) sent to Ray ({ray.cluster_resources().get('CPU', 0):g} CPUs)")
-        while pending:
-            done, _ = ray.wait(list(pending), num_returns=1)
-            g = pending.pop(done[0])
-            try:
-                result = ray.get(done[0])
-            except ray.exceptions.RayTaskError as exc:  # report the job's own error, not Ray's wrapper
-                cause = getattr(exc, "cause", None)
-                raise (cause if isinstance(cause, Exception) else exc) from None
-            log(f"group {g + 1}/{len(groups)} done: {len(groups[g])} member(s)")
-            yield g, result
-    finally:
-        if started:
-            ray.shutdown()
-
-
-def _check_reachable(address: str | None, timeout: float = 5.0) -> None:
-    """Fail fast on a ``host:port`` nobody listens on (Ray itself retries for minutes)."""
-    if not address or address == "auto" or "://" in address:
-        return
-    import socket
-
-    host, _, port = address.rpartition(":")
-    try:
-        with socket.create_connection((host or "127.0.0.1", int(port)), timeout=timeout):
-            pass
-    except (OSError, ValueError) as exc:
-        raise ConfigError("", f"cannot reach the Ray cluster at {address!r}: {exc}") from None
-
-
-BACKENDS = ("local", "ray")
+def _groups(members: list[tuple[dict, dict]], batch: bool) -> list[list[int]]:
+    """The batches: members that differ only in per-member keys and share a seed (the seed
+    draws what a batch shares: random centres and features, extrapolation points)."""
+    groups: dict = {}
+    for i, (_, cfg) in enumerate(members):
+        groups.setdefault((_structure_key(cfg), cfg["seed"]) if batch else str(i), []).append(i)
+    return list(groups.values())
 
 
 def sweep(path: str | Path, out_dir: str | Path = "runs", batch: bool = True, log=print,
           backend: str = "local", address: str | None = None, progress: bool | None = None) -> Path:
     """Run a sweep file; returns the sweep folder.
 
-    Each group of compatible members is one job: run here one after another (``local``) or
-    sent to a Ray cluster (``ray``; a local Ray instance unless ``address`` is given). Run
-    folders and tables are written here, from the jobs' results.
+    Each group of compatible members is one job (:func:`mwmr_torch.apps.batch.run_group`): run
+    here one after another (``local``) or sent to a Ray cluster (``ray``; a local Ray instance
+    unless ``address`` is given). The folder, its ``plan.json`` and every member's run folder
+    are made before the first job starts; batches checkpoint every ``checkpoint.every``
+    simulated seconds and log their members' events as they run (see
+    :mod:`mwmr_torch.apps.jobs`).
 
     Args:
         path: the sweep YAML file.
@@ -334,38 +185,75 @@ def sweep(path: str | Path, out_dir: str | Path = "runs", batch: bool = True, lo
         log: where progress lines go.
         backend: ``"local"`` or ``"ray"``.
         address: Ray cluster address (``ray`` backend; None starts a local instance).
-        progress: a progress bar over the members as they are written (None: only on a terminal).
+        progress: a progress bar over the members as they finish (None: only on a terminal).
+
+    Raises:
+        ConfigError: a bad sweep file or member config, before anything is written.
+        Interrupted, KeyboardInterrupt: after the running batch's checkpoint and the tables
+            of the members finished so far are written (``resume`` continues).
     """
-    if backend not in BACKENDS:
-        raise ConfigError("", f"unknown backend {backend!r}; choose one of {', '.join(BACKENDS)}")
+    check_backend(backend)
     spec, members = load_sweep(path)
-    groups: dict = {}
-    for i, (_, cfg) in enumerate(members):
-        # the seed draws what a batch shares (random centres and features, extrapolation points): one seed a batch
-        groups.setdefault((_structure_key(cfg), cfg["seed"]) if batch else str(i), []).append(i)
-    index = list(groups.values())
-    group_cfgs = [[members[i][1] for i in idx] for idx in index]
-    problems = [build(cfgs) for cfgs in group_cfgs]  # any config error surfaces here, before a job starts
+    groups = _groups(members, batch)
+    problems = [build([members[i][1] for i in idx]) for idx in groups]  # any config error surfaces here
     if any(p.trainer is not None for p in problems):
         raise ConfigError("basis.train.lr", "sweeps keep the hidden layers fixed; train such members with mwmr-torch train")
-    jobs = _local_jobs(group_cfgs, log) if backend == "local" else _ray_jobs(group_cfgs, log, address)
-    sweep_dir = None
-    rows = [None] * len(members)
-    bar = tqdm(total=len(members), unit="member", desc=spec["name"], disable=progress is False if progress is not None else None)
-    for g, (results, reran) in jobs:
-        sweep_dir = sweep_dir or new_run_dir(out_dir, spec["name"])  # after the jobs could start
-        if reran:
-            log(f"  group {g + 1}: the batch's shared step underflowed; its members were rerun one by one")
-        for (arrays, fate, stats, wall, b, size), i in zip(results, index[g]):
-            p = problems[g] if not reran else build([members[i][1]])  # the layout and basis of the summaries
-            rows[i] = _write_member(sweep_dir, i, members[i][0], members[i][1], p, arrays, fate, stats, wall, b, size)
-            bar.update(1)
-            bar.set_postfix_str(f"{rows[i]['status']} {rows[i]['run']}", refresh=False)
-    bar.close()
-    _tables(sweep_dir, rows)
+    planned = [{"label": safe_name("-".join(f"{k.split('.')[-1]}{_yaml(v)}" for k, v in swept.items())),
+                "swept": swept, "cfg": cfg} for swept, cfg in members]
+    with Backend(backend, address) as run:  # Ray reached before the folder is made
+        folder, plan = make_folder(out_dir, spec["name"], "sweep", path, planned, groups, spec)
+        return _run(folder, plan, [cfg for _, cfg in members], run, log, progress)
+
+
+def resume(sweep_dir: str | Path, log=print, backend: str = "local", address: str | None = None,
+           progress: bool | None = None) -> Path:
+    """Finish an interrupted (or killed) sweep in its folder: finished batches are kept as they
+    are, an interrupted one continues from its checkpoint, the rest run; every member's summary
+    is then the uninterrupted sweep's (apart from wall times).
+
+    Args:
+        sweep_dir: the sweep folder.
+        log: where progress lines go.
+        backend: ``"local"`` or ``"ray"``.
+        address: Ray cluster address.
+        progress: a progress bar over the members (None: only on a terminal).
+
+    Raises:
+        ResumeError: not a sweep folder, complete, or damaged (one line; nothing changed).
+    """
+    check_backend(backend)
+    folder, plan, cfgs = reopen(sweep_dir, "sweep")
+    with Backend(backend, address) as run:
+        return _run(folder, plan, cfgs, run, log, progress)
+
+
+def _run(folder: Path, plan: dict, cfgs: list[dict], run, log, progress) -> Path:
+    """Run the folder's unfinished jobs, then its tables (after an interruption: the members
+    finished so far)."""
+    spec, groups = plan["spec"], plan["groups"]
+    jobs = jobs_of(folder, plan, cfgs)
+    rows = [None] * len(plan["members"])
+    bar = tqdm(total=len(rows), unit="member", desc=spec["name"], disable=progress is False if progress is not None else None)
+    try:
+        for g, (results, reran) in run(jobs, log):
+            if reran:
+                log(f"  group {g + 1}: the batch's shared step underflowed; its members were rerun one by one")
+            for row, i in zip(results, groups[g]):
+                rows[i] = {k: v for k, v in row.items() if k != "reason"}
+                bar.update(1)
+                bar.set_postfix_str(f"{row['status']} {row['run']}", refresh=False)
+    except (KeyboardInterrupt, Interrupted, ClusterLost) as exc:
+        exc.folder = folder  # what to resume
+        raise
+    finally:
+        bar.close()
+        got = [r for r in rows if r is not None]
+        if got:
+            _tables(folder, got)
     if spec.get("plot"):
-        _plot(sweep_dir, rows, spec["plot"])
-    return sweep_dir
+        _plot(folder, rows, spec["plot"])
+    done(folder, plan)
+    return folder
 
 
 def _fmt(v):

@@ -166,6 +166,11 @@ class RunLogger:
         for tag, v in values.items():
             self._write(histogram(tag, np.asarray(v, dtype=np.float64), bins=HISTOGRAM_BINS), step)
 
+    def flush(self) -> None:
+        """Push what is buffered to the event file, so TensorBoard sees it now (no arguments)."""
+        with _writing(self.run_dir):
+            self.file.flush()
+
     def close(self) -> None:
         """Flush and close the event file (no arguments)."""
         with _writing(self.run_dir):
@@ -264,7 +269,9 @@ def open_run(logger: RunLogger, cfg: dict, error_dim: int, tracking: bool, optim
         optimal: whether the problem has a known optimum.
     """
     logger.layout(error_dim, tracking, optimal)
-    logger.text("config", dump(cfg))
+    # what a chart's x-axis is: TensorBoard itself only says "step"
+    logger.text("config", f"# step = simulated time in milliseconds ({int(round(cfg['duration'] * 1000))} = "
+                          f"{cfg['duration']:g} s)\n" + dump(cfg))
 
 
 def close_run(logger: RunLogger, summary: dict, step: int) -> None:

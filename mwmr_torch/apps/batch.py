@@ -1,0 +1,310 @@
+"""One batch of a sweep or a bench, top to bottom: its members integrated together through the
+engine, each logged live into its own run folder, the batch checkpointed into a work folder
+of its own (resumed from there), then every member's folder finished (trajectory, summary,
+hyper-parameters) and its table row returned.
+
+A job (:func:`run_group`) takes plain data only — configs, folder paths, swept values — and
+returns plain data, so that it runs here, in a spawned process (the bench's budget) or on a
+Ray worker alike. Its work folder holds ``checkpoint.pt`` and ``samples.bin`` while it runs
+(:mod:`mwmr_torch.io.checkpoint`, every ``checkpoint.every`` simulated seconds) and
+``rows.json`` once it is done: a job started again on the same work folder continues from
+the checkpoint, or returns the rows of a finished batch without running.
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..core.atomic import atomic_write
+from ..core.config import dump
+from ..engine.problem import build
+from ..engine.simulation import Outcome, log_times
+from ..engine.simulation import simulate as simulate_batch
+from ..io.checkpoint import FILENAME, SAMPLES, Checkpoint, SampleLog
+from ..io.recorder import Recorder, summarize
+from ..io.rundir import write_json
+from ..io.tblog import RunLogger, close_run, final_metrics, histogram_every, log_sample, open_run
+from ..solvers import SolverState, SolverStats, Status
+from .train import FLUSH_SECONDS, Interrupted, resample_points
+
+#: the work folder's record of a finished batch: its members' table rows
+ROWS = "rows.json"
+
+
+class LiveLogs:
+    """Each member's TensorBoard events, written while the batch runs.
+
+    Args:
+        dirs: the members' run folders.
+        cfgs: their configs.
+        problem: the batch's problem.
+        n_samples: samples the run will take (for the histogram spacing).
+        resumed: ``(checkpoint time, rows logged per member)`` of a resumed batch (events after
+            that time are dropped by TensorBoard), or None for a fresh start.
+    """
+
+    def __init__(self, dirs, cfgs, problem, n_samples: int, resumed=None):
+        self.tracking = problem.learner.task.reference_dim > 0
+        purge = int(round(resumed[0] * 1000)) + 1 if resumed else None
+        self.loggers = [RunLogger(Path(d), purge_step=purge) for d in dirs]
+        self.logged = list(resumed[1]) if resumed else [0] * len(dirs)
+        self.every = histogram_every(n_samples)
+        if resumed is None:
+            for logger, cfg in zip(self.loggers, cfgs):
+                open_run(logger, cfg, problem.learner.task.error_dim, self.tracking, problem.optimum is not None)
+
+    def log(self, rows: dict, counts) -> None:
+        """Log each member's rows it has not logged yet, up to ``counts[b]`` (a diverged
+        member's count stops at its last good sample).
+
+        Args:
+            rows: the recorder's rows, ``{key: [(B, ...) array or scalar, ...]}``.
+            counts: rows that belong to each member.
+        """
+        for b, logger in enumerate(self.loggers):
+            for k in range(self.logged[b], counts[b]):
+                sample = {key: (v[k] if key == "t" else v[k][b:b + 1]) for key, v in rows.items()}
+                log_sample(logger, float(sample["t"]), sample, self.tracking, histograms=k % self.every == 0)
+            if counts[b] > self.logged[b]:
+                logger.flush()  # on disk now: a running batch is watched in TensorBoard
+            self.logged[b] = max(self.logged[b], counts[b])
+
+    def close(self) -> None:
+        """Close every event file (no arguments)."""
+        for logger in self.loggers:
+            logger.close()
+
+
+def _snapshot(out: Outcome, next_index: int, recorder: Recorder, wall: float, log: SampleLog) -> Checkpoint:
+    """A checkpoint of the batch as it stands: copies of what the engine changes in place."""
+    s = out.state
+    state = SolverState(t=s.t, y=s.y, dt=s.dt, f=s.f, stats=SolverStats(**s.stats.as_dict()),
+                        active=None if s.active is None else s.active.clone(), stopped=dict(s.stopped),
+                        member_nfev=None if s.member_nfev is None else s.member_nfev.clone())
+    outcome = {"status": [int(c) for c in out.status], "t_diverged": list(out.t_diverged),
+               "reason": list(out.reason), "samples": list(out.samples)}
+    return Checkpoint(state, next_index, recorder.rows, wall, torch.get_rng_state(), n_rows=len(recorder),
+                      extra={"outcome": outcome}, log=log)
+
+
+def _counts(out: Outcome, n_rows: int) -> list[int]:
+    """Rows that belong to each member: the first sample and those taken while it was good."""
+    return [min(n_rows, 1 + n) for n in out.samples]
+
+
+def simulate(cfgs: list[dict], dirs=None, work: str | Path | None = None) -> tuple:
+    """Integrate a batch of compatible configs together, through the engine
+    (:func:`mwmr_torch.engine.simulation.simulate`): a member that diverges is frozen at its last good
+    sample while the rest of its batch goes on. With per-member step sizes
+    (``solver.step_size``, the default) every member runs through the logging times without
+    waiting for the others and a member whose step underflows stops alone; with a shared
+    step an underflow ends every member still running (``run_group`` then reruns them one by
+    one).
+
+    Args:
+        cfgs: configs that differ only in per-member keys.
+        dirs: the members' run folders, to log their TensorBoard events into as the batch runs
+            (None: no live logs).
+        work: the batch's work folder, checkpointed into every ``checkpoint.every`` simulated
+            seconds and resumed from when it holds a checkpoint (None: no checkpoints).
+
+    Returns:
+        (problem, recorder arrays, per-member ``[(status, reason, n_samples, t_diverged)]``
+        with a :class:`~mwmr_torch.solvers.Status`, solver stats (with ``member_nfev``, each
+        member's evaluations, when stepped per member), wall seconds, the live logs or None).
+
+    Raises:
+        Interrupted, KeyboardInterrupt: after the last resumable point's checkpoint is written
+            (with ``work``) and the live logs are flushed.
+    """
+    problem = build(cfgs)
+    L, solver, cfg = problem.learner, problem.solver, cfgs[0]
+    times = list(log_times(cfg["duration"], cfg["logging"]["every"], [cfg["probing"]["until"]]))
+    work = Path(work) if work is not None else None
+    ck = Checkpoint.load(work, L.state_dim) if work is not None and (work / FILENAME).exists() else None
+    prior = Outcome(ck.state, **ck.extra["outcome"]) if ck is not None else None
+    recorder = Recorder(ck.rows if ck else None, problem.optimum)
+    samples = SampleLog(work, ck.chunks if ck else ()) if work is not None else None
+    live = None
+    if dirs is not None:
+        live = LiveLogs(dirs, cfgs, problem, len(times) + 1, (ck.state.t, _counts(prior, len(recorder))) if ck else None)
+    ck_every, wall_before = cfg["checkpoint"]["every"], ck.wall if ck else 0.0
+    t0 = flushed = time.perf_counter()
+    last = None  # the last point to resume from
+
+    def on_sample(i, t, y, alive):
+        recorder.add(t, L, y)
+        return resample_points(L, i + 1)
+
+    def after_sample(i, out):
+        nonlocal last, next_save, flushed
+        if work is None and live is None:
+            return
+        now = time.perf_counter()
+        last = _snapshot(out, i + 1, recorder, wall_before + now - t0, samples) if work is not None else None
+        due = work is not None and out.state.t >= next_save - 1e-9
+        if live is not None and (due or now - flushed > FLUSH_SECONDS):
+            live.log(recorder.rows, _counts(out, len(recorder)))
+            flushed = now
+        if due:
+            last.save(work)
+            next_save += ck_every
+
+    try:
+        with torch.no_grad():
+            if ck is None:
+                state = solver.init(L, 0.0, problem.y0)
+                recorder.add(0.0, L, state.y)
+                start = 0
+            else:
+                state, start = ck.state, ck.next_index
+                torch.set_rng_state(ck.rng)
+                resample_points(L, start)  # the points the checkpoint's derivative was taken with
+            next_save = state.t + ck_every
+            # checkpoints come at the end of a window of logging times: at most one interval apart
+            window = max(1, int(ck_every / cfg["logging"]["every"])) if work is not None else None
+            out = simulate_batch(L, solver, state, times, on_sample, lead=L.slices["xr"].stop,
+                                 blowup=cfg["solver"]["blowup"], start=start,
+                                 changes_rhs=L.extrapolation is not None and L.extrapolation.resample,
+                                 after_sample=after_sample, prior=prior, window=window)
+    except (KeyboardInterrupt, Interrupted):
+        if last is not None:
+            if live is not None:
+                live.log(recorder.rows, _counts(Outcome(last.state, **last.extra["outcome"]), last.n_rows))
+            last.save(work)
+        if live is not None:
+            live.close()
+        raise
+    fate = [(st, why, 1 + n, td) for st, why, n, td in zip(out.status, out.reason, out.samples, out.t_diverged)]
+    if live is not None:
+        live.log(recorder.rows, _counts(out, len(recorder)))
+    stats = out.state.stats.as_dict()
+    if out.state.member_nfev is not None:
+        stats["member_nfev"] = out.state.member_nfev.tolist()
+    return problem, recorder.arrays(), fate, stats, wall_before + time.perf_counter() - t0, live
+
+
+def finish_member(run_dir: Path, swept: dict, cfg: dict, problem, arrays, fate, stats, wall, member: int,
+                  batch: int, logger: RunLogger | None = None, score=None) -> dict:
+    """Finish a member's run folder from its batch's samples: trajectory, summary, final
+    scalars and hyper-parameters (and the events of every sample, where they were not logged
+    live); returns its table row.
+
+    Args:
+        run_dir: the member's run folder (holding its config.yaml).
+        swept: the member's swept values (its row's first columns).
+        cfg: its config.
+        problem: the batch's problem (layout and basis of the summary).
+        arrays: the batch's recorded arrays.
+        fate: the member's ``(status, reason, n_samples, t_diverged)``.
+        stats: its solver counters.
+        wall: the batch's wall seconds.
+        member: its index in the batch.
+        batch: the batch size.
+        logger: its live logger (None: a new one logs every sample first).
+        score: ``score(run_dir, summary, member arrays) -> {name: value}``, extra final metrics
+            (the bench's), or None.
+    """
+    run_dir = Path(run_dir)
+    status, reason, n, t_diverged = fate
+    status = status.label
+    arrays = {k: v[:n] for k, v in arrays.items()}
+    summary = summarize(problem, arrays, status, reason, stats, wall, member=member)
+    summary.update({"t_diverged": t_diverged, "batch_size": batch, "swept": swept})
+    member_arrays = {k: (v if k == "t" else v[:, member:member + 1]) for k, v in arrays.items()}
+    atomic_write(run_dir / "trajectory.npz", lambda fh: np.savez_compressed(fh, **member_arrays))
+    if logger is None:
+        logger = RunLogger(run_dir)
+        tracking = problem.learner.task.reference_dim > 0
+        open_run(logger, cfg, problem.learner.task.error_dim, tracking, problem.optimum is not None)
+        every = histogram_every(len(arrays["t"]))
+        for k, t in enumerate(arrays["t"]):
+            log_sample(logger, t, {key: v[k] for key, v in member_arrays.items()}, tracking, histograms=k % every == 0)
+    extra = score(run_dir, summary, member_arrays) if score is not None else {}
+    # one row per member in the HPARAMS tab of `tensorboard --logdir SWEEP_DIR`
+    logger.hparams(cfg, final_metrics(summary) | {k: v for k, v in extra.items() if isinstance(v, (int, float))})
+    close_run(logger, summary, int(round(summary["t_final"] * 1000)))
+    logger.close()
+    write_json(run_dir / "summary.json", summary)
+    band = summary.get("error_band") or {}
+    return {**swept, "status": status, "error_band_abs_max": band.get("abs_max"),
+            "weight_gap_relative": summary["weight_gap_relative"],
+            "critic_drift": (summary.get("weight_drift") or {}).get("critic"), "cost": summary["cost"],
+            "nfev": stats["nfev"], "wall_seconds": wall, "batch_size": batch, "run": run_dir.name,
+            "reason": reason, **extra}
+
+
+def run_group(cfgs: list[dict], dirs: list, swept: list[dict], work=None, score=None, live: bool = True) -> tuple[list[dict], bool]:
+    """One job: simulate a group of compatible members (as one batch), finish each member's
+    run folder and return their table rows; when its shared step underflows
+    (``solver.step_size: shared``), rerun its members one by one (not checkpointed). Plain
+    data in and out, so the job can run in another process or on another machine.
+
+    Args:
+        cfgs: the group's configs.
+        dirs: the members' run folders (existing, each with its config.yaml).
+        swept: each member's swept values.
+        work: the batch's work folder (checkpoints, resume, the finished rows), or None.
+        score: ``score(b, run_dir, summary, member arrays)`` → a member's extra metrics (a
+            picklable function: the bench's scores), or None.
+        live: log the members' events as the batch runs (False: when it ends).
+
+    Returns:
+        (one row per member, whether the members were rerun one by one).
+    """
+    work = Path(work) if work is not None else None
+    if work is not None and (work / ROWS).exists():  # done before: its members' folders are finished
+        return json.loads((work / ROWS).read_text()), False
+    if work is not None:
+        work.mkdir(parents=True, exist_ok=True)
+    problem, arrays, fate, stats, wall, logs = simulate(cfgs, dirs if live else None, work)
+    shared = cfgs[0]["solver"].get("step_size") == "shared"  # per member, an underflow stops one member only
+    reran = shared and len(cfgs) > 1 and any(f[0] == Status.STEP_UNDERFLOW for f in fate)
+
+    def member_score(b):
+        return None if score is None else (lambda run_dir, summary, arr: score(b, run_dir, summary, arr))
+    rows = []
+    if reran:
+        if logs is not None:
+            logs.close()
+        for b, (c, d) in enumerate(zip(cfgs, dirs)):
+            for events in Path(d).glob("events.out.tfevents.*"):  # the batch's stretch, replaced by the member's own
+                events.unlink()
+            p1, a1, f1, s1, w1, l1 = simulate([c], [d] if live else None)
+            rows.append(finish_member(Path(d), swept[b], c, p1, a1, f1[0], s1, w1, 0, 1,
+                                      l1.loggers[0] if l1 else None, member_score(b)))
+    else:
+        for b in range(len(cfgs)):
+            rows.append(finish_member(Path(dirs[b]), swept[b], cfgs[b], problem, arrays, fate[b], _member_stats(stats, b),
+                                      wall, b, len(cfgs), logs.loggers[b] if logs else None, member_score(b)))
+    if work is not None:
+        write_json(work / ROWS, rows)
+        for part in (FILENAME, SAMPLES):  # the finished batch's rows are all it keeps
+            (work / part).unlink(missing_ok=True)
+    return rows, reran
+
+
+def _member_stats(stats: dict, b: int) -> dict:
+    """Member b's counters: its own evaluations when it stepped alone, the batch's besides."""
+    per = stats.get("member_nfev")
+    out = {k: v for k, v in stats.items() if k != "member_nfev"}
+    if per is not None:
+        out["batch_nfev"], out["nfev"] = out["nfev"], per[b]
+    return out
+
+
+def write_config(run_dir: Path, cfg: dict) -> None:
+    """A member's config.yaml, written when its folder is made (before its batch runs).
+
+    Args:
+        run_dir: the member's folder.
+        cfg: its config.
+    """
+    (Path(run_dir) / "config.yaml").write_text(dump(cfg))
+
+
+__all__ = ["LiveLogs", "finish_member", "run_group", "simulate", "write_config"]
