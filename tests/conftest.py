@@ -1,3 +1,4 @@
+import os
 import sys
 from pathlib import Path
 
@@ -7,15 +8,28 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"
 
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # one intra-op thread per test worker, and for the CLI processes a test starts (they inherit it):
+    # processes sharing the machine's cores each taking all of them ran 3-4x slower
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    os.environ.setdefault("MKL_NUM_THREADS", "1")
+    torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
+
 
 @pytest.fixture(autouse=True, scope="session")
 def _own_loop_cache(tmp_path_factory):
     """The suite's compiled stepping loops in a folder of its own (also for the CLI
-    subprocesses, which inherit it), not in the user's ~/.cache/mwmr_torch."""
+    subprocesses, which inherit it), not in the user's ~/.cache/mwmr_torch; under
+    pytest-xdist one folder shared by the run's workers."""
     import os
 
     old = os.environ.get("MWMR_TORCH_CACHE")
-    os.environ["MWMR_TORCH_CACHE"] = str(tmp_path_factory.mktemp("mwmr_torch_cache"))
+    if os.environ.get("PYTEST_XDIST_WORKER"):  # one cache for all of this run's workers: each loop compiled once
+        shared = tmp_path_factory.getbasetemp().parent / "mwmr_torch_cache"
+        shared.mkdir(exist_ok=True)
+        os.environ["MWMR_TORCH_CACHE"] = str(shared)
+    else:
+        os.environ["MWMR_TORCH_CACHE"] = str(tmp_path_factory.mktemp("mwmr_torch_cache"))
     yield
     if old is None:
         os.environ.pop("MWMR_TORCH_CACHE", None)
@@ -31,15 +45,40 @@ def _float64():
     torch.set_default_dtype(old)
 
 
-# ẋ = 2x with no learning and no control: e^{2t} passes solver.blowup = 1e6 at t ≈ 6.9 s
+# ẋ = 2x with no learning and no control: e^{2t} passes solver.blowup = 1e6 at t ≈ 6.9 s (stepped
+# eagerly: the compiled loop's own stops are tests/test_loop.py's)
 UNSTABLE_PLANT = [str(CONFIGS / "vl2010_linear_f16.yaml")] + [a for kv in (
     "plant.A=[[2.0]]", "plant.B=[1.0]", "plant.x0=[1.0]", "critic.W0=0", "actor.W0=0", "critic.eta_c=0",
-    "actor.eta_a1=0", "probing.kind=none", "duration=20") for a in ("--set", kv)]
+    "actor.eta_a1=0", "probing.kind=none", "duration=20",
+    "solver.compile=false") for a in ("--set", kv)]
 
 
-def cli(*args, cwd=None, timeout=600):
-    """Run the mwmr-torch CLI in a subprocess (as a user would)."""
+def cli(*args, cwd=None, timeout=600, process=False):
+    """Run the mwmr-torch CLI as a user would: its exit code, stdout and stderr.
+
+    In this process (``mwmr_torch.cli.main`` with stdout and stderr captured: an interpreter
+    and torch started per call were a third of the suite's time), or, with ``process=True`` (or
+    ``cwd``), in a subprocess of its own — for what a process boundary decides: plugins imported
+    afresh from their folder, signals, the working directory.
+    """
     import subprocess
 
-    return subprocess.run([sys.executable, "-m", "mwmr_torch.cli", *args], capture_output=True, text=True,
-                          cwd=cwd, timeout=timeout)
+    if process or cwd is not None:
+        return subprocess.run([sys.executable, "-m", "mwmr_torch.cli", *args], capture_output=True, text=True,
+                              cwd=cwd, timeout=timeout)
+    import contextlib
+    import io
+    import warnings
+
+    from mwmr_torch.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err), warnings.catch_warnings():
+        formatwarning = warnings.formatwarning
+        try:
+            code = main([str(a) for a in args])
+        except SystemExit as exc:  # argparse's usage errors
+            code = exc.code if isinstance(exc.code, int) else 2
+        finally:
+            warnings.formatwarning = formatwarning
+    return subprocess.CompletedProcess(["mwmr-torch", *args], code, out.getvalue(), err.getvalue())

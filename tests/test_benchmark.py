@@ -52,6 +52,7 @@ def test_numpy_baseline_right_hand_side_equals_the_projects():
         assert np.abs(a - b).max() <= 1e-12 * np.abs(a).max()
 
 
+@pytest.mark.slow  # the whole harness against SciPy; test_benchmark_runs_every_part... stays in the default suite
 def test_targets_benchmark_prints_each_ratio_with_its_evaluations(tmp_path):
     pytest.importorskip("scipy")
     out = tmp_path / "targets.json"

@@ -151,7 +151,7 @@ def test_bad_command_lines_are_one_line(args):
 
 def test_step_size_underflow_is_diverged(tmp_path):
     r = cli("train", str(CONFIGS / "vl2010_nonlinear.yaml"), "--set", "solver.min_step=0.5", "--set", "solver.dt=0.1",
-            "--out", str(tmp_path), "--no-progress")
+            "--set", "solver.compile=false", "--out", str(tmp_path), "--no-progress")
     assert r.returncode == 1 and "fell below the minimum" in r.stderr
     (run,) = tmp_path.iterdir()
     s = json.loads((run / "summary.json").read_text())

@@ -29,6 +29,7 @@ def test_vl2010_nonlinear_converges_with_laws_29_34():
     assert rel(Wc, target) < 0.02 and rel(Wa, target) < 0.02, (Wc, Wa)
 
 
+@pytest.mark.slow  # a learning run (F-16, two probing signals)
 def test_f16_learns_riccati_weights_with_rich_probing_but_not_with_the_papers_scalar_noise():
     """A pair on one setup: the config's sum of sines converges; the paper's scalar N(t)
     (the only change) leaves the weights off — so the negative half cannot pass by a learner
@@ -56,6 +57,7 @@ def test_full_public_example_runs_via_cli(tmp_path, config, target):
     assert rel(np.array(s["actor_weights"]), np.array(target)) < 0.02
 
 
+@pytest.mark.slow  # a learning run
 def test_vl2010_law_pair_converges_on_its_own_example():
     """The second, swappable pair: VL2010's normalized gradient critic and actor."""
     Wc, Wa = learn("vl2010_nonlinear.yaml", 100.0, ["critic.law=gradient", "actor.law=vl2010", "critic.eta_c=10",

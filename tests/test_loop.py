@@ -259,6 +259,7 @@ def test_the_loop_setting_is_checked():
     assert load(CONFIGS / "vl2010_nonlinear.yaml")["solver"]["loop"] == "auto"
 
 
+@pytest.mark.slow  # two more compiles; dopri5's stage and step bodies are compiled in the default suite
 @pytest.mark.parametrize("method,body", [("rk4", "stage"), ("euler", "step")])
 def test_the_fixed_step_methods_compile_and_equal_the_eager_engine(tmp_path, monkeypatch, method, body):
     """(Their step is carried unchanged: an input returned as an output stopped the export.) A

@@ -225,6 +225,7 @@ def test_offline_policy_iteration_on_a_linear_plant_is_kleinman_and_ends_at_the_
     assert first > 1e-3  # the first evaluation is of the zero policy, not yet the optimum
 
 
+@pytest.mark.slow
 def test_iterate_scores_each_policy_and_improves_on_the_initial_one(tmp_path):
     out = tmp_path / "rows.json"
     # over the full 150 s (shorter runs rank the policies by their transients)

@@ -68,7 +68,7 @@ def test_plugin_plant_and_basis_learn_riccati_weights(plugin, tmp_path):
 def test_plugin_run_resumes_exactly_from_any_folder(plugin, tmp_path):
     folder, elsewhere = plugin
     out = tmp_path / "cut"
-    cmd = [sys.executable, "-m", "mwmr_torch.cli", "train", str(folder / "lqr.yaml"), "--set", "duration=16",
+    cmd = [sys.executable, "-m", "mwmr_torch.cli", "train", str(folder / "lqr.yaml"), "--set", "duration=6",
            "--out", str(out), "--no-progress"]
     proc = subprocess.Popen(cmd, cwd=elsewhere, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     t0 = time.time()
@@ -79,12 +79,12 @@ def test_plugin_run_resumes_exactly_from_any_folder(plugin, tmp_path):
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(timeout=60) == 143
     run = only_run(out)
-    assert summary(run)["status"] == "interrupted" and summary(run)["t_final"] < 16
+    assert summary(run)["status"] == "interrupted" and summary(run)["t_final"] < 6
     # resumed from a third folder: the plugins are found through the run's config.yaml
     (tmp_path / "third").mkdir()
     r = cli("train", "--resume", str(run), "--no-progress", cwd=tmp_path / "third")
     assert r.returncode == 0, r.stderr
-    full = train(folder / "lqr.yaml", tmp_path / "full", elsewhere, "--set", "duration=16")
+    full = train(folder / "lqr.yaml", tmp_path / "full", elsewhere, "--set", "duration=6")
     a, b = summary(run), summary(full)
     for key in ("wall_seconds", "name"):
         a.pop(key), b.pop(key)
