@@ -18,6 +18,7 @@ from mwmr_torch.engine import components, rollout
 from mwmr_torch.engine import problem as build
 from mwmr_torch.engine import simulation as engine
 from mwmr_torch.io import checkpoint, events, recorder, rundir, tblog
+from mwmr_torch.solvers import base as solvers_base
 from mwmr_torch.solvers import judge, make_solver, verdict
 from mwmr_torch.solvers import loop as steploop
 from mwmr_torch.solvers.controller import IntegralController
@@ -32,7 +33,7 @@ EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, c
          diagnostics.linearized_error_system, diagnostics.lqr_tracking, report.report, report.load_run,
          report.summary_row, build.build_extrapolation, build.build_trainer, runner.resample_points,
          sweep.sweep, sweep.resume, bench.resume, batch.run_group, batch.simulate, batch.finish_member, batch.LiveLogs,
-         batch.LiveLogs.log, batch.write_config, checkpoint.SampleLog, checkpoint.SampleLog.write, checkpoint.SampleLog.read,
+         batch.LiveLogs.log, rundir.write_config, solvers_base.SolverState.snapshot, checkpoint.SampleLog, checkpoint.SampleLog.write, checkpoint.SampleLog.read,
          checkpoint.SampleLog.saved, *[getattr(jobs, n) for n in jobs.__all__], jobs.RayJobs.run, jobs.job_threads, jobs.local_jobs, compare.trained_basis, compare.baselines, sweep.safe_name,
          registry.Registry, registry.Registry.register, registry.Registry.resolve, registry.create,
          registry.import_plugin, engine.simulate, build.per_member_keys, build.resolve_components,

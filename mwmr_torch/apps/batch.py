@@ -20,7 +20,6 @@ import numpy as np
 import torch
 
 from ..core.atomic import atomic_write
-from ..core.config import dump
 from ..engine.problem import build
 from ..engine.simulation import Outcome, log_times
 from ..engine.simulation import simulate as simulate_batch
@@ -28,7 +27,7 @@ from ..io.checkpoint import FILENAME, SAMPLES, Checkpoint, SampleLog
 from ..io.recorder import Recorder, summarize
 from ..io.rundir import write_json
 from ..io.tblog import RunLogger, close_run, final_metrics, histogram_every, log_sample, open_run
-from ..solvers import SolverState, SolverStats, Status
+from ..solvers import Status
 from .train import FLUSH_SECONDS, Interrupted, resample_points
 
 #: the work folder's record of a finished batch: its members' table rows
@@ -80,20 +79,17 @@ class LiveLogs:
 
 
 def _snapshot(out: Outcome, next_index: int, recorder: Recorder, wall: float, log: SampleLog) -> Checkpoint:
-    """A checkpoint of the batch as it stands: copies of what the engine changes in place."""
-    s = out.state
-    state = SolverState(t=s.t, y=s.y, dt=s.dt, f=s.f, stats=SolverStats(**s.stats.as_dict()),
-                        active=None if s.active is None else s.active.clone(), stopped=dict(s.stopped),
-                        member_nfev=None if s.member_nfev is None else s.member_nfev.clone())
+    """A checkpoint of the batch as it stands, with each member's outcome so far."""
     outcome = {"status": [int(c) for c in out.status], "t_diverged": list(out.t_diverged),
                "reason": list(out.reason), "samples": list(out.samples)}
-    return Checkpoint(state, next_index, recorder.rows, wall, torch.get_rng_state(), n_rows=len(recorder),
+    return Checkpoint(out.state.snapshot(), next_index, recorder.rows, wall, torch.get_rng_state(), n_rows=len(recorder),
                       extra={"outcome": outcome}, log=log)
 
 
-def _counts(out: Outcome, n_rows: int) -> list[int]:
-    """Rows that belong to each member: the first sample and those taken while it was good."""
-    return [min(n_rows, 1 + n) for n in out.samples]
+def _counts(samples: list[int], n_rows: int) -> list[int]:
+    """Rows that belong to each member (of its samples taken while good, per member): the first
+    sample and those."""
+    return [min(n_rows, 1 + n) for n in samples]
 
 
 def simulate(cfgs: list[dict], dirs=None, work: str | Path | None = None) -> tuple:
@@ -131,7 +127,7 @@ def simulate(cfgs: list[dict], dirs=None, work: str | Path | None = None) -> tup
     samples = SampleLog(work, ck.chunks if ck else ()) if work is not None else None
     live = None
     if dirs is not None:
-        live = LiveLogs(dirs, cfgs, problem, len(times) + 1, (ck.state.t, _counts(prior, len(recorder))) if ck else None)
+        live = LiveLogs(dirs, cfgs, problem, len(times) + 1, (ck.state.t, _counts(prior.samples, len(recorder))) if ck else None)
     ck_every, wall_before = cfg["checkpoint"]["every"], ck.wall if ck else 0.0
     t0 = flushed = time.perf_counter()
     last = None  # the last point to resume from
@@ -148,7 +144,7 @@ def simulate(cfgs: list[dict], dirs=None, work: str | Path | None = None) -> tup
         last = _snapshot(out, i + 1, recorder, wall_before + now - t0, samples) if work is not None else None
         due = work is not None and out.state.t >= next_save - 1e-9
         if live is not None and (due or now - flushed > FLUSH_SECONDS):
-            live.log(recorder.rows, _counts(out, len(recorder)))
+            live.log(recorder.rows, _counts(out.samples, len(recorder)))
             flushed = now
         if due:
             last.save(work)
@@ -174,14 +170,14 @@ def simulate(cfgs: list[dict], dirs=None, work: str | Path | None = None) -> tup
     except (KeyboardInterrupt, Interrupted):
         if last is not None:
             if live is not None:
-                live.log(recorder.rows, _counts(Outcome(last.state, **last.extra["outcome"]), last.n_rows))
+                live.log(recorder.rows, _counts(last.extra["outcome"]["samples"], last.n_rows))
             last.save(work)
         if live is not None:
             live.close()
         raise
     fate = [(st, why, 1 + n, td) for st, why, n, td in zip(out.status, out.reason, out.samples, out.t_diverged)]
     if live is not None:
-        live.log(recorder.rows, _counts(out, len(recorder)))
+        live.log(recorder.rows, _counts(out.samples, len(recorder)))
     stats = out.state.stats.as_dict()
     if out.state.member_nfev is not None:
         stats["member_nfev"] = out.state.member_nfev.tolist()
@@ -189,10 +185,9 @@ def simulate(cfgs: list[dict], dirs=None, work: str | Path | None = None) -> tup
 
 
 def finish_member(run_dir: Path, swept: dict, cfg: dict, problem, arrays, fate, stats, wall, member: int,
-                  batch: int, logger: RunLogger | None = None, score=None) -> dict:
+                  batch: int, logger: RunLogger, score=None) -> dict:
     """Finish a member's run folder from its batch's samples: trajectory, summary, final
-    scalars and hyper-parameters (and the events of every sample, where they were not logged
-    live); returns its table row.
+    scalars and hyper-parameters; returns its table row.
 
     Args:
         run_dir: the member's run folder (holding its config.yaml).
@@ -205,7 +200,7 @@ def finish_member(run_dir: Path, swept: dict, cfg: dict, problem, arrays, fate, 
         wall: the batch's wall seconds.
         member: its index in the batch.
         batch: the batch size.
-        logger: its live logger (None: a new one logs every sample first).
+        logger: its live logger (every sample logged already).
         score: ``score(run_dir, summary, member arrays) -> {name: value}``, extra final metrics
             (the bench's), or None.
     """
@@ -217,13 +212,6 @@ def finish_member(run_dir: Path, swept: dict, cfg: dict, problem, arrays, fate, 
     summary.update({"t_diverged": t_diverged, "batch_size": batch, "swept": swept})
     member_arrays = {k: (v if k == "t" else v[:, member:member + 1]) for k, v in arrays.items()}
     atomic_write(run_dir / "trajectory.npz", lambda fh: np.savez_compressed(fh, **member_arrays))
-    if logger is None:
-        logger = RunLogger(run_dir)
-        tracking = problem.learner.task.reference_dim > 0
-        open_run(logger, cfg, problem.learner.task.error_dim, tracking, problem.optimum is not None)
-        every = histogram_every(len(arrays["t"]))
-        for k, t in enumerate(arrays["t"]):
-            log_sample(logger, t, {key: v[k] for key, v in member_arrays.items()}, tracking, histograms=k % every == 0)
     extra = score(run_dir, summary, member_arrays) if score is not None else {}
     # one row per member in the HPARAMS tab of `tensorboard --logdir SWEEP_DIR`
     logger.hparams(cfg, final_metrics(summary) | {k: v for k, v in extra.items() if isinstance(v, (int, float))})
@@ -238,7 +226,7 @@ def finish_member(run_dir: Path, swept: dict, cfg: dict, problem, arrays, fate, 
             "reason": reason, **extra}
 
 
-def run_group(cfgs: list[dict], dirs: list, swept: list[dict], work=None, score=None, live: bool = True) -> tuple[list[dict], bool]:
+def run_group(cfgs: list[dict], dirs: list, swept: list[dict], work=None, score=None) -> tuple[list[dict], bool]:
     """One job: simulate a group of compatible members (as one batch), finish each member's
     run folder and return their table rows; when its shared step underflows
     (``solver.step_size: shared``), rerun its members one by one (not checkpointed). Plain
@@ -251,7 +239,6 @@ def run_group(cfgs: list[dict], dirs: list, swept: list[dict], work=None, score=
         work: the batch's work folder (checkpoints, resume, the finished rows), or None.
         score: ``score(b, run_dir, summary, member arrays)`` → a member's extra metrics (a
             picklable function: the bench's scores), or None.
-        live: log the members' events as the batch runs (False: when it ends).
 
     Returns:
         (one row per member, whether the members were rerun one by one).
@@ -261,7 +248,7 @@ def run_group(cfgs: list[dict], dirs: list, swept: list[dict], work=None, score=
         return json.loads((work / ROWS).read_text()), False
     if work is not None:
         work.mkdir(parents=True, exist_ok=True)
-    problem, arrays, fate, stats, wall, logs = simulate(cfgs, dirs if live else None, work)
+    problem, arrays, fate, stats, wall, logs = simulate(cfgs, dirs, work)
     shared = cfgs[0]["solver"].get("step_size") == "shared"  # per member, an underflow stops one member only
     reran = shared and len(cfgs) > 1 and any(f[0] == Status.STEP_UNDERFLOW for f in fate)
 
@@ -269,18 +256,16 @@ def run_group(cfgs: list[dict], dirs: list, swept: list[dict], work=None, score=
         return None if score is None else (lambda run_dir, summary, arr: score(b, run_dir, summary, arr))
     rows = []
     if reran:
-        if logs is not None:
-            logs.close()
+        logs.close()
         for b, (c, d) in enumerate(zip(cfgs, dirs)):
             for events in Path(d).glob("events.out.tfevents.*"):  # the batch's stretch, replaced by the member's own
                 events.unlink()
-            p1, a1, f1, s1, w1, l1 = simulate([c], [d] if live else None)
-            rows.append(finish_member(Path(d), swept[b], c, p1, a1, f1[0], s1, w1, 0, 1,
-                                      l1.loggers[0] if l1 else None, member_score(b)))
+            p1, a1, f1, s1, w1, l1 = simulate([c], [d])
+            rows.append(finish_member(Path(d), swept[b], c, p1, a1, f1[0], s1, w1, 0, 1, l1.loggers[0], member_score(b)))
     else:
         for b in range(len(cfgs)):
             rows.append(finish_member(Path(dirs[b]), swept[b], cfgs[b], problem, arrays, fate[b], _member_stats(stats, b),
-                                      wall, b, len(cfgs), logs.loggers[b] if logs else None, member_score(b)))
+                                      wall, b, len(cfgs), logs.loggers[b], member_score(b)))
     if work is not None:
         write_json(work / ROWS, rows)
         for part in (FILENAME, SAMPLES):  # the finished batch's rows are all it keeps
@@ -297,14 +282,4 @@ def _member_stats(stats: dict, b: int) -> dict:
     return out
 
 
-def write_config(run_dir: Path, cfg: dict) -> None:
-    """A member's config.yaml, written when its folder is made (before its batch runs).
-
-    Args:
-        run_dir: the member's folder.
-        cfg: its config.
-    """
-    (Path(run_dir) / "config.yaml").write_text(dump(cfg))
-
-
-__all__ = ["LiveLogs", "finish_member", "run_group", "simulate", "write_config"]
+__all__ = ["LiveLogs", "finish_member", "run_group", "simulate"]

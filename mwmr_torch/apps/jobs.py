@@ -26,8 +26,8 @@ import time
 from pathlib import Path
 
 from ..core.config import ConfigError, load, parse_yaml
-from ..io.rundir import new_run_dir, write_json
-from .batch import ROWS, run_group, write_config
+from ..io.rundir import new_run_dir, write_config, write_json
+from .batch import ROWS, run_group
 
 BACKENDS = ("local", "ray")
 PLAN = "plan.json"

@@ -17,17 +17,16 @@ import torch
 from tqdm import tqdm
 
 from ..core.atomic import WriteError, atomic_write
-from ..core.config import dump, load
+from ..core.config import load
 from ..engine.problem import Problem, build
 from ..engine.simulation import log_times, simulate
 from ..io.checkpoint import FILENAME as CHECKPOINT_FILE
 from ..io.checkpoint import Checkpoint, CheckpointError, SampleLog
 from ..io.checkpoint import read as read_checkpoint
 from ..io.recorder import Recorder, summarize
-from ..io.rundir import new_run_dir, plugin_roots, write_json
+from ..io.rundir import new_run_dir, plugin_roots, write_config, write_json
 from ..io.tblog import RunLogger, close_run, final_metrics, histogram_every, log_sample, open_run
 from ..learning.learner import OnlineActorCritic
-from ..solvers import SolverState, SolverStats
 
 
 def resample_points(learner: OnlineActorCritic, index: int) -> bool:
@@ -75,7 +74,7 @@ def train(cfg: dict, out_dir: str | Path = "runs", progress: bool | None = None,
     problem = build(cfg, basis)
     cfg = dict(cfg, plugin_path=plugin_roots(cfg["plugin_path"], problem.components))
     run_dir = new_run_dir(out_dir, cfg["name"])
-    (run_dir / "config.yaml").write_text(dump(cfg))
+    write_config(run_dir, cfg)
     return _run(problem, cfg, run_dir, None, progress)
 
 def given_basis(basis) -> dict:
@@ -297,7 +296,7 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
 
 def _snapshot(state, next_index: int, recorder: "Recorder", wall: float, samples: SampleLog, trainer=None,
               basis=None) -> Checkpoint:
-    s = SolverState(t=state.t, y=state.y, dt=state.dt, f=state.f, stats=SolverStats(**state.stats.as_dict()))
+    s = state.snapshot()
     extra = {"trainer": trainer.state_dict()} if trainer is not None else {}
     if basis is not None:
         extra["given_basis"] = basis

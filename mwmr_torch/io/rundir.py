@@ -40,6 +40,18 @@ def new_run_dir(parent: str | Path, name: str) -> Path:
             continue
     raise RuntimeError(f"could not create a new run folder under {parent}")
 
+def write_config(run_dir: Path, cfg: dict) -> None:
+    """A run folder's ``config.yaml``: the resolved config, every key (a train run's, or a sweep
+    member's before its batch runs).
+
+    Args:
+        run_dir: the run folder.
+        cfg: the resolved config.
+    """
+    from ..core.config import dump
+
+    (Path(run_dir) / "config.yaml").write_text(dump(cfg))
+
 def write_json(path: Path, data: dict) -> None:
     """Write JSON atomically (a temporary file, then rename).
 

@@ -137,6 +137,14 @@ class SolverState:
     stopped: dict = field(default_factory=dict)
     member_nfev: torch.Tensor | None = None
 
+    def snapshot(self) -> "SolverState":
+        """A copy to keep (a checkpoint's) of what the steppers change in place: the counters,
+        the active members, the stopped ones and their evaluations; the tensors ``y``, ``dt``
+        and ``f`` are replaced, never written, by a step, so they are shared (no arguments)."""
+        return SolverState(t=self.t, y=self.y, dt=self.dt, f=self.f, stats=SolverStats(**self.stats.as_dict()),
+                           active=None if self.active is None else self.active.clone(), stopped=dict(self.stopped),
+                           member_nfev=None if self.member_nfev is None else self.member_nfev.clone())
+
 
 class Solver(nn.Module, abc.ABC):
     """A one-step method driven step by step: ``state = init(f, t0, y0)``, then
