@@ -201,7 +201,7 @@ def _sweep(args) -> int:
         raise UsageError("--no-batch cannot change a sweep being resumed")
     kw = dict(log=lambda s: print(s, file=sys.stderr), backend=args.backend, address=args.address,
               progress=False if args.no_progress else None)
-    out = _long_work("sweep", lambda: resume(args.resume, **kw) if args.resume else
+    out = _long_work("sweep", "SWEEP_DIR", lambda: resume(args.resume, **kw) if args.resume else
                      sweep(args.sweep, args.out, batch=not args.no_batch, **kw))
     if isinstance(out, int):
         return out
@@ -217,7 +217,8 @@ def _bench(args) -> int:
         raise UsageError("give either SUITE.yaml or --resume BENCH_DIR")
     kw = dict(log=lambda s: print(s, file=sys.stderr), backend=args.backend, address=args.address,
               progress=False if args.no_progress else None)
-    out = _long_work("bench", lambda: resume(args.resume, **kw) if args.resume else bench(args.suite, args.out, **kw))
+    out = _long_work("bench", "BENCH_DIR",
+                     lambda: resume(args.resume, **kw) if args.resume else bench(args.suite, args.out, **kw))
     if isinstance(out, int):
         return out
     print((out / "bench.md").read_text())
@@ -229,9 +230,15 @@ def _bench(args) -> int:
 EXIT_LOST = 75
 
 
-def _long_work(command: str, run):
-    """A sweep or bench with SIGTERM and Ctrl-C stopping it cleanly (its running batch
-    checkpointed, its finished members' tables written): the folder, or an exit code."""
+def _long_work(command: str, folder: str, run):
+    """A run, sweep or bench with SIGTERM and Ctrl-C stopping it cleanly (checkpointed; a
+    sweep's or bench's finished members' tables written): the folder, or an exit code.
+
+    Args:
+        command: ``train``, ``sweep`` or ``bench`` (for the resume line).
+        folder: what to name where an exception does not carry its ``folder``.
+        run: the work, called with SIGTERM raising :class:`~mwmr_torch.apps.train.Interrupted`.
+    """
     from .apps.jobs import ClusterLost
     from .apps.train import Interrupted
     from .core.atomic import WriteError
@@ -240,17 +247,19 @@ def _long_work(command: str, run):
     try:
         return run()
     except (KeyboardInterrupt, Interrupted) as exc:
-        print(f"mwmr-torch: interrupted; checkpoint written, finish it with mwmr-torch {command} --resume "
-              f"{getattr(exc, 'folder', command.upper() + '_DIR')}", file=sys.stderr)
+        print(f"mwmr-torch: interrupted; checkpoint written, resume with mwmr-torch {command} --resume "
+              f"{getattr(exc, 'folder', folder)}", file=sys.stderr)
         return 128 + int(getattr(exc, "signum", signal.SIGINT))
     except ClusterLost as exc:
         print(f"mwmr-torch: error: {exc}; finish it later with mwmr-torch {command} --resume "
-              f"{getattr(exc, 'folder', command.upper() + '_DIR')}", file=sys.stderr)
+              f"{getattr(exc, 'folder', folder)}", file=sys.stderr)
         return EXIT_LOST
-    except WriteError as exc:
+    except WriteError as exc:  # mid-run (a full disk): the last checkpoint on disk is resumable
         print(f"mwmr-torch: error: {exc}; the last checkpoint on disk is kept: free space, then "
-              f"mwmr-torch {command} --resume {command.upper()}_DIR", file=sys.stderr)
+              f"mwmr-torch {command} --resume {getattr(exc, 'folder', folder)}", file=sys.stderr)
         return EXIT_IO
+    except OSError as exc:
+        raise UsageError(f"cannot write the {command} folder: {exc}") from None
     finally:
         signal.signal(signal.SIGTERM, previous)
 
@@ -265,31 +274,17 @@ def _compare(args) -> int:
 
 
 def _train(args) -> int:
-    from .apps.train import Interrupted, resume, train
-    from .core.atomic import WriteError
+    from .apps.train import resume, train
 
     if (args.config is None) == (args.resume is None):
         raise UsageError("give either CONFIG or --resume RUN_DIR")
     if args.resume and args.overrides:
         raise UsageError("--set cannot change a run being resumed")
-    previous = signal.signal(signal.SIGTERM, _raise_interrupted)
     progress = False if args.no_progress else None
-    try:
-        if args.resume:
-            run_dir = resume(args.resume, progress)
-        else:
-            run_dir = train(load(args.config, args.overrides), args.out, progress)
-    except WriteError as exc:  # mid-run (a full disk): the last checkpoint on disk is resumable
-        print(f"mwmr-torch: error: {exc}; the last checkpoint on disk is kept: free space, then "
-              "mwmr-torch train --resume RUN_DIR", file=sys.stderr)
-        return EXIT_IO
-    except OSError as exc:
-        raise UsageError(f"cannot write the run folder: {exc}") from None
-    except (KeyboardInterrupt, Interrupted) as exc:
-        print("mwmr-torch: interrupted; checkpoint written, resume with --resume RUN_DIR", file=sys.stderr)
-        return 128 + int(getattr(exc, "signum", signal.SIGINT))
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+    run_dir = _long_work("train", "RUN_DIR", lambda: resume(args.resume, progress) if args.resume else
+                         train(load(args.config, args.overrides), args.out, progress))
+    if isinstance(run_dir, int):
+        return run_dir
     summary = json.loads((run_dir / "summary.json").read_text())
     line = (f"{summary['status']}: {run_dir}  t={summary['t_final']:.6g}s  nfev={summary['nfev']}  "
             f"wall={summary['wall_seconds']:.1f}s")

@@ -287,7 +287,6 @@ def resume(bench_dir: str | Path, log=print, backend: str = "local", address: st
     Raises:
         ResumeError: not a bench folder, complete, or damaged (one line; nothing changed).
     """
-    check_backend(backend)
     folder, plan, cfgs = reopen(bench_dir, "bench")
     with Backend(backend, address) as run:
         return _run(folder, plan, cfgs, run, log, progress)

@@ -221,7 +221,6 @@ def resume(sweep_dir: str | Path, log=print, backend: str = "local", address: st
     Raises:
         ResumeError: not a sweep folder, complete, or damaged (one line; nothing changed).
     """
-    check_backend(backend)
     folder, plan, cfgs = reopen(sweep_dir, "sweep")
     with Backend(backend, address) as run:
         return _run(folder, plan, cfgs, run, log, progress)
