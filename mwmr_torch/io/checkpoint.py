@@ -136,10 +136,7 @@ class SampleLog:
         for start, stop, at, length in self.chunks:
             if at + length > len(blob):
                 raise CheckpointError(f"{self.path} is truncated: rows {start}..{stop} are not all there")
-            try:
-                data = torch.load(io.BytesIO(blob[at:at + length]), map_location="cpu", weights_only=True)
-            except Exception:  # torch raises many kinds for damaged bytes
-                raise CheckpointError(f"{self.path} is corrupted (rows {start}..{stop})") from None
+            data = _load(io.BytesIO(blob[at:at + length]), f"{self.path} (rows {start}..{stop})")
             if not isinstance(data, dict) or any(not torch.is_tensor(v) or v.shape[0] != stop - start for v in data.values()):
                 raise CheckpointError(f"{self.path} does not hold rows {start}..{stop}")
             for k, v in data.items():
@@ -248,12 +245,18 @@ def read(path: Path) -> dict:
         CheckpointError: the file is damaged, or holds objects other than tensors and plain
             containers (it is then refused unread).
     """
+    return _load(path, str(path))
+
+
+def _load(source, name: str):
+    """``torch.load(weights_only=True)`` of a file or a chunk's bytes, its failures as one
+    :class:`CheckpointError` naming ``name``."""
     try:
-        return torch.load(path, map_location="cpu", weights_only=True)
+        return torch.load(source, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
         if "weights_only" in str(exc) or "Weights only" in str(exc):
-            raise UnsafeCheckpoint(f"{path} holds objects other than tensors and plain data; "
+            raise UnsafeCheckpoint(f"{name} holds objects other than tensors and plain data; "
                                   "refused (checkpoints are loaded with weights_only=True)") from None
-        raise CheckpointError(f"{path} is corrupted or truncated (UnpicklingError)") from None
-    except Exception as exc:  # torch raises many kinds for a damaged file
-        raise CheckpointError(f"{path} is corrupted or truncated ({type(exc).__name__})") from None
+        raise CheckpointError(f"{name} is corrupted or truncated (UnpicklingError)") from None
+    except Exception as exc:  # torch raises many kinds for damaged bytes
+        raise CheckpointError(f"{name} is corrupted or truncated ({type(exc).__name__})") from None
