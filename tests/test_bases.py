@@ -75,6 +75,48 @@ def test_jacobian_matches_finite_differences(make, mode):
     torch.testing.assert_close(dphi, finite_difference_jacobian(basis, z), rtol=1e-7, atol=1e-8)
 
 
+def _closed_form_bases():
+    from mwmr_torch.bases import MLPBasis, QuadraticMLPBasis, RBFBasis, StaFBasis, grid_centres
+
+    return {
+        "paper51": paper51(),
+        "poly_pad": PolynomialBasis([[3, 0, 1], [0, 0, 0], [1, 2, 2]], [1.0, 2.0, -0.5]),
+        "mlp_tanh": MLPBasis(4, 6, [8, 5], "tanh", vanish_dims=2, seed=1),
+        "mlp_softplus": MLPBasis(3, 5, [7], "softplus", seed=2),
+        "mlp_silu": MLPBasis(3, 5, [7], "silu", seed=3),
+        "mlp_sigmoid": MLPBasis(3, 5, [7], "sigmoid", seed=4),
+        "quadratic_mlp": QuadraticMLPBasis(6, 3, size=4, widths=[6], seed=5),
+        "quadratic_mlp_linear": QuadraticMLPBasis(6, 3, size=2, widths=[5], seed=6, linear=True),
+        "rbf": RBFBasis(grid_centres(3, 2, 1.0), 0.8),
+        "rbf_normalized_subtract": RBFBasis(grid_centres(3, 2, 1.0), 0.8, normalized=True, vanish="subtract"),
+        "staf": StaFBasis([[0.0, 1.0, 0.5], [-1.0, 0.0, 0.2], [0.3, -0.7, 0.0]], 0.1, 0.5),
+    }
+
+
+@pytest.mark.parametrize("name", list(_closed_form_bases()))
+def test_every_built_in_basis_has_a_closed_form_jacobian_and_product(name):
+    """Mode auto is each basis' own ∇φ (no autograd: the compiled loop exports it): equal to
+    finite differences and to autograd, and ∇φ·V to the product of the two."""
+    torch.manual_seed(0)
+    b = _closed_form_bases()[name]
+    z = torch.randn(5, b.in_dim, dtype=torch.float64) * 0.7
+    V = torch.randn(5, b.in_dim, 4, dtype=torch.float64)
+    phi, dphi = b.value_and_jacobian(z)
+    phi_v, dphi_v = b.value_and_jacobian_product(z, V)
+    torch.testing.assert_close(phi, b(z), rtol=1e-13, atol=1e-15)
+    torch.testing.assert_close(phi_v, phi, rtol=1e-13, atol=1e-15)
+    torch.testing.assert_close(dphi, finite_difference_jacobian(b, z), rtol=1e-6, atol=1e-8)
+    torch.testing.assert_close(dphi_v, dphi @ V, rtol=1e-12, atol=1e-13)
+    _, shared = b.value_and_jacobian_product(z, V[0])  # one V for every row
+    torch.testing.assert_close(shared, dphi @ V[0], rtol=1e-12, atol=1e-13)
+    b.jacobian_mode = "reverse"
+    _, auto = b.value_and_jacobian(z)
+    torch.testing.assert_close(auto, dphi, rtol=1e-11, atol=1e-13)
+    b.jacobian_mode = "auto"  # the closed form keeps a graph where asked (hidden-layer training)
+    _, d = b.value_and_jacobian_product(z.clone().requires_grad_(True), V, create_graph=True)
+    assert d.requires_grad
+
+
 def test_jacobian_at_zero_is_finite():
     # z⁰ factors must not produce 0·∞ in autograd
     b = paper51()

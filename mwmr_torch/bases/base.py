@@ -13,7 +13,9 @@ class Basis(nn.Module, abc.ABC):
 
     Subclasses implement ``forward`` on a batch ``(B, n_z) → (B, N)`` where row b depends
     on z[b] alone (no batch-norm or other mixing). ``value_and_jacobian`` then gives
-    φ and ∇φ = ∂φ/∂z by automatic differentiation; no basis writes its own derivative.
+    φ and ∇φ = ∂φ/∂z by automatic differentiation, and ``value_and_jacobian_product`` the
+    product ∇φ·V that the learner needs (∇φ F and ∇φ G); a basis may override either with a
+    closed form (the built-in ones do: autograd inside the compiled loop does not export).
 
     Any ``nn.Module`` with this forward can be wrapped with :class:`ModuleBasis`.
 
@@ -69,6 +71,51 @@ class Basis(nn.Module, abc.ABC):
                 phi = phi.detach()
             return phi, dphi.reshape(N, B, nz).transpose(0, 1)
         raise ValueError(f"unknown jacobian_mode {self.jacobian_mode!r}")
+
+
+    def value_and_jacobian_product(self, z: torch.Tensor, V: torch.Tensor,
+                                   create_graph: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        """φ(z) ``(B, N)`` and ∇φ(z)·V ``(B, N, k)``: the Jacobian applied to k directions per
+        row (the learner's [F | G], 1 + m of them), without forming ∇φ where a basis can.
+
+        Args:
+            z: ``(B, n_z)``.
+            V: ``(B, n_z, k)`` (or ``(n_z, k)``, the same for every row).
+            create_graph: as :meth:`value_and_jacobian`.
+        """
+        phi, dphi = self.value_and_jacobian(z, create_graph)
+        return phi, dphi @ V
+
+
+class ProductBasis(Basis):
+    """A basis that writes ∇φ·V in closed form (:meth:`value_and_jacobian_product`, mode
+    ``"auto"``) and gets ∇φ as the product with the identity; ``jacobian_mode`` ``"forward"``
+    or ``"reverse"`` asks autograd instead."""
+
+    def value_and_jacobian(self, z: torch.Tensor, create_graph: bool = False):
+        """φ(z) ``(B, N)`` and ∇φ(z) ``(B, N, n_z)``: closed form in mode ``"auto"``.
+
+        Args:
+            z: ``(B, n_z)``.
+            create_graph: as :meth:`Basis.value_and_jacobian` (the closed form is
+                differentiable in the basis' parameters as it is).
+        """
+        if self.jacobian_mode != "auto":
+            return super().value_and_jacobian(z, create_graph)
+        return jacobian_from_product(self, z, create_graph)
+
+
+def jacobian_from_product(basis: Basis, z: torch.Tensor, create_graph: bool = False):
+    """φ and ∇φ of a basis that writes only :meth:`Basis.value_and_jacobian_product`: the
+    product with the identity, ``((B, N), (B, N, n_z))``.
+
+    Args:
+        basis: the basis.
+        z: ``(B, n_z)``.
+        create_graph: passed on.
+    """
+    eye = torch.eye(z.shape[-1], dtype=z.dtype, device=z.device)
+    return basis.value_and_jacobian_product(z, eye, create_graph)
 
 
 class ModuleBasis(Basis):

@@ -2,7 +2,9 @@
 
 z₀ is z with its first ``vanish_dims`` coordinates set to zero (the error e for tracking,
 the whole state for regulation), so φ(0, x_r) = 0, ∇_e φ(0, x_r) = 0 and φ ≥ 0: V̂ = Ŵᵀφ
-has the shape a value function needs at e = 0. ∇φ comes from autograd like every basis.
+has the shape a value function needs at e = 0. ∇φ is carried forward through the layers in
+closed form (:func:`forward_tangents`: no autograd, so the compiled loop exports it);
+``jacobian_mode: forward | reverse`` asks autograd instead.
 """
 from __future__ import annotations
 
@@ -11,7 +13,7 @@ from typing import Sequence
 import torch
 from torch import nn
 
-from .base import Basis
+from .base import ProductBasis
 
 ACTIVATIONS = {"tanh": nn.Tanh, "softplus": nn.Softplus, "silu": nn.SiLU, "sigmoid": nn.Sigmoid}
 
@@ -42,7 +44,45 @@ def random_mlp(in_dim: int, widths: Sequence[int], out_dim: int, activation: str
     return net
 
 
-class MLPBasis(Basis):
+def _slope(act: nn.Module, pre: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
+    """The activation's derivative at ``pre`` (``out`` = act(pre))."""
+    if isinstance(act, nn.Tanh):
+        return 1 - out * out
+    if isinstance(act, nn.Sigmoid):
+        return out * (1 - out)
+    if isinstance(act, nn.Softplus):
+        return torch.sigmoid(pre * act.beta)
+    if isinstance(act, nn.SiLU):
+        s = torch.sigmoid(pre)
+        return s * (1 + pre * (1 - s))
+    raise NotImplementedError(f"no closed-form derivative for {type(act).__name__}")
+
+
+def forward_tangents(net: nn.Sequential, x: torch.Tensor, T: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """h(x) and the Jacobian applied to k directions, J_h(x)·T, carried layer by layer
+    (forward mode in closed form: a linear layer maps the directions by its weight, an
+    activation scales them by its slope).
+
+    Args:
+        net: a ``Sequential`` of ``Linear`` layers and Tanh/Sigmoid/Softplus/SiLU activations.
+        x: ``(B, in)``.
+        T: ``(B, in, k)``.
+
+    Returns:
+        ``((B, out), (B, out, k))``.
+    """
+    for layer in net:
+        if isinstance(layer, nn.Linear):
+            x = layer(x)
+            T = layer.weight.to(T.dtype) @ T                         # (out, in) @ (B, in, k)
+        else:
+            out = layer(x)
+            T = T * _slope(layer, x, out).unsqueeze(-1)
+            x = out
+    return x, T
+
+
+class MLPBasis(ProductBasis):
     """An MLP feature map made to vanish where the value must.
 
     Args:
@@ -73,8 +113,25 @@ class MLPBasis(Basis):
         d = self.net(z) - self.net(z * self.anchor_mask.to(z.dtype))
         return d * d
 
+    def value_and_jacobian_product(self, z: torch.Tensor, V: torch.Tensor, create_graph: bool = False):
+        """φ(z) and ∇φ(z)·V = 2(h(z) − h(z₀))·(J_h(z)V − J_h(z₀)MV), M the anchor mask.
 
-class QuadraticMLPBasis(Basis):
+        Args:
+            z: ``(B, n_z)``.
+            V: ``(B, n_z, k)`` or ``(n_z, k)``.
+            create_graph: as :meth:`Basis.value_and_jacobian`.
+        """
+        if self.jacobian_mode != "auto":
+            return super().value_and_jacobian_product(z, V, create_graph)
+        mask = self.anchor_mask.to(z.dtype)
+        V = V.to(z.dtype).expand(z.shape[0], *V.shape[-2:])
+        h, T = forward_tangents(self.net, z, V)
+        h0, T0 = forward_tangents(self.net, z * mask, V * mask.unsqueeze(-1))
+        d = h - h0
+        return d * d, 2 * d.unsqueeze(-1) * (T - T0)
+
+
+class QuadraticMLPBasis(ProductBasis):
     """A quadratic form in the error whose coefficients are functions of the reference state:
     φ(z) = (e_i e_j)_{i≤j} ⊗ (1, h(x_r)) (or ⊗ (1, x_r, h(x_r)) with ``linear``), so V̂ = Σ_{ij} e_i e_j (w_ij + Σ_f w_ijf h_f(x_r)) with
     h an MLP of x_r (fixed random features). V̂(0, x_r) = 0 and ∇_e V̂(0, x_r) = 0 by
@@ -100,8 +157,8 @@ class QuadraticMLPBasis(Basis):
             raise ValueError(f"needs reference coordinates after the {error_dim} error coordinates; n_z = {in_dim}")
         self.h = random_mlp(in_dim - error_dim, widths, int(size), activation, seed)
         I, J = torch.triu_indices(error_dim, error_dim)
-        self.register_buffer("pair_i", I)
-        self.register_buffer("pair_j", J)
+        self.register_buffer("pair_i", I.clone())  # rows of one tensor: apart, or they alias
+        self.register_buffer("pair_j", J.clone())
         self.error_dim, self.in_dim, self.linear = error_dim, in_dim, bool(linear)
         self.pairs = len(I)
         self.size = self.pairs * (1 + int(size) + (in_dim - error_dim if linear else 0))
@@ -116,6 +173,29 @@ class QuadraticMLPBasis(Basis):
         quad = e[:, self.pair_i] * e[:, self.pair_j]                          # (B, P)
         h = torch.cat((torch.ones_like(xr[:, :1]), *((xr,) if self.linear else ()), self.h(xr)), -1)  # (B, 1 [+ n_r] + F)
         return (h.unsqueeze(-1) * quad.unsqueeze(1)).reshape(z.shape[0], -1)
+
+    def value_and_jacobian_product(self, z: torch.Tensor, V: torch.Tensor, create_graph: bool = False):
+        """φ(z) and ∇φ(z)·V: (1, x_r, h) ⊗ ∂(e_i e_j)·V_e + ∂(1, x_r, h)·V_r ⊗ e_i e_j.
+
+        Args:
+            z: ``(B, n_z)``.
+            V: ``(B, n_z, k)`` or ``(n_z, k)``.
+            create_graph: as :meth:`Basis.value_and_jacobian`.
+        """
+        if self.jacobian_mode != "auto":
+            return super().value_and_jacobian_product(z, V, create_graph)
+        B, n = z.shape[0], self.error_dim
+        V = V.to(z.dtype).expand(B, *V.shape[-2:])
+        e, xr, Ve, Vr = z[:, :n], z[:, n:], V[:, :n], V[:, n:]
+        I, J = self.pair_i, self.pair_j
+        quad = e[:, I] * e[:, J]                                              # (B, P)
+        dquad = e[:, I].unsqueeze(-1) * Ve[:, J] + e[:, J].unsqueeze(-1) * Ve[:, I]   # (B, P, k)
+        h, dh = forward_tangents(self.h, xr, Vr)
+        ext = torch.cat((torch.ones_like(xr[:, :1]), *((xr,) if self.linear else ()), h), -1)     # (B, F1)
+        dext = torch.cat((torch.zeros_like(Vr[:, :1]), *((Vr,) if self.linear else ()), dh), 1)    # (B, F1, k)
+        phi = (ext.unsqueeze(-1) * quad.unsqueeze(1)).reshape(B, -1)
+        d = ext[:, :, None, None] * dquad.unsqueeze(1) + dext.unsqueeze(2) * quad[:, None, :, None]
+        return phi, d.reshape(B, self.size, -1)
 
     def quadratic_index(self, i: int, j: int) -> tuple[int, float] | None:
         """Where the term e_i e_j (no other factor) is, and its coefficient.

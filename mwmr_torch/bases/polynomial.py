@@ -70,18 +70,10 @@ class PolynomialBasis(Basis):
             out = out * factors[..., k]
         return out
 
-    def value_and_jacobian(self, z: torch.Tensor, create_graph: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
-        """φ(z) ``(B, N)`` and ∇φ(z) ``(B, N, n_z)``; closed form in mode ``"auto"``.
-
-        ∂φ_n/∂z_j = c_n e z_j^(e−1) ∏(other factors of term n), for the slot holding z_j^e.
-
-        Args:
-            z: ``(B, n_z)``.
-            create_graph: as :meth:`Basis.value_and_jacobian` (the closed form is
-                differentiable as it is).
-        """
-        if self.jacobian_mode != "auto":
-            return super().value_and_jacobian(z, create_graph)
+    def _slots(self, z: torch.Tensor):
+        """φ ``(B, N)`` and each factor slot's derivative ``(B, N, a)``: slot k of term n
+        holds z_j^e (j = ``factor_col[n, k]``), whose derivative is c_n e z_j^(e−1) times the
+        term's other factors (a pad slot, power 0, gives 0)."""
         table = self._powers(z)
         factors = table[:, self.factor_index]                     # (B, N, a): z_j^e per slot
         lower = table[:, (self.factor_index - self.in_dim).clamp(min=0)]   # z_j^(e−1)
@@ -96,10 +88,40 @@ class PolynomialBasis(Basis):
             suffix.insert(0, suffix[0] * factors[..., k])
         others = torch.stack([p * q for p, q in zip(prefix, suffix)], -1)   # (B, N, a)
         phi = c * prefix[-1] * factors[..., -1]
-        slot_d = c.unsqueeze(-1) * self.factor_power.to(z.dtype) * lower * others    # (B, N, a)
+        return phi, c.unsqueeze(-1) * self.factor_power.to(z.dtype) * lower * others
+
+    def value_and_jacobian(self, z: torch.Tensor, create_graph: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        """φ(z) ``(B, N)`` and ∇φ(z) ``(B, N, n_z)``; closed form in mode ``"auto"``.
+
+        ∂φ_n/∂z_j = c_n e z_j^(e−1) ∏(other factors of term n), for the slot holding z_j^e.
+
+        Args:
+            z: ``(B, n_z)``.
+            create_graph: as :meth:`Basis.value_and_jacobian` (the closed form is
+                differentiable as it is).
+        """
+        if self.jacobian_mode != "auto":
+            return super().value_and_jacobian(z, create_graph)
+        phi, slot_d = self._slots(z)
         col = self.factor_col.expand(slot_d.shape)                                     # (B, N, a)
         dphi = slot_d.new_zeros(*slot_d.shape[:2], self.in_dim).scatter_add(-1, col, slot_d)  # (B, N, n_z)
         return phi, dphi
+
+    def value_and_jacobian_product(self, z: torch.Tensor, V: torch.Tensor, create_graph: bool = False):
+        """φ(z) ``(B, N)`` and ∇φ(z)·V ``(B, N, k)`` from the factor slots alone: term n's row
+        is Σ_slots (slot derivative)·V[col] — a terms' few factors, not all n_z coordinates
+        (3 of 12 for the paper's terms; no scatter, which the compiled loop ran 5× slower).
+
+        Args:
+            z: ``(B, n_z)``.
+            V: ``(B, n_z, k)`` or ``(n_z, k)``.
+            create_graph: as :meth:`Basis.value_and_jacobian`.
+        """
+        if self.jacobian_mode != "auto":
+            return super().value_and_jacobian_product(z, V, create_graph)
+        phi, slot_d = self._slots(z)
+        rows = V[..., self.factor_col, :]                          # (B, N, a, k): V at each slot's coordinate
+        return phi, (slot_d.unsqueeze(-1) * rows).sum(-2)
 
 
 def monomials(dim: int, degrees: Sequence[int], coords: Sequence[int] | None = None, coefficient: float = 1.0) -> PolynomialBasis:

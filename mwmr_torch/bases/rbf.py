@@ -55,6 +55,28 @@ class RBFBasis(Basis):
             return (z * z).sum(-1, keepdim=True) * g
         return g - self._g(torch.zeros_like(z[:1]))
 
+    def value_and_jacobian(self, z: torch.Tensor, create_graph: bool = False):
+        """φ(z) ``(B, N)`` and ∇φ(z) ``(B, N, n)`` in closed form (mode ``"auto"``):
+        ∂gᵢ = −gᵢ(z − cᵢ)/w², normalized ∂ĝᵢ = ∂gᵢ/S − ĝᵢ Σⱼ∂gⱼ/S, and the product rule.
+
+        Args:
+            z: ``(B, n)``.
+            create_graph: as :meth:`Basis.value_and_jacobian` (differentiable as it is).
+        """
+        if self.jacobian_mode != "auto":
+            return super().value_and_jacobian(z, create_graph)
+        diff = z.unsqueeze(1) - self.centres.to(z)                     # (B, N, n)
+        g = torch.exp(-(diff * diff).sum(-1) / (2 * self.width ** 2))   # (B, N)
+        dg = -g.unsqueeze(-1) * diff / self.width ** 2
+        if self.normalized:
+            S = g.sum(-1, keepdim=True)
+            g = g / S
+            dg = (dg - g.unsqueeze(-1) * dg.sum(1, keepdim=True)) / S.unsqueeze(-1)
+        if self.vanish == "product":
+            r = (z * z).sum(-1, keepdim=True)
+            return r * g, r.unsqueeze(-1) * dg + 2 * g.unsqueeze(-1) * z.unsqueeze(1)
+        return g - self._g(torch.zeros_like(z[:1])), dg
+
 
 def grid_centres(n: int, per_axis: int, half_width) -> torch.Tensor:
     """A regular grid of ``per_axis``ⁿ centres in the box |z_j| ≤ b_j, ``(per_axis**n, n)``.
