@@ -16,7 +16,8 @@ def policy(dphi_G: torch.Tensor, W: torch.Tensor, R_inv: torch.Tensor) -> torch.
         W: actor weights, ``(B, N)`` (or ``(1, N)``, broadcast).
         R_inv: R⁻¹, ``(m, m)``.
     """
-    return -0.5 * (dphi_G.transpose(-1, -2) @ W.unsqueeze(-1)).squeeze(-1) @ R_inv.T
+    # the contractions over N and m written out: batched small matmuls cost the compiled loop more
+    return -0.5 * ((dphi_G * W.unsqueeze(-1)).sum(-2).unsqueeze(-2) * R_inv).sum(-1)
 
 
 class Actor(nn.Module):
@@ -52,5 +53,5 @@ class Actor(nn.Module):
             z: learner state ``(B, n_z)``.
             G: G(z), ``(B, n_z, m)``.
         """
-        _, dphi = self.basis.value_and_jacobian(z)
-        return self.control(dphi @ G, self.W)
+        _, dphi_G = self.basis.value_and_jacobian_product(z, G)
+        return self.control(dphi_G, self.W)

@@ -87,6 +87,52 @@ class BellmanTerms:
     state_cost: torch.Tensor
 
 
+@dataclass
+class PointTerms:
+    """What the laws' extrapolation terms take at the K points of every member.
+
+    Attributes:
+        sigma: σ_k ``(B, K, N)``.
+        delta: δ_k ``(B, K)``.
+        D1Wa: D₁(z_k)Ŵa ``(B, K, N)``.
+        Gamma_sigma: Γσ_k ``(B, K, N)`` (None without Γ).
+        m2: the law's normalizer at the points ``(B, K)``.
+    """
+
+    sigma: torch.Tensor
+    delta: torch.Tensor
+    D1Wa: torch.Tensor
+    Gamma_sigma: torch.Tensor | None
+    m2: torch.Tensor
+
+
+@dataclass
+class LearningTerms:
+    """What the laws take on the trajectory (one row per member), and at the points.
+
+    Attributes:
+        u_hat: û (26) ``(B, m)``.
+        sigma: σ ``(B, N)``.
+        delta: δ (28) ``(B,)``.
+        D1Wa: D₁Ŵa ``(B, N)``.
+        Gamma_sigma: Γσ ``(B, N)`` (None without Γ).
+        m2: the law's normalizer ``(B,)``.
+        tau_ff: the task's feed-forward input ``(B, m)``.
+        state_cost: ``(B,)``.
+        points: the :class:`PointTerms` (None without extrapolation).
+    """
+
+    u_hat: torch.Tensor
+    sigma: torch.Tensor
+    delta: torch.Tensor
+    D1Wa: torch.Tensor
+    Gamma_sigma: torch.Tensor | None
+    m2: torch.Tensor
+    tau_ff: torch.Tensor
+    state_cost: torch.Tensor
+    points: PointTerms | None = None
+
+
 class OnlineActorCritic(nn.Module):
     """Synchronous online actor–critic learning on a plant, as one ODE ``dy/dt = self(t, y)``.
 
@@ -152,15 +198,17 @@ class OnlineActorCritic(nn.Module):
         x, xr, Wc, Wa = (self.unpack(y, k) for k in ("x", "xr", "Wc", "Wa"))
         Gamma = self.unpack(y, "Gamma")
         z = self.task.z(x, xr)
-        bt = self.bellman_terms(z, Wc, Wa)                         # (12)–(13), (26), (28) on the trajectory
-        u_hat, sigma, delta, D1Wa = bt.u_hat, bt.sigma, bt.delta, bt.D1Wa
-        Gamma_sigma = (Gamma @ sigma.unsqueeze(-1)).squeeze(-1) if Gamma is not None else None
-        m2 = self.critic.law.normalizer(sigma, Gamma_sigma)
-        dWc, dGamma = self.critic.law(sigma, delta, Gamma, Gamma_sigma, m2)   # (29)
-        dWa = self.actor.law(Wa, Wc, D1Wa, sigma, m2)              # (34)
+        # the trajectory's point and the K extrapolation points [24] of each member in one batch:
+        # one basis and model evaluation, and Γσ for all of them as one product (ΓS, S = [σ; σ_k])
+        tr = self.learning_terms(z, Wc, Wa, Gamma)
+        dWc, dGamma = self.critic.law(tr.sigma, tr.delta, Gamma, tr.Gamma_sigma, tr.m2)   # (29)
+        dWa = self.actor.law(Wa, Wc, tr.D1Wa, tr.sigma, tr.m2)                          # (34)
         delta_points = None
-        if self.extrapolation is not None:                         # [24]: δ at sampled points
-            dWc_x, dGamma_x, dWa_x, delta_points = self.extrapolated(z, Wc, Wa, Gamma)
+        if self.extrapolation is not None:
+            pt = tr.points
+            dWc_x, dGamma_x = self.critic.law.extrapolated(pt.sigma, pt.delta, Gamma, pt.Gamma_sigma, pt.m2)
+            dWa_x = self.actor.law.extrapolated(Wa, Wc, pt.D1Wa, pt.sigma, pt.m2)
+            delta_points = pt.delta
             eta2 = self.extrapolation.eta_c2
             dWc, dWa = dWc + eta2 * dWc_x, dWa + eta2 * dWa_x
             if dGamma is not None:
@@ -169,13 +217,44 @@ class OnlineActorCritic(nn.Module):
                     dGamma = dGamma + (eta2 * self.extrapolation.forgetting) * Gamma
         if dGamma is not None:
             dGamma = self.critic.law.bound(Gamma, dGamma)
-        u = u_hat + self.probing(t)
-        tau = u + bt.tau_ff
+        u = tr.u_hat + self.probing(t)
+        tau = u + tr.tau_ff
         parts = [self.plant.dynamics(x, tau), self.task.reference_rhs(xr), dWc, dWa]
         if dGamma is not None:
             parts.append(dGamma.reshape(y.shape[0], -1))
-        parts.append((bt.state_cost + self.cost.control_cost(u)).unsqueeze(-1))  # accumulated U along the run
-        return Evaluation(z, u_hat, u, tau, delta, sigma, m2, torch.cat(parts, -1), delta_points)
+        parts.append((tr.state_cost + self.cost.control_cost(u)).unsqueeze(-1))  # accumulated U along the run
+        return Evaluation(z, tr.u_hat, u, tau, tr.delta, tr.sigma, tr.m2, torch.cat(parts, -1), delta_points)
+
+    def learning_terms(self, z: torch.Tensor, Wc: torch.Tensor, Wa: torch.Tensor,
+                       Gamma: torch.Tensor | None) -> "LearningTerms":
+        """Everything the laws take, on the trajectory and (with extrapolation) at the K points
+        of every member, computed as one batch of B·(1 + K) points.
+
+        Args:
+            z: learner states ``(B, n_z)``.
+            Wc: critic weights ``(B, N)``.
+            Wa: actor weights ``(B, N)``.
+            Gamma: Γ ``(B, N, N)`` or None.
+        """
+        B = z.shape[0]
+        zz = z.unsqueeze(1)
+        if self.extrapolation is not None:
+            zz = torch.cat((zz, self.extrapolation.points(z, self.task.error_dim)), 1)   # (B, 1 + K, n_z)
+        P = zz.shape[1]
+        bt = self.bellman_terms(zz.reshape(B * P, -1), Wc.repeat_interleave(P, 0) if P > 1 else Wc,
+                                Wa.repeat_interleave(P, 0) if P > 1 else Wa, P)
+        sigma = bt.sigma.reshape(B, P, -1)
+        Gamma_sigma = sigma @ Gamma.transpose(-1, -2) if Gamma is not None else None   # Γσ, all points at once
+        m2 = self.critic.law.normalizer(sigma, Gamma_sigma)
+        delta, D1Wa = bt.delta.reshape(B, P), bt.D1Wa.reshape(B, P, -1)
+        first = lambda v: v.reshape(B, P, *v.shape[1:])[:, 0] if P > 1 else v  # noqa: E731
+        points = None
+        if P > 1:
+            points = PointTerms(sigma[:, 1:], delta[:, 1:], D1Wa[:, 1:],
+                                Gamma_sigma[:, 1:] if Gamma_sigma is not None else None, m2[:, 1:])
+        return LearningTerms(first(bt.u_hat), sigma[:, 0], delta[:, 0], D1Wa[:, 0],
+                             Gamma_sigma[:, 0] if Gamma_sigma is not None else None, m2[:, 0],
+                             first(bt.tau_ff), first(bt.state_cost), points)
 
     def bellman_terms(self, zk: torch.Tensor, Wc: torch.Tensor, Wa: torch.Tensor, per_member: int = 1,
                       create_graph: bool = False) -> "BellmanTerms":
@@ -191,16 +270,16 @@ class OnlineActorCritic(nn.Module):
             create_graph: keep δ differentiable in the basis' parameters.
         """
         F, G, tau_ff = self._model(zk, per_member)                 # (12)–(13), (11)
-        phi, dphi = self.basis.value_and_jacobian(zk, create_graph)
-        dphi_G = dphi @ G                                          # (M, N, m)
+        # ∇φ applied to [F | G] (the basis' closed form where it has one): ∇φF and ∇φG
+        phi, dphi_FG = self.basis.value_and_jacobian_product(zk, torch.cat((F.unsqueeze(-1), G), -1), create_graph)
+        dphi_F, dphi_G = dphi_FG[..., 0], dphi_FG[..., 1:]         # (M, N), (M, N, m)
         u = self.actor.control(dphi_G, Wa)                         # (26)
         gamma = self.cost.discount.reshape(-1, 1)
         gamma = gamma.repeat_interleave(per_member, 0) if per_member > 1 and gamma.shape[0] > 1 else gamma
-        Gu = (G @ u.unsqueeze(-1)).squeeze(-1)
-        sigma = (dphi @ (F + Gu).unsqueeze(-1)).squeeze(-1) - gamma * phi
+        sigma = dphi_F + (dphi_G * u.unsqueeze(-2)).sum(-1) - gamma * phi    # ∇φ(F + Gû) − γφ
         r = self.cost.state_cost(zk)
         delta = r + self.cost.control_cost(u) + (sigma * Wc).sum(-1)   # (28); ¼ŴaᵀD₁Ŵa = ûᵀRû
-        D1Wa = -2 * (dphi_G @ u.unsqueeze(-1)).squeeze(-1)        # D₁Ŵa = −2∇φG û
+        D1Wa = -2 * (dphi_G * u.unsqueeze(-2)).sum(-1)            # D₁Ŵa = −2∇φG û
         return BellmanTerms(u, sigma, delta, D1Wa, tau_ff, r)
 
     def _model(self, zk: torch.Tensor, per_member: int):
@@ -214,7 +293,7 @@ class OnlineActorCritic(nn.Module):
 
     def extrapolated(self, z: torch.Tensor, Wc: torch.Tensor, Wa: torch.Tensor, Gamma: torch.Tensor | None):
         """The laws' extrapolation terms (before η_c2) from δ at the K points of every
-        member, all B·K points in one batch.
+        member (:meth:`learning_terms`).
 
         Args:
             z: learner states ``(B, n_z)``.
@@ -225,15 +304,10 @@ class OnlineActorCritic(nn.Module):
         Returns:
             (Ŵ̇c term ``(B, N)``, Γ̇ term ``(B, N, N)`` or None, Ŵ̇a term ``(B, N)``, δ_k ``(B, K)``).
         """
-        B, K = z.shape[0], self.extrapolation.K
-        zk = self.extrapolation.points(z, self.task.error_dim).reshape(B * K, -1)
-        bt = self.bellman_terms(zk, Wc.repeat_interleave(K, 0), Wa.repeat_interleave(K, 0), K)
-        sigma, delta, D1Wa = bt.sigma.reshape(B, K, -1), bt.delta.reshape(B, K), bt.D1Wa.reshape(B, K, -1)
-        Gamma_sigma = sigma @ Gamma.transpose(-1, -2) if Gamma is not None else None
-        m2 = self.critic.law.normalizer(sigma, Gamma_sigma)
-        dWc, dGamma = self.critic.law.extrapolated(sigma, delta, Gamma, Gamma_sigma, m2)
-        dWa = self.actor.law.extrapolated(Wa, Wc, D1Wa, sigma, m2)
-        return dWc, dGamma, dWa, delta
+        pt = self.learning_terms(z, Wc, Wa, Gamma).points
+        dWc, dGamma = self.critic.law.extrapolated(pt.sigma, pt.delta, Gamma, pt.Gamma_sigma, pt.m2)
+        dWa = self.actor.law.extrapolated(Wa, Wc, pt.D1Wa, pt.sigma, pt.m2)
+        return dWc, dGamma, dWa, pt.delta
 
     def member_tensors(self) -> dict[str, torch.Tensor]:
         """The per-member values of the batch (slip, gains, discount, probing scale): every
