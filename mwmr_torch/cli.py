@@ -309,10 +309,13 @@ def _raise_interrupted(signum, frame):
 
 
 def _one_line_messages(quiet: bool) -> None:
-    """Warnings as one ``mwmr-torch: warning: …`` line each; the package's notices (compiling
-    the stepping loop, say) as ``mwmr-torch: …`` lines, hidden with ``--no-progress``."""
+    """Warnings as one ``mwmr-torch: warning: …`` line each; the package's notices as
+    ``mwmr-torch: …`` lines, those of a compile (a minute or more of no progress) even with
+    ``--no-progress``, the others hidden by it."""
     import logging
     import warnings
+
+    NOTICE = 25  # mwmr_torch.solvers.loop.NOTICE, without importing torch for a bad command line
 
     warnings.formatwarning = lambda message, category, *a, **k: f"mwmr-torch: warning: {message}\n"
     log = logging.getLogger("mwmr_torch")
@@ -323,7 +326,7 @@ def _one_line_messages(quiet: bool) -> None:
         handler.mwmr_cli = True
         log.addHandler(handler)
     handler.setStream(sys.stderr)
-    log.setLevel(logging.WARNING if quiet else logging.INFO)
+    log.setLevel(NOTICE if quiet else logging.INFO)  # a compile's notice shows either way
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -5,6 +5,7 @@ package for every slip and gain of a structure) and its fallback."""
 from __future__ import annotations
 
 import math
+import time
 import warnings
 from pathlib import Path
 
@@ -16,7 +17,7 @@ from mwmr_torch.engine.problem import build
 from mwmr_torch.engine.simulation import log_times, simulate
 from mwmr_torch.solvers import Status
 from mwmr_torch.solvers import loop as loop_mod
-from mwmr_torch.solvers.loop import SteppingLoop, loop_for, rhs_tensors
+from mwmr_torch.solvers.loop import SteppingLoop, loop_for, loop_report, rhs_tensors
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 
@@ -196,11 +197,12 @@ def test_a_per_member_batch_through_the_compiled_loop_takes_each_members_eager_s
     torch.testing.assert_close(looped.state.y, eager.state.y, rtol=1e-11, atol=1e-13)
 
 
-def test_a_structure_that_fails_to_compile_is_noted_and_not_retried(cache, monkeypatch):
-    calls = []
+def test_a_structure_that_fails_to_compile_is_noted_and_not_retried(cache, monkeypatch, tmp_path):
+    calls = tmp_path / "calls"  # the compile runs in a child process: it counts in a file
 
     def unsupported(*a, **k):
-        calls.append(1)
+        with open(calls, "a") as fh:
+            fh.write("1")
         raise NotImplementedError("autograd.grad inside a while_loop")
 
     monkeypatch.setattr(torch.export, "export", unsupported)
@@ -209,14 +211,52 @@ def test_a_structure_that_fails_to_compile_is_noted_and_not_retried(cache, monke
         assert loop_for(p.solver, p.learner, p.y0, p.learner.slices["xr"].stop, 100.0) is None
     (note,) = (cache / "loops").glob("euler-*.failed")
     assert "autograd.grad inside a while_loop" in note.read_text()
-    q = problem("solver.method=euler", "solver.dt=0.01")  # a later run of the structure: quiet under auto
+    q = problem("solver.method=euler", "solver.dt=0.01")  # a later run that auto would compile: told why
+    with pytest.warns(RuntimeWarning, match="did not compile before.*autograd.grad"):
+        assert loop_for(q.solver, q.learner, q.y0, q.learner.slices["xr"].stop, 100.0) is None
+    assert loop_report(q.solver, q.learner) == {"loop": "eager", "loop_body": None, "loop_reason":
+                                                "this structure did not compile before (NotImplementedError: "
+                                                "autograd.grad inside a while_loop)"}
+    s = problem("solver.method=euler", "solver.dt=0.01")  # a short run under auto: not asked, not told
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        assert loop_for(q.solver, q.learner, q.y0, q.learner.slices["xr"].stop, 100.0) is None
+        assert loop_for(s.solver, s.learner, s.y0, s.learner.slices["xr"].stop, 1.0) is None
+    assert "short" in loop_report(s.solver, s.learner)["loop_reason"]
     r = problem("solver.method=euler", "solver.dt=0.01", "solver.compile=true")  # asked for: told why
     with pytest.warns(RuntimeWarning, match="did not compile before.*autograd.grad"):
         assert loop_for(r.solver, r.learner, r.y0, r.learner.slices["xr"].stop, 1.0) is None
-    assert len(calls) == 1
+    assert calls.read_text() == "1"
+
+
+def test_a_compile_past_its_budget_is_stopped_noted_and_retried_with_a_larger_one(monkeypatch, tmp_path):
+    cache = tmp_path / "cache"  # its own: the tests above leave notes for these structures
+    monkeypatch.setenv("MWMR_TORCH_CACHE", str(cache))
+
+    def hangs(*a, **k):
+        (tmp_path / "started").write_text("")
+        time.sleep(60)
+
+    monkeypatch.setattr(torch.export, "export", hangs)
+    p = problem("solver.method=euler", "solver.dt=0.02", "solver.compile=true", "solver.compile_budget=2")
+    t0 = time.perf_counter()
+    with pytest.warns(RuntimeWarning, match=r"did not compile within 2 s \(solver.compile_budget\)"):
+        assert loop_for(p.solver, p.learner, p.y0, p.learner.slices["xr"].stop, 1.0) is None
+    assert time.perf_counter() - t0 < 20 and (tmp_path / "started").exists()
+    (note,) = (cache / "loops").glob("euler-*.failed")
+    assert note.read_text().startswith("did not compile within 2 s")
+    assert not list((cache / "loops").glob("*.tmp.pt2"))
+    q = problem("solver.method=euler", "solver.dt=0.02", "solver.compile=true", "solver.compile_budget=1")
+    with pytest.warns(RuntimeWarning, match="did not compile before"):  # a budget no larger: not tried again
+        assert loop_for(q.solver, q.learner, q.y0, q.learner.slices["xr"].stop, 1.0) is None
+    monkeypatch.undo()
+    monkeypatch.setenv("MWMR_TORCH_CACHE", str(cache))
+    r = problem("solver.method=euler", "solver.dt=0.02", "solver.compile=true", "solver.compile_budget=600")
+    compiled = loop_for(r.solver, r.learner, r.y0, r.learner.slices["xr"].stop, 1.0)  # a larger one: tried, compiles
+    assert compiled is not None and not note.exists()
+    report = loop_report(r.solver, r.learner)
+    assert report["loop_compile_seconds"] == compiled.seconds > 0
+    assert {k: report[k] for k in ("loop", "loop_reason", "loop_body")} == {"loop": "compiled", "loop_reason": None,
+                                                                          "loop_body": "stage"}
 
 
 def test_the_whole_step_body_compiled_equals_the_eager_engine_and_auto_prefers_it_once_cached(cache):
@@ -244,7 +284,7 @@ def test_the_whole_step_body_compiled_equals_the_eager_engine_and_auto_prefers_i
 ])
 def test_auto_picks_the_loop_body_by_the_runs_size(monkeypatch, sets, duration, asked):
     seen = []
-    monkeypatch.setattr(loop_mod, "compiled_loop", lambda f, loop, y, settings, build, members, quiet:
+    monkeypatch.setattr(loop_mod, "compiled_loop", lambda f, loop, y, settings, build, members, quiet, budget:
                         seen.append((loop.unroll, build)))
     p = problem(*sets)
     assert loop_for(p.solver, p.learner, p.y0, 2, duration) is None
@@ -272,3 +312,53 @@ def test_the_fixed_step_methods_compile_and_equal_the_eager_engine(tmp_path, mon
     looped, eager = run(p, 3.0, compiled=compiled), run(problem(*sets), 3.0)
     assert looped.state.stats.as_dict() == eager.state.stats.as_dict()
     torch.testing.assert_close(looped.state.y, eager.state.y, rtol=1e-11, atol=1e-13)
+
+
+def test_samples_that_change_the_right_hand_side_come_from_the_compiled_evaluation(cache, tmp_path):
+    """Redrawn extrapolation points change the right-hand side at every sample: the sample and
+    the derivative to go on from are one call of the compiled evaluation, equal to the eager run."""
+    import json
+
+    import numpy as np
+
+    from mwmr_torch.apps.train import train
+
+    sets = ["critic.extrapolation.resample=true", "critic.extrapolation.points=8", "duration=2"]
+    runs = {}
+    for mode in ("true", "false"):
+        cfg = load(CONFIGS / "vl2010_nonlinear_extrapolation.yaml", sets + [f"solver.compile={mode}"])
+        run_dir = train(cfg, tmp_path / mode, progress=False)
+        runs[mode] = (json.loads((run_dir / "summary.json").read_text()), np.load(run_dir / "trajectory.npz"))
+    (compiled, a), (eager, b) = runs["true"], runs["false"]
+    assert compiled["loop"] == "compiled" and compiled["loop_body"] == "stage" and compiled["loop_reason"] is None
+    assert eager["loop"] == "eager" and eager["loop_reason"] == "solver.compile is false"
+    assert list(cache.glob("loops/*-evaluate.pt2"))
+    assert (compiled["nfev"], compiled["n_accepted"]) == (eager["nfev"], eager["n_accepted"])
+    for key in ("x", "Wc", "Wa", "delta", "delta_points_rms", "u"):
+        np.testing.assert_allclose(a[key], b[key], rtol=1e-9, atol=1e-12, err_msg=key)
+
+
+def test_the_cli_says_once_why_a_run_steps_eagerly_and_the_summary_records_it(monkeypatch, tmp_path):
+    """A compile that fails: its notice shows even with --no-progress, the reason comes once as a
+    warning (the CLI prints warnings as one line each), the run completes eagerly and
+    summary.json says why."""
+    import json
+
+    from conftest import cli
+
+    monkeypatch.setenv("MWMR_TORCH_CACHE", str(tmp_path / "cache"))
+
+    def broken(*a, **k):
+        raise RuntimeError("no exporter here")
+
+    monkeypatch.setattr(torch.export, "export", broken)  # the compile's child process inherits it
+    with pytest.warns(RuntimeWarning) as seen:
+        r = cli("train", CONFIGS / "vl2010_nonlinear.yaml", "--set", "duration=0.5", "--set", "solver.compile=true",
+                "--set", "solver.method=rk4", "--set", "solver.dt=0.01", "--out", tmp_path / "runs", "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert "mwmr-torch: compiling the stepping loop" in r.stderr
+    why = "compiling the stepping loop failed (RuntimeError: no exporter here)"
+    assert [str(w.message) for w in seen if "stepping loop" in str(w.message)] == [why + "; stepping eagerly"]
+    (run,) = (tmp_path / "runs").iterdir()
+    summary = json.loads((run / "summary.json").read_text())
+    assert (summary["loop"], summary["loop_body"], summary["loop_reason"]) == ("eager", None, why)

@@ -25,6 +25,7 @@ from ..engine.simulation import Outcome, log_times
 from ..engine.simulation import simulate as simulate_batch
 from ..io.checkpoint import FILENAME, SAMPLES, Checkpoint, SampleLog
 from ..io.recorder import Recorder, summarize
+from ..solvers.loop import loop_report
 from ..io.rundir import write_json
 from ..io.tblog import RunLogger, close_run, final_metrics, histogram_every, log_sample, open_run
 from ..solvers import Status
@@ -178,7 +179,7 @@ def simulate(cfgs: list[dict], dirs=None, work: str | Path | None = None) -> tup
     fate = [(st, why, 1 + n, td) for st, why, n, td in zip(out.status, out.reason, out.samples, out.t_diverged)]
     if live is not None:
         live.log(recorder.rows, _counts(out.samples, len(recorder)))
-    stats = out.state.stats.as_dict()
+    stats = out.state.stats.as_dict() | loop_report(solver, L)
     if out.state.member_nfev is not None:
         stats["member_nfev"] = out.state.member_nfev.tolist()
     return problem, recorder.arrays(), fate, stats, wall_before + time.perf_counter() - t0, live

@@ -27,6 +27,7 @@ from ..io.recorder import Recorder, summarize
 from ..io.rundir import new_run_dir, plugin_roots, write_config, write_json
 from ..io.tblog import RunLogger, close_run, final_metrics, histogram_every, log_sample, open_run
 from ..learning.learner import OnlineActorCritic
+from ..solvers.loop import evaluation_for, loop_report
 
 
 def resample_points(learner: OnlineActorCritic, index: int) -> bool:
@@ -174,8 +175,8 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
         log_recorded(recorder.flush(L))
 
     def record(t, y):
-        if not batched:
-            log_recorded([recorder.add(t, L, y)])
+        if not batched:  # one sample at a time: through the compiled evaluation where the run has one
+            log_recorded([recorder.add(t, L, y, evaluation_for(solver, L, y))])
             return
         recorder.keep(t, y)
         if len(recorder.pending) >= FLUSH_SAMPLES or time.perf_counter() - flushed_at > FLUSH_SECONDS:
@@ -268,6 +269,7 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
     stats = (last_good.state if status == "interrupted" else state).stats.as_dict()
     summary = summarize(problem, arrays, status, reason, stats, wall)
     summary["t_diverged"] = t_diverged  # t_final is the last logged (good) sample
+    summary.update(loop_report(solver, L))
     summary["components"] = problem.components
     try:
         if io_error is None:

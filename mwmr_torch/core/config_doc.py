@@ -110,7 +110,10 @@ KEY_DOCS: dict[str, str] = {
     "solver.blowup": "a plant or reference state entry above this: diverged",
     "solver.compile": "the compiled stepping loop: auto (for runs of ≥ 20 simulated member-seconds, or a cached "
                       "structure) | true | false (eager)",
-    "solver.loop": "the compiled loop's body: auto (the cached one, else step from 200 member-seconds) | stage | step",
+    "solver.loop": "the compiled loop's body: auto (the cached one, else step from 200 member-seconds or 10,000 "
+                   "state entries) | stage | step",
+    "solver.compile_budget": "seconds a compile of the stepping loop may take; one still running then is stopped, "
+                             "noted beside the cache (a larger budget tries again) and the run steps eagerly",
     "solver.step_size": "dopri5 batches: per_member (each member its own steps) | shared (one grid for all)",
     "compare.controllers": "the controllers `compare` runs beside the learner (built-in names, `module:Name`, or "
                            "{kind, params, label})",

@@ -20,7 +20,7 @@ from typing import Callable
 import torch
 
 from ..solvers import RHS, Solver, SolverState, Status, StepSizeUnderflow, judge, verdict
-from ..solvers.loop import loop_for, member_step
+from ..solvers.loop import evaluation_for, loop_for, member_step
 from ..solvers.per_member import member_tensors
 
 #: Memory for the states kept while per-member stepping runs a batch through logging times.
@@ -112,7 +112,7 @@ def simulate(f: RHS, solver: Solver, state: SolverState, times, on_sample: OnSam
         step = member_step(loop, f, blowup) if loop is not None else None
         _per_member(f, solver, out, times, start, sample, alive, last, (lead, blowup), changes_rhs, step, window)
     elif loop is not None:
-        _looped(f, loop, out, times, start, sample, alive, last, blowup)
+        _looped(f, solver, loop, out, times, start, sample, alive, last, blowup)
     else:
         _shared(f, solver, out, times, start, sample, alive, last, lead, blowup)
     return out
@@ -176,10 +176,15 @@ def _shared(f, solver, out, times, start, sample, alive, last, lead, blowup) -> 
 _FLAG_STATUS = {2: Status.STEP_UNDERFLOW, 3: Status.NON_FINITE, 4: Status.BLOWUP}
 
 
-def _looped(f, loop, out, times, start, sample, alive, last, blowup) -> None:
+def _looped(f, solver, loop, out, times, start, sample, alive, last, blowup) -> None:
     """A batch of one through the compiled loop: one call and one host read per logging
-    interval; the loop judges every accepted step itself."""
+    interval; the loop judges every accepted step itself. Where a sample changed the
+    right-hand side, its new derivative comes from the compiled evaluation if the run has one."""
     lead = loop.loop.lead
+
+    def rhs(t, y):
+        ev = evaluation_for(solver, f, y, build=False)
+        return ev(f, t, y).dy if ev is not None else f(t, y)
     for i in range(start, len(times)):
         out.state, flag = loop.advance(f, out.state, times[i], blowup)
         if flag != 1:
@@ -188,7 +193,7 @@ def _looped(f, loop, out, times, start, sample, alive, last, blowup) -> None:
                    else verdict(flag - 2, st.y[0], lead, blowup, st.t))
             _stop(out, 0, status, st.t, why, alive, last)
             return
-        _sampled(out, i, times[i], sample, alive, last, f)
+        _sampled(out, i, times[i], sample, alive, last, rhs)
 
 
 def _per_member(f, solver, out, times, start, sample, alive, last, guard, changes_rhs, step, most=None) -> None:

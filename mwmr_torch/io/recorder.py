@@ -10,12 +10,13 @@ from ..learning.learner import OnlineActorCritic
 from .rundir import versions
 
 
-def _evaluate(learner: OnlineActorCritic, t, y: torch.Tensor):
+def _evaluate(learner: OnlineActorCritic, t, y: torch.Tensor, compiled=None):
     """The loop's quantities at a sample, drawing nothing from the run's random stream: a
     component that draws from torch's generator (random probing, a plugin) then sees the same
-    draws whenever, and however many at once, samples are evaluated — and on resume."""
+    draws whenever, and however many at once, samples are evaluated — and on resume.
+    ``compiled``: the run's :class:`~mwmr_torch.solvers.loop.CompiledEvaluation` (or None)."""
     with torch.random.fork_rng(devices=[]):
-        return learner.evaluate(t, y)
+        return compiled(learner, t, y) if compiled is not None else learner.evaluate(t, y)
 
 
 class Recorder:
@@ -53,15 +54,17 @@ class Recorder:
             raise RuntimeError("truncate() with samples still to evaluate: flush() first")
         self.rows = {k: v[:n] for k, v in self.rows.items()}
 
-    def add(self, t: float, learner: OnlineActorCritic, y: torch.Tensor) -> dict:
+    def add(self, t: float, learner: OnlineActorCritic, y: torch.Tensor, compiled=None) -> dict:
         """Evaluate the loop at (t, y) and keep the sample.
 
         Args:
             t: time.
             learner: the closed loop.
             y: joint state ``(B, D)``.
+            compiled: the run's compiled evaluation of ``learner`` for a batch of one
+                (:func:`~mwmr_torch.solvers.loop.evaluation_for`), or None (eager).
         """
-        sample = self._sample(learner, _evaluate(learner, t, y), y, np.array(t))
+        sample = self._sample(learner, _evaluate(learner, t, y, compiled), y, np.array(t))
         self._append(sample)
         return sample
 

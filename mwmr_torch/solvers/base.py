@@ -177,6 +177,8 @@ class Solver(nn.Module, abc.ABC):
     compile = False
     #: the compiled loop's body: ``"auto"``, ``"stage"`` or ``"step"`` (see :func:`~mwmr_torch.solvers.loop.loop_for`)
     loop = "auto"
+    #: seconds a compile of the loop may take (see :func:`~mwmr_torch.solvers.loop.compiled_loop`)
+    compile_budget = 240.0
 
     def advance(self, f: RHS, state: SolverState, t_end: float, monitor=None) -> SolverState:
         """Step until ``t_end`` is reached exactly.

@@ -56,6 +56,18 @@ AUTO_COMPILE_AFTER = 20.0
 #: or wherever that body is cached already; the stage-by-stage body otherwise.
 STEP_LOOP_AFTER = 200.0
 
+#: ... and for states of at least this many entries, whatever the run's length: the stage body
+#: rewrites its whole stack of stages every iteration, 4.5× the whole step's time per
+#: evaluation on a 21,916-entry state (optimal_q1: 0.92 vs 0.20 ms).
+STEP_LOOP_STATE = 10_000
+
+#: the default ``solver.compile_budget``: a compile still running after this many seconds is
+#: stopped, noted (``.failed``) and the run steps eagerly
+COMPILE_BUDGET = 240.0
+
+#: compiling notices: shown by the CLI even with ``--no-progress`` (between INFO and WARNING)
+NOTICE = 25
+
 
 def cache_dir() -> Path:
     """Where compiled loops are kept: ``$MWMR_TORCH_CACHE/loops`` (default
@@ -382,6 +394,149 @@ class Package:
         return self.loader.boxed_run([*tensors, *args])
 
 
+class _Evaluate(nn.Module):
+    """``f.evaluate(t, y)``'s tensors as a tuple (its fields in order, the absent ones left
+    out), ``f`` a submodule so that ``functional_call`` reaches its tensors."""
+
+    def __init__(self, f: nn.Module, fields: tuple):
+        super().__init__()
+        self.f, self.fields = f, fields
+
+    def forward(self, t, y):
+        """The fields of ``self.f.evaluate(t, y)``.
+
+        Args:
+            t: ``(1, 1)``.
+            y: ``(1, D)``.
+        """
+        ev = self.f.evaluate(t, y)
+        return tuple(getattr(ev, k) for k in self.fields)
+
+
+class EvaluationProgram(nn.Module):
+    """The right-hand side's ``evaluate`` over its tensors (inputs, as in :class:`SteppingLoop`),
+    for export.
+
+    Args:
+        f: a right-hand side with ``evaluate(t, y)`` returning a dataclass of tensors.
+        names: its tensors' qualified names (:func:`rhs_tensors`).
+        fields: the fields to return (those that are not None).
+    """
+
+    def __init__(self, f: nn.Module, names: list[str], fields: tuple):
+        super().__init__()
+        self._wrap = [_Evaluate(f, fields)]  # not a submodule: its tensors come in as inputs
+        self.names, self.fields = list(names), tuple(fields)
+
+    def forward(self, tensors: tuple, t, y):
+        """``f.evaluate``'s fields.
+
+        Args:
+            tensors: the right-hand side's tensors, in the order of ``names``.
+            t: ``(1, 1)``.
+            y: ``(1, D)``.
+        """
+        return functional_call(self._wrap[0], {f"f.{n}": v for n, v in zip(self.names, tensors)}, (t, y))
+
+
+class CompiledEvaluation:
+    """A compiled :class:`EvaluationProgram`: one evaluation with every intermediate (a
+    sample's quantities, and the derivative to start stepping from) in one package call.
+
+    Args:
+        run: the loaded package.
+        loop: the compiled loop of the same right-hand side (whose tensors it reads the same way).
+        kind: the dataclass ``f.evaluate`` returns.
+        fields: the fields the package returns (the others are None).
+    """
+
+    def __init__(self, run, loop: CompiledLoop, kind, fields: tuple):
+        self.run, self.loop, self.kind, self.fields = run, loop, kind, tuple(fields)
+
+    def __call__(self, f: nn.Module, t, y: torch.Tensor):
+        """``f.evaluate(t, y)`` through the package.
+
+        Args:
+            f: the right-hand side.
+            t: time (a float or a 0-d/(1, 1) tensor).
+            y: ``(1, D)``.
+        """
+        values = tuple(d[key] for d, key in self.loop._refs(f))
+        t = torch.as_tensor(t, dtype=y.dtype, device=y.device).reshape(1, 1)
+        out = self.run(values, t, y)
+        return self.kind(**dict(zip(self.fields, out)), **{k: None for k in _fields(self.kind) if k not in self.fields})
+
+
+def _fields(kind) -> list[str]:
+    import dataclasses
+
+    return [fl.name for fl in dataclasses.fields(kind)]
+
+
+def evaluation_for(solver, f: RHS, y: torch.Tensor, build: bool = True) -> CompiledEvaluation | None:
+    """The compiled ``f.evaluate`` of a batch of one stepped through a compiled loop (for
+    samples taken where the right-hand side changes between them: redrawn extrapolation
+    points, trained hidden layers), loaded or compiled within ``solver.compile_budget``; None
+    where the loop is not compiled, ``f`` has no ``evaluate``, or compiling fails (warned).
+    Kept in the solver's memory like the loop.
+
+    Args:
+        solver: the solver whose loop :func:`loop_for` chose.
+        f: the right-hand side.
+        y: the state ``(1, D)``.
+        build: compile it when it is not cached (False: memory and cache only).
+    """
+    memory = solver.__dict__.setdefault("_loops", {})
+    key = ("evaluate", id(f))
+    if key in memory and memory[key][0] is f:
+        return memory[key][1]
+    got = memory.get((id(f), False))
+    if got is None or got[0] is not f or got[1] is None or not hasattr(f, "evaluate") or y.shape[0] != 1:
+        return None
+    loop = got[1]
+    import dataclasses
+
+    with torch.no_grad():
+        ev = f.evaluate(torch.zeros(1, 1, dtype=y.dtype, device=y.device), y)
+    if not dataclasses.is_dataclass(ev):
+        memory[key] = (f, None)
+        return None
+    fields = tuple(k for k in _fields(type(ev)) if torch.is_tensor(getattr(ev, k)))
+    path = loop.path.with_name(loop.path.stem + "-evaluate.pt2")
+    if not path.exists():
+        if not build:
+            return None
+        program = EvaluationProgram(f, loop.loop.names, fields)
+        _log.log(NOTICE, "compiling this problem's evaluation for its samples (once per structure)")
+
+        def build_package():
+            with torch.no_grad(), warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                t = torch.zeros(1, 1, dtype=y.dtype, device=y.device)
+                tensors = tuple(v.clone() for v in rhs_tensors(f)[1])
+                ep = torch.export.export(program, (tensors, t, y.clone()), strict=True)
+                tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.pt2")
+                try:
+                    torch._inductor.aoti_compile_and_package(ep, package_path=str(tmp), inductor_configs=_inductor_options(y))
+                    os.replace(tmp, path)
+                finally:
+                    tmp.unlink(missing_ok=True)
+
+        why, _ = _compile_within(build_package, float(getattr(solver, "compile_budget", COMPILE_BUDGET)))
+        if why is not None:
+            warnings.warn(f"compiling the samples' evaluation failed ({why}); evaluating them eagerly",
+                          RuntimeWarning, stacklevel=2)
+            memory[key] = (f, None)
+            return None
+    try:
+        out = CompiledEvaluation(Package(path), loop, type(ev), fields)
+    except Exception:  # noqa: BLE001 - a damaged package: eager (compiled again next run)
+        path.unlink(missing_ok=True)
+        out = None
+    memory[key] = (f, out)
+    return out
+
+
 def member_step(compiled: CompiledLoop, f: nn.Module, blowup: float):
     """A drop-in for the per-member trial step
     (:func:`~mwmr_torch.solvers.per_member.controlled_attempt`) that runs the compiled loop
@@ -408,11 +563,13 @@ def _inductor_options(y: torch.Tensor) -> dict:
 
 
 def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple = (0.0, 0.0, 0.0),
-                  build: bool = True, members: tuple | None = None, quiet: bool = False) -> CompiledLoop | None:
+                  build: bool = True, members: tuple | None = None, quiet: bool = False,
+                  budget: float = COMPILE_BUDGET) -> CompiledLoop | None:
     """The compiled :class:`SteppingLoop` of this structure: loaded from the cache, else
     compiled (``build``) and cached. Returns None where it is not cached and ``build`` is
-    False, where ``f`` is not an ``nn.Module``, and where compiling fails (with a
-    ``RuntimeWarning``: the caller steps eagerly).
+    False, where ``f`` is not an ``nn.Module``, and where compiling fails or runs past
+    ``budget`` seconds (with a ``RuntimeWarning``: the caller steps eagerly). The reason of the
+    last None is kept in :data:`LAST_REASON`.
 
     Args:
         f: the right-hand side.
@@ -425,23 +582,29 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
         quiet: no warning where the structure cannot be keyed (a class without readable
             source, defined interactively) or failed to compile in an earlier run (a
             ``.failed`` note beside the package says why); a compile failing now always warns.
+        budget: seconds the compile may take (it runs in a child process that is stopped then).
     """
+    LAST_REASON[0] = None
     if not isinstance(f, nn.Module):
+        LAST_REASON[0] = "the right-hand side is not an nn.Module"
         return None
     try:
         kind = "rows-" if members is not None else ""
         path = cache_dir() / f"{loop.tableau.name}-{kind}{structure_key(f, loop, y, members)}.pt2"
     except Exception as exc:  # noqa: BLE001 - a plugin whose source cannot be read: no cache, no compile
+        LAST_REASON[0] = f"cannot key the compiled loop ({type(exc).__name__}: {exc})"
         if build and not quiet:
-            warnings.warn(f"cannot key the compiled loop ({type(exc).__name__}: {exc}); stepping eagerly",
-                          RuntimeWarning, stacklevel=3)
+            warnings.warn(f"{LAST_REASON[0]}; stepping eagerly", RuntimeWarning, stacklevel=3)
         return None
     failed = path.with_suffix(".failed")  # a structure that cannot be compiled: say so once, not at every run
     if failed.exists():
-        if not quiet:
-            warnings.warn(f"this structure did not compile before ({failed.read_text().strip()}); stepping eagerly",
-                          RuntimeWarning, stacklevel=3)
-        return None
+        note = failed.read_text().strip()
+        if not _retry_after_timeout(note, budget):
+            LAST_REASON[0] = f"this structure did not compile before ({note})"
+            if not quiet:
+                warnings.warn(f"{LAST_REASON[0]}; stepping eagerly", RuntimeWarning, stacklevel=3)
+            return None
+        failed.unlink(missing_ok=True)  # it ran out of a smaller budget: try with this one
     t0 = time.perf_counter()
     if path.exists():
         try:
@@ -449,32 +612,106 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
         except Exception:  # noqa: BLE001 - a damaged or foreign package: compile it again
             path.unlink(missing_ok=True)
     if not build:
+        LAST_REASON[0] = "not cached"
         return None
-    _log.info("compiling the stepping loop of this problem (%s; once per structure, cached in %s)",
-              loop.tableau.name, path.parent)
-    try:
+    _log.log(NOTICE, "compiling the stepping loop of this problem (%s, %s body; once per structure, at most "
+             "%.0f s, cached in %s)", loop.tableau.name, "whole-step" if loop.unroll else "stage", budget, path.parent)
+
+    def build_package():
         with torch.no_grad(), warnings.catch_warnings():
-            warnings.simplefilter("ignore", FutureWarning)  # torch's own deprecations inside export
+            warnings.simplefilter("ignore")  # torch's own deprecations and notes inside export
             path.parent.mkdir(parents=True, exist_ok=True)
             args = _example_args(f, loop, y)
             program = torch.export.export(loop, args, strict=True, dynamic_shapes=_rows_dynamic(f, members))
             tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.pt2")
-            torch._inductor.aoti_compile_and_package(program, package_path=str(tmp),
-                                                     inductor_configs=_inductor_options(y))
-            os.replace(tmp, path)
-        run = Package(path)
-    except Exception as exc:  # noqa: BLE001 - any failure of the compiler stack: step eagerly
-        why = f"{type(exc).__name__}: {(str(exc).splitlines() or [''])[0][:200]}"
-        warnings.warn(f"compiling the stepping loop failed ({why}); stepping eagerly", RuntimeWarning, stacklevel=3)
-        if not isinstance(exc, OSError) and "OSError" not in why:  # a full disk may pass; the structure will not
+            try:
+                torch._inductor.aoti_compile_and_package(program, package_path=str(tmp),
+                                                         inductor_configs=_inductor_options(y))
+                os.replace(tmp, path)
+            finally:
+                tmp.unlink(missing_ok=True)
+
+    why, transient = _compile_within(build_package, budget)
+    run = None
+    if why is None:
+        try:
+            run = Package(path)
+        except Exception as exc:  # noqa: BLE001 - built but not loadable here
+            why, transient = f"{type(exc).__name__}: {(str(exc).splitlines() or [''])[0][:200]}", False
+    if why is not None:
+        LAST_REASON[0] = f"compiling the stepping loop failed ({why})"
+        warnings.warn(f"{LAST_REASON[0]}; stepping eagerly", RuntimeWarning, stacklevel=3)
+        if not transient:  # a full disk, an interrupt may pass; the structure will not
             try:
                 failed.write_text(why + "\n")
             except OSError:
                 pass
         return None
     seconds = time.perf_counter() - t0
-    _log.info("compiled in %.0f s: %s", seconds, path.name)
+    _log.log(NOTICE, "compiled in %.0f s: %s", seconds, path.name)
     return CompiledLoop(run, loop, settings, path, True, seconds)
+
+
+#: why the last :func:`compiled_loop` returned None (one entry: read by :func:`loop_for`)
+LAST_REASON: list = [None]
+
+_TIMEOUT = "did not compile within "
+
+
+def _retry_after_timeout(note: str, budget: float) -> bool:
+    """Whether a ``.failed`` note is a timeout under a smaller budget than ``budget``."""
+    if not note.startswith(_TIMEOUT):
+        return False
+    try:
+        return budget > float(note[len(_TIMEOUT):].split()[0])
+    except (ValueError, IndexError):
+        return False
+
+
+def _compile_within(build, budget: float) -> tuple[str | None, bool]:
+    """Run ``build()`` in a forked child process (its compiler processes in a group of their
+    own), stopped with them after ``budget`` seconds or when this process is interrupted:
+    ``(None, False)`` when it finished, else ``(why, transient)`` — transient where another
+    try may succeed (an OSError such as a full disk; not a timeout or a compiler error)."""
+    import multiprocessing
+    import signal
+
+    ctx = multiprocessing.get_context("fork")
+    receive, send = ctx.Pipe(duplex=False)
+
+    def child():
+        os.setsid()
+        torch.set_num_threads(1)
+        try:
+            torch._inductor.config.compile_threads = 1  # no worker pool inside the child
+            build()
+            send.send(None)
+        except BaseException as exc:  # noqa: BLE001 - reported to the parent, which decides
+            text = f"{type(exc).__name__}: {(str(exc).splitlines() or [''])[0][:200]}"
+            send.send((text, isinstance(exc, OSError) or "OSError" in text))
+
+    proc = ctx.Process(target=child, name="mwmr-torch-compile")
+    proc.start()
+    send.close()
+    try:
+        if not receive.poll(budget):
+            return f"{_TIMEOUT}{budget:g} s (solver.compile_budget); stopped", False
+        try:
+            got = receive.recv()
+        except EOFError:
+            proc.join(5)
+            return f"the compiling process died (exit code {proc.exitcode})", False
+        if got is None:
+            proc.join(30)  # it is leaving: the package is in place
+        return (None, False) if got is None else got
+    finally:
+        if proc.is_alive():
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                proc.kill()
+        proc.join()
+        receive.close()
 
 
 def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
@@ -486,9 +723,10 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
     duration reach :data:`AUTO_COMPILE_AFTER` simulated seconds, with False never. Its body is
     ``solver.loop``'s: ``"step"`` (a whole step per iteration), ``"stage"`` (a stage per
     iteration) or ``"auto"``: the cached one (the whole step first), else the whole step for runs
-    of :data:`STEP_LOOP_AFTER` member-seconds or more and the stage body below that. Asked again
-    for the same right-hand side, it answers from the solver's memory (a failed compile is not
-    retried).
+    of :data:`STEP_LOOP_AFTER` member-seconds or more or states of :data:`STEP_LOOP_STATE`
+    entries or more, and the stage body otherwise. A compile may take ``solver.compile_budget``
+    seconds. Asked again for the same right-hand side, it answers from the solver's memory (a
+    failed compile is not retried); :func:`loop_report` says which loop it chose and why.
 
     Args:
         solver: a :class:`~mwmr_torch.solvers.base.Solver` with a ``tableau``.
@@ -500,31 +738,81 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
             (:func:`~mwmr_torch.solvers.per_member.member_tensors`); None for a batch of one.
     """
     mode, tab, body = solver.compile, solver.tableau, getattr(solver, "loop", "auto")
-    if mode is False or tab is None or (y.shape[0] != 1 and members is None) or not isinstance(f, nn.Module):
-        return None
     memory = solver.__dict__.setdefault("_loops", {})
     mkey = (id(f), members is not None)
     if mkey in memory and memory[mkey][0] is f:
         return memory[mkey][1]
+    why = None
+    if mode is False:
+        why = "solver.compile is false"
+    elif tab is None:
+        why = f"{type(solver).__name__} has no Runge–Kutta tableau to compile"
+    elif y.shape[0] != 1 and members is None:
+        why = "a shared-step batch of several members steps eagerly (solver.step_size: per_member compiles)"
+    elif not isinstance(f, nn.Module):
+        why = "the right-hand side is not an nn.Module"
+    if why is not None:
+        memory[mkey] = (f, None, why)
+        return None
     names = rhs_tensors(f)[0]
     adaptive = tab.e is not None
     settings = (solver.rtol, solver.atol, solver.min_step) if adaptive else (0.0, 0.0, 0.0)
     work = y.shape[0] * duration
     rows = None if members is None else tuple(members)
+    budget = float(getattr(solver, "compile_budget", COMPILE_BUDGET))
 
     def compiled(unroll: bool, build: bool):
         loop = SteppingLoop(f, tab, names, lead, solver.controller if adaptive else None, unroll=unroll)
-        return compiled_loop(f, loop, y, settings, build, rows, quiet=mode == "auto")
+        return compiled_loop(f, loop, y, settings, build, rows, quiet=mode == "auto" and not build, budget=budget)
     build = mode is True or work >= AUTO_COMPILE_AFTER
+    reason = None
     if body == "auto":
         found = compiled(True, False) or compiled(False, False)  # whichever is cached, the whole step first
-        step = work >= STEP_LOOP_AFTER
-        out = found or ((step and compiled(True, True)) or compiled(False, True) if build else None)
+        step = work >= STEP_LOOP_AFTER or y.shape[1] >= STEP_LOOP_STATE
+        out = found
+        if out is None and build:
+            out = step and compiled(True, True) or None
+            if out is None:
+                reason = LAST_REASON[0] if step else None
+                out = compiled(False, True)
     else:
         out = compiled(body == "step", build)
+    if out is None:
+        reason = LAST_REASON[0] if build else (
+            f"solver.compile is auto and this run is short ({work:g} member-seconds < {AUTO_COMPILE_AFTER:g}) "
+            "with no compiled loop cached")
     if out is not None or build:
-        memory[mkey] = (f, out)
+        memory[mkey] = (f, out, reason)
+    else:  # not remembered (a longer run of this solver may compile), but reported
+        solver.__dict__.setdefault("_loop_reasons", {})[mkey] = (f, reason)
     return out
+
+
+def loop_report(solver, f: RHS, members: bool | None = None) -> dict:
+    """How :func:`loop_for` last stepped ``f``: ``{"loop": "compiled" | "eager",
+    "loop_reason": why eager (None when compiled), "loop_body": "step" | "stage" | None}``
+    and, compiled, ``"loop_compile_seconds"`` (the compile this process made; 0 when loaded)
+    (``eager`` with "no compiled loop was asked for" where it was never asked).
+
+    Args:
+        solver: the solver.
+        f: the right-hand side.
+        members: the per-member batch's entry (True), the batch of one's (False), or
+            whichever was asked (None, the per-member one first).
+    """
+    memory = solver.__dict__.get("_loops", {})
+    keys = [(id(f), True), (id(f), False)] if members is None else [(id(f), bool(members))]
+    got = next((memory[k] for k in keys if k in memory), None)
+    if got is None:
+        reasons = solver.__dict__.get("_loop_reasons", {})
+        got = next(((reasons[k][0], None, reasons[k][1]) for k in keys if k in reasons), None)
+    if got is None or got[0] is not f:
+        return {"loop": "eager", "loop_reason": "no compiled loop was asked for", "loop_body": None}
+    out = got[1]
+    if out is None:
+        return {"loop": "eager", "loop_reason": got[2], "loop_body": None}
+    return {"loop": "compiled", "loop_reason": None, "loop_body": "step" if out.loop.unroll else "stage",
+            "loop_compile_seconds": out.seconds if out.compiled_now else 0.0}
 
 
 def _rows_dynamic(f: nn.Module, members) -> tuple | None:
@@ -538,8 +826,9 @@ def _rows_dynamic(f: nn.Module, members) -> tuple | None:
 
 
 def _example_args(f: nn.Module, loop: SteppingLoop, y: torch.Tensor) -> tuple:
-    """Inputs of the right shapes and dtypes for tracing (their values do not matter)."""
-    _, tensors = rhs_tensors(f)
+    """Inputs of the right shapes and dtypes for tracing (their values do not matter; copies,
+    since a while_loop's inputs may not alias: a plugin's two buffers viewing one tensor)."""
+    tensors = tuple(v.clone() for v in rhs_tensors(f)[1])
     n, dtype, dev = y.shape[0], y.dtype, y.device
     col = torch.zeros(n, 1, dtype=dtype, device=dev)
     return (tensors, col, col + 1e-3, y.clone(), torch.zeros(loop.stack, *y.shape, dtype=dtype, device=dev),
