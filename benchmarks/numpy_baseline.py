@@ -18,6 +18,25 @@ from scipy.integrate import solve_ivp
 TABLE_I = {"m": 10.0, "l": 0.5, "r": 0.05, "I_theta": 5.0, "I_phi": 0.1, "mu": 1.0}
 
 
+def body_matrices(params: dict) -> tuple[np.ndarray, np.ndarray]:
+    """The robot's friction and input matrices in the body frame, μA⁻¹M⁻¹A and rA⁻¹M⁻¹ (8),
+    from Table I updated by ``params``."""
+    p = dict(TABLE_I, **params)
+    alpha = np.array([(2 * i - 1) * math.pi / 3 for i in (1, 2, 3)])
+    A = np.stack((np.sin(alpha), -np.cos(alpha), np.full(3, -p["l"])), -1)
+    m, l, r = p["m"], p["l"], p["r"]
+    m1 = 4 * m * r**2 / 9 + p["I_theta"] * r**2 / (9 * l**2) + p["I_phi"]
+    m2 = p["I_theta"] * r**2 / (9 * l**2) - 2 * m * r**2 / 9
+    M = np.full((3, 3), m2) + (m1 - m2) * np.eye(3)
+    A_inv, M_inv = np.linalg.inv(A), np.linalg.inv(M)
+    return p["mu"] * A_inv @ M_inv @ A, r * A_inv @ M_inv
+
+
+def unpack(y: np.ndarray, N: int) -> tuple:
+    """x, x_r, Ŵc, Ŵa, Γ (N × N) of the joint state [x (6) | x_r (6) | Ŵc | Ŵa | Γ | J]."""
+    return y[:6], y[6:12], y[12:12 + N], y[12 + N:12 + 2 * N], y[12 + 2 * N:12 + 2 * N + N * N].reshape(N, N)
+
+
 def paper51_exponents() -> np.ndarray:
     """Exponent rows of the 51-term basis (ERRATA.md order), ``(51, 12)``."""
     def term(*pairs):
@@ -48,16 +67,7 @@ class PaperProblem:
             raise ValueError("the NumPy baseline implements the paper's probing (channels: same) only")
         if cfg["cost"]["lambda_m"]["kind"] != "none":
             raise ValueError("the NumPy baseline implements lambda_m: none only")
-        p = dict(TABLE_I, **cfg["plant"]["params"])
-        alpha = np.array([(2 * i - 1) * math.pi / 3 for i in (1, 2, 3)])
-        A = np.stack((np.sin(alpha), -np.cos(alpha), np.full(3, -p["l"])), -1)
-        m, l, r = p["m"], p["l"], p["r"]
-        m1 = 4 * m * r**2 / 9 + p["I_theta"] * r**2 / (9 * l**2) + p["I_phi"]
-        m2 = p["I_theta"] * r**2 / (9 * l**2) - 2 * m * r**2 / 9
-        M = np.full((3, 3), m2) + (m1 - m2) * np.eye(3)
-        A_inv, M_inv = np.linalg.inv(A), np.linalg.inv(M)
-        self.friction_body = p["mu"] * A_inv @ M_inv @ A
-        self.input_body = r * A_inv @ M_inv
+        self.friction_body, self.input_body = body_matrices(cfg["plant"]["params"])
         self.slip = float(cfg["plant"]["slip"])
         ref = cfg["task"]["reference"]
         self.omega2 = np.asarray(ref["omega"], float) ** 2
@@ -108,10 +118,7 @@ class PaperProblem:
 
     def __call__(self, t, y):
         self.n_fev += 1
-        N = self.N
-        x, xr = y[:6], y[6:12]
-        Wc, Wa = y[12:12 + N], y[12 + N:12 + 2 * N]
-        Gamma = y[12 + 2 * N:12 + 2 * N + N * N].reshape(N, N)
+        x, xr, Wc, Wa, Gamma = unpack(y, self.N)
         e = x - xr
         z = np.concatenate((e, xr))
         hr = np.concatenate((xr[3:], -self.omega2 * xr[:3]))
@@ -174,8 +181,8 @@ def simulate(cfg: dict, t_eval: np.ndarray, rtol: float | None = None, atol: flo
 def run_configs(argv: list[str], simulate) -> int:
     """``SCRIPT CONFIGS.json OUT.json``: run every resolved config of the list one after
     another with ``simulate(cfg, t_eval)`` (a fresh process without torch, as a researcher's
-    script) and write ``{"nfev": [...], "status": [...], "x": the first one's plant states
-    (the problem's first ``n`` columns) at the logging times}``.
+    script) and write ``{"nfev": [...], "status": [...], "seconds": [...] (each solve alone),
+    "x": the first one's plant states (the problem's first ``n`` columns) at the logging times}``.
 
     Args:
         argv: the two paths.
@@ -184,11 +191,15 @@ def run_configs(argv: list[str], simulate) -> int:
     import json
 
     cfgs = json.loads(open(argv[0]).read())
-    out = {"nfev": [], "status": [], "x": None}
+    import time
+
+    out = {"nfev": [], "status": [], "x": None, "seconds": []}
     for cfg in cfgs:
         every = cfg["logging"]["every"]
         t = np.arange(0.0, cfg["duration"] + 1e-9 * every, every)
+        t0 = time.perf_counter()
         sol, prob = simulate(cfg, t)
+        out["seconds"].append(time.perf_counter() - t0)  # the solve alone: set-up and solve_ivp
         out["nfev"].append(int(sol.nfev))
         out["status"].append("completed" if sol.success else sol.message)
         if out["x"] is None:

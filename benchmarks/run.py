@@ -11,12 +11,20 @@ torch, RK45 = the same Dormand–Prince pair), and prints both times with their 
 counts, the ratio and the target:
 
   (a) the paper's config (30 s, 150 s) and repro_rho_pos (150 s): ≤ 0.5× SciPy;
-  (b) the regulation examples (VL2010 nonlinear, F-16), 100 s: ≤ 1.0× SciPy;
-  (c) the paper's config, 30 s, on a fresh machine (empty caches, compiling included): ≤ 1.5×;
+  (b) the regulation examples (VL2010 nonlinear, F-16), 100 s: ≤ 1.0× SciPy, judged by the
+      time inside the run (``wall_seconds``) against the script's solve (start-up alone is
+      above the whole SciPy process here; the whole-process ratio is printed beside it);
+  (c) the paper's config, 30 s, on a fresh machine (empty caches, compiling included): ≤ 1.5×,
+      printed with the compile's own time (``loop_compile_seconds``) and the first run without it;
   (d) a sweep of 64 members (8 slips × 8 critic gains on repro_rho_pos, 10 s; its 64 run
       folders and TensorBoard logs included) against SciPy run member after member: ≥ 10×
       cheaper per member;
-  (e) on a GPU, (d) and 1,024 members (reported as not measured where there is none).
+  (e) on a GPU, (d) and 1,024 members (reported as not measured where there is none);
+  (r) the research configs (optimal_q1: 147 terms, optimal_q1_deep: 273, 30 extrapolation
+      points redrawn at every logging time) against benchmarks/numpy_research.py: the whole run
+      ≤ 0.5× the script's, and our all-in cost per evaluation (wall_seconds / nfev) ≤ 2× the
+      NumPy floor of one evaluation's dominant linear algebra (ΓS, (ΓS)ᵀ(ΓS), SᵀŴ), measured
+      in the same run; Ŵc at the end compared.
 
 The mwmr-torch times are the second run of each command (the compiled loop and torch's
 caches warm, as any run after the first), except (c). The caches are the benchmark's own
@@ -55,6 +63,13 @@ RUNS = [
     ("b", "VL2010 nonlinear, 100 s", "vl2010_nonlinear.yaml", [], 1.0, 10.0),
     ("b", "F-16 (VL2010 linear), 100 s", "vl2010_linear_f16.yaml", [], 1.0, 10.0),
 ]
+#: (label, config, short duration for --quick): the research configs against benchmarks/numpy_research.py
+RESEARCH = [
+    ("optimal_q1 (147 terms, 30 points), 150 s", "optimal_q1.yaml", 3.0),
+    ("optimal_q1_deep (273 terms, 30 points), 150 s", "optimal_q1_deep.yaml", 3.0),
+]
+#: targets of the research rows: whole run against the script; all-in per evaluation against the GEMM floor
+RESEARCH_GOAL, FLOOR_GOAL = 0.5, 2.0
 SLIPS = [-0.2, -0.15, -0.1, -0.05, 0.0, 0.05, 0.1, 0.2]
 GAINS = [2.0, 3.0, 4.0, 5.0, 6.37, 8.0, 10.0, 12.0]
 
@@ -170,12 +185,19 @@ def single(label, target, config, overrides, goal, env, tmp, cold=False) -> dict
     row = {"target": target, "run": label, "ours": wall, "ours_first": first, "nfev": summary["nfev"],
            "status": summary["status"], "scipy": s_wall, "scipy_nfev": s_out["nfev"][0], "goal": goal,
            "agree_until": horizon, "duration": cfg["duration"], "max_dev_until": dev,
-           "floor": floor_seconds(cfg, summary["nfev"]), "in_run": summary["wall_seconds"]}
+           "floor": floor_seconds(cfg, summary["nfev"]), "in_run": summary["wall_seconds"],
+           "scipy_in_run": s_out["seconds"][0], "loop": summary.get("loop"), "loop_body": summary.get("loop_body")}
     row["ratio"] = wall / s_wall
+    if target == "b":  # small examples: judged by the time inside the run against SciPy's solve (issue 23, 7)
+        row["ratio"], row["whole_ratio"] = row["in_run"] / row["scipy_in_run"], row["ratio"]
     if cold:
+        first_summary = json.loads((run1 / "summary.json").read_text())
+        compile_s = first_summary.get("loop_compile_seconds") or 0.0
+        # the first run judged by the compile's own time: the first run less the warm one, against the compile
         row["cold"] = {"target": "c", "run": label + ", empty caches", "ours": first, "scipy": s_wall,
-                       "ratio": first / s_wall, "goal": 1.5, "nfev": json.loads((run1 / "summary.json").read_text())["nfev"],
-                       "scipy_nfev": s_out["nfev"][0]}
+                       "ratio": first / s_wall, "goal": 1.5, "nfev": first_summary["nfev"],
+                       "scipy_nfev": s_out["nfev"][0], "compile_seconds": compile_s,
+                       "first_less_compile": first - compile_s, "ratio_less_compile": (first - compile_s) / s_wall}
     return row
 
 
@@ -199,6 +221,86 @@ def batch(env, tmp, duration, quick) -> dict:
             "folders": len(runs), "tb_logs": sum(1 for r in runs if list(r.glob("events.out.tfevents*")))}
 
 
+def research_data(cfg: dict, path: Path) -> None:
+    """What a research config leaves to a draw or a fit, as data for numpy_research.py: the
+    basis (exponents and coefficients, or the deep basis' network), the initial weights, every
+    logging interval's extrapolation points, the orbit's reference states."""
+    from mwmr_torch.engine.problem import build
+
+    L = build(cfg).learner
+    b, x = L.basis, L.extrapolation
+    data = {"Wc0": L.critic.W[0].numpy(), "Wa0": L.actor.W[0].numpy(), "half_widths": x.half_widths.numpy()}
+    if hasattr(b, "exponents"):
+        data.update(exponents=b.exponents.numpy(), coefficients=b.coefficients.numpy())
+    else:
+        lin = [m for m in b.h if isinstance(m, torch.nn.Linear)]
+        data.update(layers=len(lin), linear=b.linear, **{f"W{k}": m.weight.numpy() for k, m in enumerate(lin)},
+                    **{f"b{k}": m.bias.numpy() for k, m in enumerate(lin)})
+    n = int(round(cfg["duration"] / cfg["logging"]["every"])) + 1
+    draws = [x.draw(k) for k in range(n)]
+    data["units"] = np.stack([u.numpy() for u, _ in draws])
+    data["rows"] = np.stack([r.numpy() for _, r in draws]) if x.orbit is not None else np.zeros((n, x.K), int)
+    if x.orbit is not None:
+        data["orbit"] = x.orbit.numpy()
+    np.savez(path, **data)
+
+
+GEMM_FLOOR = """
+import sys, time, numpy as np
+N, P = int(sys.argv[1]), int(sys.argv[2])
+rng = np.random.default_rng(0)
+G = rng.standard_normal((N, N)); G = G @ G.T
+S = rng.standard_normal((P, N)); W = rng.standard_normal(N)
+def f():
+    GS = S @ G                     # Γσ of every point
+    return GS.T @ GS, S @ W        # the rank-P product of Γ̇, σᵀŴ
+for _ in range(50): f()
+n = 2000; t0 = time.perf_counter()
+for _ in range(n): f()
+print((time.perf_counter() - t0) / n)
+"""
+
+
+def gemm_floor(N: int, P: int, env: dict, tmp: Path) -> float:
+    """Seconds NumPy (one thread) takes for one evaluation's dominant linear algebra alone —
+    ΓS, (ΓS)ᵀ(ΓS), SᵀŴ for N terms and P = 1 + K points: the floor of item 2 of issue 23."""
+    one = dict(env, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    out = subprocess.run([sys.executable, "-c", GEMM_FLOOR, str(N), str(P)], env=one, cwd=tmp, capture_output=True,
+                         text=True, check=True)
+    return float(out.stdout.strip())
+
+
+def research(label, config, env, tmp, quick, short) -> dict:
+    """A research config: ours twice (the second timed) against numpy_research.py, Ŵc(T)
+    compared, and our all-in cost per evaluation against the GEMM floor measured now."""
+    path = ROOT / "configs" / config
+    overrides = [f"duration={short}"] if quick else []
+    if quick:
+        label = label.rsplit(",", 1)[0] + f", {short:g} s (quick)"
+    cfg = load(path, overrides)
+    data = tmp / f"research-{config}.npz"
+    research_data(cfg, data)
+    s_wall, s_out = scipy_run([dict(cfg, _data=str(data))], "numpy_research.py", env, tmp)
+    sets = [a for o in overrides for a in ("--set", o)]
+    first, _ = ours(["train", str(path), *sets], env, tmp / "ours")
+    wall, run = ours(["train", str(path), *sets], env, tmp / "ours")
+    summary = json.loads((run / "summary.json").read_text())
+    Wc, Wc_s = np.asarray(summary["critic_weights"]), np.asarray(s_out["Wc"])
+    x = np.load(run / "trajectory.npz")["x"][:, 0, :6]
+    horizon, dev = agreement(x, np.asarray(s_out["x"])[:, :6], cfg["logging"]["every"])
+    N, K = len(Wc), cfg["critic"]["extrapolation"]["points"]
+    floor = gemm_floor(N, K + 1, env, tmp)
+    per_eval = summary["wall_seconds"] / summary["nfev"]
+    return {"target": "r", "run": label, "ours": wall, "ours_first": first, "nfev": summary["nfev"],
+            "status": summary["status"], "scipy": s_wall, "scipy_nfev": s_out["nfev"][0], "goal": RESEARCH_GOAL,
+            "ratio": wall / s_wall, "in_run": summary["wall_seconds"], "scipy_in_run": s_out["seconds"][0],
+            "loop": summary.get("loop"), "loop_body": summary.get("loop_body"), "loop_reason": summary.get("loop_reason"),
+            "per_eval": per_eval, "scipy_per_eval": s_out["seconds"][0] / s_out["nfev"][0], "floor": floor,
+            "floor_ratio": per_eval / floor, "floor_goal": FLOOR_GOAL,
+            "Wc_max_dev": float(np.abs(Wc - Wc_s).max()), "Wc_max": float(np.abs(Wc_s).max()),
+            "agree_until": horizon, "max_dev_until": dev, "duration": cfg["duration"], "terms": N, "points": K}
+
+
 def table_row(r: dict) -> str:
     """The summary table's row of a result (and whether its goal is met, into ``r``)."""
     goal = f"≥ {1 / r['goal']:.0f}× cheaper" if r["target"] == "d" else f"≤ {r['goal']:g}×"
@@ -213,19 +315,30 @@ def details(r: dict) -> str:
     if r["target"] == "d":
         return (f"(d) {r['per_member']:.3f} s per member (SciPy {r['scipy_per_member']:.3f} s), {r['folders']} run "
                 f"folders, {r['tb_logs']} TensorBoard logs; first run {r['ours_first']:.1f} s")
+    if r["target"] == "r":
+        return (f"(r) {r['run']}: {r['loop']} loop ({r['loop_body'] or r['loop_reason']}); all-in "
+                f"{r['per_eval'] * 1e3:.3f} ms per evaluation = {r['floor_ratio']:.1f}× the NumPy GEMM floor "
+                f"{r['floor'] * 1e3:.3f} ms (goal ≤ {r['floor_goal']:g}×: {'yes' if r['floor_ratio'] <= r['floor_goal'] else 'NO'}); "
+                f"SciPy {r['scipy_per_eval'] * 1e3:.3f} ms per evaluation; inside the runs {r['in_run']:.2f} s vs "
+                f"{r['scipy_in_run']:.2f} s; Ŵc(T) differs by {r['Wc_max_dev']:.2g} (|Ŵc| ≤ {r['Wc_max']:.3g}); "
+                f"plant states agree until t = {r['agree_until']:.2f} s ({r['max_dev_until']:.2g}); "
+                f"first run (compiling) {r['ours_first']:.1f} s; {r['status']}")
     if "agree_until" not in r:
-        return f"({r['target']}) {r['run']}: compiling included"
+        return (f"({r['target']}) {r['run']}: compiling included; the compile itself {r['compile_seconds']:.1f} s, "
+                f"the first run without it {r['first_less_compile']:.2f} s = {r['ratio_less_compile']:.2f}× SciPy")
     return (f"({r['target']}) {r['run']}: the two solutions agree until t = {r['agree_until']:.2f} s of "
             f"{r['duration']:g} (largest difference until then {r['max_dev_until']:.2g}); arithmetic floor of "
             f"our {r['nfev']} evaluations {r['floor']:.3f} s; first run {r['ours_first']:.1f} s; {r['status']}; "
-            f"{r['in_run']:.2f} s inside the run; start-up alone {r['startup']:.2f} s against SciPy's "
+            f"{r['in_run']:.2f} s inside the run against SciPy's solve {r['scipy_in_run']:.2f} s "
+            f"({r['in_run'] / r['scipy_in_run']:.2f}×{', the ratio judged' if r['target'] == 'b' else ''}); "
+            f"{r['loop']} loop {r['loop_body'] or ''}; start-up alone {r['startup']:.2f} s against SciPy's "
             f"{r['scipy_startup']:.2f} s, so no work done faster gives below {r['startup'] / r['scipy']:.2f}×")
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="short runs and a 4-member sweep (a smoke test)")
-    ap.add_argument("--only", default="a,b,c,d,e", help="comma list of targets")
+    ap.add_argument("--only", default="a,b,c,d,e,r", help="comma list of targets (r: the research configs)")
     ap.add_argument("--json", default=None, help="write every number to this file")
     args = ap.parse_args(argv)
     only = set(args.only.split(","))
@@ -253,6 +366,11 @@ def main(argv=None) -> int:
                 if r is not None:
                     rows.append(r)
                     print("   ", table_row(r), flush=True)
+        if "r" in only:
+            for label, config, short in RESEARCH:
+                print(f"{label} ...", flush=True)
+                rows.append(research(label, config, env, tmp, args.quick, short))
+                print("   ", table_row(rows[-1]), flush=True)
         if "d" in only:
             print("sweep ...", flush=True)
             rows.append(batch(env, tmp, 1.0 if args.quick else 10.0, args.quick))

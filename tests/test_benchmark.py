@@ -52,6 +52,40 @@ def test_numpy_baseline_right_hand_side_equals_the_projects():
         assert np.abs(a - b).max() <= 1e-12 * np.abs(a).max()
 
 
+@pytest.mark.parametrize("config", ["optimal_q1.yaml", "optimal_q1_deep.yaml"])
+def test_numpy_research_right_hand_side_equals_the_projects(config, tmp_path):
+    """benchmarks/numpy_research.py (the research rows' baseline) computes what the learner
+    computes, at a state away from the start and with the points of a later logging interval."""
+    pytest.importorskip("scipy")
+    import numpy as np
+    import torch
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from numpy_research import ResearchProblem
+    from run import research_data
+
+    from mwmr_torch.core.config import load
+    from mwmr_torch.engine.problem import build
+
+    cfg = load(ROOT / "configs" / config, ["duration=1"])
+    p = build(cfg)
+    L, y = p.learner, p.y0.clone()
+    N = L.basis.size
+    g = torch.Generator().manual_seed(3)
+    y[0, :12] += 0.1 * torch.randn(12, dtype=torch.float64, generator=g)
+    y[0, 12:12 + 2 * N] += torch.randn(2 * N, dtype=torch.float64, generator=g)
+    G = torch.randn(N, N, dtype=torch.float64, generator=g)
+    y[0, L.slices["Gamma"]] += (G @ G.T).flatten()  # Γ symmetric, as it stays
+    research_data(cfg, tmp_path / "d.npz")
+    prob = ResearchProblem(dict(cfg, _data=str(tmp_path / "d.npz")))
+    for index in (0, 7):
+        if index:
+            L.extrapolation.at_log_time(index)  # the points of logging interval 7
+        prob.draw(index)
+        a, b = L(0.0, y)[0].numpy(), prob(0.0, y[0].numpy())
+        assert np.abs(a - b).max() <= 1e-11 * np.abs(a).max()
+
+
 @pytest.mark.slow  # the whole harness against SciPy; test_benchmark_runs_every_part... stays in the default suite
 def test_targets_benchmark_prints_each_ratio_with_its_evaluations(tmp_path):
     pytest.importorskip("scipy")
