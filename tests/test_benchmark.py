@@ -97,7 +97,9 @@ def test_targets_benchmark_prints_each_ratio_with_its_evaluations(tmp_path):
     rows = json.loads(out.read_text())["rows"]
     assert [row["run"].split(",")[0] for row in rows] == ["VL2010 nonlinear", "F-16 (VL2010 linear)"]
     for row in rows:  # both sides ran the same equations: they agree over the whole run, at tolerance
-        assert row["nfev"] > 0 and row["scipy_nfev"] > 0 and row["ratio"] == pytest.approx(row["ours"] / row["scipy"])
+        assert row["nfev"] > 0 and row["scipy_nfev"] > 0 and row["whole_ratio"] == pytest.approx(row["ours"] / row["scipy"])
+        assert 0 < row["in_run"] < row["ours"] and 0 < row["scipy_in_run"] < row["scipy"]
+        assert row["ratio"] == pytest.approx(row["in_run"] / row["scipy_in_run"])  # (b) is judged inside the run
         assert row["agree_until"] == pytest.approx(10.0) and row["max_dev_until"] < 1e-5
 
 
