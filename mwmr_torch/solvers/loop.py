@@ -763,7 +763,8 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
 
     def compiled(unroll: bool, build: bool):
         loop = SteppingLoop(f, tab, names, lead, solver.controller if adaptive else None, unroll=unroll)
-        return compiled_loop(f, loop, y, settings, build, rows, quiet=mode == "auto" and not build, budget=budget)
+        # a look into the cache is quiet (a `.failed` note is told by the try to build, once)
+        return compiled_loop(f, loop, y, settings, build, rows, quiet=not build, budget=budget)
     build = mode is True or work >= AUTO_COMPILE_AFTER
     reason = None
     if body == "auto":
