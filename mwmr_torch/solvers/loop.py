@@ -681,6 +681,10 @@ def _compile_within(build, budget: float) -> tuple[str | None, bool]:
 
     def child():
         os.setsid()
+        for sig in (signal.SIGTERM, signal.SIGINT):  # not the CLI's handlers: stopped is stopped
+            signal.signal(sig, signal.SIG_DFL)
+        if math.isfinite(budget):
+            signal.alarm(int(budget) + 10)  # outlives a parent killed with SIGKILL by no more than this
         torch.set_num_threads(1)
         try:
             torch._inductor.config.compile_threads = 1  # no worker pool inside the child
@@ -694,7 +698,7 @@ def _compile_within(build, budget: float) -> tuple[str | None, bool]:
     proc.start()
     send.close()
     try:
-        if not receive.poll(budget):
+        if not receive.poll(budget if math.isfinite(budget) else None):
             return f"{_TIMEOUT}{budget:g} s (solver.compile_budget); stopped", False
         try:
             got = receive.recv()
