@@ -10,7 +10,7 @@ from mwmr_torch.apps import batch, bench, compare, iterate, jobs, report, sweep
 from mwmr_torch.apps import evaluate as evaluation
 from mwmr_torch.apps import train as runner
 from mwmr_torch.bases import QuadraticMLPBasis
-from mwmr_torch.bases import forward_tangents, grid_centres, jacobian_from_product, random_centres
+from mwmr_torch.bases import ProductBasis, forward_tangents, grid_centres, random_centres
 from mwmr_torch.bases.polynomial import quadratic_form_weights
 from mwmr_torch.controllers import lqr
 from mwmr_torch.core import atomic, config, registry
@@ -47,7 +47,7 @@ EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, c
          steploop.member_step, steploop.structure_key, steploop.rhs_tensors, steploop.cache_dir, steploop.CompiledLoop,
          steploop.CompiledLoop.advance, steploop.Package, steploop.loop_report, steploop.evaluation_for,
          steploop.EvaluationProgram, steploop.EvaluationProgram.forward, steploop.CompiledEvaluation,
-         steploop.CompiledEvaluation.__call__, jacobian_from_product, forward_tangents, Tableau, Tableau.tensors, events.EventFile, events.EventFile.write,
+         steploop.CompiledEvaluation.__call__, ProductBasis, ProductBasis.closed_form_product, forward_tangents, Tableau, Tableau.tensors, events.EventFile, events.EventFile.write,
          events.EventFile.summary, events.ScalarEncoder, events.event_bytes, events.masked_crc32c, events.varint,
          recorder.Recorder, recorder.Recorder.keep, recorder.Recorder.flush, tblog.sample_scalars, tblog.sample_tags,
          tblog.RunLogger.scalar_vector, bench.bench, bench.load_suite, bench.score_cell, bench.write_tables,

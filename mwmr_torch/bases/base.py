@@ -72,7 +72,6 @@ class Basis(nn.Module, abc.ABC):
             return phi, dphi.reshape(N, B, nz).transpose(0, 1)
         raise ValueError(f"unknown jacobian_mode {self.jacobian_mode!r}")
 
-
     def value_and_jacobian_product(self, z: torch.Tensor, V: torch.Tensor,
                                    create_graph: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
         """φ(z) ``(B, N)`` and ∇φ(z)·V ``(B, N, k)``: the Jacobian applied to k directions per
@@ -88,34 +87,42 @@ class Basis(nn.Module, abc.ABC):
 
 
 class ProductBasis(Basis):
-    """A basis that writes ∇φ·V in closed form (:meth:`value_and_jacobian_product`, mode
-    ``"auto"``) and gets ∇φ as the product with the identity; ``jacobian_mode`` ``"forward"``
-    or ``"reverse"`` asks autograd instead."""
+    """A basis that writes ∇φ·V in closed form (:meth:`closed_form_product`), used in mode
+    ``"auto"`` for both ∇φ·V and ∇φ (the product with the identity); ``jacobian_mode``
+    ``"forward"`` or ``"reverse"`` asks autograd instead. The closed forms are
+    differentiable in the basis' parameters as they are (``create_graph`` needs nothing)."""
+
+    @abc.abstractmethod
+    def closed_form_product(self, z: torch.Tensor, V: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """φ(z) ``(B, N)`` and ∇φ(z)·V ``(B, N, k)``.
+
+        Args:
+            z: ``(B, n_z)``.
+            V: ``(B, n_z, k)``, in z's dtype.
+        """
 
     def value_and_jacobian(self, z: torch.Tensor, create_graph: bool = False):
         """φ(z) ``(B, N)`` and ∇φ(z) ``(B, N, n_z)``: closed form in mode ``"auto"``.
 
         Args:
             z: ``(B, n_z)``.
-            create_graph: as :meth:`Basis.value_and_jacobian` (the closed form is
-                differentiable in the basis' parameters as it is).
+            create_graph: as :meth:`Basis.value_and_jacobian`.
         """
         if self.jacobian_mode != "auto":
             return super().value_and_jacobian(z, create_graph)
-        return jacobian_from_product(self, z, create_graph)
+        return self.value_and_jacobian_product(z, torch.eye(z.shape[-1], dtype=z.dtype, device=z.device))
 
+    def value_and_jacobian_product(self, z: torch.Tensor, V: torch.Tensor, create_graph: bool = False):
+        """φ(z) and ∇φ(z)·V: :meth:`closed_form_product` in mode ``"auto"``.
 
-def jacobian_from_product(basis: Basis, z: torch.Tensor, create_graph: bool = False):
-    """φ and ∇φ of a basis that writes only :meth:`Basis.value_and_jacobian_product`: the
-    product with the identity, ``((B, N), (B, N, n_z))``.
-
-    Args:
-        basis: the basis.
-        z: ``(B, n_z)``.
-        create_graph: passed on.
-    """
-    eye = torch.eye(z.shape[-1], dtype=z.dtype, device=z.device)
-    return basis.value_and_jacobian_product(z, eye, create_graph)
+        Args:
+            z: ``(B, n_z)``.
+            V: ``(B, n_z, k)`` or ``(n_z, k)``.
+            create_graph: as :meth:`Basis.value_and_jacobian`.
+        """
+        if self.jacobian_mode != "auto":
+            return super().value_and_jacobian_product(z, V, create_graph)
+        return self.closed_form_product(z, V.to(z.dtype).expand(z.shape[0], *V.shape[-2:]))
 
 
 class ModuleBasis(Basis):

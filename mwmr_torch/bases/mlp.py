@@ -113,18 +113,14 @@ class MLPBasis(ProductBasis):
         d = self.net(z) - self.net(z * self.anchor_mask.to(z.dtype))
         return d * d
 
-    def value_and_jacobian_product(self, z: torch.Tensor, V: torch.Tensor, create_graph: bool = False):
+    def closed_form_product(self, z: torch.Tensor, V: torch.Tensor):
         """φ(z) and ∇φ(z)·V = 2(h(z) − h(z₀))·(J_h(z)V − J_h(z₀)MV), M the anchor mask.
 
         Args:
             z: ``(B, n_z)``.
-            V: ``(B, n_z, k)`` or ``(n_z, k)``.
-            create_graph: as :meth:`Basis.value_and_jacobian`.
+            V: ``(B, n_z, k)``.
         """
-        if self.jacobian_mode != "auto":
-            return super().value_and_jacobian_product(z, V, create_graph)
         mask = self.anchor_mask.to(z.dtype)
-        V = V.to(z.dtype).expand(z.shape[0], *V.shape[-2:])
         h, T = forward_tangents(self.net, z, V)
         h0, T0 = forward_tangents(self.net, z * mask, V * mask.unsqueeze(-1))
         d = h - h0
@@ -174,18 +170,14 @@ class QuadraticMLPBasis(ProductBasis):
         h = torch.cat((torch.ones_like(xr[:, :1]), *((xr,) if self.linear else ()), self.h(xr)), -1)  # (B, 1 [+ n_r] + F)
         return (h.unsqueeze(-1) * quad.unsqueeze(1)).reshape(z.shape[0], -1)
 
-    def value_and_jacobian_product(self, z: torch.Tensor, V: torch.Tensor, create_graph: bool = False):
+    def closed_form_product(self, z: torch.Tensor, V: torch.Tensor):
         """φ(z) and ∇φ(z)·V: (1, x_r, h) ⊗ ∂(e_i e_j)·V_e + ∂(1, x_r, h)·V_r ⊗ e_i e_j.
 
         Args:
             z: ``(B, n_z)``.
-            V: ``(B, n_z, k)`` or ``(n_z, k)``.
-            create_graph: as :meth:`Basis.value_and_jacobian`.
+            V: ``(B, n_z, k)``.
         """
-        if self.jacobian_mode != "auto":
-            return super().value_and_jacobian_product(z, V, create_graph)
         B, n = z.shape[0], self.error_dim
-        V = V.to(z.dtype).expand(B, *V.shape[-2:])
         e, xr, Ve, Vr = z[:, :n], z[:, n:], V[:, :n], V[:, n:]
         I, J = self.pair_i, self.pair_j
         quad = e[:, I] * e[:, J]                                              # (B, P)

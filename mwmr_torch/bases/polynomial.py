@@ -6,10 +6,10 @@ from typing import Sequence
 
 import torch
 
-from .base import Basis
+from .base import ProductBasis
 
 
-class PolynomialBasis(Basis):
+class PolynomialBasis(ProductBasis):
     """Monomials from an exponent matrix with one coefficient per term.
 
     ``jacobian_mode`` ``"auto"`` (default) computes ∇φ in closed form from the same power
@@ -90,37 +90,19 @@ class PolynomialBasis(Basis):
         phi = c * prefix[-1] * factors[..., -1]
         return phi, c.unsqueeze(-1) * self.factor_power.to(z.dtype) * lower * others
 
-    def value_and_jacobian(self, z: torch.Tensor, create_graph: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
-        """φ(z) ``(B, N)`` and ∇φ(z) ``(B, N, n_z)``; closed form in mode ``"auto"``.
-
-        ∂φ_n/∂z_j = c_n e z_j^(e−1) ∏(other factors of term n), for the slot holding z_j^e.
-
-        Args:
-            z: ``(B, n_z)``.
-            create_graph: as :meth:`Basis.value_and_jacobian` (the closed form is
-                differentiable as it is).
-        """
-        if self.jacobian_mode != "auto":
-            return super().value_and_jacobian(z, create_graph)
-        phi, slot_d = self._slots(z)
-        col = self.factor_col.expand(slot_d.shape)                                     # (B, N, a)
-        dphi = slot_d.new_zeros(*slot_d.shape[:2], self.in_dim).scatter_add(-1, col, slot_d)  # (B, N, n_z)
-        return phi, dphi
-
-    def value_and_jacobian_product(self, z: torch.Tensor, V: torch.Tensor, create_graph: bool = False):
-        """φ(z) ``(B, N)`` and ∇φ(z)·V ``(B, N, k)`` from the factor slots alone: term n's row
-        is Σ_slots (slot derivative)·V[col] — a terms' few factors, not all n_z coordinates
-        (3 of 12 for the paper's terms; no scatter, which the compiled loop ran 5× slower).
+    def closed_form_product(self, z: torch.Tensor, V: torch.Tensor):
+        """φ(z) ``(B, N)`` and ∇φ(z)·V ``(B, N, k)`` from the factor slots alone:
+        ∂φ_n/∂z_j = c_n e z_j^(e−1) ∏(other factors of term n) for the slot holding z_j^e, so
+        term n's row is Σ_slots (slot derivative)·V[col] — a term's few factors, not all n_z
+        coordinates (3 of 12 for the paper's terms; no scatter, which the compiled loop ran 5×
+        slower).
 
         Args:
             z: ``(B, n_z)``.
-            V: ``(B, n_z, k)`` or ``(n_z, k)``.
-            create_graph: as :meth:`Basis.value_and_jacobian`.
+            V: ``(B, n_z, k)``.
         """
-        if self.jacobian_mode != "auto":
-            return super().value_and_jacobian_product(z, V, create_graph)
         phi, slot_d = self._slots(z)
-        rows = V[..., self.factor_col, :]                          # (B, N, a, k): V at each slot's coordinate
+        rows = V[:, self.factor_col, :]                            # (B, N, a, k): V at each slot's coordinate
         return phi, (slot_d.unsqueeze(-1) * rows).sum(-2)
 
 
