@@ -205,10 +205,8 @@ class OnlineActorCritic(nn.Module):
         dWa = self.actor.law(Wa, Wc, tr.D1Wa, tr.sigma, tr.m2)                          # (34)
         delta_points = None
         if self.extrapolation is not None:
-            pt = tr.points
-            dWc_x, dGamma_x = self.critic.law.extrapolated(pt.sigma, pt.delta, Gamma, pt.Gamma_sigma, pt.m2)
-            dWa_x = self.actor.law.extrapolated(Wa, Wc, pt.D1Wa, pt.sigma, pt.m2)
-            delta_points = pt.delta
+            dWc_x, dGamma_x, dWa_x = self._point_rates(tr.points, Wc, Wa, Gamma)
+            delta_points = tr.points.delta
             eta2 = self.extrapolation.eta_c2
             dWc, dWa = dWc + eta2 * dWc_x, dWa + eta2 * dWa_x
             if dGamma is not None:
@@ -241,13 +239,12 @@ class OnlineActorCritic(nn.Module):
         if self.extrapolation is not None:
             zz = torch.cat((zz, self.extrapolation.points(z, self.task.error_dim)), 1)   # (B, 1 + K, n_z)
         P = zz.shape[1]
-        bt = self.bellman_terms(zz.reshape(B * P, -1), Wc.repeat_interleave(P, 0) if P > 1 else Wc,
-                                Wa.repeat_interleave(P, 0) if P > 1 else Wa, P)
+        bt = self.bellman_terms(zz.reshape(B * P, -1), Wc.repeat_interleave(P, 0), Wa.repeat_interleave(P, 0), P)
         sigma = bt.sigma.reshape(B, P, -1)
         Gamma_sigma = sigma @ Gamma.transpose(-1, -2) if Gamma is not None else None   # Γσ, all points at once
         m2 = self.critic.law.normalizer(sigma, Gamma_sigma)
         delta, D1Wa = bt.delta.reshape(B, P), bt.D1Wa.reshape(B, P, -1)
-        first = lambda v: v.reshape(B, P, *v.shape[1:])[:, 0] if P > 1 else v  # noqa: E731
+        first = lambda v: v.reshape(B, P, *v.shape[1:])[:, 0]  # noqa: E731 - each member's trajectory row
         points = None
         if P > 1:
             points = PointTerms(sigma[:, 1:], delta[:, 1:], D1Wa[:, 1:],
@@ -305,9 +302,12 @@ class OnlineActorCritic(nn.Module):
             (Ŵ̇c term ``(B, N)``, Γ̇ term ``(B, N, N)`` or None, Ŵ̇a term ``(B, N)``, δ_k ``(B, K)``).
         """
         pt = self.learning_terms(z, Wc, Wa, Gamma).points
+        return (*self._point_rates(pt, Wc, Wa, Gamma), pt.delta)
+
+    def _point_rates(self, pt: "PointTerms", Wc, Wa, Gamma):
+        """The critic's and the actor's extrapolation terms (Ŵ̇c, Γ̇, Ŵ̇a) before η_c2."""
         dWc, dGamma = self.critic.law.extrapolated(pt.sigma, pt.delta, Gamma, pt.Gamma_sigma, pt.m2)
-        dWa = self.actor.law.extrapolated(Wa, Wc, pt.D1Wa, pt.sigma, pt.m2)
-        return dWc, dGamma, dWa, pt.delta
+        return dWc, dGamma, self.actor.law.extrapolated(Wa, Wc, pt.D1Wa, pt.sigma, pt.m2)
 
     def member_tensors(self) -> dict[str, torch.Tensor]:
         """The per-member values of the batch (slip, gains, discount, probing scale): every
