@@ -146,6 +146,11 @@ class SolverState:
                            member_nfev=None if self.member_nfev is None else self.member_nfev.clone())
 
 
+#: the default ``solver.compile_budget`` (the config's default too): a compile still running
+#: after this many seconds is stopped, noted (``.failed``) and the run steps eagerly
+COMPILE_BUDGET = 240.0
+
+
 class Solver(nn.Module, abc.ABC):
     """A one-step method driven step by step: ``state = init(f, t0, y0)``, then
     ``state = step(f, state, t_stop)`` (one accepted step, never past ``t_stop``) or
@@ -178,7 +183,7 @@ class Solver(nn.Module, abc.ABC):
     #: the compiled loop's body: ``"auto"``, ``"stage"`` or ``"step"`` (see :func:`~mwmr_torch.solvers.loop.loop_for`)
     loop = "auto"
     #: seconds a compile of the loop may take (see :func:`~mwmr_torch.solvers.loop.compiled_loop`)
-    compile_budget = 240.0
+    compile_budget = COMPILE_BUDGET
 
     def advance(self, f: RHS, state: SolverState, t_end: float, monitor=None) -> SolverState:
         """Step until ``t_end`` is reached exactly.

@@ -22,6 +22,7 @@ milliseconds. The cache lives in
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import inspect
 import logging
@@ -37,7 +38,7 @@ from torch import nn
 from torch._higher_order_ops.while_loop import while_loop_op
 from torch.func import functional_call
 
-from .base import RHS, SolverState, judge
+from .base import COMPILE_BUDGET, RHS, SolverState, judge
 from .controller import TENSORS
 from .tableau import Tableau
 
@@ -60,10 +61,6 @@ STEP_LOOP_AFTER = 200.0
 #: rewrites its whole stack of stages every iteration, 4.5× the whole step's time per
 #: evaluation on a 21,916-entry state (optimal_q1: 0.92 vs 0.20 ms).
 STEP_LOOP_STATE = 10_000
-
-#: the default ``solver.compile_budget``: a compile still running after this many seconds is
-#: stopped, noted (``.failed``) and the run steps eagerly
-COMPILE_BUDGET = 240.0
 
 #: compiling notices: shown by the CLI even with ``--no-progress`` (between INFO and WARNING)
 NOTICE = 25
@@ -452,6 +449,7 @@ class CompiledEvaluation:
 
     def __init__(self, run, loop: CompiledLoop, kind, fields: tuple):
         self.run, self.loop, self.kind, self.fields = run, loop, kind, tuple(fields)
+        self._absent = {fl.name: None for fl in dataclasses.fields(kind) if fl.name not in self.fields}
 
     def __call__(self, f: nn.Module, t, y: torch.Tensor):
         """``f.evaluate(t, y)`` through the package.
@@ -464,13 +462,7 @@ class CompiledEvaluation:
         values = tuple(d[key] for d, key in self.loop._refs(f))
         t = torch.as_tensor(t, dtype=y.dtype, device=y.device).reshape(1, 1)
         out = self.run(values, t, y)
-        return self.kind(**dict(zip(self.fields, out)), **{k: None for k in _fields(self.kind) if k not in self.fields})
-
-
-def _fields(kind) -> list[str]:
-    import dataclasses
-
-    return [fl.name for fl in dataclasses.fields(kind)]
+        return self.kind(**dict(zip(self.fields, out)), **self._absent)
 
 
 def evaluation_for(solver, f: RHS, y: torch.Tensor, build: bool = True) -> CompiledEvaluation | None:
@@ -494,14 +486,12 @@ def evaluation_for(solver, f: RHS, y: torch.Tensor, build: bool = True) -> Compi
     if got is None or got[0] is not f or got[1] is None or not hasattr(f, "evaluate") or y.shape[0] != 1:
         return None
     loop = got[1]
-    import dataclasses
-
     with torch.no_grad():
         ev = f.evaluate(torch.zeros(1, 1, dtype=y.dtype, device=y.device), y)
     if not dataclasses.is_dataclass(ev):
         memory[key] = (f, None)
         return None
-    fields = tuple(k for k in _fields(type(ev)) if torch.is_tensor(getattr(ev, k)))
+    fields = tuple(fl.name for fl in dataclasses.fields(ev) if torch.is_tensor(getattr(ev, fl.name)))
     path = loop.path.with_name(loop.path.stem + "-evaluate.pt2")
     if not path.exists():
         if not build:
@@ -509,20 +499,9 @@ def evaluation_for(solver, f: RHS, y: torch.Tensor, build: bool = True) -> Compi
         program = EvaluationProgram(f, loop.loop.names, fields)
         _log.log(NOTICE, "compiling this problem's evaluation for its samples (once per structure)")
 
-        def build_package():
-            with torch.no_grad(), warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                t = torch.zeros(1, 1, dtype=y.dtype, device=y.device)
-                tensors = tuple(v.clone() for v in rhs_tensors(f)[1])
-                ep = torch.export.export(program, (tensors, t, y.clone()), strict=True)
-                tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.pt2")
-                try:
-                    torch._inductor.aoti_compile_and_package(ep, package_path=str(tmp), inductor_configs=_inductor_options(y))
-                    os.replace(tmp, path)
-                finally:
-                    tmp.unlink(missing_ok=True)
-
-        why, _ = _compile_within(build_package, float(getattr(solver, "compile_budget", COMPILE_BUDGET)))
+        args = (tuple(v.clone() for v in rhs_tensors(f)[1]), torch.zeros(1, 1, dtype=y.dtype, device=y.device), y.clone())
+        why, _ = _compile_within(lambda: _package(program, args, path, y),
+                                 float(getattr(solver, "compile_budget", COMPILE_BUDGET)))
         if why is not None:
             warnings.warn(f"compiling the samples' evaluation failed ({why}); evaluating them eagerly",
                           RuntimeWarning, stacklevel=2)
@@ -617,21 +596,8 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
     _log.log(NOTICE, "compiling the stepping loop of this problem (%s, %s body; once per structure, at most "
              "%.0f s, cached in %s)", loop.tableau.name, "whole-step" if loop.unroll else "stage", budget, path.parent)
 
-    def build_package():
-        with torch.no_grad(), warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # torch's own deprecations and notes inside export
-            path.parent.mkdir(parents=True, exist_ok=True)
-            args = _example_args(f, loop, y)
-            program = torch.export.export(loop, args, strict=True, dynamic_shapes=_rows_dynamic(f, members))
-            tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.pt2")
-            try:
-                torch._inductor.aoti_compile_and_package(program, package_path=str(tmp),
-                                                         inductor_configs=_inductor_options(y))
-                os.replace(tmp, path)
-            finally:
-                tmp.unlink(missing_ok=True)
-
-    why, transient = _compile_within(build_package, budget)
+    why, transient = _compile_within(lambda: _package(loop, _example_args(f, loop, y), path, y,
+                                                      _rows_dynamic(f, members)), budget)
     run = None
     if why is None:
         try:
@@ -650,6 +616,21 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
     seconds = time.perf_counter() - t0
     _log.log(NOTICE, "compiled in %.0f s: %s", seconds, path.name)
     return CompiledLoop(run, loop, settings, path, True, seconds)
+
+
+def _package(program: nn.Module, args: tuple, path: Path, y: torch.Tensor, dynamic_shapes=None) -> None:
+    """Export ``program`` on ``args`` and compile it into the package ``path`` (through a
+    temporary file: a package on disk is always whole)."""
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # torch's own deprecations and notes inside export
+        path.parent.mkdir(parents=True, exist_ok=True)
+        exported = torch.export.export(program, args, strict=True, dynamic_shapes=dynamic_shapes)
+        tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.pt2")
+        try:
+            torch._inductor.aoti_compile_and_package(exported, package_path=str(tmp), inductor_configs=_inductor_options(y))
+            os.replace(tmp, path)
+        finally:
+            tmp.unlink(missing_ok=True)
 
 
 #: why the last :func:`compiled_loop` returned None (one entry: read by :func:`loop_for`)
