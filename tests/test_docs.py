@@ -22,12 +22,14 @@ from mwmr_torch.solvers import base as solvers_base
 from mwmr_torch.solvers import judge, make_solver, verdict
 from mwmr_torch.solvers import loop as steploop
 from mwmr_torch.solvers.controller import IntegralController
+from mwmr_torch.solvers.dense import DenseStep, KeptSamples
 from mwmr_torch.solvers.tableau import Tableau
 from mwmr_torch.analysis import optimum
 
 PUBLIC = sorted(set(mwmr_torch.__all__))
 EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, config.apply_overrides,
-         runner.train, runner.resume, rundir.new_run_dir, recorder.summarize, engine.log_times, make_solver,
+         runner.train, runner.resume, rundir.new_run_dir, recorder.summarize, engine.log_times, engine.landing_times,
+         DenseStep, DenseStep.__call__, DenseStep.at, DenseStep.rows, KeptSamples, KeptSamples.at, make_solver,
          tblog.RunLogger, checkpoint.Checkpoint, compare.compare, rollout.run_controller, rollout.run_learner,
          compare.metrics, compare.ac29_config, diagnostics.excitation, diagnostics.theorem1_gains, diagnostics.care,
          diagnostics.linearized_error_system, diagnostics.lqr_tracking, report.report, report.load_run,
@@ -43,7 +45,7 @@ EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, c
          evaluation.policy_scores, evaluation.lqr_scores, iterate.iterate, iterate.write, policy_iteration.sample_points,
          policy_iteration.evaluate_policy, policy_iteration.policy_iteration, build.initial_weights, build.lqr_value,
          build.reference_orbit, quadratic_form_weights, QuadraticMLPBasis, QuadraticMLPBasis.quadratic_index,
-         steploop.SteppingLoop, steploop.SteppingLoop.forward, steploop.loop_for, steploop.compiled_loop,
+         steploop.SteppingLoop, steploop.SteppingLoop.forward, steploop.SteppingLoop.no_step, steploop.SteppingLoop.last_steps, steploop.loop_for, steploop.compiled_loop,
          steploop.member_step, steploop.structure_key, steploop.rhs_tensors, steploop.cache_dir, steploop.CompiledLoop,
          steploop.CompiledLoop.advance, steploop.Package, steploop.loop_report, steploop.evaluation_for,
          steploop.EvaluationProgram, steploop.EvaluationProgram.forward, steploop.CompiledEvaluation,

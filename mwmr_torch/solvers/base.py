@@ -126,6 +126,10 @@ class SolverState:
             skips the others.
         stopped: ``{member: (time, reason, Status)}`` of the members per-member stepping stopped.
         member_nfev: evaluations per member ``(B,)`` (per-member stepping; else None).
+        dense: the last accepted step's interpolant
+            (:class:`~mwmr_torch.solvers.dense.DenseStep`) where the step was asked to keep it,
+            else None; after a sample the engine leaves the samples still inside that step
+            (:class:`~mwmr_torch.solvers.dense.KeptSamples`: what a checkpoint keeps).
     """
 
     t: float
@@ -136,14 +140,16 @@ class SolverState:
     active: torch.Tensor | None = None
     stopped: dict = field(default_factory=dict)
     member_nfev: torch.Tensor | None = None
+    dense: object = None
 
     def snapshot(self) -> "SolverState":
         """A copy to keep (a checkpoint's) of what the steppers change in place: the counters,
         the active members, the stopped ones and their evaluations; the tensors ``y``, ``dt``
-        and ``f`` are replaced, never written, by a step, so they are shared (no arguments)."""
+        and ``f`` (and the interpolant ``dense``) are replaced, never written, by a step, so they
+        are shared (no arguments)."""
         return SolverState(t=self.t, y=self.y, dt=self.dt, f=self.f, stats=SolverStats(**self.stats.as_dict()),
                            active=None if self.active is None else self.active.clone(), stopped=dict(self.stopped),
-                           member_nfev=None if self.member_nfev is None else self.member_nfev.clone())
+                           member_nfev=None if self.member_nfev is None else self.member_nfev.clone(), dense=self.dense)
 
 
 #: the default ``solver.compile_budget`` (the config's default too): a compile still running
@@ -184,6 +190,14 @@ class Solver(nn.Module, abc.ABC):
     loop = "auto"
     #: seconds a compile of the loop may take (see :func:`~mwmr_torch.solvers.loop.compiled_loop`)
     compile_budget = COMPILE_BUDGET
+    #: samples between landing times from the method's dense output (``solver.dense_output``)
+    dense_output = True
+
+    @property
+    def interpolates(self) -> bool:
+        """Whether samples may come from dense output: ``dense_output`` is on and the method
+        has a continuous extension (dopri5's; the fixed-step methods land on every sample)."""
+        return bool(self.dense_output) and self.tableau is not None and self.tableau.dense is not None
 
     def advance(self, f: RHS, state: SolverState, t_end: float, monitor=None) -> SolverState:
         """Step until ``t_end`` is reached exactly.

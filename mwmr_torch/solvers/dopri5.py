@@ -9,6 +9,7 @@ import torch
 
 from .base import RHS, Solver, SolverState, StateBlowUp, StepSizeUnderflow, check_compile, remaining
 from .controller import IntegralController
+from .dense import DOPRI5_DENSE, DenseStep
 from .tableau import Tableau
 
 _C = (0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0)
@@ -24,7 +25,7 @@ _A = (
 _B5 = _A[6] + (0.0,)
 # difference between the 5th- and the embedded 4th-order weights
 _E = (71 / 57600, 0.0, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525, -1 / 40)
-DOPRI5 = Tableau("dopri5", a=_A, b=_B5, c=_C, e=_E, fsal=True)
+DOPRI5 = Tableau("dopri5", a=_A, b=_B5, c=_C, e=_E, fsal=True, dense=DOPRI5_DENSE)
 
 
 class Dopri5(Solver):
@@ -139,7 +140,8 @@ class Dopri5(Solver):
         """
         return self.step_size == "per_member" and y.shape[0] > 1
 
-    def attempt(self, f: RHS, t, h, y: torch.Tensor, k1: torch.Tensor, per_member: bool = False):
+    def attempt(self, f: RHS, t, h, y: torch.Tensor, k1: torch.Tensor, per_member: bool = False,
+                dense: bool = False):
         """One trial step from (t, y) of size h, branch-free (so it compiles as one graph).
 
         Args:
@@ -149,10 +151,12 @@ class Dopri5(Solver):
             y: state ``(B, D)``.
             k1: f(t, y).
             per_member: return each member's error ``(B,)`` instead of the batch's maximum.
+            dense: also return the step's stages ``(7, B, D)``, its interpolant's
+                (:class:`~mwmr_torch.solvers.dense.DenseStep`).
 
         Returns:
             (5th-order solution, its derivative (FSAL), scaled RMS error: a 0-d tensor, or
-            ``(B,)`` with ``per_member``).
+            ``(B,)`` with ``per_member``), and the stages with ``dense``.
         """
         ks = [k1]
         for i in range(1, 7):
@@ -160,22 +164,24 @@ class Dopri5(Solver):
             ks.append(f(t + _C[i] * h, yi))
         err = h * sum(e * k for e, k in zip(_E, ks) if e)
         norms = self.member_norms(err, y, yi)
-        return yi, ks[6], (norms if per_member else norms.max())
+        out = yi, ks[6], (norms if per_member else norms.max())
+        return (*out, torch.stack(ks)) if dense else out
 
     tableau = DOPRI5
 
-    def _trial(self, f: RHS, t: float, h: float, y: torch.Tensor, k1: torch.Tensor):
+    def _trial(self, f: RHS, t: float, h: float, y: torch.Tensor, k1: torch.Tensor, dense: bool = False):
         if self.compile is not True:
-            return self.attempt(f, t, h, y, k1)
-        fn = self._compiled_fn("shared", f, lambda t_, h_, y_, k_: self.attempt(f, t_, h_, y_, k_), y)
-        return self._call(fn, lambda: self.attempt(f, t, h, y, k1), torch.tensor(t, dtype=y.dtype, device=y.device),
-                          torch.tensor(h, dtype=y.dtype, device=y.device), y, k1)
+            return self.attempt(f, t, h, y, k1, dense=dense)
+        fn = self._compiled_fn(("shared", dense), f, lambda t_, h_, y_, k_: self.attempt(f, t_, h_, y_, k_, dense=dense), y)
+        return self._call(fn, lambda: self.attempt(f, t, h, y, k1, dense=dense),
+                          torch.tensor(t, dtype=y.dtype, device=y.device), torch.tensor(h, dtype=y.dtype, device=y.device),
+                          y, k1)
 
     def compiled_member_step(self, f: RHS, guard=None):
         """The per-member trial step and controller
         (:func:`~mwmr_torch.solvers.per_member.controlled_attempt`) as one function of
-        ``(t, h, y, k1, rejected, counts, t_end, tensors)``: compiled once for every batch
-        size when ``compile`` is on (the row count marked dynamic), else eager.
+        ``(t, h, y, k1, rejected, counts, t_end, tensors[, t_cross])``: compiled once for every
+        batch size when ``compile`` is on (the row count marked dynamic), else eager.
 
         Args:
             f: right-hand side.
@@ -189,8 +195,8 @@ class Dopri5(Solver):
         def step(*args):
             if self.compile is not True:
                 return eager(*args)
-            fn = self._compiled_fn(("member", guard), f, eager, args[2])
-            for x in (*args[:7], *(args[7] or {}).values()):  # the rows: a dynamic size, floats kept constant
+            fn = self._compiled_fn(("member", guard, len(args)), f, eager, args[2])
+            for x in (*args[:7], *(args[7] or {}).values(), *args[8:]):  # the rows: a dynamic size, floats kept constant
                 torch._dynamo.mark_dynamic(x, 0)
             return self._call(fn, lambda: eager(*args), *args)
         return step
@@ -237,7 +243,7 @@ class Dopri5(Solver):
         return state
 
     def advance_through(self, f: RHS, state: SolverState, times, guard=None,
-                        step=None) -> tuple[SolverState, torch.Tensor]:
+                        step=None, dense: bool = False) -> tuple[SolverState, torch.Tensor]:
         """Land on each of ``times`` in turn and return the state at every one of them; with
         per-member steps, each member runs through the times without waiting for the others
         (:func:`~mwmr_torch.solvers.per_member.advance_members`).
@@ -251,27 +257,32 @@ class Dopri5(Solver):
                 :func:`~mwmr_torch.solvers.per_member.advance_members`).
             step: the per-member step to use instead of :meth:`compiled_member_step` (the
                 compiled loop's :func:`~mwmr_torch.solvers.loop.member_step`), or None.
+            dense: land on the last time only; the states at the others come from each
+                step's dense output (:mod:`~mwmr_torch.solvers.dense`).
 
         Returns:
             (state at the last time, states at the times ``(len(times), B, D)``).
         """
         if not self.per_member(state.y):
             kept = []
-            for t in times:
-                state = self.advance(f, state, t)
-                kept.append(state.y)
+            for i, t in enumerate(times):
+                while state.t < t:
+                    state = self.step(f, state, times[-1] if dense else t, dense=dense)
+                kept.append(state.y if state.t == t else state.dense(t))
             return state, torch.stack(kept)
         from .per_member import advance_members
 
-        return advance_members(self, f, state, times, keep=True, guard=guard, step=step)
+        return advance_members(self, f, state, times, keep=True, guard=guard, step=step, dense=dense)
 
-    def step(self, f: RHS, state: SolverState, t_stop: float) -> SolverState:
+    def step(self, f: RHS, state: SolverState, t_stop: float, dense: bool = False) -> SolverState:
         """One accepted step (retrying smaller ones after rejections), shared by the batch.
 
         Args:
             f: right-hand side.
             state: current state (``f`` holds dy/dt at ``t``).
             t_stop: time not to step past.
+            dense: keep the accepted step's interpolant in ``state.dense``
+                (:class:`~mwmr_torch.solvers.dense.DenseStep`).
         """
         t, y, k1 = state.t, state.y, state.f
         dt = float(state.dt.min()) if isinstance(state.dt, torch.Tensor) else state.dt  # one step for all
@@ -280,13 +291,15 @@ class Dopri5(Solver):
             if dt < self.min_step:
                 raise StepSizeUnderflow(t, dt)
             h, t_new = remaining(t, dt, t_stop)
-            y_new, k7, norm = self._trial(f, t, h, y, k1)
+            y_new, k7, norm, *K = self._trial(f, t, h, y, k1, dense)
             state.stats.nfev += 6
             norm = float(norm)  # the one host read per trial: the controller needs it
             norm = norm if math.isfinite(norm) else math.inf
             h_next = self.controller.propose(norm, h, dt, rejected)
             if norm <= 1.0:
                 state.dt = h_next
+                if dense:
+                    state.dense = DenseStep(t, h, y, K[0])
                 state.t, state.y, state.f = t_new, y_new, k7
                 state.stats.n_accepted += 1
                 return state

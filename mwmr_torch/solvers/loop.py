@@ -40,6 +40,7 @@ from torch.func import functional_call
 
 from .base import COMPILE_BUDGET, RHS, SolverState, judge
 from .controller import TENSORS
+from .dense import DenseStep
 from .tableau import Tableau
 
 _log = logging.getLogger(__name__)
@@ -99,21 +100,28 @@ class SteppingLoop(nn.Module):
         unroll: a whole step per iteration (the right-hand side traced once per stage: about
             twice the compile time, 1.6–2× faster runs, no stage stack carried between
             iterations) instead of one stage per iteration.
+        dense: samples from dense output (a method with one, ``tableau.dense``): a row stops
+            once an accepted step reaches its ``t_cross`` (it lands on ``t_end`` only), and
+            the loop also returns each row's last accepted step ``(t0, h0, y0, Q)`` to
+            interpolate in (:class:`~mwmr_torch.solvers.dense.DenseStep`).
     """
 
     def __init__(self, f: nn.Module, tableau: Tableau, names: list[str], lead: int, controller=None,
-                 max_iterations: int = 1_000_000, unroll: bool = False):
+                 max_iterations: int = 1_000_000, unroll: bool = False, dense: bool = False):
         super().__init__()
         self._f = [f]  # not a submodule: its tensors come in as inputs
         self.tableau, self.names, self.lead = tableau, list(names), int(lead)
         self.controller, self.max_iterations, self.unroll = controller, int(max_iterations), bool(unroll)
+        if dense and tableau.dense is None:
+            raise ValueError(f"{tableau.name} has no dense output")
+        self.dense = bool(dense)
 
     @property
     def stack(self) -> int:
         """Stages kept between iterations: all of them stage by stage, the first (FSAL) unrolled."""
         return 1 if self.unroll else self.tableau.stages
 
-    def forward(self, tensors: tuple, t, h, y, K, s0, rej, counts, t_end, settings):
+    def forward(self, tensors: tuple, t, h, y, K, s0, rej, counts, t_end, settings, *dense):
         """Run the loop.
 
         Args:
@@ -129,20 +137,26 @@ class SteppingLoop(nn.Module):
             t_end: the time each row lands on ``(n, 1)``.
             settings: ``(rtol, atol, min_step, blowup)`` ``(4,)`` (inputs, so that one compiled
                 loop serves every tolerance; the first three unused by fixed-step methods).
+            *dense: with :attr:`dense`, ``t_cross (n, 1)``, the time at which each row stops
+                once reached, then the last accepted step so far (:meth:`no_step` to start):
+                ``(t0 (n, 1), h0 (n, 1), y0 (n, D))``, and unrolled its stages ``(S, n, D)`` too.
 
         Returns:
             ``(t, h, y, K, stage, rej, counts, flags (n,), iterations)``: the same quantities
-            after the loop, the row flags (:data:`LANDED`, :data:`UNDERFLOW`,
-            :data:`NON_FINITE`, :data:`BLOWUP`, 0 still going) and the right-hand sides
-            evaluated.
+            after the loop, the row flags (:data:`LANDED`, with :attr:`dense` also a row
+            past its ``t_cross``; :data:`UNDERFLOW`, :data:`NON_FINITE`, :data:`BLOWUP`; 0
+            still going) and the right-hand sides evaluated; with :attr:`dense` followed by
+            the last accepted step of each row, as it came in (:meth:`last_steps` reads them:
+            stage by stage, a row that stops past ``t_cross`` keeps that step's stages in ``K``).
         """
         f, tab, names = self._f[0], self.tableau, self.names
         A, b, c, e = tab.tensors(y.dtype, y.device)
         S, adaptive = tab.stages, tab.e is not None
         stage_ids = torch.arange(S, device=y.device)
         first = 1 if tab.fsal else 0
+        t_cross, carried = (dense[0], tuple(dense[1:])) if self.dense else (t_end, ())
 
-        def cond(t, h, y, K, s, rej, counts, flags, it, *tens):
+        def cond(t, h, y, K, s, rej, counts, flags, it, *rest):
             return (flags == 0).all() & (it < self.max_iterations)
 
         def finish(t, h, hs, land, y, y_new, err, rej, counts, last, settings):
@@ -165,11 +179,23 @@ class SteppingLoop(nn.Module):
             # taken before a too-small next step is refused, at the next call)
             code = judge(y_new, self.lead, blowup)
             flags = torch.where(h_next[:, 0] < min_step, UNDERFLOW, 0) if adaptive else torch.zeros_like(code)
-            flags = torch.where(code > 0, code + 2, torch.where(t_new[:, 0] >= t_end[:, 0], LANDED, flags))
+            flags = torch.where(code > 0, code + 2, torch.where(t_new[:, 0] >= t_cross[:, 0], LANDED, flags))
             return ok, t_new, h_next, y_new, counts, flags
 
+        def keep_step(ok, t, hs, y, step, Q=None):
+            """The row's last accepted step (the old one where no step was accepted)."""
+            got = (torch.where(ok, t, step[0]), torch.where(ok, hs, step[1]), torch.where(ok, y, step[2]))
+            return got if Q is None else (*got, torch.where(ok.unsqueeze(0), Q, step[3]))
+
+        def split(extra):
+            """The body's own inputs: the carried step (dense), the tensors, the settings (inputs
+            of the body itself, since a view of an outer tensor would alias)."""
+            n = len(carried)
+            step, rest = (extra[:n], extra[n:])
+            return rest[:-1], rest[-1], step
+
         def body(t, h, y, K, s, rej, counts, flags, it, *extra):
-            *tens, settings = extra  # inputs of the body itself: a view of an outer tensor would alias
+            tens, settings, step = split(extra)
             left = t_end - t
             land = left <= h * (1 + 1e-9)
             hs = torch.where(land, left, h)
@@ -183,16 +209,21 @@ class SteppingLoop(nn.Module):
             ok, t_new, h_next, y_new, counts, flags = finish(t, h, hs, land, y, y_new, err, rej, counts, last, settings)
             # a finished step: its first stage is the last one's f (FSAL, accepted) or the
             # old one (rejected); the scratch stages are cleared so that a non-finite stage
-            # of a rejected step cannot leak into the next one through a zero coefficient
+            # of a rejected step cannot leak into the next one through a zero coefficient.
+            # Dense: a row stopping past t_cross keeps its step's stages (its interpolant; the
+            # caller starts the next call afresh), so no Q is formed at every stage
             keep0 = torch.where(ok.unsqueeze(0), K[S - 1:S], K[0:1]) if tab.fsal else K[0:1]
-            K = torch.where(last, torch.cat((keep0, torch.zeros_like(K[1:])), 0), K)
+            clear = last & (flags != LANDED).view(1, -1, 1) if self.dense else last
+            K = torch.where(clear, torch.cat((keep0, torch.zeros_like(K[1:])), 0), K)
+            if self.dense:
+                step = keep_step(ok, t, hs, y, step)
             rej = torch.where(last, ~ok, rej)
             s = torch.where(last, first, s + 1)
-            return t_new, h_next, y_new, K, s, rej, counts, flags, it + 1
+            return (t_new, h_next, y_new, K, s, rej, counts, flags, it + 1, *step)
 
         def whole_step(t, h, y, K, s, rej, counts, flags, it, *extra):
             # one trial step per iteration, as Dopri5.attempt writes it (its sums in its order)
-            *tens, settings = extra
+            tens, settings, step = split(extra)
             params = dict(zip(names, tens))
             left = t_end - t
             land = left <= h * (1 + 1e-9)
@@ -205,13 +236,41 @@ class SteppingLoop(nn.Module):
             err = hs * sum(e_ * k for e_, k in zip(tab.e, ks) if e_) if adaptive else None
             last = torch.ones((), dtype=torch.bool, device=y.device)  # every iteration ends a trial
             ok, t_new, h_next, y_new, counts, flags = finish(t, h, hs, land, y, y_new, err, rej, counts, last, settings)
+            if self.dense:
+                step = keep_step(ok, t, hs, y, step, torch.stack(ks))
             K = torch.where(ok.unsqueeze(0), ks[-1].unsqueeze(0), K) if tab.fsal else K.clone()
-            return t_new, h_next, y_new, K, s.clone(), ~ok, counts, flags, it + (S - first)
+            return (t_new, h_next, y_new, K, s.clone(), ~ok, counts, flags, it + (S - first), *step)
 
         flags = torch.zeros(t.shape[0], dtype=torch.long, device=y.device)
         it = torch.zeros((), dtype=torch.long, device=y.device)
-        return while_loop_op(cond, whole_step if self.unroll else body, (t, h, y, K, s0, rej, counts, flags, it),
-                             (*tensors, settings))
+        return while_loop_op(cond, whole_step if self.unroll else body,
+                             (t, h, y, K, s0, rej, counts, flags, it, *carried), (*tensors, settings))
+
+    def no_step(self, y: torch.Tensor) -> tuple:
+        """The carried last step of a dense loop before any step (zeros), for rows like ``y``.
+
+        Args:
+            y: the rows' states ``(n, D)``.
+        """
+        col = torch.zeros(y.shape[0], 1, dtype=y.dtype, device=y.device)
+        got = (col, col.clone(), torch.zeros_like(y))
+        return (*got, y.new_zeros(self.tableau.stages, *y.shape)) if self.unroll else got
+
+    def last_steps(self, K: torch.Tensor, step: tuple, flags: torch.Tensor | None) -> tuple[tuple, torch.Tensor]:
+        """What a dense loop's call handed back: each row's last accepted step as
+        ``(t0, h0, y0, stages)`` (for :class:`~mwmr_torch.solvers.dense.DenseStep`; meaningful
+        for the rows that flagged :data:`LANDED`) and each row's f(t, y) to go on from.
+
+        Args:
+            K: the call's stage output.
+            step: its carried last step.
+            flags: its row flags ``(n,)``, or None where every row flagged :data:`LANDED`.
+        """
+        if self.unroll:
+            return tuple(step), K[0]
+        if flags is None:
+            return (*step, K), K[-1]
+        return (*step, K), torch.where((flags == LANDED).view(-1, 1), K[-1], K[0])
 
 
 def structure_key(f: nn.Module, loop: SteppingLoop, y: torch.Tensor, members: tuple | None = None) -> str:
@@ -238,7 +297,7 @@ def structure_key(f: nn.Module, loop: SteppingLoop, y: torch.Tensor, members: tu
     rows = "any" if members is not None else y.shape[0]
     members = tuple(members or ())
     add(torch.__version__, __version__, sys.version_info[:2], loop.tableau, loop.lead, loop.max_iterations,
-        loop.unroll, rows, members, y.shape[1], str(y.dtype), str(y.device))
+        loop.unroll, loop.dense, rows, members, y.shape[1], str(y.dtype), str(y.device))
     if loop.controller is not None:
         add(sorted((k, v) for k, v in vars(loop.controller).items() if not k.startswith("_")))
     files = {Path(__file__).resolve().parent.parent}  # this package's sources
@@ -332,18 +391,22 @@ class CompiledLoop:
             self._consts = ((blowup, y.dtype, y.device), s0, settings)
         return (values, K, *self._consts[1:])
 
-    def advance(self, f: nn.Module, state: SolverState, t_end: float, blowup: float) -> tuple[SolverState, int]:
-        """Step a batch of one from ``state`` until it lands on ``t_end`` (or stops).
+    def advance(self, f: nn.Module, state: SolverState, t_end: float, blowup: float,
+                t_cross: float | None = None) -> tuple[SolverState, int]:
+        """Step a batch of one from ``state`` until it lands on ``t_end`` (or stops); with a
+        dense loop, until a step reaches ``t_cross`` (≤ ``t_end``), keeping that step's
+        interpolant in ``state.dense``.
 
         Args:
             f: the right-hand side (its current tensors are read at every call).
             state: current state (``state.f`` holds f(t, y) for a first-same-as-last method).
             t_end: the time to land on.
             blowup: the divergence bound.
+            t_cross: the time to reach (a dense loop; None: ``t_end``).
 
         Returns:
-            (the state, the row's flag: :data:`LANDED`, :data:`UNDERFLOW`, :data:`NON_FINITE`
-            or :data:`BLOWUP`).
+            (the state, the row's flag: :data:`LANDED` (landed, or past ``t_cross``),
+            :data:`UNDERFLOW`, :data:`NON_FINITE` or :data:`BLOWUP`).
         """
         y = state.y
         tab = self.loop.tableau
@@ -355,18 +418,31 @@ class CompiledLoop:
         h = torch.full((1, 1), float(state.dt), dtype=dtype, device=dev)
         rej = torch.zeros(1, 1, dtype=torch.bool, device=dev)
         t_end_ = torch.full((1, 1), t_end, dtype=dtype, device=dev)
+        step = ()
+        if self.loop.dense:
+            step = (torch.full((1, 1), t_end if t_cross is None else t_cross, dtype=dtype, device=dev),
+                    *self.loop.no_step(y))
         while True:
             counts = torch.zeros(1, 2, dtype=torch.long, device=dev)
-            t, h, y, K, s, rej, counts, flags, it = self.run(values, t, h, y, K, s, rej, counts, t_end_, settings)
+            t, h, y, K, s, rej, counts, flags, it, *got = self.run(values, t, h, y, K, s, rej, counts, t_end_, settings,
+                                                                     *step)
+            step = (step[0], *got) if got else ()
             flag, n_it, acc, rejc = torch.cat((flags, it.view(1), counts.view(-1))).tolist()  # one host read a call
             state.stats.nfev += n_it
             state.stats.n_accepted += acc
             state.stats.n_rejected += rejc
             if flag:
                 break  # else the iteration cap: go on where it stopped
-        state.t = t_end if flag == LANDED else float(t)
+        if flag == LANDED and (not step or float(t) == float(t_end_)):
+            state.t = t_end  # landed: the exact time, as the eager step keeps it
+        else:
+            state.t = float(t)
         state.y, state.dt = y, float(h)
         state.f = K[0] if tab.fsal else None
+        if step and flag == LANDED:
+            (t0, h0, y0, stages), state.f = self.loop.last_steps(K, step[1:], None)
+            t0, h0 = torch.cat((t0, h0), -1).view(-1).tolist()
+            state.dense = DenseStep(t0, h0, y0, stages, tab.dense)
         return state, int(flag)
 
 
@@ -519,20 +595,29 @@ def evaluation_for(solver, f: RHS, y: torch.Tensor, build: bool = True) -> Compi
 def member_step(compiled: CompiledLoop, f: nn.Module, blowup: float):
     """A drop-in for the per-member trial step
     (:func:`~mwmr_torch.solvers.per_member.controlled_attempt`) that runs the compiled loop
-    over the rows until one of them lands, stops or diverges: the same arguments and
-    results, many trials per call.
+    over the rows until one of them lands (a dense loop: reaches its ``t_cross``), stops or
+    diverges: the same arguments and results, many trials per call (a dense loop's last result
+    each row's last accepted step, ``(t0, h0, y0, Q)``).
 
     Args:
         compiled: a loop compiled for any number of rows (``members`` given).
         f: the right-hand side.
         blowup: the divergence bound.
     """
-    def step(t, h, y, k, rej, counts, t_end, tensors):
+    dense = compiled.loop.dense
+
+    def step(t, h, y, k, rej, counts, t_end, tensors, t_cross=None):
         values, K, s, settings = compiled.inputs(f, k, y, blowup, tensors)
+        carried = (t_cross, *compiled.loop.no_step(y)) if dense else ()
         while True:
-            t, h, y, K, s, rej, counts, flags, it = compiled.run(values, t, h, y, K, s, rej, counts, t_end, settings)
+            t, h, y, K, s, rej, counts, flags, it, *got = compiled.run(values, t, h, y, K, s, rej, counts, t_end,
+                                                                         settings, *carried)
+            carried = (t_cross, *got) if dense else ()
             if int(s) == 1:  # between trials: a flag, or the iteration cap at a step's end
-                return t, h, y, K[0], rej, counts, flags
+                if not dense:
+                    return t, h, y, K[0], rej, counts, flags
+                last, k = compiled.loop.last_steps(K, got, flags)
+                return t, h, y, k, rej, counts, flags, last
     return step
 
 
@@ -568,7 +653,7 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
         LAST_REASON[0] = "the right-hand side is not an nn.Module"
         return None
     try:
-        kind = "rows-" if members is not None else ""
+        kind = ("rows-" if members is not None else "") + ("dense-" if loop.dense else "")
         path = cache_dir() / f"{loop.tableau.name}-{kind}{structure_key(f, loop, y, members)}.pt2"
     except Exception as exc:  # noqa: BLE001 - a plugin whose source cannot be read: no cache, no compile
         LAST_REASON[0] = f"cannot key the compiled loop ({type(exc).__name__}: {exc})"
@@ -597,7 +682,7 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
              "%.0f s, cached in %s)", loop.tableau.name, "whole-step" if loop.unroll else "stage", budget, path.parent)
 
     why, transient = _compile_within(lambda: _package(loop, _example_args(f, loop, y), path, y,
-                                                      _rows_dynamic(f, members)), budget)
+                                                      _rows_dynamic(f, members, loop.dense, loop.unroll)), budget)
     run = None
     if why is None:
         try:
@@ -700,7 +785,7 @@ def _compile_within(build, budget: float) -> tuple[str | None, bool]:
 
 
 def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
-             members: list[str] | None = None) -> CompiledLoop | None:
+             members: list[str] | None = None, dense: bool = False) -> CompiledLoop | None:
     """The compiled stepping loop of ``solver`` for a batch of one (or, with ``members``, for
     any number of rows of a per-member batch), or None (then the engine
     steps eagerly): with ``solver.compile`` True always (compiled now if it is not cached; a
@@ -721,11 +806,12 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
         duration: the time the run ends at (s).
         members: the names of the per-member tensors of a batch stepped member by member
             (:func:`~mwmr_torch.solvers.per_member.member_tensors`); None for a batch of one.
+        dense: the loop that samples from dense output (``SteppingLoop(dense=True)``).
     """
     mode, tab, body = solver.compile, solver.tableau, getattr(solver, "loop", "auto")
     memory = solver.__dict__.setdefault("_loops", {})
     mkey = (id(f), members is not None)
-    if mkey in memory and memory[mkey][0] is f:
+    if mkey in memory and memory[mkey][0] is f and (memory[mkey][1] is None or memory[mkey][1].loop.dense == dense):
         return memory[mkey][1]
     why = None
     if mode is False:
@@ -747,7 +833,7 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
     budget = float(getattr(solver, "compile_budget", COMPILE_BUDGET))
 
     def compiled(unroll: bool, build: bool):
-        loop = SteppingLoop(f, tab, names, lead, solver.controller if adaptive else None, unroll=unroll)
+        loop = SteppingLoop(f, tab, names, lead, solver.controller if adaptive else None, unroll=unroll, dense=dense)
         # a look into the cache is quiet (a `.failed` note is told by the try to build, once)
         return compiled_loop(f, loop, y, settings, build, rows, quiet=not build, budget=budget)
     build = mode is True or work >= AUTO_COMPILE_AFTER
@@ -801,14 +887,15 @@ def loop_report(solver, f: RHS, members: bool | None = None) -> dict:
             "loop_compile_seconds": out.seconds if out.compiled_now else 0.0}
 
 
-def _rows_dynamic(f: nn.Module, members) -> tuple | None:
+def _rows_dynamic(f: nn.Module, members, dense: bool = False, unroll: bool = False) -> tuple | None:
     """The export's dynamic shapes: every row dimension one symbol (≥ 2 rows), or None."""
     if members is None:
         return None
     rows = torch.export.Dim("rows", min=2, max=1 << 20)
     r0 = {0: rows}
     tensors = tuple(r0 if n in members else None for n in rhs_tensors(f)[0])
-    return (tensors, r0, r0, r0, {1: rows}, None, r0, r0, r0, None)
+    carried = (r0, r0, r0, r0, *(({1: rows},) if unroll else ())) if dense else ()
+    return (tensors, r0, r0, r0, {1: rows}, None, r0, r0, r0, None, *carried)
 
 
 def _example_args(f: nn.Module, loop: SteppingLoop, y: torch.Tensor) -> tuple:
@@ -817,7 +904,8 @@ def _example_args(f: nn.Module, loop: SteppingLoop, y: torch.Tensor) -> tuple:
     tensors = tuple(v.clone() for v in rhs_tensors(f)[1])
     n, dtype, dev = y.shape[0], y.dtype, y.device
     col = torch.zeros(n, 1, dtype=dtype, device=dev)
-    return (tensors, col, col + 1e-3, y.clone(), torch.zeros(loop.stack, *y.shape, dtype=dtype, device=dev),
+    args = (tensors, col, col + 1e-3, y.clone(), torch.zeros(loop.stack, *y.shape, dtype=dtype, device=dev),
             torch.tensor(0, device=dev), torch.zeros(n, 1, dtype=torch.bool, device=dev),
             torch.zeros(n, 2, dtype=torch.long, device=dev), col + 1.0,
             torch.tensor((1e-6, 1e-8, 1e-10, 1e6), dtype=dtype, device=dev))
+    return (*args, col + 0.5, *loop.no_step(y)) if loop.dense else args

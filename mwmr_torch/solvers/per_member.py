@@ -20,6 +20,7 @@ from torch.func import functional_call
 
 from .base import RHS, SolverState, Status, judge, verdict
 from .controller import TENSORS
+from .dense import DenseStep
 
 
 def member_tensors(f: RHS) -> dict[str, torch.Tensor] | None:
@@ -32,7 +33,8 @@ def member_tensors(f: RHS) -> dict[str, torch.Tensor] | None:
     return get() if isinstance(f, torch.nn.Module) and callable(get) else None
 
 
-def controlled_attempt(method, f: RHS, t, h, y, k1, rejected, counts, t_end, tensors: dict | None, guard=None):
+def controlled_attempt(method, f: RHS, t, h, y, k1, rejected, counts, t_end, tensors: dict | None, t_cross=None,
+                       guard=None):
     """One trial step of every row with its own step size, and the per-row controller;
     branch-free, so it compiles as one graph.
 
@@ -47,14 +49,18 @@ def controlled_attempt(method, f: RHS, t, h, y, k1, rejected, counts, t_end, ten
         counts: accepted and rejected trials of each row so far ``(n, 2)`` (int64).
         t_end: the time each row is to land on ``(n, 1)``.
         tensors: the rows' per-member tensors (None: ``f`` is called as it is).
+        t_cross: dense output: the time each row stops once its step reaches it ``(n, 1)``
+            (it lands on ``t_end`` only); None: every row stops where it lands.
         guard: ``(lead, blowup)``: judge every accepted state with
             :func:`~mwmr_torch.solvers.base.judge` inside the step (no extra host read).
 
     Returns:
         (t, h to try next, y, f(t, y), rejected, counts, flags ``(n,)``: 1 landed on its
-        ``t_end``, 2 step size below ``min_step``, 3 non-finite state, 4 state beyond the
-        blow-up bound (with ``guard``), 0 going on). Accepted rows moved, rejected rows
-        stayed with a smaller h; rows already on ``t_end`` idle, uncounted.
+        ``t_end`` (with ``t_cross``: reached it), 2 step size below ``min_step``, 3 non-finite
+        state, 4 state beyond the blow-up bound (with ``guard``), 0 going on), and with
+        ``t_cross`` the trial's ``(t0, h, y0, stages)`` (the interpolant a row that flags 1
+        steps through). Accepted rows moved, rejected rows stayed with a smaller h; rows already on
+        ``t_end`` idle, uncounted.
     """
     # tie_weights=False: a module reachable at two paths (a plugin plant that is also the task's
     # model) is named once; with ties torch restored the swapped-in rows there, not the batch's
@@ -63,22 +69,24 @@ def controlled_attempt(method, f: RHS, t, h, y, k1, rejected, counts, t_end, ten
     left = t_end - t
     land = left <= h * (1 + 1e-9)
     hs = torch.where(land, left, h)
-    y5, k7, err = method.attempt(rhs, t, hs, y, k1, per_member=True)
+    y5, k7, err, *K = method.attempt(rhs, t, hs, y, k1, per_member=True, dense=t_cross is not None)
     err = torch.where(torch.isfinite(err), err, torch.full_like(err, math.inf)).unsqueeze(-1)
     ok = err <= 1
     h_new = method.controller.propose(err, hs, h, rejected, TENSORS)
     t_new = torch.where(ok, torch.where(land, t_end, t + hs), t)
     counts = counts + (torch.cat((ok, ~ok), -1) & moving).long()
-    done = t_new[:, 0] >= t_end[:, 0]
+    done = t_new[:, 0] >= (t_end if t_cross is None else t_cross)[:, 0]
     flags = torch.where(done, 1, torch.where(h_new[:, 0] < method.min_step, 2, 0))
     y_new = torch.where(ok, y5, y)
     if guard is not None:
         code = judge(y_new, *guard)
         flags = torch.where(code > 0, code + 2, flags)
-    return t_new, h_new, y_new, torch.where(ok, k7, k1), ~ok, counts, flags
+    out = t_new, h_new, y_new, torch.where(ok, k7, k1), ~ok, counts, flags
+    return (*out, (t, hs, y, K[0])) if t_cross is not None else out
 
 
-def advance_members(method, f: RHS, state: SolverState, times, keep: bool = False, guard=None, step=None):
+def advance_members(method, f: RHS, state: SolverState, times, keep: bool = False, guard=None, step=None,
+                    dense: bool = False):
     """Step every active member of ``state`` through ``times`` with its own step sizes.
 
     Each member lands on every time of ``times`` (increasing, after ``state.t``) in turn,
@@ -103,6 +111,9 @@ def advance_members(method, f: RHS, state: SolverState, times, keep: bool = Fals
         step: a step with the arguments and results of :func:`controlled_attempt` to use
             instead of the method's (the compiled loop's, which runs trials until a row
             flags), or None.
+        dense: every member lands on the last time only and its states at the others
+            (``keep``) come from its steps' dense output
+            (:class:`~mwmr_torch.solvers.dense.DenseStep`).
 
     Returns:
         ``state``, or ``(state, states at the times)`` with ``keep``.
@@ -135,9 +146,15 @@ def advance_members(method, f: RHS, state: SolverState, times, keep: bool = Fals
     t0 = torch.full((B, 1), state.t, dtype=y.dtype, device=y.device)
     if not selectable:
         t0[~state.active] = times[-1]
-    r, cur = rows, _gather(rows, t0, dt, y, k, grid[target].unsqueeze(-1), full)
+    end = torch.full((B, 1), times[-1], dtype=y.dtype, device=y.device)
+    r, cur = rows, _gather(rows, t0, dt, y, k, end if dense else grid[target].unsqueeze(-1), full)
+    if dense:
+        cur["t_cross"] = grid[target[_padded(r)]].unsqueeze(-1)
     while True:
-        out = step(cur["t"], cur["h"], cur["y"], cur["k"], cur["rej"], cur["counts"], cur["t_end"], cur["tensors"])
+        out = step(cur["t"], cur["h"], cur["y"], cur["k"], cur["rej"], cur["counts"], cur["t_end"], cur["tensors"],
+                   *((cur["t_cross"],) if dense else ()))
+        if dense:
+            out, last_step = out[:-1], DenseStep(*out[-1])
         flags = out[-1][:len(r)]
         cur.update(zip(("t", "h", "y", "k", "rej", "counts"), out[:-1]))
         if not bool(flags.any()):  # the one host read per trial
@@ -145,7 +162,9 @@ def advance_members(method, f: RHS, state: SolverState, times, keep: bool = Fals
         n = len(r)
         landed = (flags == 1) & (target[r] < W)  # rows idling past the last time land again: not news
         under = (flags >= 2) & state.active[r]  # a stopped row idling in an unsplittable batch: not news
-        if bool(landed.any()):
+        if bool(landed.any()) and dense:
+            _interpolated(landed.nonzero().flatten(), r, cur, last_step, grid, target, W, kept)
+        elif bool(landed.any()):
             at = target[r[landed]]
             if keep:
                 kept[at, r[landed]] = cur["y"][:n][landed]
@@ -180,10 +199,30 @@ def advance_members(method, f: RHS, state: SolverState, times, keep: bool = Fals
             r = r[stay]
             cur = _select(cur, _padded(stay))
         if bool(landed.any()):  # the rows that landed aim at their next time
-            cur["t_end"] = grid[target[_padded(r)]].unsqueeze(-1)
+            cur["t_cross" if dense else "t_end"] = grid[target[_padded(r)]].unsqueeze(-1)
     state.stats.nfev = int(state.member_nfev.sum())
     state.t, state.y, state.f, state.dt = times[-1], y, k, dt
     return (state, kept) if keep else state
+def _interpolated(hit: torch.Tensor, r: torch.Tensor, cur: dict, step: DenseStep, grid, target, W: int, kept) -> None:
+    """The rows ``hit`` (positions in ``r``) stepped past their next time: their states at every
+    time their last step reached, from its interpolant (the step's end itself where it landed
+    there), into ``kept``; their targets move on."""
+    b = r[hit]
+    t_row = cur["t"][hit]
+    dense = step.rows(hit)
+    while True:
+        at = target[b]
+        due = (at < W) & (grid[at].unsqueeze(-1) <= t_row)[:, 0]
+        if not bool(due.any()):
+            return
+        i, tb = due.nonzero().flatten(), grid[at[due]].unsqueeze(-1)
+        there = cur["y"][hit[i]]
+        between = dense.rows(i)(tb)
+        if kept is not None:
+            kept[at[due], b[due]] = torch.where(tb == t_row[i], there, between)
+        target[b[due]] = at[due] + 1
+
+
 def _padded(idx: torch.Tensor) -> torch.Tensor:
     """Row indices with a lone row doubled (its copy rides along, never read back), so that
     the compiled step never sees a batch of one, which it would specialize."""

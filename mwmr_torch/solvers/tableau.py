@@ -19,6 +19,8 @@ class Tableau:
         e: the error weights (b − b̂ of the embedded pair), or None for a fixed-step method.
         fsal: whether the last stage is f at the step's end (first same as last), so that
             it becomes the next step's first stage when the step is accepted.
+        dense: the dense-output matrix (one row of interpolant coefficients per stage,
+            :mod:`~mwmr_torch.solvers.dense`), or None where the method has none.
     """
 
     name: str
@@ -27,6 +29,7 @@ class Tableau:
     c: tuple
     e: tuple | None = None
     fsal: bool = False
+    dense: tuple | None = None
 
     @property
     def stages(self) -> int:
