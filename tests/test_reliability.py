@@ -213,8 +213,12 @@ def test_diverged_run_keeps_last_good_checkpoint(tmp_path):
     (run,) = tmp_path.iterdir()
     s = summary(run)
     ck = torch.load(run / "checkpoint.pt", weights_only=True)
-    assert s["status"] == "diverged" and ck["t"] == pytest.approx(s["t_final"])
-    assert abs(float(ck["y"][0, 0])) < 1e6  # the last good state, before the blow-up
+    assert s["status"] == "diverged"
+    # the last good sample's checkpoint: its state, or (a sample from dense output) the accepted
+    # step past it and the samples still inside that step; before the blow-up was found
+    assert s["t_final"] <= ck["t"] < s["t_diverged"]
+    assert ck["dense"] is None or all(s["t_final"] < t <= ck["t"] for t in ck["dense"]["times"])
+    assert abs(float(ck["y"][0, 0])) < 1e6
 
 
 # ---- property-based fuzzing over mutated valid configs -------------------------------------

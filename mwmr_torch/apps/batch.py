@@ -21,7 +21,7 @@ import torch
 
 from ..core.atomic import atomic_write
 from ..engine.problem import build
-from ..engine.simulation import Outcome, log_times
+from ..engine.simulation import Outcome, landing_times, log_times
 from ..engine.simulation import simulate as simulate_batch
 from ..io.checkpoint import FILENAME, SAMPLES, Checkpoint, SampleLog
 from ..io.recorder import Recorder, summarize
@@ -167,7 +167,8 @@ def simulate(cfgs: list[dict], dirs=None, work: str | Path | None = None) -> tup
             out = simulate_batch(L, solver, state, times, on_sample, lead=L.slices["xr"].stop,
                                  blowup=cfg["solver"]["blowup"], start=start,
                                  changes_rhs=L.extrapolation is not None and L.extrapolation.resample,
-                                 after_sample=after_sample, prior=prior, window=window)
+                                 after_sample=after_sample, prior=prior, window=window,
+                                 lands=landing_times(times, [cfg["probing"]["until"]]))
     except (KeyboardInterrupt, Interrupted):
         if last is not None:
             if live is not None:

@@ -29,7 +29,7 @@ import torch
 from ..controllers import LQRController
 from ..core.config import load
 from ..engine.problem import build
-from ..engine.simulation import log_times, simulate
+from ..engine.simulation import landing_times, log_times, simulate
 from ..io.rundir import write_json
 from .compare import trained_basis
 from .report import RunFolderError
@@ -84,7 +84,7 @@ def rollout(problem, control, duration: float) -> dict:
         state = solver.init(rhs, 0.0, y0)
         record(0.0, state.y)
         out = simulate(rhs, solver, state, times, lambda i, t, y, alive: record(t, y), lead=n + nr,
-                       blowup=cfg["solver"]["blowup"])
+                       blowup=cfg["solver"]["blowup"], lands=landing_times(times, []))
     t, e, tau, acc = (np.array(c) for c in zip(*rows))
     return {"t": t, "e": e, "tau": tau, "cost": float(acc[-1, 0]), "ise": float(acc[-1, 1]),
             "status": out.status[0], "t_diverged": out.t_diverged[0]}

@@ -19,7 +19,7 @@ from tqdm import tqdm
 from ..core.atomic import WriteError, atomic_write
 from ..core.config import load
 from ..engine.problem import Problem, build
-from ..engine.simulation import log_times, simulate
+from ..engine.simulation import landing_times, log_times, simulate
 from ..io.checkpoint import FILENAME as CHECKPOINT_FILE
 from ..io.checkpoint import Checkpoint, CheckpointError, SampleLog
 from ..io.checkpoint import read as read_checkpoint
@@ -232,8 +232,9 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
                     next_save += ck_every
 
             outcome = simulate(L, solver, state, times, on_sample, lead=L.slices["xr"].stop, blowup=cfg["solver"]["blowup"],
-                               start=start, changes_rhs=L.extrapolation is not None or trainer is not None,
-                               after_sample=after_sample)
+                               start=start, changes_rhs=trainer is not None or (L.extrapolation is not None and L.extrapolation.resample),
+                               after_sample=after_sample,
+                               lands=landing_times(times, [cfg["probing"]["until"]]))
             state = outcome.state
             if outcome.status[0].diverged:
                 status, reason, t_diverged = "diverged", outcome.reason[0], outcome.t_diverged[0]

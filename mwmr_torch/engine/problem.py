@@ -359,6 +359,7 @@ def build(cfgs: dict | list[dict], basis: Basis | nn.Module | None = None) -> Pr
     solver = make_solver(s["method"], s["dt"], s["rtol"], s["atol"], s["max_step"], s["min_step"], s["compile"],
                          s["step_size"], s["loop"])
     solver.compile_budget = s["compile_budget"]
+    solver.dense_output = s["dense_output"]
     xr0 = task.reference.initial_state().expand(B, -1) if task.reference_dim else x0[:, :0]
     y0 = learner.initial_state(x0, xr0)
     device, dtype = torch.device(cfg["device"]), DTYPES[cfg["dtype"]]

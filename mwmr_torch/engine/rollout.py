@@ -8,12 +8,13 @@ import torch
 
 from ..solvers import Status, StepSizeUnderflow
 from .problem import build
-from .simulation import simulate
+from .simulation import landing_times, simulate
 
 
-def _sampled(f, solver, y0, t_grid: np.ndarray, lead: int, blowup: float, sample) -> tuple[dict, object]:
-    """The closed loop through the engine, ``sample(y)`` at every time of t_grid: stacked
-    samples ``(T, ...)`` and the engine's outcome."""
+def _sampled(f, solver, y0, t_grid: np.ndarray, lead: int, blowup: float, sample, breaks=()) -> tuple[dict, object]:
+    """The closed loop through the engine, ``sample(y)`` at every time of t_grid (landed on at
+    the ``breaks`` and the end, from dense output between): stacked samples ``(T, ...)`` and
+    the engine's outcome."""
     rows = []
 
     def on_sample(i, t, y, alive):
@@ -23,7 +24,8 @@ def _sampled(f, solver, y0, t_grid: np.ndarray, lead: int, blowup: float, sample
     with torch.no_grad():
         state = solver.init(f, 0.0, y0)
         rows.append(sample(0.0, state.y))
-        out = simulate(f, solver, state, [float(t) for t in t_grid[1:]], on_sample, lead=lead, blowup=blowup)
+        times = [float(t) for t in t_grid[1:]]
+        out = simulate(f, solver, state, times, on_sample, lead=lead, blowup=blowup, lands=landing_times(times, breaks))
     while len(rows) < len(t_grid):  # every member diverged before the end: frozen from there
         rows.append(rows[-1])
     return {k: np.stack([r[k] for r in rows]) for k in rows[0]}, out
@@ -43,7 +45,8 @@ def run_learner(cfg: dict, t_grid: np.ndarray) -> dict:
         ev = L.evaluate(t, y)
         return {"e": ev.z[0, :6].cpu().numpy(), "tau": ev.tau[0].cpu().numpy(), "tau_r": (ev.tau - ev.u)[0].cpu().numpy()}
 
-    out, outcome = _sampled(L, p.solver, p.y0, t_grid, L.slices["xr"].stop, cfg["solver"]["blowup"], sample)
+    out, outcome = _sampled(L, p.solver, p.y0, t_grid, L.slices["xr"].stop, cfg["solver"]["blowup"], sample,
+                            [cfg["probing"]["until"]])
     out["nfev"], out["status"] = outcome.state.stats.nfev, outcome.status[0]
     return out
 

@@ -10,6 +10,13 @@ loop (:mod:`~mwmr_torch.solvers.loop`: a batch of one, or members on their own s
 ``solver.compile`` says so), inside the per-member step otherwise, and by the engine between
 steps when the batch shares its steps. A member that diverges is frozen at its last good
 sample while the rest of its batch goes on.
+
+Samples: given the times that must be landed on (``lands``: breaks such as the probing
+switch-off, the checkpoint grid, the end), every other logging time is sampled from the
+accepted step that passes it, through the method's dense output (dopri5's 4th-order
+continuous extension, as SciPy's ``t_eval``), instead of cutting a step short there. Where the
+samples may change the right-hand side (``changes_rhs``), the solver has no dense output or
+``solver.dense_output`` is off, or ``lands`` is None, every logging time is landed on.
 """
 from __future__ import annotations
 
@@ -20,6 +27,7 @@ from typing import Callable
 import torch
 
 from ..solvers import RHS, Solver, SolverState, Status, StepSizeUnderflow, judge, verdict
+from ..solvers.dense import KeptSamples
 from ..solvers.loop import evaluation_for, loop_for, member_step
 from ..solvers.per_member import member_tensors
 
@@ -66,10 +74,21 @@ def log_times(duration: float, every: float, breaks: list[float]) -> list[float]
     return sorted(grid)
 
 
+def landing_times(times, breaks) -> list[float]:
+    """The logging times a run lands on exactly (the others may come from dense output): the
+    breaks among ``times`` and the last time.
+
+    Args:
+        times: the logging times (:func:`log_times`).
+        breaks: times where the right-hand side changes (probing switch-off).
+    """
+    return sorted({t for t in times if t in set(breaks)} | {times[-1]}) if times else []
+
+
 def simulate(f: RHS, solver: Solver, state: SolverState, times, on_sample: OnSample, *, lead: int,
              blowup: float, start: int = 0, changes_rhs: bool = False,
              after_sample: Callable[[int, "Outcome"], None] | None = None, prior: Outcome | None = None,
-             window: int | None = None) -> Outcome:
+             window: int | None = None, lands=None) -> Outcome:
     """Integrate from ``state`` through ``times[start:]``, sampling at each logging time.
 
     Args:
@@ -85,12 +104,17 @@ def simulate(f: RHS, solver: Solver, state: SolverState, times, on_sample: OnSam
             stepping on their own meet at every logging time).
         after_sample: ``after_sample(i, outcome)`` once the sample at ``times[i]`` is taken and
             the derivative is up to date, wherever ``outcome.state`` is one to resume from (where a
-            run checkpoints): after every sample, except with per-member steps, where it is
-            after the last sample of each window of logging times.
+            run checkpoints; after a sample from dense output ``state.dense`` keeps the samples
+            still inside the step past it, :class:`~mwmr_torch.solvers.dense.KeptSamples`): after every sample, except with per-member steps, where it is after
+            the last sample of each window of logging times (a window ends at a landed time).
         prior: the outcome so far of a resumed batch (status, divergence times, reasons,
             sample counts per member); None: every member starts good.
         window: most logging intervals per-member stepping runs at once (so that
-            ``after_sample`` comes at least that often); None: as memory allows.
+            ``after_sample`` comes at least that often); None: as memory allows. With dense
+            output, every ``window``-th logging time (counted from the first) is landed on.
+        lands: the times to land on exactly (each one of ``times``; the last time always is);
+            the others are sampled from dense output where it applies (the module). None: every
+            logging time is landed on.
 
     Returns:
         The :class:`Outcome`. Exceptions of the callback (an interrupt) propagate.
@@ -105,17 +129,38 @@ def simulate(f: RHS, solver: Solver, state: SolverState, times, on_sample: OnSam
     last = state.y.clone()
     per_member = getattr(solver, "per_member", lambda y: False)(state.y)
     sample = (on_sample, after_sample or (lambda i, st: None))
+    dense = lands is not None and not changes_rhs and getattr(solver, "interpolates", False)
+    landing = _landing(times, lands, dense, window if per_member else None, state.y)
     members = member_tensors(f) if per_member else None
     loop = None if not times[start:] or (per_member and members is None) else \
-        loop_for(solver, f, state.y, lead, times[-1], None if members is None else list(members))
+        loop_for(solver, f, state.y, lead, times[-1], None if members is None else list(members), dense=dense)
     if per_member:
         step = member_step(loop, f, blowup) if loop is not None else None
-        _per_member(f, solver, out, times, start, sample, alive, last, (lead, blowup), changes_rhs, step, window)
+        _per_member(f, solver, out, times, start, sample, alive, last, (lead, blowup), changes_rhs, step, window,
+                    landing if dense else None)
     elif loop is not None:
-        _looped(f, solver, loop, out, times, start, sample, alive, last, blowup)
+        _looped(f, solver, loop, out, times, start, sample, alive, last, blowup, landing)
     else:
-        _shared(f, solver, out, times, start, sample, alive, last, lead, blowup)
+        _shared(f, solver, out, times, start, sample, alive, last, lead, blowup, landing, dense)
     return out
+
+
+def _landing(times, lands, dense: bool, window: int | None, y: torch.Tensor) -> list[int]:
+    """For each logging time's index, the index of the time to land on at or after it: itself
+    without dense output; else the next of ``lands``, of every ``window``-th time and of every
+    time that per-member stepping's memory (:data:`WINDOW_BYTES`) allows, and the last."""
+    n = len(times)
+    if not dense:
+        return list(range(n))
+    must = set(lands or ()) | {times[-1]}
+    cap = max(1, WINDOW_BYTES // y.numel() // y.element_size())
+    cap = min(cap, window) if window else cap
+    nxt, j = [0] * n, n - 1
+    for i in range(n - 1, -1, -1):
+        if times[i] in must or (i + 1) % cap == 0:
+            j = i
+        nxt[i] = j
+    return nxt
 
 
 def _stop(out: Outcome, b: int, status: Status, t: float, reason: str, alive, last) -> None:
@@ -132,28 +177,51 @@ def _stop(out: Outcome, b: int, status: Status, t: float, reason: str, alive, la
         st.f[b] = 0
 
 
-def _sampled(out, i, t, sample, alive, last, rhs, resumable: bool = True) -> None:
+def _sampled(out, i, t, sample, alive, last, rhs, resumable: bool = True, y=None) -> None:
+    """The sample at ``times[i]``: of the state itself, or of ``y`` (interpolated inside the
+    last step, which the state keeps)."""
     on_sample, after_sample = sample
     st = out.state
-    changed = on_sample(i, t, st.y, alive)
-    last.copy_(st.y)
+    y = st.y if y is None else y
+    changed = on_sample(i, t, y, alive)
+    last.copy_(y)
     for b in alive.nonzero().flatten().tolist():
         out.samples[b] += 1
+    if changed and y is not st.y:
+        raise RuntimeError("a sample taken from dense output changed the right-hand side: simulate it with changes_rhs")
     if changed and st.f is not None:  # the right-hand side changed: the kept derivative is stale
         st.f, st.stats.nfev = rhs(st.t, st.y), st.stats.nfev + 1
     if resumable:
         after_sample(i, out)
 
 
-def _shared(f, solver, out, times, start, sample, alive, last, lead, blowup) -> None:
+def _samples_reached(out, i, times, sample, alive, last, rhs) -> int:
+    """Take every sample from ``times[i]`` on that the last step reached (landed on, or passed:
+    from its interpolant, all of them in one product); returns the index of the next one."""
+    st = out.state
+    j = i
+    while j < len(times) and times[j] <= st.t:
+        j += 1
+    inside = [t for t in times[i:j] if t != st.t]
+    ys = st.dense.at(inside) if inside else None
+    for n in range(i, j):
+        # what a checkpoint after this sample keeps of the step: its samples still to take
+        st.dense = KeptSamples(inside[n + 1 - i:], ys[n + 1 - i:]) if n + 1 - i < len(inside) else None
+        _sampled(out, n, times[n], sample, alive, last, rhs, y=None if times[n] == st.t else ys[n - i])
+    return j
+
+
+def _shared(f, solver, out, times, start, sample, alive, last, lead, blowup, landing, dense) -> None:
     """One time grid for the batch; every accepted step judged (one host read per step)."""
     B = len(out.status)
     mask = alive.to(out.state.y.dtype).unsqueeze(-1)
     rhs = f if B == 1 else (lambda t, y: f(t, y) * mask)  # a frozen member no longer steers the step
-    for i in range(start, len(times)):
+    kw = {"dense": True} if dense else {}
+    i = start
+    while i < len(times):
         try:
             while out.state.t < times[i]:
-                out.state = solver.step(rhs, out.state, times[i])
+                out.state = solver.step(rhs, out.state, times[landing[i]], **kw)
                 y = out.state.y
                 total, peak = torch.stack((y.sum(), y[:, :lead].abs().max())).tolist()  # one host read a step
                 if math.isfinite(total) and peak <= blowup:
@@ -170,13 +238,13 @@ def _shared(f, solver, out, times, start, sample, alive, last, lead, blowup) -> 
             for b in alive.nonzero().flatten().tolist():
                 _stop(out, b, Status.STEP_UNDERFLOW, exc.t, str(exc), alive, last)
             return
-        _sampled(out, i, times[i], sample, alive, last, rhs)
+        i = _samples_reached(out, i, times, sample, alive, last, rhs)
 
 
 _FLAG_STATUS = {2: Status.STEP_UNDERFLOW, 3: Status.NON_FINITE, 4: Status.BLOWUP}
 
 
-def _looped(f, solver, loop, out, times, start, sample, alive, last, blowup) -> None:
+def _looped(f, solver, loop, out, times, start, sample, alive, last, blowup, landing) -> None:
     """A batch of one through the compiled loop: one call and one host read per logging
     interval; the loop judges every accepted step itself. Where a sample changed the
     right-hand side, its new derivative comes from the compiled evaluation if the run has one."""
@@ -185,26 +253,30 @@ def _looped(f, solver, loop, out, times, start, sample, alive, last, blowup) -> 
     def rhs(t, y):
         ev = evaluation_for(solver, f, y, build=False)
         return ev(f, t, y).dy if ev is not None else f(t, y)
-    for i in range(start, len(times)):
-        out.state, flag = loop.advance(f, out.state, times[i], blowup)
+    i = _samples_reached(out, start, times, sample, alive, last, rhs)  # a resumed run's samples inside its last step
+    while i < len(times):
+        out.state, flag = loop.advance(f, out.state, times[landing[i]], blowup, times[i])
         if flag != 1:
             st, status = out.state, _FLAG_STATUS[flag]
             why = (f"step size {st.dt:.3g} fell below the minimum at t = {st.t:.6g}" if flag == 2
                    else verdict(flag - 2, st.y[0], lead, blowup, st.t))
             _stop(out, 0, status, st.t, why, alive, last)
             return
-        _sampled(out, i, times[i], sample, alive, last, rhs)
+        i = _samples_reached(out, i, times, sample, alive, last, rhs)
 
 
-def _per_member(f, solver, out, times, start, sample, alive, last, guard, changes_rhs, step, most=None) -> None:
+def _per_member(f, solver, out, times, start, sample, alive, last, guard, changes_rhs, step, most=None,
+                landing=None) -> None:
     """Each member its own steps, through up to :data:`WINDOW_BYTES` of logging times at once
-    (and at most ``most``); the state is one to resume from at the end of each window only."""
+    (and at most ``most``); the state is one to resume from at the end of each window only.
+    With dense output (``landing``: :func:`_landing`) a window ends where it lands."""
     y0 = out.state.y
     window = 1 if changes_rhs else max(1, WINDOW_BYTES // y0.numel() // y0.element_size())
     window = min(window, most) if most else window
-    for c in range(start, len(times), window):
-        chunk = times[c:c + window]
-        out.state, ys = solver.advance_through(f, out.state, chunk, guard=guard, step=step)
+    c = start
+    while c < len(times):
+        chunk = times[c:(landing[c] + 1 if landing is not None else c + window)]
+        out.state, ys = solver.advance_through(f, out.state, chunk, guard=guard, step=step, dense=landing is not None)
         for j, t in enumerate(chunk):
             for b, (ts, why, status) in out.state.stopped.items():
                 if alive[b] and ts <= t:  # the members diverging in this interval
@@ -214,3 +286,4 @@ def _per_member(f, solver, out, times, start, sample, alive, last, guard, change
                 return
             out.state.y = ys[j] if j < len(chunk) - 1 else ys[j].clone()
             _sampled(out, c + j, t, sample, alive, last, f, resumable=j == len(chunk) - 1)
+        c += len(chunk)

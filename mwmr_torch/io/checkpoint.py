@@ -28,6 +28,7 @@ import torch
 from .._version import __version__
 from ..core.atomic import atomic_write
 from ..solvers import SolverState, SolverStats, Status
+from ..solvers.dense import KeptSamples
 
 FORMAT = 3  # 3: samples in appended chunks (2: every sample inside checkpoint.pt; 1: pickled numpy)
 READS = (2, 3)
@@ -196,6 +197,8 @@ class Checkpoint:
             # per-member stepping: which members still step, why the others stopped, their evaluations
             "active": s.active, "member_nfev": s.member_nfev,
             "stopped": {int(b): [float(t), str(why), int(code)] for b, (t, why, code) in s.stopped.items()},
+            # after a sample from dense output: the samples still inside the step past it
+            "dense": _kept(s.dense),
         }
         atomic_write(Path(run_dir) / FILENAME, lambda fh: torch.save(data, fh))
         log.saved()
@@ -224,7 +227,8 @@ class Checkpoint:
         stats = SolverStats(**data["stats"])
         state = SolverState(t=float(data["t"]), y=y, dt=data["dt"] if torch.is_tensor(data["dt"]) else float(data["dt"]),
                             f=data["f"], stats=stats, active=data.get("active"), member_nfev=data.get("member_nfev"),
-                            stopped={int(b): (t, why, Status(code)) for b, (t, why, code) in (data.get("stopped") or {}).items()})
+                            stopped={int(b): (t, why, Status(code)) for b, (t, why, code) in (data.get("stopped") or {}).items()},
+                            dense=KeptSamples(**data["dense"]) if data.get("dense") else None)
         if data["format"] == 2:  # every sample inside the checkpoint
             rows, chunks = {k: list(v.numpy()) for k, v in data["rows"].items()}, []
         else:
@@ -232,6 +236,16 @@ class Checkpoint:
             rows = SampleLog(run_dir, chunks).read()
         return Checkpoint(state, int(data["next_index"]), rows, float(data["wall"]), data["rng"], extra=data.get("extra"),
                           chunks=chunks)
+
+
+def _kept(dense) -> dict | None:
+    """A state's pending samples as plain data (a step's whole interpolant is never saved: the
+    engine replaces it by the samples it still gives before a checkpoint can be taken)."""
+    if dense is None:
+        return None
+    if not isinstance(dense, KeptSamples):
+        raise TypeError(f"a checkpoint keeps the samples inside a step, not a {type(dense).__name__}")
+    return {"times": [float(t) for t in dense.times], "ys": dense.ys.clone()}
 
 
 def read(path: Path) -> dict:
