@@ -66,9 +66,16 @@ def test_rows_of_an_interpolant_have_their_own_times():
                                torch.tensor([[4.0]], dtype=torch.float64))
 
 
+def dopri5(**kw) -> Dopri5:
+    """dopri5 at rtol 1e-6, atol 1e-8 with dense output on (``solver.dense_output: true``)."""
+    s = Dopri5(rtol=1e-6, atol=1e-8, **kw)
+    s.dense_output = True
+    return s
+
+
 def run(f, y0, times, lands, solver=None, changes_rhs=False, on_sample=None):
     """Samples ``(T, B, D)``, the outcome and the times each sample's state was a step's end."""
-    solver = solver or Dopri5(rtol=1e-6, atol=1e-8, compile=False)
+    solver = solver or dopri5(compile=False)
     rows, ends = [], []
 
     def sample(i, t, y, alive):
@@ -86,9 +93,11 @@ TIMES = log_times(20.0, 0.05, [7.0])
 LANDS = landing_times(TIMES, [7.0])
 
 
-def test_landing_times_are_the_breaks_and_the_end():
+def test_landing_times_are_the_breaks_the_checkpoint_grid_and_the_end():
     assert LANDS == [7.0, 20.0]
+    assert landing_times(TIMES, [7.0], every=5.0) == [5.0, 7.0, 10.0, 15.0, 20.0]
     assert landing_times(log_times(1.0, 0.3, [0.5]), [0.5, 3.0]) == [0.5, 1.0]
+    assert landing_times(log_times(1.0, 0.3, []), [], every=0.5) == [0.6, 1.0]  # the first sample at or after
 
 
 def test_dense_samples_agree_with_landed_samples_and_the_solution_for_fewer_evaluations():
@@ -111,7 +120,7 @@ def test_dense_samples_agree_with_landed_samples_and_the_solution_for_fewer_eval
 def test_without_dense_output_or_with_samples_that_change_the_rhs_every_sample_lands():
     y0 = torch.tensor([[1.0]], dtype=torch.float64)
     off = Dopri5(rtol=1e-6, atol=1e-8, compile=False)
-    off.dense_output = False
+    assert not off.interpolates  # the default: every sample landed
     _, out, _ = run(Decay([0.2]), y0, TIMES, LANDS, solver=off)
     assert out.state.stats.n_accepted >= len(TIMES)
     _, out, _ = run(Decay([0.2]), y0, TIMES, LANDS, changes_rhs=True)
@@ -135,7 +144,7 @@ def test_the_loop_samples_as_the_eager_step(unroll):
     y0 = torch.tensor([[1.0, -0.5]], dtype=torch.float64)
     times, lands = TIMES[:120], landing_times(TIMES[:120], [2.0, 4.0])
     eager, e_out, e_ends = run(Decay([0.2]), y0, times, lands)
-    solver = Dopri5(rtol=1e-6, atol=1e-8)
+    solver = dopri5()
     f = Decay([0.2])
     solver.__dict__["_loops"] = {(id(f), False): (f, EagerLoop(f, solver, unroll))}
     looped, l_out, l_ends = run(f, y0, times, lands, solver=solver)
@@ -150,7 +159,7 @@ def test_per_member_samples_are_each_member_alone(through):
     times = TIMES[:100]
     lands = landing_times(times, [2.0, 4.0])
     f = Decay(lam)
-    solver = Dopri5(rtol=1e-6, atol=1e-8, compile=False)
+    solver = dopri5(compile=False)
     if through == "loop":  # the rows' loop (any row count), run eagerly
         solver.compile = "auto"
         rows = EagerLoop(f, solver, unroll=True)
@@ -189,7 +198,7 @@ def test_a_run_resumed_from_a_sample_inside_a_step_goes_on_exactly(path, tmp_pat
     times, lands = TIMES[:200], landing_times(TIMES[:200], [7.0])
 
     def solver_for(f):
-        s = Dopri5(rtol=1e-6, atol=1e-8, compile=False)
+        s = dopri5(compile=False)
         if path == "loop":
             s.compile = "auto"
             s.__dict__["_loops"] = {(id(f), False): (f, EagerLoop(f, s, unroll=False))}
@@ -214,3 +223,16 @@ def test_a_run_resumed_from_a_sample_inside_a_step_goes_on_exactly(path, tmp_pat
                  lands=lands, start=k + 1)
     assert len(again) == len(times) - k - 1
     torch.testing.assert_close(torch.stack(again), torch.stack(rows[k + 1:]), rtol=0, atol=0)
+
+
+def test_the_trajectory_does_not_depend_on_the_logging_interval():
+    y0 = torch.tensor([[1.0]], dtype=torch.float64)
+    fine, coarse = log_times(20.0, 0.05, [7.0]), log_times(20.0, 0.2, [7.0])
+    a, out_a, _ = run(Decay([0.2]), y0, fine, landing_times(fine, [7.0], every=5.0))
+    b, out_b, _ = run(Decay([0.2]), y0, coarse, landing_times(coarse, [7.0], every=5.0))
+    assert out_a.state.stats.as_dict() == out_b.state.stats.as_dict()  # the same steps
+    common = [fine.index(t) for t in coarse]
+    torch.testing.assert_close(a[common], b, rtol=1e-14, atol=1e-15)
+    # landing on every sample instead: the steps follow the grid
+    _, out_c, _ = run(Decay([0.2]), y0, coarse, None)
+    assert out_c.state.stats.nfev != out_b.state.stats.nfev

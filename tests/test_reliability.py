@@ -50,13 +50,15 @@ def same_apart_from_wall(a, b):
 
 @pytest.mark.parametrize("solver", [["--set", "solver.method=rk4", "--set", "solver.dt=0.004"],
                                     ["--set", "solver.method=dopri5", "--set", "solver.max_step=0.01"],
+                                    # samples from dense output: a checkpoint inside a step
+                                    ["--set", "solver.dense_output=true", "--set", "checkpoint.every=0.25"],
                                     # state outside the ODE: trained hidden layers, resampled points
                                     ["--set", "solver.max_step=0.01", "--set", "basis.kind=mlp", "--set", "basis.size=8",
                                      "--set", "basis.train.lr=0.001", "--set", "basis.train.every=0.2",
                                      "--set", "critic.extrapolation.points=4", "--set", "critic.extrapolation.box=0.1",
                                      "--set", "critic.extrapolation.sampler=reference",
                                      "--set", "critic.extrapolation.resample=true"]],
-                         ids=["rk4", "dopri5", "trained-mlp-resampled-points"])
+                         ids=["rk4", "dopri5", "dopri5-dense", "trained-mlp-resampled-points"])
 def test_sigterm_then_resume_equals_an_uninterrupted_run(tmp_path, solver):
     full = start(tmp_path, "full", *solver)
     assert full.wait(timeout=300) == 0, full.communicate()

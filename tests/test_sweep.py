@@ -52,8 +52,12 @@ def check_batch_equals_one_by_one(tmp_path, text, n, rel=1e-9, statuses=None):
     assert (a / "sweep.md").exists() and (a / "sweep.png").stat().st_size > 10_000
 
 
-def test_small_sweep_batch_matches_one_by_one(tmp_path):
-    check_batch_equals_one_by_one(tmp_path, SWEEP.format(base=CONFIGS / "repro_rho_pos.yaml", duration=1.0), 4)
+@pytest.mark.parametrize("samples", ["landed", "dense"])
+def test_small_sweep_batch_matches_one_by_one(tmp_path, samples):
+    text = SWEEP.format(base=CONFIGS / "repro_rho_pos.yaml", duration=2.0 if samples == "dense" else 1.0)
+    if samples == "dense":  # samples from dense output, a checkpoint grid of 0.5 s landed on
+        text = text.replace("{duration: 2.0}", "{duration: 2.0, solver.dense_output: true, checkpoint.every: 0.5}")
+    check_batch_equals_one_by_one(tmp_path, text, 4)
 
 
 @pytest.mark.slow

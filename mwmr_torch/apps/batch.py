@@ -168,7 +168,7 @@ def simulate(cfgs: list[dict], dirs=None, work: str | Path | None = None) -> tup
                                  blowup=cfg["solver"]["blowup"], start=start,
                                  changes_rhs=L.extrapolation is not None and L.extrapolation.resample,
                                  after_sample=after_sample, prior=prior, window=window,
-                                 lands=landing_times(times, [cfg["probing"]["until"]]))
+                                 lands=landing_times(times, [cfg["probing"]["until"]], ck_every))
     except (KeyboardInterrupt, Interrupted):
         if last is not None:
             if live is not None:

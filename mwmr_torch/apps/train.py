@@ -234,7 +234,7 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
             outcome = simulate(L, solver, state, times, on_sample, lead=L.slices["xr"].stop, blowup=cfg["solver"]["blowup"],
                                start=start, changes_rhs=trainer is not None or (L.extrapolation is not None and L.extrapolation.resample),
                                after_sample=after_sample,
-                               lands=landing_times(times, [cfg["probing"]["until"]]))
+                               lands=landing_times(times, [cfg["probing"]["until"]], ck_every))
             state = outcome.state
             if outcome.status[0].diverged:
                 status, reason, t_diverged = "diverged", outcome.reason[0], outcome.t_diverged[0]

@@ -117,7 +117,7 @@ SCHEMA: dict[str, Any] = {
     "solver": {"method": _c("dopri5", "euler", "rk4", "dopri5"), "dt": _pos(None), "rtol": _pos(1e-6),
                "atol": _pos(1e-8), "max_step": _pos(INF), "min_step": _pos(1e-10), "blowup": _pos(1e6),
                "compile": Key("auto", "compile"), "loop": _c("auto", "auto", "stage", "step"),
-               "compile_budget": _pos(240.0), "dense_output": Key(True, "bool"),
+               "compile_budget": _pos(240.0), "dense_output": Key(False, "bool"),
                "step_size": _c("per_member", "per_member", "shared")},
     # the controllers compare runs beside the learner (built-in names, module:Name, or
     # {kind, params, label}) and the gain multipliers each is tuned over

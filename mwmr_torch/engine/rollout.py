@@ -11,10 +11,11 @@ from .problem import build
 from .simulation import landing_times, simulate
 
 
-def _sampled(f, solver, y0, t_grid: np.ndarray, lead: int, blowup: float, sample, breaks=()) -> tuple[dict, object]:
+def _sampled(f, solver, y0, t_grid: np.ndarray, lead: int, blowup: float, sample, breaks=(),
+             every: float | None = None) -> tuple[dict, object]:
     """The closed loop through the engine, ``sample(y)`` at every time of t_grid (landed on at
-    the ``breaks`` and the end, from dense output between): stacked samples ``(T, ...)`` and
-    the engine's outcome."""
+    the ``breaks``, the ``every`` grid and the end, as :func:`landing_times`; from dense output
+    between): stacked samples ``(T, ...)`` and the engine's outcome."""
     rows = []
 
     def on_sample(i, t, y, alive):
@@ -25,7 +26,7 @@ def _sampled(f, solver, y0, t_grid: np.ndarray, lead: int, blowup: float, sample
         state = solver.init(f, 0.0, y0)
         rows.append(sample(0.0, state.y))
         times = [float(t) for t in t_grid[1:]]
-        out = simulate(f, solver, state, times, on_sample, lead=lead, blowup=blowup, lands=landing_times(times, breaks))
+        out = simulate(f, solver, state, times, on_sample, lead=lead, blowup=blowup, lands=landing_times(times, breaks, every))
     while len(rows) < len(t_grid):  # every member diverged before the end: frozen from there
         rows.append(rows[-1])
     return {k: np.stack([r[k] for r in rows]) for k in rows[0]}, out
@@ -46,7 +47,7 @@ def run_learner(cfg: dict, t_grid: np.ndarray) -> dict:
         return {"e": ev.z[0, :6].cpu().numpy(), "tau": ev.tau[0].cpu().numpy(), "tau_r": (ev.tau - ev.u)[0].cpu().numpy()}
 
     out, outcome = _sampled(L, p.solver, p.y0, t_grid, L.slices["xr"].stop, cfg["solver"]["blowup"], sample,
-                            [cfg["probing"]["until"]])
+                            [cfg["probing"]["until"]], cfg["checkpoint"]["every"])
     out["nfev"], out["status"] = outcome.state.stats.nfev, outcome.status[0]
     return out
 

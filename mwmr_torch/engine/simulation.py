@@ -74,15 +74,26 @@ def log_times(duration: float, every: float, breaks: list[float]) -> list[float]
     return sorted(grid)
 
 
-def landing_times(times, breaks) -> list[float]:
+def landing_times(times, breaks, every: float | None = None) -> list[float]:
     """The logging times a run lands on exactly (the others may come from dense output): the
-    breaks among ``times`` and the last time.
+    breaks among ``times``, the first logging time at or after each multiple of ``every``
+    (``checkpoint.every``: the grid is the config's, so that a member lands where it lands
+    alone, in a batch or not, with checkpoints or not) and the last time.
 
     Args:
         times: the logging times (:func:`log_times`).
         breaks: times where the right-hand side changes (probing switch-off).
+        every: the checkpoint interval, or None.
     """
-    return sorted({t for t in times if t in set(breaks)} | {times[-1]}) if times else []
+    if not times:
+        return []
+    keep = {t for t in times if t in set(breaks)} | {times[-1]}
+    k = 1
+    for t in times if every else ():
+        if t >= k * every - 1e-9:
+            keep.add(t)
+            k = int(math.floor(t / every + 1e-9)) + 1
+    return sorted(keep)
 
 
 def simulate(f: RHS, solver: Solver, state: SolverState, times, on_sample: OnSample, *, lead: int,
@@ -111,7 +122,8 @@ def simulate(f: RHS, solver: Solver, state: SolverState, times, on_sample: OnSam
             sample counts per member); None: every member starts good.
         window: most logging intervals per-member stepping runs at once (so that
             ``after_sample`` comes at least that often); None: as memory allows. With dense
-            output, every ``window``-th logging time (counted from the first) is landed on.
+            output a window ends where it lands instead (``lands``; and where the states it
+            keeps would pass :data:`WINDOW_BYTES`).
         lands: the times to land on exactly (each one of ``times``; the last time always is);
             the others are sampled from dense output where it applies (the module). None: every
             logging time is landed on.
@@ -130,7 +142,7 @@ def simulate(f: RHS, solver: Solver, state: SolverState, times, on_sample: OnSam
     per_member = getattr(solver, "per_member", lambda y: False)(state.y)
     sample = (on_sample, after_sample or (lambda i, st: None))
     dense = lands is not None and not changes_rhs and getattr(solver, "interpolates", False)
-    landing = _landing(times, lands, dense, window if per_member else None, state.y)
+    landing = _landing(times, lands, dense, per_member, state.y)
     members = member_tensors(f) if per_member else None
     loop = None if not times[start:] or (per_member and members is None) else \
         loop_for(solver, f, state.y, lead, times[-1], None if members is None else list(members), dense=dense)
@@ -145,16 +157,16 @@ def simulate(f: RHS, solver: Solver, state: SolverState, times, on_sample: OnSam
     return out
 
 
-def _landing(times, lands, dense: bool, window: int | None, y: torch.Tensor) -> list[int]:
+def _landing(times, lands, dense: bool, per_member: bool, y: torch.Tensor) -> list[int]:
     """For each logging time's index, the index of the time to land on at or after it: itself
-    without dense output; else the next of ``lands``, of every ``window``-th time and of every
-    time that per-member stepping's memory (:data:`WINDOW_BYTES`) allows, and the last."""
+    without dense output; else the next of ``lands`` and the last, and with per-member steps
+    also every time that the memory of its kept states (:data:`WINDOW_BYTES`) requires (only a
+    batch of that size: its members then land where they would not alone)."""
     n = len(times)
     if not dense:
         return list(range(n))
     must = set(lands or ()) | {times[-1]}
-    cap = max(1, WINDOW_BYTES // y.numel() // y.element_size())
-    cap = min(cap, window) if window else cap
+    cap = max(1, WINDOW_BYTES // y.numel() // y.element_size()) if per_member else n
     nxt, j = [0] * n, n - 1
     for i in range(n - 1, -1, -1):
         if times[i] in must or (i + 1) % cap == 0:

@@ -190,8 +190,9 @@ class Solver(nn.Module, abc.ABC):
     loop = "auto"
     #: seconds a compile of the loop may take (see :func:`~mwmr_torch.solvers.loop.compiled_loop`)
     compile_budget = COMPILE_BUDGET
-    #: samples between landing times from the method's dense output (``solver.dense_output``)
-    dense_output = True
+    #: samples between landing times from the method's dense output (``solver.dense_output``;
+    #: off by default: fewer evaluations, not less time yet, docs/PERFORMANCE.md)
+    dense_output = False
 
     @property
     def interpolates(self) -> bool:
