@@ -116,8 +116,9 @@ def simulate(f: RHS, solver: Solver, state: SolverState, times, on_sample: OnSam
         after_sample: ``after_sample(i, outcome)`` once the sample at ``times[i]`` is taken and
             the derivative is up to date, wherever ``outcome.state`` is one to resume from (where a
             run checkpoints; after a sample from dense output ``state.dense`` keeps the samples
-            still inside the step past it, :class:`~mwmr_torch.solvers.dense.KeptSamples`): after every sample, except with per-member steps, where it is after
-            the last sample of each window of logging times (a window ends at a landed time).
+            still inside the step past it, :class:`~mwmr_torch.solvers.dense.KeptSamples`):
+            after every sample, except with per-member steps, where it is after the last sample
+            of each window of logging times (a window ends at a landed time).
         prior: the outcome so far of a resumed batch (status, divergence times, reasons,
             sample counts per member); None: every member starts good.
         window: most logging intervals per-member stepping runs at once (so that
@@ -166,13 +167,18 @@ def _landing(times, lands, dense: bool, per_member: bool, y: torch.Tensor) -> li
     if not dense:
         return list(range(n))
     must = set(lands or ()) | {times[-1]}
-    cap = max(1, WINDOW_BYTES // y.numel() // y.element_size()) if per_member else n
+    cap = _window(y) if per_member else n
     nxt, j = [0] * n, n - 1
     for i in range(n - 1, -1, -1):
         if times[i] in must or (i + 1) % cap == 0:
             j = i
         nxt[i] = j
     return nxt
+
+
+def _window(y: torch.Tensor) -> int:
+    """Logging times whose states per-member stepping may keep at once (:data:`WINDOW_BYTES`)."""
+    return max(1, WINDOW_BYTES // y.numel() // y.element_size())
 
 
 def _stop(out: Outcome, b: int, status: Status, t: float, reason: str, alive, last) -> None:
@@ -282,8 +288,7 @@ def _per_member(f, solver, out, times, start, sample, alive, last, guard, change
     """Each member its own steps, through up to :data:`WINDOW_BYTES` of logging times at once
     (and at most ``most``); the state is one to resume from at the end of each window only.
     With dense output (``landing``: :func:`_landing`) a window ends where it lands."""
-    y0 = out.state.y
-    window = 1 if changes_rhs else max(1, WINDOW_BYTES // y0.numel() // y0.element_size())
+    window = 1 if changes_rhs else _window(out.state.y)
     window = min(window, most) if most else window
     c = start
     while c < len(times):

@@ -265,7 +265,7 @@ class Dopri5(Solver):
         """
         if not self.per_member(state.y):
             kept = []
-            for i, t in enumerate(times):
+            for t in times:
                 while state.t < t:
                     state = self.step(f, state, times[-1] if dense else t, dense=dense)
                 kept.append(state.y if state.t == t else state.dense(t))

@@ -102,8 +102,8 @@ class SteppingLoop(nn.Module):
             iterations) instead of one stage per iteration.
         dense: samples from dense output (a method with one, ``tableau.dense``): a row stops
             once an accepted step reaches its ``t_cross`` (it lands on ``t_end`` only), and
-            the loop also returns each row's last accepted step ``(t0, h0, y0, Q)`` to
-            interpolate in (:class:`~mwmr_torch.solvers.dense.DenseStep`).
+            the loop also returns each row's last accepted step (:meth:`last_steps`: its start,
+            size, state and stages) to interpolate in (:class:`~mwmr_torch.solvers.dense.DenseStep`).
     """
 
     def __init__(self, f: nn.Module, tableau: Tableau, names: list[str], lead: int, controller=None,
@@ -597,7 +597,7 @@ def member_step(compiled: CompiledLoop, f: nn.Module, blowup: float):
     (:func:`~mwmr_torch.solvers.per_member.controlled_attempt`) that runs the compiled loop
     over the rows until one of them lands (a dense loop: reaches its ``t_cross``), stops or
     diverges: the same arguments and results, many trials per call (a dense loop's last result
-    each row's last accepted step, ``(t0, h0, y0, Q)``).
+    each row's last accepted step, ``(t0, h0, y0, stages)``).
 
     Args:
         compiled: a loop compiled for any number of rows (``members`` given).

@@ -154,7 +154,7 @@ def advance_members(method, f: RHS, state: SolverState, times, keep: bool = Fals
         out = step(cur["t"], cur["h"], cur["y"], cur["k"], cur["rej"], cur["counts"], cur["t_end"], cur["tensors"],
                    *((cur["t_cross"],) if dense else ()))
         if dense:
-            out, last_step = out[:-1], DenseStep(*out[-1])
+            out, last_step = out[:-1], out[-1]
         flags = out[-1][:len(r)]
         cur.update(zip(("t", "h", "y", "k", "rej", "counts"), out[:-1]))
         if not bool(flags.any()):  # the one host read per trial
@@ -163,7 +163,7 @@ def advance_members(method, f: RHS, state: SolverState, times, keep: bool = Fals
         landed = (flags == 1) & (target[r] < W)  # rows idling past the last time land again: not news
         under = (flags >= 2) & state.active[r]  # a stopped row idling in an unsplittable batch: not news
         if bool(landed.any()) and dense:
-            _interpolated(landed.nonzero().flatten(), r, cur, last_step, grid, target, W, kept)
+            _interpolated(landed.nonzero().flatten(), r, cur, DenseStep(*last_step), grid, target, W, kept)
         elif bool(landed.any()):
             at = target[r[landed]]
             if keep:
@@ -203,6 +203,8 @@ def advance_members(method, f: RHS, state: SolverState, times, keep: bool = Fals
     state.stats.nfev = int(state.member_nfev.sum())
     state.t, state.y, state.f, state.dt = times[-1], y, k, dt
     return (state, kept) if keep else state
+
+
 def _interpolated(hit: torch.Tensor, r: torch.Tensor, cur: dict, step: DenseStep, grid, target, W: int, kept) -> None:
     """The rows ``hit`` (positions in ``r``) stepped past their next time: their states at every
     time their last step reached, from its interpolant (the step's end itself where it landed
