@@ -71,6 +71,20 @@ def test_event_file_reads_back_with_tensorboards_loader(tmp_path):
     assert f.path.name.startswith("events.out.tfevents.")
 
 
+def test_a_new_event_file_sorts_after_the_folders_earlier_ones(tmp_path):
+    """TensorBoard reads a folder's files in name order; a resumed run's file must come last even
+    when the run it resumes wrote its file in the same second from a process of larger pid."""
+    import time
+
+    run = tmp_path / "run"
+    run.mkdir()
+    killed = run / f"events.out.tfevents.{int(time.time()) + 5:010d}.host.999999999.0"  # later second, larger pid
+    killed.write_bytes(b"")
+    f = EventFile(run, purge_step=101)
+    f.close()
+    assert sorted(p.name for p in run.iterdir()) == [killed.name, f.path.name]
+
+
 def test_a_flipped_byte_fails_tensorboards_checksum(tmp_path):
     """TensorBoard checks both checksums of every record: the intact file gives both events,
     one flipped payload byte loses the record (it reads as a truncated file)."""

@@ -104,6 +104,16 @@ class ScalarEncoder:
         return buf.tobytes()
 
 
+def _stamps(log_dir: Path) -> list[int]:
+    """The time stamps in the names of the event files already in ``log_dir``."""
+    out = []
+    for p in log_dir.glob("events.out.tfevents.*"):
+        field = p.name.split(".")[3] if p.name.count(".") >= 3 else ""
+        if field.isdigit():
+            out.append(int(field))
+    return out
+
+
 class EventFile:
     """One event file in ``log_dir``, named as ``SummaryWriter`` names its files; records are
     buffered and reach the disk at least every ``flush_secs`` (so TensorBoard follows a run live).
@@ -116,7 +126,11 @@ class EventFile:
     """
 
     def __init__(self, log_dir: str | Path, purge_step: int | None = None, flush_secs: float = 2.0):
-        name = f"events.out.tfevents.{int(time.time()):010d}.{socket.gethostname()}.{os.getpid()}.{next(_uid)}"
+        # TensorBoard reads a folder's files in name order: a file must sort after the ones there
+        # (a resume within the second of the killed run, by a process of smaller pid, sorted
+        # first, and its restart marker hid the old file's steps before the checkpoint)
+        stamp = max([int(time.time())] + [s + 1 for s in _stamps(Path(log_dir))])
+        name = f"events.out.tfevents.{stamp:010d}.{socket.gethostname()}.{os.getpid()}.{next(_uid)}"
         self.path = Path(log_dir) / name
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.flush_secs = flush_secs
