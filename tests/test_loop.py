@@ -284,8 +284,8 @@ def test_the_whole_step_body_compiled_equals_the_eager_engine_and_auto_prefers_i
 ])
 def test_auto_picks_the_loop_body_by_the_runs_size(monkeypatch, sets, duration, asked):
     seen = []
-    monkeypatch.setattr(loop_mod, "compiled_loop", lambda f, loop, y, settings, build, members, quiet, budget:
-                        seen.append((loop.unroll, build)))
+    monkeypatch.setattr(loop_mod, "compiled_loop", lambda f, loop, y, settings, build, members, quiet, budget,
+                        evaluation: seen.append((loop.unroll, build)))
     p = problem(*sets)
     assert loop_for(p.solver, p.learner, p.y0, 2, duration) is None
     assert seen == asked
@@ -336,6 +336,65 @@ def test_samples_that_change_the_right_hand_side_come_from_the_compiled_evaluati
     assert (compiled["nfev"], compiled["n_accepted"]) == (eager["nfev"], eager["n_accepted"])
     for key in ("x", "Wc", "Wa", "delta", "delta_points_rms", "u"):
         np.testing.assert_allclose(a[key], b[key], rtol=1e-9, atol=1e-12, err_msg=key)
+
+
+def test_several_packages_compile_side_by_side_each_with_its_own_result(tmp_path):
+    """The loop and the samples' evaluation compile in two children at once: here each build
+    waits for a file the other writes, which only finishes side by side; a failing build is
+    reported in its place; past the budget every child is stopped."""
+    a, b = tmp_path / "a", tmp_path / "b"
+
+    def meet(mine, theirs):
+        def build():
+            mine.write_text("")
+            for _ in range(400):
+                if theirs.exists():
+                    return
+                time.sleep(0.05)
+            raise TimeoutError("alone")
+        return build
+
+    def fails():
+        raise NotImplementedError("no export for this")
+    assert loop_mod._compile_all([meet(a, b), meet(b, a), fails], 60.0) == [
+        (None, False), (None, False), ("NotImplementedError: no export for this", False)]
+    t0 = time.perf_counter()
+    got = loop_mod._compile_all([lambda: time.sleep(60), lambda: time.sleep(60)], 1.0)
+    assert got == [("did not compile within 1 s (solver.compile_budget); stopped", False)] * 2
+    assert time.perf_counter() - t0 < 20
+
+
+def test_a_samples_evaluation_that_fails_to_compile_is_warned_noted_and_not_retried(cache, monkeypatch, tmp_path):
+    """(The loop stands in: only the evaluation's package is built here.)"""
+    import types
+
+    calls = tmp_path / "calls"
+
+    def unsupported(*a, **k):
+        with open(calls, "a") as fh:
+            fh.write("1")
+        raise NotImplementedError("data-dependent control flow")
+
+    monkeypatch.setattr(loop_mod, "_package", unsupported)
+    (cache / "loops").mkdir(exist_ok=True)  # where the stand-in loop's package would be
+
+    def solver_with_a_loop():
+        q = problem()
+        fake = types.SimpleNamespace(path=cache / "loops" / "stand-in.pt2", loop=types.SimpleNamespace(
+            names=rhs_tensors(q.learner)[0]))
+        q.solver.__dict__["_loops"] = {(id(q.learner), False): (q.learner, fake, None)}
+        return q
+    q = solver_with_a_loop()
+    with pytest.warns(RuntimeWarning, match="compiling the samples' evaluation failed.*data-dependent"):
+        assert loop_mod.evaluation_for(q.solver, q.learner, q.y0) is None
+    note = cache / "loops" / "stand-in-evaluate.failed"
+    assert "data-dependent control flow" in note.read_text()
+    assert loop_mod.evaluation_for(q.solver, q.learner, q.y0) is None   # remembered: no second try
+    r = solver_with_a_loop()  # a later run: the note answers, no compile, no second warning
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert loop_mod.evaluation_for(r.solver, r.learner, r.y0) is None
+    assert calls.read_text() == "1"
 
 
 def test_the_cli_says_once_why_a_run_steps_eagerly_and_the_summary_records_it(monkeypatch, tmp_path):

@@ -112,7 +112,8 @@ KEY_DOCS: dict[str, str] = {
                       "structure) | true | false (eager)",
     "solver.loop": "the compiled loop's body: auto (the cached one, else step from 200 member-seconds or 10,000 "
                    "state entries) | stage | step",
-    "solver.compile_budget": "seconds a compile of the stepping loop may take; one still running then is stopped, "
+    "solver.compile_budget": "seconds a compile of the stepping loop (and of the samples' evaluation beside it) may "
+                             "take; one still running then is stopped, "
                              "noted beside the cache (a larger budget tries again) and the run steps eagerly",
     "solver.dense_output": "true: samples between landed times (the probing switch-off, the checkpoint grid, the end) "
                            "from dopri5's 4th-order dense output, as SciPy's t_eval (repro: 28 % fewer evaluations, "

@@ -146,7 +146,8 @@ def simulate(f: RHS, solver: Solver, state: SolverState, times, on_sample: OnSam
     landing = _landing(times, lands, dense, per_member, state.y)
     members = member_tensors(f) if per_member else None
     loop = None if not times[start:] or (per_member and members is None) else \
-        loop_for(solver, f, state.y, lead, times[-1], None if members is None else list(members), dense=dense)
+        loop_for(solver, f, state.y, lead, times[-1], None if members is None else list(members), dense=dense,
+                 evaluation=changes_rhs)
     if per_member:
         step = member_step(loop, f, blowup) if loop is not None else None
         _per_member(f, solver, out, times, start, sample, alive, last, (lead, blowup), changes_rhs, step, window,

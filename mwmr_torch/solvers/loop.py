@@ -545,8 +545,10 @@ def evaluation_for(solver, f: RHS, y: torch.Tensor, build: bool = True) -> Compi
     """The compiled ``f.evaluate`` of a batch of one stepped through a compiled loop (for
     samples taken where the right-hand side changes between them: redrawn extrapolation
     points, trained hidden layers), loaded or compiled within ``solver.compile_budget``; None
-    where the loop is not compiled, ``f`` has no ``evaluate``, or compiling fails (warned).
-    Kept in the solver's memory like the loop.
+    where the loop is not compiled, ``f`` has no ``evaluate``, or compiling fails (warned once;
+    a ``.failed`` note beside the package keeps later runs from trying again). The loop's own
+    compile builds it alongside where the run said it would need it (:func:`loop_for`'s
+    ``evaluation``). Kept in the solver's memory like the loop.
 
     Args:
         solver: the solver whose loop :func:`loop_for` chose.
@@ -559,37 +561,65 @@ def evaluation_for(solver, f: RHS, y: torch.Tensor, build: bool = True) -> Compi
     if key in memory and memory[key][0] is f:
         return memory[key][1]
     got = memory.get((id(f), False))
-    if got is None or got[0] is not f or got[1] is None or not hasattr(f, "evaluate") or y.shape[0] != 1:
+    if got is None or got[0] is not f or got[1] is None or y.shape[0] != 1:
         return None
     loop = got[1]
-    with torch.no_grad():
-        ev = f.evaluate(torch.zeros(1, 1, dtype=y.dtype, device=y.device), y)
-    if not dataclasses.is_dataclass(ev):
+    job = _evaluation_job(f, loop.loop.names, y, loop.path)
+    if job is None:
         memory[key] = (f, None)
         return None
-    fields = tuple(fl.name for fl in dataclasses.fields(ev) if torch.is_tensor(getattr(ev, fl.name)))
-    path = loop.path.with_name(loop.path.stem + "-evaluate.pt2")
+    path, kind, fields, make = job
+    budget = float(getattr(solver, "compile_budget", COMPILE_BUDGET))
+    failed = path.with_suffix(".failed")
+    if failed.exists() and not _retry_after_timeout(failed.read_text().strip(), budget):
+        memory[key] = (f, None)  # told when it failed (this or an earlier run): not again per sample
+        return None
     if not path.exists():
         if not build:
             return None
-        program = EvaluationProgram(f, loop.loop.names, fields)
         _log.log(NOTICE, "compiling this problem's evaluation for its samples (once per structure)")
-
-        args = (tuple(v.clone() for v in rhs_tensors(f)[1]), torch.zeros(1, 1, dtype=y.dtype, device=y.device), y.clone())
-        why, _ = _compile_within(lambda: _package(program, args, path, y),
-                                 float(getattr(solver, "compile_budget", COMPILE_BUDGET)))
+        why, transient = _compile_within(make, budget)
         if why is not None:
-            warnings.warn(f"compiling the samples' evaluation failed ({why}); evaluating them eagerly",
-                          RuntimeWarning, stacklevel=2)
+            _evaluation_failed(path, why, transient)
             memory[key] = (f, None)
             return None
+    failed.unlink(missing_ok=True)
     try:
-        out = CompiledEvaluation(Package(path), loop, type(ev), fields)
+        out = CompiledEvaluation(Package(path), loop, kind, fields)
     except Exception:  # noqa: BLE001 - a damaged package: eager (compiled again next run)
         path.unlink(missing_ok=True)
         out = None
     memory[key] = (f, out)
     return out
+
+
+def _evaluation_job(f: RHS, names: list[str], y: torch.Tensor, loop_path: Path):
+    """``(path, kind, fields, build)`` of the samples' evaluation package of the loop at
+    ``loop_path`` (``build()`` compiles it into ``path``), or None where ``f`` has no
+    ``evaluate`` returning a dataclass or ``y`` is not a batch of one."""
+    if not hasattr(f, "evaluate") or y.shape[0] != 1:
+        return None
+    with torch.no_grad():
+        ev = f.evaluate(torch.zeros(1, 1, dtype=y.dtype, device=y.device), y)
+    if not dataclasses.is_dataclass(ev):
+        return None
+    fields = tuple(fl.name for fl in dataclasses.fields(ev) if torch.is_tensor(getattr(ev, fl.name)))
+    path = loop_path.with_name(loop_path.stem + "-evaluate.pt2")
+    program = EvaluationProgram(f, names, fields)
+    args = (tuple(v.clone() for v in rhs_tensors(f)[1]), torch.zeros(1, 1, dtype=y.dtype, device=y.device), y.clone())
+    return path, type(ev), fields, lambda: _package(program, args, path, y)
+
+
+def _evaluation_failed(path: Path, why: str, transient: bool) -> None:
+    """Warn that the samples' evaluation did not compile; keep a ``.failed`` note unless the
+    cause may pass (a full disk)."""
+    warnings.warn(f"compiling the samples' evaluation failed ({why}); evaluating them eagerly",
+                  RuntimeWarning, stacklevel=3)
+    if not transient:
+        try:
+            path.with_suffix(".failed").write_text(why + "\n")
+        except OSError:
+            pass
 
 
 def member_step(compiled: CompiledLoop, f: nn.Module, blowup: float):
@@ -628,7 +658,7 @@ def _inductor_options(y: torch.Tensor) -> dict:
 
 def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple = (0.0, 0.0, 0.0),
                   build: bool = True, members: tuple | None = None, quiet: bool = False,
-                  budget: float = COMPILE_BUDGET) -> CompiledLoop | None:
+                  budget: float = COMPILE_BUDGET, evaluation: bool = False) -> CompiledLoop | None:
     """The compiled :class:`SteppingLoop` of this structure: loaded from the cache, else
     compiled (``build``) and cached. Returns None where it is not cached and ``build`` is
     False, where ``f`` is not an ``nn.Module``, and where compiling fails or runs past
@@ -647,6 +677,8 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
             source, defined interactively) or failed to compile in an earlier run (a
             ``.failed`` note beside the package says why); a compile failing now always warns.
         budget: seconds the compile may take (it runs in a child process that is stopped then).
+        evaluation: compile the samples' evaluation (:func:`evaluation_for`) alongside the
+            loop, in a second child, where the loop is compiled now (a batch of one).
     """
     LAST_REASON[0] = None
     if not isinstance(f, nn.Module):
@@ -681,8 +713,15 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
     _log.log(NOTICE, "compiling the stepping loop of this problem (%s, %s body; once per structure, at most "
              "%.0f s, cached in %s)", loop.tableau.name, "whole-step" if loop.unroll else "stage", budget, path.parent)
 
-    why, transient = _compile_within(lambda: _package(loop, _example_args(f, loop, y), path, y,
-                                                      _rows_dynamic(f, members, loop.dense, loop.unroll)), budget)
+    builds = [lambda: _package(loop, _example_args(f, loop, y), path, y,
+                               _rows_dynamic(f, members, loop.dense, loop.unroll))]
+    job = _evaluation_job(f, loop.names, y, path) if evaluation and members is None else None
+    if job is not None and not job[0].exists() and not job[0].with_suffix(".failed").exists():
+        _log.log(NOTICE, "compiling this problem's evaluation for its samples beside it (once per structure)")
+        builds.append(job[3])
+    (why, transient), *extra = _compile_all(builds, budget)
+    if extra and extra[0][0] is not None:
+        _evaluation_failed(job[0], *extra[0])
     run = None
     if why is None:
         try:
@@ -739,13 +778,20 @@ def _compile_within(build, budget: float) -> tuple[str | None, bool]:
     own), stopped with them after ``budget`` seconds or when this process is interrupted:
     ``(None, False)`` when it finished, else ``(why, transient)`` — transient where another
     try may succeed (an OSError such as a full disk; not a timeout or a compiler error)."""
+    return _compile_all([build], budget)[0]
+
+
+def _compile_all(builds: list, budget: float) -> list[tuple[str | None, bool]]:
+    """:func:`_compile_within` for several builds at once, each in its own child (so that two
+    packages of one run compile side by side on two cores), all within one ``budget``; one
+    ``(why, transient)`` per build, in order."""
     import multiprocessing
     import signal
+    from multiprocessing.connection import wait
 
     ctx = multiprocessing.get_context("fork")
-    receive, send = ctx.Pipe(duplex=False)
 
-    def child():
+    def child(build, send):
         os.setsid()
         for sig in (signal.SIGTERM, signal.SIGINT):  # not the CLI's handlers: stopped is stopped
             signal.signal(sig, signal.SIG_DFL)
@@ -760,32 +806,52 @@ def _compile_within(build, budget: float) -> tuple[str | None, bool]:
             text = f"{type(exc).__name__}: {(str(exc).splitlines() or [''])[0][:200]}"
             send.send((text, isinstance(exc, OSError) or "OSError" in text))
 
-    proc = ctx.Process(target=child, name="mwmr-torch-compile")
-    proc.start()
-    send.close()
+    procs, pipes = [], []
     try:
-        if not receive.poll(budget if math.isfinite(budget) else None):
-            return f"{_TIMEOUT}{budget:g} s (solver.compile_budget); stopped", False
-        try:
-            got = receive.recv()
-        except EOFError:
-            proc.join(5)
-            return f"the compiling process died (exit code {proc.exitcode})", False
-        if got is None:
-            proc.join(30)  # it is leaving: the package is in place
-        return (None, False) if got is None else got
+        for build in builds:
+            receive, send = ctx.Pipe(duplex=False)
+            proc = ctx.Process(target=child, args=(build, send), name="mwmr-torch-compile")
+            proc.start()
+            send.close()
+            procs.append(proc)
+            pipes.append(receive)
+        results: list = [None] * len(builds)
+        deadline = time.monotonic() + budget if math.isfinite(budget) else math.inf
+        waiting = dict(enumerate(pipes))
+        while waiting:
+            left = deadline - time.monotonic()
+            ready = wait(list(waiting.values()), None if left == math.inf else max(left, 0.0))
+            if not ready:
+                for i in waiting:
+                    results[i] = (f"{_TIMEOUT}{budget:g} s (solver.compile_budget); stopped", False)
+                break
+            for i in [i for i, r in waiting.items() if r in ready]:
+                del waiting[i]
+                try:
+                    got = pipes[i].recv()
+                except EOFError:
+                    procs[i].join(5)
+                    results[i] = (f"the compiling process died (exit code {procs[i].exitcode})", False)
+                    continue
+                if got is None:
+                    procs[i].join(30)  # it is leaving: the package is in place
+                results[i] = (None, False) if got is None else tuple(got)
+        return results
     finally:
-        if proc.is_alive():
-            try:
-                os.killpg(proc.pid, signal.SIGKILL)
-            except (ProcessLookupError, PermissionError):
-                proc.kill()
-        proc.join()
-        receive.close()
+        for proc in procs:
+            if proc.is_alive():
+                try:
+                    os.killpg(proc.pid, signal.SIGKILL)
+                except (ProcessLookupError, PermissionError):
+                    proc.kill()
+            proc.join()
+        for receive in pipes:
+            receive.close()
 
 
 def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
-             members: list[str] | None = None, dense: bool = False) -> CompiledLoop | None:
+             members: list[str] | None = None, dense: bool = False,
+             evaluation: bool = False) -> CompiledLoop | None:
     """The compiled stepping loop of ``solver`` for a batch of one (or, with ``members``, for
     any number of rows of a per-member batch), or None (then the engine
     steps eagerly): with ``solver.compile`` True always (compiled now if it is not cached; a
@@ -807,6 +873,8 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
         members: the names of the per-member tensors of a batch stepped member by member
             (:func:`~mwmr_torch.solvers.per_member.member_tensors`); None for a batch of one.
         dense: the loop that samples from dense output (``SteppingLoop(dense=True)``).
+        evaluation: the run's samples will need the compiled evaluation (:func:`evaluation_for`):
+            where the loop is compiled now, it is compiled alongside.
     """
     mode, tab, body = solver.compile, solver.tableau, getattr(solver, "loop", "auto")
     memory = solver.__dict__.setdefault("_loops", {})
@@ -835,7 +903,8 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
     def compiled(unroll: bool, build: bool):
         loop = SteppingLoop(f, tab, names, lead, solver.controller if adaptive else None, unroll=unroll, dense=dense)
         # a look into the cache is quiet (a `.failed` note is told by the try to build, once)
-        return compiled_loop(f, loop, y, settings, build, rows, quiet=not build, budget=budget)
+        return compiled_loop(f, loop, y, settings, build, rows, quiet=not build, budget=budget,
+                             evaluation=evaluation)
     build = mode is True or work >= AUTO_COMPILE_AFTER
     reason = None
     if body == "auto":
