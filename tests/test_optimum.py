@@ -151,6 +151,25 @@ def test_orbit_points_sit_on_the_visited_reference_states_for_every_member():
     assert torch.equal(ex.points(z, 6), p7)  # … from (seed, index): a resumed run draws the same points
 
 
+def test_one_compiled_loop_serves_an_orbit_sampler_of_any_duration():
+    """The orbit's table grows with the run (one row per 0.05 s); only the drawn rows reach the
+    right-hand side, so its structure (the compiled loop's key) does not depend on the duration."""
+    from mwmr_torch.solvers.loop import SteppingLoop, rhs_tensors, structure_key
+
+    keys, tensors = set(), set()
+    for duration in (5.0, 150.0):
+        p = build(load(CONFIGS / "optimal_q1.yaml", [f"duration={duration}"]))
+        f = p.learner
+        ex = f.extrapolation
+        assert ex.orbit.shape == (round(duration / 0.05) + 1, 6)
+        ex.at_log_time(3)
+        assert torch.equal(ex.orbit_states, ex.orbit[ex.rows])  # the redrawn rows' states
+        names, values = rhs_tensors(f)
+        tensors.add(tuple((n, tuple(v.shape)) for n, v in zip(names, values)))
+        keys.add(structure_key(f, SteppingLoop(f, p.solver.tableau, names, 12, p.solver.controller, unroll=True), p.y0))
+    assert len(tensors) == 1 and len(keys) == 1
+
+
 def test_quadratic_mlp_basis_is_a_quadratic_form_in_e_with_x_r_dependent_coefficients():
     from mwmr_torch.bases import QuadraticMLPBasis
 

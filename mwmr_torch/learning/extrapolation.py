@@ -70,10 +70,19 @@ class Extrapolation(nn.Module):
         self.forgetting = float(forgetting)
         self.spread = None if spread is None else (float(spread[0]), float(spread[1]))
         self.register_buffer("half_widths", torch.as_tensor(half_widths, dtype=torch.float64).reshape(dim))
-        self.register_buffer("orbit", torch.as_tensor(orbit, dtype=torch.float64) if orbit is not None else None)
+        # the orbit's table is not a buffer: its length follows the run's duration, and only the
+        # drawn rows (``orbit_states``) reach the right-hand side, so one compiled loop serves
+        # every duration
+        self._orbit = torch.as_tensor(orbit, dtype=torch.float64) if orbit is not None else None
         unit, rows = self.draw(0)
         self.register_buffer("unit", unit)
         self.register_buffer("rows", rows)
+        self.register_buffer("orbit_states", self._orbit[rows] if rows is not None else None)
+
+    @property
+    def orbit(self) -> torch.Tensor | None:
+        """The orbit sampler's table of reference states ``(M, n_r)`` (None for the others)."""
+        return self._orbit
 
     def draw(self, index: int) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Unit samples in [−1, 1]^dim for logging index ``index``, ``(K, dim)``, and for the
@@ -89,8 +98,8 @@ class Extrapolation(nn.Module):
         g = torch.Generator().manual_seed(self.seed * 1_000_003 + index)
         unit = 2 * torch.rand(self.K, self.dim, generator=g, dtype=torch.float64) - 1
         rows = None
-        if self.orbit is not None:
-            rows = torch.randint(self.orbit.shape[0], (self.K,), generator=g).to(self.orbit.device)
+        if self._orbit is not None:
+            rows = torch.randint(self._orbit.shape[0], (self.K,), generator=g)
         return unit.to(self.half_widths), rows  # drawn on the CPU in float64: the same points on any device
 
     def at_log_time(self, index: int) -> bool:
@@ -105,6 +114,7 @@ class Extrapolation(nn.Module):
         self.unit.copy_(unit)
         if rows is not None:
             self.rows.copy_(rows)
+            self.orbit_states.copy_(self._orbit[rows])
         return True
 
     def points(self, z: torch.Tensor, error_dim: int) -> torch.Tensor:
@@ -127,7 +137,7 @@ class Extrapolation(nn.Module):
             pts = e + offsets.to(z.dtype)
             return torch.cat((pts, z[:, error_dim:].unsqueeze(1).expand(-1, self.K, -1)), -1)
         if self.sampler == "orbit":
-            rest = self.orbit[self.rows].to(z.dtype).expand(B, -1, -1)  # the same visited x_r for every member
+            rest = self.orbit_states.to(z.dtype).expand(B, -1, -1)  # the same visited x_r for every member
         else:
             rest = z[:, error_dim:].unsqueeze(1).expand(-1, self.K, -1)  # x_r of each member
         return torch.cat((offsets.to(z.dtype).expand(B, -1, -1), rest), -1)
