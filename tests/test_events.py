@@ -124,6 +124,33 @@ def test_batched_samples_equal_samples_evaluated_alone(config, probing):
         assert "delta_points_rms" in a
 
 
+def test_samples_evaluated_between_redraws_and_recorded_later_equal_samples_recorded_at_once():
+    """With redrawn points each sample is evaluated at once (its points change next); kept
+    with ``defer`` and recorded at the next flush, every key equals the one recorded at once.
+    The optimum's V̂ − V* comes along."""
+    cfg = load(CONFIGS / "vl2010_nonlinear_extrapolation.yaml", ["critic.extrapolation.resample=true"])
+    p = build(cfg)
+    L, y0 = p.learner, p.y0
+    gen = torch.Generator().manual_seed(1)
+    at_once, later = Recorder(optimum=p.optimum), Recorder(optimum=p.optimum)
+    for i in range(5):
+        t, y = 0.1 * i, y0 + 0.01 * torch.randn(y0.shape, generator=gen, dtype=y0.dtype)
+        at_once.add(t, L, y)
+        assert later.add(t, L, y, defer=True) is None
+        assert L.extrapolation.at_log_time(i + 1)  # the points change between samples
+    assert len(later) == 5 and later.rows == {}
+    with pytest.raises(RuntimeError, match="flush"):
+        later.keep(0.6, y0)
+    samples = later.flush(L)
+    assert len(samples) == 5 and not later.pending
+    a, b = at_once.arrays(), later.arrays()
+    assert a.keys() == b.keys() and {"delta_points_rms", "value_error"} <= a.keys()
+    assert np.ptp(a["delta_points_rms"][:, 0]) > 0
+    for k in a:
+        assert a[k].shape == b[k].shape, k
+        np.testing.assert_allclose(b[k], a[k], rtol=1e-12, atol=1e-13, err_msg=k)
+
+
 def test_a_float_only_time_falls_back_to_one_sample_at_a_time():
     cfg = load(CONFIGS / "repro_rho_pos.yaml")
     L = build(cfg).learner

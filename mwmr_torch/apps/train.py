@@ -158,7 +158,8 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
 
     # samples are evaluated in batches of rows (one evaluation per sample was the larger part of a
     # mild run), where the right-hand side stays the same between them: a batch of one without
-    # redrawn extrapolation points or a hidden-layer trainer
+    # redrawn extrapolation points or a hidden-layer trainer; with redrawn points each is evaluated
+    # at once and their conversion and logging are batched the same way
     batched = problem.y0.shape[0] == 1 and trainer is None and not getattr(L.extrapolation, "resample", False)
     flushed_at = time.perf_counter()
 
@@ -175,10 +176,13 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
         log_recorded(recorder.flush(L))
 
     def record(t, y):
-        if not batched:  # one sample at a time: through the compiled evaluation where the run has one
+        if batched:
+            recorder.keep(t, y)
+        elif trainer is None and y.shape[0] == 1:  # evaluated now (the points change next), recorded with others
+            recorder.add(t, L, y, evaluation_for(solver, L, y), defer=True)
+        else:  # one sample at a time: the basis itself changes
             log_recorded([recorder.add(t, L, y, evaluation_for(solver, L, y))])
             return
-        recorder.keep(t, y)
         if len(recorder.pending) >= FLUSH_SAMPLES or time.perf_counter() - flushed_at > FLUSH_SECONDS:
             flush()
 

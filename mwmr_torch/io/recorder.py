@@ -2,6 +2,8 @@
 summary of a member made from them."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import torch
 
@@ -54,8 +56,8 @@ class Recorder:
             raise RuntimeError("truncate() with samples still to evaluate: flush() first")
         self.rows = {k: v[:n] for k, v in self.rows.items()}
 
-    def add(self, t: float, learner: OnlineActorCritic, y: torch.Tensor, compiled=None) -> dict:
-        """Evaluate the loop at (t, y) and keep the sample.
+    def add(self, t: float, learner: OnlineActorCritic, y: torch.Tensor, compiled=None, defer: bool = False):
+        """Evaluate the loop at (t, y) and keep the sample; returns it (None with ``defer``).
 
         Args:
             t: time.
@@ -63,8 +65,17 @@ class Recorder:
             y: joint state ``(B, D)``.
             compiled: the run's compiled evaluation of ``learner`` for a batch of one
                 (:func:`~mwmr_torch.solvers.loop.evaluation_for`), or None (eager).
+            defer: keep the evaluation (without its ``dy``) and record it at the next
+                :meth:`flush`, with the other kept ones in one conversion (for a right-hand side
+                that changes between samples while the basis stays: redrawn points).
         """
-        sample = self._sample(learner, _evaluate(learner, t, y, compiled), y, np.array(t))
+        ev = _evaluate(learner, t, y, compiled)
+        if defer:
+            if self.pending and len(self.pending[0]) == 2:
+                raise RuntimeError("add(defer=True) with kept states still to evaluate: flush() first")
+            self.pending.append((float(t), y.detach().clone(), dataclasses.replace(ev, dy=None)))
+            return None
+        sample = self._sample(learner, ev, y, np.array(t))
         self._append(sample)
         return sample
 
@@ -77,6 +88,8 @@ class Recorder:
         """
         if y.shape[0] != 1:
             raise ValueError(f"keep() takes the state of a batch of one, not {tuple(y.shape)}")
+        if self.pending and len(self.pending[0]) == 3:
+            raise RuntimeError("keep() with evaluated samples still to record: flush() first")
         self.pending.append((float(t), y.detach().clone()))
 
     def flush(self, learner: OnlineActorCritic) -> list[dict]:
@@ -89,6 +102,8 @@ class Recorder:
         """
         if not self.pending:
             return []
+        if len(self.pending[0]) == 3:
+            return self._record_evaluated(learner)
         ts, ys = zip(*self.pending)
         samples = None
         if self._rows_at_once:
@@ -101,6 +116,20 @@ class Recorder:
                 self._rows_at_once = False
         if samples is None:
             samples = [self._sample(learner, _evaluate(learner, t, y), y, np.array(t)) for t, y in self.pending]
+        for sample in samples:
+            self._append(sample)
+        self.pending = []
+        return samples
+
+    def _record_evaluated(self, learner: OnlineActorCritic) -> list[dict]:
+        """Record the kept evaluations (:meth:`add` with ``defer``) as rows of one batch."""
+        ts, ys, evs = zip(*self.pending)
+        y = torch.cat(ys)
+        fields = {f.name: getattr(evs[0], f.name) for f in dataclasses.fields(evs[0])}
+        ev = dataclasses.replace(evs[0], **{k: torch.cat([getattr(e, k) for e in evs]) for k, v in fields.items()
+                                            if torch.is_tensor(v)})
+        rows = self._sample(learner, ev, y, np.array(ts))
+        samples = [{k: v[i] if k == "t" else v[i:i + 1] for k, v in rows.items()} for i in range(len(ts))]
         for sample in samples:
             self._append(sample)
         self.pending = []
