@@ -57,8 +57,12 @@ def same_apart_from_wall(a, b):
                                      "--set", "basis.train.lr=0.001", "--set", "basis.train.every=0.2",
                                      "--set", "critic.extrapolation.points=4", "--set", "critic.extrapolation.box=0.1",
                                      "--set", "critic.extrapolation.sampler=reference",
+                                     "--set", "critic.extrapolation.resample=true"],
+                                    # resampled points alone: samples evaluated at once, recorded in batches
+                                    ["--set", "solver.max_step=0.01", "--set", "critic.extrapolation.points=4",
+                                     "--set", "critic.extrapolation.box=0.1", "--set", "critic.extrapolation.sampler=reference",
                                      "--set", "critic.extrapolation.resample=true"]],
-                         ids=["rk4", "dopri5", "dopri5-dense", "trained-mlp-resampled-points"])
+                         ids=["rk4", "dopri5", "dopri5-dense", "trained-mlp-resampled-points", "resampled-points"])
 def test_sigterm_then_resume_equals_an_uninterrupted_run(tmp_path, solver):
     full = start(tmp_path, "full", *solver)
     assert full.wait(timeout=300) == 0, full.communicate()
