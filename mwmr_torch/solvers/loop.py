@@ -715,7 +715,12 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
 
     builds = [lambda: _package(loop, _example_args(f, loop, y), path, y,
                                _rows_dynamic(f, members, loop.dense, loop.unroll))]
-    job = _evaluation_job(f, loop.names, y, path) if evaluation and members is None else None
+    job = None
+    if evaluation and members is None:
+        try:
+            job = _evaluation_job(f, loop.names, y, path)
+        except Exception:  # noqa: BLE001 - an evaluate that fails here fails at the first sample, where it is told
+            job = None
     if job is not None and not job[0].exists() and not job[0].with_suffix(".failed").exists():
         _log.log(NOTICE, "compiling this problem's evaluation for its samples beside it (once per structure)")
         builds.append(job[3])
