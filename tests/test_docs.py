@@ -51,7 +51,7 @@ EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, c
          steploop.EvaluationProgram, steploop.EvaluationProgram.forward, steploop.CompiledEvaluation,
          steploop.CompiledEvaluation.__call__, ProductBasis, ProductBasis.closed_form_product, forward_tangents, Tableau, Tableau.tensors, events.EventFile, events.EventFile.write,
          events.EventFile.summary, events.ScalarEncoder, events.event_bytes, events.masked_crc32c, events.varint,
-         recorder.Recorder, recorder.Recorder.keep, recorder.Recorder.flush, tblog.sample_scalars, tblog.sample_tags,
+         recorder.Recorder, recorder.Recorder.keep, recorder.Recorder.flush, tblog.sample_scalars, tblog.sample_tags, tblog.histogram_proto,
          tblog.RunLogger.scalar_vector, bench.bench, bench.load_suite, bench.score_cell, bench.write_tables,
          bench.evaluation_points, sweep.read_spec, evaluation.optimal_scores, build.fitted_quadratic_weights, optimum.hjb_control,
          optimum.value_gradient, optimum.quadratic_state_cost, grid_centres, random_centres] + [getattr(controllers, n) for n in controllers.__all__] + [

@@ -102,3 +102,24 @@ def test_compare_sub_runs_have_the_layout_and_a_row_each(tmp_path):
         (metrics,) = texts(sub)["metrics/text_summary"]
         name = next(n for n in table if "".join(ch if ch.isalnum() else "_" for ch in n).strip("_") == sub.name)
         assert json.loads("\n".join(line[4:] for line in metrics.splitlines()))["ISE"] == table[name]["ISE"]
+
+
+def test_our_histograms_are_torchs_byte_for_byte():
+    """``histogram_proto`` writes out torch's ``make_histogram`` (NumPy's equal bins, trimmed);
+    checked on edge cases (constant, one value, values on the bin edges, integers, a huge
+    spread) and on random vectors of every scale."""
+    import numpy as np
+    from torch.utils.tensorboard.summary import make_histogram
+
+    from mwmr_torch.io.tblog import HISTOGRAM_BINS, histogram_proto
+
+    rng = np.random.default_rng(0)
+    cases = [np.full(51, 3.0), np.array([-1.0]), np.linspace(0, 1, 65), np.linspace(-2, 2, 129),
+             rng.integers(-5, 5, 51).astype(float), np.r_[np.zeros(50), 1e-300], rng.standard_cauchy(273)]
+    cases += [rng.normal(size=rng.integers(1, 300)) * 10 ** rng.uniform(-6, 6) for _ in range(300)]
+    cases += [np.round(c, 1) for c in cases[-50:]]
+    for c in cases:
+        assert histogram_proto(c, HISTOGRAM_BINS).SerializeToString() == \
+            make_histogram(c, HISTOGRAM_BINS).SerializeToString()
+    with pytest.raises(ValueError, match="not finite"):
+        histogram_proto(np.array([1.0, np.nan]), HISTOGRAM_BINS)

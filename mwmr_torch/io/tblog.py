@@ -10,8 +10,8 @@ import functools
 from pathlib import Path
 
 import numpy as np
-from tensorboard.compat.proto.summary_pb2 import Summary
-from torch.utils.tensorboard.summary import custom_scalars, histogram, text
+from tensorboard.compat.proto.summary_pb2 import HistogramProto, Summary
+from torch.utils.tensorboard.summary import custom_scalars, text
 from torch.utils.tensorboard.summary import hparams as hparams_summary
 
 from ..core.atomic import WriteError
@@ -164,7 +164,7 @@ class RunLogger:
             values: ``{tag: array}``.
         """
         for tag, v in values.items():
-            self._write(histogram(tag, np.asarray(v, dtype=np.float64), bins=HISTOGRAM_BINS), step)
+            self._write(Summary(value=[Summary.Value(tag=tag, histo=histogram_proto(v, HISTOGRAM_BINS))]), step)
 
     def flush(self) -> None:
         """Push what is buffered to the event file, so TensorBoard sees it now (no arguments)."""
@@ -223,6 +223,37 @@ def sample_scalars(sample: dict, member: int, tracking: bool) -> tuple[tuple, np
     tau, u = np.asarray(sample["tau"][b]), np.asarray(sample["u"][b])
     values = np.concatenate((np.asarray(head, dtype=np.float64), e, q, tau, u, Wc, Wa))
     return sample_tags(e.shape[0], k, tau.shape[0], u.shape[0], Wc.shape[0], points, optimal), values
+
+
+def histogram_proto(values, bins: int) -> HistogramProto:
+    """The histogram of ``values`` exactly as ``torch.utils.tensorboard.summary.histogram``
+    makes it (NumPy's ``histogram`` with ``bins`` equal bins, trimmed to the occupied buckets
+    with one empty bucket on the left), written out for a short vector: NumPy's general
+    histogram spent ~0.12 ms of Python per call, most of a sweep's logging (6,400 per 64 runs).
+
+    Args:
+        values: the vector (any shape; finite).
+        bins: the number of equal bins.
+    """
+    a = np.asarray(values, dtype=np.float64).reshape(-1)
+    if a.size == 0:
+        raise ValueError("The input has no element.")
+    lo, hi = a.min(), a.max()
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        raise ValueError(f"autodetected range of [{lo}, {hi}] is not finite")
+    first, last = (lo - 0.5, hi + 0.5) if lo == hi else (lo, hi)
+    edges = np.linspace(first, last, bins + 1)
+    # NumPy's uniform-bin indices, with its corrections within an ulp of the edges
+    idx = ((a - first) / (last - first) * bins).astype(np.intp)
+    idx[idx == bins] -= 1
+    idx[a < edges[idx]] -= 1
+    idx[(a >= edges[idx + 1]) & (idx != bins - 1)] += 1
+    counts = np.bincount(idx, minlength=bins)
+    occupied = np.flatnonzero(counts)
+    start, end = int(occupied[0]), int(occupied[-1]) + 1
+    counts = counts[start - 1:end] if start > 0 else np.concatenate(([0], counts[:end]))
+    return HistogramProto(min=lo, max=hi, num=a.size, sum=a.sum(),
+                          sum_squares=a.dot(a), bucket_limit=edges[start:end + 1].tolist(), bucket=counts.tolist())
 
 
 def log_sample(logger: RunLogger, t: float, sample: dict, tracking: bool, histograms: bool = False) -> None:
