@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import copy
 import difflib
+import functools
 import math
 import re
 from dataclasses import dataclass
@@ -405,6 +406,12 @@ def parse_yaml(text: str):
     return yaml.load(text, Loader=_Loader)
 
 
+@functools.lru_cache(maxsize=16)
+def _parsed(text: str):
+    """:func:`parse_yaml` of a file's text, once per text (a sweep loads its base once per member)."""
+    return parse_yaml(text)
+
+
 def load(path: str | Path, overrides: list[str] | None = None) -> dict:
     """Read a YAML config file, apply overrides and validate.
 
@@ -416,7 +423,7 @@ def load(path: str | Path, overrides: list[str] | None = None) -> dict:
     if not path.is_file():
         raise ConfigError("", f"config file not found: {path}")
     try:
-        user = parse_yaml(path.read_text()) or {}
+        user = copy.deepcopy(_parsed(path.read_text())) or {}
     except yaml.YAMLError as exc:
         raise ConfigError("", f"{path} is not valid YAML: {str(exc).splitlines()[0]}") from None
     if not isinstance(user, dict):
