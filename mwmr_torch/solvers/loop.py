@@ -570,8 +570,7 @@ def evaluation_for(solver, f: RHS, y: torch.Tensor, build: bool = True) -> Compi
         return None
     path, kind, fields, make = job
     budget = float(getattr(solver, "compile_budget", COMPILE_BUDGET))
-    failed = path.with_suffix(".failed")
-    if failed.exists() and not _retry_after_timeout(failed.read_text().strip(), budget):
+    if _standing_failure(path, budget) is not None:
         memory[key] = (f, None)  # told when it failed (this or an earlier run): not again per sample
         return None
     if not path.exists():
@@ -583,7 +582,6 @@ def evaluation_for(solver, f: RHS, y: torch.Tensor, build: bool = True) -> Compi
             _evaluation_failed(path, why, transient)
             memory[key] = (f, None)
             return None
-    failed.unlink(missing_ok=True)
     try:
         out = CompiledEvaluation(Package(path), loop, kind, fields)
     except Exception:  # noqa: BLE001 - a damaged package: eager (compiled again next run)
@@ -615,11 +613,7 @@ def _evaluation_failed(path: Path, why: str, transient: bool) -> None:
     cause may pass (a full disk)."""
     warnings.warn(f"compiling the samples' evaluation failed ({why}); evaluating them eagerly",
                   RuntimeWarning, stacklevel=3)
-    if not transient:
-        try:
-            path.with_suffix(".failed").write_text(why + "\n")
-        except OSError:
-            pass
+    _note_failure(path, why, transient)
 
 
 def member_step(compiled: CompiledLoop, f: nn.Module, blowup: float):
@@ -692,15 +686,12 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
         if build and not quiet:
             warnings.warn(f"{LAST_REASON[0]}; stepping eagerly", RuntimeWarning, stacklevel=3)
         return None
-    failed = path.with_suffix(".failed")  # a structure that cannot be compiled: say so once, not at every run
-    if failed.exists():
-        note = failed.read_text().strip()
-        if not _retry_after_timeout(note, budget):
-            LAST_REASON[0] = f"this structure did not compile before ({note})"
-            if not quiet:
-                warnings.warn(f"{LAST_REASON[0]}; stepping eagerly", RuntimeWarning, stacklevel=3)
-            return None
-        failed.unlink(missing_ok=True)  # it ran out of a smaller budget: try with this one
+    note = _standing_failure(path, budget)  # a structure that cannot be compiled: say so once, not at every run
+    if note is not None:
+        LAST_REASON[0] = f"this structure did not compile before ({note})"
+        if not quiet:
+            warnings.warn(f"{LAST_REASON[0]}; stepping eagerly", RuntimeWarning, stacklevel=3)
+        return None
     t0 = time.perf_counter()
     if path.exists():
         try:
@@ -721,7 +712,7 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
             job = _evaluation_job(f, loop.names, y, path)
         except Exception:  # noqa: BLE001 - an evaluate that fails here fails at the first sample, where it is told
             job = None
-    if job is not None and not job[0].exists() and not job[0].with_suffix(".failed").exists():
+    if job is not None and not job[0].exists() and _standing_failure(job[0], budget) is None:
         _log.log(NOTICE, "compiling this problem's evaluation for its samples beside it (once per structure)")
         builds.append(job[3])
     (why, transient), *extra = _compile_all(builds, budget)
@@ -736,11 +727,7 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
     if why is not None:
         LAST_REASON[0] = f"compiling the stepping loop failed ({why})"
         warnings.warn(f"{LAST_REASON[0]}; stepping eagerly", RuntimeWarning, stacklevel=3)
-        if not transient:  # a full disk, an interrupt may pass; the structure will not
-            try:
-                failed.write_text(why + "\n")
-            except OSError:
-                pass
+        _note_failure(path, why, transient)
         return None
     seconds = time.perf_counter() - t0
     _log.log(NOTICE, "compiled in %.0f s: %s", seconds, path.name)
@@ -766,6 +753,35 @@ def _package(program: nn.Module, args: tuple, path: Path, y: torch.Tensor, dynam
 LAST_REASON: list = [None]
 
 _TIMEOUT = "did not compile within "
+
+
+def _standing_failure(path: Path, budget: float) -> str | None:
+    """The ``.failed`` note beside the package ``path`` where it still stands, else None; a
+    note of a timeout under a smaller budget than ``budget`` is removed (this budget tries again).
+
+    Args:
+        path: the package.
+        budget: the compile budget of this try.
+    """
+    failed = path.with_suffix(".failed")
+    if not failed.exists():
+        return None
+    note = failed.read_text().strip()
+    if not _retry_after_timeout(note, budget):
+        return note
+    failed.unlink(missing_ok=True)
+    return None
+
+
+def _note_failure(path: Path, why: str, transient: bool) -> None:
+    """Keep ``why`` in a ``.failed`` note beside the package ``path``, unless the cause may pass
+    (``transient``: a full disk, an interrupt; the structure will not)."""
+    if transient:
+        return
+    try:
+        path.with_suffix(".failed").write_text(why + "\n")
+    except OSError:
+        pass
 
 
 def _retry_after_timeout(note: str, budget: float) -> bool:
