@@ -21,6 +21,11 @@ def _evaluate(learner: OnlineActorCritic, t, y: torch.Tensor, compiled=None):
         return compiled(learner, t, y) if compiled is not None else learner.evaluate(t, y)
 
 
+def _split(rows: dict, n: int) -> list[dict]:
+    """A sample of ``n`` rows (one per logging time) as ``n`` samples of one row each."""
+    return [{k: v[i] if k == "t" else v[i:i + 1] for k, v in rows.items()} for i in range(n)]
+
+
 class Recorder:
     """Samples of the closed loop at the logging times (batched, stored as numpy).
 
@@ -102,38 +107,31 @@ class Recorder:
         """
         if not self.pending:
             return []
-        if len(self.pending[0]) == 3:
-            return self._record_evaluated(learner)
-        ts, ys = zip(*self.pending)
-        samples = None
-        if self._rows_at_once:
-            y = torch.cat(ys)
-            t = torch.tensor(ts, dtype=y.dtype, device=y.device).unsqueeze(-1)
-            try:
-                rows = self._sample(learner, _evaluate(learner, t, y), y, np.array(ts))
-                samples = [{k: v[i] if k == "t" else v[i:i + 1] for k, v in rows.items()} for i in range(len(ts))]
-            except (TypeError, RuntimeError, ValueError, IndexError):  # a plugin that takes a float time only
-                self._rows_at_once = False
-        if samples is None:
-            samples = [self._sample(learner, _evaluate(learner, t, y), y, np.array(t)) for t, y in self.pending]
+        samples = self._evaluated(learner) if len(self.pending[0]) == 3 else self._evaluate_kept(learner)
         for sample in samples:
             self._append(sample)
         self.pending = []
         return samples
 
-    def _record_evaluated(self, learner: OnlineActorCritic) -> list[dict]:
-        """Record the kept evaluations (:meth:`add` with ``defer``) as rows of one batch."""
+    def _evaluate_kept(self, learner: OnlineActorCritic) -> list[dict]:
+        """The samples of the kept states (:meth:`keep`): one evaluation of all their rows."""
+        ts, ys = zip(*self.pending)
+        if self._rows_at_once:
+            y = torch.cat(ys)
+            t = torch.tensor(ts, dtype=y.dtype, device=y.device).unsqueeze(-1)
+            try:
+                return _split(self._sample(learner, _evaluate(learner, t, y), y, np.array(ts)), len(ts))
+            except (TypeError, RuntimeError, ValueError, IndexError):  # a plugin that takes a float time only
+                self._rows_at_once = False
+        return [self._sample(learner, _evaluate(learner, t, y), y, np.array(t)) for t, y in self.pending]
+
+    def _evaluated(self, learner: OnlineActorCritic) -> list[dict]:
+        """The samples of the kept evaluations (:meth:`add` with ``defer``), as rows of one batch."""
         ts, ys, evs = zip(*self.pending)
-        y = torch.cat(ys)
-        fields = {f.name: getattr(evs[0], f.name) for f in dataclasses.fields(evs[0])}
-        ev = dataclasses.replace(evs[0], **{k: torch.cat([getattr(e, k) for e in evs]) for k, v in fields.items()
-                                            if torch.is_tensor(v)})
-        rows = self._sample(learner, ev, y, np.array(ts))
-        samples = [{k: v[i] if k == "t" else v[i:i + 1] for k, v in rows.items()} for i in range(len(ts))]
-        for sample in samples:
-            self._append(sample)
-        self.pending = []
-        return samples
+        first = evs[0]
+        ev = dataclasses.replace(first, **{f.name: torch.cat([getattr(e, f.name) for e in evs])
+                                           for f in dataclasses.fields(first) if torch.is_tensor(getattr(first, f.name))})
+        return _split(self._sample(learner, ev, torch.cat(ys), np.array(ts)), len(ts))
 
     def _append(self, sample: dict) -> None:
         for k, v in sample.items():
