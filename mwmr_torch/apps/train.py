@@ -160,7 +160,8 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
     # mild run), where the right-hand side stays the same between them: a batch of one without
     # redrawn extrapolation points or a hidden-layer trainer; with redrawn points each is evaluated
     # at once and their conversion and logging are batched the same way
-    batched = problem.y0.shape[0] == 1 and trainer is None and not getattr(L.extrapolation, "resample", False)
+    changes_rhs = trainer is not None or getattr(L.extrapolation, "resample", False)
+    batched = problem.y0.shape[0] == 1 and not changes_rhs
     flushed_at = time.perf_counter()
 
     def log_recorded(samples):
@@ -236,7 +237,7 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
                     next_save += ck_every
 
             outcome = simulate(L, solver, state, times, on_sample, lead=L.slices["xr"].stop, blowup=cfg["solver"]["blowup"],
-                               start=start, changes_rhs=trainer is not None or (L.extrapolation is not None and L.extrapolation.resample),
+                               start=start, changes_rhs=changes_rhs,
                                after_sample=after_sample,
                                lands=landing_times(times, [cfg["probing"]["until"]], ck_every))
             state = outcome.state
