@@ -69,8 +69,8 @@ def dense_step(f):
 
 def low_rank_step(g, N: int):
     """The same step with Γ_i = α_iΓ₀ + Σ_m U_mᵀdiag(c_im d_m)U_m (α, c per row)."""
-    def weights(row, Us, ds, a, c):  # Σ_m over stages with a nonzero weight: one (B, R) diagonal
-        return torch.cat(Us, 1), torch.cat([w.unsqueeze(-1) * d for w, d in zip(row, ds)], 1)
+    def weights(coef, Us, ds):  # Σ_m c_m U_mᵀdiag(d_m)U_m as one U and one (B, R) diagonal
+        return torch.cat(Us, 1), torch.cat([w.unsqueeze(-1) * d for w, d in zip(coef, ds)], 1)
 
     def attempt(t, h, y, k1):
         B = y.shape[0]
@@ -80,14 +80,14 @@ def low_rank_step(g, N: int):
         for i in range(1, 8):
             row = _A[i] if i < 7 else _E
             al = (1 if i < 7 else 0) + h * sum(w * a[k] * alpha[k] for k, w in enumerate(row) if w)
-            ci = [h * row[m] + h * sum(row[k] * a[k] * c[k][m] for k in range(m + 1, len(row)) if row[k] and k < i)
-                  for m in range(min(i, 7))]
+            ci = [h * row[m] + h * sum(row[k] * a[k] * c[k][m] for k in range(m + 1, len(row)) if row[k])
+                  for m in range(len(row))]
             if i == 7:  # the error: Σ e_k K_k in the same form
-                U, d = weights(ci, Us, ds, a, c)
+                U, d = weights(ci, Us, ds)
                 Ge = al.reshape(-1, 1, 1) * G0 + (U.transpose(1, 2) * d.unsqueeze(1)) @ U
                 err = torch.cat((h * sum(e * r for e, r in zip(_E, rs) if e), Ge.reshape(B, -1)), -1)
                 return y_new, (rs[6], a[6], Us[6], ds[6]), norms(err, y, y_new)
-            U, d = weights(ci, Us, ds, a, c)
+            U, d = weights(ci, Us, ds)
             xi = x0 + h * sum(w * r for w, r in zip(row, rs) if w)
 
             def apply(s, al=al, U=U, d=d):
