@@ -151,15 +151,41 @@ def test_samples_evaluated_between_redraws_and_recorded_later_equal_samples_reco
         np.testing.assert_allclose(b[k], a[k], rtol=1e-12, atol=1e-13, err_msg=k)
 
 
+@pytest.mark.parametrize("config, sets", [("optimal_q1.yaml", ["critic.nu=0.5", "basis.times.degrees=[0]", "duration=1.0"]),
+                                          ("repro_rho_pos.yaml", [])])
+def test_a_sample_s_quantities_alone_equal_the_whole_evaluation_s(config, sets):
+    """``evaluate(rates=False)`` (what kept samples are evaluated with) gives every field of
+    the whole evaluation but ``dy``: with extrapolation points and a law with Γ and ν > 0
+    (m² = 1 + νσᵀΓσ), and the paper's learner with probing (each row at its own time)."""
+    p = build(load(CONFIGS / config, sets))
+    L = p.learner
+    gen = torch.Generator().manual_seed(3)
+    y = p.y0.repeat(3, 1) + 0.01 * torch.randn((3, p.y0.shape[1]), generator=gen, dtype=p.y0.dtype)
+    t = torch.tensor([[0.3], [1.1], [2.9]], dtype=y.dtype)
+    whole, alone = L.evaluate(t, y), L.evaluate(t, y, rates=False)
+    assert alone.dy is None and whole.dy is not None
+    if "critic.nu=0.5" in sets:
+        assert float(whole.m2.min()) > 1 + 1e-3 and whole.delta_points is not None
+    for k in ("z", "u_hat", "u", "tau", "delta", "sigma", "m2", "delta_points"):
+        if getattr(whole, k) is None:
+            assert getattr(alone, k) is None, k
+            continue
+        np.testing.assert_allclose(getattr(alone, k), getattr(whole, k), rtol=1e-13, atol=1e-14, err_msg=k)
+
+
 def test_a_float_only_time_falls_back_to_one_sample_at_a_time():
     cfg = load(CONFIGS / "repro_rho_pos.yaml")
     L = build(cfg).learner
     y0 = build(cfg).y0
-    evaluate = L.evaluate
 
-    def float_only(t, y):
-        return evaluate(float(t), y)  # a tensor of many times cannot become a float
-    L.evaluate = float_only
+    class FloatOnly(torch.nn.Module):  # a plugin's probing that takes a float time only
+        def __init__(self, inner):
+            super().__init__()
+            self.inner = inner
+
+        def forward(self, t):
+            return self.inner(float(t))  # a tensor of many times cannot become a float
+    L.probing = FloatOnly(L.probing)
     r = Recorder()
     for t in (0.1, 0.2, 0.3):
         r.keep(t, y0)

@@ -12,13 +12,16 @@ from ..learning.learner import OnlineActorCritic
 from .rundir import versions
 
 
-def _evaluate(learner: OnlineActorCritic, t, y: torch.Tensor, compiled=None):
+def _evaluate(learner: OnlineActorCritic, t, y: torch.Tensor, compiled=None, rates: bool = True):
     """The loop's quantities at a sample, drawing nothing from the run's random stream: a
     component that draws from torch's generator (random probing, a plugin) then sees the same
     draws whenever, and however many at once, samples are evaluated — and on resume.
-    ``compiled``: the run's :class:`~mwmr_torch.solvers.loop.CompiledEvaluation` (or None)."""
+    ``compiled``: the run's :class:`~mwmr_torch.solvers.loop.CompiledEvaluation` (or None);
+    ``rates=False``: the quantities alone (kept samples: half the evaluation)."""
     with torch.random.fork_rng(devices=[]):
-        return compiled(learner, t, y) if compiled is not None else learner.evaluate(t, y)
+        if compiled is not None:
+            return compiled(learner, t, y)
+        return learner.evaluate(t, y) if rates else learner.evaluate(t, y, rates=False)
 
 
 def _split(rows: dict, n: int) -> list[dict]:
@@ -120,10 +123,11 @@ class Recorder:
             y = torch.cat(ys)
             t = torch.tensor(ts, dtype=y.dtype, device=y.device).unsqueeze(-1)
             try:
-                return _split(self._sample(learner, _evaluate(learner, t, y), y, np.array(ts)), len(ts))
+                ev = _evaluate(learner, t, y, rates=False)
+                return _split(self._sample(learner, ev, y, np.array(ts)), len(ts))
             except (TypeError, RuntimeError, ValueError, IndexError):  # a plugin that takes a float time only
                 self._rows_at_once = False
-        return [self._sample(learner, _evaluate(learner, t, y), y, np.array(t)) for t, y in self.pending]
+        return [self._sample(learner, _evaluate(learner, t, y, rates=False), y, np.array(t)) for t, y in self.pending]
 
     def _evaluated(self, learner: OnlineActorCritic) -> list[dict]:
         """The samples of the kept evaluations (:meth:`add` with ``defer``), as rows of one batch."""

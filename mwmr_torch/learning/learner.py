@@ -95,8 +95,9 @@ class PointTerms:
         sigma: σ_k ``(B, K, N)``.
         delta: δ_k ``(B, K)``.
         D1Wa: D₁(z_k)Ŵa ``(B, K, N)``.
-        Gamma_sigma: Γσ_k ``(B, K, N)`` (None without Γ).
-        m2: the law's normalizer at the points ``(B, K)``.
+        Gamma_sigma: Γσ_k ``(B, K, N)`` (None without Γ, or where a sample's quantities
+            alone were asked for: ``learning_terms(..., at_points=False)``).
+        m2: the law's normalizer at the points ``(B, K)`` (None there too).
     """
 
     sigma: torch.Tensor
@@ -188,19 +189,25 @@ class OnlineActorCritic(nn.Module):
             return block.reshape(-1, N, N) if block.shape[-1] else None
         return block
 
-    def evaluate(self, t: float, y: torch.Tensor) -> Evaluation:
+    def evaluate(self, t: float, y: torch.Tensor, rates: bool = True) -> Evaluation:
         """The right-hand side with all its intermediates.
 
         Args:
             t: time (s).
             y: joint state ``(B, D)``.
+            rates: False: a sample's quantities only (``dy`` None; neither the laws nor Γσ at
+                the extrapolation points are evaluated: half of a kept batch's evaluation).
         """
         x, xr, Wc, Wa = (self.unpack(y, k) for k in ("x", "xr", "Wc", "Wa"))
         Gamma = self.unpack(y, "Gamma")
         z = self.task.z(x, xr)
         # the trajectory's point and the K extrapolation points [24] of each member in one batch:
         # one basis and model evaluation, and Γσ for all of them as one product (ΓS, S = [σ; σ_k])
-        tr = self.learning_terms(z, Wc, Wa, Gamma)
+        tr = self.learning_terms(z, Wc, Wa, Gamma, rates)
+        if not rates:
+            u = tr.u_hat + self.probing(t)
+            return Evaluation(z, tr.u_hat, u, u + tr.tau_ff, tr.delta, tr.sigma, tr.m2, None,
+                              None if tr.points is None else tr.points.delta)
         dWc, dGamma = self.critic.law(tr.sigma, tr.delta, Gamma, tr.Gamma_sigma, tr.m2)   # (29)
         dWa = self.actor.law(Wa, Wc, tr.D1Wa, tr.sigma, tr.m2)                          # (34)
         delta_points = None
@@ -223,8 +230,15 @@ class OnlineActorCritic(nn.Module):
         parts.append((tr.state_cost + self.cost.control_cost(u)).unsqueeze(-1))  # accumulated U along the run
         return Evaluation(z, tr.u_hat, u, tau, tr.delta, tr.sigma, tr.m2, torch.cat(parts, -1), delta_points)
 
+    @property
+    def redraws_points(self) -> bool:
+        """Whether the extrapolation points are redrawn at every logging time (then a sample
+        must be evaluated at once: its points change right after); no arguments."""
+        ex = self.extrapolation
+        return ex is not None and ex.resample and ex.sampler != "grid"
+
     def learning_terms(self, z: torch.Tensor, Wc: torch.Tensor, Wa: torch.Tensor,
-                       Gamma: torch.Tensor | None) -> "LearningTerms":
+                       Gamma: torch.Tensor | None, at_points: bool = True) -> "LearningTerms":
         """Everything the laws take, on the trajectory and (with extrapolation) at the K points
         of every member, computed as one batch of B·(1 + K) points.
 
@@ -233,6 +247,8 @@ class OnlineActorCritic(nn.Module):
             Wc: critic weights ``(B, N)``.
             Wa: actor weights ``(B, N)``.
             Gamma: Γ ``(B, N, N)`` or None.
+            at_points: Γσ and m² at the points too (False: on the trajectory only; the points'
+                ``Gamma_sigma`` and ``m2`` are None then).
         """
         B = z.shape[0]
         zz = z.unsqueeze(1)
@@ -241,14 +257,15 @@ class OnlineActorCritic(nn.Module):
         P = zz.shape[1]
         bt = self.bellman_terms(zz.reshape(B * P, -1), Wc.repeat_interleave(P, 0), Wa.repeat_interleave(P, 0), P)
         sigma = bt.sigma.reshape(B, P, -1)
-        Gamma_sigma = sigma @ Gamma.transpose(-1, -2) if Gamma is not None else None   # Γσ, all points at once
-        m2 = self.critic.law.normalizer(sigma, Gamma_sigma)
+        rows = sigma if at_points else sigma[:, :1]
+        Gamma_sigma = rows @ Gamma.transpose(-1, -2) if Gamma is not None else None   # Γσ, all points at once
+        m2 = self.critic.law.normalizer(rows, Gamma_sigma)
         delta, D1Wa = bt.delta.reshape(B, P), bt.D1Wa.reshape(B, P, -1)
         first = lambda v: v.reshape(B, P, *v.shape[1:])[:, 0]  # noqa: E731 - each member's trajectory row
         points = None
         if P > 1:
-            points = PointTerms(sigma[:, 1:], delta[:, 1:], D1Wa[:, 1:],
-                                Gamma_sigma[:, 1:] if Gamma_sigma is not None else None, m2[:, 1:])
+            gs, m2k = (Gamma_sigma[:, 1:] if Gamma_sigma is not None else None, m2[:, 1:]) if at_points else (None, None)
+            points = PointTerms(sigma[:, 1:], delta[:, 1:], D1Wa[:, 1:], gs, m2k)
         return LearningTerms(first(bt.u_hat), sigma[:, 0], delta[:, 0], D1Wa[:, 0],
                              Gamma_sigma[:, 0] if Gamma_sigma is not None else None, m2[:, 0],
                              first(bt.tau_ff), first(bt.state_cost), points)
