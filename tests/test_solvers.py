@@ -303,3 +303,25 @@ def test_a_member_non_finite_at_the_start_stops_instead_of_stepping_forever():
     st = solve(Dopri5(rtol=1e-6, atol=1e-8), Poisoned([1.0, -1.0]), torch.ones(2, 1, dtype=torch.float64), 1.0)
     assert list(st.stopped) == [1] and st.stopped[1][0] == 0.0 and "fell below the minimum" in st.stopped[1][1]
     torch.testing.assert_close(st.y[0], torch.exp(torch.tensor([-1.0], dtype=torch.float64)), rtol=1e-5, atol=0)
+
+
+@pytest.mark.parametrize("step_size", ["shared", "per_member"])
+def test_a_state_without_its_derivative_is_stepped_as_one_with_it(step_size):
+    """After a sample changed the right-hand side the engine drops the kept f(t, y)
+    (``state.f = None``); the next step evaluates it (counted) and steps exactly as if given."""
+    lam = [0.5, 3.0]
+    f = Decay(lam)
+    y0 = torch.tensor([[1.0, -2.0]] * 2, dtype=torch.float64)
+    runs = []
+    for drop in (False, True):
+        solver = Dopri5(rtol=1e-8, atol=1e-10, step_size=step_size)
+        st = solver.init(f, 0.0, y0)
+        st = solver.advance(f, st, 0.5)
+        n = st.stats.nfev
+        if drop:
+            st.f = None
+        st = solver.advance(f, st, 1.0)
+        runs.append((st.y, st.stats.nfev - n))
+    (y_kept, n_kept), (y_dropped, n_dropped) = runs
+    torch.testing.assert_close(y_dropped, y_kept, rtol=0, atol=0)
+    assert n_dropped == n_kept + (1 if step_size == "shared" else 2)  # f(t, y) once, for every row

@@ -160,7 +160,7 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
     # mild run), where the right-hand side stays the same between them: a batch of one without
     # redrawn extrapolation points or a hidden-layer trainer; with redrawn points each is evaluated
     # at once and their conversion and logging are batched the same way
-    changes_rhs = trainer is not None or getattr(L.extrapolation, "resample", False)
+    changes_rhs = trainer is not None or L.redraws_points
     batched = problem.y0.shape[0] == 1 and not changes_rhs
     flushed_at = time.perf_counter()
 

@@ -196,7 +196,7 @@ def _stop(out: Outcome, b: int, status: Status, t: float, reason: str, alive, la
         st.f[b] = 0
 
 
-def _sampled(out, i, t, sample, alive, last, rhs, resumable: bool = True, y=None) -> None:
+def _sampled(out, i, t, sample, alive, last, resumable: bool = True, y=None) -> None:
     """The sample at ``times[i]``: of the state itself, or of ``y`` (interpolated inside the
     last step, which the state keeps)."""
     on_sample, after_sample = sample
@@ -208,13 +208,13 @@ def _sampled(out, i, t, sample, alive, last, rhs, resumable: bool = True, y=None
         out.samples[b] += 1
     if changed and y is not st.y:
         raise RuntimeError("a sample taken from dense output changed the right-hand side: simulate it with changes_rhs")
-    if changed and st.f is not None:  # the right-hand side changed: the kept derivative is stale
-        st.f, st.stats.nfev = rhs(st.t, st.y), st.stats.nfev + 1
+    if changed:  # the right-hand side changed: the kept derivative is stale, the next step evaluates it
+        st.f = None
     if resumable:
         after_sample(i, out)
 
 
-def _samples_reached(out, i, times, sample, alive, last, rhs) -> int:
+def _samples_reached(out, i, times, sample, alive, last) -> int:
     """Take every sample from ``times[i]`` on that the last step reached (landed on, or passed:
     from its interpolant, all of them in one product); returns the index of the next one."""
     st = out.state
@@ -226,7 +226,7 @@ def _samples_reached(out, i, times, sample, alive, last, rhs) -> int:
     for n in range(i, j):
         # what a checkpoint after this sample keeps of the step: its samples still to take
         st.dense = KeptSamples(inside[n + 1 - i:], ys[n + 1 - i:]) if n + 1 - i < len(inside) else None
-        _sampled(out, n, times[n], sample, alive, last, rhs, y=None if times[n] == st.t else ys[n - i])
+        _sampled(out, n, times[n], sample, alive, last, y=None if times[n] == st.t else ys[n - i])
     return j
 
 
@@ -257,7 +257,7 @@ def _shared(f, solver, out, times, start, sample, alive, last, lead, blowup, lan
             for b in alive.nonzero().flatten().tolist():
                 _stop(out, b, Status.STEP_UNDERFLOW, exc.t, str(exc), alive, last)
             return
-        i = _samples_reached(out, i, times, sample, alive, last, rhs)
+        i = _samples_reached(out, i, times, sample, alive, last)
 
 
 _FLAG_STATUS = {2: Status.STEP_UNDERFLOW, 3: Status.NON_FINITE, 4: Status.BLOWUP}
@@ -266,14 +266,17 @@ _FLAG_STATUS = {2: Status.STEP_UNDERFLOW, 3: Status.NON_FINITE, 4: Status.BLOWUP
 def _looped(f, solver, loop, out, times, start, sample, alive, last, blowup, landing) -> None:
     """A batch of one through the compiled loop: one call and one host read per logging
     interval; the loop judges every accepted step itself. Where a sample changed the
-    right-hand side, its new derivative comes from the compiled evaluation if the run has one."""
+    right-hand side, the loop evaluates the new derivative at its next call where its body
+    can (:attr:`~mwmr_torch.solvers.loop.SteppingLoop.restarts`); else it comes from the
+    compiled evaluation if the run has one."""
     lead = loop.loop.lead
-
-    def rhs(t, y):
-        ev = evaluation_for(solver, f, y, build=False)
-        return ev(f, t, y).dy if ev is not None else f(t, y)
-    i = _samples_reached(out, start, times, sample, alive, last, rhs)  # a resumed run's samples inside its last step
+    i = _samples_reached(out, start, times, sample, alive, last)  # a resumed run's samples inside its last step
     while i < len(times):
+        st = out.state
+        if st.f is None and not loop.loop.restarts:
+            ev = evaluation_for(solver, f, st.y, build=False)
+            st.f = ev(f, st.t, st.y).dy if ev is not None else f(st.t, st.y)
+            st.stats.nfev += 1
         out.state, flag = loop.advance(f, out.state, times[landing[i]], blowup, times[i])
         if flag != 1:
             st, status = out.state, _FLAG_STATUS[flag]
@@ -281,7 +284,7 @@ def _looped(f, solver, loop, out, times, start, sample, alive, last, blowup, lan
                    else verdict(flag - 2, st.y[0], lead, blowup, st.t))
             _stop(out, 0, status, st.t, why, alive, last)
             return
-        i = _samples_reached(out, i, times, sample, alive, last, rhs)
+        i = _samples_reached(out, i, times, sample, alive, last)
 
 
 def _per_member(f, solver, out, times, start, sample, alive, last, guard, changes_rhs, step, most=None,
@@ -303,5 +306,5 @@ def _per_member(f, solver, out, times, start, sample, alive, last, guard, change
             if not bool(alive.any()):
                 return
             out.state.y = ys[j] if j < len(chunk) - 1 else ys[j].clone()
-            _sampled(out, c + j, t, sample, alive, last, f, resumable=j == len(chunk) - 1)
+            _sampled(out, c + j, t, sample, alive, last, resumable=j == len(chunk) - 1)
         c += len(chunk)

@@ -117,6 +117,15 @@ class SteppingLoop(nn.Module):
         self.dense = bool(dense)
 
     @property
+    def restarts(self) -> bool:
+        """Whether a call may start without f(t, y) (``s0`` = 0, after a sample changed the
+        right-hand side): the stage body evaluates it as its first stage, and a method that is
+        not first-same-as-last always does; the whole step takes it as given (evaluating it
+        there would add it to every iteration's graph, or a ``torch.cond``, which AOTInductor
+        refused here: "might be aliasing the input")."""
+        return not (self.unroll and self.tableau.fsal)
+
+    @property
     def stack(self) -> int:
         """Stages kept between iterations: all of them stage by stage, the first (FSAL) unrolled."""
         return 1 if self.unroll else self.tableau.stages
@@ -372,7 +381,8 @@ class CompiledLoop:
 
         Args:
             f: the right-hand side.
-            k: f(t, y) ``(n, D)``, or None for a method that evaluates it itself.
+            k: f(t, y) ``(n, D)``, or None where the loop evaluates it itself (a method that is
+                not first-same-as-last, or a loop that :attr:`SteppingLoop.restarts`).
             y: the states ``(n, D)``.
             blowup: the divergence bound.
             rows: the per-member tensors of the rows, or None.
@@ -383,13 +393,14 @@ class CompiledLoop:
         values = tuple(rows[n] if n in rows else d[key] for n, (d, key) in zip(self.loop.names, self._refs(f)))
         tab = self.loop.tableau
         K = torch.zeros(self.loop.stack, *y.shape, dtype=y.dtype, device=y.device)
-        if tab.fsal:
+        given = tab.fsal and k is not None
+        if given:
             K[0] = k
         if self._consts[0] != (blowup, y.dtype, y.device):
-            s0 = torch.tensor(1 if tab.fsal else 0, device=y.device)
+            s0 = (torch.tensor(0, device=y.device), torch.tensor(1, device=y.device))
             settings = torch.tensor((*self.settings, blowup), dtype=y.dtype, device=y.device)
             self._consts = ((blowup, y.dtype, y.device), s0, settings)
-        return (values, K, *self._consts[1:])
+        return (values, K, self._consts[1][int(given)], self._consts[2])
 
     def advance(self, f: nn.Module, state: SolverState, t_end: float, blowup: float,
                 t_cross: float | None = None) -> tuple[SolverState, int]:
@@ -399,7 +410,8 @@ class CompiledLoop:
 
         Args:
             f: the right-hand side (its current tensors are read at every call).
-            state: current state (``state.f`` holds f(t, y) for a first-same-as-last method).
+            state: current state (``state.f`` holds f(t, y) for a first-same-as-last method,
+                or None after a sample changed the right-hand side).
             t_end: the time to land on.
             blowup: the divergence bound.
             t_cross: the time to reach (a dense loop; None: ``t_end``).
@@ -413,6 +425,9 @@ class CompiledLoop:
         if tab.e is not None and float(state.dt) < self.settings[2]:  # as the eager step: refused before trying
             return state, UNDERFLOW
         dtype, dev = y.dtype, y.device
+        if state.f is None and not self.loop.restarts:  # not kept (a sample changed f), not evaluated in here
+            state.f = f(state.t, y)
+            state.stats.nfev += 1
         values, K, s, settings = self.inputs(f, state.f, y, blowup)
         t = torch.full((1, 1), state.t, dtype=dtype, device=dev)
         h = torch.full((1, 1), float(state.dt), dtype=dtype, device=dev)
