@@ -285,7 +285,7 @@ class Dopri5(Solver):
                 (:class:`~mwmr_torch.solvers.dense.DenseStep`).
         """
         t, y, k1 = state.t, state.y, state.f
-        if k1 is None:  # not kept: a sample changed the right-hand side (a compiled loop evaluates it itself)
+        if k1 is None:  # not kept: a sample changed the right-hand side since it was evaluated
             k1, state.f = (f(t, y),) * 2
             state.stats.nfev += 1
         dt = float(state.dt.min()) if isinstance(state.dt, torch.Tensor) else state.dt  # one step for all

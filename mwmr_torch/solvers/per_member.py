@@ -125,7 +125,7 @@ def advance_members(method, f: RHS, state: SolverState, times, keep: bool = Fals
         state.active = torch.ones(B, dtype=torch.bool, device=y.device)
     if state.member_nfev is None:
         state.member_nfev = torch.zeros(B, dtype=torch.long, device=y.device)
-    if k is None:  # not kept: a sample changed the right-hand side; each member's row evaluated once
+    if k is None:  # not kept: a sample changed the right-hand side since; each member's row evaluated once
         k = f(state.t, y)
         state.member_nfev += state.active.long()
         state.stats.nfev = int(state.member_nfev.sum())
