@@ -21,7 +21,7 @@ def _evaluate(learner: OnlineActorCritic, t, y: torch.Tensor, compiled=None, rat
     with torch.random.fork_rng(devices=[]):
         if compiled is not None:
             return compiled(learner, t, y)
-        return learner.evaluate(t, y) if rates else learner.evaluate(t, y, rates=False)
+        return learner.evaluate(t, y, rates=rates)
 
 
 def _split(rows: dict, n: int) -> list[dict]:

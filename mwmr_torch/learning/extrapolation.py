@@ -102,13 +102,19 @@ class Extrapolation(nn.Module):
             rows = torch.randint(self._orbit.shape[0], (self.K,), generator=g)
         return unit.to(self.half_widths), rows  # drawn on the CPU in float64: the same points on any device
 
+    @property
+    def redraws(self) -> bool:
+        """Whether :meth:`at_log_time` redraws the points (``resample``, any sampler but the
+        fixed grid); no arguments."""
+        return self.resample and self.sampler != "grid"
+
     def at_log_time(self, index: int) -> bool:
         """Redraw the points for logging index ``index`` when resampling; True if they changed.
 
         Args:
             index: the logging index.
         """
-        if not self.resample or self.sampler == "grid":
+        if not self.redraws:
             return False
         unit, rows = self.draw(index)
         self.unit.copy_(unit)

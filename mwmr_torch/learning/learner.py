@@ -234,8 +234,7 @@ class OnlineActorCritic(nn.Module):
     def redraws_points(self) -> bool:
         """Whether the extrapolation points are redrawn at every logging time (then a sample
         must be evaluated at once: its points change right after); no arguments."""
-        ex = self.extrapolation
-        return ex is not None and ex.resample and ex.sampler != "grid"
+        return self.extrapolation is not None and self.extrapolation.redraws
 
     def learning_terms(self, z: torch.Tensor, Wc: torch.Tensor, Wa: torch.Tensor,
                        Gamma: torch.Tensor | None, at_points: bool = True) -> "LearningTerms":
@@ -258,7 +257,7 @@ class OnlineActorCritic(nn.Module):
         bt = self.bellman_terms(zz.reshape(B * P, -1), Wc.repeat_interleave(P, 0), Wa.repeat_interleave(P, 0), P)
         sigma = bt.sigma.reshape(B, P, -1)
         rows = sigma if at_points else sigma[:, :1]
-        Gamma_sigma = rows @ Gamma.transpose(-1, -2) if Gamma is not None else None   # Γσ, all points at once
+        Gamma_sigma = rows @ Gamma.transpose(-1, -2) if Gamma is not None else None   # Γσ, all rows at once
         m2 = self.critic.law.normalizer(rows, Gamma_sigma)
         delta, D1Wa = bt.delta.reshape(B, P), bt.D1Wa.reshape(B, P, -1)
         first = lambda v: v.reshape(B, P, *v.shape[1:])[:, 0]  # noqa: E731 - each member's trajectory row
