@@ -421,3 +421,25 @@ def test_the_cli_says_once_why_a_run_steps_eagerly_and_the_summary_records_it(mo
     (run,) = (tmp_path / "runs").iterdir()
     summary = json.loads((run / "summary.json").read_text())
     assert (summary["loop"], summary["loop_body"], summary["loop_reason"]) == ("eager", None, why)
+
+
+def test_the_whole_step_loop_refuses_a_state_without_its_derivative():
+    """A whole-step loop takes K[0] as f(t, y): started without it (a sample changed the
+    right-hand side) it would step from zeros, so it says what is missing instead; the engine
+    hands it the compiled evaluation's f first (``_looped``)."""
+    from mwmr_torch import Dopri5
+    from mwmr_torch.solvers.base import SolverState
+    from mwmr_torch.solvers.loop import CompiledLoop, SteppingLoop
+
+    class Decay(torch.nn.Module):
+        def forward(self, t, y):
+            return -y
+
+    f, solver = Decay(), Dopri5()
+    y = torch.ones(1, 2, dtype=torch.float64)
+    for unroll, restarts in ((True, False), (False, True)):
+        assert SteppingLoop(f, solver.tableau, [], 2, solver.controller, unroll=unroll).restarts is restarts
+    loop = CompiledLoop(None, SteppingLoop(f, solver.tableau, [], 2, solver.controller, unroll=True),
+                        (1e-6, 1e-8, 1e-12), Path("unused.pt2"), False, 0.0)
+    with pytest.raises(ValueError, match="evaluate state.f first"):
+        loop.advance(f, SolverState(t=0.0, y=y, dt=0.1, f=None), 1.0, 1e6)

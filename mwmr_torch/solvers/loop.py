@@ -410,8 +410,9 @@ class CompiledLoop:
 
         Args:
             f: the right-hand side (its current tensors are read at every call).
-            state: current state (``state.f`` holds f(t, y) for a first-same-as-last method,
-                or None after a sample changed the right-hand side).
+            state: current state (``state.f`` holds f(t, y) for a first-same-as-last method;
+                None after a sample changed the right-hand side, where the loop
+                :attr:`~SteppingLoop.restarts`).
             t_end: the time to land on.
             blowup: the divergence bound.
             t_cross: the time to reach (a dense loop; None: ``t_end``).
@@ -425,9 +426,8 @@ class CompiledLoop:
         if tab.e is not None and float(state.dt) < self.settings[2]:  # as the eager step: refused before trying
             return state, UNDERFLOW
         dtype, dev = y.dtype, y.device
-        if state.f is None and not self.loop.restarts:  # not kept (a sample changed f), not evaluated in here
-            state.f = f(state.t, y)
-            state.stats.nfev += 1
+        if state.f is None and not self.loop.restarts:  # K[0] would be taken as f(t, y): a wrong step
+            raise ValueError("this loop (whole step, first-same-as-last) starts from f(t, y): evaluate state.f first")
         values, K, s, settings = self.inputs(f, state.f, y, blowup)
         t = torch.full((1, 1), state.t, dtype=dtype, device=dev)
         h = torch.full((1, 1), float(state.dt), dtype=dtype, device=dev)
