@@ -152,6 +152,33 @@ def test_the_loop_samples_as_the_eager_step(unroll):
     torch.testing.assert_close(looped, eager, rtol=1e-13, atol=1e-15)
 
 
+@pytest.mark.parametrize("path", ["eager", "stage", "step"])
+def test_a_sample_that_hands_back_the_new_derivative_steps_as_one_that_only_says_it_changed(path):
+    """A sample that changes the right-hand side may return f(t, y) under the new one (train's
+    evaluation of a sample with redrawn points is it): every path steps from it exactly as from
+    the derivative it would evaluate itself, and counts it the same (the last one too, which
+    the final state keeps: where the sample only says so, nothing evaluates it)."""
+    y0 = torch.tensor([[1.0, -0.5]], dtype=torch.float64)
+    times = TIMES[:60]
+    runs = []
+    for hands_back in (False, True):
+        f = Decay([0.2])
+        solver = dopri5(compile=False)
+        if path != "eager":
+            solver.compile = True
+            solver.__dict__["_loops"] = {(id(f), False): (f, EagerLoop(f, solver, path == "step", dense=False))}
+
+        def redraw(i, t, y):
+            f.lam.fill_(0.2 + 0.05 * (i % 7))  # a new right-hand side from this sample on
+            return f(t, y) if hands_back else True
+        runs.append(run(f, y0, times, None, solver=solver, changes_rhs=True, on_sample=redraw))
+    (said, s_out, _), (handed, h_out, _) = runs
+    assert h_out.state.stats.as_dict() == {**s_out.state.stats.as_dict(), "nfev": s_out.state.stats.nfev + 1}
+    assert s_out.state.f is None and h_out.state.f is not None
+    torch.testing.assert_close(handed, said, rtol=1e-14, atol=1e-16)
+    torch.testing.assert_close(h_out.state.y, s_out.state.y, rtol=1e-14, atol=1e-16)
+
+
 @pytest.mark.parametrize("through", ["eager", "loop"])
 def test_per_member_samples_are_each_member_alone(through):
     lam = [0.2, 3.0, 40.0]

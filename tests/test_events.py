@@ -136,7 +136,7 @@ def test_samples_evaluated_between_redraws_and_recorded_later_equal_samples_reco
     for i in range(5):
         t, y = 0.1 * i, y0 + 0.01 * torch.randn(y0.shape, generator=gen, dtype=y0.dtype)
         at_once.add(t, L, y)
-        assert later.add(t, L, y, defer=True) is None
+        torch.testing.assert_close(later.add(t, L, y, defer=True), L(t, y), rtol=1e-14, atol=0)  # the next step's f
         assert L.extrapolation.at_log_time(i + 1)  # the points change between samples
     assert len(later) == 5 and later.rows == {}
     with pytest.raises(RuntimeError, match="flush"):
@@ -149,6 +149,29 @@ def test_samples_evaluated_between_redraws_and_recorded_later_equal_samples_reco
     for k in a:
         assert a[k].shape == b[k].shape, k
         np.testing.assert_allclose(b[k], a[k], rtol=1e-12, atol=1e-13, err_msg=k)
+
+
+def test_a_sample_with_redrawn_points_is_taken_at_the_points_of_the_interval_it_begins(tmp_path):
+    """train redraws the points before it evaluates a sample, so that one evaluation is both
+    the sample and the derivative the next interval starts from: the last sample's Bellman error
+    over the points is the one at the points drawn for the interval after it (not those of the
+    interval it ends), and the checkpoint's derivative is f(t, y) at those points."""
+    from mwmr_torch.apps.train import train
+
+    cfg = load(CONFIGS / "vl2010_nonlinear_extrapolation.yaml",
+               ["critic.extrapolation.resample=true", "duration=0.5", "solver.compile=false"])
+    run = train(cfg, tmp_path, progress=False)
+    rows = np.load(run / "trajectory.npz")["delta_points_rms"][:, 0]
+    ck = torch.load(run / "checkpoint.pt", weights_only=True)
+    L = build(cfg).learner
+    n = len(rows) - 1  # logging times after t = 0: the last sample's index is n − 1, its interval's n
+    rms = {}
+    for index in (n - 1, n):
+        assert L.extrapolation.at_log_time(index)
+        rms[index] = float(L.evaluate(ck["t"], ck["y"]).delta_points.pow(2).mean(-1).sqrt()[0])
+    assert abs(rms[n] - rms[n - 1]) > 1e-6 * rms[n]  # the two draws tell apart
+    assert rows[-1] == pytest.approx(rms[n], rel=1e-12)
+    torch.testing.assert_close(ck["f"], L(ck["t"], ck["y"]), rtol=1e-13, atol=1e-15)
 
 
 @pytest.mark.parametrize("config, sets", [("optimal_q1.yaml", ["critic.nu=0.5", "basis.times.degrees=[0]", "duration=1.0"]),

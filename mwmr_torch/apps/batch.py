@@ -134,8 +134,9 @@ def simulate(cfgs: list[dict], dirs=None, work: str | Path | None = None) -> tup
     last = None  # the last point to resume from
 
     def on_sample(i, t, y, alive):
+        changed = resample_points(L, i + 1)  # first: a sample has the points of the interval it begins (as train's)
         recorder.add(t, L, y)
-        return resample_points(L, i + 1)
+        return changed
 
     def after_sample(i, out):
         nonlocal last, next_save, flushed

@@ -177,15 +177,18 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
         log_recorded(recorder.flush(L))
 
     def record(t, y):
+        """Record the sample at (t, y); returns f(t, y) where its evaluation gave it, else None."""
+        dy = None
         if batched:
             recorder.keep(t, y)
         elif trainer is None and y.shape[0] == 1:  # evaluated now (the points change next), recorded with others
-            recorder.add(t, L, y, evaluation_for(solver, L, y), defer=True)
+            dy = recorder.add(t, L, y, evaluation_for(solver, L, y), defer=True)
         else:  # one sample at a time: the basis itself changes
             log_recorded([recorder.add(t, L, y, evaluation_for(solver, L, y))])
-            return
+            return None
         if len(recorder.pending) >= FLUSH_SAMPLES or time.perf_counter() - flushed_at > FLUSH_SECONDS:
             flush()
+        return dy
 
     status, reason, t_diverged, io_error, saved_t = "completed", None, None, None, ck.state.t if ck else 0.0
 
@@ -215,8 +218,10 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
             saved_t, next_save = state.t, state.t + ck_every
 
             def on_sample(i, t, y, alive):
-                record(t, y)
+                # the points first: a sample is taken with the points of the interval it begins,
+                # and its evaluation is then the derivative that interval starts from
                 changed = resample_points(L, i + 1)
+                dy = record(t, y)
                 if trainer is not None:  # the slow time scale: hidden layers on δ²
                     trainer.observe(L.task.z(L.unpack(y, "x"), L.unpack(y, "xr")))
                     if trainer.due(t):
@@ -224,7 +229,7 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
                         logger.scalars(int(round(t * 1000)), {"basis/bellman_loss": loss})
                         changed = True
                 bar.update(t - bar.n)
-                return changed
+                return dy if changed and dy is not None else changed
 
             def after_sample(i, out):
                 nonlocal last_good, saved_t, next_save

@@ -37,8 +37,10 @@ WINDOW_BYTES = 256 * 2**20
 #: ``on_sample(i, t, y, alive) -> bool``: called at logging time ``times[i]`` with the batch's
 #: states ``(B, D)`` (diverged members hold their last good state) and the members still good
 #: ``(B,)``; returns True when it changed the right-hand side (new extrapolation points, new
-#: hidden layers), so that the kept derivative is recomputed.
-OnSample = Callable[[int, float, torch.Tensor, torch.Tensor], bool]
+#: hidden layers), so that the kept derivative is recomputed, or, where it evaluated the new
+#: right-hand side at ``y`` itself, that derivative f(t, y) ``(B, D)`` (the next step starts
+#: from it: one evaluation a sample instead of two; counted in ``nfev`` as the engine's own).
+OnSample = Callable[[int, float, torch.Tensor, torch.Tensor], "bool | torch.Tensor"]
 
 
 @dataclass
@@ -204,11 +206,18 @@ def _sampled(out, i, t, sample, alive, last, resumable: bool = True, y=None) -> 
     y = st.y if y is None else y
     changed = on_sample(i, t, y, alive)
     last.copy_(y)
-    for b in alive.nonzero().flatten().tolist():
-        out.samples[b] += 1
-    if changed and y is not st.y:
+    for b, good in enumerate(alive.tolist()):  # one host read (the members' indices took three ops)
+        out.samples[b] += good
+    fresh = torch.is_tensor(changed)
+    if (fresh or changed) and y is not st.y:
         raise RuntimeError("a sample taken from dense output changed the right-hand side: simulate it with changes_rhs")
-    if changed:  # the right-hand side changed: the kept derivative is stale, the next step evaluates it
+    if fresh:  # the sample evaluated the new right-hand side: its derivative is the next step's
+        st.f = changed
+        st.stats.nfev += 1
+        if st.member_nfev is not None:  # per member: each one's evaluation
+            st.member_nfev += alive.long()
+            st.stats.nfev = int(st.member_nfev.sum())
+    elif changed:  # the right-hand side changed: the kept derivative is stale, the next step evaluates it
         st.f = None
     if resumable:
         after_sample(i, out)

@@ -65,7 +65,8 @@ class Recorder:
         self.rows = {k: v[:n] for k, v in self.rows.items()}
 
     def add(self, t: float, learner: OnlineActorCritic, y: torch.Tensor, compiled=None, defer: bool = False):
-        """Evaluate the loop at (t, y) and keep the sample; returns it (None with ``defer``).
+        """Evaluate the loop at (t, y) and keep the sample; returns it, or with ``defer`` the
+        evaluation's derivative f(t, y) ``(B, D)`` (what the next step starts from).
 
         Args:
             t: time.
@@ -82,7 +83,7 @@ class Recorder:
             if self.pending and len(self.pending[0]) == 2:
                 raise RuntimeError("add(defer=True) with kept states still to evaluate: flush() first")
             self.pending.append((float(t), y.detach().clone(), dataclasses.replace(ev, dy=None)))
-            return None
+            return ev.dy
         sample = self._sample(learner, ev, y, np.array(t))
         self._append(sample)
         return sample
