@@ -64,6 +64,20 @@ def test_points_fixed_or_redrawn_per_logging_index():
     assert torch.equal(a, ex.unit)  # the same draw for the same index (resume-safe)
 
 
+def test_points_drawn_ahead_are_each_index_s_own_draw():
+    """at_log_time draws DRAWS_AHEAD indices at once: in order, across a block's end and after
+    a jump back (a resume), every index gets exactly its own draw (the orbit's rows too)."""
+    from mwmr_torch.learning.extrapolation import DRAWS_AHEAD
+
+    ex = build(load(CONFIGS / "optimal_q1.yaml", ["duration=2"])).learner.extrapolation
+    assert ex.sampler == "orbit" and ex.redraws
+    for index in [*range(1, DRAWS_AHEAD + 3), 5, 6, 3 * DRAWS_AHEAD]:
+        assert ex.at_log_time(index)
+        unit, rows = ex.draw(index)
+        assert torch.equal(ex.unit, unit) and torch.equal(ex.rows, rows), index
+        assert torch.equal(ex.orbit_states, ex.orbit[rows]), index
+
+
 def test_reference_sampler_moves_with_each_members_reference():
     cfg = load(CONFIGS / "paper_rho_pos.yaml", ["critic.extrapolation.points=5", "critic.extrapolation.sampler=reference",
                                                 "critic.extrapolation.box=0.1"])

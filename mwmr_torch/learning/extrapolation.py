@@ -38,6 +38,10 @@ import torch
 from torch import nn
 
 
+#: logging indices whose points :meth:`Extrapolation.at_log_time` draws at once
+DRAWS_AHEAD = 64
+
+
 class Extrapolation(nn.Module):
     """The sampled points and their gain.
 
@@ -74,6 +78,7 @@ class Extrapolation(nn.Module):
         # drawn rows (``orbit_states``) reach the right-hand side, so one compiled loop serves
         # every duration
         self._orbit = torch.as_tensor(orbit, dtype=torch.float64) if orbit is not None else None
+        self._ahead: dict[int, tuple] = {}  # draws made ahead (:meth:`at_log_time`), by logging index
         unit, rows = self.draw(0)
         self.register_buffer("unit", unit)
         self.register_buffer("rows", rows)
@@ -110,18 +115,27 @@ class Extrapolation(nn.Module):
 
     def at_log_time(self, index: int) -> bool:
         """Redraw the points for logging index ``index`` when resampling; True if they changed.
+        The draws of :data:`DRAWS_AHEAD` indices are made at once (each :meth:`draw`'s own): a
+        draw alone, between two calls of a compiled loop that leave the caches cold, cost ten
+        times what it does among others.
 
         Args:
             index: the logging index.
         """
         if not self.redraws:
             return False
-        unit, rows = self.draw(index)
+        if index not in self._ahead:
+            self._ahead = {i: self._drawn(i) for i in range(index, index + DRAWS_AHEAD)}
+        unit, rows, states = self._ahead.pop(index)
         self.unit.copy_(unit)
         if rows is not None:
             self.rows.copy_(rows)
-            self.orbit_states.copy_(self._orbit[rows])
+            self.orbit_states.copy_(states)
         return True
+
+    def _drawn(self, index: int) -> tuple:
+        unit, rows = self.draw(index)
+        return unit, rows, None if rows is None else self._orbit[rows]
 
     def points(self, z: torch.Tensor, error_dim: int) -> torch.Tensor:
         """The K points of every member, ``(B, K, n_z)``.
