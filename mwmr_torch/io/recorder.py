@@ -18,10 +18,28 @@ def _evaluate(learner: OnlineActorCritic, t, y: torch.Tensor, compiled=None, rat
     draws whenever, and however many at once, samples are evaluated — and on resume.
     ``compiled``: the run's :class:`~mwmr_torch.solvers.loop.CompiledEvaluation` (or None);
     ``rates=False``: the quantities alone (kept samples: half the evaluation)."""
-    with torch.random.fork_rng(devices=[]):
+    rng = torch.random.default_generator
+    kept = rng.get_state()  # fork_rng(devices=[]) without its checks, which cost 3× the copy
+    try:
         if compiled is not None:
             return compiled(learner, t, y)
         return learner.evaluate(t, y, rates=rates)
+    finally:
+        rng.set_state(kept)
+
+
+#: the blocks of the joint state that a sample records (not Γ: the bulk of the state)
+RECORDED = ("x", "xr", "Wc", "Wa", "J")
+
+
+def _parts(learner: OnlineActorCritic, y: torch.Tensor, copy: bool = False) -> dict[str, torch.Tensor]:
+    """The blocks of the joint state ``(B, D)`` that a sample records: views, or with ``copy``
+    views of one copy of them all (one op: a sample's small copies cost ~10 µs each cold)."""
+    if copy:
+        y = torch.cat([learner.unpack(y, k) for k in RECORDED], -1)
+        widths = [learner.slices[k].stop - learner.slices[k].start for k in RECORDED]
+        return dict(zip(RECORDED, y.split(widths, -1)))
+    return {k: learner.unpack(y, k) for k in RECORDED}
 
 
 def _split(rows: dict, n: int) -> list[dict]:
@@ -47,7 +65,7 @@ class Recorder:
     def __init__(self, rows: dict | None = None, optimum=None):
         self.optimum = optimum
         self.rows: dict[str, list] = {k: list(v) for k, v in (rows or {}).items()}
-        self.pending: list[tuple[float, torch.Tensor]] = []
+        self.pending: list[tuple] = []  # (t, y) kept states, or (t, recorded columns, evaluation)
         self._rows_at_once = True
 
     def __len__(self) -> int:
@@ -82,9 +100,10 @@ class Recorder:
         if defer:
             if self.pending and len(self.pending[0]) == 2:
                 raise RuntimeError("add(defer=True) with kept states still to evaluate: flush() first")
-            self.pending.append((float(t), y.detach().clone(), dataclasses.replace(ev, dy=None)))
+            # the state's own columns only (Γ, the bulk of it, is not recorded)
+            self.pending.append((float(t), _parts(learner, y.detach(), copy=True), dataclasses.replace(ev, dy=None)))
             return ev.dy
-        sample = self._sample(learner, ev, y, np.array(t))
+        sample = self._sample(learner, ev, _parts(learner, y), np.array(t))
         self._append(sample)
         return sample
 
@@ -125,30 +144,32 @@ class Recorder:
             t = torch.tensor(ts, dtype=y.dtype, device=y.device).unsqueeze(-1)
             try:
                 ev = _evaluate(learner, t, y, rates=False)
-                return _split(self._sample(learner, ev, y, np.array(ts)), len(ts))
+                return _split(self._sample(learner, ev, _parts(learner, y), np.array(ts)), len(ts))
             except (TypeError, RuntimeError, ValueError, IndexError):  # a plugin that takes a float time only
                 self._rows_at_once = False
-        return [self._sample(learner, _evaluate(learner, t, y, rates=False), y, np.array(t)) for t, y in self.pending]
+        return [self._sample(learner, _evaluate(learner, t, y, rates=False), _parts(learner, y), np.array(t))
+                for t, y in self.pending]
 
     def _evaluated(self, learner: OnlineActorCritic) -> list[dict]:
         """The samples of the kept evaluations (:meth:`add` with ``defer``), as rows of one batch."""
-        ts, ys, evs = zip(*self.pending)
+        ts, parts, evs = zip(*self.pending)
         first = evs[0]
         ev = dataclasses.replace(first, **{f.name: torch.cat([getattr(e, f.name) for e in evs])
                                            for f in dataclasses.fields(first) if torch.is_tensor(getattr(first, f.name))})
-        return _split(self._sample(learner, ev, torch.cat(ys), np.array(ts)), len(ts))
+        rows = {k: torch.cat([p[k] for p in parts]) for k in parts[0]}
+        return _split(self._sample(learner, ev, rows, np.array(ts)), len(ts))
 
     def _append(self, sample: dict) -> None:
         for k, v in sample.items():
             self.rows.setdefault(k, []).append(v)
 
-    def _sample(self, learner: OnlineActorCritic, ev, y: torch.Tensor, t: np.ndarray) -> dict:
-        x, xr = learner.unpack(y, "x"), learner.unpack(y, "xr")
+    def _sample(self, learner: OnlineActorCritic, ev, parts: dict, t: np.ndarray) -> dict:
+        x = parts["x"]
         sample = {
-            "t": t, "x": x, "xr": xr, "e": ev.z[:, : learner.task.error_dim],
+            "t": t, "x": x, "xr": parts["xr"], "e": ev.z[:, : learner.task.error_dim],
             "tau": ev.tau, "u": ev.u, "u_hat": ev.u_hat, "delta": ev.delta,
             "sigma_bar": ev.sigma / ev.m2.sqrt().unsqueeze(-1),
-            "Wc": learner.unpack(y, "Wc"), "Wa": learner.unpack(y, "Wa"), "J": learner.unpack(y, "J")[:, 0],
+            "Wc": parts["Wc"], "Wa": parts["Wa"], "J": parts["J"][:, 0],
         }
         if ev.delta_points is not None:  # RMS Bellman error over the extrapolation points
             sample["delta_points_rms"] = ev.delta_points.pow(2).mean(-1).sqrt()
