@@ -124,15 +124,18 @@ def test_batched_samples_equal_samples_evaluated_alone(config, probing):
         assert "delta_points_rms" in a
 
 
+def redrawing(seed: int):
+    """VL2010 with redrawn extrapolation points: its learner and start state, two recorders
+    with its optimum, and a generator for states near the start."""
+    p = build(load(CONFIGS / "vl2010_nonlinear_extrapolation.yaml", ["critic.extrapolation.resample=true"]))
+    return p.learner, p.y0, Recorder(optimum=p.optimum), Recorder(optimum=p.optimum), torch.Generator().manual_seed(seed)
+
+
 def test_samples_evaluated_between_redraws_and_recorded_later_equal_samples_recorded_at_once():
     """With redrawn points each sample is evaluated at once (its points change next); kept
     with ``defer`` and recorded at the next flush, every key equals the one recorded at once.
     The optimum's V̂ − V* comes along."""
-    cfg = load(CONFIGS / "vl2010_nonlinear_extrapolation.yaml", ["critic.extrapolation.resample=true"])
-    p = build(cfg)
-    L, y0 = p.learner, p.y0
-    gen = torch.Generator().manual_seed(1)
-    at_once, later = Recorder(optimum=p.optimum), Recorder(optimum=p.optimum)
+    L, y0, at_once, later, gen = redrawing(seed=1)
     for i in range(5):
         t, y = 0.1 * i, y0 + 0.01 * torch.randn(y0.shape, generator=gen, dtype=y0.dtype)
         at_once.add(t, L, y)
@@ -149,6 +152,30 @@ def test_samples_evaluated_between_redraws_and_recorded_later_equal_samples_reco
     for k in a:
         assert a[k].shape == b[k].shape, k
         np.testing.assert_allclose(b[k], a[k], rtol=1e-12, atol=1e-13, err_msg=k)
+
+
+def test_samples_whose_evaluation_comes_later_equal_samples_evaluated_at_once():
+    """expect() keeps a sample until the loop's next call hands its evaluation (fill); one
+    still waiting at flush is evaluated there; a second sample cannot be kept while one waits,
+    and an evaluation at another time (a resumed run's first call) fills nothing."""
+    L, y0, at_once, later, gen = redrawing(seed=2)
+    for i in range(4):
+        t, y = 0.1 * i, y0 + 0.01 * torch.randn(y0.shape, generator=gen, dtype=y0.dtype)
+        at_once.add(t, L, y)
+        later.expect(t, L, y)
+        if i < 3:  # the last one waits for its evaluation until the flush
+            with pytest.raises(RuntimeError, match="still waits"):
+                later.expect(t + 0.05, L, y)
+            assert not later.fill(t + 0.05, L.evaluate(t, y))
+            assert later.fill(t, L.evaluate(t, y))
+            assert not later.fill(t, L.evaluate(t, y))  # filled already
+        assert L.extrapolation.at_log_time(i + 1) if i < 3 else True
+    assert later.pending[-1].ev is None and len(later) == 4
+    later.flush(L)
+    a, b = at_once.arrays(), later.arrays()
+    assert a.keys() == b.keys() and "delta_points_rms" in a
+    for k in a:
+        np.testing.assert_allclose(b[k], a[k], rtol=1e-13, atol=1e-15, err_msg=k)
 
 
 def test_a_sample_with_redrawn_points_is_taken_at_the_points_of_the_interval_it_begins(tmp_path):

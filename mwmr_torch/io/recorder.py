@@ -47,12 +47,28 @@ def _split(rows: dict, n: int) -> list[dict]:
     return [{k: v[i] if k == "t" else v[i:i + 1] for k, v in rows.items()} for i in range(n)]
 
 
+@dataclasses.dataclass
+class Kept:
+    """A sample taken and not recorded yet: a state to evaluate in a batch of rows (``y``
+    alone: :meth:`Recorder.keep`), or the state's recorded blocks (``parts``) with the
+    evaluation (``ev``: :meth:`Recorder.add` with ``defer``) or, until it comes
+    (:meth:`Recorder.fill`), the state to evaluate it from (``y``: :meth:`Recorder.expect`)."""
+
+    t: float
+    y: torch.Tensor | None = None
+    parts: dict | None = None
+    ev: object = None
+
+
 class Recorder:
     """Samples of the closed loop at the logging times (batched, stored as numpy).
 
     A sample is evaluated at once (:meth:`add`), or its state is kept (:meth:`keep`) and many
     are evaluated later in one batch of rows (:meth:`flush`): one evaluation of 256 rows costs
     about what one of a single row does, and one per sample was the larger part of a mild run.
+    Where the right-hand side changes at every sample (redrawn points), each is evaluated
+    before the next (:meth:`add` with ``defer``, or by the compiled loop: :meth:`expect`, then
+    :meth:`fill`) and their conversion and recording are batched the same way.
 
     Where the problem has a known optimum, each sample also holds ``value_error`` V̂(z) − V*(x)
     ``(B,)`` and ``control_error`` û − u*(x) ``(B, m)`` at the state it was taken at.
@@ -65,7 +81,7 @@ class Recorder:
     def __init__(self, rows: dict | None = None, optimum=None):
         self.optimum = optimum
         self.rows: dict[str, list] = {k: list(v) for k, v in (rows or {}).items()}
-        self.pending: list[tuple] = []  # (t, y) kept states, or (t, recorded columns, evaluation)
+        self.pending: list[Kept] = []
         self._rows_at_once = True
 
     def __len__(self) -> int:
@@ -98,14 +114,47 @@ class Recorder:
         """
         ev = _evaluate(learner, t, y, compiled)
         if defer:
-            if self.pending and len(self.pending[0]) == 2:
-                raise RuntimeError("add(defer=True) with kept states still to evaluate: flush() first")
-            # the state's own columns only (Γ, the bulk of it, is not recorded)
-            self.pending.append((float(t), _parts(learner, y.detach(), copy=True), dataclasses.replace(ev, dy=None)))
+            self._kept_evaluation(Kept(float(t), parts=_parts(learner, y.detach(), copy=True),
+                                       ev=dataclasses.replace(ev, dy=None)))
             return ev.dy
         sample = self._sample(learner, ev, _parts(learner, y), np.array(t))
         self._append(sample)
         return sample
+
+    def expect(self, t: float, learner: OnlineActorCritic, y: torch.Tensor) -> None:
+        """Keep a sample whose evaluation comes later (:meth:`fill`: from the compiled loop's
+        next call, which evaluates its start); one still without it at :meth:`flush` is
+        evaluated there, which must come before the right-hand side changes again.
+
+        Args:
+            t: time.
+            learner: the closed loop.
+            y: joint state ``(1, D)`` (kept as it is until the evaluation comes: the engine
+                makes a new tensor for every state rather than writing into one).
+        """
+        if self.pending and self.pending[-1].ev is None:
+            raise RuntimeError(f"expect() at t = {t:g} while the sample at t = {self.pending[-1].t:g} still waits "
+                               "for its evaluation: fill() or flush() first")
+        self._kept_evaluation(Kept(float(t), y=y.detach(), parts=_parts(learner, y.detach(), copy=True)))
+
+    def fill(self, t: float, ev) -> bool:
+        """Give the sample kept at ``t`` (:meth:`expect`) its evaluation; returns whether one
+        waited for it (a resumed run's first call evaluates a sample recorded before).
+
+        Args:
+            t: the time of the evaluation.
+            ev: ``f.evaluate`` there (its ``dy`` not needed).
+        """
+        last = self.pending[-1] if self.pending else None
+        if last is None or last.ev is not None or last.t != float(t):
+            return False
+        last.ev, last.y = ev, None
+        return True
+
+    def _kept_evaluation(self, kept: Kept) -> None:
+        if self.pending and self.pending[0].parts is None:
+            raise RuntimeError("a sample kept with its evaluation while kept states wait: flush() first")
+        self.pending.append(kept)
 
     def keep(self, t: float, y: torch.Tensor) -> None:
         """Keep a state of a batch of one for a later evaluation (:meth:`flush`).
@@ -116,9 +165,9 @@ class Recorder:
         """
         if y.shape[0] != 1:
             raise ValueError(f"keep() takes the state of a batch of one, not {tuple(y.shape)}")
-        if self.pending and len(self.pending[0]) == 3:
+        if self.pending and self.pending[0].parts is not None:
             raise RuntimeError("keep() with evaluated samples still to record: flush() first")
-        self.pending.append((float(t), y.detach().clone()))
+        self.pending.append(Kept(float(t), y=y.detach().clone()))
 
     def flush(self, learner: OnlineActorCritic) -> list[dict]:
         """Evaluate the kept states in one batch of rows (each at its own time) and record their
@@ -126,11 +175,11 @@ class Recorder:
 
         Args:
             learner: the closed loop (its right-hand side must not have changed since the
-                states were kept).
+                states were kept, or since the one sample still waiting for its evaluation).
         """
         if not self.pending:
             return []
-        samples = self._evaluated(learner) if len(self.pending[0]) == 3 else self._evaluate_kept(learner)
+        samples = self._evaluate_kept(learner) if self.pending[0].parts is None else self._evaluated(learner)
         for sample in samples:
             self._append(sample)
         self.pending = []
@@ -138,7 +187,7 @@ class Recorder:
 
     def _evaluate_kept(self, learner: OnlineActorCritic) -> list[dict]:
         """The samples of the kept states (:meth:`keep`): one evaluation of all their rows."""
-        ts, ys = zip(*self.pending)
+        ts, ys = [k.t for k in self.pending], [k.y for k in self.pending]
         if self._rows_at_once:
             y = torch.cat(ys)
             t = torch.tensor(ts, dtype=y.dtype, device=y.device).unsqueeze(-1)
@@ -148,16 +197,23 @@ class Recorder:
             except (TypeError, RuntimeError, ValueError, IndexError):  # a plugin that takes a float time only
                 self._rows_at_once = False
         return [self._sample(learner, _evaluate(learner, t, y, rates=False), _parts(learner, y), np.array(t))
-                for t, y in self.pending]
+                for t, y in zip(ts, ys)]
 
     def _evaluated(self, learner: OnlineActorCritic) -> list[dict]:
-        """The samples of the kept evaluations (:meth:`add` with ``defer``), as rows of one batch."""
-        ts, parts, evs = zip(*self.pending)
-        first = evs[0]
-        ev = dataclasses.replace(first, **{f.name: torch.cat([getattr(e, f.name) for e in evs])
-                                           for f in dataclasses.fields(first) if torch.is_tensor(getattr(first, f.name))})
-        rows = {k: torch.cat([p[k] for p in parts]) for k in parts[0]}
-        return _split(self._sample(learner, ev, rows, np.array(ts)), len(ts))
+        """The samples of the kept evaluations (:meth:`add` with ``defer``, :meth:`expect`), as
+        rows of one batch; the last one still waiting for its evaluation is evaluated now."""
+        if any(k.ev is None for k in self.pending[:-1]):
+            raise RuntimeError("a kept sample other than the last still waits for its evaluation")
+        last = self.pending[-1]
+        if last.ev is None:
+            last.ev, last.y = _evaluate(learner, last.t, last.y, rates=False), None
+        evs = [k.ev for k in self.pending]
+        fields = [f.name for f in dataclasses.fields(evs[0])]
+        ev = dataclasses.replace(evs[0], **{  # the fields every one holds (an evaluation made here has no dy)
+            k: torch.cat([getattr(e, k) for e in evs]) if all(torch.is_tensor(getattr(e, k)) for e in evs) else None
+            for k in fields})
+        rows = {k: torch.cat([p.parts[k] for p in self.pending]) for k in self.pending[0].parts}
+        return _split(self._sample(learner, ev, rows, np.array([k.t for k in self.pending])), len(self.pending))
 
     def _append(self, sample: dict) -> None:
         for k, v in sample.items():
