@@ -6,13 +6,14 @@ bodies, per-member stepping eager and through the loop) gives the same samples; 
 end are landed, and samples that change the right-hand side always land."""
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
 import torch
 
 from mwmr_torch import Dopri5
-from mwmr_torch.engine.simulation import landing_times, log_times, simulate
+from mwmr_torch.engine.simulation import landing_times, log_times, loop_evaluates, simulate
 from mwmr_torch.solvers import loop as loop_mod
 from mwmr_torch.solvers.dense import DOPRI5_DENSE, DenseStep, KeptSamples
 from mwmr_torch.solvers.dopri5 import _B5
@@ -73,7 +74,7 @@ def dopri5(**kw) -> Dopri5:
     return s
 
 
-def run(f, y0, times, lands, solver=None, changes_rhs=False, on_sample=None):
+def run(f, y0, times, lands, solver=None, changes_rhs=False, on_sample=None, evaluated=None):
     """Samples ``(T, B, D)``, the outcome and the times each sample's state was a step's end."""
     solver = solver or dopri5(compile=False)
     rows, ends = [], []
@@ -85,7 +86,7 @@ def run(f, y0, times, lands, solver=None, changes_rhs=False, on_sample=None):
     with torch.no_grad():
         st = solver.init(f, 0.0, y0)
         out = simulate(f, solver, st, times, sample, lead=y0.shape[1], blowup=1e6, changes_rhs=changes_rhs,
-                       lands=lands, after_sample=lambda i, o: ends.append(times[i]))
+                       lands=lands, after_sample=lambda i, o: ends.append(times[i]), evaluated=evaluated)
     return torch.stack(rows), out, ends
 
 
@@ -133,9 +134,9 @@ def test_without_dense_output_or_with_samples_that_change_the_rhs_every_sample_l
 class EagerLoop(loop_mod.CompiledLoop):
     """The stepping loop's own logic run eagerly (its while loop as a Python loop)."""
 
-    def __init__(self, f, solver, unroll: bool, dense: bool = True):
+    def __init__(self, f, solver, unroll: bool, dense: bool = True, evaluates=None):
         names = rhs_tensors(f)[0]
-        lp = SteppingLoop(f, solver.tableau, names, 1, solver.controller, unroll=unroll, dense=dense)
+        lp = SteppingLoop(f, solver.tableau, names, 1, solver.controller, unroll=unroll, dense=dense, evaluates=evaluates)
         super().__init__(lp, lp, (solver.rtol, solver.atol, solver.min_step), None, False, 0.0)
 
 
@@ -177,6 +178,53 @@ def test_a_sample_that_hands_back_the_new_derivative_steps_as_one_that_only_says
     assert s_out.state.f is None and h_out.state.f is not None
     torch.testing.assert_close(handed, said, rtol=1e-14, atol=1e-16)
     torch.testing.assert_close(h_out.state.y, s_out.state.y, rtol=1e-14, atol=1e-16)
+
+
+@dataclasses.dataclass
+class DecayEvaluation:
+    dy: torch.Tensor | None
+    z: torch.Tensor  # a sample's quantity (here 2y)
+    absent: torch.Tensor | None = None
+
+
+class DecayWithEvaluate(Decay):
+    def evaluate(self, t, y):
+        return DecayEvaluation(dy=self(t, y), z=2 * y)
+
+
+def test_a_loop_that_evaluates_its_calls_start_hands_each_sample_its_quantities():
+    """simulate's ``evaluated``: the whole step evaluating ``f.evaluate`` at every call's start
+    (its first stage) steps exactly as the eager engine with each sample's derivative handed
+    back, and hands over the evaluation at every sample's time but the last (the loop's next
+    call starts there), the start state's first."""
+    y0 = torch.tensor([[1.0, -0.5]], dtype=torch.float64)
+    times = TIMES[:60]
+    runs, got = [], []
+    for path in ("eager", "loop"):
+        f = DecayWithEvaluate([0.2])
+        solver = dopri5(compile=False)
+        if path == "loop":
+            solver.compile = True
+            fields = loop_mod.evaluation_fields(f, y0)
+            assert fields == (DecayEvaluation, ("dy", "z"))
+            solver.__dict__["_loops"] = {(id(f), False): (f, EagerLoop(f, solver, True, dense=False, evaluates=fields))}
+            assert loop_evaluates(f, solver, y0, times, lead=2)
+
+        def redraw(i, t, y, f=f, path=path):
+            f.lam.fill_(0.2 + 0.05 * (i % 7))
+            return f(t, y) if path == "eager" else True
+        runs.append(run(f, y0, times, None, solver=solver, changes_rhs=True, on_sample=redraw,
+                        evaluated=(lambda t, ev: got.append((t, ev))) if path == "loop" else None))
+    (eager, e_out, _), (looped, l_out, _) = runs
+    torch.testing.assert_close(looped, eager, rtol=1e-14, atol=1e-16)
+    # the same count: the loop evaluates its first call's start again (the solver's init did) and
+    # nothing after the last sample (where one handed back is counted)
+    assert l_out.state.stats.as_dict() == e_out.state.stats.as_dict()
+    assert [t for t, _ in got] == [0.0, *times[:-1]]
+    for (t, ev), y in zip(got, [y0, *looped[:-1]]):
+        assert ev.dy is None and ev.absent is None
+        torch.testing.assert_close(ev.z, 2 * y, rtol=1e-15, atol=0)
+    assert not loop_evaluates(Decay([0.2]), dopri5(compile=False), y0, times, lead=2)  # nothing compiled: no
 
 
 @pytest.mark.parametrize("through", ["eager", "loop"])

@@ -381,7 +381,7 @@ def test_a_samples_evaluation_that_fails_to_compile_is_warned_noted_and_not_retr
     def solver_with_a_loop():
         q = problem()
         fake = types.SimpleNamespace(path=cache / "loops" / "stand-in.pt2", loop=types.SimpleNamespace(
-            names=rhs_tensors(q.learner)[0]))
+            names=rhs_tensors(q.learner)[0], evaluates=None))  # a loop that takes f(t, y) in
         q.solver.__dict__["_loops"] = {(id(q.learner), False): (q.learner, fake, None)}
         return q
     q = solver_with_a_loop()

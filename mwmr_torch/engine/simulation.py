@@ -101,7 +101,7 @@ def landing_times(times, breaks, every: float | None = None) -> list[float]:
 def simulate(f: RHS, solver: Solver, state: SolverState, times, on_sample: OnSample, *, lead: int,
              blowup: float, start: int = 0, changes_rhs: bool = False,
              after_sample: Callable[[int, "Outcome"], None] | None = None, prior: Outcome | None = None,
-             window: int | None = None, lands=None) -> Outcome:
+             window: int | None = None, lands=None, evaluated=None) -> Outcome:
     """Integrate from ``state`` through ``times[start:]``, sampling at each logging time.
 
     Args:
@@ -130,6 +130,12 @@ def simulate(f: RHS, solver: Solver, state: SolverState, times, on_sample: OnSam
         lands: the times to land on exactly (each one of ``times``; the last time always is);
             the others are sampled from dense output where it applies (the module). None: every
             logging time is landed on.
+        evaluated: ``evaluated(t, evaluation)`` for samples that change the right-hand side
+            at every logging time (``changes_rhs``, a batch of one): a compiled whole-step loop
+            then evaluates ``f.evaluate`` at every call's start itself (the first stage) and
+            hands it here (its ``dy`` None) — the quantities of the sample taken at ``t``
+            (the call's start: the last sample, or the start state), so that ``on_sample``
+            need not evaluate them. Whether it will: :func:`loop_evaluates`. None: never.
 
     Returns:
         The :class:`Outcome`. Exceptions of the callback (an interrupt) propagate.
@@ -149,16 +155,35 @@ def simulate(f: RHS, solver: Solver, state: SolverState, times, on_sample: OnSam
     members = member_tensors(f) if per_member else None
     loop = None if not times[start:] or (per_member and members is None) else \
         loop_for(solver, f, state.y, lead, times[-1], None if members is None else list(members), dense=dense,
-                 evaluation=changes_rhs)
+                 evaluation=changes_rhs, evaluates=changes_rhs and evaluated is not None)
     if per_member:
         step = member_step(loop, f, blowup) if loop is not None else None
         _per_member(f, solver, out, times, start, sample, alive, last, (lead, blowup), changes_rhs, step, window,
                     landing if dense else None)
     elif loop is not None:
-        _looped(f, solver, loop, out, times, start, sample, alive, last, blowup, landing)
+        _looped(f, solver, loop, out, times, start, sample, alive, last, blowup, landing, evaluated)
     else:
         _shared(f, solver, out, times, start, sample, alive, last, lead, blowup, landing, dense)
     return out
+
+
+def loop_evaluates(f: RHS, solver: Solver, y: torch.Tensor, times, *, lead: int) -> bool:
+    """Whether :func:`simulate` with ``changes_rhs`` and ``evaluated`` will step this batch
+    through a compiled loop that evaluates every call's start (then ``evaluated`` gets each
+    sample's quantities); asks :func:`~mwmr_torch.solvers.loop.loop_for` as simulate does (it
+    compiles the loop here where simulate would, and remembers it).
+
+    Args:
+        f: the right-hand side.
+        solver: its solver.
+        y: the state ``(B, D)``.
+        times: the logging times.
+        lead: as for :func:`simulate`.
+    """
+    if y.shape[0] != 1 or not times or getattr(solver, "per_member", lambda y: False)(y):
+        return False
+    loop = loop_for(solver, f, y, lead, times[-1], None, dense=False, evaluation=True, evaluates=True)
+    return loop is not None and loop.loop.evaluates is not None
 
 
 def _landing(times, lands, dense: bool, per_member: bool, y: torch.Tensor) -> list[int]:
@@ -272,12 +297,13 @@ def _shared(f, solver, out, times, start, sample, alive, last, lead, blowup, lan
 _FLAG_STATUS = {2: Status.STEP_UNDERFLOW, 3: Status.NON_FINITE, 4: Status.BLOWUP}
 
 
-def _looped(f, solver, loop, out, times, start, sample, alive, last, blowup, landing) -> None:
+def _looped(f, solver, loop, out, times, start, sample, alive, last, blowup, landing, evaluated=None) -> None:
     """A batch of one through the compiled loop: one call and one host read per logging
     interval; the loop judges every accepted step itself. Where a sample changed the
     right-hand side, the loop evaluates the new derivative at its next call where its body
-    can (:attr:`~mwmr_torch.solvers.loop.SteppingLoop.restarts`); else it comes from the
-    compiled evaluation if the run has one."""
+    can (:attr:`~mwmr_torch.solvers.loop.SteppingLoop.restarts`; a loop that evaluates every
+    call's start hands that evaluation to ``evaluated``); else it comes from the compiled
+    evaluation if the run has one."""
     lead = loop.loop.lead
     i = _samples_reached(out, start, times, sample, alive, last)  # a resumed run's samples inside its last step
     while i < len(times):
@@ -287,6 +313,10 @@ def _looped(f, solver, loop, out, times, start, sample, alive, last, blowup, lan
             st.f = ev(f, st.t, st.y).dy if ev is not None else f(st.t, st.y)
             st.stats.nfev += 1
         out.state, flag = loop.advance(f, out.state, times[landing[i]], blowup, times[i])
+        if loop.started is not None:
+            if evaluated is not None:
+                evaluated(*loop.started)
+            loop.started = None
         if flag != 1:
             st, status = out.state, _FLAG_STATUS[flag]
             why = (f"step size {st.dt:.3g} fell below the minimum at t = {st.t:.6g}" if flag == 2

@@ -104,10 +104,18 @@ class SteppingLoop(nn.Module):
             once an accepted step reaches its ``t_cross`` (it lands on ``t_end`` only), and
             the loop also returns each row's last accepted step (:meth:`last_steps`: its start,
             size, state and stages) to interpolate in (:class:`~mwmr_torch.solvers.dense.DenseStep`).
+        evaluates: ``(kind, fields)`` (:func:`evaluation_fields`): the dataclass
+            ``f.evaluate(t, y)`` returns and its fields (``dy`` among them) to evaluate at
+            the start of every call, the whole step of a first-same-as-last method only: its
+            ``dy`` is the first stage, the others are returned after the loop's outputs (a
+            sample's quantities where every sample changes the right-hand side, as redrawn
+            points do: the sample and the derivative to go on from in the loop's own call).
+            None: f(t, y) comes in as ``K[0]``.
     """
 
     def __init__(self, f: nn.Module, tableau: Tableau, names: list[str], lead: int, controller=None,
-                 max_iterations: int = 1_000_000, unroll: bool = False, dense: bool = False):
+                 max_iterations: int = 1_000_000, unroll: bool = False, dense: bool = False,
+                 evaluates: tuple[type, tuple] | None = None):
         super().__init__()
         self._f = [f]  # not a submodule: its tensors come in as inputs
         self.tableau, self.names, self.lead = tableau, list(names), int(lead)
@@ -115,15 +123,37 @@ class SteppingLoop(nn.Module):
         if dense and tableau.dense is None:
             raise ValueError(f"{tableau.name} has no dense output")
         self.dense = bool(dense)
+        self.kind, self.evaluates = (evaluates[0], tuple(evaluates[1])) if evaluates else (None, None)
+        if self.evaluates is not None and not (self.unroll and tableau.fsal and not self.dense and "dy" in self.evaluates):
+            raise ValueError("evaluates: the whole step of a first-same-as-last method without dense output, "
+                             "and the fields must hold dy")
+        self._evaluate = [_Evaluate(f, self.evaluates)] if self.evaluates else []
+
+    def evaluation(self, values) -> object:
+        """The :attr:`returned` fields of a call as the dataclass ``f.evaluate`` returns (the
+        others None).
+
+        Args:
+            values: the call's last outputs, in the order of :attr:`returned`.
+        """
+        absent = {fl.name: None for fl in dataclasses.fields(self.kind) if fl.name not in self.returned}
+        return self.kind(**dict(zip(self.returned, values)), **absent)
+
+    @property
+    def returned(self) -> tuple:
+        """The fields of ``f.evaluate`` a call returns after the loop's outputs (``evaluates``
+        but ``dy``); empty without ``evaluates``."""
+        return tuple(k for k in self.evaluates if k != "dy") if self.evaluates else ()
 
     @property
     def restarts(self) -> bool:
         """Whether a call may start without f(t, y) (``s0`` = 0, after a sample changed the
         right-hand side): the stage body evaluates it as its first stage, and a method that is
-        not first-same-as-last always does; the whole step takes it as given (evaluating it
-        there would add it to every iteration's graph, or a ``torch.cond``, which AOTInductor
-        refused here: "might be aliasing the input")."""
-        return not (self.unroll and self.tableau.fsal)
+        not first-same-as-last always does, and so does a loop that :attr:`evaluates` at every
+        call's start; the whole step otherwise takes it as given (evaluating it only when
+        missing would add it to every iteration's graph, or a ``torch.cond``, which
+        AOTInductor refused here: "might be aliasing the input")."""
+        return self.evaluates is not None or not (self.unroll and self.tableau.fsal)
 
     @property
     def stack(self) -> int:
@@ -152,11 +182,13 @@ class SteppingLoop(nn.Module):
 
         Returns:
             ``(t, h, y, K, stage, rej, counts, flags (n,), iterations)``: the same quantities
-            after the loop, the row flags (:data:`LANDED`, with :attr:`dense` also a row
+            after the loop (with :attr:`evaluates`, ``K`` in is not read), the row flags (:data:`LANDED`, with :attr:`dense` also a row
             past its ``t_cross``; :data:`UNDERFLOW`, :data:`NON_FINITE`, :data:`BLOWUP`; 0
             still going) and the right-hand sides evaluated; with :attr:`dense` followed by
             the last accepted step of each row, as it came in (:meth:`last_steps` reads them:
-            stage by stage, a row that stops past ``t_cross`` keeps that step's stages in ``K``).
+            stage by stage, a row that stops past ``t_cross`` keeps that step's stages in ``K``);
+            with :attr:`evaluates`, followed by the :attr:`returned` fields at the call's start
+            (the iterations count that evaluation).
         """
         f, tab, names = self._f[0], self.tableau, self.names
         A, b, c, e = tab.tensors(y.dtype, y.device)
@@ -252,8 +284,15 @@ class SteppingLoop(nn.Module):
 
         flags = torch.zeros(t.shape[0], dtype=torch.long, device=y.device)
         it = torch.zeros((), dtype=torch.long, device=y.device)
-        return while_loop_op(cond, whole_step if self.unroll else body,
-                             (t, h, y, K, s0, rej, counts, flags, it, *carried), (*tensors, settings))
+        fields = ()
+        if self.evaluates is not None:  # (t, y)'s evaluation: the first stage, and a sample's quantities
+            got = dict(zip(self.evaluates, functional_call(
+                self._evaluate[0], {f"f.{n}": v for n, v in zip(names, tensors)}, (t, y))))
+            K, it = got["dy"].unsqueeze(0), it + 1
+            fields = tuple(got[k] for k in self.returned)
+        out = while_loop_op(cond, whole_step if self.unroll else body,
+                            (t, h, y, K, s0, rej, counts, flags, it, *carried), (*tensors, settings))
+        return (*out, *fields)
 
     def no_step(self, y: torch.Tensor) -> tuple:
         """The carried last step of a dense loop before any step (zeros), for rows like ``y``.
@@ -306,7 +345,7 @@ def structure_key(f: nn.Module, loop: SteppingLoop, y: torch.Tensor, members: tu
     rows = "any" if members is not None else y.shape[0]
     members = tuple(members or ())
     add(torch.__version__, __version__, sys.version_info[:2], loop.tableau, loop.lead, loop.max_iterations,
-        loop.unroll, loop.dense, rows, members, y.shape[1], str(y.dtype), str(y.device))
+        loop.unroll, loop.dense, loop.evaluates, rows, members, y.shape[1], str(y.dtype), str(y.device))
     if loop.controller is not None:
         add(sorted((k, v) for k, v in vars(loop.controller).items() if not k.startswith("_")))
     files = {Path(__file__).resolve().parent.parent}  # this package's sources
@@ -358,6 +397,9 @@ class CompiledLoop:
     def __init__(self, run, loop: SteppingLoop, settings: tuple, path: Path, compiled_now: bool, seconds: float):
         self.run, self.loop, self.settings, self.path = run, loop, tuple(float(v) for v in settings), path
         self.compiled_now, self.seconds = compiled_now, seconds
+        #: with :attr:`SteppingLoop.evaluates`: ``(t, evaluation)``, ``f.evaluate`` at the start
+        #: of the last :meth:`advance` (its ``dy`` None: it became the first stage)
+        self.started: tuple | None = None
         self._refs_of = (None, [])  # (the right-hand side, where its tensors live): see _refs
         self._consts = (None, None, None)  # ((blowup, dtype, device), stage-0 tensor, settings tensor)
 
@@ -428,7 +470,7 @@ class CompiledLoop:
         dtype, dev = y.dtype, y.device
         if state.f is None and not self.loop.restarts:  # K[0] would be taken as f(t, y): a wrong step
             raise ValueError("this loop (whole step, first-same-as-last) starts from f(t, y): evaluate state.f first")
-        values, K, s, settings = self.inputs(f, state.f, y, blowup)
+        values, K, s, settings = self.inputs(f, None if self.loop.evaluates else state.f, y, blowup)
         t = torch.full((1, 1), state.t, dtype=dtype, device=dev)
         h = torch.full((1, 1), float(state.dt), dtype=dtype, device=dev)
         rej = torch.zeros(1, 1, dtype=torch.bool, device=dev)
@@ -437,10 +479,16 @@ class CompiledLoop:
         if self.loop.dense:
             step = (torch.full((1, 1), t_end if t_cross is None else t_cross, dtype=dtype, device=dev),
                     *self.loop.no_step(y))
+        fields, first = self.loop.returned, True
         while True:
             counts = torch.zeros(1, 2, dtype=torch.long, device=dev)
             t, h, y, K, s, rej, counts, flags, it, *got = self.run(values, t, h, y, K, s, rej, counts, t_end_, settings,
                                                                      *step)
+            if fields:  # the call's start evaluated: its quantities (a call past the cap starts elsewhere)
+                if first:
+                    self.started = (state.t, self.loop.evaluation(got[len(got) - len(fields):]))
+                got = got[:len(got) - len(fields)]
+            first = False
             step = (step[0], *got) if got else ()
             flag, n_it, acc, rejc = torch.cat((flags, it.view(1), counts.view(-1))).tolist()  # one host read a call
             state.stats.nfev += n_it
@@ -576,8 +624,8 @@ def evaluation_for(solver, f: RHS, y: torch.Tensor, build: bool = True) -> Compi
     if key in memory and memory[key][0] is f:
         return memory[key][1]
     got = memory.get((id(f), False))
-    if got is None or got[0] is not f or got[1] is None or y.shape[0] != 1:
-        return None
+    if got is None or got[0] is not f or got[1] is None or y.shape[0] != 1 or got[1].loop.evaluates:
+        return None  # (a loop that evaluates its calls' starts hands the samples their quantities itself)
     loop = got[1]
     job = _evaluation_job(f, loop.loop.names, y, loop.path)
     if job is None:
@@ -610,17 +658,31 @@ def _evaluation_job(f: RHS, names: list[str], y: torch.Tensor, loop_path: Path):
     """``(path, kind, fields, build)`` of the samples' evaluation package of the loop at
     ``loop_path`` (``build()`` compiles it into ``path``), or None where ``f`` has no
     ``evaluate`` returning a dataclass or ``y`` is not a batch of one."""
+    got = evaluation_fields(f, y)
+    if got is None:
+        return None
+    kind, fields = got
+    path = loop_path.with_name(loop_path.stem + "-evaluate.pt2")
+    program = EvaluationProgram(f, names, fields)
+    args = (tuple(v.clone() for v in rhs_tensors(f)[1]), torch.zeros(1, 1, dtype=y.dtype, device=y.device), y.clone())
+    return path, kind, fields, lambda: _package(program, args, path, y)
+
+
+def evaluation_fields(f: RHS, y: torch.Tensor) -> tuple[type, tuple] | None:
+    """``(kind, fields)``: the dataclass ``f.evaluate(t, y)`` returns and its fields that hold
+    tensors (for a batch of one), or None where ``f`` has no such ``evaluate``.
+
+    Args:
+        f: the right-hand side.
+        y: the state ``(1, D)``.
+    """
     if not hasattr(f, "evaluate") or y.shape[0] != 1:
         return None
     with torch.no_grad():
         ev = f.evaluate(torch.zeros(1, 1, dtype=y.dtype, device=y.device), y)
     if not dataclasses.is_dataclass(ev):
         return None
-    fields = tuple(fl.name for fl in dataclasses.fields(ev) if torch.is_tensor(getattr(ev, fl.name)))
-    path = loop_path.with_name(loop_path.stem + "-evaluate.pt2")
-    program = EvaluationProgram(f, names, fields)
-    args = (tuple(v.clone() for v in rhs_tensors(f)[1]), torch.zeros(1, 1, dtype=y.dtype, device=y.device), y.clone())
-    return path, type(ev), fields, lambda: _package(program, args, path, y)
+    return type(ev), tuple(fl.name for fl in dataclasses.fields(ev) if torch.is_tensor(getattr(ev, fl.name)))
 
 
 def _evaluation_failed(path: Path, why: str, transient: bool) -> None:
@@ -694,7 +756,8 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
         LAST_REASON[0] = "the right-hand side is not an nn.Module"
         return None
     try:
-        kind = ("rows-" if members is not None else "") + ("dense-" if loop.dense else "")
+        kind = ("rows-" if members is not None else "") + ("dense-" if loop.dense else "") + \
+            ("evaluating-" if loop.evaluates else "")
         path = cache_dir() / f"{loop.tableau.name}-{kind}{structure_key(f, loop, y, members)}.pt2"
     except Exception as exc:  # noqa: BLE001 - a plugin whose source cannot be read: no cache, no compile
         LAST_REASON[0] = f"cannot key the compiled loop ({type(exc).__name__}: {exc})"
@@ -887,7 +950,7 @@ def _compile_all(builds: list, budget: float) -> list[tuple[str | None, bool]]:
 
 def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
              members: list[str] | None = None, dense: bool = False,
-             evaluation: bool = False) -> CompiledLoop | None:
+             evaluation: bool = False, evaluates: bool = False) -> CompiledLoop | None:
     """The compiled stepping loop of ``solver`` for a batch of one (or, with ``members``, for
     any number of rows of a per-member batch), or None (then the engine
     steps eagerly): with ``solver.compile`` True always (compiled now if it is not cached; a
@@ -911,6 +974,10 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
         dense: the loop that samples from dense output (``SteppingLoop(dense=True)``).
         evaluation: the run's samples will need the compiled evaluation (:func:`evaluation_for`):
             where the loop is compiled now, it is compiled alongside.
+        evaluates: a whole-step loop (of a first-same-as-last method, a batch of one) that
+            evaluates ``f.evaluate`` at every call's start and returns its fields
+            (:attr:`SteppingLoop.evaluates`; :attr:`CompiledLoop.started`), for samples that
+            change the right-hand side at every one: then no evaluation is compiled beside it.
     """
     mode, tab, body = solver.compile, solver.tableau, getattr(solver, "loop", "auto")
     memory = solver.__dict__.setdefault("_loops", {})
@@ -936,11 +1003,17 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
     rows = None if members is None else tuple(members)
     budget = float(getattr(solver, "compile_budget", COMPILE_BUDGET))
 
+    fields = None
+    if evaluates and members is None and tab.fsal and not dense:
+        got = evaluation_fields(f, y)
+        fields = got if got is not None and "dy" in got[1] else None
+
     def compiled(unroll: bool, build: bool):
-        loop = SteppingLoop(f, tab, names, lead, solver.controller if adaptive else None, unroll=unroll, dense=dense)
+        loop = SteppingLoop(f, tab, names, lead, solver.controller if adaptive else None, unroll=unroll, dense=dense,
+                            evaluates=fields if unroll else None)
         # a look into the cache is quiet (a `.failed` note is told by the try to build, once)
         return compiled_loop(f, loop, y, settings, build, rows, quiet=not build, budget=budget,
-                             evaluation=evaluation)
+                             evaluation=evaluation and loop.evaluates is None)
     build = mode is True or work >= AUTO_COMPILE_AFTER
     reason = None
     if body == "auto":
