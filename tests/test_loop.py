@@ -314,25 +314,30 @@ def test_the_fixed_step_methods_compile_and_equal_the_eager_engine(tmp_path, mon
     torch.testing.assert_close(looped.state.y, eager.state.y, rtol=1e-11, atol=1e-13)
 
 
-def test_samples_that_change_the_right_hand_side_come_from_the_compiled_evaluation(cache, tmp_path):
+@pytest.mark.parametrize("body", ["step", pytest.param("stage", marks=pytest.mark.slow)])
+def test_samples_that_change_the_right_hand_side_are_one_compiled_evaluation_each(cache, tmp_path, body):
     """Redrawn extrapolation points change the right-hand side at every sample: the sample and
-    the derivative to go on from are one call of the compiled evaluation, equal to the eager run."""
+    the derivative to go on from are one evaluation, equal to the eager run's — the whole step
+    evaluates each call's start itself (no package of its own for the samples), the stage body
+    takes them from one call of the compiled evaluation."""
     import json
 
     import numpy as np
 
     from mwmr_torch.apps.train import train
 
-    sets = ["critic.extrapolation.resample=true", "critic.extrapolation.points=8", "duration=2"]
-    runs = {}
+    sets = ["critic.extrapolation.resample=true", "critic.extrapolation.points=8", "duration=2", f"solver.loop={body}"]
+    runs, before = {}, set(cache.glob("loops/*.pt2"))
     for mode in ("true", "false"):
         cfg = load(CONFIGS / "vl2010_nonlinear_extrapolation.yaml", sets + [f"solver.compile={mode}"])
         run_dir = train(cfg, tmp_path / mode, progress=False)
         runs[mode] = (json.loads((run_dir / "summary.json").read_text()), np.load(run_dir / "trajectory.npz"))
     (compiled, a), (eager, b) = runs["true"], runs["false"]
-    assert compiled["loop"] == "compiled" and compiled["loop_body"] == "stage" and compiled["loop_reason"] is None
+    assert compiled["loop"] == "compiled" and compiled["loop_body"] == body and compiled["loop_reason"] is None
     assert eager["loop"] == "eager" and eager["loop_reason"] == "solver.compile is false"
-    assert list(cache.glob("loops/*-evaluate.pt2"))
+    added = {p.name for p in set(cache.glob("loops/*.pt2")) - before}
+    assert any(n.startswith("dopri5-evaluating-") for n in added) == (body == "step")
+    assert any(n.endswith("-evaluate.pt2") for n in added) == (body == "stage")
     assert (compiled["nfev"], compiled["n_accepted"]) == (eager["nfev"], eager["n_accepted"])
     for key in ("x", "Wc", "Wa", "delta", "delta_points_rms", "u"):
         np.testing.assert_allclose(a[key], b[key], rtol=1e-9, atol=1e-12, err_msg=key)

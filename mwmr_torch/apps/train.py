@@ -19,7 +19,7 @@ from tqdm import tqdm
 from ..core.atomic import WriteError, atomic_write
 from ..core.config import load
 from ..engine.problem import Problem, build
-from ..engine.simulation import landing_times, log_times, simulate
+from ..engine.simulation import landing_times, log_times, loop_evaluates, simulate
 from ..io.checkpoint import FILENAME as CHECKPOINT_FILE
 from ..io.checkpoint import Checkpoint, CheckpointError, SampleLog
 from ..io.checkpoint import read as read_checkpoint
@@ -162,6 +162,7 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
     # at once and their conversion and logging are batched the same way
     changes_rhs = trainer is not None or L.redraws_points
     batched = problem.y0.shape[0] == 1 and not changes_rhs
+    lead, by_loop = L.slices["xr"].stop, False
     flushed_at = time.perf_counter()
 
     def log_recorded(samples):
@@ -181,14 +182,24 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
         dy = None
         if batched:
             recorder.keep(t, y)
+        elif by_loop:  # evaluated by the loop's next call, which starts here (see evaluated)
+            recorder.expect(t, L, y)
+            return None
         elif trainer is None and y.shape[0] == 1:  # evaluated now (the points change next), recorded with others
             dy = recorder.add(t, L, y, evaluation_for(solver, L, y), defer=True)
         else:  # one sample at a time: the basis itself changes
             log_recorded([recorder.add(t, L, y, evaluation_for(solver, L, y))])
             return None
+        flush_due()
+        return dy
+
+    def flush_due():
         if len(recorder.pending) >= FLUSH_SAMPLES or time.perf_counter() - flushed_at > FLUSH_SECONDS:
             flush()
-        return dy
+
+    def evaluated(t, ev):  # the loop's evaluation at its call's start: the quantities of the sample there
+        if recorder.fill(t, ev):
+            flush_due()
 
     status, reason, t_diverged, io_error, saved_t = "completed", None, None, None, ck.state.t if ck else 0.0
 
@@ -202,6 +213,9 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
     last_good = ck
     try:
         with torch.no_grad():
+            # redrawn points: a compiled whole step evaluates each sample's quantities itself at
+            # the start of its next call (the derivative it steps from), no call of its own
+            by_loop = changes_rhs and trainer is None and loop_evaluates(L, solver, problem.y0, times, lead=lead)
             if ck is None:
                 state = solver.init(L, 0.0, problem.y0)
                 record(0.0, state.y)
@@ -241,10 +255,11 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
                     saved_t = st.t
                     next_save += ck_every
 
-            outcome = simulate(L, solver, state, times, on_sample, lead=L.slices["xr"].stop, blowup=cfg["solver"]["blowup"],
+            outcome = simulate(L, solver, state, times, on_sample, lead=lead, blowup=cfg["solver"]["blowup"],
                                start=start, changes_rhs=changes_rhs,
                                after_sample=after_sample,
-                               lands=landing_times(times, [cfg["probing"]["until"]], ck_every))
+                               lands=landing_times(times, [cfg["probing"]["until"]], ck_every),
+                               evaluated=evaluated if by_loop else None)
             state = outcome.state
             if outcome.status[0].diverged:
                 status, reason, t_diverged = "diverged", outcome.reason[0], outcome.t_diverged[0]
