@@ -8,9 +8,10 @@ Runs ``train`` in this process (warm: run it once before, so that the compiled p
 cached) with the engine's sample step (:func:`mwmr_torch.engine.simulation._sampled`: recording,
 redrawing points, logging, checkpoints) and the compiled loop's calls timed, no profiler. Prints
 per run the inside-the-run time (``wall_seconds``), the samples' step and everything outside
-the loop's calls (the samples' step, the derivative a redraw makes the next call need, the
-engine's own Python) as shares of it. The second is the honest measure of what samples cost:
-the first moves when work moves between the sample step and the loop's preparation.
+the loop's calls (the samples' step, the engine's own Python) as shares of it. The second is
+the honest measure of what samples cost: the first moves when work moves between the sample
+step and the loop's calls (where every sample redraws the points, a whole-step loop evaluates
+each sample's quantities at the start of its next call: inside the loop's time, not the step's).
 """
 from __future__ import annotations
 
