@@ -138,3 +138,38 @@ def test_sample_share_benchmark_reports_the_sample_step_inside_what_lies_outside
     assert got, r.stdout
     step, outside = map(float, got.groups())
     assert 0 < step < outside == 100.0
+
+
+def test_ab_benchmark_alternates_two_revisions_in_one_process(tmp_path):
+    """benchmarks/ab.py, the working tree against itself (no git needed): each copy steps as
+    the installed package does (the same evaluations per advance as simulate here), both sides
+    are timed and paired; a revision git cannot read is one line and a non-zero exit."""
+    import re
+
+    import torch
+
+    from mwmr_torch.core.config import load
+    from mwmr_torch.engine.problem import build
+    from mwmr_torch.engine.simulation import simulate
+
+    config = ROOT / "configs" / "vl2010_nonlinear.yaml"
+    sets = ["solver.compile=false"]
+    p = build(load(config, sets))
+    with torch.no_grad():
+        st = p.solver.init(p.learner, 0.0, p.y0)
+        before = st.stats.nfev
+        out = simulate(p.learner, p.solver, st, [0.5], lambda *a: False, lead=p.learner.slices["xr"].stop, blowup=1e6)
+    nfev = out.state.stats.nfev - before
+
+    r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "ab.py"), ".", ".", str(config), "--set", sets[0],
+                        "--pairs", "2", "--seconds", "0.5"], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-3000:]
+    for side in ("a", "b"):
+        assert f"# mwmr_{side} = .: eager, {nfev} evaluations per advance" in r.stdout, r.stdout
+        assert re.search(rf"mwmr_{side} \(\.\): median [\d.]+ ms", r.stdout), r.stdout
+    assert float(re.search(r"paired median B/A over 2 pairs: ([\d.]+)", r.stdout).group(1)) > 0
+
+    bad = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "ab.py"), "no-such-revision", ".", str(config)],
+                         capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert bad.returncode != 0 and "cannot read revision 'no-such-revision'" in bad.stderr
+    assert "Traceback" not in bad.stderr
