@@ -127,7 +127,9 @@ class SteppingLoop(nn.Module):
         if self.evaluates is not None and not (self.unroll and tableau.fsal and not self.dense and "dy" in self.evaluates):
             raise ValueError("evaluates: the whole step of a first-same-as-last method without dense output, "
                              "and the fields must hold dy")
-        self._evaluate = [_Evaluate(f, self.evaluates)] if self.evaluates else []
+        self._evaluate = [EvaluationProgram(f, names, self.evaluates)] if self.evaluates else []
+        self._absent = {fl.name: None for fl in dataclasses.fields(self.kind) if fl.name not in self.returned} \
+            if self.evaluates else {}
 
     def evaluation(self, values) -> object:
         """The :attr:`returned` fields of a call as the dataclass ``f.evaluate`` returns (the
@@ -136,8 +138,7 @@ class SteppingLoop(nn.Module):
         Args:
             values: the call's last outputs, in the order of :attr:`returned`.
         """
-        absent = {fl.name: None for fl in dataclasses.fields(self.kind) if fl.name not in self.returned}
-        return self.kind(**dict(zip(self.returned, values)), **absent)
+        return self.kind(**dict(zip(self.returned, values)), **self._absent)
 
     @property
     def returned(self) -> tuple:
@@ -286,8 +287,7 @@ class SteppingLoop(nn.Module):
         it = torch.zeros((), dtype=torch.long, device=y.device)
         fields = ()
         if self.evaluates is not None:  # (t, y)'s evaluation: the first stage, and a sample's quantities
-            got = dict(zip(self.evaluates, functional_call(
-                self._evaluate[0], {f"f.{n}": v for n, v in zip(names, tensors)}, (t, y))))
+            got = dict(zip(self.evaluates, self._evaluate[0](tensors, t, y)))
             K, it = got["dy"].unsqueeze(0), it + 1
             fields = tuple(got[k] for k in self.returned)
         out = while_loop_op(cond, whole_step if self.unroll else body,
