@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 import time
+import types
 import warnings
 from pathlib import Path
 
@@ -289,6 +290,27 @@ def test_auto_picks_the_loop_body_by_the_runs_size(monkeypatch, sets, duration, 
     p = problem(*sets)
     assert loop_for(p.solver, p.learner, p.y0, 2, duration) is None
     assert seen == asked
+
+
+def test_the_solvers_memory_answers_only_the_kind_of_loop_asked_for(monkeypatch):
+    """One right-hand side asked for its evaluating whole step, then for the plain one (and
+    back): each ask gets a loop of its own kind, not the one remembered from the other."""
+    built = []
+
+    def stand_in(f, loop, y, settings, build, members, quiet, budget, evaluation):
+        built.append(loop.evaluates is not None)
+        return types.SimpleNamespace(loop=loop, compiled_now=True, seconds=0.0)
+    monkeypatch.setattr(loop_mod, "compiled_loop", stand_in)
+    p = problem("solver.loop=step", "solver.compile=true")
+    lead = p.learner.slices["xr"].stop
+    first = loop_for(p.solver, p.learner, p.y0, lead, 1.0, evaluates=True)
+    assert first.loop.evaluates is not None and "dy" in first.loop.evaluates
+    assert loop_for(p.solver, p.learner, p.y0, lead, 1.0, evaluates=True) is first  # remembered
+    plain = loop_for(p.solver, p.learner, p.y0, lead, 1.0)
+    assert plain is not first and plain.loop.evaluates is None
+    assert loop_for(p.solver, p.learner, p.y0, lead, 1.0) is plain
+    assert built == [True, False]
+    assert loop_for(p.solver, p.learner, p.y0, lead, 1.0, evaluates=True).loop.evaluates is not None
 
 
 def test_the_loop_setting_is_checked():

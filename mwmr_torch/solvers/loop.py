@@ -960,7 +960,8 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
     iteration) or ``"auto"``: the cached one (the whole step first), else the whole step for runs
     of :data:`STEP_LOOP_AFTER` member-seconds or more or states of :data:`STEP_LOOP_STATE`
     entries or more, and the stage body otherwise. A compile may take ``solver.compile_budget``
-    seconds. Asked again for the same right-hand side, it answers from the solver's memory (a
+    seconds. Asked again for the same right-hand side and kind
+    (``dense``, ``evaluates``), it answers from the solver's memory (a
     failed compile is not retried); :func:`loop_report` says which loop it chose and why.
 
     Args:
@@ -981,9 +982,10 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
     """
     mode, tab, body = solver.compile, solver.tableau, getattr(solver, "loop", "auto")
     memory = solver.__dict__.setdefault("_loops", {})
-    mkey = (id(f), members is not None)
-    if mkey in memory and memory[mkey][0] is f and (memory[mkey][1] is None or memory[mkey][1].loop.dense == dense):
-        return memory[mkey][1]
+    mkey, asked = (id(f), members is not None), (bool(dense), bool(evaluates))
+    kept = memory.get(mkey)
+    if kept is not None and kept[0] is f and (kept[1] is None or kept[3:] in ((), (asked,))):
+        return kept[1]  # (a loop of another kind, dense or evaluating, is looked for again)
     why = None
     if mode is False:
         why = "solver.compile is false"
@@ -994,7 +996,7 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
     elif not isinstance(f, nn.Module):
         why = "the right-hand side is not an nn.Module"
     if why is not None:
-        memory[mkey] = (f, None, why)
+        memory[mkey] = (f, None, why, asked)
         return None
     names = rhs_tensors(f)[0]
     adaptive = tab.e is not None
@@ -1032,7 +1034,7 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
             f"solver.compile is auto and this run is short ({work:g} member-seconds < {AUTO_COMPILE_AFTER:g}) "
             "with no compiled loop cached")
     if out is not None or build:
-        memory[mkey] = (f, out, reason)
+        memory[mkey] = (f, out, reason, asked)
     else:  # not remembered (a longer run of this solver may compile), but reported
         solver.__dict__.setdefault("_loop_reasons", {})[mkey] = (f, reason)
     return out
