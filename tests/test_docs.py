@@ -13,7 +13,7 @@ from mwmr_torch.bases import QuadraticMLPBasis
 from mwmr_torch.bases import ProductBasis, forward_tangents, grid_centres, random_centres
 from mwmr_torch.bases.polynomial import quadratic_form_weights
 from mwmr_torch.controllers import lqr
-from mwmr_torch.core import atomic, config, registry
+from mwmr_torch.core import atomic, config, registry, threads
 from mwmr_torch.engine import components, rollout
 from mwmr_torch.engine import problem as build
 from mwmr_torch.engine import simulation as engine
@@ -54,7 +54,8 @@ EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, c
          recorder.Recorder, recorder.Recorder.keep, recorder.Recorder.flush, tblog.sample_scalars, tblog.sample_tags, tblog.histogram_proto,
          tblog.RunLogger.scalar_vector, bench.bench, bench.load_suite, bench.score_cell, bench.write_tables,
          bench.evaluation_points, sweep.read_spec, evaluation.optimal_scores, build.fitted_quadratic_weights, optimum.hjb_control,
-         optimum.value_gradient, optimum.quadratic_state_cost, grid_centres, random_centres] + [getattr(controllers, n) for n in controllers.__all__] + [
+         optimum.value_gradient, optimum.quadratic_state_cost, grid_centres, random_centres,
+         threads.env_threads, threads.run_threads, threads.job_threads, threads.intra_op_threads] + [getattr(controllers, n) for n in controllers.__all__] + [
          r._builtins[n] for r in (*components.REGISTRIES.values(), components.CONTROLLERS) for n in r.names()]
 
 

@@ -19,13 +19,13 @@ running, so that ``--resume`` runs exactly what is unfinished.
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import tempfile
 import time
 from pathlib import Path
 
 from ..core.config import ConfigError, load, parse_yaml
+from ..core.threads import job_threads
 from ..io.rundir import new_run_dir, write_config, write_json
 from .batch import ROWS, run_group
 
@@ -33,10 +33,6 @@ BACKENDS = ("local", "ray")
 PLAN = "plan.json"
 WORK = ".batches"
 FORMAT = 1
-#: intra-op threads of a job in a process of its own (a Ray worker, a spawned batch) unless
-#: ``MWMR_TORCH_THREADS`` says otherwise: processes sharing a machine's cores each taking all of
-#: them was measured 3–4× slower on 2 cores
-THREADS_ENV = "MWMR_TORCH_THREADS"
 
 
 class ResumeError(ConfigError):
@@ -252,14 +248,6 @@ def run_job(job: dict, threads: int | None = None) -> tuple:
 
         torch.set_num_threads(threads)
     return run_group(job["cfgs"], job["dirs"], job["swept"], job["work"], job["score"])
-
-
-def job_threads() -> int:
-    """Intra-op threads of a job in a process of its own: ``MWMR_TORCH_THREADS``, else 1 (no arguments)."""
-    try:
-        return max(1, int(os.environ.get(THREADS_ENV, "1")))
-    except ValueError:
-        return 1
 
 
 def local_jobs(jobs: list[dict], log):

@@ -18,6 +18,7 @@ from tqdm import tqdm
 
 from ..core.atomic import WriteError, atomic_write
 from ..core.config import load
+from ..core.threads import intra_op_threads, run_threads
 from ..engine.problem import Problem, build
 from ..engine.simulation import landing_times, log_times, loop_evaluates, simulate
 from ..io.checkpoint import FILENAME as CHECKPOINT_FILE
@@ -73,10 +74,11 @@ def train(cfg: dict, out_dir: str | Path = "runs", progress: bool | None = None,
     """
     # build everything first: a bad config fails here, before any folder exists
     problem = build(cfg, basis)
+    threads = run_threads(problem.y0.shape[0])
     cfg = dict(cfg, plugin_path=plugin_roots(cfg["plugin_path"], problem.components))
     run_dir = new_run_dir(out_dir, cfg["name"])
     write_config(run_dir, cfg)
-    return _run(problem, cfg, run_dir, None, progress)
+    return _run(problem, cfg, run_dir, None, progress, threads)
 
 def given_basis(basis) -> dict:
     """What a checkpoint keeps of a basis passed from Python: class, size and state.
@@ -134,11 +136,21 @@ def resume(run_dir: str | Path, progress: bool | None = None, basis=None) -> Pat
         raise CheckpointError(f"{run_dir} was run with a basis given from Python ({saved['class']}, "
                               f"N = {saved['size']}); resume it from Python: resume(run_dir, basis=...)")
     problem = build(cfg, basis)
+    threads = run_threads(problem.y0.shape[0])
     ck = Checkpoint.load(run_dir, problem.learner.state_dim)
     _check_given_basis(saved, problem, run_dir)
-    return _run(problem, cfg, run_dir, ck, progress)
+    return _run(problem, cfg, run_dir, ck, progress, threads)
 
-def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, progress: bool | None) -> Path:
+def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, progress: bool | None,
+         threads: int | None) -> Path:
+    """:func:`_steps` with ``threads`` intra-op threads (:func:`~mwmr_torch.core.threads.run_threads`,
+    asked before the folder is touched: a bad ``MWMR_TORCH_THREADS`` changes nothing), torch's
+    setting restored after."""
+    with intra_op_threads(threads):
+        return _steps(problem, cfg, run_dir, ck, progress)
+
+
+def _steps(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, progress: bool | None) -> Path:
     """Integrate from log time to log time, logging, checkpointing, and finish the folder."""
     L, solver, trainer = problem.learner, problem.solver, problem.trainer
     duration, every = cfg["duration"], cfg["logging"]["every"]
@@ -295,7 +307,7 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
     stats = (last_good.state if status == "interrupted" else state).stats.as_dict()
     summary = summarize(problem, arrays, status, reason, stats, wall)
     summary["t_diverged"] = t_diverged  # t_final is the last logged (good) sample
-    summary.update(loop_report(solver, L))
+    summary.update(loop_report(solver, L), threads=torch.get_num_threads())
     summary["components"] = problem.components
     try:
         if io_error is None:
