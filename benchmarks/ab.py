@@ -14,6 +14,7 @@ solver compiles one for the config's whole run (loaded from the cache, else comp
 a run's first step would), else the eager step — without samples (the right-hand side stays the start's). A then B,
 ``--pairs`` times after one untimed warm-up each. Prints each side's median and shortest time,
 its evaluations per advance, and the median of the paired ratios B/A, the figure to quote.
+Both sides step with ``--threads`` intra-op threads (1, as a run of one member does).
 
 Revisions must have ``simulate(f, solver, state, times, on_sample, lead=..., blowup=...)``
 (every one since 2026-12-15).
@@ -107,9 +108,14 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], metavar="KEY.PATH=VALUE")
     ap.add_argument("--pairs", type=int, default=15, help="timed A, B pairs (default 15)")
     ap.add_argument("--seconds", type=float, default=2.0, help="simulated seconds per advance (default 2)")
+    ap.add_argument("--threads", type=int, default=1,
+                    help="intra-op threads (default 1: what a run of one member steps with since 2026-12-21)")
     args = ap.parse_args(argv)
-    if args.pairs < 1 or args.seconds <= 0:
-        raise SystemExit("ab.py: --pairs must be at least 1 and --seconds positive")
+    if args.pairs < 1 or args.seconds <= 0 or args.threads < 1:
+        raise SystemExit("ab.py: --pairs and --threads must be at least 1 and --seconds positive")
+    import torch
+
+    torch.set_num_threads(args.threads)
     config = str(Path(args.config).resolve())
     with tempfile.TemporaryDirectory() as tmp:
         where = Path(tmp)

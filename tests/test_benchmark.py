@@ -173,3 +173,25 @@ def test_ab_benchmark_alternates_two_revisions_in_one_process(tmp_path):
                          capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert bad.returncode != 0 and "cannot read revision 'no-such-revision'" in bad.stderr
     assert "Traceback" not in bad.stderr
+
+
+def test_floor_benchmark_alternates_ours_with_the_numpy_floors(tmp_path):
+    """benchmarks/floor.py on optimal_q1's sizes (eager and short here): every side timed in
+    every block, each with its median and (NumPy's) paired ratio; the method floor (a Dopri5
+    step around the GEMM floor's arithmetic) costs more than the GEMM floor alone."""
+    import re
+
+    pytest.importorskip("scipy")
+    config = ROOT / "configs" / "optimal_q1.yaml"
+    r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "floor.py"), str(config), "--set", "solver.compile=false",
+                        "--blocks", "3", "--seconds", "0.02"], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "# optimal_q1.yaml: N = 147, P = 31; ours: eager" in r.stdout, r.stdout
+    medians = {m[0]: float(m[1]) for m in re.findall(r"^(\w+)\s+median\s+([\d.]+) us", r.stdout, re.M)}
+    assert set(medians) == {"ours", "gemm", "method", "numpy_eval"}, r.stdout
+    assert medians["method"] > medians["gemm"] > 0
+    assert len(re.findall(r"paired ours/\w+ [\d.]+", r.stdout)) == 3
+    bad = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "floor.py"), str(config), "--blocks", "0"],
+                         capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert bad.returncode != 0 and "--blocks and --threads must be at least 1" in bad.stderr
+    assert "Traceback" not in bad.stderr
