@@ -48,6 +48,38 @@ def test_gradient_critic_and_actor_terms():
     assert torch.allclose(actor.extrapolated(Wa, Wc, D1, sigma, m2), ref, rtol=1e-12)
 
 
+@pytest.mark.parametrize("config,members", [
+    ("optimal_q1.yaml", 1),                       # (29), ν = 0, the points' forgetting β₂
+    ("vl2010_nonlinear_extrapolation.yaml", 1),
+    ("vl2010_linear_f16_extrapolation.yaml", 2),  # two members with their own ηc and β
+    ("staf_vl2010.yaml", 1),                      # StaF: ρ², the points' Γ̇ not scaled by η_c2
+    ("staf_vl2010_baseline.yaml", 1),             # StaF without the points' Γ̇
+])
+def test_the_rows_weighted_product_equals_the_trajectorys_and_the_points_terms_added(config, members, monkeypatch):
+    """A law's row weights (Ŵ̇c and Γ̇ of the trajectory and the K points as one product over
+    the rows of ΓS) give the derivative its forward and extrapolated rates give, added as
+    before, to rounding, block by block, at a state away from the start (Γ not diagonal)."""
+    cfg = load(CONFIGS / config)
+    cfgs = [cfg] if members == 1 else [
+        dict(cfg, critic=dict(cfg["critic"], eta_c=cfg["critic"]["eta_c"] * (1 + k), beta=0.05 * k)) for k in range(members)]
+    p = build(cfgs)
+    L, y = p.learner, p.y0.clone()
+    N = L.basis.size
+    g = torch.Generator().manual_seed(5)
+    y[:, L.slices["Wc"]] += torch.randn(y.shape[0], N, dtype=y.dtype, generator=g)
+    G = torch.randn(y.shape[0], N, N, dtype=y.dtype, generator=g)
+    y[:, L.slices["Gamma"]] += 0.1 * (G @ G.transpose(1, 2)).reshape(y.shape[0], -1)
+    law = L.critic.law
+    assert law.row_weights(torch.ones(y.shape[0], 3, dtype=y.dtype), 1.0) is not None
+    with torch.no_grad():
+        joint = L(0.3, y)
+        monkeypatch.setattr(type(law), "row_weights", lambda self, m2, eta2: None)
+        added = L(0.3, y)
+    for key in ("Wc", "Wa", "Gamma"):
+        a, b = joint[:, L.slices[key]], added[:, L.slices[key]]
+        assert float((a - b).abs().max()) <= 1e-12 * float(b.abs().max()), key
+
+
 def test_points_fixed_or_redrawn_per_logging_index():
     cfg = load(CONFIGS / "vl2010_nonlinear_extrapolation.yaml", ["critic.extrapolation.box=[0.5, 2.0]"])
     ex = build(cfg).learner.extrapolation

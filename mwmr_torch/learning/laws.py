@@ -57,6 +57,21 @@ class CriticLaw(nn.Module, abc.ABC):
         keep = torch.linalg.matrix_norm(Gamma, ord=2) <= self.gamma_bar
         return dGamma * keep.to(dGamma.dtype).reshape(-1, 1, 1)
 
+    def row_weights(self, m2: torch.Tensor, eta_c2: float):
+        """The trajectory's and the K points' rates at once, as weighted sums over the 1 + K
+        rows r of ΓS: Ŵ̇c = −Σ_r d_r δ_r Γσ_r and Γ̇ = −Σ_r c_r Γσ_r(Γσ_r)ᵀ + aΓ, the points'
+        gain η_c2 applied as the learner applies it — one product over all rows instead of the
+        trajectory's rank-one outer product beside the points' (the learner adds the points'
+        forgetting η_c2β₂Γ and the bound Γ̄ itself). Returns ``(d (B, 1 + K), c (B, 1 + K),
+        a (B,) or ())``, or None (the default): then the learner adds :meth:`forward`'s and
+        :meth:`extrapolated`'s rates, as it does for every law without this form.
+
+        Args:
+            m2: the normalizer at every row ``(B, 1 + K)``, the trajectory's first.
+            eta_c2: the points' gain η_c2.
+        """
+        return None
+
     def extrapolated(self, sigma, delta, Gamma, Gamma_sigma, m2):
         """Bellman-error extrapolation terms (Ŵ̇c, Γ̇) over K points, before the gain η_c2;
         laws that support ``critic.extrapolation`` override it.
@@ -143,6 +158,18 @@ class NormalizedLeastSquares(CriticLaw):
         outer = Gamma_sigma.unsqueeze(-1) * Gamma_sigma.unsqueeze(-2) / m2.reshape(-1, 1, 1)
         dGamma = -eta.unsqueeze(-1) * (outer - self.beta.reshape(-1, 1, 1) * Gamma)
         return dW, dGamma
+
+    def row_weights(self, m2, eta_c2):
+        """(29) on the trajectory's row (d = c = ηc/m², a = ηcβ) and the points' terms with
+        η_c2 (d = c = η_c2/(K m_k²)).
+
+        Args:
+            m2: ``(B, 1 + K)``.
+            eta_c2: η_c2.
+        """
+        K = m2.shape[1] - 1
+        w = torch.cat(((_col(self.eta_c) / m2[:, :1]), (eta_c2 / K) / m2[:, 1:]), 1)
+        return w, w, self.eta_c * self.beta
 
     def extrapolated(self, sigma, delta, Gamma, Gamma_sigma, m2):
         """The extrapolation terms of Kamalapurkar et al. (2016) in the form of (29), before
@@ -268,6 +295,20 @@ class StaFCritic(CriticLaw):
         dW = -_col(self.eta_c) * Gamma_sigma * (delta / m2).unsqueeze(-1)
         outer = Gamma_sigma.unsqueeze(-1) * Gamma_sigma.unsqueeze(-2) / (m2 * m2).reshape(-1, 1, 1)
         return dW, self.beta.reshape(-1, 1, 1) * Gamma - outer
+
+    def row_weights(self, m2, eta_c2):
+        """The trajectory's row (d = ηc1/ρ, c = 1/ρ², a = β) and the points' (d = η_c2/(Kρ_k),
+        c = 1/(Kρ_k²), not scaled by η_c2; 0 with ``gamma_points: false``).
+
+        Args:
+            m2: ρ at every row, ``(B, 1 + K)``.
+            eta_c2: η_c2.
+        """
+        K = m2.shape[1] - 1
+        lead, pts = m2[:, :1], m2[:, 1:]
+        d = torch.cat((_col(self.eta_c) / lead, (eta_c2 / K) / pts), 1)
+        c = torch.cat((1 / (lead * lead), 1 / (K * pts * pts) if self.gamma_points else torch.zeros_like(pts)), 1)
+        return d, c, self.beta
 
     def extrapolated(self, sigma, delta, Gamma, Gamma_sigma, m2):
         """−(1/K)Σ_k Γσ_kδ_k/ρ_k (the learner multiplies it by η_c2) and −(1/K)Σ_k Γσ_kσ_kᵀΓ/ρ_k²

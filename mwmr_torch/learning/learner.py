@@ -132,6 +132,9 @@ class LearningTerms:
     tau_ff: torch.Tensor
     state_cost: torch.Tensor
     points: PointTerms | None = None
+    #: every row's Γσ ``(B, 1 + K, N)``, m² and δ ``(B, 1 + K)`` (the trajectory's first), for a
+    #: law's :meth:`~mwmr_torch.learning.laws.CriticLaw.row_weights`; None without points or Γ
+    rows: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
 
 
 class OnlineActorCritic(nn.Module):
@@ -208,18 +211,30 @@ class OnlineActorCritic(nn.Module):
             u = tr.u_hat + self.probing(t)
             return Evaluation(z, tr.u_hat, u, u + tr.tau_ff, tr.delta, tr.sigma, tr.m2, None,
                               None if tr.points is None else tr.points.delta)
-        dWc, dGamma = self.critic.law(tr.sigma, tr.delta, Gamma, tr.Gamma_sigma, tr.m2)   # (29)
+        law = self.critic.law
         dWa = self.actor.law(Wa, Wc, tr.D1Wa, tr.sigma, tr.m2)                          # (34)
-        delta_points = None
+        delta_points, weights = None, None
         if self.extrapolation is not None:
-            dWc_x, dGamma_x, dWa_x = self._point_rates(tr.points, Wc, Wa, Gamma)
-            delta_points = tr.points.delta
-            eta2 = self.extrapolation.eta_c2
-            dWc, dWa = dWc + eta2 * dWc_x, dWa + eta2 * dWa_x
-            if dGamma is not None:
-                dGamma = dGamma + (eta2 * dGamma_x if self.critic.law.gamma_points_scaled else dGamma_x)
-                if self.extrapolation.forgetting:  # β₂: the points' own forgetting, Γ̇ += η_c2 β₂ Γ
-                    dGamma = dGamma + (eta2 * self.extrapolation.forgetting) * Gamma
+            eta2, pt = self.extrapolation.eta_c2, tr.points
+            delta_points = pt.delta
+            dWa = dWa + eta2 * self.actor.law.extrapolated(Wa, Wc, pt.D1Wa, pt.sigma, pt.m2)
+            weights = law.row_weights(tr.rows[1], eta2) if tr.rows is not None else None
+        if weights is not None:
+            # (29) and the points' terms [24] at once: Ŵ̇c = −Σ_r d_r δ_r Γσ_r, and Γ̇'s rank-(1 + K)
+            # part one product over the rows of ΓS (no rank-one outer product beside it)
+            GS, _, delta_rows = tr.rows
+            d, c, a = weights
+            dWc = -((d * delta_rows).unsqueeze(1) @ GS).squeeze(1)
+            dGamma = a.reshape(-1, 1, 1) * Gamma - (GS * c.unsqueeze(-1)).transpose(1, 2) @ GS
+        else:
+            dWc, dGamma = law(tr.sigma, tr.delta, Gamma, tr.Gamma_sigma, tr.m2)   # (29)
+            if self.extrapolation is not None:
+                dWc_x, dGamma_x = law.extrapolated(pt.sigma, pt.delta, Gamma, pt.Gamma_sigma, pt.m2)
+                dWc = dWc + eta2 * dWc_x
+                if dGamma is not None:
+                    dGamma = dGamma + (eta2 * dGamma_x if law.gamma_points_scaled else dGamma_x)
+        if dGamma is not None and self.extrapolation is not None and self.extrapolation.forgetting:
+            dGamma = dGamma + (self.extrapolation.eta_c2 * self.extrapolation.forgetting) * Gamma  # β₂: Γ̇ += η_c2β₂Γ
         if dGamma is not None:
             dGamma = self.critic.law.bound(Gamma, dGamma)
         u = tr.u_hat + self.probing(t)
@@ -265,9 +280,10 @@ class OnlineActorCritic(nn.Module):
         if P > 1:
             gs, m2k = (Gamma_sigma[:, 1:] if Gamma_sigma is not None else None, m2[:, 1:]) if at_points else (None, None)
             points = PointTerms(sigma[:, 1:], delta[:, 1:], D1Wa[:, 1:], gs, m2k)
+        every = (Gamma_sigma, m2, delta) if P > 1 and at_points and Gamma_sigma is not None else None
         return LearningTerms(first(bt.u_hat), sigma[:, 0], delta[:, 0], D1Wa[:, 0],
                              Gamma_sigma[:, 0] if Gamma_sigma is not None else None, m2[:, 0],
-                             first(bt.tau_ff), first(bt.state_cost), points)
+                             first(bt.tau_ff), first(bt.state_cost), points, every)
 
     def bellman_terms(self, zk: torch.Tensor, Wc: torch.Tensor, Wa: torch.Tensor, per_member: int = 1,
                       create_graph: bool = False) -> "BellmanTerms":
