@@ -3,9 +3,10 @@
     python benchmarks/floor.py configs/optimal_q1.yaml
     python benchmarks/floor.py configs/optimal_q1_deep.yaml --blocks 10 --threads 2
 
-Per evaluation, at the config's sizes (N terms, P = 1 + K points), NumPy on one thread:
+Per evaluation, at the config's sizes (N terms, P = 1 + K points), on one thread:
 
 - ``gemm``: the GEMM floor of issue 23 (item 2; benchmarks/run.py's): ΓS, (ΓS)ᵀ(ΓS), SᵀŴ;
+- ``torch_gemm``: the same three products in torch (MKL, as our loop calls them; one thread);
 - ``method``: a Dopri5 step of the whole state [x | x_r | Ŵc | Ŵa | Γ | J] whose right-hand side
   is that floor's arithmetic alone (written into the Γ̇ and Ŵ̇c blocks), with what the step
   itself must do: each stage's y + hΣ a_ij k_j (one GEMV over the stacked stages, one pass),
@@ -75,6 +76,29 @@ def gemm_floor(N: int, P: int):
     def f():
         GS = S @ G
         return GS.T @ GS, S @ W
+    return f
+
+
+def torch_gemm_floor(N: int, P: int):
+    """The GEMM floor's arithmetic in torch (float64, into preallocated outputs: the MKL calls
+    our compiled loop makes), as a callable.
+
+    Args:
+        N: terms.
+        P: points.
+    """
+    import torch
+
+    g = torch.Generator().manual_seed(0)
+    G = torch.randn(N, N, dtype=torch.float64, generator=g)
+    G = G @ G.T
+    S, W = torch.randn(P, N, dtype=torch.float64, generator=g), torch.randn(N, dtype=torch.float64, generator=g)
+    GS, out, sw = torch.empty(P, N, dtype=torch.float64), torch.empty(N, N, dtype=torch.float64), torch.empty(P, dtype=torch.float64)
+
+    def f():
+        torch.mm(S, G, out=GS)
+        torch.mm(GS.T, GS, out=out)
+        torch.mv(S, W, out=sw)
     return f
 
 
@@ -162,7 +186,8 @@ def main(argv=None) -> int:
 
         N = problem.build(cfg).learner.basis.size
         P = 1 + int(extrapolation.get("points") or 0)
-        sides = {"gemm": (gemm_floor(N, P), 1), "method": (method_floor(N, P), 6)}
+        sides = {"gemm": (gemm_floor(N, P), 1), "torch_gemm": (torch_gemm_floor(N, P), 1),
+                 "method": (method_floor(N, P), 6)}
         researcher = numpy_eval(cfg, Path(tmp))
         if researcher is not None:
             sides["numpy_eval"] = (researcher, 1)

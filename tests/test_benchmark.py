@@ -188,9 +188,9 @@ def test_floor_benchmark_alternates_ours_with_the_numpy_floors(tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     assert "# optimal_q1.yaml: N = 147, P = 31; ours: eager" in r.stdout, r.stdout
     medians = {m[0]: float(m[1]) for m in re.findall(r"^(\w+)\s+median\s+([\d.]+) us", r.stdout, re.M)}
-    assert set(medians) == {"ours", "gemm", "method", "numpy_eval"}, r.stdout
+    assert set(medians) == {"ours", "gemm", "torch_gemm", "method", "numpy_eval"}, r.stdout
     assert medians["method"] > medians["gemm"] > 0
-    assert len(re.findall(r"paired ours/\w+ [\d.]+", r.stdout)) == 3
+    assert len(re.findall(r"paired ours/\w+ [\d.]+", r.stdout)) == 4
     bad = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "floor.py"), str(config), "--blocks", "0"],
                          capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert bad.returncode != 0 and "--blocks and --threads must be at least 1" in bad.stderr
