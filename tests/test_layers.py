@@ -69,7 +69,7 @@ def test_low_layers_import_nothing_above_them():
 #: folders are the layers (a folder's modules sit in its layer)
 LAYERS = [
     # values and plumbing
-    ["_version", "core", "core.config", "core.config_doc", "core.values", "core.registry", "core.atomic"],
+    ["_version", "core", "core.config", "core.config_doc", "core.values", "core.registry", "core.atomic", "core.threads"],
     # the model: plants, bases, tasks, the learner; the steppers
     ["solvers", "solvers.base", "solvers.controller", "solvers.dense", "solvers.dopri5", "solvers.fixed", "solvers.per_member", "solvers.loop", "solvers.tableau",
      "plants", "plants.base", "plants.linear", "plants.mecanum", "plants.vl2010", "plants.vrabie2009", "plants.oscillator",
