@@ -270,6 +270,25 @@ def gemm_floor(N: int, P: int, env: dict, tmp: Path) -> float:
     return float(out.stdout.strip())
 
 
+METHOD_FLOOR = """
+import sys
+sys.path.insert(0, sys.argv[3])
+from floor import method_floor, per_call
+step = method_floor(int(sys.argv[1]), int(sys.argv[2]))
+print(min(per_call(step, 200) for _ in range(5)) / 6)
+"""
+
+
+def method_floor(N: int, P: int, env: dict, tmp: Path) -> float:
+    """Seconds NumPy (one thread) takes per evaluation of a Dopri5 step of the learner's whole
+    state whose right-hand side is :func:`gemm_floor`'s arithmetic alone (benchmarks/floor.py):
+    what the method itself adds to the GEMMs (stage combinations, the error norm)."""
+    one = dict(env, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    out = subprocess.run([sys.executable, "-c", METHOD_FLOOR, str(N), str(P), str(Path(__file__).resolve().parent)],
+                         env=one, cwd=tmp, capture_output=True, text=True, check=True)
+    return float(out.stdout.strip())
+
+
 def research(label, config, env, tmp, quick, short) -> dict:
     """A research config: ours twice (the second timed) against numpy_research.py, Ŵc(T)
     compared, and our all-in cost per evaluation against the GEMM floor measured now."""
@@ -289,14 +308,15 @@ def research(label, config, env, tmp, quick, short) -> dict:
     x = np.load(run / "trajectory.npz")["x"][:, 0, :6]
     horizon, dev = agreement(x, np.asarray(s_out["x"])[:, :6], cfg["logging"]["every"])
     N, K = len(Wc), cfg["critic"]["extrapolation"]["points"]
-    floor = gemm_floor(N, K + 1, env, tmp)
+    floor, method = gemm_floor(N, K + 1, env, tmp), method_floor(N, K + 1, env, tmp)
     per_eval = summary["wall_seconds"] / summary["nfev"]
     return {"target": "r", "run": label, "ours": wall, "ours_first": first, "nfev": summary["nfev"],
             "status": summary["status"], "scipy": s_wall, "scipy_nfev": s_out["nfev"][0], "goal": RESEARCH_GOAL,
             "ratio": wall / s_wall, "in_run": summary["wall_seconds"], "scipy_in_run": s_out["seconds"][0],
             "loop": summary.get("loop"), "loop_body": summary.get("loop_body"), "loop_reason": summary.get("loop_reason"),
             "per_eval": per_eval, "scipy_per_eval": s_out["seconds"][0] / s_out["nfev"][0], "floor": floor,
-            "floor_ratio": per_eval / floor, "floor_goal": FLOOR_GOAL,
+            "floor_ratio": per_eval / floor, "floor_goal": FLOOR_GOAL, "method_floor": method,
+            "method_ratio": per_eval / method,
             "Wc_max_dev": float(np.abs(Wc - Wc_s).max()), "Wc_max": float(np.abs(Wc_s).max()),
             "agree_until": horizon, "max_dev_until": dev, "duration": cfg["duration"], "terms": N, "points": K}
 
@@ -318,8 +338,9 @@ def details(r: dict) -> str:
     if r["target"] == "r":
         return (f"(r) {r['run']}: {r['loop']} loop ({r['loop_body'] or r['loop_reason']}); all-in "
                 f"{r['per_eval'] * 1e3:.3f} ms per evaluation = {r['floor_ratio']:.1f}× the NumPy GEMM floor "
-                f"{r['floor'] * 1e3:.3f} ms (goal ≤ {r['floor_goal']:g}×: {'yes' if r['floor_ratio'] <= r['floor_goal'] else 'NO'}); "
-                f"SciPy {r['scipy_per_eval'] * 1e3:.3f} ms per evaluation; inside the runs {r['in_run']:.2f} s vs "
+                f"{r['floor'] * 1e3:.3f} ms (goal ≤ {r['floor_goal']:g}×: {'yes' if r['floor_ratio'] <= r['floor_goal'] else 'NO'}), "
+                f"{r['method_ratio']:.1f}× the method floor {r['method_floor'] * 1e3:.3f} ms (a Dopri5 step around "
+                f"those GEMMs alone, benchmarks/floor.py); SciPy {r['scipy_per_eval'] * 1e3:.3f} ms per evaluation; inside the runs {r['in_run']:.2f} s vs "
                 f"{r['scipy_in_run']:.2f} s; Ŵc(T) differs by {r['Wc_max_dev']:.2g} (|Ŵc| ≤ {r['Wc_max']:.3g}); "
                 f"plant states agree until t = {r['agree_until']:.2f} s ({r['max_dev_until']:.2g}); "
                 f"first run (compiling) {r['ours_first']:.1f} s; {r['status']}")

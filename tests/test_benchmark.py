@@ -195,3 +195,17 @@ def test_floor_benchmark_alternates_ours_with_the_numpy_floors(tmp_path):
                          capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert bad.returncode != 0 and "--blocks and --threads must be at least 1" in bad.stderr
     assert "Traceback" not in bad.stderr
+
+
+def test_the_research_rows_floors_the_method_above_its_gemms(tmp_path):
+    """benchmarks/run.py's two floors of the research rows at optimal_q1's sizes: the method
+    floor (a Dopri5 step around the GEMM floor's products, per evaluation) costs more than
+    those products alone, both positive and under a millisecond here."""
+    import os
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from run import gemm_floor, method_floor
+
+    env = dict(os.environ)
+    gemm, method = gemm_floor(147, 31, env, tmp_path), method_floor(147, 31, env, tmp_path)
+    assert 0 < gemm < method < 1e-3, (gemm, method)
