@@ -5,7 +5,8 @@
 
 Per evaluation, at the config's sizes (N terms, P = 1 + K points), on one thread:
 
-- ``gemm``: the GEMM floor of issue 23 (item 2; benchmarks/run.py's): ΓS, (ΓS)ᵀ(ΓS), SᵀŴ;
+- ``gemm``: the GEMM floor of issue 23 (item 2; benchmarks/run.py times these same callables
+  in fresh processes for its research rows): ΓS, (ΓS)ᵀ(ΓS), SᵀŴ;
 - ``torch_gemm``: the same three products in torch (MKL, as our loop calls them; one thread);
 - ``method``: a Dopri5 step of the whole state [x | x_r | Ŵc | Ŵa | Γ | J] whose right-hand side
   is that floor's arithmetic alone (written into the Γ̇ and Ŵ̇c blocks), with what the step

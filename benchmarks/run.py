@@ -245,48 +245,41 @@ def research_data(cfg: dict, path: Path) -> None:
     np.savez(path, **data)
 
 
-GEMM_FLOOR = """
-import sys, time, numpy as np
-N, P = int(sys.argv[1]), int(sys.argv[2])
-rng = np.random.default_rng(0)
-G = rng.standard_normal((N, N)); G = G @ G.T
-S = rng.standard_normal((P, N)); W = rng.standard_normal(N)
-def f():
-    GS = S @ G                     # Γσ of every point
-    return GS.T @ GS, S @ W        # the rank-P product of Γ̇, σᵀŴ
-for _ in range(50): f()
-n = 2000; t0 = time.perf_counter()
-for _ in range(n): f()
-print((time.perf_counter() - t0) / n)
+#: a floor timed in a fresh process with NumPy on one thread (benchmarks/floor.py's callables)
+FLOOR_PROGRAM = """
+import sys
+sys.path.insert(0, sys.argv[4])
+import floor
+f = getattr(floor, sys.argv[1])(int(sys.argv[2]), int(sys.argv[3]))
+# evaluations a call, warm-up calls, timed calls, repeats (the shortest kept)
+per, warm, n, repeats = {"gemm_floor": (1, 50, 2000, 1), "method_floor": (6, 0, 200, 5)}[sys.argv[1]]
+for _ in range(warm): f()
+print(min(floor.per_call(f, n) for _ in range(repeats)) / per)
 """
+
+
+def _numpy_floor(which: str, N: int, P: int, env: dict, tmp: Path) -> float:
+    """Seconds per evaluation of floor.py's ``which`` for N terms and P points, in a fresh
+    process with NumPy on one thread."""
+    one = dict(env, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    out = subprocess.run([sys.executable, "-c", FLOOR_PROGRAM, which, str(N), str(P), str(Path(__file__).resolve().parent)],
+                         env=one, cwd=tmp, capture_output=True, text=True, check=True)
+    return float(out.stdout.strip())
 
 
 def gemm_floor(N: int, P: int, env: dict, tmp: Path) -> float:
     """Seconds NumPy (one thread) takes for one evaluation's dominant linear algebra alone —
-    ΓS, (ΓS)ᵀ(ΓS), SᵀŴ for N terms and P = 1 + K points: the floor of item 2 of issue 23."""
-    one = dict(env, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    out = subprocess.run([sys.executable, "-c", GEMM_FLOOR, str(N), str(P)], env=one, cwd=tmp, capture_output=True,
-                         text=True, check=True)
-    return float(out.stdout.strip())
-
-
-METHOD_FLOOR = """
-import sys
-sys.path.insert(0, sys.argv[3])
-from floor import method_floor, per_call
-step = method_floor(int(sys.argv[1]), int(sys.argv[2]))
-print(min(per_call(step, 200) for _ in range(5)) / 6)
-"""
+    ΓS, (ΓS)ᵀ(ΓS), SᵀŴ for N terms and P = 1 + K points: the floor of item 2 of issue 23
+    (benchmarks/floor.py's ``gemm_floor``, 2,000 calls after 50)."""
+    return _numpy_floor("gemm_floor", N, P, env, tmp)
 
 
 def method_floor(N: int, P: int, env: dict, tmp: Path) -> float:
     """Seconds NumPy (one thread) takes per evaluation of a Dopri5 step of the learner's whole
     state whose right-hand side is :func:`gemm_floor`'s arithmetic alone (benchmarks/floor.py):
-    what the method itself adds to the GEMMs (stage combinations, the error norm)."""
-    one = dict(env, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    out = subprocess.run([sys.executable, "-c", METHOD_FLOOR, str(N), str(P), str(Path(__file__).resolve().parent)],
-                         env=one, cwd=tmp, capture_output=True, text=True, check=True)
-    return float(out.stdout.strip())
+    what the method itself adds to the GEMMs (stage combinations, the error norm); the
+    shortest of five times 200 steps."""
+    return _numpy_floor("method_floor", N, P, env, tmp)
 
 
 def research(label, config, env, tmp, quick, short) -> dict:

@@ -985,7 +985,7 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
     mkey, asked = (id(f), members is not None), (bool(dense), bool(evaluates))
     kept = memory.get(mkey)
     if kept is not None and kept[0] is f and (kept[1] is None or kept[3:] in ((), (asked,))):
-        return kept[1]  # (a loop of another kind, dense or evaluating, is looked for again)
+        return kept[1]  # a loop of another kind is looked for again; an entry placed without its ask answers any
     why = None
     if mode is False:
         why = "solver.compile is false"
