@@ -69,9 +69,12 @@ class Extrapolation(nn.Module):
             raise ValueError(f"unknown extrapolation sampler {sampler!r}")
         if (sampler == "orbit") != (orbit is not None):
             raise ValueError("the orbit sampler needs the reference states (orbit), and only it takes them")
-        self.K, self.dim, self.sampler = int(points), int(dim), sampler
-        self.eta_c2, self.resample, self.seed = float(eta_c2), bool(resample), int(seed)
-        self.forgetting = float(forgetting)
+        self._points, self.dim, self.sampler = int(points), int(dim), sampler
+        self.resample, self.seed = bool(resample), int(seed)
+        # the gains are buffers, not attributes: inputs of a compiled loop, so that a new value
+        # compiles nothing
+        self.register_buffer("eta_c2", torch.tensor(float(eta_c2), dtype=torch.float64))
+        self.register_buffer("forgetting", torch.tensor(float(forgetting), dtype=torch.float64))
         self.spread = None if spread is None else (float(spread[0]), float(spread[1]))
         self.register_buffer("half_widths", torch.as_tensor(half_widths, dtype=torch.float64).reshape(dim))
         # the orbit's table is not a buffer: its length follows the run's duration, and only the
@@ -83,6 +86,17 @@ class Extrapolation(nn.Module):
         self.register_buffer("unit", unit)
         self.register_buffer("rows", rows)
         self.register_buffer("orbit_states", self._orbit[rows] if rows is not None else None)
+
+    #: the buffers whose leading dimension is K: a size of the compiled loop's inputs, not of
+    #: its structure (:func:`~mwmr_torch.solvers.loop.dynamic_sizes`), so that a new number of
+    #: points compiles nothing
+    dynamic_sizes = {"unit": {0: "points"}, "rows": {0: "points"}, "orbit_states": {0: "points"}}
+
+    @property
+    def K(self) -> int:
+        """The number of points K (a host value: inside a right-hand side the buffers' own
+        leading size is read, so that K stays symbolic in a compiled loop)."""
+        return self._points
 
     @property
     def orbit(self) -> torch.Tensor | None:
@@ -155,9 +169,9 @@ class Extrapolation(nn.Module):
                 r = (e * e).sum(-1, keepdim=True)
                 offsets = offsets.to(z.dtype) * ((r + dbar) / (1 + v2 * r))
             pts = e + offsets.to(z.dtype)
-            return torch.cat((pts, z[:, error_dim:].unsqueeze(1).expand(-1, self.K, -1)), -1)
+            return torch.cat((pts, z[:, error_dim:].unsqueeze(1).expand(-1, self.unit.shape[0], -1)), -1)
         if self.sampler == "orbit":
             rest = self.orbit_states.to(z.dtype).expand(B, -1, -1)  # the same visited x_r for every member
         else:
-            rest = z[:, error_dim:].unsqueeze(1).expand(-1, self.K, -1)  # x_r of each member
+            rest = z[:, error_dim:].unsqueeze(1).expand(-1, self.unit.shape[0], -1)  # x_r of each member
         return torch.cat((offsets.to(z.dtype).expand(B, -1, -1), rest), -1)

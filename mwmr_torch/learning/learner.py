@@ -233,7 +233,7 @@ class OnlineActorCritic(nn.Module):
                 dWc = dWc + eta2 * dWc_x
                 if dGamma is not None:
                     dGamma = dGamma + (eta2 * dGamma_x if law.gamma_points_scaled else dGamma_x)
-        if dGamma is not None and self.extrapolation is not None and self.extrapolation.forgetting:
+        if dGamma is not None and self.extrapolation is not None:  # β₂ an input: added when 0 too
             dGamma = dGamma + (self.extrapolation.eta_c2 * self.extrapolation.forgetting) * Gamma  # β₂: Γ̇ += η_c2β₂Γ
         if dGamma is not None:
             dGamma = self.critic.law.bound(Gamma, dGamma)
