@@ -59,13 +59,25 @@ def test_train_run_holds_the_layout_texts_histograms_and_hparams(tracking_run):
             if "points_rms" not in regexes[-1]:
                 assert any(re.match(rx, tag) for rx in regexes for tag in scalars), regexes
     hist = acc.Histograms("critic/weights")
-    assert 20 <= len(hist) <= 110 and hist[0].histogram_value.num == 51  # ~100 per run, 51 weights each
+    assert 10 <= len(hist) <= 20 and hist[0].histogram_value.num == 51  # at most logging.histograms (20), 51 weights each
     t = texts(tracking_run)
     assert "name: repro_rho_pos" in t["config/text_summary"][0]
     summary = json.loads((tracking_run / "summary.json").read_text())
     assert '"status": "completed"' in t["summary/text_summary"][0] and str(summary["nfev"]) in t["summary/text_summary"][0]
     plugins = {v.metadata.plugin_data.plugin_name for ev in events(tracking_run) for v in ev.summary.value}
     assert {"hparams", "custom_scalars", "text", "histograms"} <= plugins
+
+
+@pytest.mark.parametrize("count", [0, 3])
+def test_the_weight_histograms_per_run_are_configurable(tmp_path, count):
+    r = cli("train", str(CONFIGS / "vrabie2009.yaml"), "--set", "duration=1", "--set", f"logging.histograms={count}",
+            "--set", "solver.compile=false", "--out", str(tmp_path), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    (run,) = tmp_path.iterdir()
+    acc = EventAccumulator(str(run), size_guidance={"histograms": 0})
+    acc.Reload()
+    got = acc.Histograms("critic/weights") if "critic/weights" in acc.Tags()["histograms"] else []
+    assert len(got) == (3 if count == 3 else 0)  # 11 samples (the start's too): at 0, 4, 8
 
 
 def test_sweep_members_are_rows_of_one_hparams_table(tmp_path):

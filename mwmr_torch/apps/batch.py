@@ -27,7 +27,7 @@ from ..io.checkpoint import FILENAME, SAMPLES, Checkpoint, SampleLog
 from ..io.recorder import Recorder, summarize
 from ..solvers.loop import loop_report
 from ..io.rundir import write_json
-from ..io.tblog import RunLogger, close_run, final_metrics, histogram_every, log_sample, open_run
+from ..io.tblog import RunLogger, close_run, final_metrics, histogram_due, histogram_every, log_sample, open_run
 from ..solvers import Status
 from .train import FLUSH_SECONDS, Interrupted, resample_points
 
@@ -52,7 +52,7 @@ class LiveLogs:
         purge = int(round(resumed[0] * 1000)) + 1 if resumed else None
         self.loggers = [RunLogger(Path(d), purge_step=purge) for d in dirs]
         self.logged = list(resumed[1]) if resumed else [0] * len(dirs)
-        self.every = histogram_every(n_samples)
+        self.every = histogram_every(n_samples, cfgs[0]["logging"]["histograms"])  # shared by the batch
         if resumed is None:
             for logger, cfg in zip(self.loggers, cfgs):
                 open_run(logger, cfg, problem.learner.task.error_dim, self.tracking, problem.optimum is not None)
@@ -68,7 +68,7 @@ class LiveLogs:
         for b, logger in enumerate(self.loggers):
             for k in range(self.logged[b], counts[b]):
                 sample = {key: (v[k] if key == "t" else v[k][b:b + 1]) for key, v in rows.items()}
-                log_sample(logger, float(sample["t"]), sample, self.tracking, histograms=k % self.every == 0)
+                log_sample(logger, float(sample["t"]), sample, self.tracking, histograms=histogram_due(k, self.every))
             if counts[b] > self.logged[b]:
                 logger.flush()  # on disk now: a running batch is watched in TensorBoard
             self.logged[b] = max(self.logged[b], counts[b])

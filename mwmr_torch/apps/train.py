@@ -26,7 +26,7 @@ from ..io.checkpoint import Checkpoint, CheckpointError, SampleLog
 from ..io.checkpoint import read as read_checkpoint
 from ..io.recorder import Recorder, summarize
 from ..io.rundir import new_run_dir, plugin_roots, write_config, write_json
-from ..io.tblog import RunLogger, close_run, final_metrics, histogram_every, log_sample, open_run
+from ..io.tblog import RunLogger, close_run, final_metrics, histogram_due, histogram_every, log_sample, open_run
 from ..learning.learner import OnlineActorCritic
 from ..solvers.loop import evaluation_for, loop_report
 
@@ -164,7 +164,7 @@ def _steps(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, pr
     recorder = Recorder(ck.rows if ck else None, problem.optimum)
     samples = SampleLog(run_dir, ck.chunks if ck else ())  # checkpoints append the rows taken since the last one
 
-    every_hist = histogram_every(len(times))
+    every_hist = histogram_every(len(times) + 1, cfg["logging"]["histograms"])  # the start's sample too
     if ck is None:
         open_run(logger, cfg, L.task.error_dim, tracking, problem.optimum is not None)
 
@@ -180,7 +180,7 @@ def _steps(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, pr
     def log_recorded(samples):
         first = len(recorder) - len(samples)
         for j, sample in enumerate(samples):
-            log_sample(logger, float(sample["t"]), sample, tracking, histograms=(first + j) % every_hist == 0)
+            log_sample(logger, float(sample["t"]), sample, tracking, histograms=histogram_due(first + j, every_hist))
         if samples:
             bar.set_postfix_str(f"nfev={state.stats.nfev} |e|max={np.abs(samples[-1]['e'][0]).max():.3g}", refresh=False)
 

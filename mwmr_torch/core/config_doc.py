@@ -124,6 +124,7 @@ KEY_DOCS: dict[str, str] = {
                            "{kind, params, label})",
     "compare.scales": "the gain multipliers each compared controller is tuned over",
     "logging.every": "simulated seconds between samples (TensorBoard's step is simulated milliseconds)",
+    "logging.histograms": "weight histograms per run and member, evenly spaced over its samples (0: none)",
     "checkpoint.every": "simulated seconds between checkpoints (a run's, a sweep's or a bench's batches)",
 }
 

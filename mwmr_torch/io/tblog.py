@@ -272,20 +272,35 @@ def log_sample(logger: RunLogger, t: float, sample: dict, tracking: bool, histog
         logger.histograms(step, {"critic/weights": sample["Wc"][0], "actor/weights": sample["Wa"][0]})
 
 
-#: about this many weight histograms per run (one per sample would dominate the event file)
-HISTOGRAMS = 100
+#: weight histograms per run by default (``logging.histograms``; one per sample was a third of
+#: a 64-member sweep's time)
+HISTOGRAMS = 20
 
 #: buckets of a weight histogram (torch's default, ~1,500 exponential buckets, cost 1 ms each)
 HISTOGRAM_BINS = 64
 
 
-def histogram_every(samples: int) -> int:
-    """Log the weight histograms at every this many samples.
+def histogram_every(samples: int, count: int = HISTOGRAMS) -> int:
+    """Log the weight histograms at every this many samples, from the first (at most ``count``
+    of them per run); 0 where ``count`` is 0 (none).
 
     Args:
-        samples: the run's number of logging times.
+        samples: the run's samples, its start's included.
+        count: histograms per run (``logging.histograms``).
     """
-    return max(1, samples // HISTOGRAMS)
+    if count <= 0:
+        return 0
+    return max(1, -(-samples // count))
+
+
+def histogram_due(index: int, every: int) -> bool:
+    """Whether the sample ``index`` (0: the start's) logs the weight histograms.
+
+    Args:
+        index: the sample's index in the run.
+        every: :func:`histogram_every`'s spacing (0: never).
+    """
+    return every > 0 and index % every == 0
 
 
 def open_run(logger: RunLogger, cfg: dict, error_dim: int, tracking: bool, optimal: bool = False) -> None:
