@@ -25,6 +25,8 @@ from mwmr_torch.solvers.controller import IntegralController
 from mwmr_torch.solvers.dense import DenseStep, KeptSamples
 from mwmr_torch.solvers.tableau import Tableau
 from mwmr_torch.analysis import optimum
+from mwmr_torch.bases import traced
+from mwmr_torch.solvers import background
 
 PUBLIC = sorted(set(mwmr_torch.__all__))
 EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, config.apply_overrides,
@@ -55,7 +57,11 @@ EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, c
          tblog.RunLogger.scalar_vector, bench.bench, bench.load_suite, bench.score_cell, bench.write_tables,
          bench.evaluation_points, sweep.read_spec, evaluation.optimal_scores, build.fitted_quadratic_weights, optimum.hjb_control,
          optimum.value_gradient, optimum.quadratic_state_cost, grid_centres, random_centres,
-         threads.env_threads, threads.run_threads, threads.job_threads, threads.intra_op_threads] + [getattr(controllers, n) for n in controllers.__all__] + [
+         threads.env_threads, threads.run_threads, threads.job_threads, threads.intra_op_threads,
+         traced.trace, traced.prepared, traced.keep, traced.product, traced.product_by_reverse_mode, traced.needs_trace,
+         background.PendingLoop, background.PendingLoop.ready, background.PendingLoop.wait, background.reap,
+         background.running, steploop.structure_parts, steploop.what_is_new, steploop.dynamic_sizes,
+         steploop.changeover, steploop.compiling_beside] + [getattr(controllers, n) for n in controllers.__all__] + [
          r._builtins[n] for r in (*components.REGISTRIES.values(), components.CONTROLLERS) for n in r.names()]
 
 

@@ -72,8 +72,9 @@ LAYERS = [
     ["_version", "core", "core.config", "core.config_doc", "core.values", "core.registry", "core.atomic", "core.threads"],
     # the model: plants, bases, tasks, the learner; the steppers
     ["solvers", "solvers.base", "solvers.controller", "solvers.dense", "solvers.dopri5", "solvers.fixed", "solvers.per_member", "solvers.loop", "solvers.tableau",
+     "solvers.background",
      "plants", "plants.base", "plants.linear", "plants.mecanum", "plants.vl2010", "plants.vrabie2009", "plants.oscillator",
-     "bases", "bases.base", "bases.mlp", "bases.rbf", "bases.staf", "bases.polynomial", "bases.training", "tasks", "tasks.reference", "tasks.task", "tasks.cost",
+     "bases", "bases.base", "bases.mlp", "bases.rbf", "bases.staf", "bases.polynomial", "bases.training", "bases.traced", "tasks", "tasks.reference", "tasks.task", "tasks.cost",
      "learning", "learning.laws", "learning.probing", "learning.critic", "learning.actor",
      "learning.extrapolation", "learning.learner"],
     # assembly, the engine, controllers, records, analysis

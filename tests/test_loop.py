@@ -470,3 +470,34 @@ def test_the_whole_step_loop_refuses_a_state_without_its_derivative():
                         (1e-6, 1e-8, 1e-12), Path("unused.pt2"), False, 0.0)
     with pytest.raises(ValueError, match="evaluate state.f first"):
         loop.advance(f, SolverState(t=0.0, y=y, dt=0.1, f=None), 1.0, 1e6)
+
+
+def _key(*sets, config="vrabie2009.yaml"):
+    p = problem(*sets, config=config)
+    lp = SteppingLoop(p.learner, p.solver.tableau, rhs_tensors(p.learner)[0], p.learner.slices["xr"].stop,
+                      p.solver.controller)
+    return loop_mod.structure_parts(p.learner, lp, p.y0), loop_mod.structure_key(p.learner, lp, p.y0)
+
+
+def test_gains_and_the_number_of_extrapolation_points_are_inputs_not_structure():
+    parts, key = _key()
+    for sets in (["critic.extrapolation.eta_c2=20"], ["critic.extrapolation.points=17"],
+                 ["critic.extrapolation.forgetting=0.1"], ["critic.eta_c=3", "actor.eta_a1=2", "critic.beta=0.5"],
+                 ["critic.extrapolation.box=0.5"]):
+        assert _key(*sets)[1] == key, sets
+    assert "tensor extrapolation.unit" in parts  # its K a label: ('points', 2)
+    assert _key("basis.degrees=[2, 4]", "critic.W0=0.5", "actor.W0=0.5")[1] != key
+    assert _key("critic.extrapolation.points=1")[1] != key  # one point: a constant size to the exporter
+
+
+def test_a_new_structure_is_told_by_what_differs_from_the_nearest_cached_one(tmp_path):
+    import json
+
+    parts, key = _key()
+    (tmp_path / f"dopri5-{key}.parts.json").write_text(json.dumps(parts))
+    other, _ = _key("basis.degrees=[2, 4]", "critic.W0=0.5", "actor.W0=0.5")
+    said = loop_mod.what_is_new(other, tmp_path, "dopri5-")
+    assert "module critic.basis (PolynomialBasis)" in said and said.endswith(" more changed")  # other terms
+    assert "\n" not in said
+    assert loop_mod.what_is_new(other, tmp_path, "dopri5-rows-") is None  # another kind: none to compare
+    assert loop_mod.what_is_new(parts, tmp_path, "dopri5-") == "nothing (the cached package was removed)"

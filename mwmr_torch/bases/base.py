@@ -7,6 +7,8 @@ import torch
 from torch import nn
 from torch.func import jvp
 
+from . import traced
+
 
 class Basis(nn.Module, abc.ABC):
     """A per-sample feature map z ↦ φ(z).
@@ -15,7 +17,9 @@ class Basis(nn.Module, abc.ABC):
     on z[b] alone (no batch-norm or other mixing). ``value_and_jacobian`` then gives
     φ and ∇φ = ∂φ/∂z by automatic differentiation, and ``value_and_jacobian_product`` the
     product ∇φ·V that the learner needs (∇φ F and ∇φ G); a basis may override either with a
-    closed form (the built-in ones do: autograd inside the compiled loop does not export).
+    closed form (a speed-up, as the built-in ones do). Inside a compiled loop autograd's ∇φ·V
+    comes from a plain aten graph of a forward-mode JVP traced ahead of the export
+    (:mod:`~mwmr_torch.bases.traced`), so a forward-only basis compiles too.
 
     Any ``nn.Module`` with this forward can be wrapped with :class:`ModuleBasis`.
 
@@ -30,6 +34,16 @@ class Basis(nn.Module, abc.ABC):
     in_dim: int
     size: int
     jacobian_mode: str = "auto"
+
+    @property
+    def autograd_jacobian(self) -> bool:
+        """Whether ∇φ comes from autograd (no closed form in this ``jacobian_mode``): then a
+        compiled loop traces it (:mod:`~mwmr_torch.bases.traced`). No arguments."""
+        if self.jacobian_mode != "auto":
+            return True
+        if isinstance(self, ProductBasis):
+            return False
+        return type(self).value_and_jacobian is Basis.value_and_jacobian  # else a closed form of its own
 
     @abc.abstractmethod
     def forward(self, z: torch.Tensor) -> torch.Tensor:
@@ -50,6 +64,8 @@ class Basis(nn.Module, abc.ABC):
             create_graph: keep both differentiable with respect to the basis' parameters
                 (to train hidden layers on a loss built from ∇φ); uses the reverse mode.
         """
+        if not create_graph and torch.compiler.is_compiling():
+            return traced.product(self, z, torch.eye(z.shape[-1], dtype=z.dtype, device=z.device))
         B, nz = z.shape
         mode = self.jacobian_mode
         if mode == "auto":
@@ -82,6 +98,8 @@ class Basis(nn.Module, abc.ABC):
             V: ``(B, n_z, k)`` (or ``(n_z, k)``, the same for every row).
             create_graph: as :meth:`value_and_jacobian`.
         """
+        if not create_graph and torch.compiler.is_compiling() and traced.needs_trace(self):
+            return traced.product(self, z, V)
         phi, dphi = self.value_and_jacobian(z, create_graph)
         return phi, dphi @ V
 

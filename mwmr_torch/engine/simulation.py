@@ -28,11 +28,15 @@ import torch
 
 from ..solvers import RHS, Solver, SolverState, Status, StepSizeUnderflow, judge, verdict
 from ..solvers.dense import KeptSamples
-from ..solvers.loop import evaluation_for, loop_for, member_step
+from ..solvers.loop import changeover, compiling_beside, evaluation_for, loop_for, member_step
 from ..solvers.per_member import member_tensors
 
 #: Memory for the states kept while per-member stepping runs a batch through logging times.
 WINDOW_BYTES = 256 * 2**20
+
+#: Logging intervals per window of per-member stepping while a loop compiles beside the run
+#: (how often the run asks whether it is ready).
+SWAP_WINDOW = 10
 
 #: ``on_sample(i, t, y, alive) -> bool``: called at logging time ``times[i]`` with the batch's
 #: states ``(B, D)`` (diverged members hold their last good state) and the members still good
@@ -155,16 +159,35 @@ def simulate(f: RHS, solver: Solver, state: SolverState, times, on_sample: OnSam
     members = member_tensors(f) if per_member else None
     loop = None if not times[start:] or (per_member and members is None) else \
         loop_for(solver, f, state.y, lead, times[-1], None if members is None else list(members), dense=dense,
-                 evaluation=changes_rhs, evaluates=changes_rhs and evaluated is not None)
+                 evaluation=changes_rhs, evaluates=changes_rhs and evaluated is not None, background=not changes_rhs)
+    # a loop compiling beside the run: eager steps until it is ready, then the loop from that sample on
+    pending = compiling_beside(solver, f, per_member) if loop is None and times[start:] else None
     if per_member:
         step = member_step(loop, f, blowup) if loop is not None else None
+        swap = None if pending is None else lambda: _changed_over(solver, f, True, out.state, blowup)
         _per_member(f, solver, out, times, start, sample, alive, last, (lead, blowup), changes_rhs, step, window,
-                    landing if dense else None)
-    elif loop is not None:
-        _looped(f, solver, loop, out, times, start, sample, alive, last, blowup, landing, evaluated)
-    else:
-        _shared(f, solver, out, times, start, sample, alive, last, lead, blowup, landing, dense)
+                    landing if dense else None, swap)
+        return out
+    if loop is None:
+        ready = None if pending is None else (lambda: pending.ready())
+        start = _shared(f, solver, out, times, start, sample, alive, last, lead, blowup, landing, dense, ready)
+        loop = _changed_over(solver, f, False, out.state) if start < len(times) else None
+        if loop is None:
+            if start < len(times):  # it failed: eager to the end
+                _shared(f, solver, out, times, start, sample, alive, last, lead, blowup, landing, dense)
+            return out
+    _looped(f, solver, loop, out, times, start, sample, alive, last, blowup, landing, evaluated)
     return out
+
+
+def _changed_over(solver, f, members: bool, state, blowup: float | None = None):
+    """The loop compiled beside the run, taken over at this state (a batch of one: the loop;
+    per member: its trial step), or None while it compiles or where it failed."""
+    loop = changeover(solver, f, members)
+    if loop is None:
+        return None
+    loop.changeover_t = float(state.t)
+    return member_step(loop, f, blowup) if members else loop
 
 
 def loop_evaluates(f: RHS, solver: Solver, y: torch.Tensor, times, *, lead: int) -> bool:
@@ -264,8 +287,10 @@ def _samples_reached(out, i, times, sample, alive, last) -> int:
     return j
 
 
-def _shared(f, solver, out, times, start, sample, alive, last, lead, blowup, landing, dense) -> None:
-    """One time grid for the batch; every accepted step judged (one host read per step)."""
+def _shared(f, solver, out, times, start, sample, alive, last, lead, blowup, landing, dense, until=None) -> int:
+    """One time grid for the batch; every accepted step judged (one host read per step). With
+    ``until``, asked after every sample: stops there once it says True. Returns the index of
+    the next logging time (``len(times)`` at the end or where every member diverged)."""
     B = len(out.status)
     mask = alive.to(out.state.y.dtype).unsqueeze(-1)
     rhs = f if B == 1 else (lambda t, y: f(t, y) * mask)  # a frozen member no longer steers the step
@@ -286,12 +311,15 @@ def _shared(f, solver, out, times, start, sample, alive, last, lead, blowup, lan
                               verdict(code, out.state.y[b], lead, blowup, out.state.t), alive, last)
                         mask[b] = 0
                 if not bool(alive.any()):
-                    return
+                    return len(times)
         except StepSizeUnderflow as exc:
             for b in alive.nonzero().flatten().tolist():
                 _stop(out, b, Status.STEP_UNDERFLOW, exc.t, str(exc), alive, last)
-            return
+            return len(times)
         i = _samples_reached(out, i, times, sample, alive, last)
+        if until is not None and i < len(times) and until():
+            return i
+    return i
 
 
 _FLAG_STATUS = {2: Status.STEP_UNDERFLOW, 3: Status.NON_FINITE, 4: Status.BLOWUP}
@@ -327,15 +355,23 @@ def _looped(f, solver, loop, out, times, start, sample, alive, last, blowup, lan
 
 
 def _per_member(f, solver, out, times, start, sample, alive, last, guard, changes_rhs, step, most=None,
-                landing=None) -> None:
+                landing=None, swap=None) -> None:
     """Each member its own steps, through up to :data:`WINDOW_BYTES` of logging times at once
     (and at most ``most``); the state is one to resume from at the end of each window only.
-    With dense output (``landing``: :func:`_landing`) a window ends where it lands."""
+    With dense output (``landing``: :func:`_landing`) a window ends where it lands. ``swap``
+    (a loop compiling beside the run): asked between windows for the compiled trial step,
+    which replaces the eager one once it is there; windows of at most :data:`SWAP_WINDOW`
+    logging intervals until then."""
     window = 1 if changes_rhs else _window(out.state.y)
     window = min(window, most) if most else window
     c = start
     while c < len(times):
-        chunk = times[c:(landing[c] + 1 if landing is not None else c + window)]
+        if swap is not None:
+            got = swap()
+            if got is not None:
+                step, swap = got, None
+        wide = window if swap is None else min(window, SWAP_WINDOW)
+        chunk = times[c:(landing[c] + 1 if landing is not None else c + wide)]
         out.state, ys = solver.advance_through(f, out.state, chunk, guard=guard, step=step, dense=landing is not None)
         for j, t in enumerate(chunk):
             for b, (ts, why, status) in out.state.stopped.items():

@@ -204,6 +204,9 @@ class Dopri5(Solver):
     def _compiled_fn(self, kind: str, f: RHS, fn, y: torch.Tensor):
         entry = self._compiled.get((kind, id(f)))
         if entry is None or entry[0] is not f:
+            if isinstance(f, torch.nn.Module):
+                from ..bases import traced
+                traced.keep(f, y.dtype, y.device)  # autograd's ∇φ as aten, for the lazy trace
             entry = (f, torch.compile(fn, fullgraph=True, dynamic=False, options=_compile_options(y)))
             self._compiled[(kind, id(f))] = entry
         return entry[1]

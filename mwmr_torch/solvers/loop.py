@@ -28,6 +28,7 @@ import inspect
 import logging
 import math
 import os
+import re
 import sys
 import time
 import warnings
@@ -83,6 +84,27 @@ def rhs_tensors(f: nn.Module) -> tuple[list[str], tuple[torch.Tensor, ...]]:
     """
     named = list(f.named_buffers()) + list(f.named_parameters())
     return [n for n, _ in named], tuple(v.detach() for _, v in named)
+
+
+def dynamic_sizes(f: nn.Module) -> dict[str, dict[int, str]]:
+    """The sizes of the right-hand side's tensors that are inputs of a compiled loop rather
+    than its structure (the number of extrapolation points): ``{qualified name: {dim:
+    label}}``, from each module's ``dynamic_sizes`` class attribute (``{buffer: {dim:
+    label}}``; one label, one size). A size below 2 stays structure (the exporter takes 0 and
+    1 as constants).
+
+    Args:
+        f: the right-hand side module.
+    """
+    out = {}
+    for prefix, m in f.named_modules():
+        for name, dims in getattr(type(m), "dynamic_sizes", {}).items():
+            v = m._buffers.get(name, m._parameters.get(name))
+            if torch.is_tensor(v):
+                kept = {d: label for d, label in dims.items() if d < v.dim() and v.shape[d] >= 2}
+                if kept:
+                    out[f"{prefix}.{name}" if prefix else name] = kept
+    return out
 
 
 class SteppingLoop(nn.Module):
@@ -321,12 +343,14 @@ class SteppingLoop(nn.Module):
         return (*step, K), torch.where((flags == LANDED).view(-1, 1), K[-1], K[0])
 
 
-def structure_key(f: nn.Module, loop: SteppingLoop, y: torch.Tensor, members: tuple | None = None) -> str:
-    """A hash of everything the compiled loop bakes in: the classes and source files of the
-    right-hand side's modules, their non-tensor attributes (and the values of tensors held
-    outside buffers), the names, shapes and dtypes of its tensors, the state's shape, the
-    method and its step-size controller, torch's and this package's versions and sources
-    (not the tolerances: they are inputs).
+def structure_parts(f: nn.Module, loop: SteppingLoop, y: torch.Tensor, members: tuple | None = None) -> dict:
+    """Everything the compiled loop bakes in, part by part (``{what: hash}``): the loop (the
+    method, its body, the state's width, dtype and device, the row count), the step-size
+    controller, each module of the right-hand side (its class and non-tensor attributes, and
+    the values of tensors held outside buffers), each tensor's name, shape and dtype (its
+    :func:`dynamic_sizes` as labels), the source files of the modules' classes, torch's and
+    this package's versions and sources (not the tolerances, the gains, the weights or the
+    number of extrapolation points: they are inputs).
 
     Args:
         f: the right-hand side module.
@@ -337,18 +361,20 @@ def structure_key(f: nn.Module, loop: SteppingLoop, y: torch.Tensor, members: tu
     """
     from .._version import __version__
 
-    h = hashlib.sha256()
+    parts = {}
 
-    def add(*parts):
-        h.update(repr(parts).encode())
+    def add(what, *values):
+        parts[what] = hashlib.sha256(repr(values).encode()).hexdigest()[:16]
 
     rows = "any" if members is not None else y.shape[0]
     members = tuple(members or ())
-    add(torch.__version__, __version__, sys.version_info[:2], loop.tableau, loop.lead, loop.max_iterations,
+    add("versions of torch, mwmr_torch and Python", torch.__version__, __version__, sys.version_info[:2])
+    add("the loop (method, body, state width, dtype, device, rows)", loop.tableau, loop.lead, loop.max_iterations,
         loop.unroll, loop.dense, loop.evaluates, rows, members, y.shape[1], str(y.dtype), str(y.device))
     if loop.controller is not None:
-        add(sorted((k, v) for k, v in vars(loop.controller).items() if not k.startswith("_")))
-    files = {Path(__file__).resolve().parent.parent}  # this package's sources
+        add("the step-size controller", sorted((k, v) for k, v in vars(loop.controller).items() if not k.startswith("_")))
+    package = Path(__file__).resolve().parent.parent
+    files = set()
     for name, m in f.named_modules():
         files.add(_source_of(type(m)))
         attrs = []
@@ -359,19 +385,79 @@ def structure_key(f: nn.Module, loop: SteppingLoop, y: torch.Tensor, members: tu
                 attrs.append((k, tuple(v.shape), str(v.dtype), hashlib.sha256(v.detach().cpu().numpy().tobytes()).hexdigest()))
             else:
                 attrs.append((k, repr(v)))
-        add(name, type(m).__module__, type(m).__qualname__, attrs)
+        add(f"module {name or '(root)'} ({type(m).__qualname__})", type(m).__module__, type(m).__qualname__, attrs)
+    sizes = dynamic_sizes(f)
     for n, v in list(f.named_buffers()) + list(f.named_parameters()):
-        add(n, tuple(v.shape[1:]) if n in members else tuple(v.shape), str(v.dtype))
+        shape = ("rows", *v.shape[1:]) if n in members else tuple(v.shape)
+        shape = tuple(sizes.get(n, {}).get(d, s_) for d, s_ in enumerate(shape))  # (an input size: a label)
+        add(f"tensor {n}", shape, str(v.dtype))
+    h = hashlib.sha256()
+    for src in sorted(package.rglob("*.py")):
+        h.update(src.read_bytes())
+    parts["mwmr_torch's sources"] = h.hexdigest()[:16]
     for p in sorted(files - {None}):
-        for src in (sorted(p.rglob("*.py")) if p.is_dir() else [p]):
-            try:
-                h.update(src.read_bytes())
-            except OSError:
-                pass
-    for cls in {type(m) for m in f.modules()}:  # classes without a file (a plugin loaded from a path): their source
-        if _source_of(cls) is None:
-            h.update(inspect.getsource(cls).encode())
-    return h.hexdigest()[:24]
+        if package not in p.parents:
+            add(f"source {p.name}", p.read_bytes())
+    for cls in sorted({type(m) for m in f.modules()}, key=lambda c: (c.__module__, c.__qualname__)):
+        if _source_of(cls) is None:  # a class without a file (a plugin loaded from a path): its source
+            add(f"source of {cls.__qualname__}", inspect.getsource(cls))
+    return parts
+
+
+def structure_key(f: nn.Module, loop: SteppingLoop, y: torch.Tensor, members: tuple | None = None) -> str:
+    """A hash of :func:`structure_parts`: the compiled loop's name in the cache.
+
+    Args:
+        f: the right-hand side module.
+        loop: the :class:`SteppingLoop`.
+        y: the state ``(B, D)``.
+        members: as :func:`structure_parts`.
+    """
+    return hashlib.sha256(repr(sorted(structure_parts(f, loop, y, members).items())).encode()).hexdigest()[:24]
+
+
+def what_is_new(parts: dict, folder: Path, prefix: str) -> str | None:
+    """What makes a structure new, in one line: the parts in which it differs from the nearest
+    structure cached in ``folder`` under ``prefix`` (their manifests, ``*.parts.json``), or
+    None where none is cached.
+
+    Args:
+        parts: the new structure's :func:`structure_parts`.
+        folder: the cache folder.
+        prefix: the package names' prefix (method and kind of loop).
+    """
+    import json
+
+    best = None
+    for manifest in folder.glob(f"{prefix}*.parts.json"):
+        if not re.fullmatch(r"[0-9a-f]{24}\.parts\.json", manifest.name[len(prefix):]):
+            continue  # another kind of loop
+        try:
+            old = json.loads(manifest.read_text())
+        except (OSError, ValueError):
+            continue
+        changed = sorted(k for k in parts if k in old and old[k] != parts[k])
+        added = sorted(k for k in parts if k not in old)
+        gone = sorted(k for k in old if k not in parts)
+        score = len(changed) + len(added) + len(gone)
+        if best is None or score < best[0]:
+            best = (score, changed, added, gone)
+    if best is None:
+        return None
+    _, changed, added, gone = best
+
+    def listed(names, what):
+        if not names:
+            return []
+        shown = ", ".join(names[:WHAT_IS_NEW_SHOWN])
+        more = f" and {len(names) - WHAT_IS_NEW_SHOWN} more" if len(names) > WHAT_IS_NEW_SHOWN else ""
+        return [f"{shown}{more} {what}"]
+    said = listed(changed, "changed") + listed(added, "new") + listed(gone, "gone")
+    return "; ".join(said) or "nothing (the cached package was removed)"
+
+
+#: parts of each kind that :func:`what_is_new` names (the rest counted)
+WHAT_IS_NEW_SHOWN = 4
 
 
 def _source_of(cls) -> Path | None:
@@ -397,6 +483,10 @@ class CompiledLoop:
     def __init__(self, run, loop: SteppingLoop, settings: tuple, path: Path, compiled_now: bool, seconds: float):
         self.run, self.loop, self.settings, self.path = run, loop, tuple(float(v) for v in settings), path
         self.compiled_now, self.seconds = compiled_now, seconds
+        #: where it was compiled beside the run (:func:`changeover`): that compile's seconds,
+        #: and the time at which the run changed over to it (else None)
+        self.beside: float | None = None
+        self.changeover_t: float | None = None
         #: with :attr:`SteppingLoop.evaluates`: ``(t, evaluation)``, ``f.evaluate`` at the start
         #: of the last :meth:`advance` (its ``dy`` None: it became the first stage)
         self.started: tuple | None = None
@@ -665,7 +755,9 @@ def _evaluation_job(f: RHS, names: list[str], y: torch.Tensor, loop_path: Path):
     path = loop_path.with_name(loop_path.stem + "-evaluate.pt2")
     program = EvaluationProgram(f, names, fields)
     args = (tuple(v.clone() for v in rhs_tensors(f)[1]), torch.zeros(1, 1, dtype=y.dtype, device=y.device), y.clone())
-    return path, kind, fields, lambda: _package(program, args, path, y)
+    tensors = _tensors_dynamic(f)
+    dynamic = None if tensors is None else (tensors, None, None)
+    return path, kind, fields, lambda: _package(program, f, args, path, y, dynamic)
 
 
 def evaluation_fields(f: RHS, y: torch.Tensor) -> tuple[type, tuple] | None:
@@ -758,7 +850,10 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
     try:
         kind = ("rows-" if members is not None else "") + ("dense-" if loop.dense else "") + \
             ("evaluating-" if loop.evaluates else "")
-        path = cache_dir() / f"{loop.tableau.name}-{kind}{structure_key(f, loop, y, members)}.pt2"
+        prefix = f"{loop.tableau.name}-{kind}"
+        parts = structure_parts(f, loop, y, members)
+        key = hashlib.sha256(repr(sorted(parts.items())).encode()).hexdigest()[:24]  # structure_key's
+        path = cache_dir() / f"{prefix}{key}.pt2"
     except Exception as exc:  # noqa: BLE001 - a plugin whose source cannot be read: no cache, no compile
         LAST_REASON[0] = f"cannot key the compiled loop ({type(exc).__name__}: {exc})"
         if build and not quiet:
@@ -781,8 +876,11 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
         return None
     _log.log(NOTICE, "compiling the stepping loop of this problem (%s, %s body; once per structure, at most "
              "%.0f s, cached in %s)", loop.tableau.name, "whole-step" if loop.unroll else "stage", budget, path.parent)
+    new = what_is_new(parts, path.parent, prefix)
+    if new is not None:
+        _log.log(NOTICE, "a new structure (%s): %s", path.stem, new)
 
-    builds = [lambda: _package(loop, _example_args(f, loop, y), path, y,
+    builds = [lambda: _package(loop, f, _example_args(f, loop, y), path, y,
                                _rows_dynamic(f, members, loop.dense, loop.unroll))]
     job = None
     if evaluation and members is None:
@@ -809,13 +907,28 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
         return None
     seconds = time.perf_counter() - t0
     _log.log(NOTICE, "compiled in %.0f s: %s", seconds, path.name)
+    _write_manifest(path, parts)
     return CompiledLoop(run, loop, settings, path, True, seconds)
 
 
-def _package(program: nn.Module, args: tuple, path: Path, y: torch.Tensor, dynamic_shapes=None) -> None:
-    """Export ``program`` on ``args`` and compile it into the package ``path`` (through a
-    temporary file: a package on disk is always whole)."""
-    with torch.no_grad(), warnings.catch_warnings():
+def _write_manifest(path: Path, parts: dict) -> None:
+    """Keep a package's :func:`structure_parts` beside it (``.parts.json``), for
+    :func:`what_is_new` to compare a later structure with."""
+    import json
+
+    try:
+        path.with_suffix(".parts.json").write_text(json.dumps(parts, indent=0, sort_keys=True))
+    except OSError:
+        pass
+
+
+def _package(program: nn.Module, f: nn.Module, args: tuple, path: Path, y: torch.Tensor, dynamic_shapes=None) -> None:
+    """Export ``program`` (over the right-hand side ``f``) on ``args`` and compile it into the
+    package ``path`` (through a temporary file: a package on disk is always whole); a basis
+    that takes ∇φ from autograd is traced into aten first (:func:`~mwmr_torch.bases.traced.prepared`)."""
+    from ..bases import traced
+
+    with torch.no_grad(), warnings.catch_warnings(), traced.prepared(f, y.dtype, y.device):
         warnings.simplefilter("ignore")  # torch's own deprecations and notes inside export
         path.parent.mkdir(parents=True, exist_ok=True)
         exported = torch.export.export(program, args, strict=True, dynamic_shapes=dynamic_shapes)
@@ -872,6 +985,16 @@ def _retry_after_timeout(note: str, budget: float) -> bool:
         return False
 
 
+def _first_words(exc: BaseException, limit: int = 400) -> str:
+    """An exception's message in one line: its lines joined (a message whose first line ends
+    in a colon says what it means on the next ones), cut at ``limit`` characters; the trace
+    errors of a basis (:class:`~mwmr_torch.bases.traced.BasisTraceError`) whole."""
+    from ..bases.traced import BasisTraceError
+
+    text = " ".join(str(exc).split())
+    return text if isinstance(exc, BasisTraceError) or len(text) <= limit else text[:limit - 3] + "..."
+
+
 def _compile_within(build, budget: float) -> tuple[str | None, bool]:
     """Run ``build()`` in a forked child process (its compiler processes in a group of their
     own), stopped with them after ``budget`` seconds or when this process is interrupted:
@@ -902,7 +1025,7 @@ def _compile_all(builds: list, budget: float) -> list[tuple[str | None, bool]]:
             build()
             send.send(None)
         except BaseException as exc:  # noqa: BLE001 - reported to the parent, which decides
-            text = f"{type(exc).__name__}: {(str(exc).splitlines() or [''])[0][:200]}"
+            text = f"{type(exc).__name__}: {_first_words(exc)}"
             send.send((text, isinstance(exc, OSError) or "OSError" in text))
 
     procs, pipes = [], []
@@ -950,7 +1073,7 @@ def _compile_all(builds: list, budget: float) -> list[tuple[str | None, bool]]:
 
 def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
              members: list[str] | None = None, dense: bool = False,
-             evaluation: bool = False, evaluates: bool = False) -> CompiledLoop | None:
+             evaluation: bool = False, evaluates: bool = False, background: bool = False) -> CompiledLoop | None:
     """The compiled stepping loop of ``solver`` for a batch of one (or, with ``members``, for
     any number of rows of a per-member batch), or None (then the engine
     steps eagerly): with ``solver.compile`` True always (compiled now if it is not cached; a
@@ -979,10 +1102,16 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
             evaluates ``f.evaluate`` at every call's start and returns its fields
             (:attr:`SteppingLoop.evaluates`; :attr:`CompiledLoop.started`), for samples that
             change the right-hand side at every one: then no evaluation is compiled beside it.
+        background: with ``solver.compile`` ``"auto"``, a loop that would be compiled now is
+            compiled beside the run instead (:mod:`~mwmr_torch.solvers.background`): None
+            is returned at once and :func:`changeover` hands the loop over once it is ready.
     """
     mode, tab, body = solver.compile, solver.tableau, getattr(solver, "loop", "auto")
     memory = solver.__dict__.setdefault("_loops", {})
     mkey, asked = (id(f), members is not None), (bool(dense), bool(evaluates))
+    pending = solver.__dict__.get("_pending", {}).get(mkey)
+    if pending is not None and pending[0] is f and pending[2] == asked:
+        return changeover(solver, f, members is not None)  # None while it compiles
     kept = memory.get(mkey)
     if kept is not None and kept[0] is f and (kept[1] is None or kept[3:] in ((), (asked,))):
         return kept[1]  # a loop of another kind is looked for again; an entry placed without its ask answers any
@@ -1018,16 +1147,44 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
                              evaluation=evaluation and loop.evaluates is None)
     build = mode is True or work >= AUTO_COMPILE_AFTER
     reason = None
+    beside = background and mode == "auto" and build and fields is None
+
+    def start_beside(unroll: bool) -> bool:
+        """Compile the loop in a detached child (see :mod:`.background`) where it is merely
+        not cached (not where it failed before: told by the foreground try)."""
+        from . import background as bg
+
+        if compiled(unroll, False) is not None or LAST_REASON[0] != "not cached":
+            return False
+        what = f"{tab.name}, {'whole-step' if unroll else 'stage'} body"
+        try:
+            cache_dir().mkdir(parents=True, exist_ok=True)
+            pend = bg.PendingLoop(lambda: compiled(unroll, True), lambda: compiled(unroll, False), budget, what,
+                                  lock=cache_dir() / "beside.lock")
+        except bg.Busy as exc:
+            memory[mkey] = (f, None, f"{exc}: stepping eagerly (a later run compiles this structure)", asked)
+            return True
+        except OSError as exc:  # no cache folder to lock in: the foreground try tells why
+            _log.debug("no compile beside the run: %s", exc)
+            return False
+        _log.log(NOTICE, "compiling the stepping loop of this problem beside the run (%s; at most %.0f s, cached "
+                 "in %s): stepping eagerly until it is ready", what, budget, cache_dir())
+        solver.__dict__.setdefault("_pending", {})[mkey] = (f, pend, asked)
+        return True
     if body == "auto":
         found = compiled(True, False) or compiled(False, False)  # whichever is cached, the whole step first
         step = work >= STEP_LOOP_AFTER or y.shape[1] >= STEP_LOOP_STATE
         out = found
+        if out is None and beside and start_beside(step):
+            return None
         if out is None and build:
             out = step and compiled(True, True) or None
             if out is None:
                 reason = LAST_REASON[0] if step else None
                 out = compiled(False, True)
     else:
+        if beside and start_beside(body == "step"):
+            return None
         out = compiled(body == "step", build)
     if out is None:
         reason = LAST_REASON[0] if build else (
@@ -1040,10 +1197,54 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
     return out
 
 
+def changeover(solver, f: RHS, members: bool = False) -> CompiledLoop | None:
+    """The loop compiling beside the run (:func:`loop_for`'s ``background``) once it is ready:
+    loaded, remembered as the solver's loop (its :func:`loop_report` says when the run changed
+    over), and no longer pending; None while it compiles, where none is pending, or where it
+    failed (then the run steps eagerly to its end, and the report says why).
+
+    Args:
+        solver: the solver.
+        f: the right-hand side.
+        members: the per-member batch's loop (True) or the batch of one's.
+    """
+    pending = solver.__dict__.get("_pending", {})
+    mkey = (id(f), bool(members))
+    got = pending.get(mkey)
+    if got is None or got[0] is not f or not got[1].ready():
+        return None
+    del pending[mkey]
+    _, pend, asked = got
+    out = pend.load()
+    memory = solver.__dict__.setdefault("_loops", {})
+    if out is None:
+        note = LAST_REASON[0] or "it did not compile"
+        memory[mkey] = (f, None, f"compiling beside the run failed ({note})", asked)
+        return None
+    out.beside = pend.seconds  # compiled beside the run in this many seconds
+    memory[mkey] = (f, out, None, asked)
+    _log.log(NOTICE, "compiled beside the run in %.0f s: stepping through it from here on", pend.seconds)
+    return out
+
+
+def compiling_beside(solver, f: RHS, members: bool = False):
+    """The :class:`~mwmr_torch.solvers.background.PendingLoop` compiling ``f``'s loop beside the
+    run, or None.
+
+    Args:
+        solver: the solver.
+        f: the right-hand side.
+        members: the per-member batch's (True) or the batch of one's.
+    """
+    got = solver.__dict__.get("_pending", {}).get((id(f), bool(members)))
+    return got[1] if got is not None and got[0] is f else None
+
+
 def loop_report(solver, f: RHS, members: bool | None = None) -> dict:
     """How :func:`loop_for` last stepped ``f``: ``{"loop": "compiled" | "eager",
     "loop_reason": why eager (None when compiled), "loop_body": "step" | "stage" | None}``
     and, compiled, ``"loop_compile_seconds"`` (the compile this process made; 0 when loaded)
+    and ``"loop_structure"`` (the package's name in the cache: method, kind and structure key)
     (``eager`` with "no compiled loop was asked for" where it was never asked).
 
     Args:
@@ -1054,6 +1255,11 @@ def loop_report(solver, f: RHS, members: bool | None = None) -> dict:
     """
     memory = solver.__dict__.get("_loops", {})
     keys = [(id(f), True), (id(f), False)] if members is None else [(id(f), bool(members))]
+    pend = next((compiling_beside(solver, f, k[1]) for k in keys if compiling_beside(solver, f, k[1])), None)
+    if pend is not None:
+        return {"loop": "eager", "loop_body": None, "loop_reason": (
+            f"compiling beside the run ({pend.describe}), not ready when it ended: it goes on by itself for at most "
+            f"{pend.budget:.0f} s and the next run finds it cached")}
     got = next((memory[k] for k in keys if k in memory), None)
     if got is None:
         reasons = solver.__dict__.get("_loop_reasons", {})
@@ -1064,16 +1270,36 @@ def loop_report(solver, f: RHS, members: bool | None = None) -> dict:
     if out is None:
         return {"loop": "eager", "loop_reason": got[2], "loop_body": None}
     return {"loop": "compiled", "loop_reason": None, "loop_body": "step" if out.loop.unroll else "stage",
-            "loop_compile_seconds": out.seconds if out.compiled_now else 0.0}
+            "loop_compile_seconds": out.seconds if out.compiled_now else 0.0,
+            "loop_structure": out.path.stem if out.path is not None else None,
+            **({"loop_changeover_t": out.changeover_t, "loop_compiled_beside_seconds": out.beside}
+               if getattr(out, "beside", None) is not None else {})}
+
+
+def _tensors_dynamic(f: nn.Module, rows=None, members=None) -> tuple | None:
+    """The dynamic shapes of the right-hand side's tensors: the ``rows`` dimension of the
+    per-member ones (``members``, or None) and the :func:`dynamic_sizes`; None where none is."""
+    sizes = dynamic_sizes(f)
+    if members is None and not sizes:
+        return None
+    labels = {label: torch.export.Dim(label, min=2, max=1 << 20) for d in sizes.values() for label in d.values()}
+    out = []
+    for n in rhs_tensors(f)[0]:
+        spec = {0: rows} if members is not None and n in members else {}
+        spec.update({d: labels[label] for d, label in sizes.get(n, {}).items()})
+        out.append(spec or None)
+    return tuple(out)
 
 
 def _rows_dynamic(f: nn.Module, members, dense: bool = False, unroll: bool = False) -> tuple | None:
-    """The export's dynamic shapes: every row dimension one symbol (≥ 2 rows), or None."""
-    if members is None:
-        return None
+    """The export's dynamic shapes: every row dimension one symbol (≥ 2 rows) and the
+    :func:`dynamic_sizes` of the tensors, or None where there are none."""
     rows = torch.export.Dim("rows", min=2, max=1 << 20)
+    tensors = _tensors_dynamic(f, rows, members)
+    if members is None:
+        carried = (4 + unroll) if dense else 0
+        return None if tensors is None else (tensors, *[None] * (9 + carried))
     r0 = {0: rows}
-    tensors = tuple(r0 if n in members else None for n in rhs_tensors(f)[0])
     carried = (r0, r0, r0, r0, *(({1: rows},) if unroll else ())) if dense else ()
     return (tensors, r0, r0, r0, {1: rows}, None, r0, r0, r0, None, *carried)
 

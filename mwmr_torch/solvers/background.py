@@ -1,0 +1,159 @@
+"""Compiling a stepping loop beside the run that needs it.
+
+A run whose structure is not cached (``solver.compile: auto``) starts stepping eagerly at once
+while a detached child process compiles its loop into the cache; at each sample the engine asks
+whether the package is ready (:meth:`PendingLoop.ready`: a ``waitpid`` that does not wait) and,
+once it is, loads it and goes on compiled from that sample with the same state, step size and
+counters (:func:`~mwmr_torch.engine.simulation.simulate`).
+
+A compile still running when the run ends goes on by itself: the child is in a session of its
+own, at a lower priority, with its output sent nowhere, and it ends when its package (or its
+``.failed`` note) is written, or after ``solver.compile_budget`` seconds (an alarm stops it), so
+no process outlives its budget and the next run finds the structure compiled. A child that
+finishes while this process lives is reaped here (:func:`reap`), never left as a zombie.
+"""
+from __future__ import annotations
+
+import math
+import os
+import signal
+import time
+from typing import Callable
+
+#: the children started by this process that may still run: pid -> PendingLoop
+_RUNNING: dict = {}
+
+
+class PendingLoop:
+    """A loop compiling in a detached child process.
+
+    Args:
+        build: compiles and caches the loop (run in the child; its result is the package on disk).
+        load: loads it from the cache in this process, or returns None (failed: its reason in
+            the cache's ``.failed`` note).
+        budget: seconds the compile may take.
+        describe: what is compiling, for the run's notices.
+        lock: a lock file that the child holds while it compiles (:class:`Busy` where another
+            holds it); None: no lock.
+    """
+
+    def __init__(self, build: Callable[[], object], load: Callable[[], object], budget: float, describe: str = "",
+                 lock: str | os.PathLike | None = None):
+        self.load, self.budget, self.describe = load, budget, describe
+        self.started = time.monotonic()
+        self.finished: float | None = None
+        held = _take(lock) if lock is not None else None
+        try:
+            self.pid = _detach(build, budget, held)
+        finally:
+            if held is not None:
+                os.close(held)  # the child holds its own copy until it ends
+        _RUNNING[self.pid] = self
+
+    def ready(self) -> bool:
+        """Whether the child has ended (its package, or its failure, is on disk); no arguments."""
+        if self.finished is not None:
+            return True
+        try:
+            pid, _ = os.waitpid(self.pid, os.WNOHANG)
+        except ChildProcessError:  # reaped elsewhere
+            pid = self.pid
+        if pid == 0:
+            return False
+        self.finished = time.monotonic()
+        _RUNNING.pop(self.pid, None)
+        return True
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Wait for the child to end (at most ``timeout`` seconds); whether it did.
+
+        Args:
+            timeout: seconds (None: its budget and a little).
+        """
+        end = time.monotonic() + (self.budget + 30 if timeout is None else timeout)
+        while not self.ready():
+            if time.monotonic() > end:
+                return False
+            time.sleep(0.05)
+        return True
+
+    @property
+    def seconds(self) -> float:
+        """How long the compile has run (or ran); no arguments."""
+        return (self.finished or time.monotonic()) - self.started
+
+
+class Busy(RuntimeError):
+    """Another compile runs beside a run on this machine (one at a time: a bench of many
+    structures would otherwise start one per cell on a machine of two cores)."""
+
+
+def _take(lock) -> int:
+    """An exclusive lock on the file ``lock`` (its descriptor), or :class:`Busy`."""
+    import fcntl
+
+    fd = os.open(os.fspath(lock), os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        raise Busy("another stepping loop is compiling beside a run on this machine") from None
+    return fd
+
+
+def _max_fd() -> int:
+    try:
+        return os.sysconf("SC_OPEN_MAX")
+    except (OSError, ValueError):
+        return 4096
+
+
+def _detach(build: Callable[[], object], budget: float, held: int | None = None) -> int:
+    """Fork a child in a session of its own that runs ``build()`` and exits (stopped by an
+    alarm after ``budget`` seconds and a little), keeping the descriptor ``held`` (its lock)
+    and closing every other one it inherited; its pid."""
+    import torch
+
+    pid = os.fork()
+    if pid:
+        return pid
+    code = 1
+    try:
+        os.setsid()
+        for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
+            signal.signal(sig, signal.SIG_DFL)
+        signal.signal(signal.SIGALRM, signal.SIG_DFL)
+        if math.isfinite(budget):
+            signal.alarm(int(budget) + 30)
+        try:
+            os.nice(5)  # the run beside it keeps its core
+        except OSError:
+            pass
+        devnull = os.open(os.devnull, os.O_RDWR)
+        for fd in (0, 1, 2):  # nothing of it reaches the terminal after the run has ended
+            os.dup2(devnull, fd)
+        # nor holds the run's other pipes open (a caller reading them to their end would wait for it)
+        keep = sorted({devnull, *([] if held is None else [held])})
+        low = 3
+        for fd in keep:
+            os.closerange(low, fd)
+            low = fd + 1
+        os.closerange(low, _max_fd())
+        torch.set_num_threads(1)
+        code = 0 if build() is not None else 1
+    except BaseException:  # noqa: BLE001 - the child only exits; its failure is noted on disk
+        code = 1
+    finally:
+        os._exit(code)
+
+
+def reap() -> None:
+    """Collect the children that have ended (no waiting); the running ones go on. No arguments."""
+    for pending in list(_RUNNING.values()):
+        pending.ready()
+
+
+def running() -> list[PendingLoop]:
+    """The compiles this process started that still run; no arguments."""
+    reap()
+    return list(_RUNNING.values())

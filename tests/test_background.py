@@ -1,0 +1,186 @@
+"""A first run never waits on a compile (mwmr_torch/solvers/background.py): the run steps eagerly
+while its loop compiles beside it, changes over at a sample with the same state, step size and
+counters, and gives what an all-eager run gives; per-member batches swap their trial step
+between windows; a compile still running when the run ends goes on alone and the next run
+finds it cached (slow: a real compile)."""
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from mwmr_torch.core.config import load
+from mwmr_torch.engine.problem import build
+from mwmr_torch.engine.simulation import log_times, simulate
+from mwmr_torch.solvers import background
+from mwmr_torch.solvers import loop as loop_mod
+from mwmr_torch.solvers.loop import SteppingLoop, loop_report, rhs_tensors
+
+from conftest import cli
+
+CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+
+
+class StandIn:
+    """A PendingLoop whose 'compile' is ready after ``polls`` questions and loads the loop's
+    own logic run eagerly (a CompiledLoop without a package): the changeover without a compiler."""
+
+    polls = 5
+
+    def __init__(self, build, load, budget, describe="", lock=None):
+        self.asked, self.budget, self.describe, self.seconds = 0, budget, describe, 1.5
+        self.loaded = None
+
+    def ready(self):
+        self.asked += 1
+        return self.asked > self.polls
+
+    def load(self):
+        s, f = self.problem.solver, self.problem.learner
+        lp = SteppingLoop(f, s.tableau, rhs_tensors(f)[0], f.slices["xr"].stop, s.controller)
+        self.loaded = loop_mod.CompiledLoop(lp, lp, (s.rtol, s.atol, s.min_step), None, False, 0.0)
+        return self.loaded
+
+
+def _problem(*sets, members=None):
+    base = ["duration=3", *sets]
+    if members is None:
+        return build(load(CONFIGS / "vl2010_nonlinear.yaml", base))
+    return build([load(CONFIGS / "vl2010_nonlinear.yaml", base + [f"critic.eta_c={g}"]) for g in members])
+
+
+def _simulate(p, duration=3.0):
+    with torch.no_grad():
+        return simulate(p.learner, p.solver, p.solver.init(p.learner, 0.0, p.y0), log_times(duration, 0.1, []),
+                        lambda *a: False, lead=p.learner.slices["xr"].stop, blowup=1e6)
+
+
+@pytest.fixture
+def stand_in(monkeypatch, tmp_path):
+    monkeypatch.setenv("MWMR_TORCH_CACHE", str(tmp_path))
+    monkeypatch.setattr(loop_mod, "AUTO_COMPILE_AFTER", 0.0)  # a 3-s run would compile
+    made = []
+
+    def make(*a, **k):
+        got = StandIn(*a, **k)
+        got.problem = made[-1]
+        return got
+    monkeypatch.setattr(background, "PendingLoop", make)
+    return made
+
+
+@pytest.mark.parametrize("polls", [0, 5, 28])
+def test_a_run_changes_over_at_a_sample_and_gives_the_all_eager_run(stand_in, polls, monkeypatch):
+    monkeypatch.setattr(StandIn, "polls", polls)
+    p = _problem("solver.loop=stage")
+    stand_in.append(p)
+    got = _simulate(p)
+    eager = _simulate(_problem("solver.compile=false"))
+    report = loop_report(p.solver, p.learner)
+    assert report["loop"] == "compiled" and report["loop_compiled_beside_seconds"] == 1.5
+    # the changeover came after the polls' samples: the eager steps to there, the loop's after
+    assert report["loop_changeover_t"] == pytest.approx(0.1 * (polls + 1))
+    assert got.state.stats.as_dict() == eager.state.stats.as_dict()
+    assert got.samples == eager.samples == [30]
+    torch.testing.assert_close(got.state.y, eager.state.y, rtol=1e-11, atol=1e-13)
+
+
+def test_a_compile_not_ready_at_the_end_is_reported_and_the_run_is_all_eager(stand_in, monkeypatch):
+    monkeypatch.setattr(StandIn, "polls", 10_000)
+    p = _problem("solver.loop=stage")
+    stand_in.append(p)
+    got = _simulate(p)
+    eager = _simulate(_problem("solver.compile=false"))
+    assert got.state.stats.as_dict() == eager.state.stats.as_dict()
+    torch.testing.assert_close(got.state.y, eager.state.y, rtol=0, atol=0)
+    report = loop_report(p.solver, p.learner)
+    assert report["loop"] == "eager" and report["loop_reason"].startswith("compiling beside the run (dopri5, stage body)")
+    assert "the next run finds it cached" in report["loop_reason"]
+
+
+def test_compile_true_still_compiles_first_and_false_never(stand_in, monkeypatch):
+    calls = []
+    monkeypatch.setattr(loop_mod, "compiled_loop", lambda *a, **k: calls.append(k["quiet"]) or None)
+    p = _problem("solver.compile=true", "solver.loop=stage")
+    stand_in.append(p)
+    assert loop_mod.loop_for(p.solver, p.learner, p.y0, p.learner.slices["xr"].stop, 3.0) is None
+    assert calls == [False]  # one foreground try (not quiet), nothing beside
+    assert loop_mod.compiling_beside(p.solver, p.learner) is None
+    q = _problem("solver.compile=false")
+    _simulate(q)
+    assert calls == [False] and loop_report(q.solver, q.learner)["loop_reason"] == "solver.compile is false"
+
+
+def test_one_compile_beside_a_run_at_a_time_on_a_machine(tmp_path, monkeypatch):
+    """With the machine's lock held (another run's compile beside it), a run steps eagerly and
+    says why, starting no process."""
+    import fcntl
+
+    monkeypatch.setenv("MWMR_TORCH_CACHE", str(tmp_path))
+    monkeypatch.setattr(loop_mod, "AUTO_COMPILE_AFTER", 0.0)
+    monkeypatch.setattr(background, "_detach", lambda *a: pytest.fail("no process may start"))
+    (tmp_path / "loops").mkdir()
+    fd = os.open(tmp_path / "loops" / "beside.lock", os.O_RDWR | os.O_CREAT)
+    fcntl.flock(fd, fcntl.LOCK_EX)
+    try:
+        p = _problem("solver.loop=stage")
+        got = _simulate(p)
+    finally:
+        os.close(fd)
+    assert got.samples == [30]
+    reason = loop_report(p.solver, p.learner)["loop_reason"]
+    assert reason.startswith("another stepping loop is compiling beside a run on this machine: stepping eagerly")
+
+
+def test_a_per_member_batch_swaps_its_trial_step_between_windows(stand_in, monkeypatch):
+    monkeypatch.setattr(StandIn, "polls", 2)
+    p = _problem("solver.loop=stage", members=(10.0, 3.0))
+    stand_in.append(p)
+    got = _simulate(p)
+    eager = _simulate(_problem("solver.compile=false", members=(10.0, 3.0)))
+    report = loop_report(p.solver, p.learner)
+    assert report["loop"] == "compiled" and 0 < report["loop_changeover_t"] < 3.0
+    assert torch.equal(got.state.member_nfev, eager.state.member_nfev)
+    torch.testing.assert_close(got.state.y, eager.state.y, rtol=1e-11, atol=1e-13)
+
+
+@pytest.mark.slow
+def test_a_first_run_does_not_wait_and_the_next_run_is_compiled(tmp_path, monkeypatch):
+    """configs/vrabie2009.yaml from an empty cache: the run ends eagerly while its loop compiles
+    beside it; the compile ends by itself (no process left), and the next run is compiled."""
+    monkeypatch.setenv("MWMR_TORCH_CACHE", str(tmp_path / "cache"))
+    t0 = time.monotonic()
+    first_run = cli("train", str(CONFIGS / "vrabie2009.yaml"), "--out", str(tmp_path / "runs"), process=True)
+    returned = time.monotonic() - t0  # (its pipes read to their end: the compile holds none of them)
+    assert first_run.returncode == 0, first_run.stderr
+    assert "compiling the stepping loop of this problem beside the run" in first_run.stderr
+    (first,) = (tmp_path / "runs").iterdir()
+    summary = json.loads((first / "summary.json").read_text())
+    assert summary["loop"] == "eager" and "beside the run" in summary["loop_reason"]
+    assert summary["critic_weights"] == pytest.approx([0.5, 0.0, 1.0], abs=1e-6)
+    deadline = time.monotonic() + 400
+    loops = tmp_path / "cache" / "loops"
+    while not list(loops.glob("dopri5-*.pt2")) and time.monotonic() < deadline:
+        time.sleep(1)
+    assert list(loops.glob("dopri5-*.pt2")), "the compile beside the run did not finish"
+    assert time.monotonic() - t0 > returned + 5  # the run did not wait for it
+    time.sleep(3)  # it exits once the package is in place
+    assert not [pid for pid in os.listdir("/proc") if pid.isdigit() and _is_compile_of(pid, tmp_path)]
+    assert cli("train", str(CONFIGS / "vrabie2009.yaml"), "--out", str(tmp_path / "runs2"), process=True).returncode == 0
+    (second,) = (tmp_path / "runs2").iterdir()
+    again = json.loads((second / "summary.json").read_text())
+    assert again["loop"] == "compiled" and again["loop_compile_seconds"] == 0.0
+    assert again["loop_structure"] == next(loops.glob("dopri5-*.pt2")).stem
+    assert again["critic_weights"] == pytest.approx(summary["critic_weights"], rel=1e-6, abs=1e-9)
+
+
+def _is_compile_of(pid: str, tmp_path) -> bool:
+    try:
+        env = Path(f"/proc/{pid}/environ").read_bytes()
+    except OSError:
+        return False
+    return str(tmp_path / "cache").encode() in env
