@@ -173,7 +173,7 @@ def _evaluate(args) -> int:
         if who in out:
             r = out[who]
             print(f"{who:>8}: cost {r['cost']:.6g}  band {r['band']:.4g}  ise {r['ise']:.4g}  peak |τ| {r['peak_tau']:.4g}"
-                  f"  ({r['status']})")
+                  f"  ({r['status']}{': ' + r['reason'] if r.get('reason') else ''})")
     if "lqr" in out:
         print(f"   ratio: {out['ratio']:.4f}  (learned cost / LQR cost)")
     elif "optimal" in out:
@@ -350,6 +350,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, RunFolderError, CheckpointError, UsageError) as exc:
         print(f"mwmr-torch: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # a command without a checkpoint to point to (train's own is above)
+        print(f"mwmr-torch: interrupted; {args.command} wrote nothing more", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

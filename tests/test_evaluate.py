@@ -143,3 +143,34 @@ def test_evaluate_refuses_unfinished_runs_and_an_lqr_that_does_not_exist(tmp_pat
     assert r.returncode == 0, r.stderr
     out = json.loads((vl / "evaluation.json").read_text())
     assert "lqr" not in out and out["learned"]["status"] == "completed" and out["learned"]["cost"] > 0
+
+
+def test_a_diverging_frozen_actor_stops_at_once_and_is_reported_in_one_line(tmp_path):
+    """ẋ = 2x with a zero actor (conftest's UNSTABLE_PLANT, trained 1 s): the frozen rollout
+    stops where the state passes 100 times its start, at t = ln(100)/2, not at solver.blowup."""
+    from conftest import UNSTABLE_PLANT
+
+    args = [a if a != "duration=20" else "duration=1" for a in UNSTABLE_PLANT]
+    r = cli("train", *args, "--out", str(tmp_path), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    (run,) = tmp_path.iterdir()
+    r = cli("evaluate", str(run), "--duration", "1000")
+    assert r.returncode == 0, r.stderr
+    ev = json.loads((run / "evaluation.json").read_text())
+    learned = ev["learned"]
+    assert learned["status"] == "diverged" and learned["cost"] == math.inf
+    assert math.log(100) / 2 <= learned["t_diverged"] <= math.log(100) / 2 + 0.25  # the step that passes it
+    assert learned["reason"].startswith("plant state magnitude") and "exceeded 100× the start's (100)" in learned["reason"]
+    line = next(ln for ln in r.stdout.splitlines() if "learned" in ln)
+    assert "(diverged: " in line
+
+
+def test_ctrl_c_in_evaluate_is_one_line_and_exit_130(tmp_path, monkeypatch):
+    import mwmr_torch.apps.evaluate as ev
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(ev, "evaluate", interrupted)
+    r = cli("evaluate", str(tmp_path))
+    assert r.returncode == 130
+    assert r.stderr.strip() == "mwmr-torch: interrupted; evaluate wrote nothing more"

@@ -30,6 +30,7 @@ from ..controllers import LQRController
 from ..core.config import load
 from ..engine.problem import build
 from ..engine.simulation import landing_times, log_times, simulate
+from ..solvers import Status
 from ..io.rundir import write_json
 from .compare import trained_basis
 from .report import RunFolderError
@@ -39,20 +40,31 @@ from .report import RunFolderError
 SETTLED = 1e-9
 MAX_DOUBLINGS = 3
 
+#: a frozen rollout has diverged once a plant or reference state passes this many times the
+#: start's largest entry (at least 1), judged after every step: it stops there, instead of
+#: crawling towards ``solver.blowup`` with ever smaller steps (740 s of nothing, seen)
+DIVERGED_SCALE = 100.0
 
-def rollout(problem, control, duration: float) -> dict:
+#: ... or once its cost passes this many times the optimum's V*(x0), where one is known
+COST_CAP = 1000.0
+
+
+def rollout(problem, control, duration: float, cost_cap: float | None = None) -> dict:
     """The plant under a fixed feedback law, through the engine, with the cost (14) and the
     ISE integrated as two more states (so they are exact to the solver's tolerance): samples
-    on the run's logging grid for the band.
+    on the run's logging grid for the band. A rollout that diverges stops at once: a state
+    past :data:`DIVERGED_SCALE` times the start's (after any step), or a cost past
+    ``cost_cap`` (at a sample).
 
     Args:
         problem: the built problem (plant, task, cost, initial state, solver).
         control: ``control(t, x, xr) -> (u, τ_ff)``, both ``(B, m)``; u is the feedback part.
         duration: seconds.
+        cost_cap: the cost at which it has diverged (None: no cap).
 
     Returns:
-        ``{"t", "e", "tau", "cost", "ise", "status", "t_diverged"}`` (member 0; ``cost`` and
-        ``ise`` at the last good sample).
+        ``{"t", "e", "tau", "cost", "ise", "status", "t_diverged", "reason"}`` (member 0;
+        ``cost`` and ``ise`` at the last good sample).
     """
     L = problem.learner
     plant, task, cost = L.plant, L.task, L.cost
@@ -75,19 +87,37 @@ def rollout(problem, control, duration: float) -> dict:
         x, xr = y[:, :n], y[:, n:n + nr]
         u, tff = control(t, x, xr)
         rows.append((t, task.z(x, xr)[0, :k].cpu().numpy(), (u + tff)[0].cpu().numpy(), y[0, -2:].cpu().numpy()))
+        if cost_cap is not None and not float(y[0, -2]) <= cost_cap:
+            raise _CostCap(t, f"its cost passed {cost_cap:.4g} at t = {t:.6g} ({COST_CAP:g}× the optimum)")
 
     cfg = problem.configs[0]
     times = log_times(duration, cfg["logging"]["every"], [])
     y0 = torch.cat((problem.y0[:1, : n + nr], problem.y0.new_zeros(1, 2)), -1)
+    bound = min(float(cfg["solver"]["blowup"]), DIVERGED_SCALE * max(1.0, float(y0[0, : n + nr].abs().max())))
     solver = problem.solver
+    status, t_div, reason = None, None, None
     with torch.no_grad():
         state = solver.init(rhs, 0.0, y0)
         record(0.0, state.y)
-        out = simulate(rhs, solver, state, times, lambda i, t, y, alive: record(t, y), lead=n + nr,
-                       blowup=cfg["solver"]["blowup"], lands=landing_times(times, []))
+        try:
+            out = simulate(rhs, solver, state, times, lambda i, t, y, alive: record(t, y), lead=n + nr,
+                           blowup=bound, lands=landing_times(times, []))
+            status, t_div, reason = out.status[0], out.t_diverged[0], out.reason[0]
+            if reason and bound < float(cfg["solver"]["blowup"]):  # the rollout's own bound, not the config's
+                reason = reason.replace(f"solver.blowup = {bound:g}", f"{DIVERGED_SCALE:g}× the start's ({bound:g})")
+        except _CostCap as stop:
+            status, t_div, reason = Status.BLOWUP, stop.t, str(stop)
     t, e, tau, acc = (np.array(c) for c in zip(*rows))
     return {"t": t, "e": e, "tau": tau, "cost": float(acc[-1, 0]), "ise": float(acc[-1, 1]),
-            "status": out.status[0], "t_diverged": out.t_diverged[0]}
+            "status": status, "t_diverged": t_div, "reason": reason}
+
+
+class _CostCap(Exception):
+    """A rollout's cost passed its cap (at sample time ``t``)."""
+
+    def __init__(self, t: float, why: str):
+        super().__init__(why)
+        self.t = t
 
 
 def _scores(r: dict) -> dict:
@@ -96,7 +126,7 @@ def _scores(r: dict) -> dict:
            "peak_tau": float(np.abs(r["tau"]).max()), "status": r["status"].label, "t_final": float(r["t"][-1]),
            "e_final": r["e"][-1].tolist()}
     if r["status"].diverged:
-        out.update(cost=float("inf"), t_diverged=r["t_diverged"])
+        out.update(cost=float("inf"), t_diverged=r["t_diverged"], reason=r.get("reason"))
     return out
 
 
@@ -145,15 +175,17 @@ def evaluate(run_dir: str | Path, duration: float | None = None, lqr: bool | Non
     return out
 
 
-def policy_scores(problem, Wa: torch.Tensor, duration: float, basis=None) -> dict:
+def policy_scores(problem, Wa: torch.Tensor, duration: float, basis=None, cost_cap: float | None = None) -> dict:
     """The frozen actor Ŵa (26) rolled out on the problem's plant (no learning, no probing),
-    scored: ``cost`` J of (14), ``band``, ``ise``, ``peak_tau``, ``status``.
+    scored: ``cost`` J of (14), ``band``, ``ise``, ``peak_tau``, ``status`` (and, diverged,
+    ``t_diverged`` and ``reason``).
 
     Args:
         problem: the built problem.
         Wa: actor weights ``(N,)``.
         duration: seconds.
         basis: the basis (the problem's by default; a run's trained one for ``evaluate``).
+        cost_cap: the cost at which the rollout has diverged (:func:`rollout`).
     """
     L = problem.learner
     basis = L.basis if basis is None else basis
@@ -165,7 +197,7 @@ def policy_scores(problem, Wa: torch.Tensor, duration: float, basis=None) -> dic
         _, dphi = basis.value_and_jacobian(z)
         return L.actor.control(dphi @ G, Wa), tff
 
-    return _scores(rollout(problem, learned, duration))
+    return _scores(rollout(problem, learned, duration, cost_cap))
 
 
 def optimal_scores(problem, Wa: torch.Tensor, duration: float, basis=None) -> dict:
@@ -186,7 +218,7 @@ def optimal_scores(problem, Wa: torch.Tensor, duration: float, basis=None) -> di
     V0 = float(opt.value(x0).reshape(-1)[0])
     T = float(duration)
     for k in range(MAX_DOUBLINGS + 1):
-        scores = policy_scores(problem, Wa, T, basis)
+        scores = policy_scores(problem, Wa, T, basis, COST_CAP * V0 if V0 > 0 else None)
         xT = torch.as_tensor(scores["e_final"], dtype=x0.dtype, device=x0.device).reshape(1, -1)
         tail = float(opt.value(xT).reshape(-1)[0]) / V0 if V0 > 0 else 0.0
         if scores["status"] != "completed" or tail <= SETTLED or k == MAX_DOUBLINGS:
