@@ -116,24 +116,31 @@ def test_compile_true_still_compiles_first_and_false_never(stand_in, monkeypatch
 
 
 def test_one_compile_beside_a_run_at_a_time_on_a_machine(tmp_path, monkeypatch):
-    """With the machine's lock held (another run's compile beside it), a run steps eagerly and
-    says why, starting no process."""
+    """With the machine's lock held (another run's compile beside it), a run starts no process
+    and compiles its own loop first, as without a compile beside it."""
     import fcntl
 
     monkeypatch.setenv("MWMR_TORCH_CACHE", str(tmp_path))
     monkeypatch.setattr(loop_mod, "AUTO_COMPILE_AFTER", 0.0)
     monkeypatch.setattr(background, "_detach", lambda *a: pytest.fail("no process may start"))
+    asked = []
+
+    def stand_in_compile(f, loop, y, settings, build, members, quiet, budget, evaluation):
+        asked.append(build)
+        loop_mod.LAST_REASON[0] = "not cached"
+        return None
+    monkeypatch.setattr(loop_mod, "compiled_loop", stand_in_compile)
     (tmp_path / "loops").mkdir()
     fd = os.open(tmp_path / "loops" / "beside.lock", os.O_RDWR | os.O_CREAT)
     fcntl.flock(fd, fcntl.LOCK_EX)
     try:
         p = _problem("solver.loop=stage")
-        got = _simulate(p)
+        assert loop_mod.loop_for(p.solver, p.learner, p.y0, p.learner.slices["xr"].stop, 3.0,
+                                 background=True) is None
     finally:
         os.close(fd)
-    assert got.samples == [30]
-    reason = loop_report(p.solver, p.learner)["loop_reason"]
-    assert reason.startswith("another stepping loop is compiling beside a run on this machine: stepping eagerly")
+    assert asked == [False, True]  # the cache looked into, then a compile first (here: a stand-in that fails)
+    assert loop_mod.compiling_beside(p.solver, p.learner) is None
 
 
 def test_a_per_member_batch_swaps_its_trial_step_between_windows(stand_in, monkeypatch):

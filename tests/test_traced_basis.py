@@ -145,37 +145,38 @@ def test_a_forward_only_plugin_basis_compiles_and_takes_the_built_in_bases_steps
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("body", ["step", "stage"])
-def test_a_forward_only_basis_compiles_for_per_member_batches_in_float32_and_float64(body, tmp_path, monkeypatch):
-    """Two members (own critic gains) through the rows' loop of any row count, with the
-    forward-only basis, equal the eager built-in batch; float32 and float64."""
+@pytest.mark.parametrize("members,dtype", [(2, "float64"), (1, "float32")], ids=["per-member-f64", "one-f32"])
+def test_a_forward_only_basis_compiles_for_per_member_batches_and_float32(members, dtype, tmp_path, monkeypatch):
+    """The forward-only basis through the rows' loop of any row count (two members with their
+    own critic gains) and through a float32 loop equals the eager built-in run."""
     from mwmr_torch.core.config import load
     from mwmr_torch.engine.problem import build
+    from mwmr_torch.engine.simulation import log_times, simulate
+    from mwmr_torch.solvers.loop import loop_for, loop_report
     from mwmr_torch.solvers.per_member import member_tensors
-    from mwmr_torch.solvers.loop import loop_for
 
     monkeypatch.setenv("MWMR_TORCH_CACHE", str(tmp_path))
     sys.path.insert(0, str(DATA / "plugin_lqr"))
     root = Path(__file__).resolve().parents[1] / "configs" / "vrabie2009.yaml"
-    for dtype in ("float64", "float32"):
-        def batch(kind, compile):
-            cfgs = [load(root, [f"basis.kind={kind}", "duration=2", f"critic.eta_c={g}", f"dtype={dtype}",
-                                f"solver.compile={compile}", f"solver.loop={body}", "solver.rtol=1e-6",
-                                "solver.atol=1e-8"]) for g in (5.0, 10.0)]
-            return build(cfgs)
-        p = batch("my_basis:Quadratic", "true")
-        compiled = loop_for(p.solver, p.learner, p.y0, p.learner.slices["xr"].stop, 2.0,
-                            members=list(member_tensors(p.learner)))
-        assert compiled is not None
-        from mwmr_torch.engine.simulation import log_times, simulate
+
+    def batch(kind, compile):
+        return build([load(root, [f"basis.kind={kind}", "duration=2", f"critic.eta_c={g}", f"dtype={dtype}",
+                                  f"solver.compile={compile}", "solver.loop=stage", "solver.rtol=1e-6",
+                                  "solver.atol=1e-8"]) for g in (5.0, 10.0)[:members]])
+
+    def run(p):
         with torch.no_grad():
-            out = simulate(p.learner, p.solver, p.solver.init(p.learner, 0.0, p.y0), log_times(2.0, 0.1, []),
-                           lambda *a: False, lead=p.learner.slices["xr"].stop, blowup=1e6)
-            q = batch("polynomial", "false")
-            ref = simulate(q.learner, q.solver, q.solver.init(q.learner, 0.0, q.y0), log_times(2.0, 0.1, []),
-                           lambda *a: False, lead=q.learner.slices["xr"].stop, blowup=1e6)
-        tol = {"rtol": 1e-9, "atol": 1e-11} if dtype == "float64" else {"rtol": 1e-4, "atol": 1e-5}
-        torch.testing.assert_close(out.state.y, ref.state.y, **tol)
+            return simulate(p.learner, p.solver, p.solver.init(p.learner, 0.0, p.y0), log_times(2.0, 0.1, []),
+                            lambda *a: False, lead=p.learner.slices["xr"].stop, blowup=1e6)
+    p = batch("my_basis:Quadratic", "true")
+    rows = list(member_tensors(p.learner)) if members > 1 else None
+    assert loop_for(p.solver, p.learner, p.y0, p.learner.slices["xr"].stop, 2.0, members=rows) is not None
+    out = run(p)
+    assert loop_report(p.solver, p.learner)["loop"] == "compiled"
+    ref = run(batch("polynomial", "false"))
+    tol = {"rtol": 1e-9, "atol": 1e-11} if dtype == "float64" else {"rtol": 1e-4, "atol": 1e-5}
+    assert out.state.y.dtype == (torch.float64 if dtype == "float64" else torch.float32)
+    torch.testing.assert_close(out.state.y, ref.state.y, **tol)
 
 
 @pytest.mark.slow

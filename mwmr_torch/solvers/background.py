@@ -11,6 +11,10 @@ own, at a lower priority, with its output sent nowhere, and it ends when its pac
 ``.failed`` note) is written, or after ``solver.compile_budget`` seconds (an alarm stops it), so
 no process outlives its budget and the next run finds the structure compiled. A child that
 finishes while this process lives is reaped here (:func:`reap`), never left as a zombie.
+
+One such compile runs at a time on a machine (a lock file in the cache): a run that finds one
+running compiles its own loop first, as it would without a compile beside it (a long run
+stepped eagerly to its end would cost more than the compile).
 """
 from __future__ import annotations
 

@@ -1161,9 +1161,9 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
             cache_dir().mkdir(parents=True, exist_ok=True)
             pend = bg.PendingLoop(lambda: compiled(unroll, True), lambda: compiled(unroll, False), budget, what,
                                   lock=cache_dir() / "beside.lock")
-        except bg.Busy as exc:
-            memory[mkey] = (f, None, f"{exc}: stepping eagerly (a later run compiles this structure)", asked)
-            return True
+        except bg.Busy as exc:  # compiled first, as without a compile beside (a long run stepped
+            _log.log(NOTICE, "%s: this run compiles its own loop first", exc)  # eagerly costs more)
+            return False
         except OSError as exc:  # no cache folder to lock in: the foreground try tells why
             _log.debug("no compile beside the run: %s", exc)
             return False
