@@ -263,6 +263,7 @@ def _steps(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, pr
                 last_good = _snapshot(st, i + 1, recorder, wall_before + time.perf_counter() - wall0, samples, trainer, given)
                 if st.t >= next_save - 1e-9:
                     flush()  # a checkpoint holds every sample up to it
+                    logger.flush()  # ... and their events are on disk before it (a kill -9 then loses none)
                     last_good.save(run_dir)
                     saved_t = st.t
                     next_save += ck_every
