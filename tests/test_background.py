@@ -115,6 +115,18 @@ def test_compile_true_still_compiles_first_and_false_never(stand_in, monkeypatch
     assert calls == [False] and loop_report(q.solver, q.learner)["loop_reason"] == "solver.compile is false"
 
 
+def test_a_long_run_compiles_its_loop_first(stand_in, monkeypatch):
+    """Past STEP_LOOP_AFTER member-seconds (or STEP_LOOP_STATE entries) a run compiles first."""
+    calls = []
+    monkeypatch.setattr(loop_mod, "STEP_LOOP_AFTER", 1.0)  # a 3-s run is 'long'
+    monkeypatch.setattr(loop_mod, "compiled_loop", lambda *a, **k: calls.append(k["quiet"]) or None)
+    p = _problem()
+    stand_in.append(p)
+    assert loop_mod.loop_for(p.solver, p.learner, p.y0, p.learner.slices["xr"].stop, 3.0, background=True) is None
+    assert loop_mod.compiling_beside(p.solver, p.learner) is None
+    assert False in calls  # a compile tried in the foreground (not quiet)
+
+
 def test_one_compile_beside_a_run_at_a_time_on_a_machine(tmp_path, monkeypatch):
     """With the machine's lock held (another run's compile beside it), a run starts no process
     and compiles its own loop first, as without a compile beside it."""

@@ -1,7 +1,8 @@
 """TensorBoard logging of a run into the run folder's own event file.
 
 Tags use uniform namespaces: ``critic/…``, ``actor/…``, ``tracking/…``, ``control/…``,
-``cost/…`` and ``solver/…``.
+``cost/…``, ``basis/…`` (a trained basis' loss), ``evaluate/…`` and, for a bench, ``bench/…``.
+TensorBoard's step is simulated time in milliseconds.
 """
 from __future__ import annotations
 
@@ -87,7 +88,7 @@ class RunLogger:
         ``add_scalar`` per tag made TensorBoard writing the larger cost of a run).
 
         Args:
-            step: global step (the logging index; simulated time is ``step·every``).
+            step: global step (simulated time in milliseconds).
             values: tag → value.
             walltime: optional wall time stamp.
         """

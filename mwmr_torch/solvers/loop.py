@@ -1105,6 +1105,8 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
         background: with ``solver.compile`` ``"auto"``, a loop that would be compiled now is
             compiled beside the run instead (:mod:`~mwmr_torch.solvers.background`): None
             is returned at once and :func:`changeover` hands the loop over once it is ready.
+            Only for runs below :data:`STEP_LOOP_AFTER` member-seconds with states below
+            :data:`STEP_LOOP_STATE` entries; longer or larger runs compile first.
     """
     mode, tab, body = solver.compile, solver.tableau, getattr(solver, "loop", "auto")
     memory = solver.__dict__.setdefault("_loops", {})
@@ -1147,7 +1149,12 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
                              evaluation=evaluation and loop.evaluates is None)
     build = mode is True or work >= AUTO_COMPILE_AFTER
     reason = None
-    beside = background and mode == "auto" and build and fields is None
+    # beside the run where the stage body would be compiled (runs under STEP_LOOP_AFTER member-seconds
+    # and states under STEP_LOOP_STATE entries: the research loop's short runs); a long or large run
+    # compiles its whole-step loop first, as its compile is a small part of what it saves (beside it,
+    # on a machine of two busy cores, optimal_q1's online run took 326 s)
+    small = work < STEP_LOOP_AFTER and y.shape[1] < STEP_LOOP_STATE
+    beside = background and mode == "auto" and build and fields is None and small
 
     def start_beside(unroll: bool) -> bool:
         """Compile the loop in a detached child (see :mod:`.background`) where it is merely

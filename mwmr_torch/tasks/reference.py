@@ -6,7 +6,7 @@ from torch import nn
 
 
 class HarmonicReference(nn.Module):
-    """q_r,i(t) = aᵢ cos(ωᵢ t + φᵢ) per axis, as the autonomous oscillator of ERRATA.md:
+    """q_r,i(t) = aᵢ cos(ωᵢ t + φᵢ) per axis, as the autonomous oscillator of ../shared/paper/ERRATA.md:
 
         x_r = (q_r, v_r),   h_r(x_r) = (v_r, −Ω² q_r),   Ω = diag(ω).
 
