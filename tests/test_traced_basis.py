@@ -195,3 +195,35 @@ def test_the_plugin_basis_example_learns_the_optimal_value(tmp_path):
     assert len(w) == 14
     assert w[1] == pytest.approx(2.0, abs=1e-6) and w[8] == pytest.approx(1.0, abs=1e-6)  # T0T2, T2T0
     assert max(abs(v) for i, v in enumerate(w) if i not in (1, 8)) < 1e-6
+
+
+def test_an_untraceable_basis_with_compile_true_warns_and_steps_eagerly(tmp_path, monkeypatch):
+    """solver.compile: true with a basis that branches on a tensor's value: the loop's compile
+    fails saying why, the eager step's torch.compile too (one warning each), the run completes."""
+    import warnings
+
+    from mwmr_torch.core.config import load
+    from mwmr_torch.engine.problem import build
+    from mwmr_torch.solvers.loop import loop_report
+
+    monkeypatch.setenv("MWMR_TORCH_CACHE", str(tmp_path))
+    cfg = load(Path(__file__).resolve().parents[1] / "configs" / "vrabie2009.yaml",
+               ["duration=0.3", "solver.compile=true", "solver.loop=stage", "critic.W0=0.1", "actor.W0=0.1"])
+    p = build(cfg, basis=Branchy())
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        out = _run_for(p, 0.3)
+    told = [str(w.message) for w in seen if issubclass(w.category, RuntimeWarning)]
+    assert any("the basis Branchy cannot be traced for the compiled loop" in m and m.startswith(
+        "compiling the stepping loop failed") for m in told), told
+    assert any(m.startswith("torch.compile failed (the basis Branchy cannot be traced") for m in told), told
+    assert out.samples == [3] and not out.status[0].diverged
+    assert "cannot be traced" in loop_report(p.solver, p.learner)["loop_reason"]
+
+
+def _run_for(p, duration):
+    from mwmr_torch.engine.simulation import log_times, simulate
+
+    with torch.no_grad():
+        return simulate(p.learner, p.solver, p.solver.init(p.learner, 0.0, p.y0), log_times(duration, 0.1, []),
+                        lambda *a: False, lead=p.learner.slices["xr"].stop, blowup=1e6)

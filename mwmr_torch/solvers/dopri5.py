@@ -206,7 +206,13 @@ class Dopri5(Solver):
         if entry is None or entry[0] is not f:
             if isinstance(f, torch.nn.Module):
                 from ..bases import traced
-                traced.keep(f, y.dtype, y.device)  # autograd's ∇φ as aten, for the lazy trace
+                try:
+                    traced.keep(f, y.dtype, y.device)  # autograd's ∇φ as aten, for the lazy trace
+                except traced.BasisTraceError as exc:  # as a compiler failure (_call): eager from here on
+                    warnings.warn(f"torch.compile failed ({exc}); stepping eagerly", RuntimeWarning, stacklevel=4)
+                    self.compile = False
+                    self._compiled.clear()
+                    return fn
             entry = (f, torch.compile(fn, fullgraph=True, dynamic=False, options=_compile_options(y)))
             self._compiled[(kind, id(f))] = entry
         return entry[1]
