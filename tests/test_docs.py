@@ -59,8 +59,7 @@ EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, c
          optimum.value_gradient, optimum.quadratic_state_cost, grid_centres, random_centres,
          threads.env_threads, threads.run_threads, threads.job_threads, threads.intra_op_threads,
          traced.trace, traced.prepared, traced.keep, traced.product, traced.product_by_reverse_mode, traced.needs_trace,
-         background.PendingLoop, background.PendingLoop.ready, background.PendingLoop.wait, background.reap,
-         background.running, steploop.structure_parts, steploop.what_is_new, steploop.dynamic_sizes,
+         background.PendingLoop, background.PendingLoop.ready, background.reap, steploop.structure_parts, steploop.what_is_new, steploop.dynamic_sizes,
          steploop.changeover, steploop.compiling_beside] + [getattr(controllers, n) for n in controllers.__all__] + [
          r._builtins[n] for r in (*components.REGISTRIES.values(), components.CONTROLLERS) for n in r.names()]
 

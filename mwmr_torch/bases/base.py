@@ -18,7 +18,7 @@ class Basis(nn.Module, abc.ABC):
     φ and ∇φ = ∂φ/∂z by automatic differentiation, and ``value_and_jacobian_product`` the
     product ∇φ·V that the learner needs (∇φ F and ∇φ G); a basis may override either with a
     closed form (a speed-up, as the built-in ones do). Inside a compiled loop autograd's ∇φ·V
-    comes from a plain aten graph of a forward-mode JVP traced ahead of the export
+    comes from a plain aten graph of two reverse-mode passes, traced ahead of the export
     (:mod:`~mwmr_torch.bases.traced`), so a forward-only basis compiles too.
 
     Any ``nn.Module`` with this forward can be wrapped with :class:`ModuleBasis`.

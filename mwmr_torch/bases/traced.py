@@ -121,9 +121,7 @@ def prepared(module: nn.Module, dtype: torch.dtype, device):
     Raises:
         BasisTraceError: a basis cannot be traced.
     """
-    bases = [m for m in module.modules() if needs_trace(m)]
-    for b in bases:
-        _GRAPHS.setdefault(b, {})[(dtype, str(device))] = trace(b, dtype, device)
+    bases = _traced_into(module, dtype, device)
     try:
         yield bases
     finally:
@@ -140,9 +138,17 @@ def keep(module: nn.Module, dtype: torch.dtype, device) -> None:
         dtype: the state's dtype.
         device: the state's device.
     """
-    for b in module.modules():
-        if needs_trace(b) and (dtype, str(device)) not in _GRAPHS.get(b, {}):
+    _traced_into(module, dtype, device)
+
+
+def _traced_into(module: nn.Module, dtype: torch.dtype, device) -> list:
+    """Trace the bases inside ``module`` that need it and are not traced for ``dtype`` on
+    ``device`` yet; returns every basis inside it that needs a trace."""
+    bases = [m for m in module.modules() if needs_trace(m)]
+    for b in bases:
+        if (dtype, str(device)) not in _GRAPHS.get(b, {}):
             _GRAPHS.setdefault(b, {})[(dtype, str(device))] = trace(b, dtype, device)
+    return bases
 
 
 def product(basis: nn.Module, z: torch.Tensor, V: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

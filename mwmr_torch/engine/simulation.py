@@ -169,7 +169,7 @@ def simulate(f: RHS, solver: Solver, state: SolverState, times, on_sample: OnSam
                     landing if dense else None, swap)
         return out
     if loop is None:
-        ready = None if pending is None else (lambda: pending.ready())
+        ready = None if pending is None else pending.ready
         start = _shared(f, solver, out, times, start, sample, alive, last, lead, blowup, landing, dense, ready)
         loop = _changed_over(solver, f, False, out.state) if start < len(times) else None
         if loop is None:

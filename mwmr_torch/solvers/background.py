@@ -10,7 +10,8 @@ A compile still running when the run ends goes on by itself: the child is in a s
 own, at a lower priority, with its output sent nowhere, and it ends when its package (or its
 ``.failed`` note) is written, or after ``solver.compile_budget`` seconds (an alarm stops it), so
 no process outlives its budget and the next run finds the structure compiled. A child that
-finishes while this process lives is reaped here (:func:`reap`), never left as a zombie.
+finishes while this process lives is reaped when the run asks (:meth:`PendingLoop.ready`) or
+when the process starts another (:func:`reap`), never left as a zombie for long.
 
 One such compile runs at a time on a machine (a lock file in the cache): a run that finds one
 running compiles its own loop first, as it would without a compile beside it (a long run
@@ -43,6 +44,7 @@ class PendingLoop:
 
     def __init__(self, build: Callable[[], object], load: Callable[[], object], budget: float, describe: str = "",
                  lock: str | os.PathLike | None = None):
+        reap()  # the children of this process's earlier runs that have ended since
         self.load, self.budget, self.describe = load, budget, describe
         self.started = time.monotonic()
         self.finished: float | None = None
@@ -66,19 +68,6 @@ class PendingLoop:
             return False
         self.finished = time.monotonic()
         _RUNNING.pop(self.pid, None)
-        return True
-
-    def wait(self, timeout: float | None = None) -> bool:
-        """Wait for the child to end (at most ``timeout`` seconds); whether it did.
-
-        Args:
-            timeout: seconds (None: its budget and a little).
-        """
-        end = time.monotonic() + (self.budget + 30 if timeout is None else timeout)
-        while not self.ready():
-            if time.monotonic() > end:
-                return False
-            time.sleep(0.05)
         return True
 
     @property
@@ -156,8 +145,3 @@ def reap() -> None:
     for pending in list(_RUNNING.values()):
         pending.ready()
 
-
-def running() -> list[PendingLoop]:
-    """The compiles this process started that still run; no arguments."""
-    reap()
-    return list(_RUNNING.values())

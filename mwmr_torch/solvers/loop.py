@@ -1262,7 +1262,7 @@ def loop_report(solver, f: RHS, members: bool | None = None) -> dict:
     """
     memory = solver.__dict__.get("_loops", {})
     keys = [(id(f), True), (id(f), False)] if members is None else [(id(f), bool(members))]
-    pend = next((compiling_beside(solver, f, k[1]) for k in keys if compiling_beside(solver, f, k[1])), None)
+    pend = next(filter(None, (compiling_beside(solver, f, k[1]) for k in keys)), None)
     if pend is not None:
         return {"loop": "eager", "loop_body": None, "loop_reason": (
             f"compiling beside the run ({pend.describe}), not ready when it ended: it goes on by itself for at most "
