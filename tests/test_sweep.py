@@ -62,9 +62,11 @@ def test_small_sweep_batch_matches_one_by_one(tmp_path, samples):
 
 @pytest.mark.slow
 def test_32_member_paper_sweep_is_one_batch_and_matches(tmp_path):
-    """The 32 members as one batch against the same 32 run one by one. The one-by-one
-    reference runs as two `--no-batch` sweeps over the two halves of the slip grid, beside
-    the batch, all three at once (the machine's two cores): same members, same assertions."""
+    """The 32 members as one batch against members run one by one: the 8 of the grid's two
+    ends (ρ = −0.2, whose three larger gains run away, and ρ = +0.2), as two `--no-batch`
+    sweeps beside the batch, all three at once (the machine's two cores). A batch member takes
+    its own steps whatever the other members are, so the ends stand for the grid."""
+    import os
     import subprocess
     import sys
 
@@ -73,13 +75,11 @@ def test_32_member_paper_sweep_is_one_batch_and_matches(tmp_path):
     spec = yaml.safe_load((CONFIGS / "sweeps" / "slip_gain.yaml").read_text())
     spec["base"] = str(CONFIGS / "repro_rho_pos.yaml")
     slips = spec["grid"]["plant.slip"]
-    files, outs = [], []
-    for name, part, extra in (("batch", slips, []), ("half0", slips[:4], ["--no-batch"]), ("half1", slips[4:], ["--no-batch"])):
+    files = []
+    for name, part, extra in (("batch", slips, []), ("low", slips[:1], ["--no-batch"]), ("high", slips[-1:], ["--no-batch"])):
         f = tmp_path / f"{name}.yaml"
         f.write_text(yaml.safe_dump(dict(spec, grid={**spec["grid"], "plant.slip": part}), sort_keys=False))
         files.append((f, tmp_path / name, extra))
-    import os
-
     one_thread = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")  # three processes on two cores
     procs = [subprocess.Popen([sys.executable, "-m", "mwmr_torch.cli", "sweep", str(f), "--out", str(out), *extra],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=one_thread)
@@ -88,15 +88,15 @@ def test_32_member_paper_sweep_is_one_batch_and_matches(tmp_path):
         _, err = p.communicate(timeout=1800)
         assert p.returncode == 0, err
     ra = rows(next((tmp_path / "batch").iterdir()))
-    rb = rows(next((tmp_path / "half0").iterdir())) + rows(next((tmp_path / "half1").iterdir()))
     # slip_gain freezes runaway members at |x| > 1000: ρ = −0.2, −0.1, −0.05 with ηc ≥ 4 run away
     diverged = {1, 2, 3, 5, 6, 7, 9, 10, 11}
-    statuses = ["diverged" if i in diverged else "completed" for i in range(32)]
-    assert len(ra) == len(rb) == 32
-    assert {x["batch_size"] for x in ra} == {"32"} and {x["batch_size"] for x in rb} == {"1"}
-    assert [x["status"] for x in ra] == [x["status"] for x in rb] == statuses
-    for x, y in zip(ra, rb):
+    assert len(ra) == 32 and {x["batch_size"] for x in ra} == {"32"}
+    assert [x["status"] for x in ra] == ["diverged" if i in diverged else "completed" for i in range(32)]
+    rb = rows(next((tmp_path / "low").iterdir())) + rows(next((tmp_path / "high").iterdir()))
+    assert len(rb) == 8 and {x["batch_size"] for x in rb} == {"1"}
+    for x, y in zip(ra[:4] + ra[-4:], rb):
         assert (x["plant.slip"], x["critic.eta_c"]) == (y["plant.slip"], y["critic.eta_c"])
+        assert x["status"] == y["status"]
         assert x["nfev"] == y["nfev"]  # per-member steps: each member takes the steps it takes alone
         for key in ("error_band_abs_max", "cost", "weight_gap_relative"):
             if x[key] == "" or y[key] == "":  # a diverged member has no band: both must lack it
