@@ -37,6 +37,7 @@ from .learning import (
 )
 from .plants import ControlAffinePlant, LinearPlant, Mecanum3, OscillatorPlant, VL2010Plant, Vrabie2009Plant
 from .solvers import RK4, Dopri5, Euler, Solver, SolverState, SolverStats, Status, StepSizeUnderflow, make_solver
+from .analysis.direct import DirectOptimum, direct_optimum
 from .analysis.optimum import KnownOptimum, hjb_residual, known_optimum
 from .tasks import Cost, HarmonicReference, RegulationTask, TrackingTask
 
@@ -48,5 +49,5 @@ __all__ = [
     "Solver", "SolverState", "SolverStats", "Status", "StepSizeUnderflow", "TrackingTask", "VL2010Actor", "VL2010Plant",
     "build", "load", "make_solver", "monomials", "paper51", "simulate",
     "KnownOptimum", "OscillatorPlant", "RBFBasis", "StaFActor", "StaFBasis", "StaFCritic", "Vrabie2009Plant",
-    "hjb_residual", "known_optimum",
+    "hjb_residual", "known_optimum", "DirectOptimum", "direct_optimum",
 ]

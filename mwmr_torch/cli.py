@@ -70,6 +70,18 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("run_dir", help="a completed run folder")
     ev.add_argument("--duration", type=float, default=None, help="simulated seconds (default: the run's duration)")
     ev.add_argument("--lqr", action="store_true", help="require the LQR comparison (Mecanum tracking runs)")
+    ev.add_argument("--no-progress", action="store_true", help="hide the computed optimum's progress lines")
+    ev.add_argument("--no-optimum", action="store_true", help="where no V* is known, do not compute the optimum "
+                    "(minutes on long tracking runs; cached per problem once computed)")
+    op = sub.add_parser("optimum", help="the optimal cost J*_T(x0) of a config's problem, by direct optimal control")
+    op.add_argument("config", help="YAML config (its plant, task, cost and x0)")
+    op.add_argument("--horizon", type=float, default=None, help="T in seconds (default: the config's duration)")
+    op.add_argument("--dt", type=float, default=None, help="the fine grid's step (default: T/50, at most 0.2 s "
+                    "and 0.5 / the linearization's fastest rate)")
+    op.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE")
+    op.add_argument("--json", action="store_true", help="end with the result as one JSON line")
+    op.add_argument("--no-cache", action="store_true", help="compute again, and do not store the result")
+    op.add_argument("--no-progress", action="store_true", help="hide the L-BFGS progress lines")
     it = sub.add_parser("iterate", help="offline policy iteration on the config's basis and sampler (what it can hold)")
     it.add_argument("config", help="YAML config with critic.extrapolation (its sampler draws the points)")
     it.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE")
@@ -168,20 +180,50 @@ def _iterate(args) -> int:
 def _evaluate(args) -> int:
     from .apps.evaluate import evaluate
 
-    out = evaluate(args.run_dir, args.duration, lqr=True if args.lqr else None)
+    say = None if args.no_progress else (lambda line: print(line, file=sys.stderr, flush=True))
+    out = evaluate(args.run_dir, args.duration, lqr=True if args.lqr else None, progress=say,
+                   optimum=not args.no_optimum)
     for who in ("learned", "lqr"):
         if who in out:
             r = out[who]
             print(f"{who:>8}: cost {r['cost']:.6g}  band {r['band']:.4g}  ise {r['ise']:.4g}  peak |τ| {r['peak_tau']:.4g}"
                   f"  ({r['status']}{': ' + r['reason'] if r.get('reason') else ''})")
-    if "lqr" in out:
-        print(f"   ratio: {out['ratio']:.4f}  (learned cost / LQR cost)")
-    elif "optimal" in out:
-        print(f" optimal: V*(x0) {out['optimal']['cost']:.6g}  ({out['optimal']['note']})")
+    opt = out.get("optimal", {"source": None, "cost": float("nan")})
+    if opt["source"] == "known":
+        print(f" optimal: V*(x0) {opt['cost']:.6g}  ({opt['note']})")
         print(f"   ratio: {out['ratio']:.6f}  (learned cost / V*(x0), horizon {out['horizon']:g} s, "
               f"V*(x(T))/V*(x0) = {out['tail']:.2g})")
+    elif opt["source"] == "computed":
+        print(f" optimal: J*_T(x0) {opt['cost']:.6g}  (computed over T = {opt['horizon']:g} s; "
+              f"{'converged' if opt['converged'] else 'NOT converged'}, grids agree to {opt['refinement']:.2g})")
+        print(f"   ratio: {out['ratio']:.6f}  (learned cost / J*_T(x0))")
+    if "lqr" in out:
+        print(f"     LQR: ratio {out['lqr_ratio']:.4f}  (learned cost / LQR cost)"
+              + (f"; LQR / optimum {out['lqr']['cost'] / opt['cost']:.4f}" if "optimal" in out else ""))
     print(f"{args.run_dir.rstrip('/')}/evaluation.json")
     return 0
+
+
+def _optimum(args) -> int:
+    import json
+
+    from .apps.optimum import optimum
+
+    say = None if args.no_progress else (lambda line: print(line, file=sys.stderr, flush=True))
+    try:
+        out = optimum(args.config, args.horizon, args.overrides, args.dt, not args.no_cache, say)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    where = "cached" if out["cached"] else f"{out['seconds']:.1f} s"
+    print(f"J*_T(x0) = {out['cost']:.10g}  over T = {out['horizon']:g} s  (dt {out['dt']:.4g}, {where})")
+    print(f"  grids agree to {out['refinement']:.2g}, RK4 error {out['integration']:.2g}, "
+          f"{'converged' if out['converged'] else 'NOT converged: ' + out['note']}")
+    print(f"  stabilizer: {out['stabilizer']}")
+    if out["known"] is not None:
+        print(f"  known V*(x0) = {out['known']:.10g}  (J*_T / V* = {out['cost'] / out['known']:.6f})")
+    if args.json:
+        print(json.dumps(out))
+    return 0 if out["converged"] else 1
 
 
 def _report(args) -> int:
@@ -299,7 +341,7 @@ def _train(args) -> int:
 
 COMMANDS = {"train": _train, "report": _report, "diagnose": _diagnose, "table": _table, "sweep": _sweep,
             "compare": _compare, "evaluate": _evaluate, "bench": _bench,
-            "iterate": _iterate}
+            "iterate": _iterate, "optimum": _optimum}
 
 
 def _raise_interrupted(signum, frame):

@@ -22,9 +22,9 @@ def finished(tmp_path_factory):
     r = cli("train", str(CONFIGS / "repro_rho_pos.yaml"), "--set", "duration=1.0", "--out", str(out), "--no-progress")
     assert r.returncode == 0, r.stderr
     (run,) = out.iterdir()
-    r = cli("evaluate", str(run), "--duration", str(T))
+    r = cli("evaluate", str(run), "--duration", str(T), "--no-progress")
     assert r.returncode == 0, r.stderr
-    assert "ratio" in r.stdout
+    assert "ratio" in r.stdout and "J*_T(x0)" in r.stdout
     return run, json.loads((run / "evaluation.json").read_text())
 
 
@@ -110,7 +110,16 @@ def test_learned_cost_matches_the_numpy_loop_with_learning_switched_off(finished
     discounted = np.exp(-g * T) * J[-1] + g * trap(np.exp(-g * t) * J, t)
     assert ev["learned"]["cost"] == pytest.approx(discounted, rel=1e-6)
     assert ev["learned"]["status"] == "completed" and math.isfinite(ev["ratio"])
-    assert ev["ratio"] == pytest.approx(ev["learned"]["cost"] / ev["lqr"]["cost"])
+    assert ev["lqr_ratio"] == pytest.approx(ev["learned"]["cost"] / ev["lqr"]["cost"])
+    assert ev["ratio"] == pytest.approx(ev["learned"]["cost"] / ev["optimal"]["cost"])
+
+
+def test_the_computed_optimum_is_below_the_lqr_and_the_learned_policy(finished):
+    """J*_T(x0) over the same 4 s: no input costs less, the LQR's and the frozen actor's included."""
+    _, ev = finished
+    opt = ev["optimal"]
+    assert opt["source"] == "computed" and opt["horizon"] == T and opt["converged"]
+    assert opt["cost"] <= ev["lqr"]["cost"] * (1 + 1e-9) and ev["ratio"] >= 1 - 1e-3
 
 
 def test_evaluate_is_attached_to_tensorboard(finished):
@@ -119,7 +128,8 @@ def test_evaluate_is_attached_to_tensorboard(finished):
     run, ev = finished
     acc = EventAccumulator(str(run))
     acc.Reload()
-    assert {"evaluate/ratio", "evaluate/learned_cost", "evaluate/lqr_cost"} <= set(acc.Tags()["scalars"])
+    assert {"evaluate/ratio", "evaluate/lqr_ratio", "evaluate/learned_cost", "evaluate/lqr_cost",
+            "evaluate/optimal_cost"} <= set(acc.Tags()["scalars"])
     assert acc.Scalars("evaluate/ratio")[-1].value == pytest.approx(ev["ratio"], rel=1e-6)
 
 

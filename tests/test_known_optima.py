@@ -162,14 +162,15 @@ def test_a_plugin_plant_and_a_plugin_lambda_m_learn_and_are_scored_against_v_sta
     r = cli("evaluate", str(run))
     assert r.returncode == 0, r.stderr
     ev = json.loads((run / "evaluation.json").read_text())
-    assert ev["optimal"]["cost"] == pytest.approx(1.0) and ev["optimal"]["source"] == "plant"
+    assert ev["optimal"]["cost"] == pytest.approx(1.0) and ev["optimal"]["source"] == "known"
+    assert ev["optimal"]["of"] == "plant"
     assert 0.999 <= ev["ratio"] <= 1.0 + 1e-6, ev["ratio"]
-    # the same plant under a cost it is not optimal for: scored without an optimum
+    # the same plant under a cost it is not optimal for: scored against a computed optimum
     r = cli("train", str(d / "cubic.yaml"), "--set", "cost.lambda_m.params.c=1.0", "--set", "duration=1.0",
             "--out", str(d / "other"), "--no-progress")
     (other,) = (d / "other").iterdir()
-    cli("evaluate", str(other))
-    assert "optimal" not in json.loads((other / "evaluation.json").read_text())
+    cli("evaluate", str(other), "--no-progress")
+    assert json.loads((other / "evaluation.json").read_text())["optimal"]["source"] == "computed"
 
 
 def test_a_lambda_m_that_breaks_its_contract_is_one_line(plugin_problem):

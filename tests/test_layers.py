@@ -81,9 +81,9 @@ LAYERS = [
     ["controllers", "controllers.lqr", "controllers.base", "controllers.classic", "controllers.learned",
      "controllers.robust_nn_pd", "engine", "engine.components", "engine.problem", "engine.simulation",
      "engine.rollout", "io", "io.checkpoint", "io.events", "io.tblog", "io.rundir", "io.recorder", "analysis",
-     "analysis.metrics", "analysis.diagnostics", "analysis.policy_iteration", "analysis.optimum"],
+     "analysis.metrics", "analysis.diagnostics", "analysis.policy_iteration", "analysis.optimum", "analysis.direct"],
     # the applications
-    ["apps", "apps.train", "apps.batch", "apps.jobs", "apps.sweep", "apps.bench", "apps.compare", "apps.report", "apps.evaluate", "apps.iterate"],
+    ["apps", "apps.train", "apps.batch", "apps.jobs", "apps.sweep", "apps.bench", "apps.compare", "apps.report", "apps.evaluate", "apps.iterate", "apps.optimum"],
     # entry points and the public API
     ["cli", ""],
 ]

@@ -272,10 +272,12 @@ def test_optimal_q1_learns_online_a_controller_within_5_percent_of_the_lqr(tmp_p
     r = cli("train", str(CONFIGS / "optimal_q1.yaml"), "--out", str(tmp_path), "--no-progress")
     assert r.returncode == 0, r.stderr
     (run,) = tmp_path.iterdir()
-    r = cli("evaluate", str(run))
+    # against the LQR only: the robot's computed optimum over 150 s takes minutes (docs/RESEARCH.md
+    # gives it); tests/test_evaluate.py checks it over 4 s
+    r = cli("evaluate", str(run), "--no-optimum", "--no-progress")
     assert r.returncode == 0, r.stderr
     ev = json.loads((run / "evaluation.json").read_text())
-    assert ev["ratio"] <= 1.05, ev
+    assert ev["lqr_ratio"] <= 1.05, ev
     s = json.loads((run / "summary.json").read_text())
     assert len(s["basis_exponents"]) == 147 and len(s["basis_coefficients"]) == 147
     W = torch.tensor(s["critic_weights"], dtype=torch.float64).reshape(-1)

@@ -6,12 +6,18 @@ runs on the Mecanum robot the LQR of the linearized error system for the run's (
 under the same conditions. Both are scored by the cost (14),
 J = ∫₀ᵀ e^{−γt}(λ_M² + eᵀQe + uᵀRu) dt with u the feedback part of the input (τ = u + τ_r),
 integrated with the plant (band: max |e_q| over the last third of the logging grid; ise:
-∫‖e_q‖² dt; peak_tau: max |τ| over the run), and ``RUN_DIR/evaluation.json`` gets ``{"learned": {cost, band, ise, peak_tau}, "lqr": {…},
-"ratio": learned cost / LQR cost}``, also attached to the run's TensorBoard log.
+∫‖e_q‖² dt; peak_tau: max |τ| over the run), and ``RUN_DIR/evaluation.json`` gets ``{"learned": {cost, band, ise, peak_tau},
+"optimal": {cost, source, horizon, …}, "ratio": learned cost / optimal cost, "lqr": {…}, "lqr_ratio": learned cost / LQR
+cost}`` (the LQR's for Mecanum tracking), also attached to the run's TensorBoard log.
+
+Where no V* is known, the optimum is computed (``source: computed``): J*_T(x0) over the
+rollout's own horizon T by direct shooting (:mod:`mwmr_torch.apps.optimum`, cached), so that
+``ratio`` compares the frozen actor's cost over [0, T] with the least any input can cost
+over [0, T] (≥ 1 up to the optimum's ``refinement``).
 
 Where the problem has a known optimum (:mod:`mwmr_torch.analysis.optimum`: a plant's
 ``optimal_value``, or a linear plant's CARE), the evaluation gets ``"optimal": {cost: V*(x0),
-source, note}`` and ``ratio`` is the learned cost / V*(x0) instead. That cost is undiscounted
+source: known, of, horizon, note}`` and ``ratio`` is the learned cost / V*(x0). That cost is undiscounted
 and over a horizon long enough that the state has settled: the run's duration (or
 ``--duration``), doubled (at most :data:`MAX_DOUBLINGS` times) until what V* says is left
 from the final state, V*(x(T)), is below :data:`SETTLED` · V*(x0); ``horizon`` and
@@ -22,6 +28,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import torch
@@ -130,13 +137,17 @@ def _scores(r: dict) -> dict:
     return out
 
 
-def evaluate(run_dir: str | Path, duration: float | None = None, lqr: bool | None = None) -> dict:
+def evaluate(run_dir: str | Path, duration: float | None = None, lqr: bool | None = None,
+             progress: Callable[[str], None] | None = None, optimum: bool = True) -> dict:
     """Roll out a finished run's frozen actor (and the LQR) and write ``evaluation.json``.
 
     Args:
         run_dir: a completed run folder.
         duration: seconds to roll out (the run's duration by default).
         lqr: compare with the LQR (None: for Mecanum tracking runs, where it exists).
+        progress: called with the computed optimum's progress lines, where one is computed.
+        optimum: compute the optimum where no V* is known (False: the learned policy and the LQR
+            alone, no ``optimal`` and no ``ratio``; minutes saved on long tracking runs).
 
     Returns:
         The evaluation (as written to ``RUN_DIR/evaluation.json``).
@@ -165,11 +176,13 @@ def evaluate(run_dir: str | Path, duration: float | None = None, lqr: bool | Non
     Wa = torch.as_tensor(summary["actor_weights"]).to(problem.y0).reshape(-1)
     if problem.optimum is not None:
         out = {"run": run_dir.name, **optimal_scores(problem, Wa, T, basis)}
+    elif optimum:
+        out = {"run": run_dir.name, **computed_scores(problem, Wa, T, basis, progress)}
     else:
         out = {"run": run_dir.name, "duration": T, "learned": policy_scores(problem, Wa, T, basis)}
     if lqr is not False and mecanum:
         out["lqr"] = lqr_scores(problem, T)
-        out["ratio"] = out["learned"]["cost"] / out["lqr"]["cost"]
+        out["lqr_ratio"] = out["learned"]["cost"] / out["lqr"]["cost"]
     write_json(run_dir / "evaluation.json", out)
     _attach(run_dir, out)
     return out
@@ -211,7 +224,8 @@ def optimal_scores(problem, Wa: torch.Tensor, duration: float, basis=None) -> di
         basis: the basis (the problem's by default).
 
     Returns:
-        ``{"duration", "learned", "optimal": {cost, source, note}, "ratio", "horizon", "tail"}``.
+        ``{"duration", "learned", "optimal": {cost, source: "known", of: "plant"|"care",
+        horizon, note}, "ratio", "horizon", "tail", "settled"}``.
     """
     opt = problem.optimum
     x0 = problem.y0[:1, : problem.learner.plant.state_dim]
@@ -225,8 +239,37 @@ def optimal_scores(problem, Wa: torch.Tensor, duration: float, basis=None) -> di
             break
         T *= 2
     ratio = scores["cost"] / V0 if V0 > 0 else float("nan")
-    return {"duration": T, "learned": scores, "optimal": {"cost": V0, "source": opt.source, "note": problem.optimum_note},
+    return {"duration": T, "learned": scores, "optimal": {"cost": V0, "source": "known", "of": opt.source,
+                                                          "horizon": T, "note": problem.optimum_note},
             "ratio": ratio, "horizon": T, "tail": tail, "settled": tail <= SETTLED}
+
+
+def computed_scores(problem, Wa: torch.Tensor, duration: float, basis=None,
+                    progress: Callable[[str], None] | None = None) -> dict:
+    """The frozen actor's cost over [0, T] against the computed optimum J*_T(x0) of the same
+    horizon (:mod:`mwmr_torch.apps.optimum`, cached per problem): for problems with no known V*.
+
+    Args:
+        problem: a built problem.
+        Wa: actor weights ``(N,)``.
+        duration: T (s).
+        basis: the basis (the problem's by default).
+        progress: called with the optimum's progress lines when it is computed.
+
+    Returns:
+        ``{"duration", "learned", "optimal": {cost, source: "computed", horizon, converged,
+        refinement, note}, "ratio", "horizon"}``.
+    """
+    from .optimum import computed_optimum
+
+    T = float(duration)
+    opt = computed_optimum(problem, T, progress=progress)
+    J = opt["cost"]
+    scores = policy_scores(problem, Wa, T, basis, COST_CAP * J if J > 0 else None)
+    optimal = {"cost": J, "source": "computed", "horizon": T, "converged": opt["converged"],
+               "refinement": opt["refinement"], "note": opt["note"] or f"J*_T(x0) by direct shooting, dt {opt['dt']:.4g} s"}
+    return {"duration": T, "learned": scores, "optimal": optimal,
+            "ratio": scores["cost"] / J if J > 0 else float("nan"), "horizon": T}
 
 
 def lqr_scores(problem, duration: float) -> dict:
@@ -257,12 +300,13 @@ def _attach(run_dir: Path, out: dict) -> None:
     logger = RunLogger(run_dir)
     values = {f"evaluate/{who}_{k}": v for who in ("learned", "lqr", "optimal") if who in out
               for k, v in out[who].items() if isinstance(v, float)}
-    if "ratio" in out:
-        values["evaluate/ratio"] = out["ratio"]
+    for k in ("ratio", "lqr_ratio"):
+        if k in out:
+            values[f"evaluate/{k}"] = out[k]
     logger.scalars(int(round(out["duration"] * 1000)), values)
     logger.text("evaluation", json.dumps({k: v for k, v in out.items() if k != "lqr"} | (
         {"lqr": {k: v for k, v in out["lqr"].items() if k != "P"}} if "lqr" in out else {}), indent=2))
     logger.close()
 
 
-__all__ = ["evaluate", "lqr_scores", "optimal_scores", "policy_scores", "rollout"]
+__all__ = ["computed_scores", "evaluate", "lqr_scores", "optimal_scores", "policy_scores", "rollout"]

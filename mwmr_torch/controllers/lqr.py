@@ -1,5 +1,6 @@
 """The linear-quadratic pieces below the controllers: the continuous algebraic Riccati
-equation and the Mecanum error system linearized about e = 0."""
+equation, any task's error system linearized about e = 0 (autograd), and the Mecanum error
+system linearized about e = 0 in closed form."""
 from __future__ import annotations
 
 import numpy as np
@@ -22,6 +23,33 @@ def care(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarr
         raise ValueError("the Hamiltonian has eigenvalues on the imaginary axis: no stabilizing solution")
     P = np.real(stable[n:] @ np.linalg.inv(stable[:n]))
     return (P + P.T) / 2
+
+
+def linearization(task):
+    """(A, B) of a task's error dynamics linearized at e = 0, u = 0 (and x_r = x_r(0)) by
+    autograd: A = ∂F_e/∂e, B = G_e, from the task's nominal model (any plant, built-in or plugin).
+
+    Args:
+        task: a built :class:`~mwmr_torch.tasks.RegulationTask` or ``TrackingTask``.
+
+    Returns:
+        ``(A (n_e, n_e), B (n_e, m))`` float64 tensors.
+    """
+    import torch
+
+    ne = task.error_dim
+    xr = (task.reference.initial_state().to(torch.float64).reshape(1, -1) if task.reference_dim
+          else torch.zeros(1, 0, dtype=torch.float64))
+
+    def drift(e):
+        return task.model(torch.cat((e.reshape(1, -1), xr), -1))[0][0, :ne]
+
+    e0 = torch.zeros(ne, dtype=torch.float64)
+    with torch.enable_grad():
+        A = torch.autograd.functional.jacobian(drift, e0)
+    with torch.no_grad():
+        B = task.model(torch.cat((e0.reshape(1, -1), xr), -1))[1][0, :ne]
+    return A.detach(), B.detach()
 
 
 def linearized_error_system(plant) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,155 @@
+"""The computed optimum J*_T(x0) (direct shooting): against the finite-horizon Riccati solution
+of scalar LQ problems (stable, unstable, discounted), against known V* at a long horizon, the
+`optimum` command, and evaluate scoring a plugin problem without a V* against it."""
+import json
+import math
+
+import pytest
+import torch
+from conftest import CONFIGS, cli
+
+from mwmr_torch import build, load
+from mwmr_torch.analysis.direct import direct_optimum, stabilizing_gain
+
+
+def scalar(a: float, gamma: float = 0.0, T: float = 3.0):
+    """ẋ = a x + u, U = x² + u², discount γ, x0 = 1."""
+    sets = [f"plant.A=[[{a}]]", "plant.B=[1.0]", "plant.x0=[1.0]", "cost.Q=1.0", "cost.R=1.0",
+            f"cost.discount={gamma}", f"duration={T}", "solver.compile=false", "probing.kind=none"]
+    return build(load(CONFIGS / "vl2010_linear_f16.yaml", sets))
+
+
+def riccati_cost(a: float, gamma: float, T: float) -> float:
+    """p(0)·x0² of −ṗ = 2a'p + 1 − p², p(T) = 0, a' = a − γ/2 (the discounted problem in
+    e^{−γt/2}-scaled variables): p(τ) = sinh(βτ) / (β cosh(βτ) − a' sinh(βτ)), β = √(a'² + 1)."""
+    a = a - gamma / 2
+    b = math.sqrt(a * a + 1)
+    return math.sinh(b * T) / (b * math.cosh(b * T) - a * math.sinh(b * T))
+
+
+@pytest.mark.parametrize("a, gamma", [(-0.5, 0.0), (1.0, 0.0), (2.0, 0.5)], ids=["stable", "unstable", "discounted"])
+def test_a_scalar_lq_problem_gives_the_finite_horizon_riccati_cost(a, gamma):
+    p = scalar(a, gamma)
+    L = p.learner
+    r = direct_optimum(L.plant, L.task, L.cost, p.y0[:1, :1], 3.0)
+    want = riccati_cost(a, gamma, 3.0)
+    assert r.converged, r.note
+    assert r.cost == pytest.approx(want, rel=2e-5), (r.cost, want)
+    assert r.cost >= want * (1 - 1e-6)  # a feasible input's cost: not below the optimum
+    assert r.refinement < 1e-3 and r.integration < 1e-4
+    # the stabilizer is the LQR of ẋ = (a − γ/2)x + u: K = a' + √(a'² + 1)
+    ap = a - gamma / 2
+    assert r.K[0][0] == pytest.approx(ap + math.sqrt(ap * ap + 1), rel=1e-10)
+
+
+def test_the_stabilizer_is_the_care_of_the_linearization_and_its_rate_sets_the_step():
+    p = build(load(CONFIGS / "vl2010_linear_f16.yaml", ["solver.compile=false"]))
+    L = p.learner
+    K, how, rate = stabilizing_gain(L.task, L.cost)
+    A, B = L.plant.A, L.plant.B
+    P = torch.as_tensor(p.optimum.P, dtype=torch.float64)
+    assert torch.allclose(K, B.T @ P, rtol=1e-9, atol=1e-12) and "LQR" in how  # u* = −R⁻¹BᵀPx, R = 1
+    assert rate == pytest.approx(max(float(torch.linalg.eigvals(M).abs().max()) for M in (A, A - B @ K)))
+
+
+def test_the_optimum_command_matches_a_known_v_star_and_is_cached(tmp_path, monkeypatch):
+    monkeypatch.setenv("MWMR_TORCH_CACHE", str(tmp_path))
+    args = ("optimum", str(CONFIGS / "vl2010_linear_f16.yaml"), "--horizon", "40", "--dt", "0.2", "--json")
+    r = cli(*args, "--no-progress")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert out["horizon"] == 40.0 and out["converged"] is True and out["cached"] is False
+    assert out["known"] == pytest.approx(5.058106614072042, rel=1e-12)  # x0ᵀPx0 of the CARE
+    assert abs(out["cost"] / out["known"] - 1) < 3e-3  # the tail past 40 s is negligible
+    assert list((tmp_path / "optima").glob("*.json"))
+    again = cli(*args, "--no-progress")
+    cached = json.loads(again.stdout.strip().splitlines()[-1])
+    assert cached["cached"] is True and cached["cost"] == out["cost"]
+    # another horizon is another problem
+    r = cli("optimum", str(CONFIGS / "vl2010_linear_f16.yaml"), "--horizon", "2", "--json", "--no-progress")
+    assert json.loads(r.stdout.strip().splitlines()[-1])["cost"] < out["cost"]
+
+
+@pytest.mark.parametrize("args, words", [(["--horizon", "-1"], "--horizon must be positive"),
+                                         (["--dt", "0"], "--dt must be positive"),
+                                         (["--set", "cost.R=-1"], "cost.R")])
+def test_the_optimum_command_refuses_bad_input_in_one_line(args, words, tmp_path, monkeypatch):
+    monkeypatch.setenv("MWMR_TORCH_CACHE", str(tmp_path))
+    r = cli("optimum", str(CONFIGS / "vl2010_linear_f16.yaml"), *args)
+    assert r.returncode == 2 and words in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "optima").exists()
+
+
+PLUGIN = '''
+import torch
+from mwmr_torch.plants import ControlAffinePlant
+
+
+class Hidden(ControlAffinePlant):
+    """ẋ = −x − x³ + u: with U = 3x² + 2x⁴ + u², V* = x² (not told to the framework)."""
+
+    state_dim = 1
+    input_dim = 1
+
+    def f(self, x):
+        return -x - x ** 3
+
+    def g(self, x):
+        return torch.ones_like(x).unsqueeze(-1)
+'''
+
+CONFIG = """
+name: hidden
+duration: 8.0
+plant: {kind: 'hidden:Hidden', x0: [1.0]}
+task: {kind: regulation}
+cost: {Q: 3.0, R: 1.0, lambda_m: {kind: quartic}}
+basis: {kind: polynomial, degrees: [2, 4]}
+critic: {law: normalized_ls, W0: [3.0, 0.0], Gamma0: 10.0, eta_c: 10.0, beta: 0.1, nu: 1.0,
+         extrapolation: {points: 10, sampler: box, box: 1.0, eta_c2: 50.0}}
+actor: {law: modified, W0: [3.0, 0.0], eta_a1: 5.0}
+probing: {kind: none}
+solver: {method: dopri5, rtol: 1.0e-8, atol: 1.0e-10, compile: false}
+logging: {every: 0.1}
+"""
+
+QUARTIC = '''
+from torch import nn
+
+
+class Quartic(nn.Module):
+    """λ_M²(z) = 2 z₁⁴."""
+
+    def forward(self, z):
+        return 2 * z[..., 0] ** 4
+'''
+
+
+def test_a_plugin_problem_without_a_v_star_is_scored_against_its_computed_optimum(tmp_path, monkeypatch):
+    monkeypatch.setenv("MWMR_TORCH_CACHE", str(tmp_path / "cache"))
+    (tmp_path / "hidden.py").write_text(PLUGIN)
+    (tmp_path / "quartic_cost.py").write_text(QUARTIC)
+    (tmp_path / "hidden.yaml").write_text(CONFIG.replace("{kind: quartic}", "{kind: 'quartic_cost:Quartic'}"))
+    r = cli("train", str(tmp_path / "hidden.yaml"), "--out", str(tmp_path / "runs"), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    (run,) = (tmp_path / "runs").iterdir()
+    r = cli("evaluate", str(run), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    ev = json.loads((run / "evaluation.json").read_text())
+    opt = ev["optimal"]
+    assert opt["source"] == "computed" and opt["horizon"] == 8.0 and opt["converged"]
+    # J*_8(1) = V*(1) − V*(x*(8)) = 1 − (≈ e^{−16}): the true optimum, which the framework was not told
+    assert opt["cost"] == pytest.approx(1.0, rel=5e-3)
+    assert ev["ratio"] == pytest.approx(ev["learned"]["cost"] / opt["cost"]) and ev["ratio"] >= 1 - 1e-3
+    assert "J*_T(x0)" in r.stdout
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("config", ["vrabie2009.yaml", "oscillator.yaml", "vl2010_nonlinear.yaml"])
+def test_the_computed_optimum_matches_every_nonlinear_known_v_star(config, tmp_path, monkeypatch):
+    """At T = 20 s the tail V*(x*(T)) is negligible: J*_T(x0) within 0.3 % of V*(x0)."""
+    monkeypatch.setenv("MWMR_TORCH_CACHE", str(tmp_path))
+    r = cli("optimum", str(CONFIGS / config), "--horizon", "20", "--json", "--no-progress")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert out["converged"] and abs(out["cost"] / out["known"] - 1) < 3e-3, out
