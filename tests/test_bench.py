@@ -43,7 +43,8 @@ def test_bench_writes_its_tables_and_one_row_per_cell(tiny):
     assert len(rows) == 6
     with open(bench_dir / "bench.csv") as fh:
         head = next(csv.reader(fh))
-    for col in ("problem", "basis", "seed", "status", "terms", "cost_ratio", "value_error", "online_cost_ratio",
+    for col in ("problem", "basis", "seed", "status", "terms", "cost_ratio", "start_cost_ratio", "value_error",
+                "online_cost_ratio",
                 "bellman_error", "wall_seconds", "nfev", "run_dir"):
         assert col in head
     assert "| vl2010 |" in (bench_dir / "bench.md").read_text() and str(bench_dir) in r.stdout
@@ -62,6 +63,9 @@ def test_exact_bases_reach_the_optimum_and_nothing_beats_it(tiny):
         assert row["value_error"] < 1e-3 and row["value_error_on"] == "region"
         assert row["online_cost_ratio"] > 1.0  # learning from a wrong start costs more than V*
     assert rows[("cubic", "poly2")]["terms"] == 1 and rows[("vl2010", "poly2")]["terms"] == 3
+    # the start (Ŵa(0) = 3: u = −3x where u* = −x) scored by the same rule, and learning improves on it
+    start = rows[("cubic", "poly2")]["start_cost_ratio"]
+    assert start > 1.05 and start > rows[("cubic", "poly2")]["cost_ratio"], start
     for row in rows.values():
         if row["status"] == "completed" and row.get("cost_ratio") is not None:
             assert row["cost_ratio"] >= 0.999, row

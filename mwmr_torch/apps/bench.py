@@ -3,7 +3,8 @@
 A suite names problems and bases; every cell (problem × basis × seed) is that problem's config
 with the basis entry's overrides applied, run through the sweep machinery (cells that differ
 only in per-member keys run as one batch; ``--backend ray`` sends the batches to Ray) and
-scored against the problem's known optimum (:mod:`mwmr_torch.analysis.optimum`)::
+scored against the problem's known optimum (:mod:`mwmr_torch.analysis.optimum`) or, where it
+has none, its computed one (J*_T(x0) over the run's duration, :mod:`mwmr_torch.apps.optimum`)::
 
     name: bases
     problems:            # name: a config file (relative to the suite) or {config, set, region}
@@ -23,14 +24,18 @@ Scores of a cell (``bench.csv``, ``bench.md``, ``bench.json``, one row per cell;
 tab of ``tensorboard --logdir BENCH_DIR`` one row per cell, as ``bench/…``):
 
 * ``cost_ratio``: the frozen final actor's cost from x0 / V*(x0) (``evaluate``'s rule for
-  the horizon), or / the LQR's cost where the problem is scored against its LQR;
-* ``value_error``: rms |V̂ − V*| / rms V* over the problem's region (``region``: half-widths
+  the horizon), or, with no known V*, its cost over the run's duration T / the computed J*_T(x0)
+  (a Mecanum tracking cell's evaluation.json also holds the LQR's, ``lqr_ratio``);
+* ``value_error`` (known V* only): rms |V̂ − V*| / rms V* over the problem's region (``region``: half-widths
   of a box, default ‖x0‖∞; a 41×41 grid in two dimensions, 4,096 seeded uniform points
   otherwise) with the final Ŵc — or, for a basis whose approximation is local (StaF,
   ``local = True``), along the learning trajectory with Ŵc(t) at x(t) after the first tenth
   of the run (the start's weights are not the basis' doing; ``value_error_on`` says which);
-* ``online_cost_ratio``: the learning run's own ∫U dt (probing included) / V*(x0);
+* ``online_cost_ratio``: the learning run's own ∫U dt (probing included) / V*(x0) (or J*_T(x0));
 * ``bellman_error``: rms δ over the last third of the run;
+* ``start_cost_ratio``: the frozen *initial* actor's cost by the same rule (inf where it
+  diverges): a basis whose start already diverges failed at its start, not at learning —
+  ``W0: {fit: lqr}`` gives every basis the LQR's start (:func:`~mwmr_torch.engine.problem.fitted_start`);
 * ``terms``, ``wall_seconds`` (the batch's, for a batched cell), ``nfev``, ``status``, ``run_dir``.
 
 A cell that diverges is a row with its status. With ``budget``, each batch runs in a process of
@@ -55,15 +60,15 @@ from ..core.config import DEFAULTS, ConfigError, load
 from ..core.values import DTYPE, vector
 from ..engine.problem import build
 from ..io.rundir import versions, write_json
-from .evaluate import lqr_scores, optimal_scores
+from .evaluate import computed_scores, lqr_scores, optimal_scores
 from .jobs import Backend, ClusterLost, budgeted_jobs, check_backend, done, jobs_of, local_jobs, make_folder, record, reopen
 from .sweep import _structure_key, _yaml, read_spec, safe_name
 from .train import Interrupted
 
 SUITE_KEYS = {"name", "problems", "bases", "seeds", "set", "budget"}
 PROBLEM_KEYS = {"config", "set", "region"}
-COLUMNS = ("problem", "basis", "seed", "status", "reason", "terms", "cost_ratio", "value_error", "value_error_on",
-           "online_cost_ratio", "bellman_error", "wall_seconds", "nfev", "batch_size", "run_dir")
+COLUMNS = ("problem", "basis", "seed", "status", "reason", "terms", "cost_ratio", "start_cost_ratio", "value_error",
+           "value_error_on", "online_cost_ratio", "bellman_error", "wall_seconds", "nfev", "batch_size", "run_dir")
 #: a completed cell below this ratio means the evaluator (or V*) is wrong
 FLOOR = 0.999
 GRID_2D = 41
@@ -172,6 +177,19 @@ def _rms(v) -> float:
     return float(np.sqrt(np.mean(v * v))) if v.size else float("nan")
 
 
+def start_cost_ratio(problem, duration: float) -> float:
+    """The frozen initial actor's cost / the optimum, by the rule ``cost_ratio`` uses (inf where
+    that start's own rollout diverges): a failed start told from a failed basis.
+
+    Args:
+        problem: the cell's built problem (its actor holds the start Ŵa(0)).
+        duration: the cell's duration (s).
+    """
+    Wa0 = problem.learner.actor.W[0].detach()
+    ev = optimal_scores(problem, Wa0, duration) if problem.optimum is not None else computed_scores(problem, Wa0, duration)
+    return ev["ratio"] if ev["learned"]["status"] == "completed" else math.inf
+
+
 def score_cell(cell: dict, run_dir: Path, summary: dict, arrays: dict) -> dict:
     """Score one finished cell (see the module) and write its ``evaluation.json``.
 
@@ -187,7 +205,8 @@ def score_cell(cell: dict, run_dir: Path, summary: dict, arrays: dict) -> dict:
     t, delta = arrays["t"], arrays["delta"][:, 0]
     late = t >= t[-1] * 2 / 3 - 1e-9
     out = {"terms": L.basis.size, "cost_ratio": None, "value_error": None, "value_error_on": None,
-           "online_cost_ratio": None, "bellman_error": _rms(delta[late])}
+           "online_cost_ratio": None, "bellman_error": _rms(delta[late]),
+           "start_cost_ratio": start_cost_ratio(problem, float(cfg["duration"]))}
     if summary["status"] != "completed":
         return out
     Wa = torch.as_tensor(summary["actor_weights"], dtype=problem.y0.dtype)
@@ -211,15 +230,15 @@ def score_cell(cell: dict, run_dir: Path, summary: dict, arrays: dict) -> dict:
                 out["value_error"] = _rms((V_hat - V).cpu().numpy()) / _rms(V.cpu().numpy())
                 out["value_error_on"] = "region"
         evaluation = {"run": run_dir.name, **ev}
-    elif cfg["plant"]["kind"] == "mecanum3" and cfg["task"]["kind"] == "tracking":
-        from .evaluate import policy_scores
-
-        learned, lqr = policy_scores(problem, Wa, duration), lqr_scores(problem, duration)
-        out["cost_ratio"] = learned["cost"] / lqr["cost"]
-        evaluation = {"run": run_dir.name, "duration": duration, "learned": learned, "lqr": lqr,
-                      "ratio": out["cost_ratio"]}
-    else:
-        evaluation = {"run": run_dir.name, "duration": duration, "note": problem.optimum_note}
+    else:  # no known V*: the computed optimum over the run's duration
+        ev = computed_scores(problem, Wa, duration)
+        J = ev["optimal"]["cost"]
+        out["cost_ratio"] = ev["ratio"]
+        out["online_cost_ratio"] = summary["cost"] / J if J > 0 else None
+        if cfg["plant"]["kind"] == "mecanum3" and cfg["task"]["kind"] == "tracking":
+            ev["lqr"] = lqr_scores(problem, duration)
+            ev["lqr_ratio"] = ev["learned"]["cost"] / ev["lqr"]["cost"]
+        evaluation = {"run": run_dir.name, **ev}
     write_json(run_dir / "evaluation.json", evaluation)
     return out
 

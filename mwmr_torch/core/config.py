@@ -259,9 +259,14 @@ def _check(value, key: Key, p: tuple) -> None:
             raise ConfigError(name, f"must be true or false, got {value!r}")
     elif kind == "weights":
         if isinstance(value, dict):
-            if set(value) != {"P"}:
-                raise ConfigError(name, f"a mapping must be {{P: matrix}} (V₀ = eᵀPe), got keys {sorted(value)}")
-            _check_numbers(value["P"], p + ("P",))
+            if set(value) == {"fit"}:
+                if not isinstance(value["fit"], str):
+                    raise ConfigError(name + ".fit", f"must be lqr or 'module:Name', got {value['fit']!r}")
+            elif set(value) != {"P"}:
+                raise ConfigError(name, f"a mapping must be {{P: matrix}} (V₀ = eᵀPe) or {{fit: lqr | module:Name}}, "
+                                        f"got keys {sorted(value)}")
+            else:
+                _check_numbers(value["P"], p + ("P",))
         elif value != "lqr":
             _check_numbers(value, p)
     elif kind == "numbers_or_mapping":  # a mapping is checked by the component that takes it

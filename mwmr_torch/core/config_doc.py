@@ -69,7 +69,8 @@ KEY_DOCS: dict[str, str] = {
                   "{normalizer plain | gamma, gamma_points}) | `module:Name`",
     "critic.params": "keyword arguments of the critic's law",
     "critic.W0": "Ŵc(0): a number, a list of N, `{P: matrix}` (the weights of V₀ = eᵀPe; a least-squares fit "
-                 "on bases without e_ie_j terms) or `lqr` (the LQR's own P)",
+                 "on bases without e_ie_j terms), `lqr` (the LQR's own P) or `{fit: lqr}` / `{fit: module:Name}` "
+                 "(a fair start on any basis: fitted to the LQR's value, or a plugin policy's `value(z)`)",
     "critic.Gamma0": "Γ(0): a scalar times I, a diagonal or a matrix",
     "critic.eta_c": "ηc of (29)",
     "critic.beta": "β of (29) (forgetting, scaled by ηc)",
@@ -87,7 +88,7 @@ KEY_DOCS: dict[str, str] = {
     "critic.extrapolation.forgetting": "β₂: Γ̇ gains η_c2·β₂·Γ (the points' own forgetting)",
     "actor.law": "modified (34) | vl2010 | staf (the StaF code's; `params.trajectory_sign`) | `module:Name`",
     "actor.params": "keyword arguments of the actor's law",
-    "actor.W0": "Ŵa(0), as the critic's",
+    "actor.W0": "Ŵa(0), as the critic's; `{fit: …}` fits û to the LQR's policy (or the plugin's `control(z)`)",
     "actor.eta_a1": "ηa1 of (34)",
     "actor.eta_a2": "ηa2 of (34)",
     "actor.eta_a": "ηa of (34)",
