@@ -37,7 +37,7 @@ def tiny(tmp_path_factory):
 
 def test_bench_writes_its_tables_and_one_row_per_cell(tiny):
     bench_dir, r = tiny
-    for f in ("bench.csv", "bench.md", "bench.json", "bench.png"):
+    for f in ("bench.csv", "bench.md", "bench.json", "bench.png", "bench_summary.csv"):
         assert (bench_dir / f).is_file(), f
     rows = {(x["problem"], x["basis"]): x for x in json.loads((bench_dir / "bench.json").read_text())["rows"]}
     assert len(rows) == 6
@@ -158,3 +158,56 @@ def test_a_stopped_bench_resumed_gives_the_uninterrupted_cells(tiny, tmp_path):
             assert got[key].get(col) == row.get(col), (key, col)
     r = cli("sweep", "--resume", str(bench_dir))
     assert r.returncode == 2 and "is a bench folder" in r.stderr
+
+
+@pytest.mark.parametrize("bases, words", [
+    ("  poly2: {basis: {kind: polynomial, degrees: [2]}, critic: {eta_cc: 1.0}}\n", "critic.eta_cc"),
+    ("  poly2: {basis: {kind: polynomial, degrees: [2]}, critic: {eta_c: -1.0}}\n", "critic.eta_c"),
+    ("  staf3: {basis: {kind: staf, offsets: [[0.0, 0.7, 0.1]]}}\n", "builds on no problem"),
+    ("  mlp: {basis: {kind: mlp, size: 4, widths: [4], train: {lr: 0.01}}}\n", "basis.train.lr"),
+], ids=["unknown-key", "bad-value", "fits-no-problem", "trained-layers"])
+def test_a_suite_with_a_wrong_cell_is_refused_before_any_cell_runs(bases, words, tmp_path):
+    suite = f"""
+name: wrong
+problems:
+  vl2010: {CONFIGS / 'vl2010_nonlinear_extrapolation.yaml'}
+  vrabie: {CONFIGS / 'vrabie2009.yaml'}
+bases:
+  quad: {{basis: {{kind: polynomial, degrees: [2]}}}}
+{bases}set: {{solver.compile: false, duration: 0.5}}
+"""
+    (tmp_path / "w.yaml").write_text(suite)
+    r = cli("bench", str(tmp_path / "w.yaml"), "--out", str(tmp_path / "out"))
+    assert r.returncode == 2 and words in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "out").exists()
+
+
+def test_seeds_are_summarized_with_their_spread_and_overlapping_ranges_are_ties():
+    from mwmr_torch.apps.bench import ranking, spread
+
+    def row(basis, seed, ratio, status="completed"):
+        return {"problem": "p", "basis": basis, "seed": seed, "status": status, "terms": 3,
+                "cost_ratio": ratio if status == "completed" else None, "value_error": 0.1 * seed,
+                "start_cost_ratio": 2.0}
+
+    rows = ([row("a", s, r) for s, r in enumerate([1.02, 1.01, 1.03])]
+            + [row("b", s, r) for s, r in enumerate([1.025, 1.04])] + [row("b", 2, None, "diverged")]
+            + [row("c", s, r) for s, r in enumerate([1.001, 1.002])] + [row("d", 0, None, "timeout")])
+    summary = {r["basis"]: r for r in spread(rows)}
+    a = summary["a"]
+    assert (a["seeds"], a["completed"], a["cost_ratio_median"], a["cost_ratio_min"], a["cost_ratio_max"]) == (3, 3, 1.02, 1.01, 1.03)
+    assert a["value_error_median"] == pytest.approx(0.1) and a["start_cost_ratio_median"] == 2.0
+    assert (summary["b"]["completed"], summary["b"]["cost_ratio_median"]) == (2, pytest.approx(1.0325))
+    assert summary["d"]["completed"] == 0 and summary["d"]["cost_ratio_median"] is None
+    (line, _) = ranking(list(summary.values()))
+    # c [1.001, 1.002] < a [1.01, 1.03] < b [1.025, 1.04]: b's range overlaps a's, a's does not overlap c's
+    assert line.index("1. c") < line.index("2. a") < line.index("3. b")
+    assert "3. b 1.0325 [1.025, 1.04] (2/3 seeds) **tie**" in line and "2. a 1.02 [1.01, 1.03] (3/3 seeds) ·" in line
+    assert "d: none of 1 completed" in line
+
+
+def test_the_heat_map_labels_cells_without_a_completed_seed():
+    from mwmr_torch.apps.bench import _label
+
+    assert _label(["diverged", "diverged"]) == "diverged" and _label(["timeout", "diverged"]) == "diverged/timeout"
+    assert _label(["invalid"]) == "n/a"

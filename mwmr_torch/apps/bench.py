@@ -38,6 +38,16 @@ tab of ``tensorboard --logdir BENCH_DIR`` one row per cell, as ``bench/…``):
   ``W0: {fit: lqr}`` gives every basis the LQR's start (:func:`~mwmr_torch.engine.problem.fitted_start`);
 * ``terms``, ``wall_seconds`` (the batch's, for a batched cell), ``nfev``, ``status``, ``run_dir``.
 
+Every cell is built before any runs (:func:`check_cells`): a cell whose basis does not fit its
+problem's dimension is a row (``invalid``) saying why; a cell wrong in any other way (a key the
+schema refuses, a bad value, a basis entry that builds on no problem) refuses the suite, one
+line naming the cell and the key, exit 2, nothing made. Over several seeds,
+``bench_summary.csv`` has one row per (problem, basis) — ``seeds, completed,
+cost_ratio_median, cost_ratio_min, cost_ratio_max, value_error_median,
+start_cost_ratio_median`` — and bench.md ranks each problem's bases by the median, marking a
+**tie** where a basis' [min, max] overlaps the one above it. bench.png labels every cell: its
+mean ratio, or what its seeds did (diverged, timeout; n/a where the basis does not fit).
+
 A cell that diverges is a row with its status. With ``budget``, each batch runs in a process of
 its own (local backend) and one that is still running after ``budget`` wall seconds is stopped:
 its cells are rows with status ``timeout`` (an adaptive step that crawls towards a blow-up
@@ -243,6 +253,41 @@ def score_cell(cell: dict, run_dir: Path, summary: dict, arrays: dict) -> dict:
     return out
 
 
+def check_cells(cells: list[dict]) -> None:
+    """Build every cell before any runs. A cell whose basis does not fit its problem (the basis
+    entry builds on another problem, and the problem with another basis) becomes a row saying
+    why (``error``); any other wrong cell refuses the whole suite.
+
+    Args:
+        cells: :func:`load_suite`'s cells (their ``error`` is set here).
+
+    Raises:
+        ConfigError: a cell whose config is wrong in itself (a key the schema refuses, a
+            trained hidden layer), or a basis entry that fits no problem, or a problem that
+            builds with no basis; one line naming the cell and the key.
+    """
+    failed: dict = {}
+    for c in cells:
+        where = f"bench cell {c['problem']} × {c['basis']}"
+        if c["cfg"] is None:  # the schema refused it: sizes play no part there
+            raise ConfigError("", f"{where}: {c['error']}")
+        try:
+            if build([c["cfg"]]).trainer is not None:
+                raise ConfigError("basis.train.lr", "benches keep the hidden layers fixed")
+        except ConfigError as exc:
+            if exc.key == "basis.train.lr":
+                raise ConfigError("", f"{where}: {exc}") from None
+            c["error"] = str(exc)
+            failed[(c["problem"], c["basis"])] = str(exc)
+    for axis, other in (("basis", "problem"), ("problem", "basis")):
+        for name in dict.fromkeys(c[axis] for c in cells):
+            mine = [c for c in cells if c[axis] == name]
+            if all(c["error"] is not None for c in mine):
+                what = (f"the basis entry {name!r} builds on no problem" if axis == "basis"
+                        else f"the problem {name!r} builds with no basis")
+                raise ConfigError("", f"{what}: {mine[0]['error']}")
+
+
 def bench(path: str | Path, out_dir: str | Path = "runs", log=print, backend: str = "local",
           address: str | None = None, progress: bool | None = None) -> Path:
     """Run a bench suite; returns its folder ``OUT/<name>-<time>/``.
@@ -264,18 +309,11 @@ def bench(path: str | Path, out_dir: str | Path = "runs", log=print, backend: st
     """
     check_backend(backend)
     spec, cells = load_suite(path)
-    for c in cells:  # a cell that does not build is a row saying why, not the end of the bench
-        if c["cfg"] is not None:
-            try:
-                if build([c["cfg"]]).trainer is not None:
-                    raise ConfigError("basis.train.lr", "benches keep the hidden layers fixed")
-            except ConfigError as exc:
-                c["error"] = str(exc)
+    check_cells(cells)
+    for c in cells:
         if c["error"] is not None:
             log(f"cell {c['problem']} × {c['basis']}: invalid: {c['error']}")
     valid = [c for c in cells if c["error"] is None]
-    if not valid:
-        raise ConfigError("bench", f"no cell of {path} builds: " + cells[0]["error"])
     _check_budget(spec.get("budget"))
     groups: dict = {}
     for i, c in enumerate(valid):
@@ -421,13 +459,84 @@ def write_tables(bench_dir: Path, spec: dict, rows: list[dict], wall: float) -> 
     if low:
         lines += ["", f"**Warning**: {len(low)} completed cell(s) have cost_ratio < {FLOOR} — a policy cannot beat V*: "
                       "check the problem's optimum and its cost: " + ", ".join(f"{r['problem']}×{r['basis']}" for r in low)]
-    lines += ["", "| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
+    summary = spread(rows)
+    with open(bench_dir / "bench_summary.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(SUMMARY_COLUMNS))
+        w.writeheader()
+        w.writerows(summary)
+    lines += ["", "## Ranking", "",
+              "Per problem, the bases by their median cost_ratio over seeds, [min, max] beside it; a basis whose range "
+              "overlaps the one above it is marked **tie** (the seeds cannot tell them apart).", ""]
+    lines += ranking(summary)
+    lines += ["", "## Cells", "", "| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
     lines += ["| " + " | ".join(_fmt(r.get(k)) for k in COLUMNS) + " |" for r in rows]
     (bench_dir / "bench.md").write_text("\n".join(lines) + "\n")
-    _heat_map(bench_dir, problems, bases, grid)
+    status = {}
+    for r in rows:
+        status.setdefault((r["problem"], r["basis"]), []).append(r["status"])
+    _heat_map(bench_dir, problems, bases, grid, status)
 
 
-def _heat_map(bench_dir: Path, problems: list, bases: list, grid: dict) -> None:
+SUMMARY_COLUMNS = ("problem", "basis", "terms", "seeds", "completed", "cost_ratio_median", "cost_ratio_min",
+                   "cost_ratio_max", "value_error_median", "start_cost_ratio_median")
+
+
+def spread(rows: list[dict]) -> list[dict]:
+    """One row per (problem, basis) over its seeds: ``seeds``, ``completed``, the median, min
+    and max of cost_ratio over the completed seeds, the medians of value_error and
+    start_cost_ratio (None where there is nothing to take them of).
+
+    Args:
+        rows: the bench's cell rows.
+    """
+    groups: dict = {}
+    for r in rows:
+        groups.setdefault((r["problem"], r["basis"]), []).append(r)
+
+    def med(values):
+        values = [v for v in values if isinstance(v, (int, float)) and not math.isnan(v)]
+        return float(np.median(values)) if values else None
+
+    out = []
+    for (p, b), rs in groups.items():
+        done = [r for r in rs if r["status"] == "completed" and isinstance(r.get("cost_ratio"), float)]
+        ratios = [r["cost_ratio"] for r in done]
+        out.append({"problem": p, "basis": b, "terms": rs[0].get("terms"), "seeds": len(rs), "completed": len(done),
+                    "cost_ratio_median": med(ratios), "cost_ratio_min": min(ratios) if ratios else None,
+                    "cost_ratio_max": max(ratios) if ratios else None,
+                    "value_error_median": med([r.get("value_error") for r in done]),
+                    "start_cost_ratio_median": med([r.get("start_cost_ratio") for r in rs])})
+    return out
+
+
+def ranking(summary: list[dict]) -> list[str]:
+    """bench.md's ranking lines: per problem, the bases with a completed seed by median
+    cost_ratio, ties (overlapping [min, max]) marked; then those with none.
+
+    Args:
+        summary: :func:`spread`'s rows.
+    """
+    lines = []
+    for p in dict.fromkeys(r["problem"] for r in summary):
+        mine = [r for r in summary if r["problem"] == p]
+        ranked = sorted((r for r in mine if r["cost_ratio_median"] is not None), key=lambda r: r["cost_ratio_median"])
+        lines.append(f"**{p}**: " + (" · ".join(
+            f"{i + 1}. {r['basis']} {r['cost_ratio_median']:.6g} [{r['cost_ratio_min']:.6g}, {r['cost_ratio_max']:.6g}] "
+            f"({r['completed']}/{r['seeds']} seeds)"
+            + (" **tie**" if i and r["cost_ratio_min"] <= ranked[i - 1]["cost_ratio_max"] else "")
+            for i, r in enumerate(ranked)) or "no basis completed")
+            + "".join(f" · {r['basis']}: none of {r['seeds']} completed" for r in mine if r["cost_ratio_median"] is None))
+        lines.append("")
+    return lines
+
+
+def _label(statuses: list) -> str:
+    """A heat-map cell with no completed seed: what its seeds did."""
+    kinds = sorted(set(statuses) - {"completed"})
+    return "n/a" if kinds == ["invalid"] else "/".join(kinds) or "–"
+
+
+def _heat_map(bench_dir: Path, problems: list, bases: list, grid: dict, status: dict) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -443,7 +552,8 @@ def _heat_map(bench_dir: Path, problems: list, bases: list, grid: dict) -> None:
     im = ax.imshow(excess, cmap="viridis_r", vmin=-6, vmax=1, aspect="auto")
     for i in range(len(problems)):
         for j in range(len(bases)):
-            ax.text(j, i, "–" if np.isnan(M[i, j]) else f"{M[i, j]:.4g}", ha="center", va="center", fontsize=8,
+            text = f"{M[i, j]:.4g}" if not np.isnan(M[i, j]) else _label(status.get((problems[i], bases[j]), ["invalid"]))
+            ax.text(j, i, text, ha="center", va="center", fontsize=8,
                     color="white" if np.isnan(excess[i, j]) or excess[i, j] > -2.5 else "black")
     ax.set_xticks(range(len(bases)), bases, rotation=30, ha="right")
     ax.set_yticks(range(len(problems)), problems)
@@ -453,4 +563,5 @@ def _heat_map(bench_dir: Path, problems: list, bases: list, grid: dict) -> None:
     plt.close(fig)
 
 
-__all__ = ["bench", "evaluation_points", "load_suite", "resume", "score_cell", "write_tables"]
+__all__ = ["bench", "check_cells", "evaluation_points", "load_suite", "ranking", "resume", "score_cell", "spread",
+           "start_cost_ratio", "write_tables"]
