@@ -135,3 +135,20 @@ def test_our_histograms_are_torchs_byte_for_byte():
             make_histogram(c, HISTOGRAM_BINS).SerializeToString()
     with pytest.raises(ValueError, match="not finite"):
         histogram_proto(np.array([1.0, np.nan]), HISTOGRAM_BINS)
+
+
+def test_a_regulation_run_logs_its_state_and_its_input_not_the_robots_names(tmp_path):
+    r = cli("train", str(CONFIGS / "vl2010_nonlinear.yaml"), "--set", "duration=0.5", "--out", str(tmp_path),
+            "--no-progress")
+    assert r.returncode == 0, r.stderr
+    (run,) = tmp_path.iterdir()
+    acc = EventAccumulator(str(run))
+    acc.Reload()
+    scalars = set(acc.Tags()["scalars"])
+    assert {"state/x1", "state/x2", "control/u1"} <= scalars
+    assert not any(t.startswith(("tracking/", "control/tau")) for t in scalars), sorted(scalars)
+    charts = layout(run)
+    assert "tracking" not in charts and charts["state"]["state x"] == ["^state/x1$", "^state/x2$"]
+    assert charts["control"] == {"input u (with probing)": [r"^control/u\d+$"]}
+    traj = __import__("numpy").load(run / "trajectory.npz")
+    assert acc.Scalars("state/x2")[-1].value == __import__("pytest").approx(float(traj["x"][-1, 0, 1]), rel=1e-6)

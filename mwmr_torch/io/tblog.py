@@ -1,7 +1,8 @@
 """TensorBoard logging of a run into the run folder's own event file.
 
-Tags use uniform namespaces: ``critic/…``, ``actor/…``, ``tracking/…``, ``control/…``,
-``cost/…``, ``basis/…`` (a trained basis' loss), ``evaluate/…`` and, for a bench, ``bench/…``.
+Tags use uniform namespaces: ``critic/…``, ``actor/…``, ``tracking/…`` (a tracking run's error
+and positions) or ``state/…`` (a regulation run's state), ``control/…``, ``cost/…``, ``basis/…``
+(a trained basis' loss), ``evaluate/…`` and, for a bench, ``bench/…``.
 TensorBoard's step is simulated time in milliseconds.
 """
 from __future__ import annotations
@@ -123,9 +124,8 @@ class RunLogger:
         """
         k = error_dim // 2 if tracking else error_dim
         axes = [f"q{i + 1}" for i in range(k)]
-        tracking_charts = {
-            ("position errors e_q" if tracking else "state x"): ["Multiline", [rf"^tracking/e{i + 1}$" for i in range(k)]],
-        }
+        tracking_charts = {"position errors e_q": ["Multiline", [rf"^tracking/e{i + 1}$" for i in range(k)]]} if tracking \
+            else {"state x": ["Multiline", [rf"^state/x{i + 1}$" for i in range(k)]]}
         if tracking:
             tracking_charts["velocity errors e_v"] = ["Multiline", [rf"^tracking/e{i + 1}$" for i in range(k, error_dim)]]
             for q in axes:
@@ -137,9 +137,9 @@ class RunLogger:
                        "‖Ŵc‖": ["Multiline", [r"^critic/weight_norm$"]]},
             "actor": {"Ŵa: every weight": ["Multiline", [r"^actor/W\d+$"]],
                       "‖Ŵc − Ŵa‖": ["Multiline", [r"^actor/weight_gap$"]]},
-            "tracking": tracking_charts,
-            "control": {"plant input τ": ["Multiline", [r"^control/tau\d+$"]],
-                        "learner input u (with probing)": ["Multiline", [r"^control/u\d+$"]]},
+            ("tracking" if tracking else "state"): tracking_charts,
+            "control": ({"plant input τ": ["Multiline", [r"^control/tau\d+$"]]} if tracking else {})
+            | {"learner input u (with probing)" if tracking else "input u (with probing)": ["Multiline", [r"^control/u\d+$"]]},
             "cost": {"∫U dt": ["Multiline", [r"^cost/accumulated$"]]},
         }
         if optimal:
@@ -179,8 +179,11 @@ class RunLogger:
 
 
 @functools.lru_cache(maxsize=64)
-def sample_tags(n_e: int, n_q: int, n_tau: int, n_u: int, n_w: int, points: bool, optimal: bool = False) -> tuple:
-    """The scalar tags of a sample, in the order of :func:`sample_scalars`' values.
+def sample_tags(n_e: int, n_q: int, n_tau: int, n_u: int, n_w: int, points: bool, optimal: bool = False,
+                tracking: bool = True) -> tuple:
+    """The scalar tags of a sample, in the order of :func:`sample_scalars`' values: a tracking
+    run's error as ``tracking/e…`` and its plant input as ``control/tau…``; a regulation run's
+    state as ``state/x…`` and its one input (τ = u) as ``control/u…`` alone.
 
     Args:
         n_e: entries of the error e.
@@ -190,13 +193,14 @@ def sample_tags(n_e: int, n_q: int, n_tau: int, n_u: int, n_w: int, points: bool
         n_w: basis size N (weights of the critic and of the actor).
         points: whether the run has extrapolation points (their RMS Bellman error).
         optimal: whether the problem has a known optimum (V̂ − V* and û − u* along the run).
+        tracking: whether the task tracks a reference.
     """
     tags = ["critic/bellman_error", "actor/weight_gap", "critic/weight_norm", "cost/accumulated"]
     tags += ["critic/bellman_error_points_rms"] * points
     tags += (["critic/value_error"] + [f"actor/control_error{i + 1}" for i in range(n_u)]) * optimal
-    tags += [f"tracking/e{i + 1}" for i in range(n_e)]
+    tags += [f"tracking/e{i + 1}" if tracking else f"state/x{i + 1}" for i in range(n_e)]
     tags += [tag for i in range(n_q) for tag in (f"tracking/q{i + 1}", f"tracking/q{i + 1}_ref")]
-    tags += [f"control/tau{i + 1}" for i in range(n_tau)] + [f"control/u{i + 1}" for i in range(n_u)]
+    tags += [f"control/tau{i + 1}" for i in range(n_tau * tracking)] + [f"control/u{i + 1}" for i in range(n_u)]
     width = max(2, len(str(n_w - 1)))
     tags += [f"critic/W{i:0{width}d}" for i in range(n_w)] + [f"actor/W{i:0{width}d}" for i in range(n_w)]
     return tuple(tags)
@@ -222,8 +226,8 @@ def sample_scalars(sample: dict, member: int, tracking: bool) -> tuple[tuple, np
         head += [sample["value_error"][b], *np.asarray(sample["control_error"][b])]
     q = np.stack((sample["x"][b, :k], sample["xr"][b, :k]), -1).reshape(-1)  # q1, q1_ref, q2, …
     tau, u = np.asarray(sample["tau"][b]), np.asarray(sample["u"][b])
-    values = np.concatenate((np.asarray(head, dtype=np.float64), e, q, tau, u, Wc, Wa))
-    return sample_tags(e.shape[0], k, tau.shape[0], u.shape[0], Wc.shape[0], points, optimal), values
+    values = np.concatenate((np.asarray(head, dtype=np.float64), e, q, tau if tracking else tau[:0], u, Wc, Wa))
+    return sample_tags(e.shape[0], k, tau.shape[0], u.shape[0], Wc.shape[0], points, optimal, tracking), values
 
 
 def histogram_proto(values, bins: int) -> HistogramProto:
