@@ -183,10 +183,12 @@ def _evaluate(args) -> int:
     say = None if args.no_progress else (lambda line: print(line, file=sys.stderr, flush=True))
     out = evaluate(args.run_dir, args.duration, lqr=True if args.lqr else None, progress=say,
                    optimum=not args.no_optimum)
+    band, peak, ise = (("band", "peak |τ|", "ise") if out.get("task") == "tracking"
+                       else ("late max |x|", "peak |u|", "∫‖x‖²"))  # regulation: the state and its one input
     for who in ("learned", "lqr"):
         if who in out:
             r = out[who]
-            print(f"{who:>8}: cost {r['cost']:.6g}  band {r['band']:.4g}  ise {r['ise']:.4g}  peak |τ| {r['peak_tau']:.4g}"
+            print(f"{who:>8}: cost {r['cost']:.6g}  {band} {r['band']:.4g}  {ise} {r['ise']:.4g}  {peak} {r['peak_tau']:.4g}"
                   f"  ({r['status']}{': ' + r['reason'] if r.get('reason') else ''})")
     opt = out.get("optimal", {"source": None, "cost": float("nan")})
     if opt["source"] == "known":

@@ -151,6 +151,7 @@ def test_evaluate_refuses_unfinished_runs_and_an_lqr_that_does_not_exist(tmp_pat
     assert r.returncode == 2 and "not a tracking run of the Mecanum robot" in r.stderr
     r = cli("evaluate", str(vl))  # a regulation run: the learned policy alone
     assert r.returncode == 0, r.stderr
+    assert "late max |x|" in r.stdout and "peak |u|" in r.stdout and "band" not in r.stdout
     out = json.loads((vl / "evaluation.json").read_text())
     assert "lqr" not in out and out["learned"]["status"] == "completed" and out["learned"]["cost"] > 0
 

@@ -180,6 +180,7 @@ def evaluate(run_dir: str | Path, duration: float | None = None, lqr: bool | Non
         out = {"run": run_dir.name, **computed_scores(problem, Wa, T, basis, progress)}
     else:
         out = {"run": run_dir.name, "duration": T, "learned": policy_scores(problem, Wa, T, basis)}
+    out["task"] = cfg["task"]["kind"]
     if lqr is not False and mecanum:
         out["lqr"] = lqr_scores(problem, T)
         out["lqr_ratio"] = out["learned"]["cost"] / out["lqr"]["cost"]
