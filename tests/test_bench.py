@@ -211,3 +211,25 @@ def test_the_heat_map_labels_cells_without_a_completed_seed():
 
     assert _label(["diverged", "diverged"]) == "diverged" and _label(["timeout", "diverged"]) == "diverged/timeout"
     assert _label(["invalid"]) == "n/a"
+
+
+def test_a_basis_entry_may_carry_its_own_seeds(tmp_path):
+    from mwmr_torch.apps.bench import load_suite
+    from mwmr_torch.core.config import ConfigError
+
+    suite = f"""
+name: seeds
+problems:
+  vl2010: {CONFIGS / 'vl2010_nonlinear_extrapolation.yaml'}
+bases:
+  quad: {{basis: {{kind: polynomial, degrees: [2]}}}}
+  mlp: {{basis: {{kind: mlp, size: 4, widths: [4]}}, seeds: [3, 4, 5]}}
+seeds: [0]
+"""
+    (tmp_path / "s.yaml").write_text(suite)
+    _, cells = load_suite(tmp_path / "s.yaml")
+    assert [(c["basis"], c["seed"]) for c in cells] == [("quad", 0), ("mlp", 3), ("mlp", 4), ("mlp", 5)]
+    assert all(c["cfg"]["seed"] == c["seed"] for c in cells)
+    (tmp_path / "t.yaml").write_text(suite.replace("seeds: [3, 4, 5]", "seeds: [1.5]"))
+    with pytest.raises(ConfigError, match=r"bench\.bases\.mlp\.seeds"):
+        load_suite(tmp_path / "t.yaml")

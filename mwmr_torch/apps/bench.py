@@ -13,6 +13,7 @@ has none, its computed one (J*_T(x0) over the run's duration, :mod:`mwmr_torch.a
     bases:               # name: overrides for every problem (the basis section replaced whole)
       quad: {basis: {kind: polynomial, degrees: [2]}}
       rbf9: {basis: {kind: rbf, centres: {grid: 3, box: 1.0}}, critic: {W0: {P: 1.0}}}
+      mlp8: {basis: {kind: mlp, size: 8}, seeds: [0, 1, 2, 3, 4]}   # a basis' own seeds
     seeds: [0]           # optional
     set: {}              # optional, applied to every cell last
     budget: 300          # optional: wall seconds a batch of cells may take (local backend)
@@ -108,6 +109,13 @@ def _sets(overrides: dict, defaults=DEFAULTS, prefix: str = "") -> list[str]:
     return out
 
 
+def _seeds(seeds, key: str) -> list:
+    if not isinstance(seeds, list) or not seeds or not all(
+            s is None or (isinstance(s, int) and not isinstance(s, bool)) for s in seeds):
+        raise ConfigError(key, "must be a non-empty list of integers")
+    return seeds
+
+
 def load_suite(path: str | Path) -> tuple[dict, list[dict]]:
     """Read a bench suite and expand it into cells.
 
@@ -127,9 +135,7 @@ def load_suite(path: str | Path) -> tuple[dict, list[dict]]:
     problems, bases = _mapping(spec.get("problems"), "bench.problems"), _mapping(spec.get("bases"), "bench.bases")
     if not problems or not bases:
         raise ConfigError("bench.problems" if not problems else "bench.bases", "needs at least one entry")
-    seeds = spec.get("seeds") or [None]
-    if not isinstance(seeds, list) or not all(s is None or (isinstance(s, int) and not isinstance(s, bool)) for s in seeds):
-        raise ConfigError("bench.seeds", "must be a list of integers")
+    seeds = _seeds(spec.get("seeds") or [None], "bench.seeds")
     every = _sets(_mapping(spec.get("set"), "bench.set"))
     cells = []
     for pname, entry in problems.items():
@@ -143,7 +149,9 @@ def load_suite(path: str | Path) -> tuple[dict, list[dict]]:
         for bname, over in bases.items():
             if not isinstance(over, dict) or "basis" not in over or not isinstance(over["basis"], dict):
                 raise ConfigError(f"bench.bases.{bname}", "must be a mapping with at least a basis section")
-            for seed in seeds:
+            over = dict(over)
+            mine = _seeds(over.pop("seeds", seeds), f"bench.bases.{bname}.seeds")
+            for seed in mine:
                 sets = pset + _sets(over) + every + ([f"seed={seed}"] if seed is not None else [])
                 cell = {"problem": pname, "basis": bname, "seed": seed, "cfg": None, "region": None, "error": None}
                 try:
