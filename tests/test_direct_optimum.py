@@ -52,22 +52,31 @@ def test_the_stabilizer_is_the_care_of_the_linearization_and_its_rate_sets_the_s
     assert rate == pytest.approx(max(float(torch.linalg.eigvals(M).abs().max()) for M in (A, A - B @ K)))
 
 
-def test_the_optimum_command_matches_a_known_v_star_and_is_cached(tmp_path, monkeypatch):
+SCALAR = ["--set", "plant.A=[[1.0]]", "--set", "plant.B=[1.0]", "--set", "plant.x0=[1.0]"]
+
+
+def test_the_optimum_command_prints_json_and_is_cached(tmp_path, monkeypatch):
+    """ẋ = x + u, U = x² + u² (the F-16 config's cost): J*_3(1) of the Riccati ODE, and V* = 1 + √2
+    of the CARE beside it as ``known``."""
     monkeypatch.setenv("MWMR_TORCH_CACHE", str(tmp_path))
-    args = ("optimum", str(CONFIGS / "vl2010_linear_f16.yaml"), "--horizon", "40", "--dt", "0.2", "--json")
-    r = cli(*args, "--no-progress")
+    args = ("optimum", str(CONFIGS / "vl2010_linear_f16.yaml"), *SCALAR, "--horizon", "3", "--json")
+    r = cli(*args)
     assert r.returncode == 0, r.stderr
+    assert "dt " in r.stderr  # the L-BFGS progress lines
     out = json.loads(r.stdout.strip().splitlines()[-1])
-    assert out["horizon"] == 40.0 and out["converged"] is True and out["cached"] is False
-    assert out["known"] == pytest.approx(5.058106614072042, rel=1e-12)  # x0ᵀPx0 of the CARE
-    assert abs(out["cost"] / out["known"] - 1) < 3e-3  # the tail past 40 s is negligible
-    assert list((tmp_path / "optima").glob("*.json"))
+    assert out["horizon"] == 3.0 and out["converged"] is True and out["cached"] is False
+    assert out["known"] == pytest.approx(1 + math.sqrt(2), rel=1e-12)
+    assert out["cost"] == pytest.approx(riccati_cost(1.0, 0.0, 3.0), rel=2e-5) and out["cost"] < out["known"]
+    assert "J*_T(x0) = " in r.stdout and "known V*(x0)" in r.stdout
+    assert len(list((tmp_path / "optima").glob("*.json"))) == 1
     again = cli(*args, "--no-progress")
     cached = json.loads(again.stdout.strip().splitlines()[-1])
-    assert cached["cached"] is True and cached["cost"] == out["cost"]
-    # another horizon is another problem
-    r = cli("optimum", str(CONFIGS / "vl2010_linear_f16.yaml"), "--horizon", "2", "--json", "--no-progress")
+    assert cached["cached"] is True and cached["cost"] == out["cost"] and again.stderr == ""
+    # another horizon is another problem; --no-cache computes and stores nothing
+    r = cli("optimum", str(CONFIGS / "vl2010_linear_f16.yaml"), *SCALAR, "--horizon", "1", "--json", "--no-progress",
+            "--no-cache")
     assert json.loads(r.stdout.strip().splitlines()[-1])["cost"] < out["cost"]
+    assert len(list((tmp_path / "optima").glob("*.json"))) == 1
 
 
 @pytest.mark.parametrize("args, words", [(["--horizon", "-1"], "--horizon must be positive"),
@@ -145,11 +154,12 @@ def test_a_plugin_problem_without_a_v_star_is_scored_against_its_computed_optimu
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("config", ["vrabie2009.yaml", "oscillator.yaml", "vl2010_nonlinear.yaml"])
-def test_the_computed_optimum_matches_every_nonlinear_known_v_star(config, tmp_path, monkeypatch):
-    """At T = 20 s the tail V*(x*(T)) is negligible: J*_T(x0) within 0.3 % of V*(x0)."""
+@pytest.mark.parametrize("config, T", [("vrabie2009.yaml", 20), ("oscillator.yaml", 20), ("vl2010_nonlinear.yaml", 20),
+                                       ("vl2010_linear_f16.yaml", 40)])
+def test_the_computed_optimum_matches_every_known_v_star(config, T, tmp_path, monkeypatch):
+    """At these horizons the tail V*(x*(T)) is negligible: J*_T(x0) within 0.3 % of V*(x0)."""
     monkeypatch.setenv("MWMR_TORCH_CACHE", str(tmp_path))
-    r = cli("optimum", str(CONFIGS / config), "--horizon", "20", "--json", "--no-progress")
+    r = cli("optimum", str(CONFIGS / config), "--horizon", str(T), "--json", "--no-progress")
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout.strip().splitlines()[-1])
     assert out["converged"] and abs(out["cost"] / out["known"] - 1) < 3e-3, out

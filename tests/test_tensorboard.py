@@ -152,3 +152,34 @@ def test_a_regulation_run_logs_its_state_and_its_input_not_the_robots_names(tmp_
     assert charts["control"] == {"input u (with probing)": [r"^control/u\d+$"]}
     traj = __import__("numpy").load(run / "trajectory.npz")
     assert acc.Scalars("state/x2")[-1].value == __import__("pytest").approx(float(traj["x"][-1, 0, 1]), rel=1e-6)
+
+
+def test_a_runs_hparams_hold_the_keys_that_apply_and_evaluates_scores(tracking_run, tmp_path):
+    from tensorboard.plugins.hparams import plugin_data_pb2
+
+    def hparams(run):
+        keys, metrics = None, None
+        for ev in events(run):
+            for v in ev.summary.value:
+                if v.tag == "_hparams_/session_start_info":
+                    keys = set(plugin_data_pb2.HParamsPluginData.FromString(v.metadata.plugin_data.content)
+                               .session_start_info.hparams)
+                elif v.tag == "_hparams_/experiment":
+                    exp = plugin_data_pb2.HParamsPluginData.FromString(v.metadata.plugin_data.content).experiment
+                    metrics = {m.name.tag for m in exp.metric_infos}
+        return keys, metrics
+
+    keys, metrics = hparams(tracking_run)
+    # repro_rho_pos: the paper's 51-term basis (no polynomial options), no extrapolation, paper probing
+    assert {"basis.kind", "critic.eta_c", "plant.slip", "probing.scale", "critic.extrapolation.points"} <= keys
+    assert not keys & {"basis.degrees", "basis.centres", "basis.widths", "critic.extrapolation.box", "plant.A",
+                       "compare.controllers", "probing.amplitudes"}, sorted(keys)
+    assert {"final/cost", "evaluate/ratio", "evaluate/lqr_ratio", "evaluate/optimal_cost"} <= metrics
+    # a regulation run with points and a polynomial basis: its own keys
+    r = cli("train", str(CONFIGS / "vl2010_nonlinear_extrapolation.yaml"), "--set", "duration=0.3", "--out",
+            str(tmp_path), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    (run,) = tmp_path.iterdir()
+    keys, _ = hparams(run)
+    assert {"basis.degrees", "critic.extrapolation.box", "critic.extrapolation.eta_c2"} <= keys
+    assert not keys & {"plant.slip", "basis.centres", "plant.A"}, sorted(keys)

@@ -20,14 +20,15 @@ import numpy as np
 import torch
 
 from ..core.atomic import atomic_write
-from ..engine.problem import build
+from ..engine.problem import applicable, build
 from ..engine.simulation import Outcome, landing_times, log_times
 from ..engine.simulation import simulate as simulate_batch
 from ..io.checkpoint import FILENAME, SAMPLES, Checkpoint, SampleLog
 from ..io.recorder import Recorder, summarize
 from ..solvers.loop import loop_report
 from ..io.rundir import write_json
-from ..io.tblog import RunLogger, close_run, final_metrics, histogram_due, histogram_every, log_sample, open_run
+from ..io.tblog import (EVALUATE_METRICS, RunLogger, close_run, final_metrics, histogram_due, histogram_every, log_sample,
+                        open_run)
 from ..solvers import Status
 from .train import FLUSH_SECONDS, Interrupted, resample_points
 
@@ -217,7 +218,8 @@ def finish_member(run_dir: Path, swept: dict, cfg: dict, problem, arrays, fate, 
     atomic_write(run_dir / "trajectory.npz", lambda fh: np.savez_compressed(fh, **member_arrays))
     extra = score(run_dir, summary, member_arrays) if score is not None else {}
     # one row per member in the HPARAMS tab of `tensorboard --logdir SWEEP_DIR`
-    logger.hparams(cfg, final_metrics(summary) | {k: v for k, v in extra.items() if isinstance(v, (int, float))})
+    logger.hparams(applicable(cfg), final_metrics(summary) | {k: v for k, v in extra.items() if isinstance(v, (int, float))},
+                   later=EVALUATE_METRICS)
     close_run(logger, summary, int(round(summary["t_final"] * 1000)))
     logger.close()
     write_json(run_dir / "summary.json", summary)

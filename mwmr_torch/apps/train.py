@@ -19,14 +19,15 @@ from tqdm import tqdm
 from ..core.atomic import WriteError, atomic_write
 from ..core.config import load
 from ..core.threads import intra_op_threads, run_threads
-from ..engine.problem import Problem, build
+from ..engine.problem import Problem, applicable, build
 from ..engine.simulation import landing_times, log_times, loop_evaluates, simulate
 from ..io.checkpoint import FILENAME as CHECKPOINT_FILE
 from ..io.checkpoint import Checkpoint, CheckpointError, SampleLog
 from ..io.checkpoint import read as read_checkpoint
 from ..io.recorder import Recorder, summarize
 from ..io.rundir import new_run_dir, plugin_roots, write_config, write_json
-from ..io.tblog import RunLogger, close_run, final_metrics, histogram_due, histogram_every, log_sample, open_run
+from ..io.tblog import (EVALUATE_METRICS, RunLogger, close_run, final_metrics, histogram_due, histogram_every, log_sample,
+                        open_run)
 from ..learning.learner import OnlineActorCritic
 from ..solvers.loop import evaluation_for, loop_report
 
@@ -315,7 +316,7 @@ def _steps(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, pr
             last_good.save(run_dir)
         atomic_write(run_dir / "trajectory.npz", lambda fh: np.savez_compressed(fh, **arrays))
         if status != "interrupted":
-            logger.hparams(cfg, final_metrics(summary))
+            logger.hparams(applicable(cfg), final_metrics(summary), later=EVALUATE_METRICS)
         close_run(logger, summary, int(round(summary["t_final"] * 1000)))
     except WriteError as exc:  # the end itself could not be written: resumable from the disk's checkpoint
         io_error = io_error or exc

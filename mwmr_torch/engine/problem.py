@@ -83,6 +83,33 @@ class Problem:
     optimum_note: str = ""
 
 
+def applicable(cfg: dict) -> dict:
+    """The config with only the keys that apply to the run's components, for HParams: of each
+    component's section the framework's own keys and those its factory takes (a ``**kwargs``
+    factory: those the config sets), the extrapolation section only with points, no ``compare``
+    section (it is compare's). The same rule for built-ins and plugins.
+
+    Args:
+        cfg: a resolved config.
+    """
+    from ..core.config import DEFAULTS
+
+    out = copy.deepcopy(cfg)
+    for key, comp in resolve_components(cfg).items():
+        path, framework = SECTIONS[key]
+        section, defaults = _get(out, path), _get(DEFAULTS, path)
+        names, any_kw = comp.signature()
+        for name in list(section):
+            if name in framework or name in names:
+                continue
+            if not (any_kw and name in defaults and section[name] != defaults[name]):
+                del section[name]
+    if not out["critic"]["extrapolation"]["points"]:
+        out["critic"]["extrapolation"] = {"points": 0}
+    out.pop("compare", None)
+    return out
+
+
 def _get(cfg, path):
     for p in path:
         cfg = cfg[p]

@@ -70,17 +70,19 @@ class RunLogger:
         with _writing(self.run_dir):
             self.file.summary(data, step, walltime)
 
-    def hparams(self, cfg: dict, metrics: dict) -> None:
+    def hparams(self, cfg: dict, metrics: dict, later: tuple = ()) -> None:
         """Write the config as hyper-parameters with the given final metrics.
 
         ``SummaryWriter.add_hparams`` would open a second event file in a sub-folder;
         writing the three hparams summaries directly keeps one file per run.
 
         Args:
-            cfg: the resolved config.
+            cfg: the resolved config (or the part of it to show).
             metrics: ``{tag: value}`` of final metrics (tags also logged as scalars).
+            later: metric tags a later command logs as scalars (``evaluate/…``): HParams shows
+                them once they are there.
         """
-        for s in hparams_summary(flatten(cfg), metrics):
+        for s in hparams_summary(flatten(cfg), {**metrics, **{tag: 0.0 for tag in later if tag not in metrics}}):
             self._write(s)
         self.scalars(0, metrics)
 
@@ -338,6 +340,10 @@ def close_run(logger: RunLogger, summary: dict, step: int) -> None:
     shown = {k: v for k, v in summary.items() if k not in ("critic_weights", "actor_weights", "x_final",
                                                              "basis_exponents", "basis_coefficients")}
     logger.text("summary", json.dumps(shown, indent=2, default=str), step)
+
+
+#: evaluate's scores, shown in a run's HParams row once ``mwmr-torch evaluate`` has logged them
+EVALUATE_METRICS = ("evaluate/ratio", "evaluate/learned_cost", "evaluate/optimal_cost", "evaluate/lqr_ratio")
 
 
 def final_metrics(summary: dict) -> dict:
