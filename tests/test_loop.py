@@ -336,7 +336,8 @@ def test_the_fixed_step_methods_compile_and_equal_the_eager_engine(tmp_path, mon
     torch.testing.assert_close(looped.state.y, eager.state.y, rtol=1e-11, atol=1e-13)
 
 
-@pytest.mark.parametrize("body", ["step", pytest.param("stage", marks=pytest.mark.slow)])
+@pytest.mark.slow  # two compiles of a minute each: the slow suite's (the default suite stays within minutes)
+@pytest.mark.parametrize("body", ["step", "stage"])
 def test_samples_that_change_the_right_hand_side_are_one_compiled_evaluation_each(cache, tmp_path, body):
     """Redrawn extrapolation points change the right-hand side at every sample: the sample and
     the derivative to go on from are one evaluation, equal to the eager run's — the whole step

@@ -52,16 +52,19 @@ def same_apart_from_wall(a, b):
                                     ["--set", "solver.method=dopri5", "--set", "solver.max_step=0.01"],
                                     # samples from dense output: a checkpoint inside a step
                                     ["--set", "solver.dense_output=true", "--set", "checkpoint.every=0.25"],
-                                    # state outside the ODE: trained hidden layers, resampled points
-                                    ["--set", "solver.max_step=0.01", "--set", "basis.kind=mlp", "--set", "basis.size=8",
-                                     "--set", "basis.train.lr=0.001", "--set", "basis.train.every=0.2",
-                                     "--set", "critic.extrapolation.points=4", "--set", "critic.extrapolation.box=0.1",
-                                     "--set", "critic.extrapolation.sampler=reference",
-                                     "--set", "critic.extrapolation.resample=true"],
+                                    # state outside the ODE: trained hidden layers, resampled points (slow suite:
+                                    # the default suite stays within minutes)
+                                    pytest.param(["--set", "solver.max_step=0.01", "--set", "basis.kind=mlp",
+                                                  "--set", "basis.size=8", "--set", "basis.train.lr=0.001",
+                                                  "--set", "basis.train.every=0.2", "--set", "critic.extrapolation.points=4",
+                                                  "--set", "critic.extrapolation.box=0.1",
+                                                  "--set", "critic.extrapolation.sampler=reference",
+                                                  "--set", "critic.extrapolation.resample=true"], marks=pytest.mark.slow),
                                     # resampled points alone: samples evaluated at once, recorded in batches
-                                    ["--set", "solver.max_step=0.01", "--set", "critic.extrapolation.points=4",
-                                     "--set", "critic.extrapolation.box=0.1", "--set", "critic.extrapolation.sampler=reference",
-                                     "--set", "critic.extrapolation.resample=true"]],
+                                    pytest.param(["--set", "solver.max_step=0.01", "--set", "critic.extrapolation.points=4",
+                                                  "--set", "critic.extrapolation.box=0.1",
+                                                  "--set", "critic.extrapolation.sampler=reference",
+                                                  "--set", "critic.extrapolation.resample=true"], marks=pytest.mark.slow)],
                          ids=["rk4", "dopri5", "dopri5-dense", "trained-mlp-resampled-points", "resampled-points"])
 def test_sigterm_then_resume_equals_an_uninterrupted_run(tmp_path, solver):
     full = start(tmp_path, "full", *solver)

@@ -183,3 +183,29 @@ def test_a_runs_hparams_hold_the_keys_that_apply_and_evaluates_scores(tracking_r
     keys, _ = hparams(run)
     assert {"basis.degrees", "critic.extrapolation.box", "critic.extrapolation.eta_c2"} <= keys
     assert not keys & {"plant.slip", "basis.centres", "plant.A"}, sorted(keys)
+
+
+def test_the_value_error_over_the_region_is_logged_at_the_histograms_rate(tmp_path):
+    """VL2010 (V* = ½x₁² + x₂², basis x₁², x₁x₂, x₂²): rms(V̂ − V*)/rms V* on the 41×41 grid of
+    |x_i| ≤ ‖x0‖∞ = 1, computed here by hand from the recorded Ŵc."""
+    import numpy as np
+
+    r = cli("train", str(CONFIGS / "vl2010_nonlinear_extrapolation.yaml"), "--set", "duration=2",
+            "--set", "logging.histograms=5", "--out", str(tmp_path), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    (run,) = tmp_path.iterdir()
+    acc = EventAccumulator(str(run))
+    acc.Reload()
+    logged = acc.Scalars("critic/value_error_region")
+    assert len(logged) == 5 and logged[0].step == 0
+    traj = np.load(run / "trajectory.npz")
+    g = np.linspace(-1, 1, 41)
+    x1, x2 = (a.reshape(-1) for a in np.meshgrid(g, g, indexing="ij"))
+    V = 0.5 * x1**2 + x2**2
+    for ev in logged:
+        (k,) = np.flatnonzero(np.isclose(traj["t"], ev.step / 1000))
+        W = traj["Wc"][k, 0]
+        want = np.sqrt(np.mean((W[0] * x1**2 + W[1] * x1 * x2 + W[2] * x2**2 - V) ** 2)) / np.sqrt(np.mean(V**2))
+        assert ev.value == pytest.approx(want, rel=1e-5)  # float32 in the event file
+    assert logged[-1].value < 0.1 * logged[0].value  # the critic learns V* on the region
+    assert layout(run)["critic"]["rms(V̂ − V*) / rms V* over the region"] == [r"^critic/value_error_region$"]

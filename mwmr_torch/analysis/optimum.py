@@ -159,6 +159,58 @@ def _from_care(plant, cost) -> tuple[KnownOptimum | None, str]:
     return KnownOptimum(value, control, "care", True, P.tolist()), "V* = xᵀPx of the CARE"
 
 
+#: points of a region above two dimensions (seeded uniform); a 41×41 grid in two, 61 in one
+REGION_POINTS = 4096
+REGION_GRID = 41
+
+
+def region_points(n: int, region, seed: int = 0) -> torch.Tensor:
+    """The fixed evaluation set of a region |x_i| ≤ b_i: a 41×41 grid for n = 2 (61 points on a
+    line for n = 1), else 4,096 seeded uniform points, ``(M, n)``.
+
+    Args:
+        n: the state dimension.
+        region: the box half-widths (a number or n of them), positive.
+        seed: the draw's seed (n > 2).
+    """
+    b = torch.as_tensor(region, dtype=DTYPE).reshape(-1)
+    b = b.expand(n) if b.numel() == 1 else b
+    if n <= 2:
+        axis = torch.linspace(-1, 1, REGION_GRID if n == 2 else 61, dtype=DTYPE)
+        unit = torch.stack(torch.meshgrid(*[axis] * n, indexing="ij"), -1).reshape(-1, n)
+    else:
+        g = torch.Generator().manual_seed(seed)
+        unit = 2 * torch.rand(REGION_POINTS, n, generator=g, dtype=DTYPE) - 1
+    return unit * b
+
+
+def region_value_error(basis, task, optimum: KnownOptimum, region, seed: int = 0,
+                       dtype: torch.dtype = DTYPE) -> Callable:
+    """``Wc (N,) → rms(V̂ − V*) / rms V*`` over :func:`region_points` of the region: how well
+    the critic knows V* where the learner is asked to, not only along its own trajectory.
+
+    Args:
+        basis: the learner's basis.
+        task: the regulation task (z = x).
+        optimum: the known optimum.
+        region: the box half-widths.
+        seed: the draw's seed (n > 2).
+        dtype: the basis' dtype.
+    """
+    x = region_points(task.error_dim, region, seed).to(dtype)
+    with torch.no_grad():
+        Phi = basis(task.z(x, x[:, :0]))
+        V = optimum.value(x).to(Phi)
+        scale = float(V.pow(2).mean().sqrt())
+
+    def error(Wc) -> float:
+        W = torch.as_tensor(Wc, dtype=Phi.dtype).reshape(-1)
+        with torch.no_grad():
+            return float((Phi @ W - V).pow(2).mean().sqrt()) / scale
+
+    return error
+
+
 def hjb_control(plant, R_inv: torch.Tensor, value: Callable, x: torch.Tensor) -> torch.Tensor:
     """u = −½R⁻¹g(x)ᵀ∇V(x), ∇V by autograd, ``(B, m)``.
 

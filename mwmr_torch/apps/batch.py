@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from ..core.atomic import atomic_write
-from ..engine.problem import applicable, build
+from ..engine.problem import applicable, build, region_value_error_of
 from ..engine.simulation import Outcome, landing_times, log_times
 from ..engine.simulation import simulate as simulate_batch
 from ..io.checkpoint import FILENAME, SAMPLES, Checkpoint, SampleLog
@@ -54,6 +54,7 @@ class LiveLogs:
         self.loggers = [RunLogger(Path(d), purge_step=purge) for d in dirs]
         self.logged = list(resumed[1]) if resumed else [0] * len(dirs)
         self.every = histogram_every(n_samples, cfgs[0]["logging"]["histograms"])  # shared by the batch
+        self.region_errors = [region_value_error_of(problem, b) for b in range(len(dirs))]
         if resumed is None:
             for logger, cfg in zip(self.loggers, cfgs):
                 open_run(logger, cfg, problem.learner.task.error_dim, self.tracking, problem.optimum is not None)
@@ -69,7 +70,8 @@ class LiveLogs:
         for b, logger in enumerate(self.loggers):
             for k in range(self.logged[b], counts[b]):
                 sample = {key: (v[k] if key == "t" else v[k][b:b + 1]) for key, v in rows.items()}
-                log_sample(logger, float(sample["t"]), sample, self.tracking, histograms=histogram_due(k, self.every))
+                log_sample(logger, float(sample["t"]), sample, self.tracking, histograms=histogram_due(k, self.every),
+                           region_error=self.region_errors[b])
             if counts[b] > self.logged[b]:
                 logger.flush()  # on disk now: a running batch is watched in TensorBoard
             self.logged[b] = max(self.logged[b], counts[b])

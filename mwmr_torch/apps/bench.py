@@ -69,6 +69,7 @@ from tqdm import tqdm
 
 from ..core.config import DEFAULTS, ConfigError, load
 from ..core.values import DTYPE, vector
+from ..analysis.optimum import region_points
 from ..engine.problem import build
 from ..io.rundir import versions, write_json
 from .evaluate import computed_scores, lqr_scores, optimal_scores
@@ -82,8 +83,6 @@ COLUMNS = ("problem", "basis", "seed", "status", "reason", "terms", "cost_ratio"
            "value_error_on", "online_cost_ratio", "bellman_error", "wall_seconds", "nfev", "batch_size", "run_dir")
 #: a completed cell below this ratio means the evaluator (or V*) is wrong
 FLOOR = 0.999
-GRID_2D = 41
-RANDOM_POINTS = 4096
 
 
 def _mapping(value, key: str) -> dict:
@@ -170,8 +169,8 @@ def load_suite(path: str | Path) -> tuple[dict, list[dict]]:
 
 
 def evaluation_points(n: int, region, seed: int = 0) -> torch.Tensor:
-    """The fixed evaluation set of a problem's region: a 41×41 grid for n = 2 (61 points
-    on a line for n = 1), else 4,096 seeded uniform points, ``(M, n)``.
+    """The fixed evaluation set of a problem's region (:func:`~mwmr_torch.analysis.optimum.region_points`:
+    a 41×41 grid for n = 2, 61 points for n = 1, else 4,096 seeded uniform points), ``(M, n)``.
 
     Args:
         n: the state dimension.
@@ -181,13 +180,7 @@ def evaluation_points(n: int, region, seed: int = 0) -> torch.Tensor:
     b = vector(region, n, "bench.problems.region")
     if not bool((b > 0).all()):
         raise ConfigError("bench.problems.region", "half-widths must be positive")
-    if n <= 2:
-        axis = torch.linspace(-1, 1, GRID_2D if n == 2 else 61, dtype=DTYPE)
-        unit = torch.stack(torch.meshgrid(*[axis] * n, indexing="ij"), -1).reshape(-1, n)
-    else:
-        g = torch.Generator().manual_seed(seed)
-        unit = 2 * torch.rand(RANDOM_POINTS, n, generator=g, dtype=DTYPE) - 1
-    return unit * b
+    return region_points(n, b, seed)
 
 
 def _rms(v) -> float:

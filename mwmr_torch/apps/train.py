@@ -19,7 +19,7 @@ from tqdm import tqdm
 from ..core.atomic import WriteError, atomic_write
 from ..core.config import load
 from ..core.threads import intra_op_threads, run_threads
-from ..engine.problem import Problem, applicable, build
+from ..engine.problem import Problem, applicable, build, region_value_error_of
 from ..engine.simulation import landing_times, log_times, loop_evaluates, simulate
 from ..io.checkpoint import FILENAME as CHECKPOINT_FILE
 from ..io.checkpoint import Checkpoint, CheckpointError, SampleLog
@@ -166,6 +166,7 @@ def _steps(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, pr
     samples = SampleLog(run_dir, ck.chunks if ck else ())  # checkpoints append the rows taken since the last one
 
     every_hist = histogram_every(len(times) + 1, cfg["logging"]["histograms"])  # the start's sample too
+    region_error = region_value_error_of(problem, 0)
     if ck is None:
         open_run(logger, cfg, L.task.error_dim, tracking, problem.optimum is not None)
 
@@ -181,7 +182,8 @@ def _steps(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, pr
     def log_recorded(samples):
         first = len(recorder) - len(samples)
         for j, sample in enumerate(samples):
-            log_sample(logger, float(sample["t"]), sample, tracking, histograms=histogram_due(first + j, every_hist))
+            log_sample(logger, float(sample["t"]), sample, tracking, histograms=histogram_due(first + j, every_hist),
+                       region_error=region_error)
         if samples:
             bar.set_postfix_str(f"nfev={state.stats.nfev} |e|max={np.abs(samples[-1]['e'][0]).max():.3g}", refresh=False)
 

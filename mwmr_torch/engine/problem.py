@@ -31,7 +31,7 @@ from ..learning.learner import OnlineActorCritic
 from ..plants import ControlAffinePlant
 from ..solvers import RK4, Solver, make_solver
 from ..tasks.cost import Cost
-from ..analysis.optimum import KnownOptimum, known_optimum
+from ..analysis.optimum import KnownOptimum, known_optimum, region_value_error
 from ..tasks.task import RegulationTask, TrackingTask
 from .components import REGISTRIES
 
@@ -81,6 +81,23 @@ class Problem:
     components: dict = field(default_factory=dict)
     optimum: KnownOptimum | None = None
     optimum_note: str = ""
+
+
+def region_value_error_of(problem: "Problem", member: int):
+    """The region value error of member ``member`` (:func:`~mwmr_torch.analysis.optimum.region_value_error`
+    over the box |x_i| ≤ ‖x0‖∞, the bench's default region; 1 where x0 = 0), or None without a
+    known optimum.
+
+    Args:
+        problem: the built problem.
+        member: the batch member (its x0 sets the box).
+    """
+    if problem.optimum is None:
+        return None
+    L = problem.learner
+    x0 = problem.y0[member, L.slices["x"]]
+    box = float(x0.abs().max()) if x0.numel() and float(x0.abs().max()) > 0 else 1.0
+    return region_value_error(L.basis, L.task, problem.optimum, box, problem.configs[member]["seed"], problem.y0.dtype)
 
 
 def applicable(cfg: dict) -> dict:

@@ -146,6 +146,7 @@ class RunLogger:
         }
         if optimal:
             charts["critic"]["V̂(x(t)) − V*(x(t))"] = ["Multiline", [r"^critic/value_error$"]]
+            charts["critic"]["rms(V̂ − V*) / rms V* over the region"] = ["Multiline", [r"^critic/value_error_region$"]]
             charts["actor"]["û − u*(x(t))"] = ["Multiline", [r"^actor/control_error\d+$"]]
         self._write(custom_scalars(charts))
 
@@ -263,7 +264,8 @@ def histogram_proto(values, bins: int) -> HistogramProto:
                           sum_squares=a.dot(a), bucket_limit=edges[start:end + 1].tolist(), bucket=counts.tolist())
 
 
-def log_sample(logger: RunLogger, t: float, sample: dict, tracking: bool, histograms: bool = False) -> None:
+def log_sample(logger: RunLogger, t: float, sample: dict, tracking: bool, histograms: bool = False,
+               region_error=None) -> None:
     """Log one recorded sample (member 0) at step = simulated time in ms.
 
     Args:
@@ -271,12 +273,17 @@ def log_sample(logger: RunLogger, t: float, sample: dict, tracking: bool, histog
         t: simulated time (s).
         sample: a :class:`~mwmr_torch.io.recorder.Recorder` sample.
         tracking: whether the task tracks a reference.
-        histograms: also the histograms of Ŵc and Ŵa (``critic/weights``, ``actor/weights``).
+        histograms: also the histograms of Ŵc and Ŵa (``critic/weights``, ``actor/weights``) and,
+            with ``region_error``, ``critic/value_error_region``.
+        region_error: ``Wc → rms(V̂ − V*)/rms V*`` over the problem's region
+            (:func:`~mwmr_torch.analysis.optimum.region_value_error`), or None.
     """
     step = int(round(float(t) * 1000))
     logger.scalar_vector(step, *sample_scalars(sample, 0, tracking))
     if histograms:
         logger.histograms(step, {"critic/weights": sample["Wc"][0], "actor/weights": sample["Wa"][0]})
+        if region_error is not None:  # at the histograms' modest rate: a basis evaluation on the whole region
+            logger.scalars(step, {"critic/value_error_region": region_error(sample["Wc"][0])})
 
 
 #: weight histograms per run by default (``logging.histograms``; one per sample was a third of
