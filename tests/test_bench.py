@@ -204,6 +204,9 @@ def test_seeds_are_summarized_with_their_spread_and_overlapping_ranges_are_ties(
     assert line.index("1. c") < line.index("2. a") < line.index("3. b")
     assert "3. b 1.0325 [1.025, 1.04] (2/3 seeds) **tie**" in line and "2. a 1.02 [1.01, 1.03] (3/3 seeds) ·" in line
     assert "d: none of 1 completed" in line
+    # equal to rounding (two exact bases at 1 − 3e-9) are a tie, not a rank
+    exact = spread([row("e", 0, 0.9999999971322261), row("f", 0, 0.9999999971322269)])
+    assert "2. f 1 [1, 1] (1/1 seeds) **tie**" in ranking(exact)[0]
 
 
 def test_the_heat_map_labels_cells_without_a_completed_seed():

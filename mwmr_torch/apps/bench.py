@@ -510,9 +510,14 @@ def spread(rows: list[dict]) -> list[dict]:
     return out
 
 
+#: ranges closer than this (relative) overlap: below the rollouts' own tolerance (rtol 1e-8 for
+#: the known optima's problems, the computed optimum's 1e-3 refinement aside)
+TIE_RTOL = 1e-6
+
+
 def ranking(summary: list[dict]) -> list[str]:
     """bench.md's ranking lines: per problem, the bases with a completed seed by median
-    cost_ratio, ties (overlapping [min, max]) marked; then those with none.
+    cost_ratio, ties (overlapping [min, max], to ``TIE_RTOL``) marked; then those with none.
 
     Args:
         summary: :func:`spread`'s rows.
@@ -524,7 +529,7 @@ def ranking(summary: list[dict]) -> list[str]:
         lines.append(f"**{p}**: " + (" · ".join(
             f"{i + 1}. {r['basis']} {r['cost_ratio_median']:.6g} [{r['cost_ratio_min']:.6g}, {r['cost_ratio_max']:.6g}] "
             f"({r['completed']}/{r['seeds']} seeds)"
-            + (" **tie**" if i and r["cost_ratio_min"] <= ranked[i - 1]["cost_ratio_max"] else "")
+            + (" **tie**" if i and r["cost_ratio_min"] <= ranked[i - 1]["cost_ratio_max"] * (1 + TIE_RTOL) else "")
             for i, r in enumerate(ranked)) or "no basis completed")
             + "".join(f" · {r['basis']}: none of {r['seeds']} completed" for r in mine if r["cost_ratio_median"] is None))
         lines.append("")
