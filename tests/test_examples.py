@@ -56,6 +56,8 @@ def test_documented_command_runs(tmp_path, doc, argv):
         argv += ["--no-progress"] if argv[0] == "train" else []
     if argv[0] == "iterate":
         argv += ["--set", "duration=0.3", "--iterations", "1", "--points", "200"]
+    if argv[0] == "optimum":  # the robot's 150-s optimum takes minutes: the same command over 0.3 s
+        argv += ["--horizon", "0.3", "--no-progress"]
     if argv[0] == "bench":  # the suite's first problem × first basis, 0.3 s
         argv = ["bench", str(_short_suite(ROOT / argv[1], tmp_path)), "--out", str(tmp_path / "out"), "--no-progress"]
     r = cli(*argv, cwd=ROOT, timeout=900)

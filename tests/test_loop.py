@@ -178,6 +178,7 @@ def test_compile_settings_are_checked():
     assert loop_for(p.solver, p.learner, p.y0, 2, 100.0) is None
 
 
+@pytest.mark.slow  # a compile of ~40 s: the slow suite's (tests/test_traced_basis.py's per-member case compiles too)
 def test_a_per_member_batch_through_the_compiled_loop_takes_each_members_eager_steps(cache):
     """Three members (different critic gains and starts) through one compiled loop for any
     row count: each takes the steps it takes eagerly, down to the last one stepping alone."""
@@ -229,6 +230,7 @@ def test_a_structure_that_fails_to_compile_is_noted_and_not_retried(cache, monke
     assert calls.read_text() == "1"
 
 
+@pytest.mark.slow  # two compiles, one stopped by its budget: the slow suite's
 def test_a_compile_past_its_budget_is_stopped_noted_and_retried_with_a_larger_one(monkeypatch, tmp_path):
     cache = tmp_path / "cache"  # its own: the tests above leave notes for these structures
     monkeypatch.setenv("MWMR_TORCH_CACHE", str(cache))

@@ -123,7 +123,7 @@ def test_bad_sweep_files(tmp_path, text, message):
     assert not out.exists()
 
 
-@pytest.mark.parametrize("step_size", ["per_member", "shared"])
+@pytest.mark.parametrize("step_size", ["per_member", pytest.param("shared", marks=pytest.mark.slow)])
 def test_a_diverging_member_is_frozen_and_the_rest_of_the_batch_goes_on(tmp_path, step_size):
     text = f"""name: div
 base: {CONFIGS / "repro_rho_pos.yaml"}
