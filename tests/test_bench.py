@@ -236,3 +236,27 @@ seeds: [0]
     (tmp_path / "t.yaml").write_text(suite.replace("seeds: [3, 4, 5]", "seeds: [1.5]"))
     with pytest.raises(ConfigError, match=r"bench\.bases\.mlp\.seeds"):
         load_suite(tmp_path / "t.yaml")
+
+
+def test_the_robot_suite_builds_and_its_rbf_variant_vanishes_with_the_error():
+    """configs/bench/robot.yaml: every cell builds (paper51, product bases, the RBF plugin beside
+    it, the deep basis); the plugin's φ(0, x_r) = 0 and ∂φ/∂e(0, x_r) = 0, as a tracking value needs."""
+    import sys
+
+    import torch
+
+    from mwmr_torch.apps.bench import check_cells, load_suite
+
+    _, cells = load_suite(CONFIGS / "bench" / "robot.yaml")
+    check_cells(cells)
+    assert [c["basis"] for c in cells] == ["paper51", "product21", "product147", "qrbf147", "deep273"]
+    assert all(c["error"] is None for c in cells)
+    sys.path.insert(0, str(CONFIGS / "bench"))
+    from quadratic_rbf import QuadraticRBF
+
+    basis = QuadraticRBF(12, 6, seed=0)
+    assert basis.size == 147
+    z = torch.cat((torch.zeros(5, 6, dtype=torch.float64), torch.randn(5, 6, dtype=torch.float64)), -1).requires_grad_()
+    phi = basis(z)
+    (grad,) = torch.autograd.grad(phi.sum(), z)
+    assert phi.abs().max() == 0 and grad[:, :6].abs().max() == 0
