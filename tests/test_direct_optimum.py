@@ -163,3 +163,39 @@ def test_the_computed_optimum_matches_every_known_v_star(config, T, tmp_path, mo
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout.strip().splitlines()[-1])
     assert out["converged"] and abs(out["cost"] / out["known"] - 1) < 3e-3, out
+
+
+@pytest.mark.slow
+def test_a_seeded_bench_scores_a_problem_without_v_star_against_its_computed_optimum(tmp_path, monkeypatch):
+    """A tiny bench: the plugin problem above (no V* told; the true V* = x² is in poly24's span)
+    and VL2010 (a known V*), × poly24 and an MLP over two seeds: the unknown problem's cells are
+    scored against J*_T (within 0.5 % of the true V*(x0) = 1), the seeds summarized."""
+    import csv
+
+    monkeypatch.setenv("MWMR_TORCH_CACHE", str(tmp_path / "cache"))
+    (tmp_path / "hidden.py").write_text(PLUGIN)
+    (tmp_path / "quartic_cost.py").write_text(QUARTIC)
+    (tmp_path / "hidden.yaml").write_text(CONFIG.replace("{kind: quartic}", "{kind: 'quartic_cost:Quartic'}"))
+    (tmp_path / "suite.yaml").write_text(f"""
+name: seeded
+problems:
+  hidden: hidden.yaml
+  vl2010: {{config: {CONFIGS / 'vl2010_nonlinear_extrapolation.yaml'}, set: {{duration: 8.0}}}}
+bases:
+  poly24: {{basis: {{kind: polynomial, degrees: [2, 4]}}, critic: {{W0: {{fit: lqr}}}}, actor: {{W0: {{fit: lqr}}}}}}
+  mlp: {{basis: {{kind: mlp, size: 4, widths: [8]}}, critic: {{W0: {{fit: lqr}}}}, actor: {{W0: {{fit: lqr}}}}, seeds: [0, 1]}}
+set: {{solver.compile: false, solver.blowup: 100.0}}
+""")
+    r = cli("bench", str(tmp_path / "suite.yaml"), "--out", str(tmp_path / "out"), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    (bench_dir,) = (tmp_path / "out").iterdir()
+    rows = json.loads((bench_dir / "bench.json").read_text())["rows"]
+    assert len(rows) == 6
+    cell = next(x for x in rows if (x["problem"], x["basis"]) == ("hidden", "poly24"))
+    ev = json.loads((bench_dir / cell["run_dir"] / "evaluation.json").read_text())
+    assert ev["optimal"]["source"] == "computed" and ev["optimal"]["cost"] == pytest.approx(1.0, rel=5e-3)
+    assert cell["status"] == "completed" and 0.999 <= cell["cost_ratio"] <= 1.01, cell
+    with open(bench_dir / "bench_summary.csv") as fh:
+        summary = {(x["problem"], x["basis"]): x for x in csv.DictReader(fh)}
+    assert summary[("hidden", "mlp")]["seeds"] == "2" and summary[("vl2010", "mlp")]["seeds"] == "2"
+    assert "## Ranking" in (bench_dir / "bench.md").read_text()
