@@ -154,7 +154,7 @@ def test_a_plugin_problem_without_a_v_star_is_scored_against_its_computed_optimu
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("config, T", [("vrabie2009.yaml", 20), ("oscillator.yaml", 20), ("vl2010_nonlinear.yaml", 20),
+@pytest.mark.parametrize("config, T", [("vrabie2009.yaml", 20), ("oscillator.yaml", 12), ("vl2010_nonlinear.yaml", 12),
                                        ("vl2010_linear_f16.yaml", 40)])
 def test_the_computed_optimum_matches_every_known_v_star(config, T, tmp_path, monkeypatch):
     """At these horizons the tail V*(x*(T)) is negligible: J*_T(x0) within 0.3 % of V*(x0)."""

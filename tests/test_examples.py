@@ -71,7 +71,7 @@ def _short_suite(path, tmp_path):
     (name, problem), (bname, basis) = next(iter(spec["problems"].items())), next(iter(spec["bases"].items()))
     problem = {"config": problem} if isinstance(problem, str) else dict(problem)
     problem["config"] = str((path.parent / problem["config"]).resolve())
-    problem["set"] = {**problem.get("set", {}), "duration": 0.3}
+    problem["set"] = {**problem.get("set", {}), "duration": 0.3, "solver.compile": False}  # a 0.3-s cell: no compile
     out = tmp_path / "short_suite.yaml"
     out.write_text(yaml.safe_dump(dict(spec, problems={name: problem}, bases={bname: basis})))
     return out
