@@ -154,47 +154,37 @@ class _Shooting:
             self._stages[key] = (stages, tff)
         return self._stages[key]
 
-    def rhs(self, t: torch.Tensor, y: torch.Tensor, v: torch.Tensor, xr: torch.Tensor, tff) -> torch.Tensor:
-        """(ẋ, U) of rows y = (x, J) ``(S, n + 1)`` at times t ``(S,)`` under v ``(S, m)``."""
+    def rhs(self, t: float, y: torch.Tensor, v: torch.Tensor, xr: torch.Tensor, tff) -> torch.Tensor:
+        """(ẋ, U) of y = (x, J) ``(1, n + 1)`` at time t under v ``(1, m)``."""
         x = y[:, : self.n]
         z = self.task.z(x, xr)
         u = v - z[:, : self.ne] @ self.K.T
         dJ = self.cost.state_cost(z) + self.cost.control_cost(u)  # (14)
         if self.gamma:
-            dJ = torch.exp(-self.gamma * t) * dJ
+            dJ = math.exp(-self.gamma * t) * dJ
         return torch.cat((self.plant.dynamics(x, u if tff is None else u + tff), dJ.reshape(-1, 1)), -1)
 
-    def integrate(self, v: torch.Tensor, starts: torch.Tensor, dt: float, substeps: int = 1,
-                  first: int = 0, steps: int | None = None) -> torch.Tensor:
-        """The rows ``starts`` ``(S, n + 1)``, row j started at interval ``first`` + j·M (M =
-        ``steps``, by default N / S), each stepped over M intervals of the piecewise-linear input
-        through the nodes v ``(N + 1, m)`` (v[k] at k·dt), RK4 with ``substeps`` steps per
-        interval, all rows at once: the rows' ends ``(S, n + 1)``."""
-        S, N = starts.shape[0], v.shape[0] - 1
-        M, h = (N // S if steps is None else steps), dt / substeps
+    def __call__(self, v: torch.Tensor, dt: float, substeps: int = 1) -> torch.Tensor:
+        """J of the piecewise-linear input through the nodes v ``(N + 1, m)`` (v[k] at k·dt) from
+        x0 to T = N·dt, RK4 with ``substeps`` steps per interval."""
+        N, h = v.shape[0] - 1, dt / substeps
         if self.nr:
             xr, tff = self.reference(h, N * substeps)
-        first = first + torch.arange(S) * M  # each row's first interval
-        rk, state, y = RK4(h), SolverState(t=0.0, y=starts, dt=h), starts
+        rk, state, y = RK4(h), SolverState(t=0.0, y=self.x0, dt=h), self.x0
         offsets = (0.0, h / 2, h / 2, h)  # RK4's stage times within a step
-        for k in range(M):
-            idx = first + k
-            a, b = v[idx], v[idx + 1]
+        for k in range(N):
+            a, b = v[k:k + 1], v[k + 1:k + 2]
             for s in range(substeps):
-                stage, i = iter(range(4)), idx * substeps + s
+                stage, i = iter(range(4)), k * substeps + s
 
-                def f(t, y, a=a, b=b, i=i, idx=idx, s=s, stage=stage):
+                def f(t, y, k=k, a=a, b=b, i=i, s=s, stage=stage):
                     j = next(stage)  # RK4.update calls f once per stage, in order
                     tau = s * h + offsets[j]  # time since the interval's start
-                    r, ff = (xr[i, j], tff[i, j]) if self.nr else (self.xr0.expand(S, 0), None)
-                    return self.rhs(idx * dt + tau, y, a + (tau / dt) * (b - a), r, ff)
+                    r, ff = (xr[i, j:j + 1], tff[i, j:j + 1]) if self.nr else (self.xr0, None)
+                    return self.rhs(k * dt + tau, y, a + (tau / dt) * (b - a), r, ff)
 
-                y = rk.update(f, 0.0, y, h, state)
-        return y
-
-    def __call__(self, v: torch.Tensor, dt: float, substeps: int = 1) -> torch.Tensor:
-        """J of the input through the nodes v ``(N + 1, m)`` from x0: one row stepped from 0 to T."""
-        return self.integrate(v, self.x0, dt, substeps)[0, -1]
+                y = rk.update(f, k * dt + s * h, y, h, state)
+        return y[0, -1]
 
 
 def _minimize(J_of: _Shooting, v: torch.Tensor, dt: float, max_iter: int,

@@ -267,7 +267,6 @@ def check_cells(cells: list[dict]) -> None:
             trained hidden layer), or a basis entry that fits no problem, or a problem that
             builds with no basis; one line naming the cell and the key.
     """
-    failed: dict = {}
     for c in cells:
         where = f"bench cell {c['problem']} × {c['basis']}"
         if c["cfg"] is None:  # the schema refused it: sizes play no part there
@@ -279,8 +278,7 @@ def check_cells(cells: list[dict]) -> None:
             if exc.key == "basis.train.lr":
                 raise ConfigError("", f"{where}: {exc}") from None
             c["error"] = str(exc)
-            failed[(c["problem"], c["basis"])] = str(exc)
-    for axis, other in (("basis", "problem"), ("problem", "basis")):
+    for axis in ("basis", "problem"):
         for name in dict.fromkeys(c[axis] for c in cells):
             mine = [c for c in cells if c[axis] == name]
             if all(c["error"] is not None for c in mine):

@@ -13,7 +13,6 @@ from __future__ import annotations
 import hashlib
 import inspect
 import json
-import os
 from pathlib import Path
 from typing import Callable
 
@@ -22,13 +21,13 @@ import torch
 from ..analysis.direct import direct_optimum
 from ..core.atomic import atomic_write
 from ..engine.problem import build
+from ..solvers.loop import cache_root
 
 
 def optima_dir() -> Path:
     """Where computed optima are kept: ``$MWMR_TORCH_CACHE/optima`` (default
     ``~/.cache/mwmr_torch/optima``); no arguments."""
-    root = os.environ.get("MWMR_TORCH_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "mwmr_torch")
-    return Path(root) / "optima"
+    return cache_root() / "optima"
 
 
 def _source(obj) -> str:

@@ -21,7 +21,7 @@ from ..bases import Basis, ModuleBasis
 from ..bases.polynomial import quadratic_form_weights
 from ..bases.training import BellmanTrainer
 from ..core.config import DEFAULTS, PER_MEMBER, ConfigError, dotted
-from ..core.registry import Component, create, import_plugin, one_line
+from ..core.registry import Component, Registry, create, one_line
 from ..core.values import DTYPE, check_psd, matrix, vector
 from ..learning.actor import Actor
 from ..learning.critic import Critic
@@ -96,8 +96,9 @@ def region_value_error_of(problem: "Problem", member: int):
         return None
     L = problem.learner
     x0 = problem.y0[member, L.slices["x"]]
-    box = float(x0.abs().max()) if x0.numel() and float(x0.abs().max()) > 0 else 1.0
-    return region_value_error(L.basis, L.task, problem.optimum, box, problem.configs[member]["seed"], problem.y0.dtype)
+    largest = float(x0.abs().max()) if x0.numel() else 0.0
+    return region_value_error(L.basis, L.task, problem.optimum, largest if largest > 0 else 1.0,
+                              problem.configs[member]["seed"], problem.y0.dtype)
 
 
 def applicable(cfg: dict) -> dict:
@@ -109,8 +110,6 @@ def applicable(cfg: dict) -> dict:
     Args:
         cfg: a resolved config.
     """
-    from ..core.config import DEFAULTS
-
     out = copy.deepcopy(cfg)
     for key, comp in resolve_components(cfg).items():
         path, framework = SECTIONS[key]
@@ -481,9 +480,8 @@ def _lstsq(A: torch.Tensor, b: torch.Tensor, key: str) -> torch.Tensor:
     return W
 
 
-def _actor_fit(basis: Basis, task, cost: Cost, z: torch.Tensor, u: torch.Tensor, key: str) -> torch.Tensor:
-    """The Ŵa whose û(z) = −½R⁻¹(∇φ G)ᵀŴa (26) is the least-squares fit of u ``(P, m)`` at z."""
-    _, G, _ = task.model(z)
+def _actor_fit(basis: Basis, G: torch.Tensor, cost: Cost, z: torch.Tensor, u: torch.Tensor, key: str) -> torch.Tensor:
+    """The Ŵa whose û(z) = −½R⁻¹(∇φ G)ᵀŴa (26) is the least-squares fit of u ``(P, m)`` at z (G = G(z))."""
     with torch.no_grad():
         _, dphi_G = basis.value_and_jacobian_product(z, G.to(z))
         A = -0.5 * torch.einsum("ij,pnj->pin", cost.R_inv.to(DTYPE), dphi_G.to(DTYPE))  # (P, m, N)
@@ -524,17 +522,12 @@ def fitted_start(value: dict, basis: Basis, task, cost: Cost, cfg: dict, key: st
             return fitted_quadratic_weights(basis, task, P, cfg, key)
         _, G, _ = task.model(z)
         u = -(G[:, : task.error_dim].transpose(-1, -2) @ (e @ P).unsqueeze(-1)).squeeze(-1) @ cost.R_inv.T.to(DTYPE)
-        return _actor_fit(basis, task, cost, z, u, key)
+        return _actor_fit(basis, G, cost, z, u, key)
     if not isinstance(spec, str) or spec.count(":") != 1:
         raise ConfigError(key + ".fit", f"must be lqr or 'module:Name'; got {spec!r}")
-    module_name, attr = spec.split(":")
-    obj = import_plugin(module_name, key + ".fit", cfg["plugin_path"])
-    for part in attr.split("."):
-        if not hasattr(obj, part):
-            raise ConfigError(key + ".fit", f"module {module_name!r} has no {attr!r}")
-        obj = getattr(obj, part)
+    factory = Registry("fitted start").resolve(spec, key + ".fit", cfg["plugin_path"]).factory
     try:
-        start = obj() if callable(obj) and isinstance(obj, type) else obj
+        start = factory()
         with torch.no_grad():
             target = start.control(z) if actor else start.value(z)
         target = torch.as_tensor(target, dtype=DTYPE)
@@ -545,7 +538,7 @@ def fitted_start(value: dict, basis: Basis, task, cost: Cost, cfg: dict, key: st
         raise ConfigError(key + ".fit", f"{spec}.{'control' if actor else 'value'} must give shape {want}, "
                                         f"got {tuple(target.shape)}")
     if actor:
-        return _actor_fit(basis, task, cost, z, target, key)
+        return _actor_fit(basis, task.model(z)[1], cost, z, target, key)
     with torch.no_grad():
         return _lstsq(basis(z).to(DTYPE), target, key)
 

@@ -68,11 +68,15 @@ STEP_LOOP_STATE = 10_000
 NOTICE = 25
 
 
+def cache_root() -> Path:
+    """The project's cache: ``$MWMR_TORCH_CACHE`` (default ``~/.cache/mwmr_torch``); no arguments."""
+    return Path(os.environ.get("MWMR_TORCH_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "mwmr_torch"))
+
+
 def cache_dir() -> Path:
     """Where compiled loops are kept: ``$MWMR_TORCH_CACHE/loops`` (default
     ``~/.cache/mwmr_torch/loops``); no arguments."""
-    root = os.environ.get("MWMR_TORCH_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "mwmr_torch")
-    return Path(root) / "loops"
+    return cache_root() / "loops"
 
 
 def rhs_tensors(f: nn.Module) -> tuple[list[str], tuple[torch.Tensor, ...]]:
