@@ -80,7 +80,10 @@ def side(name: str, config: str, sets: list[str], seconds: float):
     L, solver = p.learner, p.solver
     lead, blowup = L.slices["xr"].stop, cfg["solver"]["blowup"]
     if solver.compile == "auto":  # decided as for the config's whole run, not for --seconds
-        after = importlib.import_module(f"{name}.solvers.loop").AUTO_COMPILE_AFTER
+        try:  # the compiled loop's package since the split, a module before it
+            after = importlib.import_module(f"{name}.solvers.compiled").AUTO_COMPILE_AFTER
+        except ModuleNotFoundError:
+            after = importlib.import_module(f"{name}.solvers.loop").AUTO_COMPILE_AFTER
         solver.compile = p.y0.shape[0] * cfg["duration"] >= after
     with torch.no_grad():
         start = solver.init(L, 0.0, p.y0)

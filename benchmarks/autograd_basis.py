@@ -78,7 +78,7 @@ def main(argv=None) -> int:
     degrees = [int(d) for d in args.degrees.split(",")]
     made = {k: problem(Path(args.config), degrees, args.seconds, True, k == "forward-only", args.body)
             for k in ("built-in", "forward-only")}
-    from mwmr_torch.solvers.loop import loop_report
+    from mwmr_torch.solvers.compiled import loop_report
 
     per_eval, outs = {k: [] for k in made}, {}
     for k, p in made.items():  # the compile (or the cache's load) and a warm-up

@@ -21,7 +21,7 @@ import tempfile
 import time
 
 import mwmr_torch.engine.simulation as simulation
-import mwmr_torch.solvers.loop as loop
+import mwmr_torch.solvers.compiled as loop
 from mwmr_torch.apps.train import train
 from mwmr_torch.core.config import load
 

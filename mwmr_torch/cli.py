@@ -359,7 +359,7 @@ def _one_line_messages(quiet: bool) -> None:
     import logging
     import warnings
 
-    NOTICE = 25  # mwmr_torch.solvers.loop.NOTICE, without importing torch for a bad command line
+    NOTICE = 25  # mwmr_torch.solvers.compiled.NOTICE, without importing torch for a bad command line
 
     warnings.formatwarning = lambda message, category, *a, **k: f"mwmr-torch: warning: {message}\n"
     log = logging.getLogger("mwmr_torch")

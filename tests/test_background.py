@@ -1,4 +1,4 @@
-"""A first run never waits on a compile (mwmr_torch/solvers/background.py): the run steps eagerly
+"""A first run never waits on a compile (mwmr_torch/solvers/compiled/background.py): the run steps eagerly
 while its loop compiles beside it, changes over at a sample with the same state, step size and
 counters, and gives what an all-eager run gives; per-member batches swap their trial step
 between windows; a compile still running when the run ends goes on alone and the next run
@@ -16,9 +16,9 @@ import torch
 from mwmr_torch.core.config import load
 from mwmr_torch.engine.problem import build
 from mwmr_torch.engine.simulation import log_times, simulate
-from mwmr_torch.solvers import background
-from mwmr_torch.solvers import loop as loop_mod
-from mwmr_torch.solvers.loop import SteppingLoop, loop_report, rhs_tensors
+from mwmr_torch.solvers.compiled import background
+from mwmr_torch.solvers.compiled import policy as loop_mod
+from mwmr_torch.solvers.compiled import SteppingLoop, loop_report, rhs_tensors
 
 from conftest import cli
 

@@ -14,10 +14,10 @@ import torch
 
 from mwmr_torch import Dopri5
 from mwmr_torch.engine.simulation import landing_times, log_times, loop_evaluates, simulate
-from mwmr_torch.solvers import loop as loop_mod
+from mwmr_torch.solvers import compiled as loop_mod
 from mwmr_torch.solvers.dense import DOPRI5_DENSE, DenseStep, KeptSamples
 from mwmr_torch.solvers.dopri5 import _B5
-from mwmr_torch.solvers.loop import SteppingLoop, member_step, rhs_tensors
+from mwmr_torch.solvers.compiled import SteppingLoop, member_step, rhs_tensors
 
 
 class Decay(torch.nn.Module):

@@ -20,13 +20,13 @@ from mwmr_torch.engine import simulation as engine
 from mwmr_torch.io import checkpoint, events, recorder, rundir, tblog
 from mwmr_torch.solvers import base as solvers_base
 from mwmr_torch.solvers import judge, make_solver, verdict
-from mwmr_torch.solvers import loop as steploop
+from mwmr_torch.solvers import compiled as steploop
 from mwmr_torch.solvers.controller import IntegralController
 from mwmr_torch.solvers.dense import DenseStep, KeptSamples
 from mwmr_torch.solvers.tableau import Tableau
 from mwmr_torch.analysis import optimum
 from mwmr_torch.bases import traced
-from mwmr_torch.solvers import background
+from mwmr_torch.solvers.compiled import background
 
 PUBLIC = sorted(set(mwmr_torch.__all__))
 EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, config.apply_overrides,
@@ -48,7 +48,7 @@ EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, c
          policy_iteration.evaluate_policy, policy_iteration.policy_iteration, build.initial_weights, build.lqr_value,
          build.reference_orbit, quadratic_form_weights, QuadraticMLPBasis, QuadraticMLPBasis.quadratic_index,
          steploop.SteppingLoop, steploop.SteppingLoop.forward, steploop.SteppingLoop.no_step, steploop.SteppingLoop.last_steps, steploop.loop_for, steploop.compiled_loop,
-         steploop.member_step, steploop.structure_key, steploop.rhs_tensors, steploop.cache_dir, steploop.CompiledLoop,
+         steploop.member_step, steploop.structure_key, steploop.rhs_tensors, steploop.cache_dir, steploop.cache_root, steploop.CompiledLoop,
          steploop.CompiledLoop.advance, steploop.Package, steploop.loop_report, steploop.evaluation_for,
          steploop.EvaluationProgram, steploop.EvaluationProgram.forward, steploop.CompiledEvaluation,
          steploop.CompiledEvaluation.__call__, ProductBasis, ProductBasis.closed_form_product, forward_tangents, Tableau, Tableau.tensors, events.EventFile, events.EventFile.write,

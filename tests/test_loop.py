@@ -1,4 +1,4 @@
-"""The compiled stepping loop (mwmr_torch/solvers/loop.py) gives what the eager steppers give:
+"""The compiled stepping loop (mwmr_torch/solvers/compiled/) gives what the eager steppers give:
 the loop's logic run eagerly against Dopri5/RK4/Euler step by step (every method, with and
 without divergence), then the compiled package against the eager engine, its cache (one
 package for every slip and gain of a structure) and its fallback."""
@@ -17,8 +17,11 @@ from mwmr_torch.core.config import load
 from mwmr_torch.engine.problem import build
 from mwmr_torch.engine.simulation import log_times, simulate
 from mwmr_torch.solvers import Status
-from mwmr_torch.solvers import loop as loop_mod
-from mwmr_torch.solvers.loop import SteppingLoop, loop_for, loop_report, rhs_tensors
+from mwmr_torch.solvers import compiled as loop_mod
+from mwmr_torch.solvers.base import LANDED
+from mwmr_torch.solvers.compiled import build as compile_build
+from mwmr_torch.solvers.compiled import policy
+from mwmr_torch.solvers.compiled import SteppingLoop, loop_for, loop_report, rhs_tensors
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 
@@ -120,7 +123,7 @@ def test_a_non_finite_stage_of_a_rejected_step_does_not_leak():
         tensors, col, col + 1e-3, y, K, torch.tensor(1), torch.zeros(1, 1, dtype=torch.bool),
         torch.zeros(1, 2, dtype=torch.long), col + 0.1, torch.tensor((1e-6, 1e-8, 1e-10, 1e6), dtype=y.dtype))
     # the poisoned trial is rejected, its stages cleared, and the loop then lands normally
-    assert int(flags[0]) == loop_mod.LANDED and float(t) == pytest.approx(0.1)
+    assert int(flags[0]) == LANDED and float(t) == pytest.approx(0.1)
     assert int(counts[0, 1]) >= 1 and bool(torch.isfinite(y1).all()) and bool(torch.isfinite(K1).all())
 
 
@@ -287,7 +290,7 @@ def test_the_whole_step_body_compiled_equals_the_eager_engine_and_auto_prefers_i
 ])
 def test_auto_picks_the_loop_body_by_the_runs_size(monkeypatch, sets, duration, asked):
     seen = []
-    monkeypatch.setattr(loop_mod, "compiled_loop", lambda f, loop, y, settings, build, members, quiet, budget,
+    monkeypatch.setattr(policy, "compiled_loop", lambda f, loop, y, settings, build, members, quiet, budget,
                         evaluation: seen.append((loop.unroll, build)))
     p = problem(*sets)
     assert loop_for(p.solver, p.learner, p.y0, 2, duration) is None
@@ -302,7 +305,7 @@ def test_the_solvers_memory_answers_only_the_kind_of_loop_asked_for(monkeypatch)
     def stand_in(f, loop, y, settings, build, members, quiet, budget, evaluation):
         built.append(loop.evaluates is not None)
         return types.SimpleNamespace(loop=loop, compiled_now=True, seconds=0.0)
-    monkeypatch.setattr(loop_mod, "compiled_loop", stand_in)
+    monkeypatch.setattr(policy, "compiled_loop", stand_in)
     p = problem("solver.loop=step", "solver.compile=true")
     lead = p.learner.slices["xr"].stop
     first = loop_for(p.solver, p.learner, p.y0, lead, 1.0, evaluates=True)
@@ -386,10 +389,10 @@ def test_several_packages_compile_side_by_side_each_with_its_own_result(tmp_path
 
     def fails():
         raise NotImplementedError("no export for this")
-    assert loop_mod._compile_all([meet(a, b), meet(b, a), fails], 60.0) == [
+    assert compile_build.compile_all([meet(a, b), meet(b, a), fails], 60.0) == [
         (None, False), (None, False), ("NotImplementedError: no export for this", False)]
     t0 = time.perf_counter()
-    got = loop_mod._compile_all([lambda: time.sleep(60), lambda: time.sleep(60)], 1.0)
+    got = compile_build.compile_all([lambda: time.sleep(60), lambda: time.sleep(60)], 1.0)
     assert got == [("did not compile within 1 s (solver.compile_budget); stopped", False)] * 2
     assert time.perf_counter() - t0 < 20
 
@@ -405,7 +408,7 @@ def test_a_samples_evaluation_that_fails_to_compile_is_warned_noted_and_not_retr
             fh.write("1")
         raise NotImplementedError("data-dependent control flow")
 
-    monkeypatch.setattr(loop_mod, "_package", unsupported)
+    monkeypatch.setattr(compile_build, "_package", unsupported)
     (cache / "loops").mkdir(exist_ok=True)  # where the stand-in loop's package would be
 
     def solver_with_a_loop():
@@ -459,7 +462,7 @@ def test_the_whole_step_loop_refuses_a_state_without_its_derivative():
     hands it the compiled evaluation's f first (``_looped``)."""
     from mwmr_torch import Dopri5
     from mwmr_torch.solvers.base import SolverState
-    from mwmr_torch.solvers.loop import CompiledLoop, SteppingLoop
+    from mwmr_torch.solvers.compiled import CompiledLoop, SteppingLoop
 
     class Decay(torch.nn.Module):
         def forward(self, t, y):

@@ -154,7 +154,7 @@ def test_orbit_points_sit_on_the_visited_reference_states_for_every_member():
 def test_one_compiled_loop_serves_an_orbit_sampler_of_any_duration():
     """The orbit's table grows with the run (one row per 0.05 s); only the drawn rows reach the
     right-hand side, so its structure (the compiled loop's key) does not depend on the duration."""
-    from mwmr_torch.solvers.loop import SteppingLoop, rhs_tensors, structure_key
+    from mwmr_torch.solvers.compiled import SteppingLoop, rhs_tensors, structure_key
 
     keys, tensors = set(), set()
     for duration in (5.0, 150.0):

@@ -132,7 +132,7 @@ def test_a_forward_only_plugin_basis_compiles_and_takes_the_built_in_bases_steps
     """tests/data/plugin_lqr/my_basis.py's Quadratic (a plain nn.Module: ∇φ by autograd) holds
     the built-in degree-2 monomials of configs/vrabie2009.yaml: compiled, it takes the eager
     built-in run's steps and learns its weights."""
-    from mwmr_torch.solvers.loop import loop_for, loop_report
+    from mwmr_torch.solvers.compiled import loop_for, loop_report
 
     monkeypatch.setenv("MWMR_TORCH_CACHE", str(tmp_path))
     p = _vrabie("my_basis:Quadratic", "solver.compile=true", "solver.loop=stage")
@@ -152,7 +152,7 @@ def test_a_forward_only_basis_compiles_for_per_member_batches_and_float32(member
     from mwmr_torch.core.config import load
     from mwmr_torch.engine.problem import build
     from mwmr_torch.engine.simulation import log_times, simulate
-    from mwmr_torch.solvers.loop import loop_for, loop_report
+    from mwmr_torch.solvers.compiled import loop_for, loop_report
     from mwmr_torch.solvers.per_member import member_tensors
 
     monkeypatch.setenv("MWMR_TORCH_CACHE", str(tmp_path))
@@ -204,7 +204,7 @@ def test_an_untraceable_basis_with_compile_true_warns_and_steps_eagerly(tmp_path
 
     from mwmr_torch.core.config import load
     from mwmr_torch.engine.problem import build
-    from mwmr_torch.solvers.loop import loop_report
+    from mwmr_torch.solvers.compiled import loop_report
 
     monkeypatch.setenv("MWMR_TORCH_CACHE", str(tmp_path))
     cfg = load(Path(__file__).resolve().parents[1] / "configs" / "vrabie2009.yaml",

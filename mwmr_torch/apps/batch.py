@@ -25,7 +25,7 @@ from ..engine.simulation import Outcome, landing_times, log_times
 from ..engine.simulation import simulate as simulate_batch
 from ..io.checkpoint import FILENAME, SAMPLES, Checkpoint, SampleLog
 from ..io.recorder import Recorder, summarize
-from ..solvers.loop import loop_report
+from ..solvers.compiled import loop_report
 from ..io.rundir import write_json
 from ..io.tblog import (EVALUATE_METRICS, RunLogger, close_run, final_metrics, histogram_due, histogram_every, log_sample,
                         open_run)

@@ -21,7 +21,7 @@ import torch
 from ..analysis.direct import direct_optimum
 from ..core.atomic import atomic_write
 from ..engine.problem import build
-from ..solvers.loop import cache_root
+from ..solvers.compiled import cache_root
 
 
 def optima_dir() -> Path:

@@ -29,7 +29,7 @@ from ..io.rundir import new_run_dir, plugin_roots, write_config, write_json
 from ..io.tblog import (EVALUATE_METRICS, RunLogger, close_run, final_metrics, histogram_due, histogram_every, log_sample,
                         open_run)
 from ..learning.learner import OnlineActorCritic
-from ..solvers.loop import evaluation_for, loop_report
+from ..solvers.compiled import evaluation_for, loop_report
 
 
 def resample_points(learner: OnlineActorCritic, index: int) -> bool:

@@ -6,7 +6,7 @@ per-member :class:`~mwmr_torch.solvers.Status` codes (completed; diverged by a n
 value, a blow-up or a step underflow), the time each member diverged and why, and how many
 samples each member got while it was good. Divergence is judged everywhere by
 :func:`~mwmr_torch.solvers.judge` after every accepted step: inside the compiled stepping
-loop (:mod:`~mwmr_torch.solvers.loop`: a batch of one, or members on their own steps, when
+loop (:mod:`~mwmr_torch.solvers.compiled`: a batch of one, or members on their own steps, when
 ``solver.compile`` says so), inside the per-member step otherwise, and by the engine between
 steps when the batch shares its steps. A member that diverges is frozen at its last good
 sample while the rest of its batch goes on.
@@ -26,9 +26,9 @@ from typing import Callable
 
 import torch
 
-from ..solvers import RHS, Solver, SolverState, Status, StepSizeUnderflow, judge, verdict
+from ..solvers import LANDED, RHS, Solver, SolverState, Status, StepSizeUnderflow, judge, verdict
 from ..solvers.dense import KeptSamples
-from ..solvers.loop import changeover, compiling_beside, evaluation_for, loop_for, member_step
+from ..solvers.compiled import changeover, compiling_beside, evaluation_for, loop_for, member_step
 from ..solvers.per_member import member_tensors
 
 #: Memory for the states kept while per-member stepping runs a batch through logging times.
@@ -193,7 +193,7 @@ def _changed_over(solver, f, members: bool, state, blowup: float | None = None):
 def loop_evaluates(f: RHS, solver: Solver, y: torch.Tensor, times, *, lead: int) -> bool:
     """Whether :func:`simulate` with ``changes_rhs`` and ``evaluated`` will step this batch
     through a compiled loop that evaluates every call's start (then ``evaluated`` gets each
-    sample's quantities); asks :func:`~mwmr_torch.solvers.loop.loop_for` as simulate does (it
+    sample's quantities); asks :func:`~mwmr_torch.solvers.compiled.loop_for` as simulate does (it
     compiles the loop here where simulate would, and remembers it).
 
     Args:
@@ -322,14 +322,11 @@ def _shared(f, solver, out, times, start, sample, alive, last, lead, blowup, lan
     return i
 
 
-_FLAG_STATUS = {2: Status.STEP_UNDERFLOW, 3: Status.NON_FINITE, 4: Status.BLOWUP}
-
-
 def _looped(f, solver, loop, out, times, start, sample, alive, last, blowup, landing, evaluated=None) -> None:
     """A batch of one through the compiled loop: one call and one host read per logging
     interval; the loop judges every accepted step itself. Where a sample changed the
     right-hand side, the loop evaluates the new derivative at its next call where its body
-    can (:attr:`~mwmr_torch.solvers.loop.SteppingLoop.restarts`; a loop that evaluates every
+    can (:attr:`~mwmr_torch.solvers.compiled.SteppingLoop.restarts`; a loop that evaluates every
     call's start hands that evaluation to ``evaluated``); else it comes from the compiled
     evaluation if the run has one."""
     lead = loop.loop.lead
@@ -345,10 +342,10 @@ def _looped(f, solver, loop, out, times, start, sample, alive, last, blowup, lan
             if evaluated is not None:
                 evaluated(*loop.started)
             loop.started = None
-        if flag != 1:
-            st, status = out.state, _FLAG_STATUS[flag]
-            why = (f"step size {st.dt:.3g} fell below the minimum at t = {st.t:.6g}" if flag == 2
-                   else verdict(flag - 2, st.y[0], lead, blowup, st.t))
+        if flag != LANDED:
+            st, status = out.state, Status(flag)
+            why = (f"step size {st.dt:.3g} fell below the minimum at t = {st.t:.6g}" if status == Status.STEP_UNDERFLOW
+                   else verdict(flag, st.y[0], lead, blowup, st.t))
             _stop(out, 0, status, st.t, why, alive, last)
             return
         i = _samples_reached(out, i, times, sample, alive, last)

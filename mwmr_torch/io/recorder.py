@@ -16,7 +16,7 @@ def _evaluate(learner: OnlineActorCritic, t, y: torch.Tensor, compiled=None, rat
     """The loop's quantities at a sample, drawing nothing from the run's random stream: a
     component that draws from torch's generator (random probing, a plugin) then sees the same
     draws whenever, and however many at once, samples are evaluated — and on resume.
-    ``compiled``: the run's :class:`~mwmr_torch.solvers.loop.CompiledEvaluation` (or None);
+    ``compiled``: the run's :class:`~mwmr_torch.solvers.compiled.CompiledEvaluation` (or None);
     ``rates=False``: the quantities alone (kept samples: half the evaluation)."""
     rng = torch.random.default_generator
     kept = rng.get_state()  # fork_rng(devices=[]) without its checks, which cost 3× the copy
@@ -107,7 +107,7 @@ class Recorder:
             learner: the closed loop.
             y: joint state ``(B, D)``.
             compiled: the run's compiled evaluation of ``learner`` for a batch of one
-                (:func:`~mwmr_torch.solvers.loop.evaluation_for`), or None (eager).
+                (:func:`~mwmr_torch.solvers.compiled.evaluation_for`), or None (eager).
             defer: keep the evaluation (without its ``dy``) and record it at the next
                 :meth:`flush`, with the other kept ones in one conversion (for a right-hand side
                 that changes between samples while the basis stays: redrawn points).

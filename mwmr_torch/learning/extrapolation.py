@@ -88,7 +88,7 @@ class Extrapolation(nn.Module):
         self.register_buffer("orbit_states", self._orbit[rows] if rows is not None else None)
 
     #: the buffers whose leading dimension is K: a size of the compiled loop's inputs, not of
-    #: its structure (:func:`~mwmr_torch.solvers.loop.dynamic_sizes`), so that a new number of
+    #: its structure (:func:`~mwmr_torch.solvers.compiled.dynamic_sizes`), so that a new number of
     #: points compiles nothing
     dynamic_sizes = {"unit": {0: "points"}, "rows": {0: "points"}, "orbit_states": {0: "points"}}
 

@@ -1,5 +1,6 @@
 """Our own batched torch ODE steppers: Euler, RK4 and adaptive Dormand–Prince 5(4)."""
 from .base import (
+    LANDED,
     RHS,
     Solver,
     SolverState,
@@ -28,13 +29,13 @@ def make_solver(method: str, dt: float | None = None, rtol: float = 1e-6, atol: 
         max_step: largest step (dopri5).
         min_step: smallest step before :class:`StepSizeUnderflow` (dopri5).
         compile: ``"auto"``, ``True`` or ``False``: the compiled stepping loop for a batch of
-            one (every method; :func:`~mwmr_torch.solvers.loop.loop_for`), and with ``True`` the
+            one (every method; :func:`~mwmr_torch.solvers.compiled.loop_for`), and with ``True`` the
             compiled trial step of a larger batch (dopri5).
         step_size: ``"per_member"`` (each batch member its own steps) or ``"shared"``
             (dopri5; fixed-step methods share their step).
         loop: the compiled loop's body: ``"step"`` (a whole step per iteration: about twice the
             compile, 1.6–2× faster runs), ``"stage"`` (a stage per iteration) or ``"auto"``
-            (:func:`~mwmr_torch.solvers.loop.loop_for`).
+            (:func:`~mwmr_torch.solvers.compiled.loop_for`).
     """
     if method == "euler":
         solver = Euler(dt, compile)
@@ -49,5 +50,5 @@ def make_solver(method: str, dt: float | None = None, rtol: float = 1e-6, atol: 
     return solver
 
 
-__all__ = ["RHS", "Solver", "SolverState", "SolverStats", "StateBlowUp", "Status", "StepSizeUnderflow", "judge", "verdict", "Dopri5", "RK4", "Euler",
+__all__ = ["LANDED", "RHS", "Solver", "SolverState", "SolverStats", "StateBlowUp", "Status", "StepSizeUnderflow", "judge", "verdict", "Dopri5", "RK4", "Euler",
            "FixedStep", "make_solver"]

@@ -35,9 +35,17 @@ class Status(enum.IntEnum):
         return "diverged" if self.diverged else self.name.lower()
 
 
+#: a stepping loop's row flag for a row that reached its time (landed on ``t_end``, or with
+#: dense output stepped past ``t_cross``). The other flags are 0 (still stepping) and the
+#: :class:`Status` that stopped the row (``NON_FINITE``, ``BLOWUP``, ``STEP_UNDERFLOW``): one
+#: code set for the compiled loop, per-member stepping and :func:`judge`.
+LANDED = -1
+
+
 def judge(y: torch.Tensor, lead: int, blowup: float) -> torch.Tensor:
-    """The one divergence criterion of the package, per member and branch-free: 1 where the
-    state holds a non-finite value, 2 where an entry of its first ``lead`` columns (the plant
+    """The one divergence criterion of the package, per member and branch-free:
+    ``Status.NON_FINITE`` (1) where the state holds a non-finite value, ``Status.BLOWUP`` (2)
+    where an entry of its first ``lead`` columns (the plant
     and reference states) exceeds ``blowup`` in magnitude, else 0; ``(B,)`` int64. Weights
     and Γ may legitimately be large, so only the leading block is bounded.
 
@@ -48,14 +56,14 @@ def judge(y: torch.Tensor, lead: int, blowup: float) -> torch.Tensor:
     """
     nonfinite = ~torch.isfinite(y.sum(-1))
     big = y[:, :lead].abs().amax(-1) > blowup if lead else torch.zeros_like(nonfinite)
-    return torch.where(nonfinite, 1, torch.where(big, 2, 0))
+    return torch.where(nonfinite, int(Status.NON_FINITE), torch.where(big, int(Status.BLOWUP), 0))
 
 
 def verdict(code: int, y: torch.Tensor, lead: int, blowup: float, t: float) -> str:
     """The reason text of a :func:`judge` code for one member.
 
     Args:
-        code: 1 or 2.
+        code: ``Status.NON_FINITE`` or ``Status.BLOWUP``.
         y: the member's state ``(D,)``.
         lead: as in :func:`judge`.
         blowup: as in :func:`judge`.
@@ -184,11 +192,11 @@ class Solver(nn.Module, abc.ABC):
 
     #: the method's tableau (:mod:`~mwmr_torch.solvers.tableau`), for the compiled loop
     tableau = None
-    #: ``True``, ``False`` or ``"auto"`` (see :func:`~mwmr_torch.solvers.loop.loop_for`)
+    #: ``True``, ``False`` or ``"auto"`` (see :func:`~mwmr_torch.solvers.compiled.loop_for`)
     compile = False
-    #: the compiled loop's body: ``"auto"``, ``"stage"`` or ``"step"`` (see :func:`~mwmr_torch.solvers.loop.loop_for`)
+    #: the compiled loop's body: ``"auto"``, ``"stage"`` or ``"step"`` (see :func:`~mwmr_torch.solvers.compiled.loop_for`)
     loop = "auto"
-    #: seconds a compile of the loop may take (see :func:`~mwmr_torch.solvers.loop.compiled_loop`)
+    #: seconds a compile of the loop may take (see :func:`~mwmr_torch.solvers.compiled.compiled_loop`)
     compile_budget = COMPILE_BUDGET
     #: samples between landing times from the method's dense output (``solver.dense_output``;
     #: off by default: fewer evaluations, not less time yet, docs/PERFORMANCE.md)

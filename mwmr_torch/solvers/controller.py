@@ -27,6 +27,10 @@ class _Floats:
     def maximum(a, b):
         return max(a, b)
 
+    @staticmethod
+    def finite_or_inf(x):
+        return x if math.isfinite(x) else math.inf
+
 
 class _Tensors:
     """Elementwise tensor operations (per-member stepping: branch-free, compiles as one graph)."""
@@ -41,8 +45,25 @@ class _Tensors:
     def maximum(a, b):
         return torch.maximum(a, b) if torch.is_tensor(b) else a.clamp(min=b)
 
+    @staticmethod
+    def finite_or_inf(x):
+        return torch.where(torch.isfinite(x), x, torch.full_like(x, math.inf))
+
 
 FLOATS, TENSORS = _Floats(), _Tensors()
+
+
+def scaled_rms(err: torch.Tensor, y0: torch.Tensor, y1: torch.Tensor, rtol, atol) -> torch.Tensor:
+    """Each row's scaled RMS error, ``(B,)``: the norm every adaptive stepper judges a trial on.
+
+    Args:
+        err: local error estimate ``(B, D)``.
+        y0: state at the start of the step ``(B, D)``.
+        y1: state at its end ``(B, D)``.
+        rtol: relative tolerance (a float, or a 0-d tensor: the compiled loop's input).
+        atol: absolute tolerance (likewise).
+    """
+    return (err / (atol + rtol * torch.maximum(y0.abs(), y1.abs()))).pow(2).mean(-1).sqrt()
 
 
 class IntegralController(nn.Module):
@@ -63,6 +84,21 @@ class IntegralController(nn.Module):
         super().__init__()
         self.order, self.safety = order, float(safety)
         self.min_factor, self.max_factor, self.max_step = float(min_factor), float(max_factor), float(max_step)
+
+    def accept(self, err, h, h_wish, rejected, xp=FLOATS):
+        """Judge a trial: ``(accepted, the next step to try)``, the one acceptance rule of every
+        stepper (the shared step on floats; per-member stepping and the compiled loop on
+        ``(n, 1)`` tensors). A non-finite error rejects the trial with the smallest factor.
+
+        Args:
+            err: scaled RMS error of the trial (:func:`scaled_rms`); float or ``(n, 1)``.
+            h: the step just tried.
+            h_wish: the step the controller had asked for.
+            rejected: whether the previous trial of this step was rejected.
+            xp: :data:`FLOATS` or :data:`TENSORS`.
+        """
+        err = xp.finite_or_inf(err)
+        return err <= 1, self.propose(err, h, h_wish, rejected, xp)
 
     def propose(self, err, h, h_wish, rejected, xp=FLOATS):
         """The next step size to try, accepted or not.

@@ -8,7 +8,7 @@ import warnings
 import torch
 
 from .base import RHS, Solver, SolverState, StateBlowUp, StepSizeUnderflow, check_compile, remaining
-from .controller import IntegralController
+from .controller import IntegralController, scaled_rms
 from .dense import DOPRI5_DENSE, DenseStep
 from .tableau import Tableau
 
@@ -49,8 +49,8 @@ class Dopri5(Solver):
         min_factor: smallest step-size ratio per step.
         max_factor: largest step-size ratio per step.
         compile: ``"auto"``, ``True`` or ``False``. A batch of one runs through the compiled
-            stepping loop (:mod:`~mwmr_torch.solvers.loop`: a whole logging interval per
-            call, cached on disk per structure; :func:`~mwmr_torch.solvers.loop.loop_for` says when ``"auto"``
+            stepping loop (:mod:`~mwmr_torch.solvers.compiled`: a whole logging interval per
+            call, cached on disk per structure; :func:`~mwmr_torch.solvers.compiled.loop_for` says when ``"auto"``
             compiles it). A larger batch with ``True`` traces one whole trial step with
             ``torch.compile`` (per member, or shared). Either falls back to eager stepping,
             with a warning, where compiling fails (no C++ compiler, say).
@@ -84,8 +84,7 @@ class Dopri5(Solver):
             y0: state at the start of the step ``(B, D)``.
             y1: state at its end ``(B, D)``.
         """
-        scale = self.atol + self.rtol * torch.maximum(y0.abs(), y1.abs())
-        return (err / scale).pow(2).mean(-1).sqrt()
+        return scaled_rms(err, y0, y1, self.rtol, self.atol)
 
     def init(self, f: RHS, t0: float, y0: torch.Tensor) -> SolverState:
         """Evaluate f at t0 and pick the first step.
@@ -265,7 +264,7 @@ class Dopri5(Solver):
                 state and stops a bad member at that step (see
                 :func:`~mwmr_torch.solvers.per_member.advance_members`).
             step: the per-member step to use instead of :meth:`compiled_member_step` (the
-                compiled loop's :func:`~mwmr_torch.solvers.loop.member_step`), or None.
+                compiled loop's :func:`~mwmr_torch.solvers.compiled.member_step`), or None.
             dense: land on the last time only; the states at the others come from each
                 step's dense output (:mod:`~mwmr_torch.solvers.dense`).
 
@@ -305,10 +304,8 @@ class Dopri5(Solver):
             h, t_new = remaining(t, dt, t_stop)
             y_new, k7, norm, *K = self._trial(f, t, h, y, k1, dense)
             state.stats.nfev += 6
-            norm = float(norm)  # the one host read per trial: the controller needs it
-            norm = norm if math.isfinite(norm) else math.inf
-            h_next = self.controller.propose(norm, h, dt, rejected)
-            if norm <= 1.0:
+            ok, h_next = self.controller.accept(float(norm), h, dt, rejected)  # the one host read per trial
+            if ok:
                 state.dt = h_next
                 if dense:
                     state.dense = DenseStep(t, h, y, K[0])

@@ -13,7 +13,7 @@ class FixedStep(Solver):
     Args:
         dt: step size (s), > 0.
         compile: ``"auto"``, ``True`` or ``False``: whether a batch of one runs through the
-            compiled stepping loop (:func:`~mwmr_torch.solvers.loop.loop_for`).
+            compiled stepping loop (:func:`~mwmr_torch.solvers.compiled.loop_for`).
     """
 
     def __init__(self, dt: float, compile: bool | str = "auto"):

@@ -13,12 +13,10 @@ on the whole batch, the finished members idling with a zero step.
 """
 from __future__ import annotations
 
-import math
-
 import torch
 from torch.func import functional_call
 
-from .base import RHS, SolverState, Status, judge, verdict
+from .base import LANDED, RHS, SolverState, Status, judge, verdict
 from .controller import TENSORS
 from .dense import DenseStep
 
@@ -55,9 +53,10 @@ def controlled_attempt(method, f: RHS, t, h, y, k1, rejected, counts, t_end, ten
             :func:`~mwmr_torch.solvers.base.judge` inside the step (no extra host read).
 
     Returns:
-        (t, h to try next, y, f(t, y), rejected, counts, flags ``(n,)``: 1 landed on its
-        ``t_end`` (with ``t_cross``: reached it), 2 step size below ``min_step``, 3 non-finite
-        state, 4 state beyond the blow-up bound (with ``guard``), 0 going on), and with
+        (t, h to try next, y, f(t, y), rejected, counts, flags ``(n,)``:
+        :data:`~mwmr_torch.solvers.base.LANDED` on its ``t_end`` (with ``t_cross``: reached
+        it), else the :class:`~mwmr_torch.solvers.base.Status` that stops the row
+        (``STEP_UNDERFLOW``; with ``guard`` ``NON_FINITE``, ``BLOWUP``), 0 going on), and with
         ``t_cross`` the trial's ``(t0, h, y0, stages)`` (the interpolant a row that flags 1
         steps through). Accepted rows moved, rejected rows stayed with a smaller h; rows already on
         ``t_end`` idle, uncounted.
@@ -70,17 +69,15 @@ def controlled_attempt(method, f: RHS, t, h, y, k1, rejected, counts, t_end, ten
     land = left <= h * (1 + 1e-9)
     hs = torch.where(land, left, h)
     y5, k7, err, *K = method.attempt(rhs, t, hs, y, k1, per_member=True, dense=t_cross is not None)
-    err = torch.where(torch.isfinite(err), err, torch.full_like(err, math.inf)).unsqueeze(-1)
-    ok = err <= 1
-    h_new = method.controller.propose(err, hs, h, rejected, TENSORS)
+    ok, h_new = method.controller.accept(err.unsqueeze(-1), hs, h, rejected, TENSORS)
     t_new = torch.where(ok, torch.where(land, t_end, t + hs), t)
     counts = counts + (torch.cat((ok, ~ok), -1) & moving).long()
     done = t_new[:, 0] >= (t_end if t_cross is None else t_cross)[:, 0]
-    flags = torch.where(done, 1, torch.where(h_new[:, 0] < method.min_step, 2, 0))
+    flags = torch.where(done, LANDED, torch.where(h_new[:, 0] < method.min_step, int(Status.STEP_UNDERFLOW), 0))
     y_new = torch.where(ok, y5, y)
     if guard is not None:
         code = judge(y_new, *guard)
-        flags = torch.where(code > 0, code + 2, flags)
+        flags = torch.where(code > 0, code, flags)
     out = t_new, h_new, y_new, torch.where(ok, k7, k1), ~ok, counts, flags
     return (*out, (t, hs, y, K[0])) if t_cross is not None else out
 
@@ -164,8 +161,8 @@ def advance_members(method, f: RHS, state: SolverState, times, keep: bool = Fals
         if not bool(flags.any()):  # the one host read per trial
             continue
         n = len(r)
-        landed = (flags == 1) & (target[r] < W)  # rows idling past the last time land again: not news
-        under = (flags >= 2) & state.active[r]  # a stopped row idling in an unsplittable batch: not news
+        landed = (flags == LANDED) & (target[r] < W)  # rows idling past the last time land again: not news
+        under = (flags > 0) & state.active[r]  # a stopped row idling in an unsplittable batch: not news
         if bool(landed.any()) and dense:
             _interpolated(landed.nonzero().flatten(), r, cur, DenseStep(*last_step), grid, target, W, kept)
         elif bool(landed.any()):
@@ -176,11 +173,11 @@ def advance_members(method, f: RHS, state: SolverState, times, keep: bool = Fals
         for i in under.nonzero().flatten().tolist():
             b, tb, flag = int(r[i]), float(cur["t"][i, 0]), int(flags[i])
             state.active[b] = False
-            if flag == 2:
+            if flag == Status.STEP_UNDERFLOW:
                 why = f"step size {float(cur['h'][i, 0]):.3g} fell below the minimum at t = {tb:.6g}"
-                state.stopped[b] = (tb, why, Status.STEP_UNDERFLOW)
             else:
-                state.stopped[b] = (tb, verdict(flag - 2, cur["y"][i], *guard, tb), Status(flag - 2))
+                why = verdict(flag, cur["y"][i], *guard, tb)
+            state.stopped[b] = (tb, why, Status(flag))
             if keep:
                 kept[int(target[b]):, b] = cur["y"][i]
             target[b] = W

@@ -1,5 +1,5 @@
 """Butcher tableaux of the explicit Runge–Kutta methods, as tensors for the compiled loop
-(:mod:`~mwmr_torch.solvers.loop`), which evaluates one stage per iteration."""
+(:mod:`~mwmr_torch.solvers.compiled`), which evaluates one stage per iteration."""
 from __future__ import annotations
 
 from dataclasses import dataclass

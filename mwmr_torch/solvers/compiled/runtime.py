@@ -1,0 +1,195 @@
+"""A compiled loop at run time: the loaded package (:class:`Package`), the calls that step a
+batch of one through it (:class:`CompiledLoop`) and the per-member batch's trial step over it
+(:func:`member_step`).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from ..base import LANDED, Status, SolverState
+from ..dense import DenseStep
+from .program import SteppingLoop, rhs_tensors
+
+
+class Package:
+    """A compiled loop's package, called with flat tensors (torch's own loader without the
+    ~2.5 s it spends importing the export machinery and probing the CPU on every load).
+
+    Args:
+        path: the ``.pt2`` file.
+    """
+
+    def __init__(self, path: Path):
+        self.loader = torch._C._aoti.AOTIModelPackageLoader(str(path), "model", False, 1, -1)
+
+    def __call__(self, tensors: tuple, *args: torch.Tensor) -> list[torch.Tensor]:
+        """The loop's outputs (:meth:`SteppingLoop.forward`).
+
+        Args:
+            tensors: the right-hand side's tensors.
+            *args: the other inputs, in order.
+        """
+        return self.loader.boxed_run([*tensors, *args])
+
+
+class CompiledLoop:
+    """A :class:`SteppingLoop` compiled into a cached AOTInductor package.
+
+    Args:
+        run: the loaded package (called like :meth:`SteppingLoop.forward`).
+        loop: the :class:`SteppingLoop` it was compiled from.
+        settings: ``(rtol, atol, min_step)`` of the solver (0 for a fixed-step method).
+        path: the package file.
+        compiled_now: whether this process compiled it (False: loaded from the cache).
+        seconds: the time it took to compile or load.
+    """
+
+    def __init__(self, run, loop: SteppingLoop, settings: tuple, path: Path, compiled_now: bool, seconds: float):
+        self.run, self.loop, self.settings, self.path = run, loop, tuple(float(v) for v in settings), path
+        self.compiled_now, self.seconds = compiled_now, seconds
+        #: where it was compiled beside the run (:func:`changeover`): that compile's seconds,
+        #: and the time at which the run changed over to it (else None)
+        self.beside: float | None = None
+        self.changeover_t: float | None = None
+        #: with :attr:`SteppingLoop.evaluates`: ``(t, evaluation)``, ``f.evaluate`` at the start
+        #: of the last :meth:`advance` (its ``dy`` None: it became the first stage)
+        self.started: tuple | None = None
+        self._refs_of = (None, [])  # (the right-hand side, where its tensors live): see _refs
+        self._consts = (None, None, None)  # ((blowup, dtype, device), stage-0 tensor, settings tensor)
+
+    def _refs(self, f: nn.Module) -> list:
+        """Where each of :func:`rhs_tensors`' tensors lives (its module's ``_buffers`` or
+        ``_parameters`` dict and key), so that a call reads them without walking the modules."""
+        if self._refs_of[0] is not f:
+            refs = []
+            for name in rhs_tensors(f)[0]:
+                owner, _, key = name.rpartition(".")
+                m = f.get_submodule(owner) if owner else f
+                refs.append((m._buffers if key in m._buffers else m._parameters, key))
+            self._refs_of = (f, refs)
+        return self._refs_of[1]
+
+    def inputs(self, f: nn.Module, k: torch.Tensor | None, y: torch.Tensor, blowup: float, rows: dict | None = None):
+        """What a call takes besides the state: the right-hand side's current tensors (the
+        per-member ones replaced by ``rows``, ``{name: (n, ...)}``), the stage stack with
+        ``k`` = f(t, y) as its first stage (first-same-as-last methods) and the stage to start
+        from, and the settings tensor.
+
+        Args:
+            f: the right-hand side.
+            k: f(t, y) ``(n, D)``, or None where the loop evaluates it itself (a method that is
+                not first-same-as-last, or a loop that :attr:`SteppingLoop.restarts`).
+            y: the states ``(n, D)``.
+            blowup: the divergence bound.
+            rows: the per-member tensors of the rows, or None.
+        """
+        rows = rows or {}
+        # the tensors themselves, not detached copies: the package only reads them (and a
+        # detach per tensor per call was half of a call's Python)
+        values = tuple(rows[n] if n in rows else d[key] for n, (d, key) in zip(self.loop.names, self._refs(f)))
+        tab = self.loop.tableau
+        K = torch.zeros(self.loop.stack, *y.shape, dtype=y.dtype, device=y.device)
+        given = tab.fsal and k is not None
+        if given:
+            K[0] = k
+        if self._consts[0] != (blowup, y.dtype, y.device):
+            s0 = (torch.tensor(0, device=y.device), torch.tensor(1, device=y.device))
+            settings = torch.tensor((*self.settings, blowup), dtype=y.dtype, device=y.device)
+            self._consts = ((blowup, y.dtype, y.device), s0, settings)
+        return (values, K, self._consts[1][int(given)], self._consts[2])
+
+    def advance(self, f: nn.Module, state: SolverState, t_end: float, blowup: float,
+                t_cross: float | None = None) -> tuple[SolverState, int]:
+        """Step a batch of one from ``state`` until it lands on ``t_end`` (or stops); with a
+        dense loop, until a step reaches ``t_cross`` (≤ ``t_end``), keeping that step's
+        interpolant in ``state.dense``.
+
+        Args:
+            f: the right-hand side (its current tensors are read at every call).
+            state: current state (``state.f`` holds f(t, y) for a first-same-as-last method;
+                None after a sample changed the right-hand side, where the loop
+                :attr:`~SteppingLoop.restarts`).
+            t_end: the time to land on.
+            blowup: the divergence bound.
+            t_cross: the time to reach (a dense loop; None: ``t_end``).
+
+        Returns:
+            (the state, the row's flag: :data:`~mwmr_torch.solvers.base.LANDED` (landed, or past
+            ``t_cross``) or the :class:`~mwmr_torch.solvers.base.Status` that stopped it).
+        """
+        y = state.y
+        tab = self.loop.tableau
+        if tab.e is not None and float(state.dt) < self.settings[2]:  # as the eager step: refused before trying
+            return state, int(Status.STEP_UNDERFLOW)
+        dtype, dev = y.dtype, y.device
+        if state.f is None and not self.loop.restarts:  # K[0] would be taken as f(t, y): a wrong step
+            raise ValueError("this loop (whole step, first-same-as-last) starts from f(t, y): evaluate state.f first")
+        values, K, s, settings = self.inputs(f, None if self.loop.evaluates else state.f, y, blowup)
+        t = torch.full((1, 1), state.t, dtype=dtype, device=dev)
+        h = torch.full((1, 1), float(state.dt), dtype=dtype, device=dev)
+        rej = torch.zeros(1, 1, dtype=torch.bool, device=dev)
+        t_end_ = torch.full((1, 1), t_end, dtype=dtype, device=dev)
+        step = ()
+        if self.loop.dense:
+            step = (torch.full((1, 1), t_end if t_cross is None else t_cross, dtype=dtype, device=dev),
+                    *self.loop.no_step(y))
+        fields, first = self.loop.returned, True
+        while True:
+            counts = torch.zeros(1, 2, dtype=torch.long, device=dev)
+            t, h, y, K, s, rej, counts, flags, it, *got = self.run(values, t, h, y, K, s, rej, counts, t_end_, settings,
+                                                                     *step)
+            if fields:  # the call's start evaluated: its quantities (a call past the cap starts elsewhere)
+                if first:
+                    self.started = (state.t, self.loop.evaluation(got[len(got) - len(fields):]))
+                got = got[:len(got) - len(fields)]
+            first = False
+            step = (step[0], *got) if got else ()
+            flag, n_it, acc, rejc = torch.cat((flags, it.view(1), counts.view(-1))).tolist()  # one host read a call
+            state.stats.nfev += n_it
+            state.stats.n_accepted += acc
+            state.stats.n_rejected += rejc
+            if flag:
+                break  # else the iteration cap: go on where it stopped
+        if flag == LANDED and (not step or float(t) == float(t_end_)):
+            state.t = t_end  # landed: the exact time, as the eager step keeps it
+        else:
+            state.t = float(t)
+        state.y, state.dt = y, float(h)
+        state.f = K[0] if tab.fsal else None
+        if step and flag == LANDED:
+            (t0, h0, y0, stages), state.f = self.loop.last_steps(K, step[1:], None)
+            t0, h0 = torch.cat((t0, h0), -1).view(-1).tolist()
+            state.dense = DenseStep(t0, h0, y0, stages, tab.dense)
+        return state, int(flag)
+
+
+def member_step(compiled: CompiledLoop, f: nn.Module, blowup: float):
+    """A drop-in for the per-member trial step
+    (:func:`~mwmr_torch.solvers.per_member.controlled_attempt`) that runs the compiled loop
+    over the rows until one of them lands (a dense loop: reaches its ``t_cross``), stops or
+    diverges: the same arguments and results, many trials per call (a dense loop's last result
+    each row's last accepted step, ``(t0, h0, y0, stages)``).
+
+    Args:
+        compiled: a loop compiled for any number of rows (``members`` given).
+        f: the right-hand side.
+        blowup: the divergence bound.
+    """
+    dense = compiled.loop.dense
+
+    def step(t, h, y, k, rej, counts, t_end, tensors, t_cross=None):
+        values, K, s, settings = compiled.inputs(f, k, y, blowup, tensors)
+        carried = (t_cross, *compiled.loop.no_step(y)) if dense else ()
+        while True:
+            t, h, y, K, s, rej, counts, flags, it, *got = compiled.run(values, t, h, y, K, s, rej, counts, t_end,
+                                                                         settings, *carried)
+            carried = (t_cross, *got) if dense else ()
+            if int(s) == 1:  # between trials: a flag, or the iteration cap at a step's end
+                if not dense:
+                    return t, h, y, K[0], rej, counts, flags
+                last, k = compiled.loop.last_steps(K, got, flags)
+                return t, h, y, k, rej, counts, flags, last
+    return step
