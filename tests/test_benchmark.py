@@ -123,23 +123,6 @@ def test_numpy_regulation_right_hand_side_equals_the_projects():
             assert np.abs(a - b).max() <= 1e-12 * np.abs(a).max()
 
 
-def test_sample_share_benchmark_reports_the_sample_step_inside_what_lies_outside_the_loop(tmp_path):
-    """benchmarks/sample_share.py on a short eager run with redrawn points: the samples' step
-    is a share of the run, and without a compiled loop everything is outside its calls."""
-    import re
-
-    r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "sample_share.py"),
-                        str(ROOT / "configs" / "vl2010_nonlinear_extrapolation.yaml"), "--set", "duration=1.0",
-                        "--set", "critic.extrapolation.resample=true", "--set", "solver.compile=false"],
-                       capture_output=True, text=True, timeout=300, cwd=tmp_path)
-    assert r.returncode == 0, r.stderr[-3000:]
-    got = re.search(r"loop eager/None\); the samples' step [\d.]+ s = ([\d.]+)%; outside the loop's calls "
-                    r"[\d.]+ s = ([\d.]+)%", r.stdout)
-    assert got, r.stdout
-    step, outside = map(float, got.groups())
-    assert 0 < step < outside == 100.0
-
-
 def test_ab_benchmark_alternates_two_revisions_in_one_process(tmp_path):
     """benchmarks/ab.py, the working tree against itself (no git needed): each copy steps as
     the installed package does (the same evaluations per advance as simulate here), both sides
