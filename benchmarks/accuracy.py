@@ -267,7 +267,8 @@ def main(argv=None) -> int:
     for key, label in (("a", "(a) mwmr-torch train"), ("b", "(b) NumPy + SciPy RK45"), ("c", "(c) torchdiffeq dopri5")):
         if key in res:
             acc[key] = agreement(res[key]["x"], x_ref, t, args.agreement)
-            print(f"| {label} | {acc[key]['max_dev']:.3g} | {acc[key]['horizon']:.2f} | {acc[key]['max_dev_within_horizon']:.3g} |")
+            a = acc[key]
+            print(f"| {label} | {a['max_dev']:.3g} | {a['horizon']:.2f} | {a['max_dev_within_horizon']:.3g} |")
     horizons = [v["horizon"] for v in acc.values()]
     matched = bool(horizons) and max(horizons) - min(horizons) <= 0.1 * max(max(horizons), 1e-9) + 2 * cfg["logging"]["every"]
     print(f"matched accuracy: {'yes' if matched else 'NO'} (horizons within 10 % of each other)")
@@ -290,8 +291,8 @@ def main(argv=None) -> int:
               f"{d['nfev']} member RHS evaluations (each member its own steps: {mn.min()}–{mn.max()}, mean {mn.mean():.0f}); "
               f"statuses {sorted(set(d['statuses']))}")
         for r in d["scipy_runs"][:8]:
-            print(f"    SciPy member {r['member']} (slip {r['slip']:+.3f}, ηc {r['eta_c']:.3g}): {r['wall']:.2f} s, {r['nfev']} RHS "
-                  f"(the batch's member: {d['member_nfev'][r['member']]} RHS)")
+            print(f"    SciPy member {r['member']} (slip {r['slip']:+.3f}, ηc {r['eta_c']:.3g}): {r['wall']:.2f} s, "
+                  f"{r['nfev']} RHS (the batch's member: {d['member_nfev'][r['member']]} RHS)")
         if len(d["scipy_runs"]) > 8:
             print(f"    ... {len(d['scipy_runs']) - 8} more SciPy members")
         sn = np.array([r["nfev"] for r in d["scipy_runs"]])

@@ -94,7 +94,8 @@ def torch_gemm_floor(N: int, P: int):
     G = torch.randn(N, N, dtype=torch.float64, generator=g)
     G = G @ G.T
     S, W = torch.randn(P, N, dtype=torch.float64, generator=g), torch.randn(N, dtype=torch.float64, generator=g)
-    GS, out, sw = torch.empty(P, N, dtype=torch.float64), torch.empty(N, N, dtype=torch.float64), torch.empty(P, dtype=torch.float64)
+    f64 = torch.float64
+    GS, out, sw = torch.empty(P, N, dtype=f64), torch.empty(N, N, dtype=f64), torch.empty(P, dtype=f64)
 
     def f():
         torch.mm(S, G, out=GS)
@@ -171,8 +172,8 @@ def main(argv=None) -> int:
     if args.blocks < 1 or args.threads < 1 or args.seconds <= 0:
         raise SystemExit("floor.py: --blocks and --threads must be at least 1 and --seconds positive")
     import torch
-
     from ab import side
+
     from mwmr_torch.core.config import ConfigError, load
 
     torch.set_num_threads(args.threads)

@@ -21,9 +21,8 @@ import sys
 import time
 
 import numpy as np
-from scipy.integrate import solve_ivp
-
 from numpy_baseline import body_matrices, unpack
+from scipy.integrate import solve_ivp
 
 
 class ResearchProblem:

@@ -331,9 +331,11 @@ def details(r: dict) -> str:
     if r["target"] == "r":
         return (f"(r) {r['run']}: {r['loop']} loop ({r['loop_body'] or r['loop_reason']}); all-in "
                 f"{r['per_eval'] * 1e3:.3f} ms per evaluation = {r['floor_ratio']:.1f}× the NumPy GEMM floor "
-                f"{r['floor'] * 1e3:.3f} ms (goal ≤ {r['floor_goal']:g}×: {'yes' if r['floor_ratio'] <= r['floor_goal'] else 'NO'}), "
+                f"{r['floor'] * 1e3:.3f} ms (goal ≤ {r['floor_goal']:g}×: "
+                f"{'yes' if r['floor_ratio'] <= r['floor_goal'] else 'NO'}), "
                 f"{r['method_ratio']:.1f}× the method floor {r['method_floor'] * 1e3:.3f} ms (a Dopri5 step around "
-                f"those GEMMs alone, benchmarks/floor.py); SciPy {r['scipy_per_eval'] * 1e3:.3f} ms per evaluation; inside the runs {r['in_run']:.2f} s vs "
+                f"those GEMMs alone, benchmarks/floor.py); SciPy {r['scipy_per_eval'] * 1e3:.3f} ms per evaluation; "
+                f"inside the runs {r['in_run']:.2f} s vs "
                 f"{r['scipy_in_run']:.2f} s; Ŵc(T) differs by {r['Wc_max_dev']:.2g} (|Ŵc| ≤ {r['Wc_max']:.3g}); "
                 f"plant states agree until t = {r['agree_until']:.2f} s ({r['max_dev_until']:.2g}); "
                 f"first run (compiling) {r['ours_first']:.1f} s; {r['status']}")

@@ -11,6 +11,8 @@ writes); the model — ``plants``, ``bases``, ``tasks`` (reference, task, cost),
 diagnostics); ``apps`` (one module per command) and ``cli`` on top.
 """
 from ._version import __version__
+from .analysis.direct import DirectOptimum, direct_optimum
+from .analysis.optimum import KnownOptimum, hjb_residual, known_optimum
 from .bases import Basis, MLPBasis, ModuleBasis, PolynomialBasis, RBFBasis, StaFBasis, monomials, paper51
 from .bases.training import BellmanTrainer
 from .core import ConfigError, load
@@ -37,11 +39,9 @@ from .learning import (
 )
 from .plants import ControlAffinePlant, LinearPlant, Mecanum3, OscillatorPlant, VL2010Plant, Vrabie2009Plant
 from .solvers import RK4, Dopri5, Euler, Solver, SolverState, SolverStats, Status, StepSizeUnderflow, make_solver
-from .analysis.direct import DirectOptimum, direct_optimum
-from .analysis.optimum import KnownOptimum, hjb_residual, known_optimum
 from .tasks import Cost, HarmonicReference, RegulationTask, TrackingTask
 
-__all__ = [
+__all__ = ["__version__",
     "Actor", "ActorLaw", "Basis", "BellmanTrainer", "ConfigError", "ControlAffinePlant", "Cost", "Critic", "CriticLaw",
     "Dopri5", "Euler", "Evaluation", "Extrapolation", "GradientCritic", "MLPBasis", "HarmonicReference", "LinearPlant",
     "Mecanum3", "ModifiedActor", "ModuleBasis", "NoProbing", "NormalizedLeastSquares", "OnlineActorCritic", "Outcome",

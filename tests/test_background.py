@@ -12,15 +12,13 @@ from pathlib import Path
 
 import pytest
 import torch
+from conftest import cli
 
 from mwmr_torch.core.config import load
 from mwmr_torch.engine.problem import build
 from mwmr_torch.engine.simulation import log_times, simulate
-from mwmr_torch.solvers.compiled import background
+from mwmr_torch.solvers.compiled import SteppingLoop, background, loop_report, rhs_tensors
 from mwmr_torch.solvers.compiled import policy as loop_mod
-from mwmr_torch.solvers.compiled import SteppingLoop, loop_report, rhs_tensors
-
-from conftest import cli
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 

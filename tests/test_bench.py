@@ -195,7 +195,8 @@ def test_seeds_are_summarized_with_their_spread_and_overlapping_ranges_are_ties(
             + [row("c", s, r) for s, r in enumerate([1.001, 1.002])] + [row("d", 0, None, "timeout")])
     summary = {r["basis"]: r for r in spread(rows)}
     a = summary["a"]
-    assert (a["seeds"], a["completed"], a["cost_ratio_median"], a["cost_ratio_min"], a["cost_ratio_max"]) == (3, 3, 1.02, 1.01, 1.03)
+    got = (a["seeds"], a["completed"], a["cost_ratio_median"], a["cost_ratio_min"], a["cost_ratio_max"])
+    assert got == (3, 3, 1.02, 1.01, 1.03)
     assert a["value_error_median"] == pytest.approx(0.1) and a["start_cost_ratio_median"] == 2.0
     assert (summary["b"]["completed"], summary["b"]["cost_ratio_median"]) == (2, pytest.approx(1.0325))
     assert summary["d"]["completed"] == 0 and summary["d"]["cost_ratio_median"] is None

@@ -56,7 +56,6 @@ def test_hparams_are_in_the_run_event_file(tmp_path):
     assert r.returncode == 0, r.stderr
     run = only_run(tmp_path)
     from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
-    from tensorboard.compat.proto.event_pb2 import Event
     (event_file,) = run.glob("events.out.tfevents*")
     plugin_tags = {v.tag for ev in EventFileLoader(str(event_file)).Load() for v in ev.summary.value}
     assert "_hparams_/experiment" in plugin_tags and "_hparams_/session_start_info" in plugin_tags

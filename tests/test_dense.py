@@ -15,9 +15,9 @@ import torch
 from mwmr_torch import Dopri5
 from mwmr_torch.engine.simulation import landing_times, log_times, loop_evaluates, simulate
 from mwmr_torch.solvers import compiled as loop_mod
+from mwmr_torch.solvers.compiled import SteppingLoop, member_step, rhs_tensors
 from mwmr_torch.solvers.dense import DOPRI5_DENSE, DenseStep, KeptSamples
 from mwmr_torch.solvers.dopri5 import _B5
-from mwmr_torch.solvers.compiled import SteppingLoop, member_step, rhs_tensors
 
 
 class Decay(torch.nn.Module):
@@ -169,9 +169,9 @@ def test_a_sample_that_hands_back_the_new_derivative_steps_as_one_that_only_says
             solver.compile = True
             solver.__dict__["_loops"] = {(id(f), False): (f, EagerLoop(f, solver, path == "step", dense=False))}
 
-        def redraw(i, t, y):
-            f.lam.fill_(0.2 + 0.05 * (i % 7))  # a new right-hand side from this sample on
-            return f(t, y) if hands_back else True
+        def redraw(i, t, y):  # noqa: B023 - called within this iteration only
+            f.lam.fill_(0.2 + 0.05 * (i % 7))  # noqa: B023 - a new right-hand side from this sample on
+            return f(t, y) if hands_back else True  # noqa: B023
         runs.append(run(f, y0, times, None, solver=solver, changes_rhs=True, on_sample=redraw))
     (said, s_out, _), (handed, h_out, _) = runs
     assert h_out.state.stats.as_dict() == {**s_out.state.stats.as_dict(), "nfev": s_out.state.stats.nfev + 1}
@@ -221,7 +221,7 @@ def test_a_loop_that_evaluates_its_calls_start_hands_each_sample_its_quantities(
     # nothing after the last sample (where one handed back is counted)
     assert l_out.state.stats.as_dict() == e_out.state.stats.as_dict()
     assert [t for t, _ in got] == [0.0, *times[:-1]]
-    for (t, ev), y in zip(got, [y0, *looped[:-1]]):
+    for (_, ev), y in zip(got, [y0, *looped[:-1]]):
         assert ev.dy is None and ev.absent is None
         torch.testing.assert_close(ev.z, 2 * y, rtol=1e-15, atol=0)
     assert not loop_evaluates(Decay([0.2]), dopri5(compile=False), y0, times, lead=2)  # nothing compiled: no

@@ -5,12 +5,11 @@ import pytest
 
 import mwmr_torch
 from mwmr_torch import controllers
-from mwmr_torch.analysis import diagnostics, metrics, policy_iteration
+from mwmr_torch.analysis import diagnostics, metrics, optimum, policy_iteration
 from mwmr_torch.apps import batch, bench, compare, iterate, jobs, report, sweep
 from mwmr_torch.apps import evaluate as evaluation
 from mwmr_torch.apps import train as runner
-from mwmr_torch.bases import QuadraticMLPBasis
-from mwmr_torch.bases import ProductBasis, forward_tangents, grid_centres, random_centres
+from mwmr_torch.bases import ProductBasis, QuadraticMLPBasis, forward_tangents, grid_centres, random_centres, traced
 from mwmr_torch.bases.polynomial import quadratic_form_weights
 from mwmr_torch.controllers import lqr
 from mwmr_torch.core import atomic, config, registry, threads
@@ -19,14 +18,12 @@ from mwmr_torch.engine import problem as build
 from mwmr_torch.engine import simulation as engine
 from mwmr_torch.io import checkpoint, events, recorder, rundir, tblog
 from mwmr_torch.solvers import base as solvers_base
-from mwmr_torch.solvers import judge, make_solver, verdict
 from mwmr_torch.solvers import compiled as steploop
+from mwmr_torch.solvers import judge, make_solver, verdict
+from mwmr_torch.solvers.compiled import background
 from mwmr_torch.solvers.controller import IntegralController
 from mwmr_torch.solvers.dense import DenseStep, KeptSamples
 from mwmr_torch.solvers.tableau import Tableau
-from mwmr_torch.analysis import optimum
-from mwmr_torch.bases import traced
-from mwmr_torch.solvers.compiled import background
 
 PUBLIC = sorted(set(mwmr_torch.__all__))
 EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, config.apply_overrides,
@@ -37,8 +34,10 @@ EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, c
          diagnostics.linearized_error_system, diagnostics.lqr_tracking, report.report, report.load_run,
          report.summary_row, build.build_extrapolation, build.build_trainer, runner.resample_points,
          sweep.sweep, sweep.resume, bench.resume, batch.run_group, batch.simulate, batch.finish_member, batch.LiveLogs,
-         batch.LiveLogs.log, rundir.write_config, solvers_base.SolverState.snapshot, checkpoint.SampleLog, checkpoint.SampleLog.write, checkpoint.SampleLog.read,
-         checkpoint.SampleLog.saved, *[getattr(jobs, n) for n in jobs.__all__], jobs.RayJobs.run, jobs.job_threads, jobs.local_jobs, compare.trained_basis, compare.baselines, sweep.safe_name,
+         batch.LiveLogs.log, rundir.write_config, solvers_base.SolverState.snapshot, checkpoint.SampleLog,
+         checkpoint.SampleLog.write, checkpoint.SampleLog.read,
+         checkpoint.SampleLog.saved, *[getattr(jobs, n) for n in jobs.__all__], jobs.RayJobs.run, jobs.job_threads,
+         jobs.local_jobs, compare.trained_basis, compare.baselines, sweep.safe_name,
          registry.Registry, registry.Registry.register, registry.Registry.resolve, registry.create,
          registry.import_plugin, engine.simulate, build.per_member_keys, build.resolve_components,
          rundir.plugin_roots, runner.given_basis, atomic.atomic_write, atomic.WriteError, metrics.metrics, lqr.care,
@@ -47,19 +46,24 @@ EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, c
          evaluation.policy_scores, evaluation.lqr_scores, iterate.iterate, iterate.write, policy_iteration.sample_points,
          policy_iteration.evaluate_policy, policy_iteration.policy_iteration, build.initial_weights, build.lqr_value,
          build.reference_orbit, quadratic_form_weights, QuadraticMLPBasis, QuadraticMLPBasis.quadratic_index,
-         steploop.SteppingLoop, steploop.SteppingLoop.forward, steploop.SteppingLoop.no_step, steploop.SteppingLoop.last_steps, steploop.loop_for, steploop.compiled_loop,
-         steploop.member_step, steploop.structure_key, steploop.rhs_tensors, steploop.cache_dir, steploop.cache_root, steploop.CompiledLoop,
+         steploop.SteppingLoop, steploop.SteppingLoop.forward, steploop.SteppingLoop.no_step,
+         steploop.SteppingLoop.last_steps, steploop.loop_for, steploop.compiled_loop,
+         steploop.member_step, steploop.structure_key, steploop.rhs_tensors, steploop.cache_dir, steploop.cache_root,
+         steploop.CompiledLoop,
          steploop.CompiledLoop.advance, steploop.Package, steploop.loop_report, steploop.evaluation_for,
          steploop.EvaluationProgram, steploop.EvaluationProgram.forward, steploop.CompiledEvaluation,
-         steploop.CompiledEvaluation.__call__, ProductBasis, ProductBasis.closed_form_product, forward_tangents, Tableau, Tableau.tensors, events.EventFile, events.EventFile.write,
+         steploop.CompiledEvaluation.__call__, ProductBasis, ProductBasis.closed_form_product, forward_tangents, Tableau,
+         Tableau.tensors, events.EventFile, events.EventFile.write,
          events.EventFile.summary, events.ScalarEncoder, events.event_bytes, events.masked_crc32c, events.varint,
-         recorder.Recorder, recorder.Recorder.keep, recorder.Recorder.flush, tblog.sample_scalars, tblog.sample_tags, tblog.histogram_proto,
+         recorder.Recorder, recorder.Recorder.keep, recorder.Recorder.flush, tblog.sample_scalars, tblog.sample_tags,
+         tblog.histogram_proto,
          tblog.RunLogger.scalar_vector, bench.bench, bench.load_suite, bench.score_cell, bench.write_tables,
          bench.evaluation_points, sweep.read_spec, evaluation.optimal_scores, build.fitted_quadratic_weights, optimum.hjb_control,
          optimum.value_gradient, optimum.quadratic_state_cost, grid_centres, random_centres,
          threads.env_threads, threads.run_threads, threads.job_threads, threads.intra_op_threads,
          traced.trace, traced.prepared, traced.keep, traced.product, traced.product_by_reverse_mode, traced.needs_trace,
-         background.PendingLoop, background.PendingLoop.ready, background.reap, steploop.structure_parts, steploop.what_is_new, steploop.dynamic_sizes,
+         background.PendingLoop, background.PendingLoop.ready, background.reap, steploop.structure_parts,
+         steploop.what_is_new, steploop.dynamic_sizes,
          steploop.changeover, steploop.compiling_beside] + [getattr(controllers, n) for n in controllers.__all__] + [
          r._builtins[n] for r in (*components.REGISTRIES.values(), components.CONTROLLERS) for n in r.names()]
 

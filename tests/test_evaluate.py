@@ -67,7 +67,7 @@ def lqr_cost_by_hand(cfg):
     gamma = cfg["cost"]["discount"]
 
     def rhs(t, y):
-        x, J = y[:6], y[6]
+        x = y[:6]
         xr = np.r_[a * np.cos(w * t), -a * w * np.sin(w * t)]
         hr_v = -w**2 * xr[:3]
         fv_r, g_r = fv_g(xr)

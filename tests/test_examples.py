@@ -4,7 +4,6 @@ pure-Python YAML emitter writes it): examples that cannot rot."""
 import math
 import re
 import shlex
-from pathlib import Path
 
 import pytest
 import yaml

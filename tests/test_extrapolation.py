@@ -6,7 +6,7 @@ from conftest import CONFIGS
 from test_laws import F16_A, F16_B, riccati_weights
 from test_learning import learn, rel
 
-from mwmr_torch.core.config import ConfigError, load, resolve
+from mwmr_torch.core.config import ConfigError, load
 from mwmr_torch.engine.problem import build
 from mwmr_torch.learning.laws import GradientCritic, ModifiedActor, NormalizedLeastSquares
 

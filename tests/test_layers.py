@@ -71,11 +71,13 @@ LAYERS = [
     # values and plumbing
     ["_version", "core", "core.config", "core.config_doc", "core.values", "core.registry", "core.atomic", "core.threads"],
     # the model: plants, bases, tasks, the learner; the steppers
-    ["solvers", "solvers.base", "solvers.controller", "solvers.dense", "solvers.dopri5", "solvers.fixed", "solvers.per_member", "solvers.tableau",
+    ["solvers", "solvers.base", "solvers.controller", "solvers.dense", "solvers.dopri5", "solvers.fixed",
+     "solvers.per_member", "solvers.tableau",
      "solvers.compiled", "solvers.compiled.program", "solvers.compiled.cache", "solvers.compiled.build",
      "solvers.compiled.runtime", "solvers.compiled.evaluation", "solvers.compiled.policy", "solvers.compiled.background",
      "plants", "plants.base", "plants.linear", "plants.mecanum", "plants.vl2010", "plants.vrabie2009", "plants.oscillator",
-     "bases", "bases.base", "bases.mlp", "bases.rbf", "bases.staf", "bases.polynomial", "bases.training", "bases.traced", "tasks", "tasks.reference", "tasks.task", "tasks.cost",
+     "bases", "bases.base", "bases.mlp", "bases.rbf", "bases.staf", "bases.polynomial", "bases.training", "bases.traced",
+     "tasks", "tasks.reference", "tasks.task", "tasks.cost",
      "learning", "learning.laws", "learning.probing", "learning.critic", "learning.actor",
      "learning.extrapolation", "learning.learner"],
     # assembly, the engine, controllers, records, analysis
@@ -84,7 +86,8 @@ LAYERS = [
      "engine.rollout", "io", "io.checkpoint", "io.events", "io.tblog", "io.rundir", "io.recorder", "analysis",
      "analysis.metrics", "analysis.diagnostics", "analysis.policy_iteration", "analysis.optimum", "analysis.direct"],
     # the applications
-    ["apps", "apps.train", "apps.batch", "apps.jobs", "apps.sweep", "apps.bench", "apps.compare", "apps.report", "apps.evaluate", "apps.iterate", "apps.optimum"],
+    ["apps", "apps.train", "apps.batch", "apps.jobs", "apps.sweep", "apps.bench", "apps.compare", "apps.report",
+     "apps.evaluate", "apps.iterate", "apps.optimum"],
     # entry points and the public API
     ["cli", ""],
 ]

@@ -19,9 +19,8 @@ from mwmr_torch.engine.simulation import log_times, simulate
 from mwmr_torch.solvers import Status
 from mwmr_torch.solvers import compiled as loop_mod
 from mwmr_torch.solvers.base import LANDED
+from mwmr_torch.solvers.compiled import SteppingLoop, loop_for, loop_report, policy, rhs_tensors
 from mwmr_torch.solvers.compiled import build as compile_build
-from mwmr_torch.solvers.compiled import policy
-from mwmr_torch.solvers.compiled import SteppingLoop, loop_for, loop_report, rhs_tensors
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 

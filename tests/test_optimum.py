@@ -253,7 +253,8 @@ def test_iterate_scores_each_policy_and_improves_on_the_initial_one(tmp_path):
     rows = __import__("json").loads(out.read_text())
     assert [row["iteration"] for row in rows["rows"]] == [0, 1]
     assert rows["rows"][0]["residual"] is None and 0 < rows["rows"][1]["residual"] < 1
-    assert rows["rows"][1]["cost"] < 0.9 * rows["rows"][0]["cost"]  # one policy-improvement step helps (1.58 → 1.29 at 4,000 points)
+    # one policy-improvement step helps (1.58 → 1.29 at 4,000 points)
+    assert rows["rows"][1]["cost"] < 0.9 * rows["rows"][0]["cost"]
     for row in rows["rows"]:
         assert row["ratio"] == pytest.approx(row["cost"] / rows["lqr"]["cost"])
     assert "iteration  1" in r.stdout and "LQR" in r.stdout

@@ -234,7 +234,7 @@ def test_diverged_run_keeps_last_good_checkpoint(tmp_path):
 
 hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import HealthCheck, given, settings  # noqa: E402
-from hypothesis import strategies as st
+from hypothesis import strategies as st  # noqa: E402
 
 from mwmr_torch.core.config import DEFAULTS  # noqa: E402
 

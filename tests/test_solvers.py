@@ -89,7 +89,8 @@ def test_batch_members_integrate_independently_for_fixed_steps():
 
 
 def test_underflow_is_an_error():
-    f = lambda t, y: y * y  # blows up at t = 1 from y = 1
+    def f(t, y):
+        return y * y  # blows up at t = 1 from y = 1
     solver = Dopri5(rtol=1e-8, atol=1e-8, min_step=1e-8)
     with pytest.raises(StepSizeUnderflow) as info:
         solve(solver, f, torch.ones(1, 1), 2.0)
@@ -139,7 +140,8 @@ def test_make_solver():
 
 
 def test_dopri5_start_with_an_overflowing_derivative_does_not_crash():
-    f = lambda t, y: torch.full_like(y, 1e308) * 10  # inf
+    def f(t, y):
+        return torch.full_like(y, 1e308) * 10  # inf
     solver = Dopri5(rtol=1e-6, atol=1e-8, min_step=1e-8)
     with pytest.raises(StepSizeUnderflow):
         solve(solver, f, torch.ones(1, 2), 1.0)

@@ -11,8 +11,7 @@ import pytest
 import torch
 from torch import nn
 
-from mwmr_torch.bases import MLPBasis, ModuleBasis, QuadraticMLPBasis, RBFBasis, StaFBasis, monomials, paper51
-from mwmr_torch.bases import traced
+from mwmr_torch.bases import MLPBasis, ModuleBasis, QuadraticMLPBasis, RBFBasis, StaFBasis, monomials, paper51, traced
 from mwmr_torch.bases.base import Basis
 
 DATA = Path(__file__).resolve().parent / "data"

@@ -1,7 +1,6 @@
 """The two-link example of [29] (examples/two_link): a plugin plant, reference, basis and
 probing; a short run in the default suite, the whole run against the lab's weights as slow."""
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest

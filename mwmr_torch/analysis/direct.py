@@ -254,7 +254,7 @@ def direct_optimum(plant, task, cost, y0: torch.Tensor, horizon: float, dt: floa
     v, h = torch.zeros(N + 1, K.shape[0], dtype=DTYPE), horizon / N
     v, J_prev, it, ok = _minimize(J_of, v, h, max_iter, progress)
     iterations, fine = [it], ok
-    for level in range(MAX_HALVINGS):
+    for _ in range(MAX_HALVINGS):
         h /= 2
         v, J, it, ok = _minimize(J_of, _refined(v), h, max_iter, progress)
         iterations.append(it)

@@ -25,11 +25,10 @@ from ..engine.simulation import Outcome, landing_times, log_times
 from ..engine.simulation import simulate as simulate_batch
 from ..io.checkpoint import FILENAME, SAMPLES, Checkpoint, SampleLog
 from ..io.recorder import Recorder, summarize
-from ..solvers.compiled import loop_report
 from ..io.rundir import write_json
-from ..io.tblog import (EVALUATE_METRICS, RunLogger, close_run, final_metrics, histogram_due, histogram_every, log_sample,
-                        open_run)
+from ..io.tblog import EVALUATE_METRICS, RunLogger, close_run, final_metrics, histogram_due, histogram_every, log_sample, open_run
 from ..solvers import Status
+from ..solvers.compiled import loop_report
 from .train import FLUSH_SECONDS, Interrupted, resample_points
 
 #: the work folder's record of a finished batch: its members' table rows

@@ -67,9 +67,9 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from ..analysis.optimum import region_points
 from ..core.config import DEFAULTS, ConfigError, load
 from ..core.values import DTYPE, vector
-from ..analysis.optimum import region_points
 from ..engine.problem import build
 from ..io.rundir import versions, write_json
 from .evaluate import computed_scores, lqr_scores, optimal_scores

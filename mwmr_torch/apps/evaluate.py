@@ -6,7 +6,8 @@ runs on the Mecanum robot the LQR of the linearized error system for the run's (
 under the same conditions. Both are scored by the cost (14),
 J = ∫₀ᵀ e^{−γt}(λ_M² + eᵀQe + uᵀRu) dt with u the feedback part of the input (τ = u + τ_r),
 integrated with the plant (band: max |e_q| over the last third of the logging grid; ise:
-∫‖e_q‖² dt; peak_tau: max |τ| over the run), and ``RUN_DIR/evaluation.json`` gets ``{"learned": {cost, band, ise, peak_tau},
+∫‖e_q‖² dt; peak_tau: max |τ| over the run), and ``RUN_DIR/evaluation.json`` gets
+``{"learned": {cost, band, ise, peak_tau},
 "optimal": {cost, source, horizon, …}, "ratio": learned cost / optimal cost, "lqr": {…}, "lqr_ratio": learned cost / LQR
 cost}`` (the LQR's for Mecanum tracking), also attached to the run's TensorBoard log.
 
@@ -37,11 +38,10 @@ from ..controllers import LQRController
 from ..core.config import load
 from ..engine.problem import build
 from ..engine.simulation import landing_times, log_times, simulate
-from ..solvers import Status
 from ..io.rundir import write_json
+from ..solvers import Status
 from .compare import trained_basis
 from .report import RunFolderError
-
 
 #: the rollout is long enough when V*(x(T)) ≤ SETTLED · V*(x0)
 SETTLED = 1e-9

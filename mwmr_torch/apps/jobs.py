@@ -106,7 +106,8 @@ def read_plan(folder, command: str) -> dict:
     except (OSError, json.JSONDecodeError):
         raise ResumeError(f"{path} is damaged (not valid JSON)") from None
     if not isinstance(plan, dict) or plan.get("format") != FORMAT or not isinstance(plan.get("members"), list):
-        raise ResumeError(f"{path} is damaged or from another version (format {plan.get('format') if isinstance(plan, dict) else None!r})")
+        fmt = plan.get("format") if isinstance(plan, dict) else None
+        raise ResumeError(f"{path} is damaged or from another version (format {fmt!r})")
     if plan.get("command") != command:
         raise ResumeError(f"{folder} is a {plan.get('command')} folder: resume it with mwmr-torch {plan.get('command')} --resume")
     for m in plan["members"]:
@@ -430,5 +431,6 @@ def budgeted_jobs(jobs: list[dict], log, budget: float):
         yield g, result
 
 
-__all__ = ["Backend", "ClusterLost", "RayJobs", "ResumeError", "check_backend", "reopen", "budgeted_jobs", "done", "finished", "jobs_of", "local_jobs",
+__all__ = ["Backend", "ClusterLost", "RayJobs", "ResumeError", "check_backend", "reopen", "budgeted_jobs", "done", "finished",
+           "jobs_of", "local_jobs",
            "make_folder", "member_configs", "read_plan", "record", "run_job"]

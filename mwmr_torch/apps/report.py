@@ -195,7 +195,9 @@ def summary_row(run_dir: Path) -> dict:
     """
     cfg, s, _ = load_run(run_dir)
     band = s.get("error_band") or {}
-    fmt = lambda v: "–" if v is None else f"{v:.3g}"
+
+    def fmt(v):
+        return "–" if v is None else f"{v:.3g}"
     return {
         "run": Path(run_dir).name, "ρ": cfg["plant"]["slip"], "status": s["status"],
         "e band min (x, y, θ)": ", ".join(f"{v:.4f}" for v in band.get("min", [])) or "–",

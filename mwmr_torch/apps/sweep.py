@@ -286,7 +286,8 @@ def _plot(sweep_dir: Path, rows: list[dict], plot: dict) -> None:
     fig, ax = plt.subplots(figsize=(7, 4.5), constrained_layout=True)
     for label, pts in series.items():
         pts = sorted((a, b if b is not None else np.nan) for a, b in pts)
-        ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=", ".join(f"{k}={v}" for k, v in zip(others, label)) or None)
+        name = ", ".join(f"{k}={v}" for k, v in zip(others, label)) or None
+        ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=name)
     ax.set(xlabel=x, ylabel=metric, yscale="log" if metric != "status" else "linear")
     if others:
         ax.legend(fontsize=7)

@@ -26,8 +26,7 @@ from ..io.checkpoint import Checkpoint, CheckpointError, SampleLog
 from ..io.checkpoint import read as read_checkpoint
 from ..io.recorder import Recorder, summarize
 from ..io.rundir import new_run_dir, plugin_roots, write_config, write_json
-from ..io.tblog import (EVALUATE_METRICS, RunLogger, close_run, final_metrics, histogram_due, histogram_every, log_sample,
-                        open_run)
+from ..io.tblog import EVALUATE_METRICS, RunLogger, close_run, final_metrics, histogram_due, histogram_every, log_sample, open_run
 from ..learning.learner import OnlineActorCritic
 from ..solvers.compiled import evaluation_for, loop_report
 

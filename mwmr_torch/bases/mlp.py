@@ -129,7 +129,8 @@ class MLPBasis(ProductBasis):
 
 class QuadraticMLPBasis(ProductBasis):
     """A quadratic form in the error whose coefficients are functions of the reference state:
-    φ(z) = (e_i e_j)_{i≤j} ⊗ (1, h(x_r)) (or ⊗ (1, x_r, h(x_r)) with ``linear``), so V̂ = Σ_{ij} e_i e_j (w_ij + Σ_f w_ijf h_f(x_r)) with
+    φ(z) = (e_i e_j)_{i≤j} ⊗ (1, h(x_r)) (or ⊗ (1, x_r, h(x_r)) with ``linear``), so
+    V̂ = Σ_{ij} e_i e_j (w_ij + Σ_f w_ijf h_f(x_r)) with
     h an MLP of x_r (fixed random features). V̂(0, x_r) = 0 and ∇_e V̂(0, x_r) = 0 by
     construction; the LQR's eᵀPe is the first block (h's weights 0), and a value that
     depends on where the reference is (the flagship's, where the heading error rotates the

@@ -1,8 +1,9 @@
 """Autograd's φ and ∇φ·V of a forward-only basis as a plain aten graph, for compiled loops.
 
 The exporter (``torch.export``, strict) cannot capture ``torch.autograd.grad`` or functorch's
-transforms inside a ``while_loop`` body. ``make_fx`` runs autograd's ∇φ·V once, ahead of the export, and records the plain aten operations it
-dispatches: a graph that the exporter inlines like any other code (reverse mode twice,
+transforms inside a ``while_loop`` body. ``make_fx`` runs autograd's ∇φ·V once, ahead of the
+export, and records the plain aten operations it dispatches: a graph that the exporter inlines
+like any other code (reverse mode twice,
 :func:`product_by_reverse_mode`). The graph takes the basis'
 own tensors as inputs (so the loop's values, and a checkpoint's, flow through it) and its row
 count and k are symbolic (so one trace serves every call site: the trajectory, the

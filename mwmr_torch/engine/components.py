@@ -28,8 +28,7 @@ import math
 
 import torch
 
-from ..bases import MLPBasis, PolynomialBasis, QuadraticMLPBasis, RBFBasis, StaFBasis, grid_centres, monomials
-from ..bases import random_centres
+from ..bases import MLPBasis, PolynomialBasis, QuadraticMLPBasis, RBFBasis, StaFBasis, grid_centres, monomials, random_centres
 from ..bases import paper51 as _paper51
 from ..controllers import BacksteppingController, LQRController, PDController, RobustNNPDController
 from ..core.config import ConfigError

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from ..analysis.optimum import KnownOptimum, known_optimum, region_value_error
 from ..bases import Basis, ModuleBasis
 from ..bases.polynomial import quadratic_form_weights
 from ..bases.training import BellmanTrainer
@@ -31,7 +32,6 @@ from ..learning.learner import OnlineActorCritic
 from ..plants import ControlAffinePlant
 from ..solvers import RK4, Solver, make_solver
 from ..tasks.cost import Cost
-from ..analysis.optimum import KnownOptimum, known_optimum, region_value_error
 from ..tasks.task import RegulationTask, TrackingTask
 from .components import REGISTRIES
 

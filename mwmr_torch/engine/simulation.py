@@ -27,8 +27,8 @@ from typing import Callable
 import torch
 
 from ..solvers import LANDED, RHS, Solver, SolverState, Status, StepSizeUnderflow, judge, verdict
-from ..solvers.dense import KeptSamples
 from ..solvers.compiled import changeover, compiling_beside, evaluation_for, loop_for, member_step
+from ..solvers.dense import KeptSamples
 from ..solvers.per_member import member_tensors
 
 #: Memory for the states kept while per-member stepping runs a batch through logging times.

@@ -3,8 +3,7 @@ noise, Bellman-error extrapolation, and the joint right-hand side that integrate
 from .actor import Actor
 from .critic import Critic
 from .extrapolation import Extrapolation
-from .laws import (ActorLaw, CriticLaw, GradientCritic, ModifiedActor, NormalizedLeastSquares, StaFActor, StaFCritic,
-                   VL2010Actor)
+from .laws import ActorLaw, CriticLaw, GradientCritic, ModifiedActor, NormalizedLeastSquares, StaFActor, StaFCritic, VL2010Actor
 from .learner import Evaluation, OnlineActorCritic
 from .probing import NoProbing, PaperProbing, ProbingNoise, SinesProbing
 

@@ -37,7 +37,6 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-
 #: logging indices whose points :meth:`Extrapolation.at_log_time` draws at once
 DRAWS_AHEAD = 64
 

@@ -50,5 +50,6 @@ def make_solver(method: str, dt: float | None = None, rtol: float = 1e-6, atol: 
     return solver
 
 
-__all__ = ["LANDED", "RHS", "Solver", "SolverState", "SolverStats", "StateBlowUp", "Status", "StepSizeUnderflow", "judge", "verdict", "Dopri5", "RK4", "Euler",
+__all__ = ["LANDED", "RHS", "Solver", "SolverState", "SolverStats", "StateBlowUp", "Status", "StepSizeUnderflow", "judge",
+           "verdict", "Dopri5", "RK4", "Euler",
            "FixedStep", "make_solver"]

@@ -16,8 +16,7 @@ import torch
 from torch import nn
 
 from ..base import COMPILE_BUDGET, RHS
-from .cache import (TIMEOUT_NOTE, cache_dir, note_failure, standing_failure, structure_parts, what_is_new,
-                    write_manifest)
+from .cache import TIMEOUT_NOTE, cache_dir, note_failure, standing_failure, structure_parts, what_is_new, write_manifest
 from .program import EvaluationProgram, SteppingLoop, evaluation_fields, example_args, rhs_tensors, rows_dynamic, tensors_dynamic
 from .runtime import CompiledLoop, Package
 

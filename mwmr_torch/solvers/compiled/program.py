@@ -23,7 +23,7 @@ from torch import nn
 from torch._higher_order_ops.while_loop import while_loop_op
 from torch.func import functional_call
 
-from ..base import LANDED, Status, judge
+from ..base import LANDED, RHS, Status, judge
 from ..controller import TENSORS, scaled_rms
 from ..tableau import Tableau
 
@@ -158,9 +158,11 @@ class SteppingLoop(nn.Module):
 
         Returns:
             ``(t, h, y, K, stage, rej, counts, flags (n,), iterations)``: the same quantities
-            after the loop (with :attr:`evaluates`, ``K`` in is not read), the row flags (:data:`~mwmr_torch.solvers.base.LANDED`, with :attr:`dense` also a row
+            after the loop (with :attr:`evaluates`, ``K`` in is not read), the row flags
+            (:data:`~mwmr_torch.solvers.base.LANDED`, with :attr:`dense` also a row
             past its ``t_cross``; the :class:`~mwmr_torch.solvers.base.Status` that stopped it:
-            ``STEP_UNDERFLOW``, ``NON_FINITE``, ``BLOWUP``; 0 still going) and the right-hand sides evaluated; with :attr:`dense` followed by
+            ``STEP_UNDERFLOW``, ``NON_FINITE``, ``BLOWUP``; 0 still going) and the right-hand sides
+            evaluated; with :attr:`dense` followed by
             the last accepted step of each row, as it came in (:meth:`last_steps` reads them:
             stage by stage, a row that stops past ``t_cross`` keeps that step's stages in ``K``);
             with :attr:`evaluates`, followed by the :attr:`returned` fields at the call's start

@@ -9,7 +9,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from ..base import LANDED, Status, SolverState
+from ..base import LANDED, SolverState, Status
 from ..dense import DenseStep
 from .program import SteppingLoop, rhs_tensors
 
