@@ -5,14 +5,13 @@ The flagship problem is robust optimal tracking of a three-wheel Mecanum robot w
 
 The folders are the layers, lowest first: ``core`` (config schema, registries, values, atomic
 writes); the model — ``plants``, ``bases``, ``tasks`` (reference, task, cost), ``learning``
-(critic, actor, laws, probing, extrapolation, the learner) — and ``solvers``; then
-``controllers`` (with the LQR), ``engine`` (components, build, the simulation loop, rollouts),
-``io`` (run folders, recorder, TensorBoard, checkpoints) and ``analysis`` (metrics,
-diagnostics); ``apps`` (one module per command) and ``cli`` on top.
+(critic, actor, laws, probing, extrapolation, the learner) — and ``solvers`` (the steppers and
+the compiled loop); ``controllers`` (with the LQR) and ``optimal`` (known and computed optima);
+``engine`` (components, build, starts, the simulation loop, rollouts); ``io`` (run folders,
+recorder, TensorBoard, checkpoints) and ``analysis`` (metrics, diagnostics); ``apps`` (one
+module per command) and ``cli`` on top. tests/test_layers.py holds every module to its layer.
 """
 from ._version import __version__
-from .analysis.direct import DirectOptimum, direct_optimum
-from .analysis.optimum import KnownOptimum, hjb_residual, known_optimum
 from .bases import Basis, MLPBasis, ModuleBasis, PolynomialBasis, RBFBasis, StaFBasis, monomials, paper51
 from .bases.training import BellmanTrainer
 from .core import ConfigError, load
@@ -37,6 +36,8 @@ from .learning import (
     StaFCritic,
     VL2010Actor,
 )
+from .optimal.direct import DirectOptimum, direct_optimum
+from .optimal.known import KnownOptimum, hjb_residual, known_optimum
 from .plants import ControlAffinePlant, LinearPlant, Mecanum3, OscillatorPlant, VL2010Plant, Vrabie2009Plant
 from .solvers import RK4, Dopri5, Euler, Solver, SolverState, SolverStats, Status, StepSizeUnderflow, make_solver
 from .tasks import Cost, HarmonicReference, RegulationTask, TrackingTask

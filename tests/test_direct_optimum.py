@@ -9,7 +9,7 @@ import torch
 from conftest import CONFIGS, cli
 
 from mwmr_torch import build, load
-from mwmr_torch.analysis.direct import direct_optimum, stabilizing_gain
+from mwmr_torch.optimal.direct import direct_optimum, stabilizing_gain
 
 
 def scalar(a: float, gamma: float = 0.0, T: float = 3.0):

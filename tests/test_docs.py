@@ -5,7 +5,7 @@ import pytest
 
 import mwmr_torch
 from mwmr_torch import controllers
-from mwmr_torch.analysis import diagnostics, metrics, optimum, policy_iteration
+from mwmr_torch.analysis import diagnostics, metrics, policy_iteration
 from mwmr_torch.apps import batch, bench, compare, iterate, jobs, report, sweep
 from mwmr_torch.apps import evaluate as evaluation
 from mwmr_torch.apps import train as runner
@@ -13,10 +13,11 @@ from mwmr_torch.bases import ProductBasis, QuadraticMLPBasis, forward_tangents, 
 from mwmr_torch.bases.polynomial import quadratic_form_weights
 from mwmr_torch.controllers import lqr
 from mwmr_torch.core import atomic, config, registry, threads
-from mwmr_torch.engine import components, rollout
+from mwmr_torch.engine import components, points, rollout, starts
 from mwmr_torch.engine import problem as build
 from mwmr_torch.engine import simulation as engine
 from mwmr_torch.io import checkpoint, events, recorder, rundir, tblog
+from mwmr_torch.optimal import known as optimum
 from mwmr_torch.solvers import base as solvers_base
 from mwmr_torch.solvers import compiled as steploop
 from mwmr_torch.solvers import judge, make_solver, verdict
@@ -32,7 +33,7 @@ EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, c
          tblog.RunLogger, checkpoint.Checkpoint, compare.compare, rollout.run_controller, rollout.run_learner,
          compare.metrics, compare.ac29_config, diagnostics.excitation, diagnostics.theorem1_gains, diagnostics.care,
          diagnostics.linearized_error_system, diagnostics.lqr_tracking, report.report, report.load_run,
-         report.summary_row, build.build_extrapolation, build.build_trainer, runner.resample_points,
+         report.summary_row, points.build_extrapolation, build.build_trainer, runner.resample_points,
          sweep.sweep, sweep.resume, bench.resume, batch.run_group, batch.simulate, batch.finish_member, batch.LiveLogs,
          batch.LiveLogs.log, rundir.write_config, solvers_base.SolverState.snapshot, checkpoint.SampleLog,
          checkpoint.SampleLog.write, checkpoint.SampleLog.read,
@@ -41,11 +42,11 @@ EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, c
          registry.Registry, registry.Registry.register, registry.Registry.resolve, registry.create,
          registry.import_plugin, engine.simulate, build.per_member_keys, build.resolve_components,
          rundir.plugin_roots, runner.given_basis, atomic.atomic_write, atomic.WriteError, metrics.metrics, lqr.care,
-         lqr.linearized_error_system, judge, verdict, IntegralController, IntegralController.propose,
+         lqr.linearized_error_system, judge, verdict, IntegralController, IntegralController.propose, IntegralController.accept,
          checkpoint.read, config.check_device, evaluation.evaluate, evaluation.rollout,
          evaluation.policy_scores, evaluation.lqr_scores, iterate.iterate, iterate.write, policy_iteration.sample_points,
-         policy_iteration.evaluate_policy, policy_iteration.policy_iteration, build.initial_weights, build.lqr_value,
-         build.reference_orbit, quadratic_form_weights, QuadraticMLPBasis, QuadraticMLPBasis.quadratic_index,
+         policy_iteration.evaluate_policy, policy_iteration.policy_iteration, starts.initial_weights, starts.lqr_value,
+         points.reference_orbit, quadratic_form_weights, QuadraticMLPBasis, QuadraticMLPBasis.quadratic_index,
          steploop.SteppingLoop, steploop.SteppingLoop.forward, steploop.SteppingLoop.no_step,
          steploop.SteppingLoop.last_steps, steploop.loop_for, steploop.compiled_loop,
          steploop.member_step, steploop.structure_key, steploop.rhs_tensors, steploop.cache_dir, steploop.cache_root,
@@ -58,7 +59,8 @@ EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, c
          recorder.Recorder, recorder.Recorder.keep, recorder.Recorder.flush, tblog.sample_scalars, tblog.sample_tags,
          tblog.histogram_proto,
          tblog.RunLogger.scalar_vector, bench.bench, bench.load_suite, bench.score_cell, bench.write_tables,
-         bench.evaluation_points, sweep.read_spec, evaluation.optimal_scores, build.fitted_quadratic_weights, optimum.hjb_control,
+         bench.evaluation_points, sweep.read_spec, evaluation.optimal_scores, starts.fitted_quadratic_weights,
+         optimum.hjb_control,
          optimum.value_gradient, optimum.quadratic_state_cost, grid_centres, random_centres,
          threads.env_threads, threads.run_threads, threads.job_threads, threads.intra_op_threads,
          traced.trace, traced.prepared, traced.keep, traced.product, traced.product_by_reverse_mode, traced.needs_trace,

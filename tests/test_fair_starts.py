@@ -8,7 +8,7 @@ from conftest import CONFIGS
 from mwmr_torch import build, load
 from mwmr_torch.apps.evaluate import optimal_scores
 from mwmr_torch.core.config import ConfigError
-from mwmr_torch.engine.problem import fit_points, lqr_value
+from mwmr_torch.engine.starts import fit_points, lqr_value
 
 EAGER = ["solver.compile=false"]
 FIT = ["critic.W0={fit: lqr}", "actor.W0={fit: lqr}"]

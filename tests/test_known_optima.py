@@ -10,8 +10,8 @@ import torch
 from conftest import CONFIGS, cli
 
 from mwmr_torch import build, load
-from mwmr_torch.analysis.optimum import hjb_control, hjb_residual, known_optimum, quadratic_state_cost
 from mwmr_torch.core.config import ConfigError
+from mwmr_torch.optimal.known import hjb_control, hjb_residual, known_optimum, quadratic_state_cost
 
 EAGER = ["solver.compile=false"]  # these tests are about the optimum, not the compiled loop
 

@@ -80,11 +80,15 @@ LAYERS = [
      "tasks", "tasks.reference", "tasks.task", "tasks.cost",
      "learning", "learning.laws", "learning.probing", "learning.critic", "learning.actor",
      "learning.extrapolation", "learning.learner"],
-    # assembly, the engine, controllers, records, analysis
+    # controllers (the LQR among them) and the optima that runs are scored against
     ["controllers", "controllers.lqr", "controllers.base", "controllers.classic", "controllers.learned",
-     "controllers.robust_nn_pd", "engine", "engine.components", "engine.problem", "engine.simulation",
-     "engine.rollout", "io", "io.checkpoint", "io.events", "io.tblog", "io.rundir", "io.recorder", "analysis",
-     "analysis.metrics", "analysis.diagnostics", "analysis.policy_iteration", "analysis.optimum", "analysis.direct"],
+     "controllers.robust_nn_pd", "optimal", "optimal.known", "optimal.direct"],
+    # the engine: components, problems and their starts, the simulation loop, rollouts
+    ["engine", "engine.components", "engine.contracts", "engine.problem", "engine.starts", "engine.points",
+     "engine.simulation", "engine.rollout"],
+    # records and analysis of runs
+    ["io", "io.checkpoint", "io.events", "io.tblog", "io.rundir", "io.recorder", "analysis",
+     "analysis.metrics", "analysis.diagnostics", "analysis.policy_iteration"],
     # the applications
     ["apps", "apps.train", "apps.batch", "apps.jobs", "apps.sweep", "apps.bench", "apps.compare", "apps.report",
      "apps.evaluate", "apps.iterate", "apps.optimum"],

@@ -13,7 +13,7 @@ from mwmr_torch import build, load
 from mwmr_torch.bases.polynomial import quadratic_form_weights
 from mwmr_torch.core.config import ConfigError
 from mwmr_torch.engine.components import polynomial
-from mwmr_torch.engine.problem import reference_orbit
+from mwmr_torch.engine.points import reference_orbit
 
 E6 = [0, 1, 2, 3, 4, 5]
 XR = [6, 7, 8, 9, 10, 11]

@@ -3,7 +3,7 @@
 A suite names problems and bases; every cell (problem × basis × seed) is that problem's config
 with the basis entry's overrides applied, run through the sweep machinery (cells that differ
 only in per-member keys run as one batch; ``--backend ray`` sends the batches to Ray) and
-scored against the problem's known optimum (:mod:`mwmr_torch.analysis.optimum`) or, where it
+scored against the problem's known optimum (:mod:`mwmr_torch.optimal.known`) or, where it
 has none, its computed one (J*_T(x0) over the run's duration, :mod:`mwmr_torch.apps.optimum`)::
 
     name: bases
@@ -36,7 +36,7 @@ tab of ``tensorboard --logdir BENCH_DIR`` one row per cell, as ``bench/…``):
 * ``bellman_error``: rms δ over the last third of the run;
 * ``start_cost_ratio``: the frozen *initial* actor's cost by the same rule (inf where it
   diverges): a basis whose start already diverges failed at its start, not at learning —
-  ``W0: {fit: lqr}`` gives every basis the LQR's start (:func:`~mwmr_torch.engine.problem.fitted_start`);
+  ``W0: {fit: lqr}`` gives every basis the LQR's start (:func:`~mwmr_torch.engine.starts.fitted_start`);
 * ``terms``, ``wall_seconds`` (the batch's, for a batched cell), ``nfev``, ``status``, ``run_dir``.
 
 Every cell is built before any runs (:func:`check_cells`): a cell whose basis does not fit its
@@ -67,11 +67,11 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ..analysis.optimum import region_points
 from ..core.config import DEFAULTS, ConfigError, load
 from ..core.values import DTYPE, vector
 from ..engine.problem import build
 from ..io.rundir import versions, write_json
+from ..optimal.known import region_points
 from .evaluate import computed_scores, lqr_scores, optimal_scores
 from .jobs import Backend, ClusterLost, budgeted_jobs, check_backend, done, jobs_of, local_jobs, make_folder, record, reopen
 from .sweep import _structure_key, _yaml, read_spec, safe_name
@@ -169,7 +169,7 @@ def load_suite(path: str | Path) -> tuple[dict, list[dict]]:
 
 
 def evaluation_points(n: int, region, seed: int = 0) -> torch.Tensor:
-    """The fixed evaluation set of a problem's region (:func:`~mwmr_torch.analysis.optimum.region_points`:
+    """The fixed evaluation set of a problem's region (:func:`~mwmr_torch.optimal.known.region_points`:
     a 41×41 grid for n = 2, 61 points for n = 1, else 4,096 seeded uniform points), ``(M, n)``.
 
     Args:

@@ -16,7 +16,7 @@ rollout's own horizon T by direct shooting (:mod:`mwmr_torch.apps.optimum`, cach
 ``ratio`` compares the frozen actor's cost over [0, T] with the least any input can cost
 over [0, T] (≥ 1 up to the optimum's ``refinement``).
 
-Where the problem has a known optimum (:mod:`mwmr_torch.analysis.optimum`: a plant's
+Where the problem has a known optimum (:mod:`mwmr_torch.optimal.known`: a plant's
 ``optimal_value``, or a linear plant's CARE), the evaluation gets ``"optimal": {cost: V*(x0),
 source: known, of, horizon, note}`` and ``ratio`` is the learned cost / V*(x0). That cost is undiscounted
 and over a horizon long enough that the state has settled: the run's duration (or

@@ -1,7 +1,7 @@
 """``mwmr-torch optimum CONFIG``: the optimal cost J*_T(x0) of a config's problem, computed.
 
 The problem's plant (with its slip), task, cost and x0 go to
-:func:`~mwmr_torch.analysis.direct.direct_optimum` (direct single shooting: the LQR of the
+:func:`~mwmr_torch.optimal.direct.direct_optimum` (direct single shooting: the LQR of the
 linearization plus a piecewise-linear input on an RK4 grid, L-BFGS, checked on two grids).
 The horizon T is ``--horizon`` or the config's duration. Results are cached per problem in
 ``$MWMR_TORCH_CACHE/optima/`` (default ``~/.cache/mwmr_torch/optima``), keyed by the config's
@@ -18,9 +18,9 @@ from typing import Callable
 
 import torch
 
-from ..analysis.direct import direct_optimum
 from ..core.atomic import atomic_write
 from ..engine.problem import build
+from ..optimal.direct import direct_optimum
 from ..solvers.compiled import cache_root
 
 
@@ -45,7 +45,7 @@ def cache_key(problem, horizon: float, dt: float | None) -> str:
         horizon: T (s).
         dt: the asked step (None: the default rule).
     """
-    from ..analysis import direct
+    from ..optimal import direct
 
     cfg = problem.configs[0]
     L = problem.learner

@@ -75,7 +75,7 @@ class Recorder:
 
     Args:
         rows: samples to start from (a checkpoint's), ``{key: [array, ...]}``.
-        optimum: the problem's :class:`~mwmr_torch.analysis.optimum.KnownOptimum` (None: none).
+        optimum: the problem's :class:`~mwmr_torch.optimal.known.KnownOptimum` (None: none).
     """
 
     def __init__(self, rows: dict | None = None, optimum=None):

@@ -276,7 +276,7 @@ def log_sample(logger: RunLogger, t: float, sample: dict, tracking: bool, histog
         histograms: also the histograms of Ŵc and Ŵa (``critic/weights``, ``actor/weights``) and,
             with ``region_error``, ``critic/value_error_region``.
         region_error: ``Wc → rms(V̂ − V*)/rms V*`` over the problem's region
-            (:func:`~mwmr_torch.analysis.optimum.region_value_error`), or None.
+            (:func:`~mwmr_torch.optimal.known.region_value_error`), or None.
     """
     step = int(round(float(t) * 1000))
     logger.scalar_vector(step, *sample_scalars(sample, 0, tracking))
