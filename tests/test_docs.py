@@ -13,7 +13,7 @@ from mwmr_torch.bases import ProductBasis, QuadraticMLPBasis, forward_tangents, 
 from mwmr_torch.bases.polynomial import quadratic_form_weights
 from mwmr_torch.controllers import lqr
 from mwmr_torch.core import atomic, config, registry, threads
-from mwmr_torch.engine import components, points, rollout, starts
+from mwmr_torch.engine import components, points, rollout, session, starts
 from mwmr_torch.engine import problem as build
 from mwmr_torch.engine import simulation as engine
 from mwmr_torch.io import checkpoint, events, recorder, rundir, tblog
@@ -33,7 +33,9 @@ EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, c
          tblog.RunLogger, checkpoint.Checkpoint, compare.compare, rollout.run_controller, rollout.run_learner,
          compare.metrics, compare.ac29_config, diagnostics.excitation, diagnostics.theorem1_gains, diagnostics.care,
          diagnostics.linearized_error_system, diagnostics.lqr_tracking, report.report, report.load_run,
-         report.summary_row, points.build_extrapolation, build.build_trainer, runner.resample_points,
+         report.summary_row, points.build_extrapolation, build.build_trainer, session.resample_points,
+         session.RunSession, session.RunSession.begin, session.RunSession.run,
+         session.RunSession.record, session.RunSession.wall, session.Sink, runner.Progress,
          sweep.sweep, sweep.resume, bench.resume, batch.run_group, batch.simulate, batch.finish_member, batch.LiveLogs,
          batch.LiveLogs.log, rundir.write_config, solvers_base.SolverState.snapshot, checkpoint.SampleLog,
          checkpoint.SampleLog.write, checkpoint.SampleLog.read,

@@ -84,7 +84,7 @@ LAYERS = [
     ["controllers", "controllers.lqr", "controllers.base", "controllers.classic", "controllers.learned",
      "controllers.robust_nn_pd", "optimal", "optimal.known", "optimal.direct"],
     # the engine: components, problems and their starts, the simulation loop, rollouts
-    ["engine", "engine.components", "engine.contracts", "engine.problem", "engine.starts", "engine.points",
+    ["engine", "engine.components", "engine.contracts", "engine.problem", "engine.starts", "engine.points", "engine.session",
      "engine.simulation", "engine.rollout"],
     # records and analysis of runs
     ["io", "io.checkpoint", "io.events", "io.tblog", "io.rundir", "io.recorder", "analysis",

@@ -17,26 +17,27 @@ import time
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from ..core.atomic import atomic_write
 from ..engine.problem import applicable, build, region_value_error_of
-from ..engine.simulation import Outcome, landing_times, log_times
-from ..engine.simulation import simulate as simulate_batch
-from ..io.checkpoint import FILENAME, SAMPLES, Checkpoint, SampleLog
+from ..engine.session import FLUSH_SECONDS, RunSession, Sink
+from ..engine.simulation import Outcome
+from ..io.checkpoint import FILENAME, SAMPLES, Checkpoint, CheckpointSink, SampleLog
 from ..io.recorder import Recorder, summarize
 from ..io.rundir import write_json
 from ..io.tblog import EVALUATE_METRICS, RunLogger, close_run, final_metrics, histogram_due, histogram_every, log_sample, open_run
 from ..solvers import Status
 from ..solvers.compiled import loop_report
-from .train import FLUSH_SECONDS, Interrupted, resample_points
+from .train import Interrupted
 
 #: the work folder's record of a finished batch: its members' table rows
 ROWS = "rows.json"
 
 
-class LiveLogs:
-    """Each member's TensorBoard events, written while the batch runs.
+class LiveLogs(Sink):
+    """Each member's TensorBoard events, written while the batch runs (a
+    :class:`~mwmr_torch.engine.session.Sink`: at every checkpoint and at least every
+    :data:`~mwmr_torch.engine.session.FLUSH_SECONDS`).
 
     Args:
         dirs: the members' run folders.
@@ -54,9 +55,25 @@ class LiveLogs:
         self.logged = list(resumed[1]) if resumed else [0] * len(dirs)
         self.every = histogram_every(n_samples, cfgs[0]["logging"]["histograms"])  # shared by the batch
         self.region_errors = [region_value_error_of(problem, b) for b in range(len(dirs))]
+        self._logged_at = time.perf_counter()
         if resumed is None:
             for logger, cfg in zip(self.loggers, cfgs):
                 open_run(logger, cfg, problem.learner.task.error_dim, self.tracking, problem.optimum is not None)
+
+    def after(self, session, i: int, outcome, due: bool) -> None:
+        """Log what the members recorded, where a checkpoint is due or a while has passed.
+
+        Args:
+            session: the batch's run session.
+            i: the sample's index.
+            outcome: the batch so far.
+            due: a checkpoint is due (the kept samples are flushed already).
+        """
+        now = time.perf_counter()
+        if due or now - self._logged_at > FLUSH_SECONDS:
+            session.flush()
+            self.log(session.recorder.rows, _counts(outcome.samples, len(session.recorder)))
+            self._logged_at = now
 
     def log(self, rows: dict, counts) -> None:
         """Log each member's rows it has not logged yet, up to ``counts[b]`` (a diverged
@@ -81,12 +98,10 @@ class LiveLogs:
             logger.close()
 
 
-def _snapshot(out: Outcome, next_index: int, recorder: Recorder, wall: float, log: SampleLog) -> Checkpoint:
-    """A checkpoint of the batch as it stands, with each member's outcome so far."""
-    outcome = {"status": [int(c) for c in out.status], "t_diverged": list(out.t_diverged),
-               "reason": list(out.reason), "samples": list(out.samples)}
-    return Checkpoint(out.state.snapshot(), next_index, recorder.rows, wall, torch.get_rng_state(), n_rows=len(recorder),
-                      extra={"outcome": outcome}, log=log)
+def _outcome_so_far(session, outcome) -> dict:
+    """What a batch's checkpoint keeps besides the state: each member's outcome so far."""
+    return {"outcome": {"status": [int(c) for c in outcome.status], "t_diverged": list(outcome.t_diverged),
+                        "reason": list(outcome.reason), "samples": list(outcome.samples)}}
 
 
 def _counts(samples: list[int], n_rows: int) -> list[int]:
@@ -96,9 +111,9 @@ def _counts(samples: list[int], n_rows: int) -> list[int]:
 
 
 def simulate(cfgs: list[dict], dirs=None, work: str | Path | None = None) -> tuple:
-    """Integrate a batch of compatible configs together, through the engine
-    (:func:`mwmr_torch.engine.simulation.simulate`): a member that diverges is frozen at its last good
-    sample while the rest of its batch goes on. With per-member step sizes
+    """Integrate a batch of compatible configs together through a run session
+    (:class:`~mwmr_torch.engine.session.RunSession`): a member that diverges is frozen at its
+    last good sample while the rest of its batch goes on. With per-member step sizes
     (``solver.step_size``, the default) every member runs through the logging times without
     waiting for the others and a member whose step underflows stops alone; with a shared
     step an underflow ends every member still running (``run_group`` then reruns them one by
@@ -122,71 +137,41 @@ def simulate(cfgs: list[dict], dirs=None, work: str | Path | None = None) -> tup
     """
     problem = build(cfgs)
     L, solver, cfg = problem.learner, problem.solver, cfgs[0]
-    times = list(log_times(cfg["duration"], cfg["logging"]["every"], [cfg["probing"]["until"]]))
     work = Path(work) if work is not None else None
     ck = Checkpoint.load(work, L.state_dim) if work is not None and (work / FILENAME).exists() else None
     prior = Outcome(ck.state, **ck.extra["outcome"]) if ck is not None else None
     recorder = Recorder(ck.rows if ck else None, problem.optimum)
-    samples = SampleLog(work, ck.chunks if ck else ()) if work is not None else None
+    session = RunSession(problem, cfg, recorder, ck, checkpoints=work is not None)
+    sinks = []
     live = None
     if dirs is not None:
-        live = LiveLogs(dirs, cfgs, problem, len(times) + 1, (ck.state.t, _counts(prior.samples, len(recorder))) if ck else None)
-    ck_every, wall_before = cfg["checkpoint"]["every"], ck.wall if ck else 0.0
-    t0 = flushed = time.perf_counter()
-    last = None  # the last point to resume from
-
-    def on_sample(i, t, y, alive):
-        changed = resample_points(L, i + 1)  # first: a sample has the points of the interval it begins (as train's)
-        recorder.add(t, L, y)
-        return changed
-
-    def after_sample(i, out):
-        nonlocal last, next_save, flushed
-        if work is None and live is None:
-            return
-        now = time.perf_counter()
-        last = _snapshot(out, i + 1, recorder, wall_before + now - t0, samples) if work is not None else None
-        due = work is not None and out.state.t >= next_save - 1e-9
-        if live is not None and (due or now - flushed > FLUSH_SECONDS):
-            live.log(recorder.rows, _counts(out.samples, len(recorder)))
-            flushed = now
-        if due:
-            last.save(work)
-            next_save += ck_every
-
+        live = LiveLogs(dirs, cfgs, problem, len(session.times) + 1,
+                        (ck.state.t, _counts(prior.samples, len(recorder))) if ck else None)
+        sinks.append(live)
+    checkpoints = None
+    if work is not None:
+        checkpoints = CheckpointSink(work, SampleLog(work, ck.chunks if ck else ()), _outcome_so_far)
+        sinks.append(checkpoints)
     try:
-        with torch.no_grad():
-            if ck is None:
-                state = solver.init(L, 0.0, problem.y0)
-                recorder.add(0.0, L, state.y)
-                start = 0
-            else:
-                state, start = ck.state, ck.next_index
-                torch.set_rng_state(ck.rng)
-                resample_points(L, start)  # the points the checkpoint's derivative was taken with
-            next_save = state.t + ck_every
-            # checkpoints come at the end of a window of logging times: at most one interval apart
-            window = max(1, int(ck_every / cfg["logging"]["every"])) if work is not None else None
-            out = simulate_batch(L, solver, state, times, on_sample, lead=L.slices["xr"].stop,
-                                 blowup=cfg["solver"]["blowup"], start=start,
-                                 changes_rhs=L.extrapolation is not None and L.extrapolation.resample,
-                                 after_sample=after_sample, prior=prior, window=window,
-                                 lands=landing_times(times, [cfg["probing"]["until"]], ck_every))
+        out = session.run(sinks, prior=prior)
     except (KeyboardInterrupt, Interrupted):
+        last = checkpoints.last if checkpoints is not None else None
         if last is not None:
+            session.flush()
             if live is not None:
                 live.log(recorder.rows, _counts(last.extra["outcome"]["samples"], last.n_rows))
             last.save(work)
         if live is not None:
             live.close()
         raise
+    session.flush()
     fate = [(st, why, 1 + n, td) for st, why, n, td in zip(out.status, out.reason, out.samples, out.t_diverged)]
     if live is not None:
         live.log(recorder.rows, _counts(out.samples, len(recorder)))
     stats = out.state.stats.as_dict() | loop_report(solver, L)
     if out.state.member_nfev is not None:
         stats["member_nfev"] = out.state.member_nfev.tolist()
-    return problem, recorder.arrays(), fate, stats, wall_before + time.perf_counter() - t0, live
+    return problem, recorder.arrays(), fate, stats, session.wall(), live
 
 
 def finish_member(run_dir: Path, swept: dict, cfg: dict, problem, arrays, fate, stats, wall, member: int,

@@ -3,13 +3,14 @@ integrate through the engine while recording, logging and checkpointing, then th
 trajectory, the hyper-parameters and the summary (:func:`train`, :func:`resume`).
 
 The pieces it uses each live in their own module: the folder (:mod:`mwmr_torch.io.rundir`), the
-samples and the summary (:mod:`mwmr_torch.io.recorder`), TensorBoard (:mod:`mwmr_torch.io.tblog`),
-checkpoints (:mod:`mwmr_torch.io.checkpoint`), the integration (:mod:`mwmr_torch.engine.simulation`).
+samples and the summary (:mod:`mwmr_torch.io.recorder`), the run session that integrates and
+hands every sample to its sinks (:mod:`mwmr_torch.engine.session`): TensorBoard
+(:class:`~mwmr_torch.io.tblog.BoardSink`), checkpoints (:class:`~mwmr_torch.io.checkpoint.CheckpointSink`)
+and the progress bar (:class:`Progress`).
 """
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 import numpy as np
@@ -20,31 +21,14 @@ from ..core.atomic import WriteError, atomic_write
 from ..core.config import load
 from ..core.threads import intra_op_threads, run_threads
 from ..engine.problem import Problem, applicable, build, region_value_error_of
-from ..engine.simulation import landing_times, log_times, loop_evaluates, simulate
+from ..engine.session import RunSession, Sink
 from ..io.checkpoint import FILENAME as CHECKPOINT_FILE
-from ..io.checkpoint import Checkpoint, CheckpointError, SampleLog
+from ..io.checkpoint import Checkpoint, CheckpointError, CheckpointSink, SampleLog
 from ..io.checkpoint import read as read_checkpoint
 from ..io.recorder import Recorder, summarize
 from ..io.rundir import new_run_dir, plugin_roots, write_config, write_json
-from ..io.tblog import EVALUATE_METRICS, RunLogger, close_run, final_metrics, histogram_due, histogram_every, log_sample, open_run
-from ..learning.learner import OnlineActorCritic
-from ..solvers.compiled import evaluation_for, loop_report
-
-
-def resample_points(learner: OnlineActorCritic, index: int) -> bool:
-    """Redraw the extrapolation points for the interval ending at logging time ``index``
-    (when ``resample`` is on); True if the right-hand side changed.
-
-    Args:
-        learner: the closed loop.
-        index: logging index.
-    """
-    return learner.extrapolation is not None and learner.extrapolation.at_log_time(index)
-
-
-#: samples kept for one batched evaluation at most, and the longest they wait (TensorBoard
-#: follows a run this far behind)
-FLUSH_SAMPLES, FLUSH_SECONDS = 256, 1.0
+from ..io.tblog import EVALUATE_METRICS, BoardSink, RunLogger, close_run, final_metrics, histogram_every, open_run
+from ..solvers.compiled import loop_report
 
 
 class Interrupted(BaseException):
@@ -150,134 +134,77 @@ def _run(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, prog
         return _steps(problem, cfg, run_dir, ck, progress)
 
 
+class Progress(Sink):
+    """The run's progress bar: simulated seconds, with the evaluations and the largest tracking
+    error of the last sample logged.
+
+    Args:
+        bar: a ``tqdm`` bar over the run's duration.
+    """
+
+    def __init__(self, bar):
+        self.bar = bar
+
+    def sampled(self, session, t: float) -> None:
+        """Move the bar to ``t``.
+
+        Args:
+            session: the run session.
+            t: the sample's time.
+        """
+        self.bar.update(t - self.bar.n)
+
+    def samples(self, session, samples: list[dict]) -> None:
+        """Show the last sample's figures.
+
+        Args:
+            session: the run session.
+            samples: the samples just recorded.
+        """
+        nfev = session.state.stats.nfev
+        self.bar.set_postfix_str(f"nfev={nfev} |e|max={np.abs(samples[-1]['e'][0]).max():.3g}", refresh=False)
+
+
+def _checkpoint_extra(trainer, given):
+    """What a run's checkpoint keeps besides the state: the trainer's state, a given basis."""
+    def extra(session, outcome):
+        out = {"trainer": trainer.state_dict()} if trainer is not None else {}
+        if given is not None:
+            out["given_basis"] = given
+        return out
+    return extra
+
+
 def _steps(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, progress: bool | None) -> Path:
-    """Integrate from log time to log time, logging, checkpointing, and finish the folder."""
-    L, solver, trainer = problem.learner, problem.solver, problem.trainer
-    duration, every = cfg["duration"], cfg["logging"]["every"]
-    times = log_times(duration, every, [cfg["probing"]["until"]])
-    ck_every = cfg["checkpoint"]["every"]
+    """Integrate through a run session with its TensorBoard log, progress bar and checkpoints,
+    then finish the folder (:class:`~mwmr_torch.engine.session.RunSession`)."""
+    L = problem.learner
     tracking = L.task.reference_dim > 0
     given = given_basis(L.basis) if "given" in problem.components.get("basis.kind", {}) else None
 
     # TensorBoard: on resume, drop whatever was logged after the checkpoint
     logger = RunLogger(run_dir, purge_step=int(round(ck.state.t * 1000)) + 1 if ck else None)
     recorder = Recorder(ck.rows if ck else None, problem.optimum)
-    samples = SampleLog(run_dir, ck.chunks if ck else ())  # checkpoints append the rows taken since the last one
-
-    every_hist = histogram_every(len(times) + 1, cfg["logging"]["histograms"])  # the start's sample too
-    region_error = region_value_error_of(problem, 0)
+    session = RunSession(problem, cfg, recorder, ck)
     if ck is None:
         open_run(logger, cfg, L.task.error_dim, tracking, problem.optimum is not None)
-
-    # samples are evaluated in batches of rows (one evaluation per sample was the larger part of a
-    # mild run), where the right-hand side stays the same between them: a batch of one without
-    # redrawn extrapolation points or a hidden-layer trainer; with redrawn points each is evaluated
-    # at once and their conversion and logging are batched the same way
-    changes_rhs = trainer is not None or L.redraws_points
-    batched = problem.y0.shape[0] == 1 and not changes_rhs
-    lead, by_loop = L.slices["xr"].stop, False
-    flushed_at = time.perf_counter()
-
-    def log_recorded(samples):
-        first = len(recorder) - len(samples)
-        for j, sample in enumerate(samples):
-            log_sample(logger, float(sample["t"]), sample, tracking, histograms=histogram_due(first + j, every_hist),
-                       region_error=region_error)
-        if samples:
-            bar.set_postfix_str(f"nfev={state.stats.nfev} |e|max={np.abs(samples[-1]['e'][0]).max():.3g}", refresh=False)
-
-    def flush():
-        nonlocal flushed_at
-        flushed_at = time.perf_counter()
-        log_recorded(recorder.flush(L))
-
-    def record(t, y):
-        """Record the sample at (t, y); returns f(t, y) where its evaluation gave it, else None."""
-        dy = None
-        if batched:
-            recorder.keep(t, y)
-        elif by_loop:  # evaluated by the loop's next call, which starts here (see evaluated)
-            recorder.expect(t, L, y)
-            return None
-        elif trainer is None and y.shape[0] == 1:  # evaluated now (the points change next), recorded with others
-            dy = recorder.add(t, L, y, evaluation_for(solver, L, y), defer=True)
-        else:  # one sample at a time: the basis itself changes
-            log_recorded([recorder.add(t, L, y, evaluation_for(solver, L, y))])
-            return None
-        flush_due()
-        return dy
-
-    def flush_due():
-        if len(recorder.pending) >= FLUSH_SAMPLES or time.perf_counter() - flushed_at > FLUSH_SECONDS:
-            flush()
-
-    def evaluated(t, ev):  # the loop's evaluation at its call's start: the quantities of the sample there
-        if recorder.fill(t, ev):
-            flush_due()
-
-    status, reason, t_diverged, io_error, saved_t = "completed", None, None, None, ck.state.t if ck else 0.0
-
-    def kept_reason(exc):  # a write failed: what summary.json says, with the checkpoint that resumes
-        return f"{exc}; the checkpoint on disk (t = {saved_t:g} s) is kept: resume it"
-    wall0 = time.perf_counter()
-    wall_before = ck.wall if ck else 0.0
-    bar = tqdm(total=duration, initial=ck.state.t if ck else 0.0, unit="s sim",
+    board = BoardSink(logger, tracking, histogram_every(len(session.times) + 1, cfg["logging"]["histograms"]),
+                      region_value_error_of(problem, 0))  # the start's sample counts too
+    # checkpoints append the rows taken since the last one
+    checkpoints = CheckpointSink(run_dir, SampleLog(run_dir, ck.chunks if ck else ()),
+                                 _checkpoint_extra(problem.trainer, given), from_start=True)
+    bar = tqdm(total=cfg["duration"], initial=ck.state.t if ck else 0.0, unit="s sim",
                disable=progress is False if progress is not None else None,
                bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} s simulated [{elapsed}<{remaining}{postfix}]")
-    last_good = ck
+    status, reason, t_diverged, io_error, state = "completed", None, None, None, None
+
+    def kept_reason(exc):  # a write failed: what summary.json says, with the checkpoint that resumes
+        return f"{exc}; the checkpoint on disk (t = {checkpoints.saved_t:g} s) is kept: resume it"
     try:
-        with torch.no_grad():
-            # redrawn points: a compiled whole step evaluates each sample's quantities itself at
-            # the start of its next call (the derivative it steps from), no call of its own
-            by_loop = changes_rhs and trainer is None and loop_evaluates(L, solver, problem.y0, times, lead=lead)
-            if ck is None:
-                state = solver.init(L, 0.0, problem.y0)
-                record(0.0, state.y)
-                start = 0
-            else:
-                state, start = ck.state, ck.next_index
-                torch.set_rng_state(ck.rng)
-                if ck.extra and "device_rng" in ck.extra and state.y.is_cuda:  # the device's generator too
-                    torch.cuda.set_rng_state(ck.extra["device_rng"], state.y.device)
-                if trainer is not None and ck.extra:
-                    trainer.load_state_dict(ck.extra["trainer"])
-                resample_points(L, start)  # the points the checkpoint's derivative was taken with
-            last_good = _snapshot(state, start, recorder, wall_before + time.perf_counter() - wall0, samples, trainer, given)
-            saved_t, next_save = state.t, state.t + ck_every
-
-            def on_sample(i, t, y, alive):
-                # the points first: a sample is taken with the points of the interval it begins,
-                # and its evaluation is then the derivative that interval starts from
-                changed = resample_points(L, i + 1)
-                dy = record(t, y)
-                if trainer is not None:  # the slow time scale: hidden layers on δ²
-                    trainer.observe(L.task.z(L.unpack(y, "x"), L.unpack(y, "xr")))
-                    if trainer.due(t):
-                        loss = trainer.update(t, y)
-                        logger.scalars(int(round(t * 1000)), {"basis/bellman_loss": loss})
-                        changed = True
-                bar.update(t - bar.n)
-                return dy if changed and dy is not None else changed
-
-            def after_sample(i, out):
-                nonlocal last_good, saved_t, next_save
-                st = out.state
-                last_good = _snapshot(st, i + 1, recorder, wall_before + time.perf_counter() - wall0, samples, trainer, given)
-                if st.t >= next_save - 1e-9:
-                    flush()  # a checkpoint holds every sample up to it
-                    logger.flush()  # ... and their events are on disk before it (a kill -9 then loses none)
-                    last_good.save(run_dir)
-                    saved_t = st.t
-                    next_save += ck_every
-
-            outcome = simulate(L, solver, state, times, on_sample, lead=lead, blowup=cfg["solver"]["blowup"],
-                               start=start, changes_rhs=changes_rhs,
-                               after_sample=after_sample,
-                               lands=landing_times(times, [cfg["probing"]["until"]], ck_every),
-                               evaluated=evaluated if by_loop else None)
-            state = outcome.state
-            if outcome.status[0].diverged:
-                status, reason, t_diverged = "diverged", outcome.reason[0], outcome.t_diverged[0]
+        outcome = session.run([board, Progress(bar), checkpoints])  # the board first: its events before a checkpoint
+        state = outcome.state
+        if outcome.status[0].diverged:
+            status, reason, t_diverged = "diverged", outcome.reason[0], outcome.t_diverged[0]
     except (KeyboardInterrupt, Interrupted) as exc:
         status = "interrupted"
         signum = getattr(exc, "signum", 2)
@@ -289,11 +216,12 @@ def _steps(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, pr
     if recorder.pending:  # samples taken before the end, not evaluated yet
         if io_error is None:
             try:
-                flush()
+                session.flush()
             except WriteError as exc:
                 status, reason, io_error = "interrupted", kept_reason(exc), exc
         recorder.flush(L)  # recorded even where they could not be logged
-    wall = wall_before + time.perf_counter() - wall0
+    wall = session.wall()
+    last_good = checkpoints.last
     if last_good is None:  # interrupted before the first sample: nothing worth keeping
         try:
             logger.close()
@@ -310,7 +238,7 @@ def _steps(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, pr
     stats = (last_good.state if status == "interrupted" else state).stats.as_dict()
     summary = summarize(problem, arrays, status, reason, stats, wall)
     summary["t_diverged"] = t_diverged  # t_final is the last logged (good) sample
-    summary.update(loop_report(solver, L), threads=torch.get_num_threads())
+    summary.update(loop_report(problem.solver, L), threads=torch.get_num_threads())
     summary["components"] = problem.components
     try:
         if io_error is None:
@@ -337,13 +265,3 @@ def _steps(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, pr
         raise Interrupted(signum)
     return run_dir
 
-def _snapshot(state, next_index: int, recorder: "Recorder", wall: float, samples: SampleLog, trainer=None,
-              basis=None) -> Checkpoint:
-    s = state.snapshot()
-    extra = {"trainer": trainer.state_dict()} if trainer is not None else {}
-    if basis is not None:
-        extra["given_basis"] = basis
-    if state.y.is_cuda:  # the random state of the device the run lives on, besides the CPU's
-        extra["device_rng"] = torch.cuda.get_rng_state(state.y.device)
-    return Checkpoint(s, next_index, recorder.rows, wall, torch.get_rng_state(), n_rows=len(recorder),
-                      extra=extra or None, log=samples)

@@ -27,6 +27,7 @@ import torch
 
 from .._version import __version__
 from ..core.atomic import atomic_write
+from ..engine.session import Sink
 from ..solvers import SolverState, SolverStats, Status
 from ..solvers.dense import KeptSamples
 
@@ -274,3 +275,63 @@ def _load(source, name: str):
         raise CheckpointError(f"{name} is corrupted or truncated (UnpicklingError)") from None
     except Exception as exc:  # torch raises many kinds for damaged bytes
         raise CheckpointError(f"{name} is corrupted or truncated ({type(exc).__name__})") from None
+
+
+class CheckpointSink(Sink):
+    """A run session's checkpoints (:class:`~mwmr_torch.engine.session.Sink`): a snapshot of the
+    run after every sample it can be resumed from (:attr:`last`), written to ``folder`` where one
+    is due.
+
+    Args:
+        folder: where ``checkpoint.pt`` and ``samples.bin`` go (a run folder, a batch's work folder).
+        log: the folder's :class:`SampleLog` (a resumed run's holds the checkpoint's chunks).
+        extra: ``extra(session, outcome)`` → the plain data a checkpoint keeps besides the state
+            (a trainer's state, a batch's outcome so far; ``outcome`` None at the start), or None.
+        from_start: take a snapshot at the start too (a run folder resumes from t = 0).
+    """
+
+    def __init__(self, folder: Path, log: SampleLog, extra=None, from_start: bool = False):
+        self.folder, self.log, self.extra, self.from_start = Path(folder), log, extra, bool(from_start)
+        #: the last snapshot to resume from (None before one), and the time of the last one on disk
+        self.last: Checkpoint | None = None
+        self.saved_t = 0.0
+
+    def snapshot(self, session, state, next_index: int, outcome) -> Checkpoint:
+        """The run as it stands after ``next_index`` samples.
+
+        Args:
+            session: the run session.
+            state: its solver state.
+            next_index: the index of the next logging time.
+            outcome: the engine's outcome so far (None at the start).
+        """
+        extra = dict(self.extra(session, outcome) or {}) if self.extra is not None else {}
+        if state.y.is_cuda:  # the random state of the device the run lives on, besides the CPU's
+            extra["device_rng"] = torch.cuda.get_rng_state(state.y.device)
+        rec = session.recorder
+        return Checkpoint(state.snapshot(), next_index, rec.rows, session.wall(), torch.get_rng_state(), n_rows=len(rec),
+                          extra=extra or None, log=self.log)
+
+    def started(self, session) -> None:
+        """The resumable start (with ``from_start``).
+
+        Args:
+            session: the run session.
+        """
+        self.saved_t = session.state.t
+        if self.from_start:
+            self.last = self.snapshot(session, session.state, session.start, None)
+
+    def after(self, session, i: int, outcome, due: bool) -> None:
+        """Snapshot after sample ``i``; written where ``due``.
+
+        Args:
+            session: the run session.
+            i: the sample's index.
+            outcome: the run so far.
+            due: a checkpoint is due.
+        """
+        self.last = self.snapshot(session, outcome.state, i + 1, outcome)
+        if due:
+            self.last.save(self.folder)
+            self.saved_t = outcome.state.t

@@ -18,6 +18,7 @@ from torch.utils.tensorboard.summary import hparams as hparams_summary
 
 from ..core.atomic import WriteError
 from ..core.config import dump
+from ..engine.session import Sink
 from .events import EventFile, ScalarEncoder
 
 
@@ -284,6 +285,57 @@ def log_sample(logger: RunLogger, t: float, sample: dict, tracking: bool, histog
         logger.histograms(step, {"critic/weights": sample["Wc"][0], "actor/weights": sample["Wa"][0]})
         if region_error is not None:  # at the histograms' modest rate: a basis evaluation on the whole region
             logger.scalars(step, {"critic/value_error_region": region_error(sample["Wc"][0])})
+
+
+class BoardSink(Sink):
+    """A run session's TensorBoard log (:class:`~mwmr_torch.engine.session.Sink`): every
+    recorded sample of member 0 (:func:`log_sample`, histograms every ``every`` samples), the
+    run's other scalars, the event file flushed before each checkpoint (a ``kill -9`` after a
+    checkpoint loses no event from before it).
+
+    Args:
+        logger: the run's :class:`RunLogger`.
+        tracking: whether the task tracks a reference.
+        every: the histograms' spacing in samples (:func:`histogram_every`).
+        region_error: as :func:`log_sample`'s, or None.
+    """
+
+    def __init__(self, logger: RunLogger, tracking: bool, every: int, region_error=None):
+        self.logger, self.tracking, self.every, self.region_error = logger, tracking, every, region_error
+
+    def samples(self, session, samples: list[dict]) -> None:
+        """Log them.
+
+        Args:
+            session: the run session.
+            samples: the recorder's samples, the last ones it holds.
+        """
+        first = len(session.recorder) - len(samples)
+        for j, sample in enumerate(samples):
+            log_sample(self.logger, float(sample["t"]), sample, self.tracking,
+                       histograms=histogram_due(first + j, self.every), region_error=self.region_error)
+
+    def scalars(self, session, t: float, values: dict) -> None:
+        """Log them at ``t``.
+
+        Args:
+            session: the run session.
+            t: simulated time (s).
+            values: ``{tag: value}``.
+        """
+        self.logger.scalars(int(round(t * 1000)), values)
+
+    def after(self, session, i: int, outcome, due: bool) -> None:
+        """Flush the event file where a checkpoint is due.
+
+        Args:
+            session: the run session.
+            i: the sample's index.
+            outcome: the run so far.
+            due: a checkpoint is due.
+        """
+        if due:
+            self.logger.flush()
 
 
 #: weight histograms per run by default (``logging.histograms``; one per sample was a third of
