@@ -134,3 +134,21 @@ def test_mecanum_closed_form_pseudo_inverse_matches_the_generic_solve():
     generic = ControlAffinePlant.g_pinv(plant, x)
     assert torch.allclose(closed, generic, rtol=1e-12, atol=1e-12)
     assert torch.allclose(closed @ plant.g(x), torch.eye(3, dtype=torch.float64).expand(5, 3, 3), atol=1e-12)
+
+
+@pytest.mark.parametrize("m", [1, 2, 3, 5])
+def test_the_generic_pseudo_inverse_is_the_moore_penrose_one(m):
+    """plants.base.spd_solve (Gauss–Jordan on gᵀg, plain operations that compile inside the
+    loop) against LAPACK's pseudo-inverse, including an ill-conditioned g (cond ~1e4)."""
+    from mwmr_torch.plants.base import spd_solve
+
+    gen = torch.Generator().manual_seed(m)
+    g = torch.randn(7, 2 * m + 1, m, dtype=torch.float64, generator=gen)
+    g[0, :, -1] = g[0, :, 0] + 1e-4 * g[0, :, -1]  # nearly dependent columns
+    gT = g.transpose(-1, -2)
+    got = spd_solve(gT @ g, gT)
+    want = torch.linalg.pinv(g)
+    rel = (got - want).abs().amax((-1, -2)) / want.abs().amax((-1, -2))
+    assert rel[1:].max() < 1e-12 and rel[0] < 1e-6, rel
+    torch.testing.assert_close(spd_solve(torch.eye(m, dtype=torch.float64) * 4, torch.ones(m, 1, dtype=torch.float64)),
+                               torch.full((m, 1), 0.25, dtype=torch.float64), rtol=0, atol=0)

@@ -54,7 +54,7 @@ class ControlAffinePlant(nn.Module, abc.ABC):
         """
         g = self.g(x) if g is None else g
         gT = g.transpose(-1, -2)
-        return torch.linalg.solve(gT @ g, gT)
+        return spd_solve(gT @ g, gT)
 
     def dynamics(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """ẋ of the simulated plant (the nominal model unless overridden).
@@ -64,3 +64,24 @@ class ControlAffinePlant(nn.Module, abc.ABC):
             u: input, ``(B, m)``.
         """
         return self.f(x) + (self.g(x) @ u.unsqueeze(-1)).squeeze(-1)
+
+
+def spd_solve(A: torch.Tensor, B: torch.Tensor) -> torch.Tensor:
+    """A⁻¹B for a symmetric positive-definite A, by Gauss–Jordan elimination without pivoting
+    (stable for such A), unrolled over A's m rows: plain elementwise operations, so that it
+    compiles inside the compiled loop's ``while_loop`` (``torch.linalg.solve`` has no
+    AOTInductor C shim: its fallback there failed the two-link example's compile).
+
+    Args:
+        A: ``(..., m, m)``, symmetric positive definite (gᵀg of a full-column-rank g).
+        B: ``(..., m, k)``.
+    """
+    a, b = list(A.unbind(-2)), list(B.unbind(-2))
+    for i in range(A.shape[-1]):  # over the input dimension m (2 or 3), not over data
+        pivot = a[i][..., i:i + 1]
+        a[i], b[i] = a[i] / pivot, b[i] / pivot
+        for j in range(len(a)):
+            if j != i:
+                factor = a[j][..., i:i + 1]
+                a[j], b[j] = a[j] - factor * a[i], b[j] - factor * b[i]
+    return torch.stack(b, -2)
