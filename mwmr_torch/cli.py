@@ -21,6 +21,7 @@ import signal
 import sys
 
 from .core.config import ConfigError, load
+from .core.errors import UsageError  # noqa: F401 - its home, re-exported
 
 
 class _Parser(argparse.ArgumentParser):
@@ -96,14 +97,6 @@ def _parser() -> argparse.ArgumentParser:
 
 #: exit code of a run stopped because its folder could not be written (sysexits' EX_IOERR)
 EXIT_IO = 74
-
-
-class UsageError(ValueError):
-    """A command-line problem that is neither a config nor a run-folder error.
-
-    Args:
-        message: what is wrong.
-    """
 
 
 def _table(args) -> int:
@@ -283,9 +276,7 @@ def _long_work(command: str, folder: str, run):
         folder: what to name where an exception does not carry its ``folder``.
         run: the work, called with SIGTERM raising :class:`~mwmr_torch.apps.train.Interrupted`.
     """
-    from .apps.jobs import ClusterLost
-    from .apps.train import Interrupted
-    from .core.atomic import WriteError
+    from .core.errors import ClusterLost, Interrupted, WriteError
 
     previous = signal.signal(signal.SIGTERM, _raise_interrupted)
     try:

@@ -12,7 +12,7 @@ from mwmr_torch.apps import train as runner
 from mwmr_torch.bases import ProductBasis, QuadraticMLPBasis, forward_tangents, grid_centres, random_centres, traced
 from mwmr_torch.bases.polynomial import quadratic_form_weights
 from mwmr_torch.controllers import lqr
-from mwmr_torch.core import atomic, config, registry, threads
+from mwmr_torch.core import atomic, config, errors, registry, threads
 from mwmr_torch.engine import components, points, rollout, session, starts
 from mwmr_torch.engine import problem as build
 from mwmr_torch.engine import simulation as engine
@@ -27,7 +27,8 @@ from mwmr_torch.solvers.dense import DenseStep, KeptSamples
 from mwmr_torch.solvers.tableau import Tableau
 
 PUBLIC = sorted(set(mwmr_torch.__all__))
-EXTRA = [build.build, build.vector, build.matrix, config.load, config.resolve, config.apply_overrides,
+EXTRA = [*[getattr(errors, n) for n in errors.__all__],
+         build.build, build.vector, build.matrix, config.load, config.resolve, config.apply_overrides,
          runner.train, runner.resume, rundir.new_run_dir, recorder.summarize, engine.log_times, engine.landing_times,
          DenseStep, DenseStep.__call__, DenseStep.at, DenseStep.rows, KeptSamples, KeptSamples.at, make_solver,
          tblog.RunLogger, checkpoint.Checkpoint, compare.compare, rollout.run_controller, rollout.run_learner,

@@ -62,14 +62,15 @@ def test_package_import_graph_is_acyclic():
 def test_low_layers_import_nothing_above_them():
     graph = import_graph()
     for low in ("mwmr_torch.core.registry", "mwmr_torch.core.config", "mwmr_torch.core.atomic", "mwmr_torch.controllers.lqr"):
-        assert graph[low] <= {"mwmr_torch.core.config"}, (low, graph[low])
+        assert graph[low] <= {"mwmr_torch.core.config", "mwmr_torch.core.errors"}, (low, graph[low])
 
 
 #: the layers, lowest first: a module may import from its own layer and the ones below; the
 #: folders are the layers (a folder's modules sit in its layer)
 LAYERS = [
     # values and plumbing
-    ["_version", "core", "core.config", "core.config_doc", "core.values", "core.registry", "core.atomic", "core.threads"],
+    ["_version", "core", "core.config", "core.config_doc", "core.values", "core.registry", "core.atomic", "core.threads",
+     "core.errors"],
     # the model: plants, bases, tasks, the learner; the steppers
     ["solvers", "solvers.base", "solvers.controller", "solvers.dense", "solvers.dopri5", "solvers.fixed",
      "solvers.per_member", "solvers.tableau",

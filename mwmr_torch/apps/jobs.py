@@ -25,6 +25,7 @@ import time
 from pathlib import Path
 
 from ..core.config import ConfigError, load, parse_yaml
+from ..core.errors import ClusterLost, ResumeError  # noqa: F401 - its home, re-exported
 from ..core.threads import job_threads
 from ..io.rundir import new_run_dir, write_config, write_json
 from .batch import ROWS, run_group
@@ -33,26 +34,6 @@ BACKENDS = ("local", "ray")
 PLAN = "plan.json"
 WORK = ".batches"
 FORMAT = 1
-
-
-class ResumeError(ConfigError):
-    """A folder that ``--resume`` refuses (not one, complete, foreign or damaged); nothing in it
-    is changed.
-
-    Args:
-        message: what is wrong.
-    """
-
-    def __init__(self, message: str):
-        super().__init__("", message)
-
-
-class ClusterLost(RuntimeError):
-    """The Ray cluster went away mid-sweep; the folder is resumable.
-
-    Args:
-        message: what happened.
-    """
 
 
 def make_folder(out_dir, name: str, command: str, source, members: list[dict], groups: list[list[int]],

@@ -17,15 +17,9 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from ..core.errors import RunFolderError  # noqa: F401 - its home, re-exported
+
 AXES = [("x", "m"), ("y", "m"), ("θ", "rad")]
-
-
-class RunFolderError(ValueError):
-    """A run folder that cannot be reported on; the message says why.
-
-    Args:
-        message: what is wrong.
-    """
 
 
 def load_run(run_dir: Path) -> tuple[dict, dict, dict]:

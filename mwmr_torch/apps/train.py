@@ -19,6 +19,7 @@ from tqdm import tqdm
 
 from ..core.atomic import WriteError, atomic_write
 from ..core.config import load
+from ..core.errors import Interrupted  # noqa: F401 - its home, re-exported
 from ..core.threads import intra_op_threads, run_threads
 from ..engine.problem import Problem, applicable, build, region_value_error_of
 from ..engine.session import RunSession, Sink
@@ -30,19 +31,6 @@ from ..io.rundir import new_run_dir, plugin_roots, write_config, write_json
 from ..io.tblog import EVALUATE_METRICS, BoardSink, RunLogger, close_run, final_metrics, histogram_every, open_run
 from ..solvers.compiled import loop_report
 
-
-class Interrupted(BaseException):
-    """Raised (from a signal handler) to stop a run cleanly, as Ctrl-C does: like
-    KeyboardInterrupt not an ``Exception``, so that no ``except Exception`` on the way (a
-    component's contract check, say) mistakes it for that component's failure.
-
-    Args:
-        signum: the signal number.
-    """
-
-    def __init__(self, signum: int):
-        super().__init__(f"signal {signum}")
-        self.signum = signum
 
 def train(cfg: dict, out_dir: str | Path = "runs", progress: bool | None = None, basis=None) -> Path:
     """Run one config and write its run folder.

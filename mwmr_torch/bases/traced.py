@@ -23,16 +23,13 @@ import torch
 from torch import nn
 from torch.func import functional_call
 
+from ..core.errors import BasisTraceError  # noqa: F401 - its home, re-exported
+
 #: example sizes of the symbolic trace: primes that no basis' own tensor sizes are likely to
 #: equal (make_fx assumes sizes equal at the trace are equal always)
 _ROWS, _DIRECTIONS = 1009, 1013
 
 _GRAPHS: "weakref.WeakKeyDictionary[nn.Module, dict]" = weakref.WeakKeyDictionary()
-
-
-class BasisTraceError(RuntimeError):
-    """A basis whose ``forward`` cannot be traced into a compiled loop (data-dependent Python:
-    a branch or a loop on tensor values, ``.item()``, a NumPy call)."""
 
 
 def product_by_reverse_mode(basis, z: torch.Tensor, V: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -1,5 +1,21 @@
 """Plumbing every layer uses: the config schema and loader, numbers and matrices from YAML, the
-component registries' machinery, atomic file writes."""
-from .config import ConfigError, load
+component registries' machinery, atomic file writes, and every error the package raises on
+purpose (:mod:`.errors`)."""
+from .config import load
+from .errors import (
+    BasisTraceError,
+    CheckpointError,
+    ClusterLost,
+    ConfigError,
+    Interrupted,
+    ResumeError,
+    RunFolderError,
+    StateBlowUp,
+    StepSizeUnderflow,
+    UnsafeCheckpoint,
+    UsageError,
+    WriteError,
+)
 
-__all__ = ["ConfigError", "load"]
+__all__ = ["BasisTraceError", "CheckpointError", "ClusterLost", "ConfigError", "Interrupted", "ResumeError",
+           "RunFolderError", "StateBlowUp", "StepSizeUnderflow", "UnsafeCheckpoint", "UsageError", "WriteError", "load"]

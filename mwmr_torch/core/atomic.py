@@ -7,22 +7,7 @@ import os
 from pathlib import Path
 from typing import Callable
 
-
-class WriteError(OSError):
-    """A run-folder file could not be written; the message names it and the cause.
-
-    Args:
-        path: the file.
-        cause: the underlying error.
-    """
-
-    def __init__(self, path: Path, cause: BaseException):
-        root = cause
-        while root is not None and not getattr(root, "strerror", None):
-            root = root.__context__  # torch's zip writer hides the OSError of a full disk
-        detail = root.strerror if root is not None else (str(cause).splitlines() or [type(cause).__name__])[0]
-        super().__init__(f"cannot write {path}: {detail}")
-        self.path, self.cause = Path(path), cause
+from .errors import WriteError  # noqa: F401 - its home, re-exported
 
 
 def atomic_write(path: Path, write: Callable, binary: bool = True) -> None:

@@ -20,6 +20,8 @@ from typing import Any
 
 import yaml
 
+from .errors import ConfigError  # noqa: F401 - its home, re-exported
+
 INF = math.inf
 
 
@@ -150,19 +152,6 @@ COMPONENTS = {p for p, k in KEYS.items() if k.kind == "component"}
 FREE_MAPS = {p for p, k in KEYS.items() if k.kind == "params"}
 #: the framework's per-member keys (the learner's initial state and weights, the discount)
 PER_MEMBER = [p for p, k in KEYS.items() if k.per_member]
-
-
-class ConfigError(ValueError):
-    """An invalid configuration; the message names the offending key.
-
-    Args:
-        key: dotted key path, e.g. ``critic.eta_c`` (empty for the whole file).
-        message: what is wrong.
-    """
-
-    def __init__(self, key: str, message: str):
-        self.key = key
-        super().__init__(f"config key '{key}': {message}" if key else message)
 
 
 def dotted(path) -> str:

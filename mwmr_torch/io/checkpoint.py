@@ -27,6 +27,7 @@ import torch
 
 from .._version import __version__
 from ..core.atomic import atomic_write
+from ..core.errors import CheckpointError, UnsafeCheckpoint  # noqa: F401 - its home, re-exported
 from ..engine.session import Sink
 from ..solvers import SolverState, SolverStats, Status
 from ..solvers.dense import KeptSamples
@@ -35,22 +36,6 @@ FORMAT = 3  # 3: samples in appended chunks (2: every sample inside checkpoint.p
 READS = (2, 3)
 FILENAME = "checkpoint.pt"
 SAMPLES = "samples.bin"
-
-
-class CheckpointError(ValueError):
-    """A checkpoint that cannot be used; the message says why.
-
-    Args:
-        message: what is wrong.
-    """
-
-
-class UnsafeCheckpoint(CheckpointError):
-    """A checkpoint holding objects other than tensors and plain data (refused unread).
-
-    Args:
-        message: what is wrong.
-    """
 
 
 class SampleLog:

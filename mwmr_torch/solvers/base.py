@@ -9,6 +9,8 @@ from typing import Callable
 import torch
 from torch import nn
 
+from ..core.errors import StateBlowUp, StepSizeUnderflow  # noqa: F401 - its home, re-exported
+
 #: A right-hand side ``f(t, y) -> dy/dt`` on batched ``(B, D)`` states; ``t`` is a float, or
 #: a ``(B, 1)`` tensor of member times when a batch is stepped per member.
 RHS = Callable[[float, torch.Tensor], torch.Tensor]
@@ -73,32 +75,6 @@ def verdict(code: int, y: torch.Tensor, lead: int, blowup: float, t: float) -> s
         return f"non-finite state at t = {t:.6g}"
     peak = float(y[:lead].abs().max())
     return f"plant state magnitude {peak:.3g} exceeded solver.blowup = {blowup:g} at t = {t:.6g}"
-
-
-class StepSizeUnderflow(RuntimeError):
-    """The adaptive step size fell below ``min_step`` (the solution is likely blowing up).
-
-    Args:
-        t: time where it happened.
-        dt: the step size that was refused.
-    """
-
-    def __init__(self, t: float, dt: float):
-        super().__init__(f"step size {dt:.3g} fell below the minimum at t = {t:.6g}")
-        self.t, self.dt = t, dt
-
-
-class StateBlowUp(RuntimeError):
-    """A step's monitor found the state unusable (non-finite, or beyond a bound).
-
-    Args:
-        t: time of the step.
-        reason: the monitor's reason.
-    """
-
-    def __init__(self, t: float, reason: str):
-        super().__init__(f"{reason} at t = {t:.6g}")
-        self.t, self.reason = t, reason
 
 
 @dataclass
