@@ -100,17 +100,9 @@ EXIT_IO = 74
 
 
 def _table(args) -> int:
-    from pathlib import Path
+    from .apps.report import table
 
-    from .apps.report import summary_row
-
-    runs = []
-    for p in map(Path, args.run_dirs):
-        holds_runs = p.is_dir() and not (p / "summary.json").exists()
-        runs += sorted(q for q in p.iterdir() if (q / "summary.json").exists()) if holds_runs else [p]
-    rows = [summary_row(run) for run in runs]
-    if not rows:
-        raise UsageError("no run folders found")
+    rows = table(args.run_dirs)
     keys = list(rows[0])
     print("| " + " | ".join(keys) + " |")
     print("|" + "---|" * len(keys))
@@ -120,28 +112,17 @@ def _table(args) -> int:
 
 
 def _diagnose(args) -> int:
-    import numpy as np
+    from .apps.report import diagnose
 
-    from .analysis.diagnostics import excitation, theorem1_gains
-    from .apps.report import load_run
-    from .engine.problem import matrix
-
-    cfg, summary, arrays = load_run(args.run_dir)
-    if "sigma_bar" not in arrays:
-        raise UsageError(f"{args.run_dir}/trajectory.npz has no sigma_bar (written by an older version)")
-    if not args.window > 0:
-        raise UsageError("--window must be positive")
-    c, a = cfg["critic"], cfg["actor"]
-    N = arrays["Wc"].shape[-1]
-    if a["law"] == "modified" and a["eta_a"] > 0:
-        g0 = float(np.linalg.eigvalsh(matrix(c["Gamma0"], N, "critic.Gamma0").numpy()).max())
-        th = theorem1_gains(a["eta_a1"], a["eta_a2"], a["eta_a"], c["beta"], g0)
-        verdict = "met" if th["satisfiable"] else (f"violated (α₂ ≥ {g0:g} vs α₂,max = {th['alpha2_max']:.3g}: "
-                                                   f"factor {th['violation_factor']:.3g})")
+    out = diagnose(args.run_dir, args.window)
+    th = out["theorem1"]
+    if th is not None:
+        verdict = "met" if th["satisfiable"] else (f"violated (α₂ ≥ {th['gamma0_max']:g} vs α₂,max = "
+                                                   f"{th['alpha2_max']:.3g}: factor {th['violation_factor']:.3g})")
         print(f"Theorem 1 gain conditions: {verdict}")
-    print(f"excitation: eigenvalues of ∫σ̄σ̄ᵀdt over {args.window:g}-s windows (N = {N})")
+    print(f"excitation: eigenvalues of ∫σ̄σ̄ᵀdt over {args.window:g}-s windows (N = {out['N']})")
     print(f"{'window (s)':>16} {'λ_min':>11} {'λ_max':>11} {'rank':>5}")
-    for row in excitation(arrays["t"], arrays["sigma_bar"][:, 0], args.window):
+    for row in out["excitation"]:
         print(f"{row['start']:7.1f}–{row['end']:<7.1f} {row['lambda_min']:11.3e} {row['lambda_max']:11.3e} {row['rank']:5d}")
     return 0
 

@@ -187,10 +187,11 @@ def test_unreachable_ray_cluster_is_one_clear_error(tmp_path):
 def test_member_folder_names_are_shell_safe():
     import re
 
-    from mwmr_torch.apps.sweep import _yaml, safe_name
+    from mwmr_torch.apps.sweep import safe_name
+    from mwmr_torch.core.config import override_text
 
     swept = {"critic.eta_c": 5.0, "basis.kind": "polynomial", "plant.x0": [1.0, -1.0], "name": "a b/c"}
-    label = safe_name("-".join(f"{k.split('.')[-1]}{_yaml(v)}" for k, v in swept.items()))
+    label = safe_name("-".join(f"{k.split('.')[-1]}{override_text(v)}" for k, v in swept.items()))
     assert label == "eta_c5.0-kindpolynomial-x0_1.0_-1.0_-namea_b_c"
     assert re.fullmatch(r"[A-Za-z0-9._-]+", label)
     assert safe_name("[]") == "member"

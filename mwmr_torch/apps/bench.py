@@ -67,14 +67,14 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ..core.config import DEFAULTS, ConfigError, load
+from ..core.config import DEFAULTS, ConfigError, load, override_text
 from ..core.values import DTYPE, vector
-from ..engine.problem import build
+from ..engine.problem import batch_key, build
 from ..io.rundir import versions, write_json
 from ..optimal.known import region_points
 from .evaluate import computed_scores, lqr_scores, optimal_scores
 from .jobs import Backend, ClusterLost, budgeted_jobs, check_backend, done, jobs_of, local_jobs, make_folder, record, reopen
-from .sweep import _structure_key, _yaml, read_spec, safe_name
+from .sweep import read_spec, safe_name
 from .train import Interrupted
 
 SUITE_KEYS = {"name", "problems", "bases", "seeds", "set", "budget"}
@@ -104,7 +104,7 @@ def _sets(overrides: dict, defaults=DEFAULTS, prefix: str = "") -> list[str]:
         if isinstance(v, dict) and isinstance(sub, dict) and key != "basis":
             out += _sets(v, sub, key + ".")
         else:
-            out.append(f"{key}={_yaml(v)}")
+            out.append(f"{key}={override_text(v)}")
     return out
 
 
@@ -317,7 +317,7 @@ def bench(path: str | Path, out_dir: str | Path = "runs", log=print, backend: st
     groups: dict = {}
     for i, c in enumerate(valid):
         # one seed a batch: the seed draws what a batch shares (random centres, features, points)
-        groups.setdefault((_structure_key(c["cfg"]), c["seed"]), []).append(i)
+        groups.setdefault((batch_key(c["cfg"]), c["seed"]), []).append(i)
     members = [{"label": safe_name(f"{c['problem']}-{c['basis']}-seed{c['seed']}"), "cfg": c["cfg"], "swept": {},
                 "cell": {k: c[k] for k in ("problem", "basis", "seed", "region")}} for c in valid]
     invalid = [{k: c[k] for k in ("problem", "basis", "seed", "error")} for c in cells if c["error"] is not None]

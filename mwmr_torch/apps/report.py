@@ -201,3 +201,56 @@ def summary_row(run_dir: Path) -> dict:
         "Ŵc drift (last third)": fmt((s.get("weight_drift") or {}).get("critic")),
         "wall s": f"{s['wall_seconds']:.0f}",
     }
+
+
+def table(run_dirs) -> list[dict]:
+    """One :func:`summary_row` per run folder, for ``mwmr-torch table``: each given folder, or
+    each run folder inside a given folder that is not one itself (a sweep's, a ``runs/``).
+
+    Args:
+        run_dirs: run folders or folders holding them.
+
+    Raises:
+        RunFolderError: no run folder was found.
+    """
+    runs = []
+    for p in map(Path, run_dirs):
+        holds_runs = p.is_dir() and not (p / "summary.json").exists()
+        runs += sorted(q for q in p.iterdir() if (q / "summary.json").exists()) if holds_runs else [p]
+    if not runs:
+        raise RunFolderError("no run folders found")
+    return [summary_row(run) for run in runs]
+
+
+def diagnose(run_dir, window: float) -> dict:
+    """What ``mwmr-torch diagnose`` prints: the persistence of excitation of a finished run,
+    eigenvalues of ∫σ̄σ̄ᵀdt over windows of ``window`` seconds
+    (:func:`~mwmr_torch.analysis.diagnostics.excitation`), and where the actor is (34)'s modified
+    law with ηa > 0 Theorem 1's gain conditions
+    (:func:`~mwmr_torch.analysis.diagnostics.theorem1_gains`).
+
+    Args:
+        run_dir: the run folder.
+        window: window length (s), positive.
+
+    Returns:
+        ``{"N": terms, "theorem1": the gain check or None, "excitation": one row per window}``.
+
+    Raises:
+        RunFolderError: the folder has no ``sigma_bar`` (an older version's) or ``window`` is not positive.
+    """
+    from ..analysis.diagnostics import excitation, theorem1_gains
+    from ..core.values import matrix
+
+    cfg, summary, arrays = load_run(run_dir)
+    if "sigma_bar" not in arrays:
+        raise RunFolderError(f"{run_dir}/trajectory.npz has no sigma_bar (written by an older version)")
+    if not window > 0:
+        raise RunFolderError("--window must be positive")
+    c, a = cfg["critic"], cfg["actor"]
+    N = arrays["Wc"].shape[-1]
+    theorem = None
+    if a["law"] == "modified" and a["eta_a"] > 0:
+        g0 = float(np.linalg.eigvalsh(matrix(c["Gamma0"], N, "critic.Gamma0").numpy()).max())
+        theorem = dict(theorem1_gains(a["eta_a1"], a["eta_a2"], a["eta_a"], c["beta"], g0), gamma0_max=g0)
+    return {"N": N, "theorem1": theorem, "excitation": excitation(arrays["t"], arrays["sigma_bar"][:, 0], window)}

@@ -34,7 +34,6 @@ runs only what is unfinished, to the summaries the uninterrupted sweep writes (s
 """
 from __future__ import annotations
 
-import copy
 import csv
 import itertools
 import re
@@ -43,8 +42,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from ..core.config import ConfigError, dump, load, parse_yaml
-from ..engine.problem import IGNORED_FOR_BATCH, build, per_member_keys
+from ..core.config import ConfigError, load, override_text, parse_yaml
+from ..engine.problem import batch_key, build
 from .jobs import Backend, ClusterLost, check_backend, done, jobs_of, make_folder, reopen
 from .train import Interrupted
 
@@ -95,7 +94,7 @@ def load_sweep(path: str | Path) -> tuple[dict, list[tuple[dict, dict]]]:
                 swept = dict(zip(grid, g)) | dict(zip(zipped, z))
                 if seed is not None:
                     swept["seed"] = seed
-                sets = [f"{k}={_yaml(v)}" for k, v in {**fixed, **swept}.items()]
+                sets = [f"{k}={override_text(v)}" for k, v in {**fixed, **swept}.items()]
                 try:
                     cfg = load(base, sets)
                 except ConfigError as exc:
@@ -142,28 +141,12 @@ def safe_name(text: str) -> str:
     return text[:120] or "member"
 
 
-def _yaml(v) -> str:
-    import json
-
-    return json.dumps(v)
-
-
-def _structure_key(cfg: dict) -> str:
-    c = copy.deepcopy(cfg)
-    for path in per_member_keys(cfg) + IGNORED_FOR_BATCH:
-        node = c
-        for p in path[:-1]:
-            node = node[p]
-        node[path[-1]] = None
-    return dump(c)
-
-
 def _groups(members: list[tuple[dict, dict]], batch: bool) -> list[list[int]]:
     """The batches: members that differ only in per-member keys and share a seed (the seed
     draws what a batch shares: random centres and features, extrapolation points)."""
     groups: dict = {}
     for i, (_, cfg) in enumerate(members):
-        groups.setdefault((_structure_key(cfg), cfg["seed"]) if batch else str(i), []).append(i)
+        groups.setdefault((batch_key(cfg), cfg["seed"]) if batch else str(i), []).append(i)
     return list(groups.values())
 
 
@@ -198,7 +181,7 @@ def sweep(path: str | Path, out_dir: str | Path = "runs", batch: bool = True, lo
     problems = [build([members[i][1] for i in idx]) for idx in groups]  # any config error surfaces here
     if any(p.trainer is not None for p in problems):
         raise ConfigError("basis.train.lr", "sweeps keep the hidden layers fixed; train such members with mwmr-torch train")
-    planned = [{"label": safe_name("-".join(f"{k.split('.')[-1]}{_yaml(v)}" for k, v in swept.items())),
+    planned = [{"label": safe_name("-".join(f"{k.split('.')[-1]}{override_text(v)}" for k, v in swept.items())),
                 "swept": swept, "cfg": cfg} for swept, cfg in members]
     with Backend(backend, address) as run:  # Ray reached before the folder is made
         folder, plan = make_folder(out_dir, spec["name"], "sweep", path, planned, groups, spec)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import copy
 import difflib
 import functools
+import json
 import math
 import re
 from dataclasses import dataclass
@@ -389,6 +390,16 @@ _Loader.add_implicit_resolver(
     |\.(?:nan|NaN|NAN))$""", re.X),
     list("-+0123456789."),
 )
+
+
+def override_text(value) -> str:
+    """``value`` as the right-hand side of a ``--set key=value`` override (JSON, which YAML
+    reads back as the same value: lists, numbers, strings, null).
+
+    Args:
+        value: a plain config value.
+    """
+    return json.dumps(value)
 
 
 def parse_yaml(text: str):

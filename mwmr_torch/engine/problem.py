@@ -18,7 +18,7 @@ from torch import nn
 
 from ..bases import Basis
 from ..bases.training import BellmanTrainer
-from ..core.config import DEFAULTS, PER_MEMBER, ConfigError, dotted
+from ..core.config import DEFAULTS, PER_MEMBER, ConfigError, dotted, dump
 from ..core.registry import Component, create
 from ..core.values import DTYPE, check_psd, matrix, vector
 from ..learning.actor import Actor
@@ -34,7 +34,7 @@ from .contracts import as_basis, check_lambda_m, check_plant, check_plant_kind, 
 from .points import build_extrapolation
 from .starts import initial_weights
 
-__all__ = ["Problem", "build", "build_trainer", "per_member_keys", "matrix", "vector"]
+__all__ = ["Problem", "batch_key", "build", "build_trainer", "per_member_keys", "matrix", "vector"]
 
 #: Per-member keys of the framework itself (marked in the schema: the learner's initial state
 #: and weights, Γ₀, the discount); a component adds the arguments its ``per_member`` lists.
@@ -168,6 +168,23 @@ def per_member_keys(cfg: dict, components: dict | None = None) -> list[tuple]:
             elif name in section and name not in framework:
                 keys.append(path + (name,))
     return keys
+
+
+def batch_key(cfg: dict) -> str:
+    """What configs must share to run as one batch: the config with its per-member keys
+    (:func:`per_member_keys`) and the keys a batch ignores blanked, as text (a sweep groups its
+    members by it and their seed).
+
+    Args:
+        cfg: a resolved config.
+    """
+    c = copy.deepcopy(cfg)
+    for path in per_member_keys(cfg) + IGNORED_FOR_BATCH:
+        node = c
+        for p in path[:-1]:
+            node = node[p]
+        node[path[-1]] = None
+    return dump(c)
 
 
 def _per_member_value(cfgs, path):
