@@ -130,7 +130,8 @@ def monomials(dim: int, degrees: Sequence[int], coords: Sequence[int] | None = N
 
 
 def paper51_exponents() -> torch.Tensor:
-    """The 51 exponent rows of Section IV in the order of ../shared/paper/ERRATA.md, ``(51, 12)``."""
+    """The 51 exponent rows of Section IV in the paper's order (docs/REPRODUCTION.md, "The
+    paper's text, corrected"), ``(51, 12)``."""
     def term(*pairs):
         row = [0] * 12
         for j, k in pairs:

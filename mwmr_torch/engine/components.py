@@ -126,7 +126,7 @@ def quadratic(error_dim, k=0.0) -> QuadraticStateCost:
 
 @REFERENCES.register("harmonic")
 def harmonic(dim, amplitude=(0.5, 1.0, 1.0), omega=(2.0, 1.0, 0.5), phase=(0.0, 0.0, 0.0)) -> HarmonicReference:
-    """q_r,i = aᵢ cos(ωᵢt + φᵢ) (9), as in ../shared/paper/ERRATA.md.
+    """q_r,i = aᵢ cos(ωᵢt + φᵢ) (9), as docs/REPRODUCTION.md corrects it.
 
     Args:
         dim: the plant's state size (positions and velocities).
@@ -155,7 +155,7 @@ def _integers(value, lo: int, hi: int, key: str, message: str) -> list[int]:
 
 @BASES.register("paper51")
 def paper51(z_dim) -> PolynomialBasis:
-    """The paper's 51-term basis over z ∈ R¹² (../shared/paper/ERRATA.md).
+    """The paper's 51-term basis over z ∈ R¹² (docs/REPRODUCTION.md gives its order).
 
     Args:
         z_dim: n_z (must be 12).

@@ -6,7 +6,8 @@ from torch import nn
 
 
 class HarmonicReference(nn.Module):
-    """q_r,i(t) = aᵢ cos(ωᵢ t + φᵢ) per axis, as the autonomous oscillator of ../shared/paper/ERRATA.md:
+    """q_r,i(t) = aᵢ cos(ωᵢ t + φᵢ) per axis, as the autonomous oscillator of
+    docs/REPRODUCTION.md ("The paper's text, corrected"):
 
         x_r = (q_r, v_r),   h_r(x_r) = (v_r, −Ω² q_r),   Ω = diag(ω).
 
