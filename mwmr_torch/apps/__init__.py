@@ -1,3 +1,5 @@
 """The commands, one module each: ``train`` (:mod:`.train`), ``sweep``, ``bench``, ``compare``,
-``evaluate``, ``optimum``, ``iterate`` and ``report`` (with :mod:`.batch` and :mod:`.jobs`, which run a sweep's
-and a bench's batches); :mod:`mwmr_torch.cli` parses the command line and calls them."""
+``evaluate``, ``optimum``, ``iterate`` and ``report`` (with ``table`` and ``diagnose``); :mod:`.batch`
+and :mod:`.jobs` run a sweep's and a bench's batches. Each drives runs through the engine's run
+session (:mod:`mwmr_torch.engine.session`); :mod:`mwmr_torch.cli` parses the command line,
+calls them and prints."""
