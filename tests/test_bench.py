@@ -97,15 +97,21 @@ def test_staf_is_scored_along_its_trajectory_and_every_cell_has_an_hparams_row(t
 
 
 @pytest.mark.slow  # Ray's start-up: ~30 s (the sweep's Ray tests already cover the backend by default)
-def test_ray_backend_gives_the_local_cells(tiny, tmp_path):
+def test_ray_backend_gives_the_local_cells(tmp_path):
+    """The one-cell suite on Ray and here (its own local run, not the module's whole suite:
+    the slow session would compute that fixture again only for this cell)."""
     pytest.importorskip("ray")
     suite = SUITE.replace("  cubic: cubic.yaml\n", "").split("  short:")[0] + "seeds: [0]\n" + SUITE.split("seeds: [0]\n")[1]
     (tmp_path / "ray.yaml").write_text(suite)
-    r = cli("bench", str(tmp_path / "ray.yaml"), "--out", str(tmp_path / "out"), "--backend", "ray", "--no-progress")
-    assert r.returncode == 0, r.stderr
-    (bench_dir,) = (tmp_path / "out").iterdir()
-    (row,) = _rows(bench_dir).values()
-    local = _rows(tiny[0])[("vl2010", "poly2")]
+    got = {}
+    for backend in ("ray", "local"):
+        out = tmp_path / f"out-{backend}"
+        r = cli("bench", str(tmp_path / "ray.yaml"), "--out", str(out), "--backend", backend, "--no-progress")
+        assert r.returncode == 0, r.stderr
+        (bench_dir,) = out.iterdir()
+        (got[backend],) = _rows(bench_dir).values()
+    row, local = got["ray"], got["local"]
+    assert (row["problem"], row["basis"]) == ("vl2010", "poly2")
     assert row["cost_ratio"] == pytest.approx(local["cost_ratio"], rel=1e-12) and row["nfev"] == local["nfev"]
 
 
