@@ -60,6 +60,25 @@ def test_small_sweep_batch_matches_one_by_one(tmp_path, samples):
     check_batch_equals_one_by_one(tmp_path, text, 4)
 
 
+def test_a_sweep_over_the_extrapolation_gain_is_one_batch_and_matches_one_by_one(tmp_path):
+    """η_c2 is per member (one value per batch member, an input of the compiled loop): a grid over
+    it and the critic gain runs as one batch and each member equals its run alone."""
+    text = f"""name: eta_c2
+base: {CONFIGS / 'vl2010_nonlinear_extrapolation.yaml'}
+set: {{duration: 1.0}}
+grid:
+  critic.extrapolation.eta_c2: [0.5, 20.0]
+  critic.eta_c: [1.0, 5.0]
+plot: {{x: critic.extrapolation.eta_c2, metric: cost}}
+"""
+    check_batch_equals_one_by_one(tmp_path, text, 4)
+    from mwmr_torch import build, load
+
+    cfgs = [load(CONFIGS / "vl2010_nonlinear_extrapolation.yaml", [f"critic.extrapolation.eta_c2={v}"]) for v in (0.5, 20.0)]
+    L = build(cfgs).learner
+    assert L.extrapolation.eta_c2.tolist() == [0.5, 20.0] and "extrapolation.eta_c2" in L.member_tensors()
+
+
 @pytest.mark.slow
 def test_32_member_paper_sweep_is_one_batch_and_matches(tmp_path):
     """The 32 members as one batch against members run one by one: the 8 of the grid's two

@@ -108,7 +108,7 @@ SCHEMA: dict[str, Any] = {
                                  "sampler": _c("box", "box", "grid", "reference", "orbit", "state"), "box": Key(1.0),
                                  # state: half-widths box·(‖e‖² + dbar)/(1 + v2‖e‖²) (the StaF
                                  # code's rule) when dbar is set, else box
-                                 "spread": {"dbar": _pos(None), "v2": _nonneg(1.0)}, "eta_c2": _nonneg(1.0),
+                                 "spread": {"dbar": _pos(None), "v2": _nonneg(1.0)}, "eta_c2": _nonneg(1.0, per_member=True),
                                  "resample": Key(False, "bool"),
                                  # β₂: the points' own forgetting of Γ ((29)'s βΓ is scaled by ηc:
                                  # with ηc = 0 nothing else forgets)

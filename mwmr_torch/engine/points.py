@@ -13,12 +13,13 @@ from ..learning.extrapolation import Extrapolation
 from ..solvers import RK4
 
 
-def build_extrapolation(cfg: dict, task) -> Extrapolation | None:
+def build_extrapolation(cfg: dict, task, eta_c2=None) -> Extrapolation | None:
     """The Bellman-error extrapolation points of a config (None when ``points`` is 0).
 
     Args:
         cfg: validated config.
         task: the built task (for n_z and the error dimension).
+        eta_c2: the gain η_c2 of each batch member, ``(B,)`` (None: the config's).
     """
     ex = cfg["critic"]["extrapolation"]
     if not ex["points"]:
@@ -40,7 +41,8 @@ def build_extrapolation(cfg: dict, task) -> Extrapolation | None:
     spread = ex["spread"]
     if spread["dbar"] is not None and ex["sampler"] != "state":
         raise ConfigError("critic.extrapolation.spread.dbar", "scales the points of the state sampler only")
-    return Extrapolation(ex["points"], dim, widths, ex["sampler"], ex["eta_c2"], ex["resample"], cfg["seed"], orbit,
+    eta_c2 = ex["eta_c2"] if eta_c2 is None else eta_c2
+    return Extrapolation(ex["points"], dim, widths, ex["sampler"], eta_c2, ex["resample"], cfg["seed"], orbit,
                          ex["forgetting"], None if spread["dbar"] is None else (spread["dbar"], spread["v2"]))
 
 

@@ -322,7 +322,8 @@ def build(cfgs: dict | list[dict], basis: Basis | nn.Module | None = None) -> Pr
 
     if cfg["critic"]["extrapolation"]["forgetting"] and not critic_law.uses_gamma:
         raise ConfigError("critic.extrapolation.forgetting", "forgets Γ, and this critic law has none")
-    learner = OnlineActorCritic(plant, task, critic, actor, cost, probing, build_extrapolation(cfg, task))
+    points = build_extrapolation(cfg, task, _per_member_value(cfgs, ("critic", "extrapolation", "eta_c2")))
+    learner = OnlineActorCritic(plant, task, critic, actor, cost, probing, points)
     optimum, optimum_note = known_optimum(task, cost)
     s = cfg["solver"]
     if s["method"] != "dopri5" and s["dt"] is None:

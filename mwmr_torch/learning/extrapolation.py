@@ -49,7 +49,7 @@ class Extrapolation(nn.Module):
         dim: coordinates sampled (n_z for ``box``, the error dimension for ``reference``).
         half_widths: ``(dim,)`` box half-widths b.
         sampler: ``"box"``, ``"reference"`` or ``"orbit"``.
-        eta_c2: the extrapolation gain η_c2 ≥ 0.
+        eta_c2: the extrapolation gain η_c2 ≥ 0: a float, or ``(B,)`` (one per batch member).
         resample: redraw the points at every logging time.
         seed: seed of the draws.
         orbit: for ``"orbit"``, the reference states to draw x_r from, ``(M, n_r)`` (the
@@ -72,7 +72,7 @@ class Extrapolation(nn.Module):
         self.resample, self.seed = bool(resample), int(seed)
         # the gains are buffers, not attributes: inputs of a compiled loop, so that a new value
         # compiles nothing
-        self.register_buffer("eta_c2", torch.tensor(float(eta_c2), dtype=torch.float64))
+        self.register_buffer("eta_c2", torch.as_tensor(eta_c2, dtype=torch.float64).clone())
         self.register_buffer("forgetting", torch.tensor(float(forgetting), dtype=torch.float64))
         self.spread = None if spread is None else (float(spread[0]), float(spread[1]))
         self.register_buffer("half_widths", torch.as_tensor(half_widths, dtype=torch.float64).reshape(dim))
@@ -90,6 +90,9 @@ class Extrapolation(nn.Module):
     #: its structure (:func:`~mwmr_torch.solvers.compiled.dynamic_sizes`), so that a new number of
     #: points compiles nothing
     dynamic_sizes = {"unit": {0: "points"}, "rows": {0: "points"}, "orbit_states": {0: "points"}}
+
+    #: buffers that may hold one value per batch member (a sweep over η_c2 is one batch)
+    per_member = ("eta_c2",)
 
     @property
     def K(self) -> int:

@@ -57,7 +57,7 @@ class CriticLaw(nn.Module, abc.ABC):
         keep = torch.linalg.matrix_norm(Gamma, ord=2) <= self.gamma_bar
         return dGamma * keep.to(dGamma.dtype).reshape(-1, 1, 1)
 
-    def row_weights(self, m2: torch.Tensor, eta_c2: float):
+    def row_weights(self, m2: torch.Tensor, eta_c2: torch.Tensor):
         """The trajectory's and the K points' rates at once, as weighted sums over the 1 + K
         rows r of ΓS: Ŵ̇c = −Σ_r d_r δ_r Γσ_r and Γ̇ = −Σ_r c_r Γσ_r(Γσ_r)ᵀ + aΓ, the points'
         gain η_c2 applied as the learner applies it — one product over all rows instead of the
@@ -68,7 +68,7 @@ class CriticLaw(nn.Module, abc.ABC):
 
         Args:
             m2: the normalizer at every row ``(B, 1 + K)``, the trajectory's first.
-            eta_c2: the points' gain η_c2.
+            eta_c2: the points' gain η_c2, ``(1, 1)`` or ``(B, 1)``.
         """
         return None
 

@@ -215,7 +215,7 @@ class OnlineActorCritic(nn.Module):
         dWa = self.actor.law(Wa, Wc, tr.D1Wa, tr.sigma, tr.m2)                          # (34)
         delta_points, weights = None, None
         if self.extrapolation is not None:
-            eta2, pt = self.extrapolation.eta_c2, tr.points
+            eta2, pt = self.extrapolation.eta_c2.reshape(-1, 1), tr.points  # () or (B,): a column
             delta_points = pt.delta
             dWa = dWa + eta2 * self.actor.law.extrapolated(Wa, Wc, pt.D1Wa, pt.sigma, pt.m2)
             weights = law.row_weights(tr.rows[1], eta2) if tr.rows is not None else None
@@ -232,9 +232,10 @@ class OnlineActorCritic(nn.Module):
                 dWc_x, dGamma_x = law.extrapolated(pt.sigma, pt.delta, Gamma, pt.Gamma_sigma, pt.m2)
                 dWc = dWc + eta2 * dWc_x
                 if dGamma is not None:
-                    dGamma = dGamma + (eta2 * dGamma_x if law.gamma_points_scaled else dGamma_x)
+                    dGamma = dGamma + (eta2.unsqueeze(-1) * dGamma_x if law.gamma_points_scaled else dGamma_x)
         if dGamma is not None and self.extrapolation is not None:  # β₂ an input: added when 0 too
-            dGamma = dGamma + (self.extrapolation.eta_c2 * self.extrapolation.forgetting) * Gamma  # β₂: Γ̇ += η_c2β₂Γ
+            beta2 = (self.extrapolation.eta_c2 * self.extrapolation.forgetting).reshape(-1, 1, 1)
+            dGamma = dGamma + beta2 * Gamma  # β₂: Γ̇ += η_c2β₂Γ
         if dGamma is not None:
             dGamma = self.critic.law.bound(Gamma, dGamma)
         u = tr.u_hat + self.probing(t)
