@@ -91,7 +91,12 @@ def structure_parts(f: nn.Module, loop: SteppingLoop, y: torch.Tensor, members: 
             add(f"source {p.name}", p.read_bytes())
     for cls in sorted({type(m) for m in f.modules()}, key=lambda c: (c.__module__, c.__qualname__)):
         if source_of(cls) is None:  # a class without a file (a plugin loaded from a path): its source
-            add(f"source of {cls.__qualname__}", inspect.getsource(cls))
+            try:
+                source = inspect.getsource(cls)
+            except (OSError, TypeError):  # defined by exec or at a prompt: nothing to key it by
+                raise ValueError(f"the source of {cls.__qualname__} cannot be read (a class defined at a prompt or "
+                                 "by exec); define it in a file to compile it") from None
+            add(f"source of {cls.__qualname__}", source)
     return parts
 
 
