@@ -4,7 +4,6 @@ in forked child processes stopped after ``solver.compile_budget`` seconds
 """
 from __future__ import annotations
 
-import hashlib
 import logging
 import math
 import os
@@ -16,7 +15,7 @@ import torch
 from torch import nn
 
 from ..base import COMPILE_BUDGET, RHS
-from .cache import TIMEOUT_NOTE, cache_dir, note_failure, standing_failure, structure_parts, what_is_new, write_manifest
+from .cache import TIMEOUT_NOTE, cache_dir, key_of, note_failure, standing_failure, structure_parts, what_is_new, write_manifest
 from .program import EvaluationProgram, SteppingLoop, evaluation_fields, example_args, rhs_tensors, rows_dynamic, tensors_dynamic
 from .runtime import CompiledLoop, Package
 
@@ -64,8 +63,7 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
             ("evaluating-" if loop.evaluates else "")
         prefix = f"{loop.tableau.name}-{kind}"
         parts = structure_parts(f, loop, y, members)
-        key = hashlib.sha256(repr(sorted(parts.items())).encode()).hexdigest()[:24]  # structure_key's
-        path = cache_dir() / f"{prefix}{key}.pt2"
+        path = cache_dir() / f"{prefix}{key_of(parts)}.pt2"
     except Exception as exc:  # noqa: BLE001 - a plugin whose source cannot be read: no cache, no compile
         LAST_REASON[0] = f"cannot key the compiled loop ({type(exc).__name__}: {exc})"
         if build and not quiet:

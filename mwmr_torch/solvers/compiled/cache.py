@@ -109,7 +109,16 @@ def structure_key(f: nn.Module, loop: SteppingLoop, y: torch.Tensor, members: tu
         y: the state ``(B, D)``.
         members: as :func:`structure_parts`.
     """
-    return hashlib.sha256(repr(sorted(structure_parts(f, loop, y, members).items())).encode()).hexdigest()[:24]
+    return key_of(structure_parts(f, loop, y, members))
+
+
+def key_of(parts: dict) -> str:
+    """The cache name of a structure from its :func:`structure_parts` (a hash of them).
+
+    Args:
+        parts: ``{what: hash}``.
+    """
+    return hashlib.sha256(repr(sorted(parts.items())).encode()).hexdigest()[:24]
 
 
 def what_is_new(parts: dict, folder: Path, prefix: str) -> str | None:
