@@ -6,16 +6,19 @@ from __future__ import annotations
 import numpy as np
 
 
-def care(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """Stabilizing solution P of AᵀP + PA − PBR⁻¹BᵀP + Q = 0 (Hamiltonian eigenvectors).
+def care(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, discount: float = 0.0) -> np.ndarray:
+    """Stabilizing solution P of AᵀP + PA − PBR⁻¹BᵀP + Q = 0 (Hamiltonian eigenvectors); with a
+    discount γ, of the discounted problem ∫e^{−γt}(xᵀQx + uᵀRu)dt: the CARE of (A − γI/2, B).
 
     Args:
         A: ``(n, n)``.
         B: ``(n, m)``.
         Q: ``(n, n)`` symmetric positive semi-definite.
         R: ``(m, m)`` symmetric positive definite.
+        discount: γ ≥ 0.
     """
     n = A.shape[0]
+    A = A - discount / 2 * np.eye(n) if discount else A
     H = np.block([[A, -B @ np.linalg.solve(R, B.T)], [-Q, -A.T]])
     w, V = np.linalg.eig(H)
     stable = V[:, w.real < 0]

@@ -5,7 +5,6 @@ squares on any basis, at points drawn in the extrapolation box.
 """
 from __future__ import annotations
 
-import numpy as np
 import torch
 
 from ..bases import Basis
@@ -191,6 +190,6 @@ def lqr_value(task, cost: Cost, cfg: dict, key: str):
         A, B = (M.numpy() for M in linearization(task))
     gamma = float(cfg["cost"]["discount"])
     try:
-        return care(A - gamma / 2 * np.eye(len(A)), B, cost.Q.cpu().numpy(), cost.R.cpu().numpy())
+        return care(A, B, cost.Q.cpu().numpy(), cost.R.cpu().numpy(), gamma)
     except ValueError as exc:
         raise ConfigError(key, f"lqr: {exc}") from None

@@ -113,7 +113,7 @@ def stabilizing_gain(task, cost) -> tuple[torch.Tensor, str, float]:
     gamma = float(cost.discount.reshape(-1)[0])
     Q, R = cost.Q.detach().to(DTYPE), cost.R.detach().to(DTYPE)
     try:
-        P = care(A.numpy() - gamma / 2 * np.eye(ne), B.numpy(), Q.numpy(), R.numpy())
+        P = care(A.numpy(), B.numpy(), Q.numpy(), R.numpy(), gamma)
     except (ValueError, np.linalg.LinAlgError) as exc:
         K, how = torch.zeros(m, ne, dtype=DTYPE), f"none (the linearization's CARE failed: {exc})"
     else:
