@@ -40,7 +40,7 @@ from run import machine, op_count  # noqa: E402
 
 from mwmr_torch.apps.sweep import sweep  # noqa: E402
 from mwmr_torch.apps.train import train  # noqa: E402
-from mwmr_torch.core.config import load  # noqa: E402
+from mwmr_torch.core.config import load, parameter  # noqa: E402
 from mwmr_torch.engine.problem import build  # noqa: E402
 from mwmr_torch.engine.simulation import (
     log_times,  # noqa: E402
@@ -52,7 +52,8 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def sample_times(cfg: dict) -> np.ndarray:
     """The train path's logging times, t = 0 included."""
-    return np.array([0.0] + list(log_times(cfg["duration"], cfg["logging"]["every"], [cfg["probing"]["until"]])))
+    until = parameter(cfg, "probing", "until", math.inf)
+    return np.array([0.0] + list(log_times(cfg["duration"], cfg["logging"]["every"], [until])))
 
 
 def reference(cfg: dict, rtol: float) -> tuple[np.ndarray, dict]:
@@ -139,9 +140,9 @@ def run_torchdiffeq(cfg: dict) -> dict | None:
 
 def batch_members(cfg: dict, n: int) -> list[tuple[float, float]]:
     """n (slip, η_c) pairs: slips over [−0.2, 0.2] × critic gains around the config's."""
-    gains = [cfg["critic"]["eta_c"] * f for f in (0.5, 1.0, 1.5, 2.0)][: max(1, min(4, n))]
+    gains = [parameter(cfg, "critic", "eta_c", 1.0) * f for f in (0.5, 1.0, 1.5, 2.0)][: max(1, min(4, n))]
     n_slip = math.ceil(n / len(gains))
-    slips = np.linspace(-0.2, 0.2, n_slip) if n_slip > 1 else np.array([cfg["plant"]["slip"]])
+    slips = np.linspace(-0.2, 0.2, n_slip) if n_slip > 1 else np.array([parameter(cfg, "plant", "slip", 0.0)])
     return [(round(float(s), 6), g) for s in slips for g in gains][:n]
 
 

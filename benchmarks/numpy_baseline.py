@@ -15,6 +15,8 @@ import math
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from mwmr_torch.engine.problem import effective  # noqa: E402
+
 TABLE_I = {"m": 10.0, "l": 0.5, "r": 0.05, "I_theta": 5.0, "I_phi": 0.1, "mu": 1.0}
 
 
@@ -59,15 +61,16 @@ class PaperProblem:
     """
 
     def __init__(self, cfg: dict):
+        cfg = effective(cfg)  # every component parameter the run uses, defaults included
         if cfg["plant"]["kind"] != "mecanum3" or cfg["task"]["kind"] != "tracking":
             raise ValueError("the NumPy baseline implements the Mecanum tracking task only")
         if cfg["critic"]["law"] != "normalized_ls" or cfg["actor"]["law"] != "modified":
             raise ValueError("the NumPy baseline implements laws (29) and (34) only")
-        if cfg["probing"]["kind"] not in ("paper", "none") or cfg["probing"]["channels"] != "same":
+        if cfg["probing"]["kind"] not in ("paper", "none") or cfg["probing"].get("channels", "same") != "same":
             raise ValueError("the NumPy baseline implements the paper's probing (channels: same) only")
         if cfg["cost"]["lambda_m"]["kind"] != "none":
             raise ValueError("the NumPy baseline implements lambda_m: none only")
-        self.friction_body, self.input_body = body_matrices(cfg["plant"]["params"])
+        self.friction_body, self.input_body = body_matrices(cfg["plant"])
         self.slip = float(cfg["plant"]["slip"])
         ref = cfg["task"]["reference"]
         self.omega2 = np.asarray(ref["omega"], float) ** 2
@@ -93,7 +96,7 @@ class PaperProblem:
         self.eta_a1, self.eta_a2, self.eta_a = a["eta_a1"], a["eta_a2"], a["eta_a"]
         pr = cfg["probing"]
         self.probe_scale = 0.0 if pr["kind"] == "none" else pr["scale"]
-        self.until = pr["until"]
+        self.until = pr.get("until", math.inf)
         self.n_fev = 0
         # initial state
         x0 = cfg["plant"]["x0"]

@@ -19,6 +19,8 @@ import sys
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from mwmr_torch.engine.problem import effective  # noqa: E402
+
 
 class RegulationProblem:
     """The right-hand side of the learning loop of a regulation config.
@@ -28,6 +30,7 @@ class RegulationProblem:
     """
 
     def __init__(self, cfg: dict):
+        cfg = effective(cfg)  # every component parameter the run uses, defaults included
         p, c, a, pr = cfg["plant"], cfg["critic"], cfg["actor"], cfg["probing"]
         if cfg["task"]["kind"] != "regulation" or p["kind"] not in ("vl2010", "linear"):
             raise ValueError("this baseline implements regulation of the vl2010 and linear plants only")
@@ -52,7 +55,7 @@ class RegulationProblem:
         self.eta_c, self.beta, self.nu = c["eta_c"], c["beta"], c["nu"]
         self.eta_a1, self.eta_a2, self.eta_a = a["eta_a1"], a["eta_a2"], a["eta_a"]
         self.probe = pr["kind"]
-        self.scale, self.until = pr["scale"], pr["until"]
+        self.scale, self.until = pr.get("scale", 0.0), pr.get("until", math.inf)
         if self.probe == "sines":
             self.amp, self.freq = np.asarray(pr["amplitudes"], float), np.asarray(pr["frequencies"], float)
             self.phase = np.zeros_like(self.freq) if pr["phases"] is None else np.asarray(pr["phases"], float)

@@ -24,6 +24,8 @@ import numpy as np
 from numpy_baseline import body_matrices, unpack
 from scipy.integrate import solve_ivp
 
+from mwmr_torch.engine.problem import effective  # noqa: E402
+
 
 class ResearchProblem:
     """The learning loop of a research config, vectorized over the trajectory's point and the
@@ -34,6 +36,7 @@ class ResearchProblem:
     """
 
     def __init__(self, cfg: dict):
+        cfg = effective(cfg)  # every component parameter the run uses, defaults included
         if cfg["plant"]["kind"] != "mecanum3" or cfg["task"]["kind"] != "tracking":
             raise ValueError("the research baseline implements the Mecanum tracking task only")
         if cfg["critic"]["law"] != "normalized_ls" or cfg["actor"]["law"] != "modified":
@@ -41,7 +44,7 @@ class ResearchProblem:
         if cfg["probing"]["kind"] != "none" or cfg["cost"]["lambda_m"]["kind"] != "none":
             raise ValueError("the research baseline implements no probing and lambda_m: none only")
         data = np.load(cfg["_data"])
-        self.friction_body, self.input_body = body_matrices(cfg["plant"]["params"])
+        self.friction_body, self.input_body = body_matrices(cfg["plant"])
         self.slip = float(cfg["plant"]["slip"])
         ref = cfg["task"]["reference"]
         self.omega2 = np.asarray(ref["omega"], float) ** 2

@@ -22,7 +22,7 @@ basis:
   size: 6
   widths: [16]
   activation: tanh
-  params: {linear: true}
+  linear: true
 critic:
   law: normalized_ls
   W0: &pd {P: [[10, 0, 0, 1, 0, 0], [0, 10, 0, 0, 1, 0], [0, 0, 10, 0, 0, 1],

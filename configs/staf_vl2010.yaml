@@ -14,7 +14,7 @@ cost: {Q: 1.0, R: 1.0, discount: 0.0, lambda_m: {kind: none}}
 basis: {kind: staf, offsets: [[0.0, 0.7], [0.6062, -0.35], [-0.6062, -0.35]], dbar: 1.0e-5, v2: 1.0}
 critic:
   law: staf
-  params: {normalizer: plain}     # ρ = 1 + νωᵀω
+  normalizer: plain     # ρ = 1 + νωᵀω
   W0: 0.4
   Gamma0: 250.0
   eta_c: 0.001                    # ηc1

@@ -11,7 +11,8 @@ cost: {Q: 1.0, R: 1.0, discount: 0.0, lambda_m: {kind: none}}
 basis: {kind: polynomial, degrees: [2]}
 critic:
   law: staf
-  params: {normalizer: gamma, gamma_points: false}
+  normalizer: gamma
+  gamma_points: false
   W0: 0.2
   Gamma0: 100.0
   eta_c: 1.0
@@ -19,7 +20,7 @@ critic:
   nu: 0.005
   gamma_bar: 1.0e5
   extrapolation: {points: 25, sampler: grid, box: 2.0, eta_c2: 2.0}
-actor: {law: staf, params: {trajectory_sign: -1}, W0: 0.2, eta_a1: 10.0, eta_a2: 0.1, eta_a: 1.0}
+actor: {law: staf, trajectory_sign: -1, W0: 0.2, eta_a1: 10.0, eta_a2: 0.1, eta_a: 1.0}
 probing: {kind: none}
 solver: {method: dopri5, rtol: 1.0e-8, atol: 1.0e-10}
 logging: {every: 0.01}

@@ -6,7 +6,7 @@ from conftest import CONFIGS
 from mwmr_torch.core.config import ConfigError, load
 from mwmr_torch.engine.problem import build
 
-MLP = ["basis.kind=mlp", "basis.size=6", "basis.widths=[8]", "basis.train.lr=0.01", "basis.train.every=0.5"]
+MLP = ["basis.kind=mlp", "basis.degrees=null", "basis.size=6", "basis.widths=[8]", "basis.train.lr=0.01", "basis.train.every=0.5"]
 
 
 def problem(*extra):
@@ -115,7 +115,7 @@ def test_a_trained_runs_final_hidden_layers_are_what_a_frozen_policy_uses(tmp_pa
 
     cfg = load(CONFIGS / "vl2010_nonlinear_extrapolation.yaml", [*MLP, "duration=1.0"])
     run = train(cfg, tmp_path, progress=False)
-    fixed = build(load(CONFIGS / "vl2010_nonlinear_extrapolation.yaml", [*MLP[:3]])).learner.basis
+    fixed = build(load(CONFIGS / "vl2010_nonlinear_extrapolation.yaml", [*MLP[:4]])).learner.basis
     got = trained_basis(run, fixed)
     saved = torch.load(run / "checkpoint.pt", weights_only=True)["extra"]["trainer"]["basis"]
     assert got is not fixed and all(torch.equal(got.state_dict()[k], v) for k, v in saved.items())

@@ -96,7 +96,7 @@ BAD = [
     (["--set", "critic.W0=[1, 2]"], "critic.W0", "3 numbers"),
     (["--set", "solver.method=rk5"], "solver.method", "one of"),
     (["--set", "plant.slip=0.1"], "plant.slip", "does not apply to vl2010"),
-    (["--set", "basis.kind=paper51"], "basis.kind", "R¹²"),
+    (["--set", "basis.kind=paper51", "--set", "basis.degrees=null"], "basis.kind", "R¹²"),
     (["--set", "critic.beta=1.5"], "critic.beta", "[0, 1)"),
     (["--set", "nonsense"], "", "key.path=value"),
     (["--set", "plant.params={m: 3}"], "plant.params.m", "vl2010 takes no such argument"),
@@ -165,6 +165,7 @@ def test_mlp_basis_runs_from_a_config(tmp_path):
     assert r.returncode == 0, r.stderr
     s = json.loads((only_run(tmp_path) / "summary.json").read_text())
     assert len(s["critic_weights"]) == 12 and "basis_exponents" not in s
-    r = cli("train", str(CONFIGS / "vl2010_nonlinear.yaml"), "--set", "basis.kind=mlp", "--set", "basis.widths=[0]",
+    r = cli("train", str(CONFIGS / "vl2010_nonlinear.yaml"), "--set", "basis.kind=mlp", "--set", "basis.degrees=null",
+            "--set", "basis.widths=[0]",
             "--out", str(tmp_path / "x"))
     assert r.returncode == 2 and "basis.widths" in r.stderr

@@ -11,12 +11,12 @@ PROBLEMS = {
     "mecanum3 paper51": ("paper_rho_pos.yaml", []),
     "vl2010 polynomial": ("vl2010_nonlinear.yaml", []),
     "linear polynomial": ("vl2010_linear_f16.yaml", []),
-    "vl2010 mlp": ("vl2010_nonlinear.yaml", ["basis.kind=mlp", "basis.size=6", "basis.widths=[8]"]),
+    "vl2010 mlp": ("vl2010_nonlinear.yaml", ["basis.kind=mlp", "basis.degrees=null", "basis.size=6", "basis.widths=[8]"]),
     "mecanum3 extrapolated": ("repro_rho_pos.yaml", ["critic.extrapolation.points=3"]),
 }
-# the gradient law takes no β, ν and VL2010's actor no ηa2: those keys go back to their defaults
-LAWS = {"(29)+(34)": [], "gradient+vl2010": ["critic.law=gradient", "critic.beta=0.001", "critic.nu=1.0",
-                                              "actor.law=vl2010", "actor.eta_a2=0.0"]}
+# the gradient law takes no β, ν and VL2010's actor no ηa2: those keys are nulled (the other law's parameters)
+LAWS = {"(29)+(34)": [], "gradient+vl2010": ["critic.law=gradient", "critic.beta=null", "critic.nu=null",
+                                              "actor.law=vl2010", "actor.eta_a2=null"]}
 
 
 def rhs(config, sets, dtype):

@@ -69,7 +69,7 @@ def test_low_layers_import_nothing_above_them():
 #: folders are the layers (a folder's modules sit in its layer)
 LAYERS = [
     # values and plumbing
-    ["_version", "core", "core.config", "core.config_doc", "core.values", "core.registry", "core.atomic", "core.threads",
+    ["_version", "core", "core.config", "core.values", "core.registry", "core.atomic", "core.threads",
      "core.errors"],
     # the model: plants, bases, tasks, the learner; the steppers
     ["solvers", "solvers.base", "solvers.controller", "solvers.dense", "solvers.dopri5", "solvers.fixed",
@@ -86,7 +86,7 @@ LAYERS = [
      "controllers.robust_nn_pd", "optimal", "optimal.known", "optimal.direct"],
     # the engine: components, problems and their starts, the simulation loop, rollouts
     ["engine", "engine.components", "engine.contracts", "engine.problem", "engine.starts", "engine.points", "engine.session",
-     "engine.simulation", "engine.rollout"],
+     "engine.simulation", "engine.rollout", "engine.config_doc"],
     # records and analysis of runs
     ["io", "io.checkpoint", "io.events", "io.tblog", "io.rundir", "io.recorder", "analysis",
      "analysis.metrics", "analysis.diagnostics", "analysis.policy_iteration"],

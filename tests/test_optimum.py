@@ -10,9 +10,8 @@ import torch
 from conftest import CONFIGS, cli
 
 from mwmr_torch import build, load
-from mwmr_torch.bases.polynomial import quadratic_form_weights
+from mwmr_torch.bases.polynomial import polynomial, quadratic_form_weights
 from mwmr_torch.core.config import ConfigError
-from mwmr_torch.engine.components import polynomial
 from mwmr_torch.engine.points import reference_orbit
 
 E6 = [0, 1, 2, 3, 4, 5]
@@ -214,7 +213,8 @@ def test_the_points_own_forgetting_adds_eta_c2_beta2_gamma_to_the_gamma_rate():
 
 @pytest.mark.parametrize("sets, key", [
     (["critic.extrapolation.points=5", "critic.extrapolation.forgetting=1.0"], "critic.extrapolation.forgetting"),
-    (["critic.extrapolation.points=5", "critic.extrapolation.forgetting=0.1", "critic.law=gradient"],
+    (["critic.extrapolation.points=5", "critic.extrapolation.forgetting=0.1", "critic.law=gradient", "critic.beta=null",
+      "critic.nu=null"],
      "critic.extrapolation.forgetting"),
 ])
 def test_bad_forgetting_is_refused(sets, key):

@@ -55,6 +55,7 @@ def same_apart_from_wall(a, b):
                                     # state outside the ODE: trained hidden layers, resampled points (slow suite:
                                     # the default suite stays within minutes)
                                     pytest.param(["--set", "solver.max_step=0.01", "--set", "basis.kind=mlp",
+                                                  "--set", "basis.degrees=null",
                                                   "--set", "basis.size=8", "--set", "basis.train.lr=0.001",
                                                   "--set", "basis.train.every=0.2", "--set", "critic.extrapolation.points=4",
                                                   "--set", "critic.extrapolation.box=0.1",

@@ -109,7 +109,7 @@ def _vrabie(basis_kind, *sets):
     from mwmr_torch.engine.problem import build
 
     sys.path.insert(0, str(DATA / "plugin_lqr"))
-    overrides = [f"basis.kind={basis_kind}", "duration=3", *sets]
+    overrides = [f"basis.kind={basis_kind}", "basis.degrees=null", "duration=3", *sets]
     return build(load(Path(__file__).resolve().parents[1] / "configs" / "vrabie2009.yaml", overrides))
 
 
@@ -159,7 +159,7 @@ def test_a_forward_only_basis_compiles_for_per_member_batches_and_float32(member
     root = Path(__file__).resolve().parents[1] / "configs" / "vrabie2009.yaml"
 
     def batch(kind, compile):
-        return build([load(root, [f"basis.kind={kind}", "duration=2", f"critic.eta_c={g}", f"dtype={dtype}",
+        return build([load(root, [f"basis.kind={kind}", "basis.degrees=null", "duration=2", f"critic.eta_c={g}", f"dtype={dtype}",
                                   f"solver.compile={compile}", "solver.loop=stage", "solver.rtol=1e-6",
                                   "solver.atol=1e-8"]) for g in (5.0, 10.0)[:members]])
 

@@ -16,6 +16,6 @@ bases:
     basis: {kind: polynomial, degrees: [2], coords: [0, 1, 2, 3, 4, 5],
             times: {degrees: [0, 1], coords: [6, 7, 8, 9, 10, 11]}}
   # e_i e_j × (1, Gaussian RBFs of x_r at 6 random centres): a plugin beside this file (147)
-  qrbf147: {basis: {kind: 'quadratic_rbf:QuadraticRBF', params: {size: 6, width: 1.0, box: 1.0}}}
+  qrbf147: {basis: {kind: 'quadratic_rbf:QuadraticRBF', size: 6, width: 1.0, box: 1.0}}
   # e_i e_j × (1, x_r, h(x_r)), h a random tanh net: optimal_q1_deep's (273)
-  deep273: {basis: {kind: quadratic_mlp, size: 6, widths: [16], activation: tanh, params: {linear: true}}}
+  deep273: {basis: {kind: quadratic_mlp, size: 6, widths: [16], activation: tanh, linear: true}}

@@ -8,6 +8,8 @@ else is needed: ∇φ comes from autograd, in eager steps and inside the compile
 import torch
 from torch import nn
 
+from mwmr_torch.core.config import param
+
 
 class TensorChebyshev(nn.Module):
     """Products of Chebyshev polynomials of two coordinates.
@@ -16,6 +18,10 @@ class TensorChebyshev(nn.Module):
         degree: the largest total degree i + j.
         scale: s, the half-width of the region the polynomials are scaled to.
     """
+
+    # optional: how the config's values are checked before anything is built (the defaults are
+    # the signature's); `basis.degree: 0` is then one line naming the key, as for a built-in
+    schema = {"degree": param("integer", range=(1, 12)), "scale": param(bound="positive")}
 
     def __init__(self, degree: int = 4, scale: float = 1.0):
         super().__init__()

@@ -23,7 +23,7 @@ import torch
 
 from ..analysis.metrics import metrics
 from ..controllers import FrozenPolicyController, TrackingController
-from ..core.config import ConfigError
+from ..core.config import ConfigError, parameter
 from ..core.registry import create
 from ..engine.components import CONTROLLERS
 from ..engine.problem import build, matrix
@@ -45,7 +45,7 @@ def ac29_config(cfg: dict) -> dict:
     """
     c = copy.deepcopy(cfg)
     c["cost"]["discount"] = 0.0
-    c["cost"]["lambda_m"] = {"kind": "none", "params": {}, "k": 0.0}
+    c["cost"]["lambda_m"] = {"kind": "none", "params": {}}
     c["actor"]["eta_a"] = 0.0
     c["actor"]["law"] = "modified"
     return c
@@ -180,7 +180,7 @@ def compare(cfg: dict, out_dir: str | Path = "runs", frozen: str | Path | None =
     table = {}
     for name, r in results.items():
         table[name] = {**metrics(t, r["e"], r["tau"], r["tau_r"], cfg), "tuning": r["tuning"]}
-    write_json(run_dir / "comparison.json", {"config": cfg["name"], "slip": cfg["plant"]["slip"], "duration": T,
+    write_json(run_dir / "comparison.json", {"config": cfg["name"], "slip": parameter(cfg, "plant", "slip", 0.0), "duration": T,
                                             "controllers": table})
     (run_dir / "comparison.md").write_text(_markdown(table, cfg))
     _figure(run_dir, t, results)

@@ -12,11 +12,13 @@ The probing switch-off time is marked on every time axis.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
 import yaml
 
+from ..core.config import parameter
 from ..core.errors import RunFolderError  # noqa: F401 - its home, re-exported
 
 AXES = [("x", "m"), ("y", "m"), ("θ", "rad")]
@@ -63,7 +65,7 @@ def tracking_figure(cfg: dict, arrays: dict):
     """
     import matplotlib.pyplot as plt
 
-    t, until = arrays["t"], cfg["probing"]["until"]
+    t, until = arrays["t"], parameter(cfg, "probing", "until", math.inf)
     x, xr, e = arrays["x"][:, 0], arrays["xr"][:, 0], arrays["e"][:, 0]
     if xr.shape[-1] == 0:  # regulation: the state against time
         fig, ax = plt.subplots(figsize=(8, 4), constrained_layout=True)
@@ -109,7 +111,7 @@ def weights_figure(cfg: dict, arrays: dict):
     """
     import matplotlib.pyplot as plt
 
-    t, until = arrays["t"], cfg["probing"]["until"]
+    t, until = arrays["t"], parameter(cfg, "probing", "until", math.inf)
     fig, axs = plt.subplots(1, 2, figsize=(12, 4.5), constrained_layout=True, sharex=True)
     for ax, key, title in ((axs[0], "Wc", "(a) critic weights Ŵc"), (axs[1], "Wa", "(b) actor weights Ŵa")):
         W = arrays[key][:, 0]
@@ -132,7 +134,7 @@ def learning_figure(cfg: dict, arrays: dict):
     """
     import matplotlib.pyplot as plt
 
-    t, until = arrays["t"], cfg["probing"]["until"]
+    t, until = arrays["t"], parameter(cfg, "probing", "until", math.inf)
     fig, axs = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
     tiny = np.finfo(float).tiny
     axs[0].semilogy(t, np.abs(arrays["delta"][:, 0]) + tiny)
@@ -193,7 +195,7 @@ def summary_row(run_dir: Path) -> dict:
     def fmt(v):
         return "–" if v is None else f"{v:.3g}"
     return {
-        "run": Path(run_dir).name, "ρ": cfg["plant"]["slip"], "status": s["status"],
+        "run": Path(run_dir).name, "ρ": parameter(cfg, "plant", "slip", 0.0), "status": s["status"],
         "e band min (x, y, θ)": ", ".join(f"{v:.4f}" for v in band.get("min", [])) or "–",
         "e band max (x, y, θ)": ", ".join(f"{v:.4f}" for v in band.get("max", [])) or "–",
         "max abs": fmt(band.get("abs_max")),

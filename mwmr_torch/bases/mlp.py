@@ -13,6 +13,10 @@ from typing import Sequence
 import torch
 from torch import nn
 
+from ..core.config import param
+from ..core.errors import ConfigError
+from ..core.registry import BASES
+from ..core.values import MAX_WIDTH, integers, is_count
 from .base import ProductBasis
 
 ACTIVATIONS = {"tanh": nn.Tanh, "softplus": nn.Softplus, "silu": nn.SiLU, "sigmoid": nn.Sigmoid}
@@ -200,3 +204,54 @@ class QuadraticMLPBasis(ProductBasis):
         i, j = min(i, j), max(i, j)
         hit = torch.nonzero((self.pair_i == i) & (self.pair_j == j)).flatten()
         return (int(hit[0]), 1.0) if len(hit) else None
+
+
+# ---- registered for configs (the same way a plugin is used) ----
+
+@BASES.register("quadratic_mlp")
+def quadratic_mlp(z_dim, error_dim, seed, widths=(16,), size=6, activation="tanh", linear=False) -> QuadraticMLPBasis:
+    """A quadratic form in e with coefficients linear in MLP features of x_r
+    (:class:`~mwmr_torch.bases.mlp.QuadraticMLPBasis`), for tracking tasks.
+
+    Args:
+        z_dim: n_z.
+        error_dim: n_e.
+        seed: the run's seed (the random features).
+        widths: hidden-layer widths of the x_r network.
+        size: number of x_r features F (N = n_e(n_e + 1)/2 · (1 + F), plus n_r with ``linear``).
+        activation: tanh, softplus, silu or sigmoid.
+        linear: x_r itself among the features too (a skip connection).
+    """
+    if error_dim >= z_dim:
+        raise ConfigError("basis.kind", "quadratic_mlp needs reference coordinates in z (a tracking task)")
+    widths = integers(widths, 1, MAX_WIDTH, "basis.widths", f"must be integers in [1, {MAX_WIDTH}], got {widths}")
+    if not isinstance(linear, bool):
+        raise ConfigError("basis.params.linear", f"must be true or false, got {linear!r}")
+    pairs = error_dim * (error_dim + 1) // 2
+    if not is_count(size) or pairs * (1 + size + (z_dim - error_dim if linear else 0)) > MAX_WIDTH:
+        raise ConfigError("basis.size", f"must be a positive integer giving at most {MAX_WIDTH} terms, got {size}")
+    return QuadraticMLPBasis(z_dim, error_dim, int(size), widths, activation, seed, linear)
+
+
+@BASES.register("mlp")
+def mlp(z_dim, error_dim, seed, widths=(32,), size=16, activation="tanh") -> MLPBasis:
+    """φ = (h(z) − h(z₀))², h an MLP with fixed random (or trained) hidden layers.
+
+    Args:
+        z_dim: n_z.
+        error_dim: leading coordinates of z zeroed in z₀ (the error), so φ(e = 0) = 0.
+        seed: seed of the initialization.
+        widths: hidden widths.
+        size: N.
+        activation: ``tanh``, ``softplus``, ``silu`` or ``sigmoid``.
+    """
+    shown = list(widths) if isinstance(widths, (list, tuple)) else [widths]
+    widths = integers(widths, 1, MAX_WIDTH, "basis.widths", f"must be integers in [1, {MAX_WIDTH}], got {shown}")
+    if not is_count(size):
+        raise ConfigError("basis.size", f"must be an integer in [1, {MAX_WIDTH}], got {size}")
+    return MLPBasis(z_dim, int(size), widths, activation, error_dim, seed)
+
+
+ACTIVATION = param("choice", *ACTIVATIONS)
+quadratic_mlp.schema = {"activation": ACTIVATION, "linear": param("bool")}
+mlp.schema = {"activation": ACTIVATION}

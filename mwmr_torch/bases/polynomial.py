@@ -2,10 +2,15 @@
 from __future__ import annotations
 
 import itertools
+import math
 from typing import Sequence
 
 import torch
 
+from ..core.config import param
+from ..core.errors import ConfigError
+from ..core.registry import BASES
+from ..core.values import MAX_WIDTH, integers, is_number
 from .base import ProductBasis
 
 
@@ -186,3 +191,92 @@ def _monomial_index(basis: PolynomialBasis, i: int, j: int) -> tuple[int, float]
     row[j] += 1
     hits = torch.nonzero((basis.exponents == row).all(1)).flatten()
     return (int(hits[0]), float(basis.coefficients[hits[0]])) if len(hits) else None
+
+
+# ---- registered for configs (the same way a plugin is used) ----
+
+@BASES.register("paper51")
+def paper51_of(z_dim) -> PolynomialBasis:
+    """The paper's 51-term basis over z ∈ R¹² (docs/REPRODUCTION.md gives its order).
+
+    Args:
+        z_dim: n_z (must be 12).
+    """
+    if z_dim != 12:
+        raise ConfigError("basis.kind", f"paper51 is a basis over z ∈ R¹² (the Mecanum tracking task); here z ∈ R^{z_dim}")
+    return paper51()
+
+
+@BASES.register("polynomial")
+def polynomial(z_dim, degrees=(2,), coords=None, coefficient=1.0, exponents=None, coefficients=None,
+               times=None) -> PolynomialBasis:
+    """Monomials: explicit ``exponents`` (and ``coefficients``), or all of the given
+    ``degrees`` over ``coords``, each multiplied by every monomial of ``times`` (a product basis:
+    e.g. every e_i e_j times 1 and each reference coordinate, so that the weights of the
+    quadratic form in e may depend on x_r).
+
+    Args:
+        z_dim: n_z.
+        degrees: total degrees (1–8).
+        coords: 0-based coordinates the monomials run over (all by default).
+        coefficient: coefficient of every term.
+        exponents: ``(N, n_z)`` integers in [0, 8].
+        coefficients: ``(N,)`` coefficients (with ``exponents``).
+        times: ``{degrees, coords}``: the factor monomials (degree 0 is the constant 1),
+            feature by feature, each followed by all the base terms (so with degree 0 first the
+            base terms come first); None or ``degrees: null`` for none.
+    """
+    times = times or {}
+    if not isinstance(times, dict) or set(times) - {"degrees", "coords"}:
+        raise ConfigError("basis.times", f"must be a mapping {{degrees, coords}}, got {times!r}")
+    if exponents is not None and times.get("degrees") is not None:
+        raise ConfigError("basis.times", "multiplies the monomials of degrees/coords, not explicit exponents")
+    if exponents is not None:
+        try:
+            E = torch.as_tensor(exponents, dtype=torch.float64)
+        except (ValueError, TypeError, RuntimeError):
+            E = torch.zeros(0)
+        if E.ndim != 2 or E.shape[1] != z_dim or not 1 <= E.shape[0] <= MAX_WIDTH or (E < 0).any() \
+                or (E > 8).any() or (E != E.round()).any():
+            raise ConfigError("basis.exponents", f"must be rows of {z_dim} integers in [0, 8]")
+        coef = coefficients if coefficients is not None else coefficient
+        try:
+            return PolynomialBasis(E.long(), coef)
+        except (ValueError, TypeError, RuntimeError) as exc:
+            raise ConfigError("basis.coefficients", str(exc)) from None
+    shown = list(degrees) if isinstance(degrees, (list, tuple)) else [degrees]
+    degrees = integers(degrees, 1, 8, "basis.degrees", f"must be integers in [1, 8], got {shown}")
+    if coords is not None:
+        coords = integers(coords, 0, z_dim - 1, "basis.coords", f"must be integers in [0, {z_dim})")
+    n_coords = len(coords) if coords is not None else z_dim
+    terms = sum(math.comb(n_coords + int(d) - 1, int(d)) for d in degrees)
+    factors = _factors(z_dim, times)
+    if terms * len(factors) > MAX_WIDTH:
+        raise ConfigError("basis.degrees", f"gives {terms * len(factors)} terms; at most {MAX_WIDTH} are allowed")
+    if not is_number(coefficient):
+        raise ConfigError("basis.coefficient", f"must be a number, got {coefficient!r}")
+    base = monomials(z_dim, [int(d) for d in degrees], coords, coefficient)
+    if times.get("degrees") is None:
+        return base
+    E = (factors.unsqueeze(1) + base.exponents.unsqueeze(0)).reshape(-1, z_dim)
+    if E.max() > 8:
+        raise ConfigError("basis.times", "gives an exponent above 8")
+    return PolynomialBasis(E, coefficient)
+
+
+def _factors(z_dim: int, times: dict) -> torch.Tensor:
+    """The exponent rows of ``basis.times`` (one zero row when there is none), ``(F, n_z)``."""
+    degrees, coords = times.get("degrees"), times.get("coords")
+    if degrees is None:
+        return torch.zeros(1, z_dim, dtype=torch.long)
+    shown = degrees if isinstance(degrees, list) else [degrees]
+    degrees = integers(degrees, 0, 8, "basis.times.degrees", f"must be integers in [0, 8], got {shown}")
+    if coords is not None:
+        coords = integers(coords, 0, z_dim - 1, "basis.times.coords", f"must be integers in [0, {z_dim})")
+    n = len(coords) if coords is not None else z_dim
+    if sum(math.comb(n + d - 1, d) for d in degrees) > MAX_WIDTH:
+        raise ConfigError("basis.times.degrees", f"gives more than {MAX_WIDTH} factors")
+    return monomials(z_dim, degrees, coords).exponents
+
+
+polynomial.schema = {"coefficient": param("scalar"), "exponents": param(), "coefficients": param()}

@@ -15,6 +15,10 @@ from __future__ import annotations
 
 import torch
 
+from ..core.config import param
+from ..core.errors import ConfigError
+from ..core.registry import BASES
+from ..core.values import DTYPE, MAX_WIDTH, is_count, vector
 from .base import Basis
 
 
@@ -104,3 +108,56 @@ def random_centres(n: int, count: int, half_width, seed: int) -> torch.Tensor:
     b = torch.as_tensor(half_width, dtype=torch.float64).expand(n)
     g = torch.Generator().manual_seed(int(seed))
     return (2 * torch.rand(count, n, generator=g, dtype=torch.float64) - 1) * b
+
+
+# ---- registered for configs (the same way a plugin is used) ----
+
+@BASES.register("rbf")
+def rbf(z_dim, seed, centres=None, width=1.0, normalized=False, vanish="product") -> RBFBasis:
+    """Gaussian RBFs, made to vanish at the origin (``vanish``).
+
+    Args:
+        z_dim: n_z.
+        seed: the run's seed (for drawn centres).
+        centres: a list of centres, ``{grid: k, box: b}`` (kⁿ grid points in |z_j| ≤ b) or
+            ``{random: K, box: b}`` (K drawn uniform in the box) (required).
+        width: w > 0.
+        normalized: divide by the sum of the Gaussians.
+        vanish: ``product`` (‖z‖²·g, value and gradient zero at 0) or ``subtract`` (g − g(0)).
+    """
+    key = "basis.centres"
+    if isinstance(centres, dict):
+        unknown = set(centres) - {"grid", "random", "box"}
+        if unknown or len({"grid", "random"} & set(centres)) != 1:
+            raise ConfigError(key, "a mapping must be {grid: k, box: b} or {random: K, box: b}")
+        box = centres.get("box", 1.0)
+        try:
+            b = vector(box, z_dim, f"{key}.box")
+        except ConfigError:
+            raise
+        if not bool((b > 0).all()):
+            raise ConfigError(f"{key}.box", "half-widths must be positive")
+        if "grid" in centres:
+            k = centres["grid"]
+            if not is_count(k) or k ** z_dim > MAX_WIDTH:
+                raise ConfigError(f"{key}.grid", f"must be a positive integer with grid**{z_dim} ≤ {MAX_WIDTH}, got {k!r}")
+            c = grid_centres(z_dim, int(k), b)
+        else:
+            k = centres["random"]
+            if not is_count(k):
+                raise ConfigError(f"{key}.random", f"must be an integer in [1, {MAX_WIDTH}], got {k!r}")
+            c = random_centres(z_dim, int(k), b, seed)
+    elif centres is None:
+        raise ConfigError(key, "the rbf basis needs centres: a list, {grid: k, box: b} or {random: K, box: b}")
+    else:
+        try:
+            c = torch.as_tensor(centres, dtype=DTYPE)
+        except (ValueError, TypeError, RuntimeError):
+            c = torch.zeros(0)
+        if c.ndim != 2 or c.shape[1] != z_dim or not 1 <= c.shape[0] <= MAX_WIDTH:
+            raise ConfigError(key, f"must be 1 to {MAX_WIDTH} rows of {z_dim} numbers")
+    return RBFBasis(c, width, normalized, vanish)
+
+
+rbf.schema = {"centres": param("numbers_or_mapping"), "width": param(bound="positive"), "normalized": param("bool"),
+              "vanish": param("choice", "product", "subtract")}

@@ -13,6 +13,10 @@ from __future__ import annotations
 
 import torch
 
+from ..core.config import param
+from ..core.errors import ConfigError
+from ..core.registry import BASES
+from ..core.values import DTYPE, MAX_WIDTH
 from .base import Basis
 
 
@@ -68,3 +72,29 @@ class StaFBasis(Basis):
         grad = (2 * z.unsqueeze(1) + nu.unsqueeze(-1) * self.offsets.to(z).unsqueeze(0)
                 + (dnu * xd).unsqueeze(-1) * z.unsqueeze(1))         # (B, L, n)
         return ex - 1, grad * ex.unsqueeze(-1)
+
+
+# ---- registered for configs (the same way a plugin is used) ----
+
+@BASES.register("staf")
+def staf(z_dim, offsets=None, dbar=1e-5, v2=1.0) -> StaFBasis:
+    """State-following kernels (Kamalapurkar, Rosenfeld & Dixon 2016), one per offset.
+
+    Args:
+        z_dim: n_z.
+        offsets: ``(L, n_z)`` offsets dᵢ (required).
+        dbar: d̄ > 0.
+        v2: v₂ ≥ 0.
+    """
+    if offsets is None:
+        raise ConfigError("basis.offsets", "the staf basis needs its offsets dᵢ, e.g. [[0, 0.7], [0.606, -0.35], ...]")
+    try:
+        d = torch.as_tensor(offsets, dtype=DTYPE)
+    except (ValueError, TypeError, RuntimeError):
+        d = torch.zeros(0)
+    if d.ndim != 2 or d.shape[1] != z_dim or not 1 <= d.shape[0] <= MAX_WIDTH or not bool(torch.isfinite(d).all()):
+        raise ConfigError("basis.offsets", f"must be 1 to {MAX_WIDTH} rows of {z_dim} finite numbers")
+    return StaFBasis(d, dbar, v2)
+
+
+staf.schema = {"dbar": param(bound="positive"), "v2": param(bound="non_negative")}

@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from ..core.registry import CONTROLLERS
 from .base import TrackingController, col, solve_input
 from .lqr import care, linearized_error_system
 
@@ -83,3 +84,44 @@ class BacksteppingController(TrackingController):
         z2 = v - (vr - self.k1 * eq)
         alpha_dot = ar - self.k1 * ev
         return solve_input(g, alpha_dot - fv - eq - self.k2 * z2), c
+
+
+# ---- registered for configs (the same way a plugin is used) ----
+
+@CONTROLLERS.register("backstepping")
+def backstepping(task, scale, k1=2.0, k2=5.0) -> BacksteppingController:
+    """Backstepping: k1 = 2·s, k2 = 5·s.
+
+    Args:
+        task: the tracking task.
+        scale: gain multipliers s ``(B,)``.
+        k1: first-step gain at s = 1.
+        k2: second-step gain at s = 1.
+    """
+    return BacksteppingController(task, k1=k1 * scale, k2=k2 * scale)
+
+
+@CONTROLLERS.register("pd")
+def pd(task, scale, kp=25.0, kd=10.0) -> PDController:
+    """PD: Kp = 25·s², Kd = 10·s.
+
+    Args:
+        task: the tracking task.
+        scale: gain multipliers s ``(B,)``.
+        kp: proportional gain at s = 1.
+        kd: derivative gain at s = 1.
+    """
+    return PDController(task, kp=kp * scale * scale, kd=kd * scale)
+
+
+@CONTROLLERS.register("lqr")
+def lqr(task, scale, Q, R) -> LQRController:
+    """LQR(Q, R) of the linearized error system, gain × s.
+
+    Args:
+        task: the tracking task.
+        scale: gain multipliers s ``(B,)``.
+        Q: state weight (the config's cost.Q).
+        R: input weight (the config's cost.R).
+    """
+    return LQRController(task, Q, R, scale=scale)

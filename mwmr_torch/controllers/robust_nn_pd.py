@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import torch
 
+from ..core.registry import CONTROLLERS
 from .base import TrackingController, col, solve_input
 
 
@@ -63,3 +64,20 @@ class RobustNNPDController(TrackingController):
         accel = ar - self.lam * ev - fv - self.kd * s - f_hat - self.kr * s / (s_norm + self.eps)
         dW = self.F * (sig.unsqueeze(-1) * s.unsqueeze(-2) - self.kappa * s_norm.unsqueeze(-1) * W)
         return solve_input(g, accel), dW.reshape(c.shape)
+
+
+# ---- registered for configs (the same way a plugin is used) ----
+
+@CONTROLLERS.register("robust_nn_pd")
+def robust_nn_pd(task, scale, kd=10.0) -> RobustNNPDController:
+    """Robust NN PD [36]: kd = 10·s, Λ = 2, 20 tanh units, F = 5, κ = 0.1, k_r = 0.5.
+
+    Args:
+        task: the tracking task.
+        scale: gain multipliers s ``(B,)``.
+        kd: derivative gain at s = 1.
+    """
+    return RobustNNPDController(task, kd=kd * scale)
+
+
+robust_nn_pd.label = "robust NN PD [36]"  # the comparison table's row name

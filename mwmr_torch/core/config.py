@@ -76,33 +76,24 @@ SCHEMA: dict[str, Any] = {
     "dtype": _c("float64", "float64", "float32"),
     # folders searched first for "module:Name" components; load() puts the config file's folder here
     "plugin_path": Key([], "folders"),
-    "plant": {"kind": Key("mecanum3", "component"), "slip": Key(0.0, "scalar"), "params": PARAMS,
-              "A": Key(None), "B": Key(None), "x0": Key(None, per_member=True)},
+    # A component's section (plant, task.reference, cost.lambda_m, basis, critic, actor, probing)
+    # holds the framework's keys below and, beside them, the chosen component's own parameters:
+    # their names, defaults and checks are the component's (its signature and ``schema``), the same
+    # for a built-in and a plugin, written in the section or in its ``params`` mapping.
+    "plant": {"kind": Key("mecanum3", "component"), "params": PARAMS, "x0": Key(None, per_member=True)},
     "task": {
         "kind": _c("tracking", "tracking", "regulation"),
-        "reference": {"kind": Key("harmonic", "component"), "params": PARAMS, "amplitude": Key([0.5, 1.0, 1.0]),
-                      "omega": Key([2.0, 1.0, 0.5]), "phase": Key([0.0, 0.0, 0.0])},
+        "reference": {"kind": Key("harmonic", "component"), "params": PARAMS},
     },
     "cost": {"Q": Key(1.0), "R": Key(1.0), "discount": _nonneg(0.0, per_member=True),
              # λ_M²(z): none, quadratic (κ‖e‖²) or module:Name (an nn.Module z → (B,), ≥ 0)
-             "lambda_m": {"kind": Key("none", "component"), "params": PARAMS, "k": _nonneg(0.0, "scalar")}},
-    "basis": {"kind": Key("paper51", "component"), "params": PARAMS, "degrees": Key([2]), "coords": Key(None),
-              "coefficient": Key(1.0, "scalar"), "exponents": Key(None), "coefficients": Key(None),
-              # polynomial: every monomial times each of these (degree 0 = the constant 1)
-              "times": {"degrees": Key(None), "coords": Key(None)},
-              "widths": Key([32]), "size": Key(16), "activation": _c("tanh", "tanh", "softplus", "silu", "sigmoid"),
-              # staf: σᵢ = exp(xᵀ(x + ν(x)dᵢ)) − 1, ν = (xᵀx + d̄)/(1 + v₂xᵀx)
-              "offsets": Key(None), "dbar": _pos(1e-5), "v2": _nonneg(1.0),
-              # rbf: centres (a list, {grid: k, box: b} or {random: K, box: b}), one width
-              "centres": Key(None, "numbers_or_mapping"), "width": _pos(1.0), "normalized": Key(False, "bool"),
-              "vanish": _c("product", "product", "subtract"),
+             "lambda_m": {"kind": Key("none", "component"), "params": PARAMS}},
+    "basis": {"kind": Key("paper51", "component"), "params": PARAMS,
               # hidden layers trained on δ² (slow time scale); lr: 0 keeps them fixed
               "train": {"lr": _nonneg(0.0), "every": _pos(1.0), "optimizer": _c("adam", "adam", "sgd"),
                         "steps": Key(1, "integer", range=(1, 1000))}},
     "critic": {"law": Key("normalized_ls", "component"), "params": PARAMS, "W0": Key(0.0, "weights", per_member=True),
-               "Gamma0": Key(1.0, per_member=True), "eta_c": _nonneg(1.0), "beta": _nonneg(0.001), "nu": _nonneg(1.0),
-               # Γ̄: Γ̇ stops while ‖Γ‖₂ > Γ̄ (the StaF code's GammaBar); inf: unbounded as (29)
-               "gamma_bar": _pos(INF),
+               "Gamma0": Key(1.0, per_member=True),
                # Bellman-error extrapolation [24]; points: 0 is off
                "extrapolation": {"points": Key(0, "integer", range=(0, 100_000)),
                                  "sampler": _c("box", "box", "grid", "reference", "orbit", "state"), "box": Key(1.0),
@@ -113,11 +104,8 @@ SCHEMA: dict[str, Any] = {
                                  # β₂: the points' own forgetting of Γ ((29)'s βΓ is scaled by ηc:
                                  # with ηc = 0 nothing else forgets)
                                  "forgetting": _nonneg(0.0)}},
-    "actor": {"law": Key("modified", "component"), "params": PARAMS, "W0": Key(0.0, "weights", per_member=True),
-              "eta_a1": _nonneg(1.0), "eta_a2": _nonneg(0.0), "eta_a": _nonneg(0.0)},
-    "probing": {"kind": Key("paper", "component"), "params": PARAMS, "scale": _nonneg(1.0), "until": _nonneg(INF),
-                "channels": _c("same", "same", "shifted"), "shift": _nonneg(5.0), "amplitudes": Key(None),
-                "frequencies": Key(None), "phases": Key(None), "decay": _nonneg(0.0)},
+    "actor": {"law": Key("modified", "component"), "params": PARAMS, "W0": Key(0.0, "weights", per_member=True)},
+    "probing": {"kind": Key("paper", "component"), "params": PARAMS},
     "solver": {"method": _c("dopri5", "euler", "rk4", "dopri5"), "dt": _pos(None), "rtol": _pos(1e-6),
                "atol": _pos(1e-8), "max_step": _pos(INF), "min_step": _pos(1e-10), "blowup": _pos(1e6),
                "compile": Key("auto", "compile"), "loop": _c("auto", "auto", "stage", "step"),
@@ -153,6 +141,56 @@ COMPONENTS = {p for p, k in KEYS.items() if k.kind == "component"}
 FREE_MAPS = {p for p, k in KEYS.items() if k.kind == "params"}
 #: the framework's per-member keys (the learner's initial state and weights, the discount)
 PER_MEMBER = [p for p, k in KEYS.items() if k.per_member]
+#: the components' sections: besides the framework's keys, any key (the component's parameters,
+#: checked against the component when the problem is built)
+OPEN = {p[:-1] for p in COMPONENTS}
+
+
+def param(kind: str = "numbers", *choices, bound: str | None = None, range: tuple | None = None) -> Key:
+    """One entry of a component's ``schema``: how a parameter's value is checked (its default is
+    the component's own, from its signature).
+
+    Args:
+        kind: as :attr:`Key.kind` (``numbers``, ``scalar``, ``choice``, ``integer``, ``bool``, …).
+        *choices: the admissible values of a ``choice``.
+        bound: ``positive``, ``non_negative`` or ``fraction`` (in [0, 1)).
+        range: ``(lo, hi)`` of an ``integer``.
+
+    Example:
+        ``schema = {"eta_c": param(bound="non_negative"), "mode": param("choice", "a", "b")}``
+    """
+    return Key(None, kind, choices, bound, range)
+
+
+def parameter(cfg: dict, section: str, name: str, default=None):
+    """A component parameter as the config sets it (in the section or its ``params``), else
+    ``default`` (e.g. ``parameter(cfg, "probing", "until", math.inf)``).
+
+    Args:
+        cfg: a resolved config.
+        section: the component's section, dotted (``probing``, ``task.reference``).
+        name: the parameter.
+        default: the value when the config sets none.
+    """
+    node = cfg
+    for part in section.split("."):
+        node = node[part]
+    value = node.get(name, node.get("params", {}).get(name))
+    return default if value is None else value
+
+
+def check_param(value, key: Key, name: str) -> None:
+    """A component parameter's value against its ``schema`` entry.
+
+    Args:
+        value: the config's value (None passes: the component's default).
+        key: the entry (:func:`param`).
+        name: the config key, for the message.
+
+    Raises:
+        ConfigError: the value does not pass.
+    """
+    _check(value, key, tuple(name.split(".")))
 
 
 def dotted(path) -> str:
@@ -169,6 +207,9 @@ def _merge(defaults: dict, user: dict, path: tuple) -> dict:
         raise ConfigError(dotted(path), f"must be a mapping, got {type(user).__name__}")
     out = copy.deepcopy(defaults)
     for key, value in user.items():
+        if key not in defaults and path in OPEN:
+            out[key] = copy.deepcopy(value)  # a component parameter: the component checks it
+            continue
         if key not in defaults:
             close = difflib.get_close_matches(str(key), list(defaults), n=1)
             hint = f" (did you mean '{dotted(path + (close[0],))}'?)" if close else ""
@@ -279,6 +320,8 @@ def _check(value, key: Key, p: tuple) -> None:
             raise ConfigError(name, f"must be positive, got {value}")
         if key.bound == "non_negative" and not value >= 0:
             raise ConfigError(name, f"must be non-negative, got {value}")
+        if key.bound == "fraction" and not 0 <= value < 1:
+            raise ConfigError(name, f"must be in [0, 1), got {value}")
 
 
 def _check_controllers(value) -> None:
@@ -325,8 +368,6 @@ def check_device(value) -> None:
 
 
 def _check_whole(cfg: dict) -> None:
-    if cfg["critic"]["law"] == "normalized_ls" and not cfg["critic"]["beta"] < 1:
-        raise ConfigError("critic.beta", f"the forgetting factor must be in [0, 1), got {cfg['critic']['beta']}")
     if not math.isfinite(cfg["duration"]):
         raise ConfigError("duration", "must be finite")
 
@@ -365,11 +406,14 @@ def apply_overrides(user: dict, overrides: list[str]) -> dict:
         parts = key.strip().split(".")
         node, defaults = out, DEFAULTS
         for i, part in enumerate(parts[:-1]):
-            if not isinstance(defaults, dict) or part not in defaults or not isinstance(defaults[part], dict):
-                close = difflib.get_close_matches(part, list(defaults) if isinstance(defaults, dict) else [], n=1)
-                hint = f" (did you mean '{close[0]}'?)" if close else ""
-                raise ConfigError(".".join(parts[: i + 1]), f"unknown key{hint}")
-            defaults = defaults[part]
+            if defaults is not None and (tuple(parts[:i]) in FREE_MAPS or (tuple(parts[:i]) in OPEN and part not in defaults)):
+                defaults = None  # inside a component's own parameter: the component checks it
+            elif defaults is not None:
+                if not isinstance(defaults, dict) or part not in defaults or not isinstance(defaults[part], dict):
+                    close = difflib.get_close_matches(part, list(defaults) if isinstance(defaults, dict) else [], n=1)
+                    hint = f" (did you mean '{close[0]}'?)" if close else ""
+                    raise ConfigError(".".join(parts[: i + 1]), f"unknown key{hint}")
+                defaults = defaults[part]
             if not isinstance(node.get(part), dict):
                 node[part] = {}
             node = node[part]

@@ -17,6 +17,7 @@ This module imports nothing else of the package: every layer may use it.
 """
 from __future__ import annotations
 
+import difflib
 import importlib
 import inspect
 import sys
@@ -25,6 +26,9 @@ from pathlib import Path
 from typing import Any, Callable
 
 from .config import ConfigError
+
+#: the default of a parameter its component requires
+REQUIRED = "<required>"
 
 
 @dataclass
@@ -40,6 +44,22 @@ class Component:
     factory: Callable
     spec: str
     origin: dict = field(default_factory=dict)
+
+    @property
+    def schema(self) -> dict:
+        """The checks of its parameters (its ``schema`` attribute, name → :func:`~mwmr_torch.core.config.param`;
+        none declared: only the signature's names are checked)."""
+        return dict(getattr(self.factory, "schema", None) or {})
+
+    def parameters(self) -> dict[str, Any]:
+        """Its parameters and their defaults, from the signature (a required one maps to
+        :data:`REQUIRED`); keyword arguments only, ``**kwargs`` left out."""
+        names, _ = self.signature()
+        try:
+            sig = inspect.signature(self.factory)
+        except (TypeError, ValueError):
+            return {}
+        return {n: (REQUIRED if p.default is p.empty else p.default) for n, p in sig.parameters.items() if n in names}
 
     @property
     def per_member(self) -> tuple:
@@ -163,31 +183,42 @@ def create(component: Component, key: str, params: dict, section: dict, context:
         component: the resolved component.
         key: the config key of the choice (``plant.kind``), for messages.
         params: the section's ``params`` mapping (always passed whole).
-        section: the section's own keys that a factory may take, ``{name: (value, set)}`` with
-            ``set`` true where the config moved the key from its default.
+        section: the parameters set in the section itself (beside ``params``), ``{name: value}``.
         context: problem values a factory may ask for by name (``state_dim``, ``seed``, …).
 
     Raises:
-        ConfigError: a section key set that the factory does not take, or the call fails.
+        ConfigError: a parameter the factory does not take (with the closest name it does), one
+            set twice, or the call fails.
     """
     base = key.rsplit(".", 1)[0]
     names, any_kw = component.signature()
     kwargs = {}
-    for name, (value, changed) in section.items():
+    for name, value in section.items():
         if name in params:
-            if changed:
-                raise ConfigError(f"{base}.params.{name}", f"is also set as {base}.{name}; set it once")
-        elif name in names or (any_kw and changed):
-            kwargs[name] = value  # a **kwargs factory gets the keys the config sets
-        elif changed:
-            raise ConfigError(f"{base}.{name}", f"does not apply to {component.spec} (it takes no {name!r})")
+            raise ConfigError(f"{base}.params.{name}", f"is also set as {base}.{name}; set it once")
+        if name in context:
+            raise ConfigError(f"{base}.{name}", f"is the problem's ({name} is given to {component.spec}, not set)")
+        if name in names or any_kw:
+            kwargs[name] = value
+        else:
+            takes = sorted(names - set(context))
+            close = difflib.get_close_matches(name, takes, n=1)
+            hint = (f" (did you mean '{base}.{close[0]}'?)" if close else
+                    f"; it takes {', '.join(takes) or 'none'} (to switch components, set {base}.{name}=null or give "
+                    f"the whole section)")
+            raise ConfigError(f"{base}.{name}", f"does not apply to {component.spec} (it takes no {name!r}){hint}")
     for name, value in context.items():
         if name in names and name not in kwargs and name not in params:
             kwargs[name] = value
+    given = sorted(set(params) & set(context))
+    if given:
+        raise ConfigError(f"{base}.params.{given[0]}", f"is the problem's ({given[0]} is given to {component.spec}, not set)")
     unknown = [] if any_kw else sorted(set(params) - names)
     if unknown:
-        raise ConfigError(f"{base}.params.{unknown[0]}",
-                          f"{component.spec} takes no such argument; it takes {', '.join(sorted(names)) or 'none'}")
+        takes = sorted(names - set(context))
+        close = difflib.get_close_matches(unknown[0], takes, n=1)
+        hint = f" (did you mean '{base}.params.{close[0]}'?)" if close else f"; it takes {', '.join(takes) or 'none'}"
+        raise ConfigError(f"{base}.params.{unknown[0]}", f"{component.spec} takes no such argument{hint}")
     try:
         return component.factory(**params, **kwargs)
     except ConfigError:
@@ -195,3 +226,17 @@ def create(component: Component, key: str, params: dict, section: dict, context:
     except Exception as exc:  # noqa: BLE001 - a plugin's own error, as one line naming the key
         raise ConfigError(f"{base}.params" if params else key, f"{component.spec} failed: {one_line(exc)}") from None
 
+
+
+# ---- the registries -------------------------------------------------------------------------
+# Here, below every layer, so that each built-in registers beside its class (bases/polynomial.py
+# registers "polynomial", learning/laws.py its laws, …) exactly as a plugin module could.
+
+PLANTS = Registry("plant")
+REFERENCES = Registry("reference")
+BASES = Registry("basis")
+CRITIC_LAWS = Registry("critic law")
+ACTOR_LAWS = Registry("actor law")
+PROBING = Registry("probing")
+CONTROLLERS = Registry("controller")
+LAMBDA_M = Registry("λ_M² state cost")

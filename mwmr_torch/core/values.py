@@ -9,6 +9,37 @@ from .config import _is_number as is_number  # noqa: F401 - one definition, re-e
 
 DTYPE = torch.float64
 
+#: the most terms (features, centres, offsets) a built-in basis may have
+MAX_WIDTH = 4096
+
+
+def is_count(v) -> bool:
+    """A whole number in [1, :data:`MAX_WIDTH`].
+
+    Args:
+        v: a config value.
+    """
+    return is_number(v) and float(v).is_integer() and 1 <= v <= MAX_WIDTH
+
+
+def integers(value, lo: int, hi: int, key: str, message: str) -> list[int]:
+    """One integer or a non-empty list of them, each in [lo, hi], as ints.
+
+    Args:
+        value: the config value.
+        lo: least allowed.
+        hi: greatest allowed.
+        key: the config key, for the error.
+        message: the error's text.
+
+    Raises:
+        ConfigError: anything else.
+    """
+    values = list(value) if isinstance(value, (list, tuple)) else [value]
+    if not values or not all(is_number(v) and float(v).is_integer() and lo <= v <= hi for v in values):
+        raise ConfigError(key, message)
+    return [int(v) for v in values]
+
 
 def vector(value, n: int, key: str) -> torch.Tensor:
     """A scalar (repeated) or a list of length n as an ``(n,)`` tensor.

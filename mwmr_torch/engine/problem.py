@@ -18,8 +18,8 @@ from torch import nn
 
 from ..bases import Basis
 from ..bases.training import BellmanTrainer
-from ..core.config import DEFAULTS, PER_MEMBER, ConfigError, dotted, dump
-from ..core.registry import Component, create
+from ..core.config import DEFAULTS, PER_MEMBER, ConfigError, check_param, dotted, dump
+from ..core.registry import REQUIRED, Component, create
 from ..core.values import DTYPE, check_psd, matrix, vector
 from ..learning.actor import Actor
 from ..learning.critic import Critic
@@ -34,23 +34,25 @@ from .contracts import as_basis, check_lambda_m, check_plant, check_plant_kind, 
 from .points import build_extrapolation
 from .starts import initial_weights
 
-__all__ = ["Problem", "batch_key", "build", "build_trainer", "per_member_keys", "matrix", "vector"]
+__all__ = ["Problem", "applicable", "batch_key", "build", "effective", "build_trainer", "per_member_keys", "matrix", "vector"]
 
 #: Per-member keys of the framework itself (marked in the schema: the learner's initial state
 #: and weights, Γ₀, the discount); a component adds the arguments its ``per_member`` lists.
 FRAMEWORK_PER_MEMBER = PER_MEMBER
 IGNORED_FOR_BATCH = [("name",), ("seed",)]
 
-#: component choice → (its section, the section's keys that the framework consumes itself)
-SECTIONS = {
-    ("plant", "kind"): (("plant",), {"kind", "params", "x0"}),
-    ("task", "reference", "kind"): (("task", "reference"), {"kind", "params"}),
-    ("basis", "kind"): (("basis",), {"kind", "params", "train"}),
-    ("critic", "law"): (("critic",), {"law", "params", "W0", "Gamma0", "extrapolation"}),
-    ("actor", "law"): (("actor",), {"law", "params", "W0"}),
-    ("probing", "kind"): (("probing",), {"kind", "params"}),
-    ("cost", "lambda_m", "kind"): (("cost", "lambda_m"), {"kind", "params"}),
-}
+def _get(cfg, path):
+    for p in path:
+        cfg = cfg[p]
+    return cfg
+
+
+#: component choice → (its section, the section's keys that the framework consumes itself: those
+#: of the schema; every other key of the section is the component's parameter)
+SECTIONS = {ckey: (ckey[:-1], set(_get(DEFAULTS, ckey[:-1]))) for ckey in REGISTRIES}
+#: what the problem gives each kind of component (never set in a config); the seed goes to all
+CONTEXT = {("task", "reference", "kind"): {"dim"}, ("basis", "kind"): {"z_dim", "error_dim"},
+           ("probing", "kind"): {"input_dim"}, ("cost", "lambda_m", "kind"): {"error_dim", "z_dim"}}
 
 DTYPES = {"float64": torch.float64, "float32": torch.float32}
 
@@ -100,11 +102,11 @@ def region_value_error_of(problem: "Problem", member: int):
                               problem.configs[member]["seed"], problem.y0.dtype)
 
 
-def applicable(cfg: dict) -> dict:
-    """The config with only the keys that apply to the run's components, for HParams: of each
-    component's section the framework's own keys and those its factory takes (a ``**kwargs``
-    factory: those the config sets), the extrapolation section only with points, no ``compare``
-    section (it is compare's). The same rule for built-ins and plugins.
+def effective(cfg: dict) -> dict:
+    """The config with each component's section holding the parameters the run uses: the ones the
+    config sets (in the section or its ``params``, merged into the section) and the factory's
+    defaults for the rest (a ``**kwargs`` factory: those the config sets). The same rule for
+    built-ins and plugins; what a script that re-implements a run reads.
 
     Args:
         cfg: a resolved config.
@@ -112,23 +114,32 @@ def applicable(cfg: dict) -> dict:
     out = copy.deepcopy(cfg)
     for key, comp in resolve_components(cfg).items():
         path, framework = SECTIONS[key]
-        section, defaults = _get(out, path), _get(DEFAULTS, path)
-        names, any_kw = comp.signature()
-        for name in list(section):
-            if name in framework or name in names:
-                continue
-            if not (any_kw and name in defaults and section[name] != defaults[name]):
-                del section[name]
+        section = _get(out, path)
+        given = {n: v for n, v in section.items() if n not in framework and v is not None}
+        given.update({n: v for n, v in section["params"].items() if v is not None})
+        context = CONTEXT.get(key, set()) | {"seed"}
+        used = {n: d for n, d in comp.parameters().items() if n not in context and d is not REQUIRED}
+        used.update(given)
+        kept = {n: v for n, v in section.items() if n in framework and n != "params"}
+        _set(out, path, {**kept, "params": {}, **used})
+    return out
+
+
+def applicable(cfg: dict) -> dict:
+    """:func:`effective`'s config with only what applies to the run, for HParams: no ``params``
+    mappings (merged into their sections), the extrapolation section only with points, no
+    ``compare`` section (it is compare's).
+
+    Args:
+        cfg: a resolved config.
+    """
+    out = effective(cfg)
+    for path, _ in SECTIONS.values():
+        _get(out, path).pop("params")
     if not out["critic"]["extrapolation"]["points"]:
         out["critic"]["extrapolation"] = {"points": 0}
     out.pop("compare", None)
     return out
-
-
-def _get(cfg, path):
-    for p in path:
-        cfg = cfg[p]
-    return cfg
 
 
 def _set(cfg, path, value):
@@ -195,19 +206,27 @@ def _per_member_value(cfgs, path):
 
 
 def _component(cfgs: list[dict], ckey: tuple, comp: Component, context: dict):
-    """Build one component for a batch: section keys and params, per-member ones stacked."""
+    """Build one component for a batch: its parameters (in the section or its ``params``; null:
+    the component's default) checked against its ``schema``, per-member ones stacked."""
     path, framework = SECTIONS[ckey]
-    section, defaults = _get(cfgs[0], path), _get(DEFAULTS, path)
-    per = set(comp.per_member)
-    kwargs = {}
-    for name in section:
-        if name in framework:
-            continue
-        value = _per_member_value(cfgs, path + (name,)) if name in per else section[name]
-        kwargs[name] = (value, any(_get(c, path)[name] != defaults[name] for c in cfgs))
-    params = {k: (_per_member_value(cfgs, path + ("params", k)) if k in per else v)
-              for k, v in section["params"].items()}
-    return create(comp, dotted(ckey), params, kwargs, {**context, "seed": cfgs[0]["seed"]})
+    per, schema = set(comp.per_member), comp.schema
+
+    def given(c, inside):
+        section = _get(c, path)
+        found = section["params"] if inside else {n: v for n, v in section.items() if n not in framework}
+        return {n: v for n, v in found.items() if v is not None}
+
+    built = []
+    for inside in (False, True):
+        where = path + ("params",) if inside else path
+        values = given(cfgs[0], inside)
+        for name in values:
+            for c in (cfgs if name in per else cfgs[:1]):
+                if name in schema:
+                    check_param(given(c, inside).get(name), schema[name], dotted(where + (name,)))
+        built.append({n: (_per_member_value(cfgs, where + (n,)) if n in per else v) for n, v in values.items()})
+    section, params = built
+    return create(comp, dotted(ckey), params, section, {**context, "seed": cfgs[0]["seed"]})
 
 
 def _check_shared(cfgs: list[dict], keys: list[tuple]) -> None:
@@ -264,7 +283,9 @@ def build(cfgs: dict | list[dict], basis: Basis | nn.Module | None = None) -> Pr
     check_plant(plant, spec, x0)
     # the learner's model: the nominal plant (a slipping robot's model has no slip)
     slipping = "slip" in comps[("plant", "kind")].per_member
-    model = _component([dict(c, plant=dict(c["plant"], slip=0.0)) for c in cfgs[:1]], ("plant", "kind"),
+    nominal = [dict(c, plant=dict(c["plant"], slip=0.0, params={k: v for k, v in c["plant"]["params"].items() if k != "slip"}))
+               for c in cfgs[:1]]
+    model = _component(nominal, ("plant", "kind"),
                        comps[("plant", "kind")], {}) if slipping else plant
     m = plant.input_dim
 

@@ -3,9 +3,12 @@ a batch of gain sets of any tracking controller (:func:`run_controller`), each s
 grid with the config's solver; used by ``compare``, the LQR diagnostics and the benchmarks."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 
+from ..core.config import parameter
 from ..solvers import Status, StepSizeUnderflow
 from .problem import build
 from .simulation import landing_times, simulate
@@ -47,7 +50,7 @@ def run_learner(cfg: dict, t_grid: np.ndarray) -> dict:
         return {"e": ev.z[0, :6].cpu().numpy(), "tau": ev.tau[0].cpu().numpy(), "tau_r": (ev.tau - ev.u)[0].cpu().numpy()}
 
     out, outcome = _sampled(L, p.solver, p.y0, t_grid, L.slices["xr"].stop, cfg["solver"]["blowup"], sample,
-                            [cfg["probing"]["until"]], cfg["checkpoint"]["every"])
+                            [parameter(cfg, "probing", "until", math.inf)], cfg["checkpoint"]["every"])
     out["nfev"], out["status"] = outcome.state.stats.nfev, outcome.status[0]
     return out
 

@@ -29,10 +29,12 @@ the engine, below the records it fills.
 """
 from __future__ import annotations
 
+import math
 import time
 
 import torch
 
+from ..core.config import parameter
 from ..solvers.compiled import evaluation_for
 from .problem import Problem
 from .simulation import Outcome, landing_times, log_times, loop_evaluates, simulate
@@ -116,7 +118,7 @@ class RunSession:
     def __init__(self, problem: Problem, cfg: dict, recorder, checkpoint=None, checkpoints: bool = True):
         self.problem, self.cfg, self.recorder, self.checkpoint = problem, cfg, recorder, checkpoint
         self.learner, self.solver, self.trainer = problem.learner, problem.solver, problem.trainer
-        until = [cfg["probing"]["until"]]
+        until = [parameter(cfg, "probing", "until", math.inf)]
         self.times = log_times(cfg["duration"], cfg["logging"]["every"], until)
         self.every = cfg["checkpoint"]["every"]
         self.lands = landing_times(self.times, until, self.every)

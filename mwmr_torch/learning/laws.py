@@ -25,6 +25,9 @@ import abc
 import torch
 from torch import nn
 
+from ..core.config import param
+from ..core.registry import ACTOR_LAWS, CRITIC_LAWS
+
 
 def _gain(value) -> torch.Tensor:
     return torch.as_tensor(value, dtype=torch.float64)
@@ -33,6 +36,10 @@ def _gain(value) -> torch.Tensor:
 def _col(gain: torch.Tensor) -> torch.Tensor:
     """A ``()`` or ``(B,)`` gain as a column that broadcasts against ``(B, N)``."""
     return gain.reshape(-1, 1)
+
+
+#: the check of a gain (the schema entry of each law's ηs, β, ν)
+NON_NEGATIVE = param(bound="non_negative")
 
 
 class CriticLaw(nn.Module, abc.ABC):
@@ -125,6 +132,7 @@ class NormalizedLeastSquares(CriticLaw):
 
     uses_gamma = True
     per_member = ("eta_c", "beta", "nu")
+    schema = {"eta_c": NON_NEGATIVE, "beta": param(bound="fraction"), "nu": NON_NEGATIVE, "gamma_bar": param(bound="positive")}
 
     def __init__(self, eta_c=1.0, beta=0.001, nu=1.0, gamma_bar=float("inf")):
         super().__init__()
@@ -198,6 +206,7 @@ class GradientCritic(CriticLaw):
     """
 
     per_member = ("eta_c",)
+    schema = {"eta_c": NON_NEGATIVE}
 
     def __init__(self, eta_c=1.0):
         super().__init__()
@@ -262,6 +271,8 @@ class StaFCritic(CriticLaw):
     uses_gamma = True
     gamma_points_scaled = False
     per_member = ("eta_c", "beta", "nu")
+    schema = {"eta_c": NON_NEGATIVE, "beta": NON_NEGATIVE, "nu": NON_NEGATIVE, "gamma_bar": param(bound="positive"),
+              "normalizer": param("choice", "plain", "gamma"), "gamma_points": param("bool")}
 
     def __init__(self, eta_c=1.0, beta=0.0, nu=1.0, gamma_bar=float("inf"), normalizer="plain", gamma_points=True):
         super().__init__()
@@ -375,6 +386,7 @@ class ModifiedActor(ActorLaw):
     """
 
     per_member = ("eta_a1", "eta_a2", "eta_a")
+    schema = {"eta_a1": NON_NEGATIVE, "eta_a2": NON_NEGATIVE, "eta_a": NON_NEGATIVE}
 
     def __init__(self, eta_a1=1.0, eta_a2=0.0, eta_a=0.0):
         super().__init__()
@@ -420,6 +432,7 @@ class VL2010Actor(ActorLaw):
     """
 
     per_member = ("eta_a", "eta_a1")
+    schema = {"eta_a": NON_NEGATIVE, "eta_a1": NON_NEGATIVE}
 
     def __init__(self, eta_a=1.0, eta_a1=1.0):
         super().__init__()
@@ -469,6 +482,7 @@ class StaFActor(ActorLaw):
     """
 
     per_member = ("eta_a1", "eta_a2", "eta_a")
+    schema = {"eta_a1": NON_NEGATIVE, "eta_a2": NON_NEGATIVE, "eta_a": NON_NEGATIVE, "trajectory_sign": param("scalar")}
 
     def __init__(self, eta_a1=1.0, eta_a2=0.0, eta_a=0.0, trajectory_sign=1):
         super().__init__()
@@ -504,3 +518,13 @@ class StaFActor(ActorLaw):
             m2: ``(B, K)``.
         """
         return _stabilizing_at_points(self.eta_a.new_ones(()), Wc, D1Wa, sigma, m2)
+
+
+# ---- registered for configs (the same way a plugin is used) ----
+
+CRITIC_LAWS.register("normalized_ls", NormalizedLeastSquares)
+CRITIC_LAWS.register("gradient", GradientCritic)
+CRITIC_LAWS.register("staf", StaFCritic)
+ACTOR_LAWS.register("modified", ModifiedActor)
+ACTOR_LAWS.register("vl2010", VL2010Actor)
+ACTOR_LAWS.register("staf", StaFActor)

@@ -10,9 +10,14 @@ Every signal has a ``scale`` (a float or one value per batch member) and a switc
 from __future__ import annotations
 
 import abc
+import math
 
 import torch
 from torch import nn
+
+from ..core.config import param
+from ..core.errors import ConfigError
+from ..core.registry import PROBING
 
 
 class ProbingNoise(nn.Module, abc.ABC):
@@ -147,3 +152,70 @@ class SinesProbing(ProbingNoise):
             t: time (s), a 0-d tensor.
         """
         return torch.exp(-self.decay * t)
+
+
+# ---- registered for configs (the same way a plugin is used) ----
+
+@PROBING.register("none")
+def none(input_dim, **ignored) -> NoProbing:
+    """No probing noise; the other probing keys are ignored, so that
+    ``--set probing.kind=none`` switches any config's probing off.
+
+    Args:
+        input_dim: m.
+        **ignored: the probing section's other keys.
+    """
+    return NoProbing(input_dim)
+
+
+@PROBING.register("paper")
+def paper(input_dim, scale=1.0, until=math.inf, channels="same", shift=5.0) -> PaperProbing:
+    """The paper's probing signal (Section IV).
+
+    Args:
+        input_dim: m.
+        scale: amplitude factor ``(B,)``.
+        until: switch-off time (s).
+        channels: ``same`` or ``shifted``.
+        shift: time shift between inputs (s).
+    """
+    return PaperProbing(input_dim, scale=scale, until=until, channels=channels, shift=shift)
+
+
+paper.per_member = ("scale",)
+
+
+@PROBING.register("sines")
+def sines(input_dim, amplitudes=None, frequencies=None, phases=None, decay=0.0, scale=1.0, until=math.inf,
+          channels="same", shift=5.0) -> SinesProbing:
+    """A sum of sines with an exponential envelope.
+
+    Args:
+        input_dim: m.
+        amplitudes: a_k.
+        frequencies: ω_k (rad/s).
+        phases: φ_k (rad).
+        decay: decay rate (1/s).
+        scale: amplitude factor ``(B,)``.
+        until: switch-off time (s).
+        channels: ``same`` or ``shifted``.
+        shift: time shift between inputs (s).
+    """
+    if amplitudes is None or frequencies is None:
+        raise ConfigError("probing.amplitudes" if amplitudes is None else "probing.frequencies",
+                          "sines probing needs amplitudes and frequencies")
+    try:
+        return SinesProbing(input_dim, amplitudes, frequencies, phases, decay, scale=scale, until=until,
+                            channels=channels, shift=shift)
+    except (ValueError, TypeError, RuntimeError) as exc:
+        raise ConfigError("probing.frequencies", str(exc)) from None
+
+
+sines.per_member = ("scale",)
+
+
+_COMMON = {"scale": param(bound="non_negative"), "until": param(bound="non_negative"),
+           "channels": param("choice", "same", "shifted"), "shift": param(bound="non_negative")}
+paper.schema = dict(_COMMON)
+sines.schema = {**_COMMON, "amplitudes": param(), "frequencies": param(), "phases": param(),
+                "decay": param(bound="non_negative")}

@@ -20,6 +20,10 @@ from typing import Mapping
 
 import torch
 
+from ..core.config import param
+from ..core.errors import ConfigError
+from ..core.registry import PLANTS
+from ..core.values import DTYPE, is_number
 from .base import ControlAffinePlant
 
 #: Table I of the paper.
@@ -166,3 +170,56 @@ class Mecanum3(ControlAffinePlant):
         R = rotation(q[..., 2])
         acc = self.f_bar_v(q, v, R) + (self.g_bar(q, R) @ u.unsqueeze(-1)).squeeze(-1)
         return torch.cat((v, (1 - self.slip).unsqueeze(-1) * acc), -1)
+
+    def error_linearization(self, tracking: bool):
+        """(A, B) of the tracking error dynamics about e = 0 at θ = 0, dropping the θ̇S v term:
+        ė = [[0, I], [0, −μ H M⁻¹ H⁻¹]] e + [[0], [ḡ]] u. With Table I values the friction block
+        is (μ/m1)·I and ḡḡᵀ is constant, so the LQR value eᵀPe does not depend on θ. None for
+        regulation (autograd's linearization).
+
+        Args:
+            tracking: the task tracks a reference.
+        """
+        if not tracking:
+            return None
+        import numpy as np
+
+        q0 = torch.zeros(1, 3, dtype=torch.float64)
+        eye = torch.eye(3, dtype=torch.float64)
+        friction = -self.f_bar_v(q0.expand(3, -1), eye).T  # columns: −f̄ e_j with θ̇ = 0 rows
+        A = np.zeros((6, 6))
+        A[:3, 3:] = np.eye(3)
+        A[3:, 3:] = -friction.numpy()
+        B = np.zeros((6, 3))
+        B[3:] = self.g_bar(q0)[0].numpy()
+        return A, B
+
+
+# ---- registered for configs (the same way a plugin is used) ----
+
+@PLANTS.register("mecanum3")
+def mecanum3(slip=0.0, m=TABLE_I["m"], l=TABLE_I["l"], r=TABLE_I["r"], I_theta=TABLE_I["I_theta"],  # noqa: E741
+             I_phi=TABLE_I["I_phi"], mu=TABLE_I["mu"]) -> Mecanum3:
+    """The paper's robot (1)–(8); Table I values by default (``plant.params``).
+
+    Args:
+        slip: slippage ρ ∈ (−1, 1), ``(B,)`` (``plant.slip``).
+        m: mass (kg).
+        l: wheel distance from the centre (m).
+        r: wheel radius (m).
+        I_theta: moment of inertia of the body.
+        I_phi: moment of inertia of a wheel.
+        mu: friction coefficient.
+    """
+    params = {"m": m, "l": l, "r": r, "I_theta": I_theta, "I_phi": I_phi, "mu": mu}
+    for k, v in params.items():
+        if not is_number(v) or not v > 0:
+            raise ConfigError(f"plant.params.{k}", f"must be a positive number, got {v!r}")
+    slip = torch.as_tensor(slip, dtype=DTYPE)
+    if not bool(((slip > -1) & (slip < 1)).all()):
+        raise ConfigError("plant.slip", "the slippage ρ must lie in (−1, 1)")
+    return Mecanum3(params, slip)
+
+
+mecanum3.per_member = ("slip",)
+mecanum3.schema = {"slip": param("scalar")}

@@ -15,6 +15,7 @@ import math
 
 import torch
 
+from ..core.registry import PLANTS
 from .base import ControlAffinePlant
 
 
@@ -66,3 +67,8 @@ class OscillatorPlant(ControlAffinePlant):
             x: state, ``(..., 2)``.
         """
         return (-3 * x[..., 1]).unsqueeze(-1)
+
+
+# ---- registered for configs (the same way a plugin is used) ----
+
+PLANTS.register("oscillator", OscillatorPlant)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import torch
 
+from ..core.registry import PLANTS
 from .base import ControlAffinePlant
 
 
@@ -58,3 +59,8 @@ class VL2010Plant(ControlAffinePlant):
             x: state, ``(..., 2)``.
         """
         return (-(torch.cos(2 * x[..., 0]) + 2) * x[..., 1]).unsqueeze(-1)
+
+
+# ---- registered for configs (the same way a plugin is used) ----
+
+PLANTS.register("vl2010", VL2010Plant)

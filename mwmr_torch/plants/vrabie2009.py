@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import torch
 
+from ..core.registry import PLANTS
 from .base import ControlAffinePlant
 
 
@@ -59,3 +60,8 @@ class Vrabie2009Plant(ControlAffinePlant):
             x: state, ``(..., 2)``.
         """
         return (-x[..., 1] * torch.sin(x[..., 0])).unsqueeze(-1)
+
+
+# ---- registered for configs (the same way a plugin is used) ----
+
+PLANTS.register("vrabie2009", Vrabie2009Plant)

@@ -4,6 +4,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from ..core.config import param
+from ..core.registry import LAMBDA_M
+
 
 class NoStateCost(nn.Module):
     """λ_M²(z) = 0: the plain LQ-type cost (``cost.lambda_m.kind: none``; no arguments)."""
@@ -88,3 +91,22 @@ class Cost(nn.Module):
             u: input ``(B, m)``.
         """
         return ((u @ self.R) * u).sum(-1)
+
+
+# ---- registered for configs (the same way a plugin is used) ----
+
+@LAMBDA_M.register("quadratic")
+def quadratic(error_dim, k=0.0) -> QuadraticStateCost:
+    """λ_M² = κ‖e‖² (``cost.lambda_m.k``).
+
+    Args:
+        error_dim: n_e.
+        k: κ ≥ 0.
+    """
+    return QuadraticStateCost(k, error_dim)
+
+
+LAMBDA_M.register("none", NoStateCost)
+
+
+quadratic.schema = {"k": param("scalar", bound="non_negative")}

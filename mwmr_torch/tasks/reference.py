@@ -4,6 +4,10 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from ..core.config import param
+from ..core.registry import REFERENCES
+from ..core.values import vector
+
 
 class HarmonicReference(nn.Module):
     """q_r,i(t) = aᵢ cos(ωᵢ t + φᵢ) per axis, as the autonomous oscillator of
@@ -47,3 +51,23 @@ class HarmonicReference(nn.Module):
         """
         arg = self.omega * torch.as_tensor(t, dtype=self.omega.dtype).unsqueeze(-1) + self.phase
         return torch.cat((self.amplitude * torch.cos(arg), -self.amplitude * self.omega * torch.sin(arg)), -1)
+
+
+# ---- registered for configs (the same way a plugin is used) ----
+
+@REFERENCES.register("harmonic")
+def harmonic(dim, amplitude=(0.5, 1.0, 1.0), omega=(2.0, 1.0, 0.5), phase=(0.0, 0.0, 0.0)) -> HarmonicReference:
+    """q_r,i = aᵢ cos(ωᵢt + φᵢ) (9), as docs/REPRODUCTION.md corrects it.
+
+    Args:
+        dim: the plant's state size (positions and velocities).
+        amplitude: aᵢ (a number or one per axis).
+        omega: ωᵢ (rad/s).
+        phase: φᵢ (rad).
+    """
+    k = dim // 2
+    return HarmonicReference(vector(amplitude, k, "task.reference.amplitude"),
+                             vector(omega, k, "task.reference.omega"), vector(phase, k, "task.reference.phase"))
+
+
+harmonic.schema = {"amplitude": param(), "omega": param(), "phase": param()}

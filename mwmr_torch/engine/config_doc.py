@@ -1,16 +1,26 @@
-"""The config reference, generated from :data:`~mwmr_torch.core.config.SCHEMA`: every key's
-default, kind, choices and bounds come from the schema itself, and its meaning from
-:data:`KEY_DOCS` (one line per key, tested to cover the schema exactly). ``docs/CONFIG.md`` is
-this module's output; ``tests/test_config_doc.py`` checks that it still is::
+"""The config reference, generated: the framework's keys from :data:`~mwmr_torch.core.config.SCHEMA`
+(default, kind, choices and bounds from the schema itself, the meaning from :data:`KEY_DOCS`, one
+line per key, tested to cover the schema exactly), then every built-in component's parameters from
+the component itself (its signature's defaults, its ``schema``'s checks, its ``per_member``, its
+docstring's ``Args``) — the same source a plugin's parameters have. ``docs/CONFIG.md`` is this
+module's output; ``tests/test_config_doc.py`` checks that it still is::
 
-    python -m mwmr_torch.core.config_doc > docs/CONFIG.md
+    python -m mwmr_torch.engine.config_doc > docs/CONFIG.md
 """
 from __future__ import annotations
 
+import inspect
 import math
+import re
 import sys
 
-from .config import SCHEMA, Key, _leaves
+from ..core.config import SCHEMA, Key, _leaves, dotted
+from ..core.registry import REQUIRED, Component
+from .components import REGISTRIES
+from .problem import CONTEXT
+
+PARAMS_DOC = ("the component's parameters as a mapping: the same as writing them in the section itself (one "
+              "place each); the parameters of each built-in are listed under Components below")
 
 #: what each key means (the schema says its default, kind, choices and bounds)
 KEY_DOCS: dict[str, str] = {
@@ -23,59 +33,30 @@ KEY_DOCS: dict[str, str] = {
     "plugin_path": "folders searched first for `module:Name` components; `load` adds the config file's own folder, "
                    "`train` records each plugin's import folder in the run's config.yaml",
     "plant.kind": "mecanum3 (1)–(8) | linear | vl2010 | vrabie2009 | oscillator | `module:Name`",
-    "plant.slip": "the slip factor ρ of mecanum3 (the simulated plant; the learner's nominal model has none)",
-    "plant.params": "keyword arguments of the plant (mecanum3: any of Table I's `m, l, r, I_theta, I_phi, mu`)",
-    "plant.A": "the linear plant's A (n × n)",
-    "plant.B": "the linear plant's B (n × m)",
+    "plant.params": PARAMS_DOC,
     "plant.x0": "the initial state (the plant's default when unset)",
     "task.kind": "tracking (the error system (10)–(13) of a reference) | regulation (to the origin)",
     "task.reference.kind": "harmonic (9) | `module:Name`",
-    "task.reference.params": "keyword arguments of the reference",
-    "task.reference.amplitude": "aᵢ of q_r,i = aᵢ cos(ωᵢt + φᵢ)",
-    "task.reference.omega": "ωᵢ (rad/s)",
-    "task.reference.phase": "φᵢ (rad)",
+    "task.reference.params": PARAMS_DOC,
     "cost.Q": "state weight of (14): a scalar times I, a list for the diagonal, or a matrix",
     "cost.R": "input weight of (14), as Q",
     "cost.discount": "γ of (14)'s e^{−γt}",
     "cost.lambda_m.kind": "λ_M²(z): none | quadratic (κ‖e‖²; the same as Q + κI) | `module:Name` "
                           "(an nn.Module z → (B,), ≥ 0)",
-    "cost.lambda_m.params": "keyword arguments of a `module:Name` λ_M²",
-    "cost.lambda_m.k": "κ of the quadratic λ_M²",
+    "cost.lambda_m.params": PARAMS_DOC,
     "basis.kind": "paper51 (the paper's 51 terms) | polynomial | mlp | quadratic_mlp | staf | rbf | `module:Name`",
-    "basis.params": "keyword arguments of the basis (quadratic_mlp: `linear: true` adds x_r itself)",
-    "basis.degrees": "polynomial: every monomial of these degrees",
-    "basis.coords": "polynomial: the coordinates of z the monomials are of (default: all)",
-    "basis.coefficient": "polynomial: every term's coefficient",
-    "basis.exponents": "polynomial: explicit exponent rows instead of `degrees`",
-    "basis.coefficients": "polynomial: one coefficient per explicit row",
-    "basis.times.degrees": "polynomial: every term times each monomial of these degrees (0: the constant), "
-                           "e.g. each e_ie_j times (1, x_r)",
-    "basis.times.coords": "polynomial: the coordinates of those monomials",
-    "basis.widths": "mlp: hidden-layer widths",
-    "basis.size": "mlp, quadratic_mlp: number of features",
-    "basis.activation": "mlp, quadratic_mlp: the hidden layers' activation",
-    "basis.offsets": "staf: the offsets dᵢ of σᵢ = exp(xᵀ(x + ν(x)dᵢ)) − 1",
-    "basis.dbar": "staf: d̄ of ν = (xᵀx + d̄)/(1 + v₂xᵀx)",
-    "basis.v2": "staf: v₂ of ν",
-    "basis.centres": "rbf: a list of centres, `{grid: k, box: b}` or `{random: K, box: b}`",
-    "basis.width": "rbf: the Gaussians' width",
-    "basis.normalized": "rbf: divide by the sum of the Gaussians",
-    "basis.vanish": "rbf: product (‖z‖²·g: value and gradient 0 at 0) | subtract (g − g(0))",
+    "basis.params": PARAMS_DOC,
     "basis.train.lr": "learning rate of the hidden layers on δ² (0: fixed, random features)",
     "basis.train.every": "simulated seconds between hidden-layer updates",
     "basis.train.optimizer": "the hidden layers' optimizer",
     "basis.train.steps": "optimizer steps per update",
-    "critic.law": "normalized_ls (29) | gradient (VL2010) | staf (the StaF authors' code: `params` "
-                  "{normalizer plain | gamma, gamma_points}) | `module:Name`",
-    "critic.params": "keyword arguments of the critic's law",
+    "critic.law": "normalized_ls (29) | gradient (VL2010) | staf (the StaF authors' code) | `module:Name`; "
+                  "the law's gains (eta_c, beta, …) are written beside it, as listed under Components",
+    "critic.params": PARAMS_DOC,
     "critic.W0": "Ŵc(0): a number, a list of N, `{P: matrix}` (the weights of V₀ = eᵀPe; a least-squares fit "
                  "on bases without e_ie_j terms), `lqr` (the LQR's own P) or `{fit: lqr}` / `{fit: module:Name}` "
                  "(a fair start on any basis: fitted to the LQR's value, or a plugin policy's `value(z)`)",
     "critic.Gamma0": "Γ(0): a scalar times I, a diagonal or a matrix",
-    "critic.eta_c": "ηc of (29)",
-    "critic.beta": "β of (29) (forgetting, scaled by ηc)",
-    "critic.nu": "ν of (29)'s normalizer 1 + νσᵀΓσ",
-    "critic.gamma_bar": "Γ̄: Γ̇ stops while ‖Γ‖₂ > Γ̄ (inf: unbounded, as (29))",
     "critic.extrapolation.points": "K Bellman-error extrapolation points [24] (0: off)",
     "critic.extrapolation.sampler": "box | grid (kⁿ fixed points) | reference | orbit (x_r from the reference's "
                                     "whole run) | state (around each member's current state, StaF)",
@@ -86,22 +67,11 @@ KEY_DOCS: dict[str, str] = {
     "critic.extrapolation.eta_c2": "the points' gain η_c2",
     "critic.extrapolation.resample": "new points at every logging time",
     "critic.extrapolation.forgetting": "β₂: Γ̇ gains η_c2·β₂·Γ (the points' own forgetting)",
-    "actor.law": "modified (34) | vl2010 | staf (the StaF code's; `params.trajectory_sign`) | `module:Name`",
-    "actor.params": "keyword arguments of the actor's law",
+    "actor.law": "modified (34) | vl2010 | staf (the StaF code's) | `module:Name`; its gains beside it",
+    "actor.params": PARAMS_DOC,
     "actor.W0": "Ŵa(0), as the critic's; `{fit: …}` fits û to the LQR's policy (or the plugin's `control(z)`)",
-    "actor.eta_a1": "ηa1 of (34)",
-    "actor.eta_a2": "ηa2 of (34)",
-    "actor.eta_a": "ηa of (34)",
     "probing.kind": "paper | sines | none | `module:Name`",
-    "probing.params": "keyword arguments of the probing noise",
-    "probing.scale": "a factor on the probing noise",
-    "probing.until": "switch-off time (s; a logging time is landed on it)",
-    "probing.channels": "same | shifted (each input the signal `shift` s later)",
-    "probing.shift": "seconds between inputs with `channels: shifted`",
-    "probing.amplitudes": "sines: amplitudes",
-    "probing.frequencies": "sines: frequencies (rad/s)",
-    "probing.phases": "sines: phases",
-    "probing.decay": "sines: e^{−decay·t} envelope",
+    "probing.params": PARAMS_DOC,
     "solver.method": "euler | rk4 | dopri5 (adaptive)",
     "solver.dt": "the fixed step of euler and rk4; dopri5's first step",
     "solver.rtol": "dopri5's relative tolerance",
@@ -154,13 +124,56 @@ def _kind(key: Key) -> str:
     return text
 
 
+def arg_docs(obj) -> dict[str, str]:
+    """The ``Args:`` entries of a (Google-style) docstring, name → one line.
+
+    Args:
+        obj: a function or class (a class: its own docstring).
+    """
+    out, name, inside = {}, None, False
+    for line in (inspect.getdoc(obj) or "").splitlines():
+        if line.strip() in ("Args:", "Arguments:"):
+            inside = True
+            continue
+        if inside:
+            if line and not line.startswith(" "):
+                break
+            m = re.match(r"^    (\*{0,2}\w+)(?: \([^)]*\))?: (.*)$", line)
+            if m:
+                name = m.group(1)
+                out[name] = m.group(2).strip()
+            elif name and line.strip():
+                out[name] += " " + line.strip()
+    return out
+
+
+def _component_rows(ckey: tuple, name: str, comp: Component) -> list[str]:
+    docs = arg_docs(comp.factory)
+    skip = CONTEXT.get(ckey, set()) | {"seed"}
+    schema, per = comp.schema, set(comp.per_member)
+    summary = (inspect.getdoc(comp.factory) or "").split("\n\n")[0].replace("\n", " ")
+    lines = [f"### `{dotted(ckey)}: {name}`", "", summary, ""]
+    params = {n: d for n, d in comp.parameters().items() if n not in skip}
+    if not params:
+        return lines + ["No parameters.", ""]
+    lines += ["| parameter | default | check | meaning |", "|---|---|---|---|"]
+    for n, default in params.items():
+        check = _kind(schema[n]) if n in schema else "the component's own"
+        shown = "required" if default is REQUIRED else _value(list(default) if isinstance(default, tuple) else default)
+        member = " *(per member)*" if n in per else ""
+        meaning = docs.get(n, "").replace("|", "\\|")
+        lines.append(f"| `{n}` | {shown} | {check} | {meaning}{member} |")
+    return lines + [""]
+
+
 def reference() -> str:
     """``docs/CONFIG.md``: one table per top-level section, one row per key (no arguments)."""
     rows: dict[str, list] = {}
     for path, key in _leaves(SCHEMA):
         rows.setdefault(path[0] if len(path) > 1 else "", []).append((".".join(path), key))
     lines = ["# Config reference", "",
-             "Generated from `mwmr_torch/core/config.py` (`SCHEMA`) by `python -m mwmr_torch.core.config_doc` — "
+             "Generated from `mwmr_torch/core/config.py` (`SCHEMA`) and the registered components by "
+             "`python -m mwmr_torch.engine.config_doc` — "
              "do not edit by hand; `tests/test_config_doc.py` checks that this file is the schema's.", "",
              "A config file overrides any subset of these keys; `--set key.path=value` overrides one (the value "
              "parsed as YAML). *per member*: members of a batched sweep may differ in the key (components add the "
@@ -173,6 +186,15 @@ def reference() -> str:
             meaning = KEY_DOCS[name].replace("|", "\\|")
             lines.append(f"| `{name}` | {_value(key.default)} | {_kind(key)} | {meaning}{member} |")
         lines.append("")
+    lines += ["# Components", "",
+              "Each built-in's parameters, from the component itself: written in its section (`basis.degrees: [2]`) "
+              "or in the section's `params` mapping, the same for a plugin (`module:Name`: its signature's names and "
+              "defaults, its `schema`'s checks; docs/PLUGINS.md). A parameter set to null takes the component's "
+              "default; one the component does not take is an error naming the closest one it does. The problem "
+              "gives each component its sizes (`z_dim`, `error_dim`, `input_dim`, `dim`) and the run's `seed`.", ""]
+    for ckey, registry in REGISTRIES.items():
+        for name in sorted(registry.names()):
+            lines += _component_rows(ckey, name, registry.resolve(name, dotted(ckey)))
     return "\n".join(lines)
 
 
