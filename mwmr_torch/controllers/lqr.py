@@ -56,21 +56,10 @@ def linearization(task):
 
 
 def linearized_error_system(plant) -> tuple[np.ndarray, np.ndarray]:
-    """(A, B) of the Mecanum error dynamics about e = 0 at θ = 0, dropping the θ̇S v term:
-    ė = [[0, I], [0, −μ H M⁻¹ H⁻¹]] e + [[0], [ḡ]] u. With Table I values the friction block
-    is (μ/m1)·I and ḡḡᵀ is constant, so the LQR value eᵀPe does not depend on θ.
+    """(A, B) of the Mecanum tracking error dynamics about e = 0
+    (:meth:`~mwmr_torch.plants.Mecanum3.error_linearization`).
 
     Args:
         plant: a :class:`~mwmr_torch.plants.Mecanum3`.
     """
-    import torch
-
-    q0 = torch.zeros(1, 3, dtype=torch.float64)
-    eye = torch.eye(3, dtype=torch.float64)
-    friction = -plant.f_bar_v(q0.expand(3, -1), eye).T  # columns: −f̄ e_j with θ̇ = 0 rows
-    A = np.zeros((6, 6))
-    A[:3, 3:] = np.eye(3)
-    A[3:, 3:] = -friction.numpy()
-    B = np.zeros((6, 3))
-    B[3:] = plant.g_bar(q0)[0].numpy()
-    return A, B
+    return plant.error_linearization(True)

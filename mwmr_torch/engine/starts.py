@@ -13,7 +13,7 @@ from ..core.config import ConfigError
 from ..core.registry import Registry, one_line
 from ..core.values import DTYPE, matrix, vector
 from ..tasks.cost import Cost
-from ..tasks.task import RegulationTask, TrackingTask
+from ..tasks.task import TrackingTask
 
 
 def initial_weights(value, basis: Basis, task, cost: Cost, cfg: dict, key: str) -> torch.Tensor:
@@ -169,8 +169,9 @@ def fitted_quadratic_weights(basis: Basis, task, P: torch.Tensor, cfg: dict, key
 
 def lqr_value(task, cost: Cost, cfg: dict, key: str):
     """P of the LQR of the task's linearized error system for the config's Q, R and discount
-    γ (the CARE of (A − γI/2, B)): the Mecanum robot's tracking error system, or a linear
-    plant's regulation.
+    γ (the CARE of (A − γI/2, B)): the plant's closed form where it has one
+    (``error_linearization``: the robot's tracking, a linear plant's regulation), else the
+    task's error dynamics linearized by autograd.
 
     Args:
         task: the built task.
@@ -178,16 +179,12 @@ def lqr_value(task, cost: Cost, cfg: dict, key: str):
         cfg: the member's config (for γ).
         key: the config key, for messages.
     """
-    from ..controllers.lqr import care, linearization, linearized_error_system
-    from ..plants import LinearPlant, Mecanum3
+    from ..controllers.lqr import care, linearization
 
-    plant = task.plant
-    if isinstance(plant, Mecanum3) and isinstance(task, TrackingTask):
-        A, B = linearized_error_system(plant)
-    elif isinstance(plant, LinearPlant) and isinstance(task, RegulationTask):
-        A, B = plant.A.cpu().numpy(), plant.B.cpu().numpy()
-    else:  # any other plant: its error dynamics linearized at e = 0 (and x_r(0)) by autograd
-        A, B = (M.numpy() for M in linearization(task))
+    # the plant's closed form where it has one (the robot's tracking, a linear plant's
+    # regulation), else its error dynamics linearized at e = 0 (and x_r(0)) by autograd
+    closed = task.plant.error_linearization(isinstance(task, TrackingTask))
+    A, B = closed if closed is not None else (M.numpy() for M in linearization(task))
     gamma = float(cfg["cost"]["discount"])
     try:
         return care(A, B, cost.Q.cpu().numpy(), cost.R.cpu().numpy(), gamma)

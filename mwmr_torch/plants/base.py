@@ -65,6 +65,16 @@ class ControlAffinePlant(nn.Module, abc.ABC):
         """
         return self.f(x) + (self.g(x) @ u.unsqueeze(-1)).squeeze(-1)
 
+    def error_linearization(self, tracking: bool):
+        """(A, B) of the task's error system about e = 0 in closed form, as NumPy arrays, where
+        the plant has one (the LQR start and controller use it); None (the default): the
+        framework linearizes the task by autograd.
+
+        Args:
+            tracking: the task tracks a reference (else it regulates to the origin).
+        """
+        return None
+
 
 def spd_solve(A: torch.Tensor, B: torch.Tensor) -> torch.Tensor:
     """A⁻¹B for a symmetric positive-definite A, by Gauss–Jordan elimination without pivoting
