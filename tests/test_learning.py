@@ -60,7 +60,8 @@ def test_full_public_example_runs_via_cli(tmp_path, config, target):
 @pytest.mark.slow  # a learning run
 def test_vl2010_law_pair_converges_on_its_own_example():
     """The second, swappable pair: VL2010's normalized gradient critic and actor."""
-    Wc, Wa = learn("vl2010_nonlinear.yaml", 100.0, ["critic.law=gradient", "actor.law=vl2010", "critic.eta_c=10",
+    Wc, Wa = learn("vl2010_nonlinear.yaml", 100.0, ["critic.law=gradient", "critic.beta=null", "critic.nu=null",
+                                                     "actor.law=vl2010", "actor.eta_a2=null", "critic.eta_c=10",
                                                      "actor.eta_a=1", "actor.eta_a1=5"])
     target = np.array([0.5, 0.0, 1.0])
     assert rel(Wc, target) < 0.02 and rel(Wa, target) < 0.02, (Wc, Wa)
