@@ -84,7 +84,10 @@ def test_32_member_paper_sweep_is_one_batch_and_matches(tmp_path):
     """The 32 members as one batch against members run one by one: the 8 of the grid's two
     ends (ρ = −0.2, whose three larger gains run away, and ρ = +0.2), as two `--no-batch`
     sweeps beside the batch, all three at once (the machine's two cores). A batch member takes
-    its own steps whatever the other members are, so the ends stand for the grid."""
+    its own steps whatever the other members are, so the ends stand for the grid. Stepped eagerly
+    (`solver.compile: false`): the 32-row compiled loop took 181 s to compile against this
+    sweep's 64 s eagerly (2026-12-23), and a per-member batch through the compiled loop is
+    tests/test_loop.py's claim (each member's eager steps, to the solver's last bit)."""
     import os
     import subprocess
     import sys
@@ -93,6 +96,7 @@ def test_32_member_paper_sweep_is_one_batch_and_matches(tmp_path):
 
     spec = yaml.safe_load((CONFIGS / "sweeps" / "slip_gain.yaml").read_text())
     spec["base"] = str(CONFIGS / "repro_rho_pos.yaml")
+    spec["set"] = {**spec["set"], "solver.compile": False}
     slips = spec["grid"]["plant.slip"]
     files = []
     for name, part, extra in (("batch", slips, []), ("low", slips[:1], ["--no-batch"]), ("high", slips[-1:], ["--no-batch"])):
