@@ -20,6 +20,7 @@ samples may change the right-hand side (``changes_rhs``), the solver has no dens
 """
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass, field
 from typing import Callable
@@ -162,22 +163,44 @@ def simulate(f: RHS, solver: Solver, state: SolverState, times, on_sample: OnSam
                  evaluation=changes_rhs, evaluates=changes_rhs and evaluated is not None, background=not changes_rhs)
     # a loop compiling beside the run: eager steps until it is ready, then the loop from that sample on
     pending = compiling_beside(solver, f, per_member) if loop is None and times[start:] else None
-    if per_member:
-        step = member_step(loop, f, blowup) if loop is not None else None
-        swap = None if pending is None else lambda: _changed_over(solver, f, True, out.state, blowup)
-        _per_member(f, solver, out, times, start, sample, alive, last, (lead, blowup), changes_rhs, step, window,
-                    landing if dense else None, swap)
-        return out
-    if loop is None:
-        ready = None if pending is None else pending.ready
-        start = _shared(f, solver, out, times, start, sample, alive, last, lead, blowup, landing, dense, ready)
-        loop = _changed_over(solver, f, False, out.state) if start < len(times) else None
-        if loop is None:
-            if start < len(times):  # it failed: eager to the end
-                _shared(f, solver, out, times, start, sample, alive, last, lead, blowup, landing, dense)
+    with _one_thread(pending is not None) as restore:
+        if per_member:
+            step = member_step(loop, f, blowup) if loop is not None else None
+            swap = None if pending is None else lambda: restore(_changed_over(solver, f, True, out.state, blowup))
+            _per_member(f, solver, out, times, start, sample, alive, last, (lead, blowup), changes_rhs, step, window,
+                        landing if dense else None, swap)
             return out
+        if loop is None:
+            ready = None if pending is None else pending.ready
+            start = _shared(f, solver, out, times, start, sample, alive, last, lead, blowup, landing, dense, ready)
+            loop = restore(_changed_over(solver, f, False, out.state)) if start < len(times) else None
+            if loop is None:
+                if start < len(times):  # it failed: eager to the end
+                    _shared(f, solver, out, times, start, sample, alive, last, lead, blowup, landing, dense)
+                return out
     _looped(f, solver, loop, out, times, start, sample, alive, last, blowup, landing, evaluated)
     return out
+
+
+@contextlib.contextmanager
+def _one_thread(beside: bool):
+    """While a loop compiles beside the run, the run steps on one intra-op thread: its two threads
+    of small operations, beside a core that the compile keeps busy, waited on each other (a
+    32-member sweep of the robot: 64 s eagerly alone, over 156 s beside the compile; on one thread
+    alone 59.5 s). Yields ``restore(loop)``, which gives the threads back once the run changes
+    over (a loop, not None) and returns ``loop``; they are given back at the end in any case."""
+    threads = torch.get_num_threads()
+    if beside and threads > 1:
+        torch.set_num_threads(1)
+
+    def restore(loop):
+        if loop is not None:
+            torch.set_num_threads(threads)
+        return loop
+    try:
+        yield restore
+    finally:
+        torch.set_num_threads(threads)
 
 
 def _changed_over(solver, f, members: bool, state, blowup: float | None = None):

@@ -122,6 +122,13 @@ def _detach(build: Callable[[], object], budget: float, held: int | None = None)
             os.nice(5)  # the run beside it keeps its core
         except OSError:
             pass
+        try:  # and a session of its own is a scheduler group of its own (Linux's autogroup), whose
+            # weight alone counts against the run's: without this the compile took half the CPU and the
+            # eager run beside it slowed 2.5× (a 32-member sweep: 64 s alone, over 156 s beside)
+            with open("/proc/self/autogroup", "w") as fh:
+                fh.write("10")
+        except OSError:
+            pass
         devnull = os.open(os.devnull, os.O_RDWR)
         for fd in (0, 1, 2):  # nothing of it reaches the terminal after the run has ended
             os.dup2(devnull, fd)
