@@ -125,11 +125,10 @@ def test_a_long_run_compiles_its_loop_first(stand_in, monkeypatch):
     assert False in calls  # a compile tried in the foreground (not quiet)
 
 
-def test_a_long_per_member_batch_compiles_beside_and_steps_on_one_thread_meanwhile(stand_in, monkeypatch):
-    """A sweep's batch compiles beside it whatever its length (its any-rows loop compiled for 181 s
-    against the robot sweep's 64 s eagerly); while the compile runs it steps on one intra-op
-    thread, and gets its threads back once it changes over (and at its end in any case)."""
-    monkeypatch.setattr(loop_mod, "STEP_LOOP_AFTER", 1.0)  # a 3-s batch of two is 'long'
+def test_a_run_steps_on_one_thread_while_its_loop_compiles_beside_it(stand_in, monkeypatch):
+    """While the compile runs beside it a run steps on one intra-op thread (two threads of small
+    operations beside a busy core waited on each other: a 32-member sweep 2.5× slower), and gets
+    its threads back once it changes over (and at its end in any case)."""
     monkeypatch.setattr(StandIn, "polls", 2)
     threads, seen = torch.get_num_threads(), []
     monkeypatch.setattr(torch, "set_num_threads", lambda n: seen.append(n))
@@ -141,7 +140,6 @@ def test_a_long_per_member_batch_compiles_beside_and_steps_on_one_thread_meanwhi
     assert seen[-1] == threads and (threads == 1 or seen[0] == 1)
     eager = _simulate(_problem("solver.compile=false", members=(10.0, 3.0)))
     assert torch.equal(got.state.member_nfev, eager.state.member_nfev)
-    # a batch of one still compiles first past STEP_LOOP_AFTER (test_a_long_run_compiles_its_loop_first)
 
 
 def test_one_compile_beside_a_run_at_a_time_on_a_machine(tmp_path, monkeypatch):

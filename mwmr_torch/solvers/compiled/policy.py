@@ -71,9 +71,8 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
         background: with ``solver.compile`` ``"auto"``, a loop that would be compiled now is
             compiled beside the run instead (:mod:`~mwmr_torch.solvers.compiled.background`): None
             is returned at once and :func:`changeover` hands the loop over once it is ready.
-            Only for states below :data:`STEP_LOOP_STATE` entries, and for runs below
-            :data:`STEP_LOOP_AFTER` member-seconds or per-member batches (``members``) of any
-            length; a longer or larger batch of one compiles first.
+            Only for runs below :data:`STEP_LOOP_AFTER` member-seconds with states below
+            :data:`STEP_LOOP_STATE` entries; longer or larger runs compile first.
     """
     mode, tab, body = solver.compile, solver.tableau, getattr(solver, "loop", "auto")
     memory = solver.__dict__.setdefault("_loops", {})
@@ -120,10 +119,11 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
     # and states under STEP_LOOP_STATE entries: the research loop's short runs); a long or large run
     # compiles its whole-step loop first, as its compile is a small part of what it saves (beside it,
     # on a machine of two busy cores, optimal_q1's online run took 326 s)
-    # A per-member batch (a sweep's) compiles beside it whatever its length: its loop takes any
-    # number of rows, a compile 3–5× a single member's (the robot's: 181 s), while its eager batch
-    # steps every member at once (32 members × 30 s: 64 s) — waiting was 3× the eager sweep
-    small = y.shape[1] < STEP_LOOP_STATE and (work < STEP_LOOP_AFTER or members is not None)
+    # — a long per-member batch too: beside its loop's compile (181 s for the robot's any-rows loop)
+    # the 32-member slip_gain sweep took 80 s against 206 s compiling first, but the 64-member sweep of
+    # benchmarks/run.py (its diverging members stepped to 1e6 in tiny steps) had not ended 10 min in,
+    # against 191 s compiling first: eagerly, a batch is as slow as its stiffest member
+    small = work < STEP_LOOP_AFTER and y.shape[1] < STEP_LOOP_STATE
     beside = background and mode == "auto" and build and fields is None and small
 
     def start_beside(unroll: bool) -> bool:
