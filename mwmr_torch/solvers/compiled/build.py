@@ -84,41 +84,83 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
     if not build:
         LAST_REASON[0] = "not cached"
         return None
-    _log.log(NOTICE, "compiling the stepping loop of this problem (%s, %s body; once per structure, at most "
-             "%.0f s, cached in %s)", loop.tableau.name, "whole-step" if loop.unroll else "stage", budget, path.parent)
-    new = what_is_new(parts, path.parent, prefix)
-    if new is not None:
-        _log.log(NOTICE, "a new structure (%s): %s", path.stem, new)
+    # one compile of a structure at a time on a machine: a process that finds another compiling it
+    # waits for that package (two compiling one structure at once raced in the compiler's own cache)
+    lock = _structure_lock(path, budget)
+    try:
+        if lock[1] and path.exists():
+            try:
+                return CompiledLoop(Package(path), loop, settings, path, False, time.perf_counter() - t0)
+            except Exception:  # noqa: BLE001 - a damaged package: compile it again
+                path.unlink(missing_ok=True)
+        note = standing_failure(path, budget) if lock[1] else None
+        if note is not None:  # the other process's compile failed: so would this one
+            LAST_REASON[0] = f"this structure did not compile before ({note})"
+            if not quiet:
+                warnings.warn(f"{LAST_REASON[0]}; stepping eagerly", RuntimeWarning, stacklevel=3)
+            return None
+        _log.log(NOTICE, "compiling the stepping loop of this problem (%s, %s body; once per structure, at most "
+                 "%.0f s, cached in %s)", loop.tableau.name, "whole-step" if loop.unroll else "stage", budget, path.parent)
+        new = what_is_new(parts, path.parent, prefix)
+        if new is not None:
+            _log.log(NOTICE, "a new structure (%s): %s", path.stem, new)
 
-    builds = [lambda: _package(loop, f, example_args(f, loop, y), path, y,
-                               rows_dynamic(f, members, loop.dense, loop.unroll))]
-    job = None
-    if evaluation and members is None:
+        builds = [lambda: _package(loop, f, example_args(f, loop, y), path, y,
+                                   rows_dynamic(f, members, loop.dense, loop.unroll))]
+        job = None
+        if evaluation and members is None:
+            try:
+                job = evaluation_job(f, loop.names, y, path)
+            except Exception:  # noqa: BLE001 - an evaluate that fails here fails at the first sample, where it is told
+                job = None
+        if job is not None and not job[0].exists() and standing_failure(job[0], budget) is None:
+            _log.log(NOTICE, "compiling this problem's evaluation for its samples beside it (once per structure)")
+            builds.append(job[3])
+        (why, transient), *extra = compile_all(builds, budget)
+        if extra and extra[0][0] is not None:
+            evaluation_failed(job[0], *extra[0])
+        run = None
+        if why is None:
+            try:
+                run = Package(path)
+            except Exception as exc:  # noqa: BLE001 - built but not loadable here
+                why, transient = f"{type(exc).__name__}: {(str(exc).splitlines() or [''])[0][:200]}", False
+        if why is not None:
+            LAST_REASON[0] = f"compiling the stepping loop failed ({why})"
+            warnings.warn(f"{LAST_REASON[0]}; stepping eagerly", RuntimeWarning, stacklevel=3)
+            note_failure(path, why, transient)
+            return None
+        seconds = time.perf_counter() - t0
+        _log.log(NOTICE, "compiled in %.0f s: %s", seconds, path.name)
+        write_manifest(path, parts)
+        return CompiledLoop(run, loop, settings, path, True, seconds)
+    finally:
+        if lock[0] is not None:
+            os.close(lock[0])
+
+
+def _structure_lock(path: Path, budget: float) -> tuple[int | None, bool]:
+    """An exclusive lock on ``path``'s structure (a ``.lock`` file beside it), waited for at most
+    ``budget`` seconds and a minute (another process's compile ends within its budget): (its
+    descriptor, or None where none could be had; whether another process held it)."""
+    import fcntl
+
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(path.with_name(path.stem + ".lock"), os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError:  # no cache folder to lock in: the compile tells why
+        return None, False
+    waited, deadline = False, time.monotonic() + (budget + 60 if math.isfinite(budget) else 3600)
+    while True:
         try:
-            job = evaluation_job(f, loop.names, y, path)
-        except Exception:  # noqa: BLE001 - an evaluate that fails here fails at the first sample, where it is told
-            job = None
-    if job is not None and not job[0].exists() and standing_failure(job[0], budget) is None:
-        _log.log(NOTICE, "compiling this problem's evaluation for its samples beside it (once per structure)")
-        builds.append(job[3])
-    (why, transient), *extra = compile_all(builds, budget)
-    if extra and extra[0][0] is not None:
-        evaluation_failed(job[0], *extra[0])
-    run = None
-    if why is None:
-        try:
-            run = Package(path)
-        except Exception as exc:  # noqa: BLE001 - built but not loadable here
-            why, transient = f"{type(exc).__name__}: {(str(exc).splitlines() or [''])[0][:200]}", False
-    if why is not None:
-        LAST_REASON[0] = f"compiling the stepping loop failed ({why})"
-        warnings.warn(f"{LAST_REASON[0]}; stepping eagerly", RuntimeWarning, stacklevel=3)
-        note_failure(path, why, transient)
-        return None
-    seconds = time.perf_counter() - t0
-    _log.log(NOTICE, "compiled in %.0f s: %s", seconds, path.name)
-    write_manifest(path, parts)
-    return CompiledLoop(run, loop, settings, path, True, seconds)
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return fd, waited
+        except OSError:
+            if time.monotonic() > deadline:
+                os.close(fd)
+                return None, waited
+            waited = True
+            time.sleep(0.2)
 
 
 def _package(program: nn.Module, f: nn.Module, args: tuple, path: Path, y: torch.Tensor, dynamic_shapes=None) -> None:
