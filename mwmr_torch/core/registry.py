@@ -175,6 +175,12 @@ def import_plugin(module_name: str, key: str, search=()):
         raise ConfigError(key, f"cannot import {module_name!r}{where}: {one_line(exc)}") from None
 
 
+def _closest(name: str, takes: set, prefix: str, otherwise: str = "") -> str:
+    """The hint of an unknown parameter: the closest name the component takes, else all of them."""
+    close = difflib.get_close_matches(name, sorted(takes), n=1)
+    return f" (did you mean '{prefix}.{close[0]}'?)" if close else f"; it takes {', '.join(sorted(takes)) or 'none'}{otherwise}"
+
+
 def create(component: Component, key: str, params: dict, section: dict, context: dict):
     """Call a component's factory: ``params`` as keyword arguments, plus the section keys and
     context values its signature names.
@@ -201,11 +207,8 @@ def create(component: Component, key: str, params: dict, section: dict, context:
         if name in names or any_kw:
             kwargs[name] = value
         else:
-            takes = sorted(names - set(context))
-            close = difflib.get_close_matches(name, takes, n=1)
-            hint = (f" (did you mean '{base}.{close[0]}'?)" if close else
-                    f"; it takes {', '.join(takes) or 'none'} (to switch components, set {base}.{name}=null or give "
-                    f"the whole section)")
+            hint = _closest(name, names - set(context), base, f" (to switch components, set {base}.{name}=null or give "
+                                                              "the whole section)")
             raise ConfigError(f"{base}.{name}", f"does not apply to {component.spec} (it takes no {name!r}){hint}")
     for name, value in context.items():
         if name in names and name not in kwargs and name not in params:
@@ -215,9 +218,7 @@ def create(component: Component, key: str, params: dict, section: dict, context:
         raise ConfigError(f"{base}.params.{given[0]}", f"is the problem's ({given[0]} is given to {component.spec}, not set)")
     unknown = [] if any_kw else sorted(set(params) - names)
     if unknown:
-        takes = sorted(names - set(context))
-        close = difflib.get_close_matches(unknown[0], takes, n=1)
-        hint = f" (did you mean '{base}.params.{close[0]}'?)" if close else f"; it takes {', '.join(takes) or 'none'}"
+        hint = _closest(unknown[0], names - set(context), f"{base}.params")
         raise ConfigError(f"{base}.params.{unknown[0]}", f"{component.spec} takes no such argument{hint}")
     try:
         return component.factory(**params, **kwargs)

@@ -115,8 +115,7 @@ def effective(cfg: dict) -> dict:
     for key, comp in resolve_components(cfg).items():
         path, framework = SECTIONS[key]
         section = _get(out, path)
-        given = {n: v for n, v in section.items() if n not in framework and v is not None}
-        given.update({n: v for n, v in section["params"].items() if v is not None})
+        given = {**_set_in(section, framework, False), **_set_in(section, framework, True)}
         context = CONTEXT.get(key, set()) | {"seed"}
         used = {n: d for n, d in comp.parameters().items() if n not in context and d is not REQUIRED}
         used.update(given)
@@ -210,23 +209,24 @@ def _component(cfgs: list[dict], ckey: tuple, comp: Component, context: dict):
     the component's default) checked against its ``schema``, per-member ones stacked."""
     path, framework = SECTIONS[ckey]
     per, schema = set(comp.per_member), comp.schema
-
-    def given(c, inside):
-        section = _get(c, path)
-        found = section["params"] if inside else {n: v for n, v in section.items() if n not in framework}
-        return {n: v for n, v in found.items() if v is not None}
-
     built = []
     for inside in (False, True):
         where = path + ("params",) if inside else path
-        values = given(cfgs[0], inside)
-        for name in values:
-            for c in (cfgs if name in per else cfgs[:1]):
+        members = [_set_in(_get(c, path), framework, inside) for c in cfgs]
+        for name in members[0]:
+            for found in (members if name in per else members[:1]):
                 if name in schema:
-                    check_param(given(c, inside).get(name), schema[name], dotted(where + (name,)))
-        built.append({n: (_per_member_value(cfgs, where + (n,)) if n in per else v) for n, v in values.items()})
+                    check_param(found.get(name), schema[name], dotted(where + (name,)))
+        built.append({n: (_per_member_value(cfgs, where + (n,)) if n in per else v) for n, v in members[0].items()})
     section, params = built
     return create(comp, dotted(ckey), params, section, {**context, "seed": cfgs[0]["seed"]})
+
+
+def _set_in(section: dict, framework: set, inside: bool) -> dict:
+    """The component parameters a section sets, nulls left out (the component's default): those
+    written in the section itself, or (``inside``) those in its ``params`` mapping."""
+    found = section["params"] if inside else {n: v for n, v in section.items() if n not in framework}
+    return {n: v for n, v in found.items() if v is not None}
 
 
 def _check_shared(cfgs: list[dict], keys: list[tuple]) -> None:

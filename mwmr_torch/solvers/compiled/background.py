@@ -48,7 +48,7 @@ class PendingLoop:
         self.load, self.budget, self.describe = load, budget, describe
         self.started = time.monotonic()
         self.finished: float | None = None
-        held = _take(lock) if lock is not None else None
+        held = take_lock(lock) if lock is not None else None
         try:
             self.pid = _detach(build, budget, held)
         finally:
@@ -81,8 +81,13 @@ class Busy(RuntimeError):
     structures would otherwise start one per cell on a machine of two cores)."""
 
 
-def _take(lock) -> int:
-    """An exclusive lock on the file ``lock`` (its descriptor), or :class:`Busy`."""
+def take_lock(lock) -> int:
+    """An exclusive lock on the file ``lock`` (its descriptor), or :class:`Busy` where another
+    process holds it.
+
+    Args:
+        lock: the lock file's path (made where missing).
+    """
     import fcntl
 
     fd = os.open(os.fspath(lock), os.O_RDWR | os.O_CREAT, 0o644)

@@ -15,6 +15,7 @@ import torch
 from torch import nn
 
 from ..base import COMPILE_BUDGET, RHS
+from .background import Busy, take_lock
 from .cache import TIMEOUT_NOTE, cache_dir, key_of, note_failure, standing_failure, structure_parts, what_is_new, write_manifest
 from .program import EvaluationProgram, SteppingLoop, evaluation_fields, example_args, rhs_tensors, rows_dynamic, tensors_dynamic
 from .runtime import CompiledLoop, Package
@@ -69,18 +70,10 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
         if build and not quiet:
             warnings.warn(f"{LAST_REASON[0]}; stepping eagerly", RuntimeWarning, stacklevel=3)
         return None
-    note = standing_failure(path, budget)  # a structure that cannot be compiled: say so once, not at every run
-    if note is not None:
-        LAST_REASON[0] = f"this structure did not compile before ({note})"
-        if not quiet:
-            warnings.warn(f"{LAST_REASON[0]}; stepping eagerly", RuntimeWarning, stacklevel=3)
-        return None
     t0 = time.perf_counter()
-    if path.exists():
-        try:
-            return CompiledLoop(Package(path), loop, settings, path, False, time.perf_counter() - t0)
-        except Exception:  # noqa: BLE001 - a damaged or foreign package: compile it again
-            path.unlink(missing_ok=True)
+    found = _cached(path, loop, settings, budget, quiet, t0)
+    if found is not None:
+        return found or None
     if not build:
         LAST_REASON[0] = "not cached"
         return None
@@ -88,17 +81,9 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
     # waits for that package (two compiling one structure at once raced in the compiler's own cache)
     lock = _structure_lock(path, budget)
     try:
-        if lock[1] and path.exists():
-            try:
-                return CompiledLoop(Package(path), loop, settings, path, False, time.perf_counter() - t0)
-            except Exception:  # noqa: BLE001 - a damaged package: compile it again
-                path.unlink(missing_ok=True)
-        note = standing_failure(path, budget) if lock[1] else None
-        if note is not None:  # the other process's compile failed: so would this one
-            LAST_REASON[0] = f"this structure did not compile before ({note})"
-            if not quiet:
-                warnings.warn(f"{LAST_REASON[0]}; stepping eagerly", RuntimeWarning, stacklevel=3)
-            return None
+        found = _cached(path, loop, settings, budget, quiet, t0) if lock[1] else None
+        if found is not None:  # the other process's package (or its failure: so would this compile fail)
+            return found or None
         _log.log(NOTICE, "compiling the stepping loop of this problem (%s, %s body; once per structure, at most "
                  "%.0f s, cached in %s)", loop.tableau.name, "whole-step" if loop.unroll else "stage", budget, path.parent)
         new = what_is_new(parts, path.parent, prefix)
@@ -139,28 +124,40 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
             os.close(lock[0])
 
 
+def _cached(path: Path, loop: SteppingLoop, settings: tuple, budget: float, quiet: bool, t0: float):
+    """The cached package's loop; False where a ``.failed`` note stands for the structure (told
+    once, unless ``quiet``: then the run steps eagerly); None where neither is there (a damaged
+    package is removed, to compile again)."""
+    note = standing_failure(path, budget)  # a structure that cannot be compiled: say so once, not at every run
+    if note is not None:
+        LAST_REASON[0] = f"this structure did not compile before ({note})"
+        if not quiet:
+            warnings.warn(f"{LAST_REASON[0]}; stepping eagerly", RuntimeWarning, stacklevel=4)
+        return False
+    if path.exists():
+        try:
+            return CompiledLoop(Package(path), loop, settings, path, False, time.perf_counter() - t0)
+        except Exception:  # noqa: BLE001 - a damaged or foreign package: compile it again
+            path.unlink(missing_ok=True)
+    return None
+
+
 def _structure_lock(path: Path, budget: float) -> tuple[int | None, bool]:
     """An exclusive lock on ``path``'s structure (a ``.lock`` file beside it), waited for at most
     ``budget`` seconds and a minute (another process's compile ends within its budget): (its
     descriptor, or None where none could be had; whether another process held it)."""
-    import fcntl
-
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(path.with_name(path.stem + ".lock"), os.O_RDWR | os.O_CREAT, 0o644)
-    except OSError:  # no cache folder to lock in: the compile tells why
-        return None, False
     waited, deadline = False, time.monotonic() + (budget + 60 if math.isfinite(budget) else 3600)
     while True:
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            return fd, waited
-        except OSError:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            return take_lock(path.with_name(path.stem + ".lock")), waited
+        except Busy:
             if time.monotonic() > deadline:
-                os.close(fd)
                 return None, waited
             waited = True
             time.sleep(0.2)
+        except OSError:  # no cache folder to lock in: the compile tells why
+            return None, waited
 
 
 def _package(program: nn.Module, f: nn.Module, args: tuple, path: Path, y: torch.Tensor, dynamic_shapes=None) -> None:
