@@ -27,7 +27,8 @@ counts, the ratio and the target:
       in the same run; Ŵc at the end compared.
 
 The mwmr-torch times are the second run of each command (the compiled loop and torch's
-caches warm, as any run after the first), except (c). The caches are the benchmark's own
+caches warm, as any run after the first, started once every compile the first one left
+behind has ended), except (c). The caches are the benchmark's own
 (fresh folders), so the first runs are first runs. Beside each run: how far the two
 solutions agree (the plant states at the logging times), and the arithmetic floor (the
 elements one eager right-hand side writes × nfev, at one operation each, 3 GHz).
@@ -109,6 +110,23 @@ def ours(args: list[str], env: dict, out: Path) -> tuple[float, Path]:
     return wall, new
 
 
+def compiles_ended(env: dict, limit: float = 600.0) -> None:
+    """Wait until no compile that a run left behind runs in the benchmark's cache (the one
+    beside a run, and the whole-step body that follows it), so that the timed run is "a run
+    after the first" on a quiet machine, whatever the first run left compiling."""
+    from mwmr_torch.solvers.compiled.background import Busy, take_lock
+
+    loops = Path(env["MWMR_TORCH_CACHE"]) / "loops"
+    deadline = time.monotonic() + limit
+    for name in ("beside.lock", "upgrade.lock"):
+        while (loops / name).exists() and time.monotonic() < deadline:
+            try:
+                os.close(take_lock(loops / name))
+                break
+            except Busy:
+                time.sleep(1.0)
+
+
 def scipy_run(cfgs: list[dict], script: str, env: dict, tmp: Path) -> tuple[float, dict]:
     """The NumPy + SciPy script on resolved configs (one process, member after member)."""
     src, dst = tmp / f"cfg-{time.monotonic_ns()}.json", tmp / f"out-{time.monotonic_ns()}.json"
@@ -177,6 +195,7 @@ def single(label, target, config, overrides, goal, env, tmp, cold=False) -> dict
     s_wall, s_out = scipy_run([cfg], script, env, tmp)
     sets = [a for o in overrides for a in ("--set", o)]
     first, run1 = ours(["train", str(path), *sets], env, tmp / "ours")
+    compiles_ended(env)
     wall, run = ours(["train", str(path), *sets], env, tmp / "ours")
     summary = json.loads((run / "summary.json").read_text())
     n = len(s_out["x"][0])  # the plant's states, as the baseline wrote them
@@ -209,6 +228,7 @@ def batch(env, tmp, duration, quick) -> dict:
             "grid": {"plant.slip": slips, "critic.eta_c": gains}}
     (tmp / "sweep.yaml").write_text(yaml.safe_dump(spec))
     first, _ = ours(["sweep", str(tmp / "sweep.yaml")], env, tmp / "sweeps")
+    compiles_ended(env)
     wall, folder = ours(["sweep", str(tmp / "sweep.yaml")], env, tmp / "sweeps")
     runs = sorted(p for p in folder.iterdir() if (p / "summary.json").exists())
     nfev = [json.loads((r / "summary.json").read_text())["nfev"] for r in runs]
@@ -295,6 +315,7 @@ def research(label, config, env, tmp, quick, short) -> dict:
     s_wall, s_out = scipy_run([dict(cfg, _data=str(data))], "numpy_research.py", env, tmp)
     sets = [a for o in overrides for a in ("--set", o)]
     first, _ = ours(["train", str(path), *sets], env, tmp / "ours")
+    compiles_ended(env)
     wall, run = ours(["train", str(path), *sets], env, tmp / "ours")
     summary = json.loads((run / "summary.json").read_text())
     Wc, Wc_s = np.asarray(summary["critic_weights"]), np.asarray(s_out["Wc"])

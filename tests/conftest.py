@@ -16,6 +16,11 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
     torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
 
 
+# no whole-step compile after a stage body compiled beside a test's run (a process of its own that
+# would outlive the test and share the cores with the next ones); tests/test_background.py turns it on
+os.environ.setdefault("MWMR_TORCH_UPGRADE", "0")
+
+
 @pytest.fixture(autouse=True, scope="session")
 def _own_loop_cache(tmp_path_factory):
     """The suite's compiled stepping loops in a folder of its own (also for the CLI

@@ -29,9 +29,9 @@ class StandIn:
 
     polls = 5
 
-    def __init__(self, build, load, budget, describe="", lock=None):
+    def __init__(self, build, load, budget, describe="", lock=None, then=None):
         self.asked, self.budget, self.describe, self.seconds = 0, budget, describe, 1.5
-        self.loaded = None
+        self.loaded, self.then = None, then
 
     def ready(self):
         self.asked += 1
@@ -123,6 +123,89 @@ def test_a_long_run_compiles_its_loop_first(stand_in, monkeypatch):
     assert loop_mod.loop_for(p.solver, p.learner, p.y0, p.learner.slices["xr"].stop, 3.0, background=True) is None
     assert loop_mod.compiling_beside(p.solver, p.learner) is None
     assert False in calls  # a compile tried in the foreground (not quiet)
+
+
+@pytest.mark.parametrize("sets, upgrade_env, upgrades", [
+    (("duration=60",), "1", True),            # 60 member-seconds ≥ UPGRADE_AFTER, solver.loop auto
+    (("duration=3",), "1", False),            # a short run: the stage body is enough
+    (("duration=60", "solver.loop=stage"), "1", False),  # the body the config asks for, no other
+    (("duration=60",), "0", False),           # MWMR_TORCH_UPGRADE=0
+])
+def test_a_long_auto_run_follows_its_stage_body_with_the_whole_step(stand_in, monkeypatch, sets, upgrade_env, upgrades):
+    monkeypatch.setenv("MWMR_TORCH_UPGRADE", upgrade_env)
+    asked = []
+
+    def stand_in_compile(f, loop, y, settings, build, members, quiet, budget, evaluation):
+        asked.append((loop.unroll, build))
+        loop_mod.LAST_REASON[0] = "not cached"
+        return None
+    monkeypatch.setattr(loop_mod, "compiled_loop", stand_in_compile)
+    p = _problem(*sets)
+    stand_in.append(p)
+    duration = float(sets[0].split("=")[1])
+    assert loop_mod.loop_for(p.solver, p.learner, p.y0, p.learner.slices["xr"].stop, duration, background=True) is None
+    pend = loop_mod.compiling_beside(p.solver, p.learner)
+    assert pend is not None and pend.describe == "dopri5, stage body"
+    assert (pend.then is not None) == upgrades
+    if upgrades:
+        asked.clear()
+        pend.then()  # what the process after the stage body's compiles: the whole step
+        assert asked == [(True, True)]
+
+
+@pytest.mark.parametrize("duration, upgrade_env, starts", [(60.0, "1", True), (3.0, "1", False), (60.0, "0", False)])
+def test_a_run_that_finds_only_the_stage_body_cached_compiles_the_whole_step_for_later_runs(
+        stand_in, monkeypatch, duration, upgrade_env, starts):
+    monkeypatch.setenv("MWMR_TORCH_UPGRADE", upgrade_env)
+    stage = object()
+
+    def stand_in_compile(f, loop, y, settings, build, members, quiet, budget, evaluation):
+        loop_mod.LAST_REASON[0] = "not cached"
+        return None if loop.unroll or build else stage  # the stage body cached, the whole step not
+    monkeypatch.setattr(loop_mod, "compiled_loop", stand_in_compile)
+    started = []
+    monkeypatch.setattr(background, "compile_alone", lambda build, budget, folder: started.append(build) or True)
+    p = _problem(f"duration={duration}")
+    got = loop_mod.loop_for(p.solver, p.learner, p.y0, p.learner.slices["xr"].stop, duration, background=True)
+    assert got is stage  # the run steps through what is cached, at once
+    assert len(started) == starts
+
+
+def test_the_second_compile_runs_alone_at_the_lowest_priority_and_the_run_does_not_wait_for_it(tmp_path):
+    """A real child: once the first build is done it starts the second in a process of its own
+    (nice 19, under upgrade.lock) and exits, so the run sees it ready while the second goes on."""
+    first, second = tmp_path / "first", tmp_path / "second"
+
+    def build():
+        first.write_text("done")
+        return True
+
+    def then():
+        time.sleep(1.5)
+        held = subprocess_free_lock_held(tmp_path / "upgrade.lock")
+        second.write_text(f"{os.nice(0)} {held}")
+        return True
+    pend = background.PendingLoop(build, lambda: None, 30.0, "test", lock=tmp_path / "beside.lock", then=then)
+    deadline = time.monotonic() + 20
+    while not pend.ready() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert pend.ready() and first.exists() and not second.exists()  # ready before the second ended
+    with pytest.raises(background.Busy):  # the second holds its lock ...
+        os.close(background.take_lock(tmp_path / "upgrade.lock"))
+    os.close(background.take_lock(tmp_path / "beside.lock"))  # ... and not the one a run waits on
+    while not second.exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    nice, held = second.read_text().split()
+    assert int(nice) == 19 and held == "True"
+
+
+def subprocess_free_lock_held(lock) -> bool:
+    """Whether this process holds ``lock`` (a second open description of it cannot take it)."""
+    try:
+        os.close(background.take_lock(lock))
+    except background.Busy:
+        return True
+    return False
 
 
 def test_a_run_steps_on_one_thread_while_its_loop_compiles_beside_it(stand_in, monkeypatch):

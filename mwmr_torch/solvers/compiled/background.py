@@ -16,6 +16,13 @@ when the process starts another (:func:`reap`), never left as a zombie for long.
 One such compile runs at a time on a machine (a lock file in the cache): a run that finds one
 running compiles its own loop first, as it would without a compile beside it (a long run
 stepped eagerly to its end would cost more than the compile).
+
+A compile may be followed by another that no run waits for (``then``: the faster whole-step
+body of the same problem, for the runs after this one): once its package is written the child
+hands that second compile to a process of its own and exits, so the run changes over at once.
+That process runs at the lowest priority, holds no lock that a run waits on (its own,
+``upgrade.lock``, keeps a second such compile from starting beside it) and ends, as every
+compile here, within its budget.
 """
 from __future__ import annotations
 
@@ -40,17 +47,19 @@ class PendingLoop:
         describe: what is compiling, for the run's notices.
         lock: a lock file that the child holds while it compiles (:class:`Busy` where another
             holds it); None: no lock.
+        then: a second compile, run after ``build`` succeeded by a process of its own at the
+            lowest priority (see the module), or None.
     """
 
     def __init__(self, build: Callable[[], object], load: Callable[[], object], budget: float, describe: str = "",
-                 lock: str | os.PathLike | None = None):
+                 lock: str | os.PathLike | None = None, then: Callable[[], object] | None = None):
         reap()  # the children of this process's earlier runs that have ended since
         self.load, self.budget, self.describe = load, budget, describe
         self.started = time.monotonic()
         self.finished: float | None = None
         held = take_lock(lock) if lock is not None else None
         try:
-            self.pid = _detach(build, budget, held)
+            self.pid = _detach(build, budget, held, then)
         finally:
             if held is not None:
                 os.close(held)  # the child holds its own copy until it ends
@@ -106,10 +115,13 @@ def _max_fd() -> int:
         return 4096
 
 
-def _detach(build: Callable[[], object], budget: float, held: int | None = None) -> int:
+def _detach(build: Callable[[], object], budget: float, held: int | None = None,
+            then: Callable[[], object] | None = None, priority: int = 10) -> int:
     """Fork a child in a session of its own that runs ``build()`` and exits (stopped by an
     alarm after ``budget`` seconds and a little), keeping the descriptor ``held`` (its lock)
-    and closing every other one it inherited; its pid."""
+    and closing every other one it inherited; its pid. With ``then``, once ``build()`` gave a
+    result the child starts ``then()`` the same way at the lowest priority (19: ``priority``)
+    under the ``upgrade.lock`` beside the held one, and exits without waiting for it."""
     import torch
 
     pid = os.fork()
@@ -124,14 +136,14 @@ def _detach(build: Callable[[], object], budget: float, held: int | None = None)
         if math.isfinite(budget):
             signal.alarm(int(budget) + 30)
         try:
-            os.nice(5)  # the run beside it keeps its core
+            os.nice(19 if priority >= 19 else 5)  # the run beside it keeps its core (19: the lowest; nice adds up)
         except OSError:
             pass
         try:  # and a session of its own is a scheduler group of its own (Linux's autogroup), whose
             # weight alone counts against the run's: without this the compile took half the CPU and the
             # eager run beside it slowed 2.5× (a 32-member sweep: 64 s alone, over 156 s beside)
             with open("/proc/self/autogroup", "w") as fh:
-                fh.write("10")
+                fh.write(str(priority))
         except OSError:
             pass
         devnull = os.open(os.devnull, os.O_RDWR)
@@ -146,10 +158,44 @@ def _detach(build: Callable[[], object], budget: float, held: int | None = None)
         os.closerange(low, _max_fd())
         torch.set_num_threads(1)
         code = 0 if build() is not None else 1
+        if code == 0 and then is not None:
+            _then(then, budget, held)
     except BaseException:  # noqa: BLE001 - the child only exits; its failure is noted on disk
         code = 1
     finally:
         os._exit(code)
+
+
+def _then(then: Callable[[], object], budget: float, held: int | None) -> None:
+    """In a compiling child: start ``then()`` in a process of its own at the lowest priority,
+    under ``upgrade.lock`` beside the lock file ``held`` names (none started where another holds
+    it), and return at once."""
+    if held is not None:
+        try:
+            compile_alone(then, budget, os.path.dirname(os.readlink(f"/proc/self/fd/{held}")))
+        except OSError:
+            pass
+
+
+def compile_alone(build: Callable[[], object], budget: float, folder) -> bool:
+    """Run ``build()`` in a detached process of its own at the lowest priority, under
+    ``folder/upgrade.lock`` (none started where another holds it), for later runs: no run waits
+    on it or asks after it. Whether it started.
+
+    Args:
+        build: the compile (its result is the package on disk).
+        budget: seconds it may take.
+        folder: the cache folder the lock file goes in.
+    """
+    try:
+        lock = take_lock(os.path.join(os.fspath(folder), "upgrade.lock"))
+    except Busy:
+        return False
+    try:
+        _detach(build, budget, lock, priority=19)
+    finally:
+        os.close(lock)
+    return True
 
 
 def reap() -> None:

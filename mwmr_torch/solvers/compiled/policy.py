@@ -37,6 +37,19 @@ STEP_LOOP_AFTER = 200.0
 STEP_LOOP_STATE = 10_000
 
 
+#: ``solver.loop: auto`` runs of at least this many member-seconds that compile the stage body
+#: beside them follow it with the whole-step body, compiled at the lowest priority once the
+#: stage body is in place (no run waits on it), for the runs after them: the main job's
+#: stepping 3.1 → 1.9 s, VL2010's 0.75 → 0.45 s. ``MWMR_TORCH_UPGRADE=0`` turns it off.
+UPGRADE_AFTER = 50.0
+
+
+def _upgrades(work: float) -> bool:
+    import os
+
+    return work >= UPGRADE_AFTER and os.environ.get("MWMR_TORCH_UPGRADE", "1") != "0"
+
+
 def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
              members: list[str] | None = None, dense: bool = False,
              evaluation: bool = False, evaluates: bool = False, background: bool = False) -> CompiledLoop | None:
@@ -72,7 +85,9 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
             compiled beside the run instead (:mod:`~mwmr_torch.solvers.compiled.background`): None
             is returned at once and :func:`changeover` hands the loop over once it is ready.
             Only for runs below :data:`STEP_LOOP_AFTER` member-seconds with states below
-            :data:`STEP_LOOP_STATE` entries; longer or larger runs compile first.
+            :data:`STEP_LOOP_STATE` entries; longer or larger runs compile first. With
+            ``solver.loop`` ``"auto"`` and runs of :data:`UPGRADE_AFTER` member-seconds or more,
+            the whole-step body is compiled after it for the runs that follow.
     """
     mode, tab, body = solver.compile, solver.tableau, getattr(solver, "loop", "auto")
     memory = solver.__dict__.setdefault("_loops", {})
@@ -126,16 +141,18 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
     small = work < STEP_LOOP_AFTER and y.shape[1] < STEP_LOOP_STATE
     beside = background and mode == "auto" and build and fields is None and small
 
-    def start_beside(unroll: bool) -> bool:
+    def start_beside(unroll: bool, upgrade: bool = False) -> bool:
         """Compile the loop in a detached child (see :mod:`.background`) where it is merely
-        not cached (not where it failed before: told by the foreground try)."""
+        not cached (not where it failed before: told by the foreground try); with ``upgrade``,
+        the stage body followed by the whole step for later runs."""
         if compiled(unroll, False) is not None or LAST_REASON[0] != "not cached":
             return False
         what = f"{tab.name}, {'whole-step' if unroll else 'stage'} body"
         try:
             cache_dir().mkdir(parents=True, exist_ok=True)
+            then = (lambda: compiled(True, True)) if upgrade and not unroll else None
             pend = bg.PendingLoop(lambda: compiled(unroll, True), lambda: compiled(unroll, False), budget, what,
-                                  lock=cache_dir() / "beside.lock")
+                                  lock=cache_dir() / "beside.lock", then=then)
         except bg.Busy as exc:  # compiled first, as without a compile beside (a long run stepped
             _log.log(NOTICE, "%s: this run compiles its own loop first", exc)  # eagerly costs more)
             return False
@@ -143,14 +160,26 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
             _log.debug("no compile beside the run: %s", exc)
             return False
         _log.log(NOTICE, "compiling the stepping loop of this problem beside the run (%s; at most %.0f s, cached "
-                 "in %s): stepping eagerly until it is ready", what, budget, cache_dir())
+                 "in %s): stepping eagerly until it is ready%s", what, budget, cache_dir(),
+                 "; then the whole-step body for the runs after this one, at the lowest priority" if then else "")
         solver.__dict__.setdefault("_pending", {})[mkey] = (f, pend, asked)
         return True
     if body == "auto":
-        found = compiled(True, False) or compiled(False, False)  # whichever is cached, the whole step first
+        whole = compiled(True, False)
+        missing = whole is None and LAST_REASON[0] == "not cached"
+        found = whole or compiled(False, False)  # whichever is cached, the whole step first
         step = work >= STEP_LOOP_AFTER or y.shape[1] >= STEP_LOOP_STATE
         out = found
-        if out is None and beside and start_beside(step):
+        if found is not None and missing and background and mode == "auto" and fields is None and _upgrades(work):
+            # the stage body alone is cached (a first run's, before its whole step was compiled
+            # after it): the whole step for the runs after this one, as a first run would
+            try:
+                if bg.compile_alone(lambda: compiled(True, True), budget, cache_dir()):
+                    _log.log(NOTICE, "compiling the whole-step body of this problem for the runs after this one, at the "
+                             "lowest priority (cached in %s)", cache_dir())
+            except OSError as exc:
+                _log.debug("no whole-step compile for later runs: %s", exc)
+        if out is None and beside and start_beside(step, _upgrades(work)):
             return None
         if out is None and build:
             out = step and compiled(True, True) or None
