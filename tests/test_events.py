@@ -1,5 +1,7 @@
 """The event-file writer against TensorBoard's own protos, checksum and reader, and the
 recorder's batched evaluation against evaluating every sample alone."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -13,7 +15,7 @@ from mwmr_torch.core.config import load
 from mwmr_torch.engine.problem import build
 from mwmr_torch.io.events import EventFile, ScalarEncoder, event_bytes, masked_crc32c, varint
 from mwmr_torch.io.recorder import Recorder
-from mwmr_torch.io.tblog import sample_scalars
+from mwmr_torch.io.tblog import RunLogger, log_sample, log_samples, sample_matrix, sample_scalars, stacked
 
 
 @pytest.mark.parametrize("n", [0, 1, 127, 128, 300, 16_383, 16_384, 2**35 + 7])
@@ -43,6 +45,43 @@ def test_encoded_scalars_are_the_summary_proto():
     assert np.isnan(got.value[3].simple_value)
     same = Summary(value=[Summary.Value(tag=t, simple_value=v) for t, v in zip(tags, [1, 2.5, -3, 4])])
     assert ScalarEncoder(tags)([1, 2.5, -3, 4]) == same.SerializeToString()  # byte for byte
+
+
+def test_rows_encoded_at_once_are_each_rows_own_encoding():
+    enc = ScalarEncoder(["critic/W00", "b" * 130, "c"])
+    values = np.random.default_rng(0).normal(size=(7, 3)) * 1e3
+    assert enc.rows(values) == [enc(v) for v in values]
+    with pytest.raises(ValueError, match="for 3 tags"):
+        enc.rows(values[:, :2])
+
+
+def _scalar_events(path):
+    events = [Event.FromString(r) for r in RawEventFileLoader(str(next(Path(path).glob("events.*")))).Load()]
+    # each tag's events in step order (the order across tags does not matter to TensorBoard)
+    return sorted((v.tag, e.step, v.simple_value, v.histo.SerializeToString()) for e in events for v in e.summary.value)
+
+
+def test_samples_logged_at_once_write_the_events_of_samples_logged_one_by_one(tmp_path):
+    """The run's and the sweep's bulk logging (log_samples over a stacked block, each member
+    of a batch of two) against log_sample, sample by sample: the same events (each tag's in
+    step order; the scalars of a block come before its histograms)."""
+    p = build([load(CONFIGS / "repro_rho_pos.yaml"), load(CONFIGS / "repro_rho_pos.yaml", ["plant.slip=0.1"])])
+    rec = Recorder()
+    gen = torch.Generator().manual_seed(0)
+    y = p.y0 + 0.01 * torch.randn(p.y0.shape, generator=gen)
+    samples = [rec.add(0.05 * (i + 1), p.learner, y + 0.01 * i) for i in range(6)]
+    block = stacked(samples)
+    for b in (0, 1):
+        one, many = RunLogger(tmp_path / f"one{b}"), RunLogger(tmp_path / f"many{b}")
+        for j, sample in enumerate(samples):
+            member = {k: (v if k == "t" else v[b:b + 1]) for k, v in sample.items()}
+            log_sample(one, float(sample["t"]), member, tracking=True, histograms=j % 3 == 0)
+        log_samples(many, block, b, tracking=True, histograms=[0, 3])
+        one.close(), many.close()
+        assert _scalar_events(tmp_path / f"one{b}") == _scalar_events(tmp_path / f"many{b}")
+        tags, values = sample_matrix(block, b, tracking=True)
+        assert values.shape == (6, len(tags)) and np.array_equal(values[4], sample_scalars(samples[4], b, True)[1])
+    assert {tag for tag, *_ in _scalar_events(tmp_path / "many1")} >= {"critic/weights", "actor/weights", "tracking/q1"}
 
 
 def test_encoder_refuses_a_wrong_count():

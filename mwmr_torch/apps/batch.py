@@ -25,7 +25,16 @@ from ..engine.simulation import Outcome
 from ..io.checkpoint import FILENAME, SAMPLES, Checkpoint, CheckpointSink, SampleLog
 from ..io.recorder import Recorder, summarize
 from ..io.rundir import write_json
-from ..io.tblog import EVALUATE_METRICS, RunLogger, close_run, final_metrics, histogram_due, histogram_every, log_sample, open_run
+from ..io.tblog import (
+    EVALUATE_METRICS,
+    RunLogger,
+    close_run,
+    final_metrics,
+    histogram_due,
+    histogram_every,
+    log_samples,
+    open_run,
+)
 from ..solvers import Status
 from ..solvers.compiled import loop_report
 from .train import Interrupted
@@ -83,12 +92,15 @@ class LiveLogs(Sink):
             rows: the recorder's rows, ``{key: [(B, ...) array or scalar, ...]}``.
             counts: rows that belong to each member.
         """
+        lo, hi = min(self.logged), max(counts, default=0)
+        if hi <= lo:
+            return
+        block = {key: np.stack([np.asarray(x) for x in v[lo:hi]]) for key, v in rows.items()}  # once for every member
         for b, logger in enumerate(self.loggers):
-            for k in range(self.logged[b], counts[b]):
-                sample = {key: (v[k] if key == "t" else v[k][b:b + 1]) for key, v in rows.items()}
-                log_sample(logger, float(sample["t"]), sample, self.tracking, histograms=histogram_due(k, self.every),
-                           region_error=self.region_errors[b])
             if counts[b] > self.logged[b]:
+                part = {key: v[self.logged[b] - lo:counts[b] - lo] for key, v in block.items()}
+                due = [k - self.logged[b] for k in range(self.logged[b], counts[b]) if histogram_due(k, self.every)]
+                log_samples(logger, part, b, self.tracking, due, self.region_errors[b])
                 logger.flush()  # on disk now: a running batch is watched in TensorBoard
             self.logged[b] = max(self.logged[b], counts[b])
 

@@ -103,6 +103,22 @@ class ScalarEncoder:
         buf[self.slots] = values.view(np.uint8).reshape(-1, 4)
         return buf.tobytes()
 
+    def rows(self, values) -> list[bytes]:
+        """The serialized summaries of many rows of values at once (one array operation for them
+        all, not one per row).
+
+        Args:
+            values: one row per summary, ``(n, len(tags))``.
+        """
+        values = np.ascontiguousarray(values, dtype="<f4")
+        if values.ndim != 2 or values.shape[1] != len(self.tags):
+            raise ValueError(f"values of shape {values.shape} for {len(self.tags)} tags")
+        n, width = values.shape[0], self.template.shape[0]
+        buf = np.tile(self.template, (n, 1))
+        buf[:, self.slots] = values.view(np.uint8).reshape(n, -1, 4)
+        data = buf.tobytes()
+        return [data[i * width:(i + 1) * width] for i in range(n)]
+
 
 def _stamps(log_dir: Path) -> list[int]:
     """The time stamps in the names of the event files already in ``log_dir``."""

@@ -109,10 +109,24 @@ class RunLogger:
             values: one number per tag.
             walltime: optional wall time stamp.
         """
+        self._write(self._encoder(tags)(values), step, walltime)
+
+    def scalar_rows(self, steps, tags: tuple, values) -> None:
+        """:meth:`scalar_vector` for many steps at once (one event each, encoded together).
+
+        Args:
+            steps: the global steps ``(n,)``.
+            tags: the tags (the same tuple at every call of a run).
+            values: one row of numbers per step ``(n, len(tags))``.
+        """
+        for step, data in zip(steps, self._encoder(tags).rows(values)):
+            self._write(data, int(step))
+
+    def _encoder(self, tags: tuple) -> ScalarEncoder:
         encode = self._encoders.get(tags)
         if encode is None:
             encode = self._encoders[tags] = ScalarEncoder(tags)
-        self._write(encode(values), step, walltime)
+        return encode
 
     def layout(self, error_dim: int, tracking: bool, optimal: bool = False) -> None:
         """Write the custom-scalars layout (TensorBoard's CUSTOM SCALARS tab): one multi-line
@@ -218,20 +232,46 @@ def sample_scalars(sample: dict, member: int, tracking: bool) -> tuple[tuple, np
         member: the batch member.
         tracking: whether the task tracks a reference (then q_i and its reference are logged).
     """
+    block = {k: np.asarray(v)[None] for k, v in sample.items() if k != "t"}
+    tags, values = sample_matrix(block, member, tracking)
+    return tags, values[0]
+
+
+def sample_matrix(block: dict, member: int, tracking: bool) -> tuple[tuple, np.ndarray]:
+    """A member's scalars of many samples at once: the tags (:func:`sample_tags`) and one row
+    of values per sample, in the order of :func:`sample_scalars`' (array operations over all the
+    samples: one sample at a time cost ~50 µs of NumPy calls, a tenth of the main job).
+
+    Args:
+        block: the samples' arrays stacked, ``{key: (n, B, ...)}`` (``t`` not read).
+        member: the batch member.
+        tracking: whether the task tracks a reference (then q_i and its reference are logged).
+    """
     b = member
-    Wc, Wa, e = np.asarray(sample["Wc"][b]), np.asarray(sample["Wa"][b]), np.asarray(sample["e"][b])
-    points = "delta_points_rms" in sample
-    k = sample["x"].shape[-1] // 2 if tracking else 0
-    head = [sample["delta"][b], np.linalg.norm(Wc - Wa), np.linalg.norm(Wc), sample["J"][b]]
+    Wc, Wa, e = block["Wc"][:, b], block["Wa"][:, b], block["e"][:, b]
+    n = Wc.shape[0]
+    points, optimal = "delta_points_rms" in block, "value_error" in block
+    k = block["x"].shape[-1] // 2 if tracking else 0
+    head = [block["delta"][:, b], np.linalg.norm(Wc - Wa, axis=-1), np.linalg.norm(Wc, axis=-1), block["J"][:, b]]
     if points:
-        head.append(sample["delta_points_rms"][b])
-    optimal = "value_error" in sample
+        head.append(block["delta_points_rms"][:, b])
+    head = [np.asarray(h, dtype=np.float64).reshape(n, 1) for h in head]
     if optimal:
-        head += [sample["value_error"][b], *np.asarray(sample["control_error"][b])]
-    q = np.stack((sample["x"][b, :k], sample["xr"][b, :k]), -1).reshape(-1)  # q1, q1_ref, q2, …
-    tau, u = np.asarray(sample["tau"][b]), np.asarray(sample["u"][b])
-    values = np.concatenate((np.asarray(head, dtype=np.float64), e, q, tau if tracking else tau[:0], u, Wc, Wa))
-    return sample_tags(e.shape[0], k, tau.shape[0], u.shape[0], Wc.shape[0], points, optimal, tracking), values
+        head += [block["value_error"][:, b].reshape(n, 1), block["control_error"][:, b].reshape(n, -1)]
+    q = np.stack((block["x"][:, b, :k], block["xr"][:, b, :k]), -1).reshape(n, -1)  # q1, q1_ref, q2, …
+    tau, u = block["tau"][:, b].reshape(n, -1), block["u"][:, b].reshape(n, -1)
+    values = np.concatenate((*head, e, q, tau if tracking else tau[:, :0], u, Wc, Wa), -1)
+    return sample_tags(e.shape[1], k, tau.shape[1], u.shape[1], Wc.shape[1], points, optimal, tracking), values
+
+
+def stacked(samples: list[dict]) -> dict:
+    """Samples of a :class:`~mwmr_torch.io.recorder.Recorder` as one block ``{key: (n, ...)}``
+    (``t``: ``(n,)``), for :func:`log_samples`.
+
+    Args:
+        samples: the samples, in time order.
+    """
+    return {k: np.stack([np.asarray(s[k]) for s in samples]) for k in samples[0]}
 
 
 def histogram_proto(values, bins: int) -> HistogramProto:
@@ -279,12 +319,33 @@ def log_sample(logger: RunLogger, t: float, sample: dict, tracking: bool, histog
         region_error: ``Wc → rms(V̂ − V*)/rms V*`` over the problem's region
             (:func:`~mwmr_torch.optimal.known.region_value_error`), or None.
     """
-    step = int(round(float(t) * 1000))
-    logger.scalar_vector(step, *sample_scalars(sample, 0, tracking))
-    if histograms:
-        logger.histograms(step, {"critic/weights": sample["Wc"][0], "actor/weights": sample["Wa"][0]})
+    block = {k: np.asarray(v)[None] for k, v in sample.items() if k != "t"}
+    block["t"] = np.asarray([float(t)])
+    log_samples(logger, block, 0, tracking, [0] if histograms else (), region_error)
+
+
+def log_samples(logger: RunLogger, block: dict, member: int, tracking: bool, histograms=(),
+                region_error=None) -> None:
+    """Log many recorded samples of one member (:func:`log_sample`'s events, the scalars of all
+    of them encoded at once).
+
+    Args:
+        logger: the member's logger.
+        block: the samples stacked (:func:`stacked`: ``{key: (n, B, ...)}``, ``t`` ``(n,)``).
+        member: the batch member.
+        tracking: whether the task tracks a reference.
+        histograms: the indices into the block of the samples that also log the weight
+            histograms (and, with ``region_error``, ``critic/value_error_region``).
+        region_error: as :func:`log_sample`'s, or None.
+    """
+    steps = np.rint(np.asarray(block["t"], dtype=np.float64) * 1000).astype(np.int64)
+    logger.scalar_rows(steps, *sample_matrix(block, member, tracking))
+    for j in histograms:
+        step = int(steps[j])
+        Wc = block["Wc"][j, member]
+        logger.histograms(step, {"critic/weights": Wc, "actor/weights": block["Wa"][j, member]})
         if region_error is not None:  # at the histograms' modest rate: a basis evaluation on the whole region
-            logger.scalars(step, {"critic/value_error_region": region_error(sample["Wc"][0])})
+            logger.scalars(step, {"critic/value_error_region": region_error(Wc)})
 
 
 class BoardSink(Sink):
@@ -311,9 +372,8 @@ class BoardSink(Sink):
             samples: the recorder's samples, the last ones it holds.
         """
         first = len(session.recorder) - len(samples)
-        for j, sample in enumerate(samples):
-            log_sample(self.logger, float(sample["t"]), sample, self.tracking,
-                       histograms=histogram_due(first + j, self.every), region_error=self.region_error)
+        due = [j for j in range(len(samples)) if histogram_due(first + j, self.every)]
+        log_samples(self.logger, stacked(samples), 0, self.tracking, due, self.region_error)
 
     def scalars(self, session, t: float, values: dict) -> None:
         """Log them at ``t``.
