@@ -19,6 +19,9 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
 # no whole-step compile after a stage body compiled beside a test's run (a process of its own that
 # would outlive the test and share the cores with the next ones); tests/test_background.py turns it on
 os.environ.setdefault("MWMR_TORCH_UPGRADE", "0")
+# a sweep's or bench's batches one after another in the test's process (a pool of worker processes
+# per test, beside pytest-xdist's, would start torch per worker); the pool's own tests set it
+os.environ.setdefault("MWMR_TORCH_WORKERS", "1")
 
 
 @pytest.fixture(autouse=True, scope="session")

@@ -198,6 +198,31 @@ def test_ray_backend_runs_each_batch_as_a_job_and_matches_local(tmp_path):
         assert float(x["weight_gap_relative"]) == pytest.approx(float(y["weight_gap_relative"]), rel=1e-9, abs=1e-15)
 
 
+def test_batches_on_a_pool_of_worker_processes_give_the_rows_of_one_after_another(tmp_path, monkeypatch):
+    """Two batches (two bases) on two worker processes, against the same sweep in this process:
+    the same rows; a bad MWMR_TORCH_WORKERS is one line."""
+    text = RAY_SWEEP.format(base=CONFIGS / "vl2010_nonlinear.yaml")
+    for d in ("one", "pool", "bad"):
+        (tmp_path / d).mkdir()
+    r, out = run_sweep(tmp_path / "one", text)
+    assert r.returncode == 0, r.stderr
+    monkeypatch.setenv("MWMR_TORCH_WORKERS", "2")
+    r2, out2 = run_sweep(tmp_path / "pool", text)
+    assert r2.returncode == 0, r2.stderr
+    assert "2 group(s) on 2 worker processes" in r2.stderr
+    (a,), (b,) = list(out.iterdir()), list(out2.iterdir())
+    ra, rb = rows(a), rows(b)
+    assert len(ra) == len(rb) == 4
+    for x, y in zip(ra, rb):
+        assert x["status"] == y["status"] == "completed"
+        assert float(x["cost"]) == float(y["cost"]) and x["nfev"] == y["nfev"]
+        assert float(x["weight_gap_relative"]) == float(y["weight_gap_relative"])
+    monkeypatch.setenv("MWMR_TORCH_WORKERS", "two")
+    r3, out3 = run_sweep(tmp_path / "bad", text)
+    assert r3.returncode == 2 and "MWMR_TORCH_WORKERS must be a positive integer" in r3.stderr, r3.stderr
+    assert len(r3.stderr.strip().splitlines()) == 1
+
+
 def test_unreachable_ray_cluster_is_one_clear_error(tmp_path):
     pytest.importorskip("ray")
     text = RAY_SWEEP.format(base=CONFIGS / "vl2010_nonlinear.yaml")

@@ -26,7 +26,7 @@ from pathlib import Path
 
 from ..core.config import ConfigError, load, parse_yaml
 from ..core.errors import ClusterLost, ResumeError  # noqa: F401 - its home, re-exported
-from ..core.threads import job_threads
+from ..core.threads import job_threads, local_workers
 from ..io.rundir import new_run_dir, write_config, write_json
 from .batch import ROWS, run_group
 
@@ -233,16 +233,97 @@ def run_job(job: dict, threads: int | None = None) -> tuple:
 
 
 def local_jobs(jobs: list[dict], log):
-    """Run the jobs here, one after another; yields ``(g, (rows, reran))``.
+    """Run the jobs on this machine; yields ``(g, (rows, reran))`` as they end. With one
+    unfinished job, or one worker (:func:`~mwmr_torch.core.threads.local_workers`:
+    ``MWMR_TORCH_WORKERS``, else the machine's cores), here, one after another; else in a pool
+    of that many worker processes, one intra-op thread each (:func:`pooled_jobs`), whose
+    batches end in any order. A job's exception ends the run, as here.
 
     Args:
         jobs: the jobs.
         log: where progress lines go.
     """
+    todo = [g for g, job in enumerate(jobs) if not finished(job)]
+    workers = min(local_workers(), len(todo))
+    if workers > 1:
+        yield from pooled_jobs(jobs, log, workers)
+        return
     for g, job in enumerate(jobs):
         if not finished(job):
             log(f"group {g + 1}/{len(jobs)}: {len(job['cfgs'])} member(s)")
         yield g, run_job(job)
+
+
+def pooled_jobs(jobs: list[dict], log, workers: int):
+    """The jobs in a pool of ``workers`` spawned processes (each takes job after job: no start-up
+    per job), yielding ``(g, (rows, reran))`` as each ends; finished jobs' rows come first, read
+    here. The workers ignore SIGINT: an interrupt is this process's, which stops them (their
+    batches resume from their last checkpoints). A job's exception is raised here (its own
+    class where it pickles).
+
+    Args:
+        jobs: the jobs.
+        log: where progress lines go.
+        workers: the processes.
+    """
+    import multiprocessing
+
+    todo = []
+    for g, job in enumerate(jobs):
+        if finished(job):
+            yield g, run_job(job)
+        else:
+            todo.append(g)
+    if not todo:
+        return
+    log(f"{len(todo)} group(s) on {workers} worker processes")
+    pool = multiprocessing.get_context("spawn").Pool(workers, initializer=_worker, initargs=(job_threads(),))
+    try:
+        for g, (kind, value) in pool.imap_unordered(_pooled, [(g, jobs[g]) for g in todo]):
+            if kind != "ok":
+                raise value if isinstance(value, BaseException) else RuntimeError(value)
+            log(f"group {g + 1}/{len(jobs)} done: {len(jobs[g]['cfgs'])} member(s)")
+            yield g, value
+        pool.close()
+    finally:
+        pool.terminate()
+        pool.join()
+
+
+def _worker(threads: int) -> None:
+    import torch
+
+    _child_of_this_run()
+    torch.set_num_threads(threads)
+
+
+def _child_of_this_run() -> None:
+    """In a job's process: SIGINT ignored (the parent decides, and stops its workers), and on
+    Linux a SIGTERM when the parent dies (a ``kill -9``'d sweep leaves no worker writing into
+    its folder, where a ``--resume`` would meet it)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM), 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # not Linux: the parent's own stop is all there is
+        pass
+
+
+def _pooled(item):
+    import pickle
+
+    g, job = item
+    try:
+        return g, ("ok", run_job(job))
+    except Exception as exc:  # noqa: BLE001 - raised again in the parent
+        try:
+            pickle.dumps(exc)
+            return g, ("error", exc)
+        except Exception:  # noqa: BLE001 - an exception that does not pickle: its text
+            return g, ("error", f"{type(exc).__name__}: {exc}".splitlines()[0])
 
 
 def _shipped(job: dict, threads: int) -> tuple:
@@ -365,53 +446,73 @@ def _check_reachable(address: str | None, timeout: float = 5.0) -> None:
 
 
 def _job_into(queue, job, threads):
+    _child_of_this_run()
     try:
         queue.put(("ok", run_job(job, threads)))
     except BaseException as exc:  # noqa: BLE001 - reported as the batch's rows
         queue.put(("error", f"{type(exc).__name__}: {exc}".splitlines()[0]))
 
 
-def budgeted_jobs(jobs: list[dict], log, budget: float):
-    """Each job in a spawned process of its own, stopped after ``budget`` wall seconds: yields
-    ``(g, result)``, ``(g, "timeout")`` or ``(g, "error: …")``.
+def budgeted_jobs(jobs: list[dict], log, budget: float, workers: int | None = None):
+    """Each job in a spawned process of its own, stopped after ``budget`` wall seconds, up to
+    ``workers`` of them at once: yields ``(g, result)``, ``(g, "timeout")`` or
+    ``(g, "error: …")`` as each ends.
 
     Args:
         jobs: the jobs.
         log: where progress lines go.
         budget: wall seconds a job may take.
+        workers: processes at once (None: :func:`~mwmr_torch.core.threads.local_workers`).
     """
     import multiprocessing
     import queue as queues
 
     ctx = multiprocessing.get_context("spawn")
     threads = job_threads()
-    for g, job in enumerate(jobs):
-        if finished(job):
-            yield g, run_job(job)
-            continue
-        log(f"group {g + 1}/{len(jobs)}: {len(job['cfgs'])} member(s)")
-        q = ctx.Queue()
-        proc = ctx.Process(target=_job_into, args=(q, job, threads), daemon=True)
-        proc.start()
-        deadline, result = time.monotonic() + budget, None
-        try:
-            while result is None:
+    workers = max(1, workers or local_workers())
+    waiting = list(range(len(jobs)))
+    running: dict[int, tuple] = {}  # g -> (process, queue, deadline)
+    try:
+        while waiting or running:
+            while waiting and len(running) < workers:
+                g = waiting.pop(0)
+                job = jobs[g]
+                if finished(job):
+                    yield g, run_job(job)
+                    continue
+                log(f"group {g + 1}/{len(jobs)}: {len(job['cfgs'])} member(s)")
+                q = ctx.Queue()
+                proc = ctx.Process(target=_job_into, args=(q, job, threads), daemon=True)
+                proc.start()
+                running[g] = (proc, q, time.monotonic() + budget)
+            ended = None
+            for g, (proc, q, deadline) in running.items():
                 try:  # read before join: a large result blocks the child's exit until it is read
-                    kind, value = q.get(timeout=0.5)
-                    result = value if kind == "ok" else f"error: {value}"
+                    kind, value = q.get_nowait()
+                    ended = g, value if kind == "ok" else f"error: {value}"
                 except queues.Empty:
                     if not proc.is_alive() and q.empty():
-                        result = f"error: the batch's process died (exit code {proc.exitcode})"
+                        ended = g, f"error: the batch's process died (exit code {proc.exitcode})"
                     elif time.monotonic() > deadline:
-                        result = "timeout"
+                        ended = g, "timeout"
                         log(f"group {g + 1}/{len(jobs)}: past the budget of {budget:g} s, stopped")
-        finally:
+                if ended is not None:
+                    break
+            if ended is None:
+                time.sleep(0.05)
+                continue
+            proc = running.pop(ended[0])[0]
             if proc.is_alive():
                 proc.terminate()
             proc.join()
-        yield g, result
+            yield ended
+    finally:
+        for proc, _, _ in running.values():
+            if proc.is_alive():
+                proc.terminate()
+            proc.join()
 
 
 __all__ = ["Backend", "ClusterLost", "RayJobs", "ResumeError", "check_backend", "reopen", "budgeted_jobs", "done", "finished",
-           "jobs_of", "local_jobs",
+           "jobs_of", "local_jobs", "pooled_jobs",
            "make_folder", "member_configs", "read_plan", "record", "run_job"]

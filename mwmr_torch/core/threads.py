@@ -40,6 +40,32 @@ def env_threads() -> int | None:
     return n
 
 
+WORKERS_ENV = "MWMR_TORCH_WORKERS"
+
+
+def local_workers() -> int:
+    """Processes that run a sweep's or bench's batches at once on this machine:
+    ``MWMR_TORCH_WORKERS`` where set, else the cores this process may use (1: one batch after
+    another, in this process).
+
+    Raises:
+        ConfigError: it is set to anything but a positive integer.
+    """
+    raw = os.environ.get(WORKERS_ENV, "").strip()
+    if not raw:
+        try:
+            return max(1, len(os.sched_getaffinity(0)))
+        except AttributeError:  # not Linux
+            return max(1, os.cpu_count() or 1)
+    try:
+        n = int(raw)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise ConfigError("", f"{WORKERS_ENV} must be a positive integer (worker processes), got {raw!r}")
+    return n
+
+
 def run_threads(rows: int) -> int | None:
     """The intra-op threads a run of ``rows`` members steps with: ``MWMR_TORCH_THREADS``
     where set, else 1 for a single member, else None (torch's setting stays).
