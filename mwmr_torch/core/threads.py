@@ -28,16 +28,7 @@ def env_threads() -> int | None:
     Raises:
         ConfigError: it is set to anything but a positive integer.
     """
-    raw = os.environ.get(THREADS_ENV, "").strip()
-    if not raw:
-        return None
-    try:
-        n = int(raw)
-    except ValueError:
-        n = 0
-    if n < 1:
-        raise ConfigError("", f"{THREADS_ENV} must be a positive integer (intra-op threads), got {raw!r}")
-    return n
+    return _positive_env(THREADS_ENV, "intra-op threads")
 
 
 WORKERS_ENV = "MWMR_TORCH_WORKERS"
@@ -51,18 +42,26 @@ def local_workers() -> int:
     Raises:
         ConfigError: it is set to anything but a positive integer.
     """
-    raw = os.environ.get(WORKERS_ENV, "").strip()
+    n = _positive_env(WORKERS_ENV, "worker processes")
+    if n is not None:
+        return n
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _positive_env(name: str, what: str) -> int | None:
+    """The environment variable ``name`` as a positive integer, None where unset or empty."""
+    raw = os.environ.get(name, "").strip()
     if not raw:
-        try:
-            return max(1, len(os.sched_getaffinity(0)))
-        except AttributeError:  # not Linux
-            return max(1, os.cpu_count() or 1)
+        return None
     try:
         n = int(raw)
     except ValueError:
         n = 0
     if n < 1:
-        raise ConfigError("", f"{WORKERS_ENV} must be a positive integer (worker processes), got {raw!r}")
+        raise ConfigError("", f"{name} must be a positive integer ({what}), got {raw!r}")
     return n
 
 
