@@ -28,8 +28,20 @@ def shell_commands():
 
 
 COMMANDS = shell_commands()
+
+
+def _distinct(commands):
+    """Each command once (the README and a doc showing the same line run it once), with the
+    documents that show it joined by ``+``."""
+    docs: dict[tuple, list[str]] = {}
+    for d, a in commands:
+        docs.setdefault(tuple(a), []).append(d)
+    return [("+".join(dict.fromkeys(ds)), list(a)) for a, ds in docs.items()]
+
+
+DISTINCT = _distinct(COMMANDS)
 # solver.compile=true compiles the stepping loop (~20–40 s the first time): behind the slow marker
-PARAMS = [pytest.param(d, a, marks=pytest.mark.slow) if "solver.compile=true" in a else (d, a) for d, a in COMMANDS]
+PARAMS = [pytest.param(d, a, marks=pytest.mark.slow) if "solver.compile=true" in a else (d, a) for d, a in DISTINCT]
 
 
 def test_the_docs_show_commands():
@@ -37,7 +49,7 @@ def test_the_docs_show_commands():
     assert len(COMMANDS) >= 6
 
 
-@pytest.mark.parametrize("doc,argv", PARAMS, ids=[f"{d}:{' '.join(a)}" for d, a in COMMANDS])
+@pytest.mark.parametrize("doc,argv", PARAMS, ids=[f"{d}:{' '.join(a)}" for d, a in DISTINCT])
 def test_documented_command_runs(tmp_path, doc, argv):
     """Shortened to 0.3 s simulated (the full runs are the slow tests' claims); a RUN_DIR or
     ``runs/<run folder>`` placeholder gets a fresh short run of the robot."""
