@@ -180,6 +180,25 @@ def test_floor_benchmark_alternates_ours_with_the_numpy_floors(tmp_path):
     assert "Traceback" not in bad.stderr
 
 
+@pytest.mark.parametrize("config", ["vl2010_nonlinear.yaml", "vl2010_linear_f16.yaml"])
+def test_eager_benchmark_times_our_evaluation_beside_the_scripts_on_equal_right_hand_sides(tmp_path, config):
+    """benchmarks/eager.py: both evaluations timed, their ratio, the aten operations of ours, and
+    the two right-hand sides equal (else the ratio compares different work)."""
+    import re
+
+    pytest.importorskip("scipy")
+    r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "eager.py"), str(ROOT / "configs" / config),
+                        "--blocks", "2", "--calls", "5"], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-3000:]
+    gap = float(re.search(r"right-hand sides equal to (\S+)", r.stdout).group(1))
+    assert gap < 1e-12, r.stdout
+    ours = re.search(r"ours \(eager\)\s+([\d.]+) µs per evaluation \((\d+) aten operations\)", r.stdout)
+    numpy_ = re.search(r"NumPy script\s+([\d.]+) µs", r.stdout)
+    ratio = re.search(r"ratio\s+([\d.]+)×", r.stdout)
+    assert ours and numpy_ and ratio, r.stdout
+    assert int(ours.group(2)) > 10 and float(numpy_.group(1)) > 0 and float(ratio.group(1)) > 0
+
+
 def test_the_research_rows_floors_the_method_above_its_gemms(tmp_path):
     """benchmarks/run.py's two floors of the research rows at optimal_q1's sizes: the method
     floor (a Dopri5 step around the GEMM floor's products, per evaluation) costs more than
