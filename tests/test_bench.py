@@ -116,17 +116,16 @@ def test_ray_backend_gives_the_local_cells(tmp_path):
 
 
 def test_budgeted_cells_on_two_processes_at_once_give_the_cells_of_one_after_another(tiny, tmp_path, monkeypatch):
-    """Two of the tiny suite's cells with a budget (a process per cell), both at once: the
-    module's cells."""
+    """Three of the tiny suite's cells with a budget on two worker processes (two at once, and
+    one worker taking a second cell): the module's cells."""
     monkeypatch.setenv("MWMR_TORCH_WORKERS", "2")
-    suite = SUITE.replace("  cubic: cubic.yaml\n", "")
-    suite = suite[:suite.index("  staf3:")] + suite[suite.index("seeds: [0]"):] + "budget: 600\n"
+    suite = SUITE.replace("  cubic: cubic.yaml\n", "") + "budget: 600\n"
     (tmp_path / "two.yaml").write_text(suite)
     r = cli("bench", str(tmp_path / "two.yaml"), "--out", str(tmp_path / "out"), "--no-progress")
     assert r.returncode == 0, r.stderr
     (bench_dir,) = (tmp_path / "out").iterdir()
     got, want = _rows(bench_dir), _rows(tiny[0])
-    assert set(got) == {("vl2010", "poly2"), ("vl2010", "short")}
+    assert set(got) == {("vl2010", "poly2"), ("vl2010", "short"), ("vl2010", "staf3")}
     for key, row in got.items():
         for col in ("status", "reason", "cost_ratio", "nfev", "value_error", "start_cost_ratio"):
             a, b = row.get(col), want[key].get(col)

@@ -445,18 +445,60 @@ def _check_reachable(address: str | None, timeout: float = 5.0) -> None:
         raise ConfigError("", f"cannot reach the Ray cluster at {address!r}: {exc}") from None
 
 
-def _job_into(queue, job, threads):
-    _child_of_this_run()
-    try:
-        queue.put(("ok", run_job(job, threads)))
-    except BaseException as exc:  # noqa: BLE001 - reported as the batch's rows
-        queue.put(("error", f"{type(exc).__name__}: {exc}".splitlines()[0]))
+def _serve(inbox, outbox, threads: int) -> None:
+    """A budgeted worker: job after job from ``inbox`` (None: stop), each one's
+    ``(g, kind, value)`` into ``outbox``."""
+    _worker(threads)
+    while True:
+        item = inbox.get()
+        if item is None:
+            return
+        g, job = item
+        try:
+            outbox.put((g, "ok", run_job(job)))
+        except BaseException as exc:  # noqa: BLE001 - reported as the batch's rows
+            outbox.put((g, "error", f"{type(exc).__name__}: {exc}".splitlines()[0]))
+
+
+class _Budgeted:
+    """One worker process of :func:`budgeted_jobs` and the job it runs (``g``, its deadline)."""
+
+    def __init__(self, ctx, threads: int):
+        self.inbox, self.outbox = ctx.Queue(), ctx.Queue()
+        self.proc = ctx.Process(target=_serve, args=(self.inbox, self.outbox, threads), daemon=True)
+        self.proc.start()
+        self.g, self.deadline = None, None
+
+    def take(self, g: int, job: dict, budget: float) -> None:
+        self.g, self.deadline = g, time.monotonic() + budget
+        self.inbox.put((g, job))
+
+    def ended(self, budget: float):
+        """``(g, result)`` once its job ended (a result, ``"error: …"`` or ``"timeout"``), else None."""
+        import queue as queues
+
+        try:  # read before join: a large result blocks the child's exit until it is read
+            g, kind, value = self.outbox.get_nowait()
+            self.g = None
+            return g, value if kind == "ok" else f"error: {value}"
+        except queues.Empty:
+            if not self.proc.is_alive() and self.outbox.empty():
+                return self.g, f"error: the batch's process died (exit code {self.proc.exitcode})"
+            if time.monotonic() > self.deadline:
+                return self.g, "timeout"
+        return None
+
+    def stop(self) -> None:
+        if self.proc.is_alive():
+            self.proc.terminate()
+        self.proc.join()
 
 
 def budgeted_jobs(jobs: list[dict], log, budget: float, workers: int | None = None):
-    """Each job in a spawned process of its own, stopped after ``budget`` wall seconds, up to
-    ``workers`` of them at once: yields ``(g, result)``, ``(g, "timeout")`` or
-    ``(g, "error: …")`` as each ends.
+    """The jobs on ``workers`` spawned processes, each job stopped after ``budget`` wall seconds:
+    yields ``(g, result)``, ``(g, "timeout")`` or ``(g, "error: …")`` as each ends. A worker
+    takes job after job (a bench's cells are short: a process started per cell cost its torch
+    import each time); one whose job ran past the budget, or died, is stopped and replaced.
 
     Args:
         jobs: the jobs.
@@ -465,52 +507,47 @@ def budgeted_jobs(jobs: list[dict], log, budget: float, workers: int | None = No
         workers: processes at once (None: :func:`~mwmr_torch.core.threads.local_workers`).
     """
     import multiprocessing
-    import queue as queues
 
     ctx = multiprocessing.get_context("spawn")
     threads = job_threads()
-    workers = max(1, workers or local_workers())
-    waiting = list(range(len(jobs)))
-    running: dict[int, tuple] = {}  # g -> (process, queue, deadline)
+    waiting = []
+    for g, job in enumerate(jobs):
+        if finished(job):
+            yield g, run_job(job)
+        else:
+            waiting.append(g)
+    pool = [_Budgeted(ctx, threads) for _ in range(min(max(1, workers or local_workers()), len(waiting)))]
     try:
-        while waiting or running:
-            while waiting and len(running) < workers:
-                g = waiting.pop(0)
-                job = jobs[g]
-                if finished(job):
-                    yield g, run_job(job)
-                    continue
-                log(f"group {g + 1}/{len(jobs)}: {len(job['cfgs'])} member(s)")
-                q = ctx.Queue()
-                proc = ctx.Process(target=_job_into, args=(q, job, threads), daemon=True)
-                proc.start()
-                running[g] = (proc, q, time.monotonic() + budget)
+        while waiting or any(w.g is not None for w in pool):
+            for w in pool:
+                if w.g is None and waiting:
+                    g = waiting.pop(0)
+                    log(f"group {g + 1}/{len(jobs)}: {len(jobs[g]['cfgs'])} member(s)")
+                    w.take(g, jobs[g], budget)
             ended = None
-            for g, (proc, q, deadline) in running.items():
-                try:  # read before join: a large result blocks the child's exit until it is read
-                    kind, value = q.get_nowait()
-                    ended = g, value if kind == "ok" else f"error: {value}"
-                except queues.Empty:
-                    if not proc.is_alive() and q.empty():
-                        ended = g, f"error: the batch's process died (exit code {proc.exitcode})"
-                    elif time.monotonic() > deadline:
-                        ended = g, "timeout"
-                        log(f"group {g + 1}/{len(jobs)}: past the budget of {budget:g} s, stopped")
-                if ended is not None:
+            for i, w in enumerate(pool):
+                got = w.g is not None and w.ended(budget)
+                if got:
+                    ended = got
+                    lost = isinstance(got[1], str) and (got[1] == "timeout" or got[1].startswith("error: the batch's "
+                                                                                                    "process died"))
+                    if lost:  # its process is stopped (or gone): a fresh one for the jobs to come
+                        if got[1] == "timeout":
+                            log(f"group {got[0] + 1}/{len(jobs)}: past the budget of {budget:g} s, stopped")
+                        w.stop()
+                        w.g = None
+                        if waiting:
+                            pool[i] = _Budgeted(ctx, threads)
                     break
             if ended is None:
                 time.sleep(0.05)
                 continue
-            proc = running.pop(ended[0])[0]
-            if proc.is_alive():
-                proc.terminate()
-            proc.join()
             yield ended
+        for w in pool:
+            w.inbox.put(None)
     finally:
-        for proc, _, _ in running.values():
-            if proc.is_alive():
-                proc.terminate()
-            proc.join()
+        for w in pool:
+            w.stop()
 
 
 __all__ = ["Backend", "ClusterLost", "RayJobs", "ResumeError", "check_backend", "reopen", "budgeted_jobs", "done", "finished",
