@@ -26,6 +26,7 @@ from pathlib import Path
 
 from ..core.config import ConfigError, load, parse_yaml
 from ..core.errors import ClusterLost, ResumeError  # noqa: F401 - its home, re-exported
+from ..core.registry import one_line
 from ..core.threads import job_threads, local_workers
 from ..io.rundir import new_run_dir, write_config, write_json
 from .batch import ROWS, run_group
@@ -268,12 +269,7 @@ def pooled_jobs(jobs: list[dict], log, workers: int):
     """
     import multiprocessing
 
-    todo = []
-    for g, job in enumerate(jobs):
-        if finished(job):
-            yield g, run_job(job)
-        else:
-            todo.append(g)
+    todo = yield from _finished_first(jobs)
     if not todo:
         return
     log(f"{len(todo)} group(s) on {workers} worker processes")
@@ -288,6 +284,18 @@ def pooled_jobs(jobs: list[dict], log, workers: int):
     finally:
         pool.terminate()
         pool.join()
+
+
+def _finished_first(jobs: list[dict]):
+    """Yield ``(g, (rows, reran))`` of the jobs that finished before (read here, in order) and
+    return the indices of the others."""
+    waiting = []
+    for g, job in enumerate(jobs):
+        if finished(job):
+            yield g, run_job(job)
+        else:
+            waiting.append(g)
+    return waiting
 
 
 def _worker(threads: int) -> None:
@@ -323,7 +331,7 @@ def _pooled(item):
             pickle.dumps(exc)
             return g, ("error", exc)
         except Exception:  # noqa: BLE001 - an exception that does not pickle: its text
-            return g, ("error", f"{type(exc).__name__}: {exc}".splitlines()[0])
+            return g, ("error", one_line(exc))
 
 
 def _shipped(job: dict, threads: int) -> tuple:
@@ -457,7 +465,7 @@ def _serve(inbox, outbox, threads: int) -> None:
         try:
             outbox.put((g, "ok", run_job(job)))
         except BaseException as exc:  # noqa: BLE001 - reported as the batch's rows
-            outbox.put((g, "error", f"{type(exc).__name__}: {exc}".splitlines()[0]))
+            outbox.put((g, "error", one_line(exc)))
 
 
 class _Budgeted:
@@ -473,19 +481,21 @@ class _Budgeted:
         self.g, self.deadline = g, time.monotonic() + budget
         self.inbox.put((g, job))
 
-    def ended(self, budget: float):
-        """``(g, result)`` once its job ended (a result, ``"error: …"`` or ``"timeout"``), else None."""
+    def ended(self):
+        """``(g, result, lost)`` once its job ended — a result or ``"error: …"``, or, with ``lost``
+        (the process is gone or must be stopped), ``"error: …"`` of a dead process or
+        ``"timeout"`` — else None."""
         import queue as queues
 
         try:  # read before join: a large result blocks the child's exit until it is read
             g, kind, value = self.outbox.get_nowait()
             self.g = None
-            return g, value if kind == "ok" else f"error: {value}"
+            return g, value if kind == "ok" else f"error: {value}", False
         except queues.Empty:
             if not self.proc.is_alive() and self.outbox.empty():
-                return self.g, f"error: the batch's process died (exit code {self.proc.exitcode})"
+                return self.g, f"error: the batch's process died (exit code {self.proc.exitcode})", True
             if time.monotonic() > self.deadline:
-                return self.g, "timeout"
+                return self.g, "timeout", True
         return None
 
     def stop(self) -> None:
@@ -510,12 +520,7 @@ def budgeted_jobs(jobs: list[dict], log, budget: float, workers: int | None = No
 
     ctx = multiprocessing.get_context("spawn")
     threads = job_threads()
-    waiting = []
-    for g, job in enumerate(jobs):
-        if finished(job):
-            yield g, run_job(job)
-        else:
-            waiting.append(g)
+    waiting = yield from _finished_first(jobs)
     pool = [_Budgeted(ctx, threads) for _ in range(min(max(1, workers or local_workers()), len(waiting)))]
     try:
         while waiting or any(w.g is not None for w in pool):
@@ -526,14 +531,13 @@ def budgeted_jobs(jobs: list[dict], log, budget: float, workers: int | None = No
                     w.take(g, jobs[g], budget)
             ended = None
             for i, w in enumerate(pool):
-                got = w.g is not None and w.ended(budget)
+                got = w.g is not None and w.ended()
                 if got:
-                    ended = got
-                    lost = isinstance(got[1], str) and (got[1] == "timeout" or got[1].startswith("error: the batch's "
-                                                                                                    "process died"))
+                    g, result, lost = got
+                    ended = g, result
                     if lost:  # its process is stopped (or gone): a fresh one for the jobs to come
-                        if got[1] == "timeout":
-                            log(f"group {got[0] + 1}/{len(jobs)}: past the budget of {budget:g} s, stopped")
+                        if result == "timeout":
+                            log(f"group {g + 1}/{len(jobs)}: past the budget of {budget:g} s, stopped")
                         w.stop()
                         w.g = None
                         if waiting:
