@@ -114,17 +114,15 @@ def compiles_ended(env: dict, limit: float = 600.0) -> None:
     """Wait until no compile that a run left behind runs in the benchmark's cache (the one
     beside a run, and the whole-step body that follows it), so that the timed run is "a run
     after the first" on a quiet machine, whatever the first run left compiling."""
-    from mwmr_torch.solvers.compiled.background import Busy, take_lock
+    from mwmr_torch.solvers.compiled.background import BESIDE_LOCK, UPGRADE_LOCK, wait_lock
 
     loops = Path(env["MWMR_TORCH_CACHE"]) / "loops"
     deadline = time.monotonic() + limit
-    for name in ("beside.lock", "upgrade.lock"):
-        while (loops / name).exists() and time.monotonic() < deadline:
-            try:
-                os.close(take_lock(loops / name))
-                break
-            except Busy:
-                time.sleep(1.0)
+    for name in (BESIDE_LOCK, UPGRADE_LOCK):  # the one beside a run hands over to the other
+        if (loops / name).exists():
+            fd, _ = wait_lock(loops / name, deadline, poll=1.0)
+            if fd is not None:
+                os.close(fd)
 
 
 def scipy_run(cfgs: list[dict], script: str, env: dict, tmp: Path) -> tuple[float, dict]:

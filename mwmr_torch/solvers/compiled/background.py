@@ -35,6 +35,9 @@ from typing import Callable
 #: the children started by this process that may still run: pid -> PendingLoop
 _RUNNING: dict = {}
 
+#: in the cache folder: the lock of the one compile beside a run, and of the one compile for later runs
+BESIDE_LOCK, UPGRADE_LOCK = "beside.lock", "upgrade.lock"
+
 
 class PendingLoop:
     """A loop compiling in a detached child process.
@@ -58,8 +61,12 @@ class PendingLoop:
         self.started = time.monotonic()
         self.finished: float | None = None
         held = take_lock(lock) if lock is not None else None
+        after = None
+        if then is not None and lock is not None:  # under the upgrade lock beside the held one
+            folder = os.path.dirname(os.fspath(lock))
+            after = lambda: compile_alone(then, budget, folder)  # noqa: E731
         try:
-            self.pid = _detach(build, budget, held, then)
+            self.pid = _detach(build, budget, held, after)
         finally:
             if held is not None:
                 os.close(held)  # the child holds its own copy until it ends
@@ -108,6 +115,26 @@ def take_lock(lock) -> int:
     return fd
 
 
+def wait_lock(lock, deadline: float, poll: float = 0.2) -> tuple[int | None, bool]:
+    """:func:`take_lock`, waiting while another process holds it until ``deadline``
+    (``time.monotonic()``): (the descriptor, or None past the deadline; whether it waited).
+
+    Args:
+        lock: the lock file's path (made where missing).
+        deadline: when to give up.
+        poll: seconds between tries.
+    """
+    waited = False
+    while True:
+        try:
+            return take_lock(lock), waited
+        except Busy:
+            if time.monotonic() > deadline:
+                return None, waited
+            waited = True
+            time.sleep(poll)
+
+
 def _max_fd() -> int:
     try:
         return os.sysconf("SC_OPEN_MAX")
@@ -119,9 +146,9 @@ def _detach(build: Callable[[], object], budget: float, held: int | None = None,
             then: Callable[[], object] | None = None, priority: int = 10) -> int:
     """Fork a child in a session of its own that runs ``build()`` and exits (stopped by an
     alarm after ``budget`` seconds and a little), keeping the descriptor ``held`` (its lock)
-    and closing every other one it inherited; its pid. With ``then``, once ``build()`` gave a
-    result the child starts ``then()`` the same way at the lowest priority (19: ``priority``)
-    under the ``upgrade.lock`` beside the held one, and exits without waiting for it."""
+    and closing every other one it inherited; its pid. With ``then``, the child calls it once
+    ``build()`` gave a result (:func:`compile_alone` of the next compile: it returns at once),
+    then exits. ``priority`` 19: the lowest (nice and autogroup), else a lower one."""
     import torch
 
     pid = os.fork()
@@ -159,22 +186,14 @@ def _detach(build: Callable[[], object], budget: float, held: int | None = None,
         torch.set_num_threads(1)
         code = 0 if build() is not None else 1
         if code == 0 and then is not None:
-            _then(then, budget, held)
+            try:
+                then()
+            except OSError:  # no lock file for the next compile: it is not started
+                pass
     except BaseException:  # noqa: BLE001 - the child only exits; its failure is noted on disk
         code = 1
     finally:
         os._exit(code)
-
-
-def _then(then: Callable[[], object], budget: float, held: int | None) -> None:
-    """In a compiling child: start ``then()`` in a process of its own at the lowest priority,
-    under ``upgrade.lock`` beside the lock file ``held`` names (none started where another holds
-    it), and return at once."""
-    if held is not None:
-        try:
-            compile_alone(then, budget, os.path.dirname(os.readlink(f"/proc/self/fd/{held}")))
-        except OSError:
-            pass
 
 
 def compile_alone(build: Callable[[], object], budget: float, folder) -> bool:
@@ -188,7 +207,7 @@ def compile_alone(build: Callable[[], object], budget: float, folder) -> bool:
         folder: the cache folder the lock file goes in.
     """
     try:
-        lock = take_lock(os.path.join(os.fspath(folder), "upgrade.lock"))
+        lock = take_lock(os.path.join(os.fspath(folder), UPGRADE_LOCK))
     except Busy:
         return False
     try:

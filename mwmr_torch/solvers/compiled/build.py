@@ -15,7 +15,7 @@ import torch
 from torch import nn
 
 from ..base import COMPILE_BUDGET, RHS
-from .background import Busy, take_lock
+from .background import wait_lock
 from .cache import TIMEOUT_NOTE, cache_dir, key_of, note_failure, standing_failure, structure_parts, what_is_new, write_manifest
 from .program import EvaluationProgram, SteppingLoop, evaluation_fields, example_args, rhs_tensors, rows_dynamic, tensors_dynamic
 from .runtime import CompiledLoop, Package
@@ -146,18 +146,12 @@ def _structure_lock(path: Path, budget: float) -> tuple[int | None, bool]:
     """An exclusive lock on ``path``'s structure (a ``.lock`` file beside it), waited for at most
     ``budget`` seconds and a minute (another process's compile ends within its budget): (its
     descriptor, or None where none could be had; whether another process held it)."""
-    waited, deadline = False, time.monotonic() + (budget + 60 if math.isfinite(budget) else 3600)
-    while True:
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            return take_lock(path.with_name(path.stem + ".lock")), waited
-        except Busy:
-            if time.monotonic() > deadline:
-                return None, waited
-            waited = True
-            time.sleep(0.2)
-        except OSError:  # no cache folder to lock in: the compile tells why
-            return None, waited
+    deadline = time.monotonic() + (budget + 60 if math.isfinite(budget) else 3600)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return wait_lock(path.with_name(path.stem + ".lock"), deadline)
+    except OSError:  # no cache folder to lock in: the compile tells why
+        return None, False
 
 
 def _package(program: nn.Module, f: nn.Module, args: tuple, path: Path, y: torch.Tensor, dynamic_shapes=None) -> None:

@@ -5,6 +5,7 @@ choice that ``summary.json`` carries (:func:`loop_report`).
 from __future__ import annotations
 
 import logging
+import os
 
 import torch
 from torch import nn
@@ -45,8 +46,6 @@ UPGRADE_AFTER = 50.0
 
 
 def _upgrades(work: float) -> bool:
-    import os
-
     return work >= UPGRADE_AFTER and os.environ.get("MWMR_TORCH_UPGRADE", "1") != "0"
 
 
@@ -152,7 +151,7 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
             cache_dir().mkdir(parents=True, exist_ok=True)
             then = (lambda: compiled(True, True)) if upgrade and not unroll else None
             pend = bg.PendingLoop(lambda: compiled(unroll, True), lambda: compiled(unroll, False), budget, what,
-                                  lock=cache_dir() / "beside.lock", then=then)
+                                  lock=cache_dir() / bg.BESIDE_LOCK, then=then)
         except bg.Busy as exc:  # compiled first, as without a compile beside (a long run stepped
             _log.log(NOTICE, "%s: this run compiles its own loop first", exc)  # eagerly costs more)
             return False
