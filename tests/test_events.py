@@ -14,8 +14,8 @@ from tensorboard.compat.tensorflow_stub.pywrap_tensorflow import masked_crc32c a
 from mwmr_torch.core.config import load
 from mwmr_torch.engine.problem import build
 from mwmr_torch.io.events import EventFile, ScalarEncoder, event_bytes, masked_crc32c, varint
-from mwmr_torch.io.recorder import Recorder
-from mwmr_torch.io.tblog import RunLogger, log_sample, log_samples, sample_matrix, sample_scalars, stacked
+from mwmr_torch.io.recorder import Recorder, stack_rows
+from mwmr_torch.io.tblog import RunLogger, log_sample, log_samples, sample_matrix, sample_scalars
 
 
 @pytest.mark.parametrize("n", [0, 1, 127, 128, 300, 16_383, 16_384, 2**35 + 7])
@@ -62,7 +62,7 @@ def _scalar_events(path):
 
 
 def test_samples_logged_at_once_write_the_events_of_samples_logged_one_by_one(tmp_path):
-    """The run's and the sweep's bulk logging (log_samples over a stacked block, each member
+    """The run's and the sweep's bulk logging (log_samples over the recorder's rows stacked, each member
     of a batch of two) against log_sample, sample by sample: the same events (each tag's in
     step order; the scalars of a block come before its histograms)."""
     p = build([load(CONFIGS / "repro_rho_pos.yaml"), load(CONFIGS / "repro_rho_pos.yaml", ["plant.slip=0.1"])])
@@ -70,7 +70,7 @@ def test_samples_logged_at_once_write_the_events_of_samples_logged_one_by_one(tm
     gen = torch.Generator().manual_seed(0)
     y = p.y0 + 0.01 * torch.randn(p.y0.shape, generator=gen)
     samples = [rec.add(0.05 * (i + 1), p.learner, y + 0.01 * i) for i in range(6)]
-    block = stacked(samples)
+    block = stack_rows(rec.rows)
     for b in (0, 1):
         one, many = RunLogger(tmp_path / f"one{b}"), RunLogger(tmp_path / f"many{b}")
         for j, sample in enumerate(samples):

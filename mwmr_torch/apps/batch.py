@@ -23,7 +23,7 @@ from ..engine.problem import applicable, build, region_value_error_of
 from ..engine.session import FLUSH_SECONDS, RunSession, Sink
 from ..engine.simulation import Outcome
 from ..io.checkpoint import FILENAME, SAMPLES, Checkpoint, CheckpointSink, SampleLog
-from ..io.recorder import Recorder, summarize
+from ..io.recorder import Recorder, stack_rows, summarize
 from ..io.rundir import write_json
 from ..io.tblog import (
     EVALUATE_METRICS,
@@ -95,7 +95,7 @@ class LiveLogs(Sink):
         lo, hi = min(self.logged), max(counts, default=0)
         if hi <= lo:
             return
-        block = {key: np.stack([np.asarray(x) for x in v[lo:hi]]) for key, v in rows.items()}  # once for every member
+        block = stack_rows(rows, lo, hi)  # once for every member
         for b, logger in enumerate(self.loggers):
             if counts[b] > self.logged[b]:
                 part = {key: v[self.logged[b] - lo:counts[b] - lo] for key, v in block.items()}

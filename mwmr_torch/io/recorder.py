@@ -237,7 +237,19 @@ class Recorder:
 
     def arrays(self) -> dict[str, np.ndarray]:
         """Stacked samples, time first: ``t`` ``(T,)``, others ``(T, B, ...)`` (no arguments)."""
-        return {k: np.stack(v) for k, v in self.rows.items()}
+        return stack_rows(self.rows)
+
+
+def stack_rows(rows: dict, lo: int = 0, hi: int | None = None) -> dict[str, np.ndarray]:
+    """The recorded rows ``lo:hi`` (a :class:`Recorder`'s ``rows``) stacked, time first: ``t``
+    ``(n,)``, others ``(n, B, ...)``.
+
+    Args:
+        rows: ``{key: [one array per sample, ...]}``.
+        lo: the first row.
+        hi: the row after the last (None: to the end).
+    """
+    return {k: np.stack(v[lo:hi]) for k, v in rows.items()}
 
 def summarize(problem: Problem, arrays: dict, status: str, reason: str | None, stats: dict,
               wall: float, member: int = 0) -> dict:

@@ -20,6 +20,7 @@ from ..core.atomic import WriteError
 from ..core.config import dump
 from ..engine.session import Sink
 from .events import EventFile, ScalarEncoder
+from .recorder import stack_rows
 
 
 def flatten(cfg: dict, prefix: str = "") -> dict:
@@ -232,9 +233,16 @@ def sample_scalars(sample: dict, member: int, tracking: bool) -> tuple[tuple, np
         member: the batch member.
         tracking: whether the task tracks a reference (then q_i and its reference are logged).
     """
-    block = {k: np.asarray(v)[None] for k, v in sample.items() if k != "t"}
-    tags, values = sample_matrix(block, member, tracking)
+    tags, values = sample_matrix(_one(sample), member, tracking)
     return tags, values[0]
+
+
+def _one(sample: dict, t: float | None = None) -> dict:
+    """One recorded sample as a block of one (:func:`sample_matrix`), at time ``t`` where given."""
+    block = {k: np.asarray(v)[None] for k, v in sample.items() if k != "t"}
+    if t is not None:
+        block["t"] = np.asarray([float(t)])
+    return block
 
 
 def sample_matrix(block: dict, member: int, tracking: bool) -> tuple[tuple, np.ndarray]:
@@ -262,16 +270,6 @@ def sample_matrix(block: dict, member: int, tracking: bool) -> tuple[tuple, np.n
     tau, u = block["tau"][:, b].reshape(n, -1), block["u"][:, b].reshape(n, -1)
     values = np.concatenate((*head, e, q, tau if tracking else tau[:, :0], u, Wc, Wa), -1)
     return sample_tags(e.shape[1], k, tau.shape[1], u.shape[1], Wc.shape[1], points, optimal, tracking), values
-
-
-def stacked(samples: list[dict]) -> dict:
-    """Samples of a :class:`~mwmr_torch.io.recorder.Recorder` as one block ``{key: (n, ...)}``
-    (``t``: ``(n,)``), for :func:`log_samples`.
-
-    Args:
-        samples: the samples, in time order.
-    """
-    return {k: np.stack([np.asarray(s[k]) for s in samples]) for k in samples[0]}
 
 
 def histogram_proto(values, bins: int) -> HistogramProto:
@@ -319,9 +317,7 @@ def log_sample(logger: RunLogger, t: float, sample: dict, tracking: bool, histog
         region_error: ``Wc → rms(V̂ − V*)/rms V*`` over the problem's region
             (:func:`~mwmr_torch.optimal.known.region_value_error`), or None.
     """
-    block = {k: np.asarray(v)[None] for k, v in sample.items() if k != "t"}
-    block["t"] = np.asarray([float(t)])
-    log_samples(logger, block, 0, tracking, [0] if histograms else (), region_error)
+    log_samples(logger, _one(sample, t), 0, tracking, [0] if histograms else (), region_error)
 
 
 def log_samples(logger: RunLogger, block: dict, member: int, tracking: bool, histograms=(),
@@ -331,7 +327,8 @@ def log_samples(logger: RunLogger, block: dict, member: int, tracking: bool, his
 
     Args:
         logger: the member's logger.
-        block: the samples stacked (:func:`stacked`: ``{key: (n, B, ...)}``, ``t`` ``(n,)``).
+        block: the samples stacked (:func:`~mwmr_torch.io.recorder.stack_rows`: ``{key: (n, B, ...)}``,
+            ``t`` ``(n,)``).
         member: the batch member.
         tracking: whether the task tracks a reference.
         histograms: the indices into the block of the samples that also log the weight
@@ -373,7 +370,7 @@ class BoardSink(Sink):
         """
         first = len(session.recorder) - len(samples)
         due = [j for j in range(len(samples)) if histogram_due(first + j, self.every)]
-        log_samples(self.logger, stacked(samples), 0, self.tracking, due, self.region_error)
+        log_samples(self.logger, stack_rows(session.recorder.rows, first), 0, self.tracking, due, self.region_error)
 
     def scalars(self, session, t: float, values: dict) -> None:
         """Log them at ``t``.
