@@ -211,3 +211,23 @@ def test_the_research_rows_floors_the_method_above_its_gemms(tmp_path):
     env = dict(os.environ)
     gemm, method = gemm_floor(147, 31, env, tmp_path), method_floor(147, 31, env, tmp_path)
     assert 0 < gemm < method < 1e-3, (gemm, method)
+
+
+@pytest.mark.parametrize("cmd,part", [
+    (["g++", "/tmp/c/ab/cel.wrapper.cpp", "-D", "TORCH_INDUCTOR_CPP_WRAPPER", "-O1", "-c", "-o", "/tmp/c/ab/cel.wrapper.o"],
+     "wrapper"),
+    (["g++", "/tmp/c/ab/cqz.kernel.cpp", "-O3", "-c", "-o", "/tmp/c/ab/cqz.kernel.o"], "kernels"),
+    (["g++", "/tmp/t/header.hpp", "-D", "TORCH_INDUCTOR_PRECOMPILE_HEADERS", "-E", "-o", "/tmp/t/header.i"], "headers"),
+    (["g++", "-x", "c++-header", "/tmp/torchinductor_root/precompiled_headers/caf.h", "-o", "caf.h.gch"], "headers"),
+    (("openssl", "sha512", "/tmp/t/header.i"), "headers"),
+    (["g++", "/tmp/c/ab/cel.wrapper.o", "/tmp/c/ab/cqz.kernel.o", "-shared", "-o", "/tmp/c/ab/cel.so"], "link"),
+    (["g++", "/tmp/c/th/cthd.cpp", "-O3", "-shared", "-o", "/tmp/c/th/cthd.so"], "probe"),
+    (["g++", "--version"], "probe"),
+])
+def test_compile_parts_names_each_compiler_call_by_what_it_builds(cmd, part):
+    """benchmarks/compile_parts.py's split of AOTInductor's compiler calls (command lines as
+    torch 2.13 writes them, shortened)."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from compile_parts import part_of
+
+    assert part_of(cmd) == part

@@ -20,6 +20,16 @@ def start(tmp_path, name, *extra):
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
+def uninterrupted(tmp_path, *extra):
+    """The uninterrupted run that ``start`` starts, in this process (no process boundary
+    decides anything about it): its folder."""
+    r = cli("train", str(CONFIGS / "paper_rho_pos.yaml"), *SLOW_RUN, *extra, "--set", "name=full", "--out", str(tmp_path),
+            "--no-progress")
+    assert r.returncode == 0, r.stderr
+    (run,) = tmp_path.glob("full-*")
+    return run
+
+
 def wait_for_checkpoint(tmp_path, name, proc, timeout=120):
     t0 = time.time()
     while not list(tmp_path.glob(f"{name}-*/checkpoint.pt")):
@@ -68,9 +78,7 @@ def same_apart_from_wall(a, b):
                                                   "--set", "critic.extrapolation.resample=true"], marks=pytest.mark.slow)],
                          ids=["rk4", "dopri5", "dopri5-dense", "trained-mlp-resampled-points", "resampled-points"])
 def test_sigterm_then_resume_equals_an_uninterrupted_run(tmp_path, solver):
-    full = start(tmp_path, "full", *solver)
-    assert full.wait(timeout=300) == 0, full.communicate()
-    (full_run,) = tmp_path.glob("full-*")
+    full_run = uninterrupted(tmp_path, *solver)
 
     cut = start(tmp_path, "cut", *solver)
     run = wait_for_checkpoint(tmp_path, "cut", cut)
@@ -88,9 +96,7 @@ def test_sigterm_then_resume_equals_an_uninterrupted_run(tmp_path, solver):
 
 
 def test_kill_9_loses_at_most_one_interval_and_resumes(tmp_path):
-    full = start(tmp_path, "full", "--set", "solver.method=rk4", "--set", "solver.dt=0.004")
-    assert full.wait(timeout=300) == 0
-    (full_run,) = tmp_path.glob("full-*")
+    full_run = uninterrupted(tmp_path, "--set", "solver.method=rk4", "--set", "solver.dt=0.004")
     proc = start(tmp_path, "killed", "--set", "solver.method=rk4", "--set", "solver.dt=0.004")
     run = wait_for_checkpoint(tmp_path, "killed", proc)
     proc.kill()

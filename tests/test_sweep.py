@@ -150,7 +150,7 @@ def test_bad_sweep_files(tmp_path, text, message):
 def test_a_diverging_member_is_frozen_and_the_rest_of_the_batch_goes_on(tmp_path, step_size):
     text = f"""name: div
 base: {CONFIGS / "repro_rho_pos.yaml"}
-set: {{duration: 12.0, solver.blowup: 1000.0, solver.step_size: {step_size}, solver.compile: false}}
+set: {{duration: 10.0, solver.blowup: 1000.0, solver.step_size: {step_size}, solver.compile: false}}
 grid:
   plant.slip: [-0.1, 0.1]
 """

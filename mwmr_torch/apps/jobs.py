@@ -249,8 +249,9 @@ def local_jobs(jobs: list[dict], log):
     if workers > 1:
         yield from pooled_jobs(jobs, log, workers)
         return
+    todo = set(todo)
     for g, job in enumerate(jobs):
-        if not finished(job):
+        if g in todo:
             log(f"group {g + 1}/{len(jobs)}: {len(job['cfgs'])} member(s)")
         yield g, run_job(job)
 
