@@ -204,9 +204,10 @@ def _per_member_value(cfgs, path):
         raise ConfigError(dotted(path), "is a per-member value: it must be a single number") from None
 
 
-def _component(cfgs: list[dict], ckey: tuple, comp: Component, context: dict):
+def _component(cfgs: list[dict], ckey: tuple, comp: Component, sizes: dict):
     """Build one component for a batch: its parameters (in the section or its ``params``; null:
-    the component's default) checked against its ``schema``, per-member ones stacked."""
+    the component's default) checked against its ``schema``, per-member ones stacked; the
+    problem's ``sizes`` that :data:`CONTEXT` names for its kind (and the seed) passed with them."""
     path, framework = SECTIONS[ckey]
     per, schema = set(comp.per_member), comp.schema
     built = []
@@ -219,6 +220,7 @@ def _component(cfgs: list[dict], ckey: tuple, comp: Component, context: dict):
                     check_param(found.get(name), schema[name], dotted(where + (name,)))
         built.append({n: (_per_member_value(cfgs, where + (n,)) if n in per else v) for n, v in members[0].items()})
     section, params = built
+    context = {name: sizes[name] for name in CONTEXT.get(ckey, ())}
     return create(comp, dotted(ckey), params, section, {**context, "seed": cfgs[0]["seed"]})
 
 
@@ -274,7 +276,8 @@ def build(cfgs: dict | list[dict], basis: Basis | nn.Module | None = None) -> Pr
     torch.manual_seed(cfg["seed"])
     B = len(cfgs)
 
-    plant = _component(cfgs, ("plant", "kind"), comps[("plant", "kind")], {})
+    sizes: dict = {}  # what the problem gives its components (CONTEXT), as it learns it
+    plant = _component(cfgs, ("plant", "kind"), comps[("plant", "kind")], sizes)
     spec = comps[("plant", "kind")].spec
     check_plant_kind(plant, spec)
     n = plant.state_dim
@@ -286,8 +289,9 @@ def build(cfgs: dict | list[dict], basis: Basis | nn.Module | None = None) -> Pr
     nominal = [dict(c, plant=dict(c["plant"], slip=0.0, params={k: v for k, v in c["plant"]["params"].items() if k != "slip"}))
                for c in cfgs[:1]]
     model = _component(nominal, ("plant", "kind"),
-                       comps[("plant", "kind")], {}) if slipping else plant
+                       comps[("plant", "kind")], sizes) if slipping else plant
     m = plant.input_dim
+    sizes.update(dim=n, input_dim=m)
 
     if cfg["task"]["kind"] == "regulation":
         task = RegulationTask(model)
@@ -295,14 +299,14 @@ def build(cfgs: dict | list[dict], basis: Basis | nn.Module | None = None) -> Pr
         if n % 2:
             raise ConfigError("task.kind", f"tracking needs a (position, velocity) state; this plant has {n} states")
         rspec = comps[("task", "reference", "kind")]
-        ref = _component(cfgs, ("task", "reference", "kind"), rspec, {"dim": n})
+        ref = _component(cfgs, ("task", "reference", "kind"), rspec, sizes)
         check_reference(ref, rspec.spec, n)
         task = TrackingTask(model, ref)
 
+    sizes.update(z_dim=task.z_dim, error_dim=task.error_dim)
     if basis is None:
         bspec = comps[("basis", "kind")]
-        basis = as_basis(_component(cfgs, ("basis", "kind"), bspec, {"z_dim": task.z_dim, "error_dim": task.error_dim}),
-                          bspec.spec, task.z_dim)
+        basis = as_basis(_component(cfgs, ("basis", "kind"), bspec, sizes), bspec.spec, task.z_dim)
     else:
         origins["basis.kind"] = {"given": type(basis).__qualname__}
         if not isinstance(basis, Basis) and getattr(basis, "in_dim", task.z_dim) == task.z_dim:
@@ -316,14 +320,14 @@ def build(cfgs: dict | list[dict], basis: Basis | nn.Module | None = None) -> Pr
     R = matrix(cfg["cost"]["R"], m, "cost.R")
     check_psd(R, "cost.R", strict=True)
     lspec = comps[("cost", "lambda_m", "kind")]
-    lam = _component(cfgs, ("cost", "lambda_m", "kind"), lspec, {"error_dim": task.error_dim, "z_dim": task.z_dim})
+    lam = _component(cfgs, ("cost", "lambda_m", "kind"), lspec, sizes)
     check_lambda_m(lam, lspec.spec, task.z_dim)
     cost = Cost(Q, R, _per_member_value(cfgs, ("cost", "discount")), lam)
 
-    critic_law = _component(cfgs, ("critic", "law"), comps[("critic", "law")], {})
+    critic_law = _component(cfgs, ("critic", "law"), comps[("critic", "law")], sizes)
     contract(isinstance(critic_law, CriticLaw), "critic.law", comps[("critic", "law")].spec,
               "must build a mwmr_torch.learning.laws.CriticLaw")
-    actor_law = _component(cfgs, ("actor", "law"), comps[("actor", "law")], {})
+    actor_law = _component(cfgs, ("actor", "law"), comps[("actor", "law")], sizes)
     contract(isinstance(actor_law, ActorLaw), "actor.law", comps[("actor", "law")].spec,
               "must build a mwmr_torch.learning.laws.ActorLaw")
     Wc0 = torch.stack([initial_weights(c["critic"]["W0"], basis, task, cost, c, "critic.W0") for c in cfgs])
@@ -338,7 +342,7 @@ def build(cfgs: dict | list[dict], basis: Basis | nn.Module | None = None) -> Pr
     actor = Actor(basis, actor_law, Wa0, cost.R_inv)
 
     pspec = comps[("probing", "kind")]
-    probing = _component(cfgs, ("probing", "kind"), pspec, {"input_dim": m})
+    probing = _component(cfgs, ("probing", "kind"), pspec, sizes)
     check_probing(probing, pspec.spec, m, B)
 
     if cfg["critic"]["extrapolation"]["forgetting"] and not critic_law.uses_gamma:
