@@ -160,8 +160,9 @@ def test_ab_benchmark_alternates_two_revisions_in_one_process(tmp_path):
 
 def test_floor_benchmark_alternates_ours_with_the_numpy_floors(tmp_path):
     """benchmarks/floor.py on optimal_q1's sizes (eager and short here): every side timed in
-    every block, each with its median and (NumPy's) paired ratio; the method floor (a Dopri5
-    step around the GEMM floor's arithmetic) costs more than the GEMM floor alone."""
+    every block, each with its median and (NumPy's) paired ratio. Which side is faster is the
+    benchmark's finding, not asserted here: with 0.02-s blocks on a busy machine the method floor
+    (a Dopri5 step around the GEMM floor's arithmetic) once timed below the GEMM floor."""
     import re
 
     pytest.importorskip("scipy")
@@ -172,7 +173,7 @@ def test_floor_benchmark_alternates_ours_with_the_numpy_floors(tmp_path):
     assert "# optimal_q1.yaml: N = 147, P = 31; ours: eager" in r.stdout, r.stdout
     medians = {m[0]: float(m[1]) for m in re.findall(r"^(\w+)\s+median\s+([\d.]+) us", r.stdout, re.M)}
     assert set(medians) == {"ours", "gemm", "torch_gemm", "method", "numpy_eval"}, r.stdout
-    assert medians["method"] > medians["gemm"] > 0
+    assert all(v > 0 for v in medians.values()), medians
     assert len(re.findall(r"paired ours/\w+ [\d.]+", r.stdout)) == 4
     bad = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "floor.py"), str(config), "--blocks", "0"],
                          capture_output=True, text=True, timeout=120, cwd=tmp_path)
@@ -201,8 +202,9 @@ def test_eager_benchmark_times_our_evaluation_beside_the_scripts_on_equal_right_
 
 def test_the_research_rows_floors_the_method_above_its_gemms(tmp_path):
     """benchmarks/run.py's two floors of the research rows at optimal_q1's sizes: the method
-    floor (a Dopri5 step around the GEMM floor's products, per evaluation) costs more than
-    those products alone, both positive and under a millisecond here."""
+    floor (a Dopri5 step around the GEMM floor's products, per evaluation) and those products
+    alone, both positive and under a millisecond here (their order is the benchmark's finding:
+    timed in a test on a shared machine it is noise's)."""
     import os
 
     sys.path.insert(0, str(ROOT / "benchmarks"))
@@ -210,7 +212,7 @@ def test_the_research_rows_floors_the_method_above_its_gemms(tmp_path):
 
     env = dict(os.environ)
     gemm, method = gemm_floor(147, 31, env, tmp_path), method_floor(147, 31, env, tmp_path)
-    assert 0 < gemm < method < 1e-3, (gemm, method)
+    assert 0 < gemm < 1e-3 and 0 < method < 1e-3, (gemm, method)
 
 
 @pytest.mark.parametrize("cmd,part", [
