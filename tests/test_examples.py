@@ -50,13 +50,17 @@ def test_the_docs_show_commands():
 
 
 @pytest.mark.parametrize("doc,argv", PARAMS, ids=[f"{d}:{' '.join(a)}" for d, a in DISTINCT])
-def test_documented_command_runs(tmp_path, doc, argv):
+def test_documented_command_runs(tmp_path, monkeypatch, doc, argv):
     """Shortened to 0.3 s simulated (the full runs are the slow tests' claims); a RUN_DIR or
-    ``runs/<run folder>`` placeholder gets a fresh short run of the robot."""
+    ``runs/<run folder>`` placeholder gets a fresh short run of the robot. Run from the
+    repository's root, as the docs' relative paths are written: in this process, except the
+    examples' commands, whose plugins a process of their own imports afresh from their folder."""
     argv = list(argv)
+    monkeypatch.chdir(ROOT)
+    own_process = any(a.startswith("examples/") for a in argv)
     if "RUN_DIR" in argv or argv[0] == "table":  # a folder the docs' earlier commands would have made
         r = cli("train", "configs/repro_rho_pos.yaml", "--set", "duration=0.3", "--out", str(tmp_path / "r"),
-                "--no-progress", cwd=ROOT)
+                "--no-progress")
         assert r.returncode == 0, r.stderr
         (run,) = (tmp_path / "r").iterdir()
         argv = [str(run) if a == "RUN_DIR" else a for a in argv]
@@ -71,7 +75,7 @@ def test_documented_command_runs(tmp_path, doc, argv):
         argv += ["--horizon", "0.3", "--no-progress"]
     if argv[0] == "bench":  # the suite's first problem × first basis, 0.3 s
         argv = ["bench", str(_short_suite(ROOT / argv[1], tmp_path)), "--out", str(tmp_path / "out"), "--no-progress"]
-    r = cli(*argv, cwd=ROOT, timeout=900)
+    r = cli(*argv, cwd=ROOT if own_process else None, timeout=900)
     assert r.returncode == 0, (doc, argv, r.stderr[-2000:])
 
 
