@@ -185,3 +185,30 @@ def test_ctrl_c_in_evaluate_is_one_line_and_exit_130(tmp_path, monkeypatch):
     r = cli("evaluate", str(tmp_path))
     assert r.returncode == 130
     assert r.stderr.strip() == "mwmr-torch: interrupted; evaluate wrote nothing more"
+
+
+def test_frozen_actors_rolled_out_together_score_as_each_alone():
+    """The bench scores a cell's start and its learned actor as one batch of rollouts (each row
+    its own steps): every row's scores are those of the actor rolled out alone — an actor near
+    V*'s, the config's start, one whose rollout diverges, and one stopped by a cost cap — and
+    each row's horizon doubles on its own (5 s is short for two of them)."""
+    import torch
+
+    from mwmr_torch.apps.evaluate import batched_rollouts, optimal_scores, optimal_scores_of, policy_scores, policy_scores_of
+    from mwmr_torch.engine.problem import build
+
+    p = build(load(CONFIGS / "vl2010_nonlinear.yaml", ["duration=5"]))
+    assert batched_rollouts(p)
+    Was = [torch.tensor([0.5, 0.0, 1.0]), torch.tensor([1.0, 1.0, 1.0]), torch.tensor([-5.0, 0.0, -5.0]),
+           torch.tensor([0.2, 0.0, 0.3])]
+    alone = [policy_scores(p, w, 5.0) for w in Was[:3]]  # no cap: the third diverges in its state
+    assert [s["status"] for s in alone] == ["completed", "completed", "diverged"]
+    assert alone[2]["reason"].startswith("plant state magnitude")
+    assert policy_scores_of(p, Was[:3], 5.0) == alone
+    alone = [policy_scores(p, w, 5.0, cost_cap=3.0) for w in (Was[0], Was[3])]  # the second passes the cap
+    assert [s["status"] for s in alone] == ["completed", "diverged"] and "cost passed 3" in alone[1]["reason"]
+    assert policy_scores_of(p, [Was[0], Was[3]], 5.0, cost_cap=3.0) == alone
+    alone = [optimal_scores(p, w, 5.0) for w in Was[:2]]
+    together = optimal_scores_of(p, Was[:2], 5.0)
+    assert alone == together
+    assert {a["horizon"] for a in alone} != {5.0}  # some horizon doubled

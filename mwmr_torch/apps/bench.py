@@ -72,7 +72,7 @@ from ..core.values import DTYPE, vector
 from ..engine.problem import batch_key, build
 from ..io.rundir import versions, write_json
 from ..optimal.known import region_points
-from .evaluate import computed_scores, lqr_scores, optimal_scores
+from .evaluate import computed_scores_of, lqr_scores, optimal_scores_of
 from .jobs import Backend, ClusterLost, budgeted_jobs, check_backend, done, jobs_of, local_jobs, make_folder, record, reopen
 from .sweep import read_spec, safe_name
 from .train import Interrupted
@@ -188,21 +188,32 @@ def _rms(v) -> float:
     return float(np.sqrt(np.mean(v * v))) if v.size else float("nan")
 
 
-def start_cost_ratio(problem, duration: float) -> float:
-    """The frozen initial actor's cost / the optimum, by the rule ``cost_ratio`` uses (inf where
-    that start's own rollout diverges): a failed start told from a failed basis.
+def policy_evaluations(problem, Was: list, duration: float) -> list[dict]:
+    """Each frozen actor's evaluation against the optimum (the known V*, else the computed
+    J*_T), their rollouts as one batch (:func:`~mwmr_torch.apps.evaluate.optimal_scores_of`).
 
     Args:
-        problem: the cell's built problem (its actor holds the start Ŵa(0)).
+        problem: the cell's built problem.
+        Was: actor weights, each ``(N,)``.
         duration: the cell's duration (s).
     """
-    Wa0 = problem.learner.actor.W[0].detach()
-    ev = optimal_scores(problem, Wa0, duration) if problem.optimum is not None else computed_scores(problem, Wa0, duration)
+    scores = optimal_scores_of if problem.optimum is not None else computed_scores_of
+    return scores(problem, Was, duration)
+
+
+def start_ratio(ev: dict) -> float:
+    """The start's cost / the optimum by the rule ``cost_ratio`` uses, from its evaluation (inf
+    where that start's own rollout diverges): a failed start told from a failed basis.
+
+    Args:
+        ev: the start actor's evaluation (:func:`policy_evaluations`).
+    """
     return ev["ratio"] if ev["learned"]["status"] == "completed" else math.inf
 
 
 def score_cell(cell: dict, run_dir: Path, summary: dict, arrays: dict) -> dict:
-    """Score one finished cell (see the module) and write its ``evaluation.json``.
+    """Score one finished cell (see the module) and write its ``evaluation.json``. The start
+    Ŵa(0) and the learned Ŵa are rolled out together (one batch, each row its own steps).
 
     Args:
         cell: the cell (its config and region).
@@ -215,16 +226,18 @@ def score_cell(cell: dict, run_dir: Path, summary: dict, arrays: dict) -> dict:
     L = problem.learner
     t, delta = arrays["t"], arrays["delta"][:, 0]
     late = t >= t[-1] * 2 / 3 - 1e-9
-    out = {"terms": L.basis.size, "cost_ratio": None, "value_error": None, "value_error_on": None,
-           "online_cost_ratio": None, "bellman_error": _rms(delta[late]),
-           "start_cost_ratio": start_cost_ratio(problem, float(cfg["duration"]))}
-    if summary["status"] != "completed":
-        return out
-    Wa = torch.as_tensor(summary["actor_weights"], dtype=problem.y0.dtype)
-    Wc = torch.as_tensor(summary["critic_weights"], dtype=problem.y0.dtype)
     duration = float(cfg["duration"])
+    Was = [L.actor.W[0].detach()]
+    if summary["status"] == "completed":
+        Was.append(torch.as_tensor(summary["actor_weights"], dtype=problem.y0.dtype))
+    start, *learned = policy_evaluations(problem, Was, duration)
+    out = {"terms": L.basis.size, "cost_ratio": None, "value_error": None, "value_error_on": None,
+           "online_cost_ratio": None, "bellman_error": _rms(delta[late]), "start_cost_ratio": start_ratio(start)}
+    if not learned:
+        return out
+    ev = learned[0]
+    Wc = torch.as_tensor(summary["critic_weights"], dtype=problem.y0.dtype)
     if problem.optimum is not None:
-        ev = optimal_scores(problem, Wa, duration)
         V0 = ev["optimal"]["cost"]
         out["cost_ratio"] = ev["ratio"]
         out["online_cost_ratio"] = summary["cost"] / V0 if V0 > 0 else None
@@ -240,17 +253,14 @@ def score_cell(cell: dict, run_dir: Path, summary: dict, arrays: dict) -> dict:
                 V = problem.optimum.value(xs)
                 out["value_error"] = _rms((V_hat - V).cpu().numpy()) / _rms(V.cpu().numpy())
                 out["value_error_on"] = "region"
-        evaluation = {"run": run_dir.name, **ev}
     else:  # no known V*: the computed optimum over the run's duration
-        ev = computed_scores(problem, Wa, duration)
         J = ev["optimal"]["cost"]
         out["cost_ratio"] = ev["ratio"]
         out["online_cost_ratio"] = summary["cost"] / J if J > 0 else None
         if cfg["plant"]["kind"] == "mecanum3" and cfg["task"]["kind"] == "tracking":
             ev["lqr"] = lqr_scores(problem, duration)
             ev["lqr_ratio"] = ev["learned"]["cost"] / ev["lqr"]["cost"]
-        evaluation = {"run": run_dir.name, **ev}
-    write_json(run_dir / "evaluation.json", evaluation)
+    write_json(run_dir / "evaluation.json", {"run": run_dir.name, **ev})
     return out
 
 
@@ -567,5 +577,5 @@ def _heat_map(bench_dir: Path, problems: list, bases: list, grid: dict, status: 
     plt.close(fig)
 
 
-__all__ = ["bench", "check_cells", "evaluation_points", "load_suite", "ranking", "resume", "score_cell", "spread",
-           "start_cost_ratio", "write_tables"]
+__all__ = ["bench", "check_cells", "evaluation_points", "load_suite", "policy_evaluations", "ranking", "resume",
+           "score_cell", "spread", "start_ratio", "write_tables"]

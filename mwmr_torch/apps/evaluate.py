@@ -73,11 +73,33 @@ def rollout(problem, control, duration: float, cost_cap: float | None = None) ->
         ``{"t", "e", "tau", "cost", "ise", "status", "t_diverged", "reason"}`` (member 0;
         ``cost`` and ``ise`` at the last good sample).
     """
+    return rollouts(problem, control, duration, 1, cost_cap)[0]
+
+
+def rollouts(problem, control, duration: float, rows: int, cost_cap: float | None = None) -> list[dict]:
+    """:func:`rollout` of ``rows`` feedback laws from the same start, as one batch whose rows
+    take the steps each takes alone (per-member steps: a fixed-step method's, or dopri5's with
+    ``solver.step_size: per_member``; :func:`batched_rollouts` says whether the problem's solver
+    does): a second law costs a fraction of a second rollout. A row that diverges or passes
+    ``cost_cap`` stands still from there while the others go on.
+
+    Args:
+        problem: the built problem.
+        control: ``control(t, x, xr) -> (u, τ_ff)`` on ``rows`` rows (row b: law b).
+        duration: seconds.
+        rows: the laws.
+        cost_cap: the cost at which a row has diverged (None: no cap).
+
+    Returns:
+        One :func:`rollout` dict per row.
+    """
     L = problem.learner
     plant, task, cost = L.plant, L.task, L.cost
     n, nr = plant.state_dim, task.reference_dim
     k = task.error_dim // 2 if nr else task.error_dim  # the position errors (the whole state for regulation)
     gamma = cost.discount.reshape(-1)[:1]
+    capped: dict[int, tuple] = {}  # row: (t, why) where its cost passed the cap
+    going = torch.ones(rows, 1, dtype=problem.y0.dtype, device=problem.y0.device)
 
     def rhs(t, y):
         x, xr = y[:, :n], y[:, n:n + nr]
@@ -85,38 +107,65 @@ def rollout(problem, control, duration: float, cost_cap: float | None = None) ->
         z = task.z(x, xr)
         e = z[:, :k]
         dJ = torch.exp(-gamma * torch.as_tensor(t, dtype=y.dtype)).reshape(-1) * (cost.state_cost(z) + cost.control_cost(u))
-        return torch.cat((plant.dynamics(x, u + tff), task.reference_rhs(xr), dJ.reshape(-1, 1),
-                          (e * e).sum(-1, keepdim=True)), -1)
+        dy = torch.cat((plant.dynamics(x, u + tff), task.reference_rhs(xr), dJ.reshape(-1, 1),
+                        (e * e).sum(-1, keepdim=True)), -1)
+        return dy * going if capped else dy  # a capped row stands still (the others' numbers unchanged)
 
-    rows = []
+    kept: list[list] = [[] for _ in range(rows)]
 
-    def record(t, y):
+    def record(t, y, alive=None):
         x, xr = y[:, :n], y[:, n:n + nr]
         u, tff = control(t, x, xr)
-        rows.append((t, task.z(x, xr)[0, :k].cpu().numpy(), (u + tff)[0].cpu().numpy(), y[0, -2:].cpu().numpy()))
-        if cost_cap is not None and not float(y[0, -2]) <= cost_cap:
-            raise _CostCap(t, f"its cost passed {cost_cap:.4g} at t = {t:.6g} ({COST_CAP:g}× the optimum)")
+        e, tau, acc = task.z(x, xr)[:, :k].cpu().numpy(), (u + tff).cpu().numpy(), y[:, -2:].cpu().numpy()
+        changed = False
+        for b in range(rows):  # a sample's bookkeeping per row (the right-hand side is batched)
+            if b in capped or (alive is not None and not bool(alive[b])):
+                continue
+            kept[b].append((t, e[b], tau[b], acc[b]))
+            if cost_cap is not None and not float(acc[b, 0]) <= cost_cap:
+                capped[b] = (t, f"its cost passed {cost_cap:.4g} at t = {t:.6g} ({COST_CAP:g}× the optimum)")
+                going[b] = 0.0
+                changed = True
+        if capped and (rows == 1 or len(capped) == rows):
+            raise _CostCap(t, "every row capped")
+        return changed
 
     cfg = problem.configs[0]
     times = log_times(duration, cfg["logging"]["every"], [])
-    y0 = torch.cat((problem.y0[:1, : n + nr], problem.y0.new_zeros(1, 2)), -1)
+    y0 = torch.cat((problem.y0[:1, : n + nr], problem.y0.new_zeros(1, 2)), -1).repeat(rows, 1)
     bound = min(float(cfg["solver"]["blowup"]), DIVERGED_SCALE * max(1.0, float(y0[0, : n + nr].abs().max())))
     solver = problem.solver
-    status, t_div, reason = None, None, None
+    status, t_div, reason = [None] * rows, [None] * rows, [None] * rows
     with torch.no_grad():
         state = solver.init(rhs, 0.0, y0)
         record(0.0, state.y)
         try:
-            out = simulate(rhs, solver, state, times, lambda i, t, y, alive: record(t, y), lead=n + nr,
-                           blowup=bound, lands=landing_times(times, []))
-            status, t_div, reason = out.status[0], out.t_diverged[0], out.reason[0]
-            if reason and bound < float(cfg["solver"]["blowup"]):  # the rollout's own bound, not the config's
-                reason = reason.replace(f"solver.blowup = {bound:g}", f"{DIVERGED_SCALE:g}× the start's ({bound:g})")
-        except _CostCap as stop:
-            status, t_div, reason = Status.BLOWUP, stop.t, str(stop)
-    t, e, tau, acc = (np.array(c) for c in zip(*rows))
-    return {"t": t, "e": e, "tau": tau, "cost": float(acc[-1, 0]), "ise": float(acc[-1, 1]),
-            "status": status, "t_diverged": t_div, "reason": reason}
+            out = simulate(rhs, solver, state, times, lambda i, t, y, alive: record(t, y, alive), lead=n + nr,
+                           blowup=bound, lands=landing_times(times, []), changes_rhs=rows > 1 and cost_cap is not None)
+            status, t_div, reason = list(out.status), list(out.t_diverged), list(out.reason)
+        except _CostCap:
+            pass
+    for b, (t, why) in capped.items():
+        status[b], t_div[b], reason[b] = Status.BLOWUP, t, why
+    results = []
+    for b in range(rows):
+        why = reason[b]
+        if why and bound < float(cfg["solver"]["blowup"]):  # the rollout's own bound, not the config's
+            why = why.replace(f"solver.blowup = {bound:g}", f"{DIVERGED_SCALE:g}× the start's ({bound:g})")
+        t, e, tau, acc = (np.array(c) for c in zip(*kept[b]))
+        results.append({"t": t, "e": e, "tau": tau, "cost": float(acc[-1, 0]), "ise": float(acc[-1, 1]),
+                        "status": status[b], "t_diverged": t_div[b], "reason": why})
+    return results
+
+
+def batched_rollouts(problem) -> bool:
+    """Whether :func:`rollouts` of several laws give each law's numbers alone: the solver
+    steps each row on its own (not dopri5 with ``solver.step_size: shared``).
+
+    Args:
+        problem: the built problem.
+    """
+    return getattr(problem.solver, "step_size", "per_member") == "per_member"
 
 
 class _CostCap(Exception):
@@ -201,17 +250,33 @@ def policy_scores(problem, Wa: torch.Tensor, duration: float, basis=None, cost_c
         basis: the basis (the problem's by default; a run's trained one for ``evaluate``).
         cost_cap: the cost at which the rollout has diverged (:func:`rollout`).
     """
+    return policy_scores_of(problem, [Wa], duration, basis, cost_cap)[0]
+
+
+def policy_scores_of(problem, Was: list, duration: float, basis=None, cost_cap: float | None = None) -> list[dict]:
+    """:func:`policy_scores` of several frozen actors: one batch of rollouts where the solver
+    gives each row its own steps (:func:`batched_rollouts`), else one after another.
+
+    Args:
+        problem: the built problem.
+        Was: actor weights, each ``(N,)``.
+        duration: seconds.
+        basis: the basis (the problem's by default).
+        cost_cap: the cost at which a rollout has diverged.
+    """
+    if len(Was) > 1 and not batched_rollouts(problem):
+        return [policy_scores_of(problem, [Wa], duration, basis, cost_cap)[0] for Wa in Was]
     L = problem.learner
     basis = L.basis if basis is None else basis
-    Wa = Wa.to(problem.y0).reshape(1, -1)
+    Wa = torch.stack([w.to(problem.y0).reshape(-1) for w in Was])
 
-    def learned(t, x, xr):  # (26) with Ŵa frozen
+    def learned(t, x, xr):  # (26) with Ŵa frozen, row b the b-th actor
         z = L.task.z(x, xr)
         _, G, tff = L.task.model(z)
         _, dphi = basis.value_and_jacobian(z)
         return L.actor.control(dphi @ G, Wa), tff
 
-    return _scores(rollout(problem, learned, duration, cost_cap))
+    return [_scores(r) for r in rollouts(problem, learned, duration, len(Was), cost_cap)]
 
 
 def optimal_scores(problem, Wa: torch.Tensor, duration: float, basis=None) -> dict:
@@ -228,21 +293,41 @@ def optimal_scores(problem, Wa: torch.Tensor, duration: float, basis=None) -> di
         ``{"duration", "learned", "optimal": {cost, source: "known", of: "plant"|"care",
         horizon, note}, "ratio", "horizon", "tail", "settled"}``.
     """
+    return optimal_scores_of(problem, [Wa], duration, basis)[0]
+
+
+def optimal_scores_of(problem, Was: list, duration: float, basis=None) -> list[dict]:
+    """:func:`optimal_scores` of several frozen actors, their rollouts batched
+    (:func:`policy_scores_of`); an actor's horizon doubles on its own.
+
+    Args:
+        problem: a built problem with a known optimum.
+        Was: actor weights, each ``(N,)``.
+        duration: the first horizon (s).
+        basis: the basis (the problem's by default).
+    """
     opt = problem.optimum
     x0 = problem.y0[:1, : problem.learner.plant.state_dim]
     V0 = float(opt.value(x0).reshape(-1)[0])
-    T = float(duration)
+    T, todo, out = float(duration), list(range(len(Was))), [None] * len(Was)
     for k in range(MAX_DOUBLINGS + 1):
-        scores = policy_scores(problem, Wa, T, basis, COST_CAP * V0 if V0 > 0 else None)
-        xT = torch.as_tensor(scores["e_final"], dtype=x0.dtype, device=x0.device).reshape(1, -1)
-        tail = float(opt.value(xT).reshape(-1)[0]) / V0 if V0 > 0 else 0.0
-        if scores["status"] != "completed" or tail <= SETTLED or k == MAX_DOUBLINGS:
+        later = []
+        for i, scores in zip(todo, policy_scores_of(problem, [Was[i] for i in todo], T, basis,
+                                                    COST_CAP * V0 if V0 > 0 else None)):
+            xT = torch.as_tensor(scores["e_final"], dtype=x0.dtype, device=x0.device).reshape(1, -1)
+            tail = float(opt.value(xT).reshape(-1)[0]) / V0 if V0 > 0 else 0.0
+            if scores["status"] != "completed" or tail <= SETTLED or k == MAX_DOUBLINGS:
+                ratio = scores["cost"] / V0 if V0 > 0 else float("nan")
+                out[i] = {"duration": T, "learned": scores, "optimal": {"cost": V0, "source": "known", "of": opt.source,
+                                                                         "horizon": T, "note": problem.optimum_note},
+                          "ratio": ratio, "horizon": T, "tail": tail, "settled": tail <= SETTLED}
+            else:
+                later.append(i)
+        todo = later
+        if not todo:
             break
         T *= 2
-    ratio = scores["cost"] / V0 if V0 > 0 else float("nan")
-    return {"duration": T, "learned": scores, "optimal": {"cost": V0, "source": "known", "of": opt.source,
-                                                          "horizon": T, "note": problem.optimum_note},
-            "ratio": ratio, "horizon": T, "tail": tail, "settled": tail <= SETTLED}
+    return out
 
 
 def computed_scores(problem, Wa: torch.Tensor, duration: float, basis=None,
@@ -261,16 +346,31 @@ def computed_scores(problem, Wa: torch.Tensor, duration: float, basis=None,
         ``{"duration", "learned", "optimal": {cost, source: "computed", horizon, converged,
         refinement, note}, "ratio", "horizon"}``.
     """
+    return computed_scores_of(problem, [Wa], duration, basis, progress)[0]
+
+
+def computed_scores_of(problem, Was: list, duration: float, basis=None,
+                       progress: Callable[[str], None] | None = None) -> list[dict]:
+    """:func:`computed_scores` of several frozen actors, their rollouts batched
+    (:func:`policy_scores_of`).
+
+    Args:
+        problem: a built problem.
+        Was: actor weights, each ``(N,)``.
+        duration: T (s).
+        basis: the basis (the problem's by default).
+        progress: called with the optimum's progress lines when it is computed.
+    """
     from .optimum import computed_optimum
 
     T = float(duration)
     opt = computed_optimum(problem, T, progress=progress)
     J = opt["cost"]
-    scores = policy_scores(problem, Wa, T, basis, COST_CAP * J if J > 0 else None)
     optimal = {"cost": J, "source": "computed", "horizon": T, "converged": opt["converged"],
                "refinement": opt["refinement"], "note": opt["note"] or f"J*_T(x0) by direct shooting, dt {opt['dt']:.4g} s"}
-    return {"duration": T, "learned": scores, "optimal": optimal,
-            "ratio": scores["cost"] / J if J > 0 else float("nan"), "horizon": T}
+    return [{"duration": T, "learned": scores, "optimal": dict(optimal),
+             "ratio": scores["cost"] / J if J > 0 else float("nan"), "horizon": T}
+            for scores in policy_scores_of(problem, Was, T, basis, COST_CAP * J if J > 0 else None)]
 
 
 def lqr_scores(problem, duration: float) -> dict:
@@ -310,4 +410,5 @@ def _attach(run_dir: Path, out: dict) -> None:
     logger.close()
 
 
-__all__ = ["computed_scores", "evaluate", "lqr_scores", "optimal_scores", "policy_scores", "rollout"]
+__all__ = ["batched_rollouts", "computed_scores", "computed_scores_of", "evaluate", "lqr_scores", "optimal_scores",
+           "optimal_scores_of", "policy_scores", "policy_scores_of", "rollout", "rollouts"]
