@@ -191,10 +191,12 @@ def test_frozen_actors_rolled_out_together_score_as_each_alone():
     """The bench scores a cell's start and its learned actor as one batch of rollouts (each row
     its own steps): every row's scores are those of the actor rolled out alone — an actor near
     V*'s, the config's start, one whose rollout diverges, and one stopped by a cost cap — and
-    each row's horizon doubles on its own (5 s is short for two of them)."""
+    each row's horizon doubles on its own (5 s is short for two of them), integrating on from the
+    last horizon with the steps of one rollout to the longer one."""
     import torch
 
-    from mwmr_torch.apps.evaluate import batched_rollouts, optimal_scores, optimal_scores_of, policy_scores, policy_scores_of
+    from mwmr_torch.apps.evaluate import (COST_CAP, batched_rollouts, optimal_scores, optimal_scores_of, policy_scores,
+                                          policy_scores_of)
     from mwmr_torch.engine.problem import build
 
     p = build(load(CONFIGS / "vl2010_nonlinear.yaml", ["duration=5"]))
@@ -212,3 +214,5 @@ def test_frozen_actors_rolled_out_together_score_as_each_alone():
     together = optimal_scores_of(p, Was[:2], 5.0)
     assert alone == together
     assert {a["horizon"] for a in alone} != {5.0}  # some horizon doubled
+    for w, a in zip(Was[:2], alone):  # going on from the last horizon: the steps of one rollout to the last
+        assert a["learned"] == policy_scores(p, w, a["horizon"], cost_cap=COST_CAP * a["optimal"]["cost"])

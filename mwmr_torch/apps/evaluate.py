@@ -77,11 +77,8 @@ def rollout(problem, control, duration: float, cost_cap: float | None = None) ->
 
 
 def rollouts(problem, control, duration: float, rows: int, cost_cap: float | None = None) -> list[dict]:
-    """:func:`rollout` of ``rows`` feedback laws from the same start, as one batch whose rows
-    take the steps each takes alone (per-member steps: a fixed-step method's, or dopri5's with
-    ``solver.step_size: per_member``; :func:`batched_rollouts` says whether the problem's solver
-    does): a second law costs a fraction of a second rollout. A row that diverges or passes
-    ``cost_cap`` stands still from there while the others go on.
+    """:func:`rollout` of ``rows`` feedback laws from the same start, as one batch (see
+    :class:`Rollouts`).
 
     Args:
         problem: the built problem.
@@ -93,69 +90,113 @@ def rollouts(problem, control, duration: float, rows: int, cost_cap: float | Non
     Returns:
         One :func:`rollout` dict per row.
     """
-    L = problem.learner
-    plant, task, cost = L.plant, L.task, L.cost
-    n, nr = plant.state_dim, task.reference_dim
-    k = task.error_dim // 2 if nr else task.error_dim  # the position errors (the whole state for regulation)
-    gamma = cost.discount.reshape(-1)[:1]
-    capped: dict[int, tuple] = {}  # row: (t, why) where its cost passed the cap
-    going = torch.ones(rows, 1, dtype=problem.y0.dtype, device=problem.y0.device)
+    return Rollouts(problem, control, rows, cost_cap).to(duration)
 
-    def rhs(t, y):
+
+class Rollouts:
+    """``rows`` feedback laws rolled out from the problem's start as one batch whose rows take the
+    steps each takes alone (per-member steps: a fixed-step method's, or dopri5's with
+    ``solver.step_size: per_member``; :func:`batched_rollouts` says whether the problem's solver
+    does): a second law costs a fraction of a second rollout. :meth:`to` integrates on to a
+    later horizon from where the last one ended (a horizon that doubles goes on from T, the
+    steps those of one rollout to 2T, instead of starting again from 0). A row whose state
+    diverges stops there (the engine freezes it); one whose cost passes ``cost_cap`` has
+    diverged at that sample (its later samples are not kept; with one row, the rollout stops).
+
+    Args:
+        problem: the built problem (plant, task, cost, initial state, solver).
+        control: ``control(t, x, xr) -> (u, τ_ff)`` on ``rows`` rows (row b: law b); u is the
+            feedback part.
+        rows: the laws.
+        cost_cap: the cost at which a row has diverged (None: no cap).
+    """
+
+    def __init__(self, problem, control, rows: int, cost_cap: float | None = None):
+        L = problem.learner
+        self.problem, self.control, self.rows, self.cost_cap = problem, control, rows, cost_cap
+        self.n, self.nr = L.plant.state_dim, L.task.reference_dim
+        nz = L.task.error_dim
+        self.k = nz // 2 if self.nr else nz  # the position errors (the whole state for regulation)
+        self.capped: dict[int, tuple] = {}  # row: (t, why) where its cost passed the cap
+        self.kept: list[list] = [[] for _ in range(rows)]
+        cfg = problem.configs[0]
+        self.every, self.blowup = cfg["logging"]["every"], float(cfg["solver"]["blowup"])
+        n, nr = self.n, self.nr
+        y0 = torch.cat((problem.y0[:1, : n + nr], problem.y0.new_zeros(1, 2)), -1).repeat(rows, 1)
+        self.bound = min(self.blowup, DIVERGED_SCALE * max(1.0, float(y0[0, : n + nr].abs().max())))
+        self.times: list[float] = []
+        self.outcome = None
+        with torch.no_grad():
+            self.state = problem.solver.init(self._rhs, 0.0, y0)
+            self._record(0.0, self.state.y)
+
+    def _rhs(self, t, y):
+        L, n, nr = self.problem.learner, self.n, self.nr
+        task, cost = L.task, L.cost
         x, xr = y[:, :n], y[:, n:n + nr]
-        u, tff = control(t, x, xr)
+        u, tff = self.control(t, x, xr)
         z = task.z(x, xr)
-        e = z[:, :k]
+        e = z[:, :self.k]
+        gamma = cost.discount.reshape(-1)[:1]
         dJ = torch.exp(-gamma * torch.as_tensor(t, dtype=y.dtype)).reshape(-1) * (cost.state_cost(z) + cost.control_cost(u))
-        dy = torch.cat((plant.dynamics(x, u + tff), task.reference_rhs(xr), dJ.reshape(-1, 1),
-                        (e * e).sum(-1, keepdim=True)), -1)
-        return dy * going if capped else dy  # a capped row stands still (the others' numbers unchanged)
+        return torch.cat((L.plant.dynamics(x, u + tff), task.reference_rhs(xr), dJ.reshape(-1, 1),
+                          (e * e).sum(-1, keepdim=True)), -1)
 
-    kept: list[list] = [[] for _ in range(rows)]
-
-    def record(t, y, alive=None):
+    def _record(self, t, y, alive=None):
+        L, n, nr = self.problem.learner, self.n, self.nr
         x, xr = y[:, :n], y[:, n:n + nr]
-        u, tff = control(t, x, xr)
-        e, tau, acc = task.z(x, xr)[:, :k].cpu().numpy(), (u + tff).cpu().numpy(), y[:, -2:].cpu().numpy()
-        changed = False
-        for b in range(rows):  # a sample's bookkeeping per row (the right-hand side is batched)
-            if b in capped or (alive is not None and not bool(alive[b])):
+        u, tff = self.control(t, x, xr)
+        e = L.task.z(x, xr)[:, :self.k].cpu().numpy()
+        tau, acc = (u + tff).cpu().numpy(), y[:, -2:].cpu().numpy()
+        for b in range(self.rows):  # a sample's bookkeeping per row (the right-hand side is batched)
+            if b in self.capped or (alive is not None and not bool(alive[b])):
                 continue
-            kept[b].append((t, e[b], tau[b], acc[b]))
-            if cost_cap is not None and not float(acc[b, 0]) <= cost_cap:
-                capped[b] = (t, f"its cost passed {cost_cap:.4g} at t = {t:.6g} ({COST_CAP:g}× the optimum)")
-                going[b] = 0.0
-                changed = True
-        if capped and (rows == 1 or len(capped) == rows):
+            self.kept[b].append((t, e[b], tau[b], acc[b]))
+            if self.cost_cap is not None and not float(acc[b, 0]) <= self.cost_cap:
+                self.capped[b] = (t, f"its cost passed {self.cost_cap:.4g} at t = {t:.6g} ({COST_CAP:g}× the optimum)")
+        if self.capped and len(self.capped) == self.rows:
             raise _CostCap(t, "every row capped")
-        return changed
 
-    cfg = problem.configs[0]
-    times = log_times(duration, cfg["logging"]["every"], [])
-    y0 = torch.cat((problem.y0[:1, : n + nr], problem.y0.new_zeros(1, 2)), -1).repeat(rows, 1)
-    bound = min(float(cfg["solver"]["blowup"]), DIVERGED_SCALE * max(1.0, float(y0[0, : n + nr].abs().max())))
-    solver = problem.solver
-    status, t_div, reason = [None] * rows, [None] * rows, [None] * rows
-    with torch.no_grad():
-        state = solver.init(rhs, 0.0, y0)
-        record(0.0, state.y)
-        try:
-            out = simulate(rhs, solver, state, times, lambda i, t, y, alive: record(t, y, alive), lead=n + nr,
-                           blowup=bound, lands=landing_times(times, []), changes_rhs=rows > 1 and cost_cap is not None)
-            status, t_div, reason = list(out.status), list(out.t_diverged), list(out.reason)
-        except _CostCap:
-            pass
-    for b, (t, why) in capped.items():
-        status[b], t_div[b], reason[b] = Status.BLOWUP, t, why
-    results = []
-    for b in range(rows):
-        why = reason[b]
-        if why and bound < float(cfg["solver"]["blowup"]):  # the rollout's own bound, not the config's
-            why = why.replace(f"solver.blowup = {bound:g}", f"{DIVERGED_SCALE:g}× the start's ({bound:g})")
-        t, e, tau, acc = (np.array(c) for c in zip(*kept[b]))
-        results.append({"t": t, "e": e, "tau": tau, "cost": float(acc[-1, 0]), "ise": float(acc[-1, 1]),
-                        "status": status[b], "t_diverged": t_div[b], "reason": why})
-    return results
+    def to(self, duration: float) -> list[dict]:
+        """Integrate on to ``duration`` (≥ the last one's) and score each row there.
+
+        Args:
+            duration: seconds.
+
+        Returns:
+            One :func:`rollout` dict per row (a row stopped before has its dict of then).
+        """
+        times = log_times(duration, self.every, [])
+        start = len(self.times)
+        if times[:start] != self.times:  # a grid that does not extend the last one's: from 0 again
+            again = Rollouts(self.problem, self.control, self.rows, self.cost_cap)
+            self.__dict__.update(again.__dict__)
+            start = 0
+        stopped = self.outcome is not None and all(s.diverged for s in self.outcome.status)
+        if start < len(times) and not stopped and len(self.capped) < self.rows:
+            with torch.no_grad():
+                try:
+                    self.outcome = simulate(self._rhs, self.problem.solver, self.state, times,
+                                            lambda i, t, y, alive: self._record(t, y, alive), lead=self.n + self.nr,
+                                            blowup=self.bound, lands=landing_times(times, []), start=start,
+                                            prior=self.outcome)
+                    self.state = self.outcome.state
+                except _CostCap:
+                    pass
+        self.times = times
+        return [self._result(b) for b in range(self.rows)]
+
+    def _result(self, b: int) -> dict:
+        out = self.outcome
+        status, t_div, why = (out.status[b], out.t_diverged[b], out.reason[b]) if out is not None else \
+            (Status.COMPLETED, None, None)
+        if b in self.capped:
+            status, (t_div, why) = Status.BLOWUP, self.capped[b]
+        if why and self.bound < self.blowup:  # the rollout's own bound, not the config's
+            why = why.replace(f"solver.blowup = {self.bound:g}", f"{DIVERGED_SCALE:g}× the start's ({self.bound:g})")
+        t, e, tau, acc = (np.array(c) for c in zip(*self.kept[b]))
+        return {"t": t, "e": e, "tau": tau, "cost": float(acc[-1, 0]), "ise": float(acc[-1, 1]),
+                "status": status, "t_diverged": t_div, "reason": why}
 
 
 def batched_rollouts(problem) -> bool:
@@ -266,6 +307,11 @@ def policy_scores_of(problem, Was: list, duration: float, basis=None, cost_cap: 
     """
     if len(Was) > 1 and not batched_rollouts(problem):
         return [policy_scores_of(problem, [Wa], duration, basis, cost_cap)[0] for Wa in Was]
+    return [_scores(r) for r in _policies(problem, Was, basis, cost_cap).to(duration)]
+
+
+def _policies(problem, Was: list, basis, cost_cap: float | None) -> "Rollouts":
+    """The frozen actors Ŵa (26) as the rows of one :class:`Rollouts`."""
     L = problem.learner
     basis = L.basis if basis is None else basis
     Wa = torch.stack([w.to(problem.y0).reshape(-1) for w in Was])
@@ -276,7 +322,7 @@ def policy_scores_of(problem, Was: list, duration: float, basis=None, cost_cap: 
         _, dphi = basis.value_and_jacobian(z)
         return L.actor.control(dphi @ G, Wa), tff
 
-    return [_scores(r) for r in rollouts(problem, learned, duration, len(Was), cost_cap)]
+    return Rollouts(problem, learned, len(Was), cost_cap)
 
 
 def optimal_scores(problem, Wa: torch.Tensor, duration: float, basis=None) -> dict:
@@ -297,8 +343,9 @@ def optimal_scores(problem, Wa: torch.Tensor, duration: float, basis=None) -> di
 
 
 def optimal_scores_of(problem, Was: list, duration: float, basis=None) -> list[dict]:
-    """:func:`optimal_scores` of several frozen actors, their rollouts batched
-    (:func:`policy_scores_of`); an actor's horizon doubles on its own.
+    """:func:`optimal_scores` of several frozen actors, their rollouts one batch
+    (:class:`Rollouts`); each actor's horizon doubles on its own, the batch integrating on from
+    the last horizon.
 
     Args:
         problem: a built problem with a known optimum.
@@ -306,14 +353,16 @@ def optimal_scores_of(problem, Was: list, duration: float, basis=None) -> list[d
         duration: the first horizon (s).
         basis: the basis (the problem's by default).
     """
+    if len(Was) > 1 and not batched_rollouts(problem):
+        return [optimal_scores_of(problem, [Wa], duration, basis)[0] for Wa in Was]
     opt = problem.optimum
     x0 = problem.y0[:1, : problem.learner.plant.state_dim]
     V0 = float(opt.value(x0).reshape(-1)[0])
     T, todo, out = float(duration), list(range(len(Was))), [None] * len(Was)
+    rolled = _policies(problem, Was, basis, COST_CAP * V0 if V0 > 0 else None)
     for k in range(MAX_DOUBLINGS + 1):
-        later = []
-        for i, scores in zip(todo, policy_scores_of(problem, [Was[i] for i in todo], T, basis,
-                                                    COST_CAP * V0 if V0 > 0 else None)):
+        later, results = [], rolled.to(T)  # on from the last horizon, every row (the settled ones' go unread)
+        for i, scores in ((i, _scores(results[i])) for i in todo):
             xT = torch.as_tensor(scores["e_final"], dtype=x0.dtype, device=x0.device).reshape(1, -1)
             tail = float(opt.value(xT).reshape(-1)[0]) / V0 if V0 > 0 else 0.0
             if scores["status"] != "completed" or tail <= SETTLED or k == MAX_DOUBLINGS:
