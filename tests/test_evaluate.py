@@ -195,8 +195,14 @@ def test_frozen_actors_rolled_out_together_score_as_each_alone():
     last horizon with the steps of one rollout to the longer one."""
     import torch
 
-    from mwmr_torch.apps.evaluate import (COST_CAP, batched_rollouts, optimal_scores, optimal_scores_of, policy_scores,
-                                          policy_scores_of)
+    from mwmr_torch.apps.evaluate import (
+        COST_CAP,
+        batched_rollouts,
+        optimal_scores,
+        optimal_scores_of,
+        policy_scores,
+        policy_scores_of,
+    )
     from mwmr_torch.engine.problem import build
 
     p = build(load(CONFIGS / "vl2010_nonlinear.yaml", ["duration=5"]))
