@@ -209,3 +209,28 @@ def test_the_value_error_over_the_region_is_logged_at_the_histograms_rate(tmp_pa
         assert ev.value == pytest.approx(want, rel=1e-5)  # float32 in the event file
     assert logged[-1].value < 0.1 * logged[0].value  # the critic learns V* on the region
     assert layout(run)["critic"]["rms(V̂ − V*) / rms V* over the region"] == [r"^critic/value_error_region$"]
+
+
+@pytest.mark.parametrize("seconds,every_call", [(1e9, False), (0.0, True)])
+def test_the_session_tells_every_sink_when_to_write(monkeypatch, seconds, every_call):
+    """One clock for every sink (the run's TensorBoard file, a sweep's live logs): a write is due
+    at each checkpoint and once FLUSH_SECONDS have passed since the last one — with a clock that
+    never runs out, exactly at the checkpoints; with none, after every sample."""
+    from mwmr_torch.core.config import load
+    from mwmr_torch.engine import session as session_mod
+    from mwmr_torch.engine.problem import build
+    from mwmr_torch.io.recorder import Recorder
+
+    monkeypatch.setattr(session_mod, "FLUSH_SECONDS", seconds)
+    cfg = load(CONFIGS / "vl2010_nonlinear.yaml", ["duration=1.0", "checkpoint.every=0.3", "solver.compile=false"])
+    problem = build(cfg)
+    seen = []
+
+    class Spy(session_mod.Sink):
+        def after(self, session, i, outcome, due):
+            seen.append((due, session.write_due))
+
+    s = session_mod.RunSession(problem, cfg, Recorder(None, problem.optimum))
+    s.run([Spy()])
+    assert len(seen) == 10 and sum(d for d, _ in seen) == 3  # samples at 0.1 … 1.0; checkpoints at 0.3, 0.6, 0.9
+    assert all(w == (True if every_call else d) for d, w in seen), seen

@@ -13,14 +13,13 @@ the checkpoint, or returns the rows of a finished batch without running.
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 import numpy as np
 
 from ..core.atomic import atomic_write
 from ..engine.problem import applicable, build, region_value_error_of
-from ..engine.session import FLUSH_SECONDS, RunSession, Sink
+from ..engine.session import RunSession, Sink
 from ..engine.simulation import Outcome
 from ..io.checkpoint import FILENAME, SAMPLES, Checkpoint, CheckpointSink, SampleLog
 from ..io.recorder import Recorder, stack_rows, summarize
@@ -45,8 +44,8 @@ ROWS = "rows.json"
 
 class LiveLogs(Sink):
     """Each member's TensorBoard events, written while the batch runs (a
-    :class:`~mwmr_torch.engine.session.Sink`: at every checkpoint and at least every
-    :data:`~mwmr_torch.engine.session.FLUSH_SECONDS`).
+    :class:`~mwmr_torch.engine.session.Sink`: where the session says a write is due, at every
+    checkpoint and at least every :data:`~mwmr_torch.engine.session.FLUSH_SECONDS`).
 
     Args:
         dirs: the members' run folders.
@@ -64,13 +63,12 @@ class LiveLogs(Sink):
         self.logged = list(resumed[1]) if resumed else [0] * len(dirs)
         self.every = histogram_every(n_samples, cfgs[0]["logging"]["histograms"])  # shared by the batch
         self.region_errors = [region_value_error_of(problem, b) for b in range(len(dirs))]
-        self._logged_at = time.perf_counter()
         if resumed is None:
             for logger, cfg in zip(self.loggers, cfgs):
                 open_run(logger, cfg, problem.learner.task.error_dim, self.tracking, problem.optimum is not None)
 
     def after(self, session, i: int, outcome, due: bool) -> None:
-        """Log what the members recorded, where a checkpoint is due or a while has passed.
+        """Log what the members recorded, where the session says a write is due.
 
         Args:
             session: the batch's run session.
@@ -78,11 +76,9 @@ class LiveLogs(Sink):
             outcome: the batch so far.
             due: a checkpoint is due (the kept samples are flushed already).
         """
-        now = time.perf_counter()
-        if due or now - self._logged_at > FLUSH_SECONDS:
+        if session.write_due:
             session.flush()
             self.log(session.recorder.rows, _counts(outcome.samples, len(session.recorder)))
-            self._logged_at = now
 
     def log(self, rows: dict, counts) -> None:
         """Log each member's rows it has not logged yet, up to ``counts[b]`` (a diverged

@@ -87,7 +87,9 @@ class Sink:
             session: the session.
             i: the sample's index.
             outcome: the run so far.
-            due: a checkpoint is due here (the kept samples are flushed already).
+            due: a checkpoint is due here (the kept samples are flushed already). Whether
+                to write what the sink holds to disk: ``session.write_due`` (at a checkpoint
+                and at least every :data:`FLUSH_SECONDS`).
         """
 
 
@@ -131,8 +133,11 @@ class RunSession:
         self.state, self.start = None, 0
         self.wall_before = checkpoint.wall if checkpoint is not None else 0.0
         self.sinks: list[Sink] = []
-        self._wall0 = self._flushed = time.perf_counter()
+        self._wall0 = self._flushed = self._written = time.perf_counter()
         self._next_save = None
+        #: whether the sinks should put what they hold on disk after this sample: at a checkpoint
+        #: and at least every :data:`FLUSH_SECONDS` (one clock for every sink; set before ``after``)
+        self.write_due = False
 
     # the run ---------------------------------------------------------------------------------------
 
@@ -256,6 +261,10 @@ class RunSession:
         if due:
             self.flush()  # a checkpoint holds every sample up to it
             self._next_save += self.every
+        now = time.perf_counter()
+        self.write_due = due or now - self._written > FLUSH_SECONDS
+        if self.write_due:
+            self._written = now
         for sink in self.sinks:
             sink.after(self, i, outcome, due)
 

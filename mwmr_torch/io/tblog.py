@@ -383,7 +383,9 @@ class BoardSink(Sink):
         self.logger.scalars(int(round(t * 1000)), values)
 
     def after(self, session, i: int, outcome, due: bool) -> None:
-        """Flush the event file where a checkpoint is due.
+        """Flush the event file where the session says a write is due (at a checkpoint, whose
+        events must be on disk before it, and at least every second: a run watched in
+        TensorBoard shows its samples while it runs).
 
         Args:
             session: the run session.
@@ -391,7 +393,7 @@ class BoardSink(Sink):
             outcome: the run so far.
             due: a checkpoint is due.
         """
-        if due:
+        if due or session.write_due:
             self.logger.flush()
 
 
