@@ -73,24 +73,7 @@ def rollout(problem, control, duration: float, cost_cap: float | None = None) ->
         ``{"t", "e", "tau", "cost", "ise", "status", "t_diverged", "reason"}`` (member 0;
         ``cost`` and ``ise`` at the last good sample).
     """
-    return rollouts(problem, control, duration, 1, cost_cap)[0]
-
-
-def rollouts(problem, control, duration: float, rows: int, cost_cap: float | None = None) -> list[dict]:
-    """:func:`rollout` of ``rows`` feedback laws from the same start, as one batch (see
-    :class:`Rollouts`).
-
-    Args:
-        problem: the built problem.
-        control: ``control(t, x, xr) -> (u, τ_ff)`` on ``rows`` rows (row b: law b).
-        duration: seconds.
-        rows: the laws.
-        cost_cap: the cost at which a row has diverged (None: no cap).
-
-    Returns:
-        One :func:`rollout` dict per row.
-    """
-    return Rollouts(problem, control, rows, cost_cap).to(duration)
+    return Rollouts(problem, control, 1, cost_cap).to(duration)[0]
 
 
 class Rollouts:
@@ -117,17 +100,22 @@ class Rollouts:
         self.n, self.nr = L.plant.state_dim, L.task.reference_dim
         nz = L.task.error_dim
         self.k = nz // 2 if self.nr else nz  # the position errors (the whole state for regulation)
-        self.capped: dict[int, tuple] = {}  # row: (t, why) where its cost passed the cap
-        self.kept: list[list] = [[] for _ in range(rows)]
+        self.gamma = L.cost.discount.reshape(-1)[:1]
         cfg = problem.configs[0]
         self.every, self.blowup = cfg["logging"]["every"], float(cfg["solver"]["blowup"])
         n, nr = self.n, self.nr
-        y0 = torch.cat((problem.y0[:1, : n + nr], problem.y0.new_zeros(1, 2)), -1).repeat(rows, 1)
-        self.bound = min(self.blowup, DIVERGED_SCALE * max(1.0, float(y0[0, : n + nr].abs().max())))
+        self.y0 = torch.cat((problem.y0[:1, : n + nr], problem.y0.new_zeros(1, 2)), -1).repeat(rows, 1)
+        self.bound = min(self.blowup, DIVERGED_SCALE * max(1.0, float(self.y0[0, : n + nr].abs().max())))
+        self._start()
+
+    def _start(self) -> None:
+        """At t = 0: nothing kept but the start's sample."""
+        self.capped: dict[int, tuple] = {}  # row: (t, why) where its cost passed the cap
+        self.kept: list[list] = [[] for _ in range(self.rows)]
         self.times: list[float] = []
         self.outcome = None
         with torch.no_grad():
-            self.state = problem.solver.init(self._rhs, 0.0, y0)
+            self.state = self.problem.solver.init(self._rhs, 0.0, self.y0)
             self._record(0.0, self.state.y)
 
     def _rhs(self, t, y):
@@ -137,8 +125,7 @@ class Rollouts:
         u, tff = self.control(t, x, xr)
         z = task.z(x, xr)
         e = z[:, :self.k]
-        gamma = cost.discount.reshape(-1)[:1]
-        dJ = torch.exp(-gamma * torch.as_tensor(t, dtype=y.dtype)).reshape(-1) * (cost.state_cost(z) + cost.control_cost(u))
+        dJ = torch.exp(-self.gamma * torch.as_tensor(t, dtype=y.dtype)).reshape(-1) * (cost.state_cost(z) + cost.control_cost(u))
         return torch.cat((L.plant.dynamics(x, u + tff), task.reference_rhs(xr), dJ.reshape(-1, 1),
                           (e * e).sum(-1, keepdim=True)), -1)
 
@@ -155,7 +142,7 @@ class Rollouts:
             if self.cost_cap is not None and not float(acc[b, 0]) <= self.cost_cap:
                 self.capped[b] = (t, f"its cost passed {self.cost_cap:.4g} at t = {t:.6g} ({COST_CAP:g}× the optimum)")
         if self.capped and len(self.capped) == self.rows:
-            raise _CostCap(t, "every row capped")
+            raise _CostCap
 
     def to(self, duration: float) -> list[dict]:
         """Integrate on to ``duration`` (≥ the last one's) and score each row there.
@@ -169,8 +156,7 @@ class Rollouts:
         times = log_times(duration, self.every, [])
         start = len(self.times)
         if times[:start] != self.times:  # a grid that does not extend the last one's: from 0 again
-            again = Rollouts(self.problem, self.control, self.rows, self.cost_cap)
-            self.__dict__.update(again.__dict__)
+            self._start()
             start = 0
         stopped = self.outcome is not None and all(s.diverged for s in self.outcome.status)
         if start < len(times) and not stopped and len(self.capped) < self.rows:
@@ -210,11 +196,7 @@ def batched_rollouts(problem) -> bool:
 
 
 class _CostCap(Exception):
-    """A rollout's cost passed its cap (at sample time ``t``)."""
-
-    def __init__(self, t: float, why: str):
-        super().__init__(why)
-        self.t = t
+    """Every row's cost passed its cap: the rollout stops (each row's sample is in ``capped``)."""
 
 
 def _scores(r: dict) -> dict:
@@ -362,7 +344,8 @@ def optimal_scores_of(problem, Was: list, duration: float, basis=None) -> list[d
     rolled = _policies(problem, Was, basis, COST_CAP * V0 if V0 > 0 else None)
     for k in range(MAX_DOUBLINGS + 1):
         later, results = [], rolled.to(T)  # on from the last horizon, every row (the settled ones' go unread)
-        for i, scores in ((i, _scores(results[i])) for i in todo):
+        for i in todo:
+            scores = _scores(results[i])
             xT = torch.as_tensor(scores["e_final"], dtype=x0.dtype, device=x0.device).reshape(1, -1)
             tail = float(opt.value(xT).reshape(-1)[0]) / V0 if V0 > 0 else 0.0
             if scores["status"] != "completed" or tail <= SETTLED or k == MAX_DOUBLINGS:
@@ -459,5 +442,5 @@ def _attach(run_dir: Path, out: dict) -> None:
     logger.close()
 
 
-__all__ = ["batched_rollouts", "computed_scores", "computed_scores_of", "evaluate", "lqr_scores", "optimal_scores",
-           "optimal_scores_of", "policy_scores", "policy_scores_of", "rollout", "rollouts"]
+__all__ = ["Rollouts", "batched_rollouts", "computed_scores", "computed_scores_of", "evaluate", "lqr_scores",
+           "optimal_scores", "optimal_scores_of", "policy_scores", "policy_scores_of", "rollout"]

@@ -244,12 +244,11 @@ def local_jobs(jobs: list[dict], log):
         jobs: the jobs.
         log: where progress lines go.
     """
-    todo = [g for g, job in enumerate(jobs) if not finished(job)]
+    todo = {g for g, job in enumerate(jobs) if not finished(job)}
     workers = min(local_workers(), len(todo))
     if workers > 1:
         yield from pooled_jobs(jobs, log, workers)
         return
-    todo = set(todo)
     for g, job in enumerate(jobs):
         if g in todo:
             log(f"group {g + 1}/{len(jobs)}: {len(job['cfgs'])} member(s)")

@@ -251,6 +251,7 @@ def stack_rows(rows: dict, lo: int = 0, hi: int | None = None) -> dict[str, np.n
     """
     return {k: np.stack(v[lo:hi]) for k, v in rows.items()}
 
+
 def summarize(problem: Problem, arrays: dict, status: str, reason: str | None, stats: dict,
               wall: float, member: int = 0) -> dict:
     """The machine-readable summary of one member.

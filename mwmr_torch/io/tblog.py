@@ -393,7 +393,7 @@ class BoardSink(Sink):
             outcome: the run so far.
             due: a checkpoint is due.
         """
-        if due or session.write_due:
+        if session.write_due:  # a checkpoint's due included
             self.logger.flush()
 
 
