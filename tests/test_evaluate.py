@@ -197,13 +197,13 @@ def test_frozen_actors_rolled_out_together_score_as_each_alone():
 
     from mwmr_torch.apps.evaluate import (
         COST_CAP,
-        batched_rollouts,
         optimal_scores,
         optimal_scores_of,
         policy_scores,
         policy_scores_of,
     )
     from mwmr_torch.engine.problem import build
+    from mwmr_torch.engine.rollout import batched_rollouts
 
     p = build(load(CONFIGS / "vl2010_nonlinear.yaml", ["duration=5"]))
     assert batched_rollouts(p)

@@ -37,9 +37,8 @@ import torch
 from ..controllers import LQRController
 from ..core.config import load
 from ..engine.problem import build
-from ..engine.simulation import landing_times, log_times, simulate
+from ..engine.rollout import Rollouts, batched_rollouts, rollout
 from ..io.rundir import write_json
-from ..solvers import Status
 from .compare import trained_basis
 from .report import RunFolderError
 
@@ -47,156 +46,8 @@ from .report import RunFolderError
 SETTLED = 1e-9
 MAX_DOUBLINGS = 3
 
-#: a frozen rollout has diverged once a plant or reference state passes this many times the
-#: start's largest entry (at least 1), judged after every step: it stops there, instead of
-#: crawling towards ``solver.blowup`` with ever smaller steps (740 s of nothing, seen)
-DIVERGED_SCALE = 100.0
-
-#: ... or once its cost passes this many times the optimum's V*(x0), where one is known
+#: a scored rollout has diverged once its cost passes this many times the optimum's V*(x0), where one is known
 COST_CAP = 1000.0
-
-
-def rollout(problem, control, duration: float, cost_cap: float | None = None) -> dict:
-    """The plant under a fixed feedback law, through the engine, with the cost (14) and the
-    ISE integrated as two more states (so they are exact to the solver's tolerance): samples
-    on the run's logging grid for the band. A rollout that diverges stops at once: a state
-    past :data:`DIVERGED_SCALE` times the start's (after any step), or a cost past
-    ``cost_cap`` (at a sample).
-
-    Args:
-        problem: the built problem (plant, task, cost, initial state, solver).
-        control: ``control(t, x, xr) -> (u, τ_ff)``, both ``(B, m)``; u is the feedback part.
-        duration: seconds.
-        cost_cap: the cost at which it has diverged (None: no cap).
-
-    Returns:
-        ``{"t", "e", "tau", "cost", "ise", "status", "t_diverged", "reason"}`` (member 0;
-        ``cost`` and ``ise`` at the last good sample).
-    """
-    return Rollouts(problem, control, 1, cost_cap).to(duration)[0]
-
-
-class Rollouts:
-    """``rows`` feedback laws rolled out from the problem's start as one batch whose rows take the
-    steps each takes alone (per-member steps: a fixed-step method's, or dopri5's with
-    ``solver.step_size: per_member``; :func:`batched_rollouts` says whether the problem's solver
-    does): a second law costs a fraction of a second rollout. :meth:`to` integrates on to a
-    later horizon from where the last one ended (a horizon that doubles goes on from T, the
-    steps those of one rollout to 2T, instead of starting again from 0). A row whose state
-    diverges stops there (the engine freezes it); one whose cost passes ``cost_cap`` has
-    diverged at that sample (its later samples are not kept; with one row, the rollout stops).
-
-    Args:
-        problem: the built problem (plant, task, cost, initial state, solver).
-        control: ``control(t, x, xr) -> (u, τ_ff)`` on ``rows`` rows (row b: law b); u is the
-            feedback part.
-        rows: the laws.
-        cost_cap: the cost at which a row has diverged (None: no cap).
-    """
-
-    def __init__(self, problem, control, rows: int, cost_cap: float | None = None):
-        L = problem.learner
-        self.problem, self.control, self.rows, self.cost_cap = problem, control, rows, cost_cap
-        self.n, self.nr = L.plant.state_dim, L.task.reference_dim
-        nz = L.task.error_dim
-        self.k = nz // 2 if self.nr else nz  # the position errors (the whole state for regulation)
-        self.gamma = L.cost.discount.reshape(-1)[:1]
-        cfg = problem.configs[0]
-        self.every, self.blowup = cfg["logging"]["every"], float(cfg["solver"]["blowup"])
-        n, nr = self.n, self.nr
-        self.y0 = torch.cat((problem.y0[:1, : n + nr], problem.y0.new_zeros(1, 2)), -1).repeat(rows, 1)
-        self.bound = min(self.blowup, DIVERGED_SCALE * max(1.0, float(self.y0[0, : n + nr].abs().max())))
-        self._start()
-
-    def _start(self) -> None:
-        """At t = 0: nothing kept but the start's sample."""
-        self.capped: dict[int, tuple] = {}  # row: (t, why) where its cost passed the cap
-        self.kept: list[list] = [[] for _ in range(self.rows)]
-        self.times: list[float] = []
-        self.outcome = None
-        with torch.no_grad():
-            self.state = self.problem.solver.init(self._rhs, 0.0, self.y0)
-            self._record(0.0, self.state.y)
-
-    def _rhs(self, t, y):
-        L, n, nr = self.problem.learner, self.n, self.nr
-        task, cost = L.task, L.cost
-        x, xr = y[:, :n], y[:, n:n + nr]
-        u, tff = self.control(t, x, xr)
-        z = task.z(x, xr)
-        e = z[:, :self.k]
-        dJ = torch.exp(-self.gamma * torch.as_tensor(t, dtype=y.dtype)).reshape(-1) * (cost.state_cost(z) + cost.control_cost(u))
-        return torch.cat((L.plant.dynamics(x, u + tff), task.reference_rhs(xr), dJ.reshape(-1, 1),
-                          (e * e).sum(-1, keepdim=True)), -1)
-
-    def _record(self, t, y, alive=None):
-        L, n, nr = self.problem.learner, self.n, self.nr
-        x, xr = y[:, :n], y[:, n:n + nr]
-        u, tff = self.control(t, x, xr)
-        e = L.task.z(x, xr)[:, :self.k].cpu().numpy()
-        tau, acc = (u + tff).cpu().numpy(), y[:, -2:].cpu().numpy()
-        for b in range(self.rows):  # a sample's bookkeeping per row (the right-hand side is batched)
-            if b in self.capped or (alive is not None and not bool(alive[b])):
-                continue
-            self.kept[b].append((t, e[b], tau[b], acc[b]))
-            if self.cost_cap is not None and not float(acc[b, 0]) <= self.cost_cap:
-                self.capped[b] = (t, f"its cost passed {self.cost_cap:.4g} at t = {t:.6g} ({COST_CAP:g}× the optimum)")
-        if self.capped and len(self.capped) == self.rows:
-            raise _CostCap
-
-    def to(self, duration: float) -> list[dict]:
-        """Integrate on to ``duration`` (≥ the last one's) and score each row there.
-
-        Args:
-            duration: seconds.
-
-        Returns:
-            One :func:`rollout` dict per row (a row stopped before has its dict of then).
-        """
-        times = log_times(duration, self.every, [])
-        start = len(self.times)
-        if times[:start] != self.times:  # a grid that does not extend the last one's: from 0 again
-            self._start()
-            start = 0
-        stopped = self.outcome is not None and all(s.diverged for s in self.outcome.status)
-        if start < len(times) and not stopped and len(self.capped) < self.rows:
-            with torch.no_grad():
-                try:
-                    self.outcome = simulate(self._rhs, self.problem.solver, self.state, times,
-                                            lambda i, t, y, alive: self._record(t, y, alive), lead=self.n + self.nr,
-                                            blowup=self.bound, lands=landing_times(times, []), start=start,
-                                            prior=self.outcome)
-                    self.state = self.outcome.state
-                except _CostCap:
-                    pass
-        self.times = times
-        return [self._result(b) for b in range(self.rows)]
-
-    def _result(self, b: int) -> dict:
-        out = self.outcome
-        status, t_div, why = (out.status[b], out.t_diverged[b], out.reason[b]) if out is not None else \
-            (Status.COMPLETED, None, None)
-        if b in self.capped:
-            status, (t_div, why) = Status.BLOWUP, self.capped[b]
-        if why and self.bound < self.blowup:  # the rollout's own bound, not the config's
-            why = why.replace(f"solver.blowup = {self.bound:g}", f"{DIVERGED_SCALE:g}× the start's ({self.bound:g})")
-        t, e, tau, acc = (np.array(c) for c in zip(*self.kept[b]))
-        return {"t": t, "e": e, "tau": tau, "cost": float(acc[-1, 0]), "ise": float(acc[-1, 1]),
-                "status": status, "t_diverged": t_div, "reason": why}
-
-
-def batched_rollouts(problem) -> bool:
-    """Whether :func:`rollouts` of several laws give each law's numbers alone: the solver
-    steps each row on its own (not dopri5 with ``solver.step_size: shared``).
-
-    Args:
-        problem: the built problem.
-    """
-    return getattr(problem.solver, "step_size", "per_member") == "per_member"
-
-
-class _CostCap(Exception):
-    """Every row's cost passed its cap: the rollout stops (each row's sample is in ``capped``)."""
 
 
 def _scores(r: dict) -> dict:
@@ -287,9 +138,15 @@ def policy_scores_of(problem, Was: list, duration: float, basis=None, cost_cap: 
         basis: the basis (the problem's by default).
         cost_cap: the cost at which a rollout has diverged.
     """
+    return _each_alone(problem, Was, lambda ws: [_scores(r) for r in _policies(problem, ws, basis, cost_cap).to(duration)])
+
+
+def _each_alone(problem, Was: list, scores: Callable[[list], list]) -> list:
+    """``scores(Was)``: one batch where the solver gives each row the steps it takes alone
+    (:func:`~mwmr_torch.engine.rollout.batched_rollouts`), else each actor as a batch of one."""
     if len(Was) > 1 and not batched_rollouts(problem):
-        return [policy_scores_of(problem, [Wa], duration, basis, cost_cap)[0] for Wa in Was]
-    return [_scores(r) for r in _policies(problem, Was, basis, cost_cap).to(duration)]
+        return [scores([Wa])[0] for Wa in Was]
+    return scores(Was)
 
 
 def _policies(problem, Was: list, basis, cost_cap: float | None) -> "Rollouts":
@@ -304,7 +161,7 @@ def _policies(problem, Was: list, basis, cost_cap: float | None) -> "Rollouts":
         _, dphi = basis.value_and_jacobian(z)
         return L.actor.control(dphi @ G, Wa), tff
 
-    return Rollouts(problem, learned, len(Was), cost_cap)
+    return Rollouts(problem, learned, len(Was), cost_cap, f"{COST_CAP:g}× the optimum")
 
 
 def optimal_scores(problem, Wa: torch.Tensor, duration: float, basis=None) -> dict:
@@ -335,12 +192,15 @@ def optimal_scores_of(problem, Was: list, duration: float, basis=None) -> list[d
         duration: the first horizon (s).
         basis: the basis (the problem's by default).
     """
-    if len(Was) > 1 and not batched_rollouts(problem):
-        return [optimal_scores_of(problem, [Wa], duration, basis)[0] for Wa in Was]
+    return _each_alone(problem, Was, lambda ws: _optimal_scores(problem, ws, float(duration), basis))
+
+
+def _optimal_scores(problem, Was: list, T: float, basis) -> list[dict]:
+    """:func:`optimal_scores_of` for actors that roll out as one batch."""
     opt = problem.optimum
     x0 = problem.y0[:1, : problem.learner.plant.state_dim]
     V0 = float(opt.value(x0).reshape(-1)[0])
-    T, todo, out = float(duration), list(range(len(Was))), [None] * len(Was)
+    todo, out = list(range(len(Was))), [None] * len(Was)
     rolled = _policies(problem, Was, basis, COST_CAP * V0 if V0 > 0 else None)
     for k in range(MAX_DOUBLINGS + 1):
         later, results = [], rolled.to(T)  # on from the last horizon, every row (the settled ones' go unread)
@@ -442,5 +302,5 @@ def _attach(run_dir: Path, out: dict) -> None:
     logger.close()
 
 
-__all__ = ["Rollouts", "batched_rollouts", "computed_scores", "computed_scores_of", "evaluate", "lqr_scores",
-           "optimal_scores", "optimal_scores_of", "policy_scores", "policy_scores_of", "rollout"]
+__all__ = ["computed_scores", "computed_scores_of", "evaluate", "lqr_scores",
+           "optimal_scores", "optimal_scores_of", "policy_scores", "policy_scores_of"]
