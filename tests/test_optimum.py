@@ -270,9 +270,12 @@ def test_iterate_needs_extrapolation_points(tmp_path):
 def test_optimal_q1_learns_online_a_controller_within_5_percent_of_the_lqr(tmp_path):
     import json
 
-    r = cli("train", str(CONFIGS / "optimal_q1.yaml"), "--out", str(tmp_path), "--no-progress")
+    # the stage body: its compile is about a third of the whole step's, and the two bodies
+    # take the same steps (tests/test_loop.py); what is claimed here is what the run learns
+    r = cli("train", str(CONFIGS / "optimal_q1.yaml"), "--set", "solver.loop=stage", "--out", str(tmp_path), "--no-progress")
     assert r.returncode == 0, r.stderr
     (run,) = tmp_path.iterdir()
+    assert json.loads((run / "summary.json").read_text())["loop_body"] == "stage"
     # against the LQR only: the robot's computed optimum over 150 s takes minutes (docs/RESEARCH.md
     # gives it); tests/test_evaluate.py checks it over 4 s
     r = cli("evaluate", str(run), "--no-optimum", "--no-progress")

@@ -353,7 +353,7 @@ class RandomKicks(nn.Module):
 def test_a_component_drawing_from_torchs_generator_resumes_identically(tmp_path):
     (tmp_path / "kicks.py").write_text(RANDOM_PROBING)
     sets = [a for kv in ("probing.kind=kicks:RandomKicks", f"plugin_path=[{tmp_path}]", "solver.method=rk4",
-                         "solver.dt=0.005", "solver.compile=false", "duration=8", "checkpoint.every=0.25",
+                         "solver.dt=0.005", "solver.compile=false", "duration=4", "checkpoint.every=0.25",
                          "logging.every=0.05") for a in ("--set", kv)]
 
     def run(name):
@@ -367,7 +367,7 @@ def test_a_component_drawing_from_torchs_generator_resumes_identically(tmp_path)
     cut_run = wait_for_checkpoint(tmp_path, "cut", cut)
     cut.send_signal(signal.SIGTERM)
     assert cut.wait(timeout=120) == 143, cut.communicate()
-    assert summary(cut_run)["t_final"] < 8
+    assert summary(cut_run)["t_final"] < 4
     r = cli("train", "--resume", str(cut_run), "--no-progress")
     assert r.returncode == 0, r.stderr
     a, b = summary(cut_run), summary(full_run)

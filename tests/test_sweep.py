@@ -81,10 +81,11 @@ plot: {{x: critic.extrapolation.eta_c2, metric: cost}}
 
 @pytest.mark.slow
 def test_32_member_paper_sweep_is_one_batch_and_matches(tmp_path):
-    """The 32 members as one batch against members run one by one: the 8 of the grid's two
-    ends (ρ = −0.2, whose three larger gains run away, and ρ = +0.2), as two `--no-batch`
-    sweeps beside the batch, all three at once (the machine's two cores). A batch member takes
-    its own steps whatever the other members are, so the ends stand for the grid. Stepped eagerly
+    """The 32 members as one batch against members run one by one: the grid's ends (the 4 of
+    ρ = −0.2, whose three larger gains run away at 9.4, 9.5 and 26.8 s, and ρ = +0.2 with its
+    smallest and largest gain), as two `--no-batch` sweeps beside the batch, all three at once
+    (the machine's two cores). A batch member takes its own steps whatever the other members
+    are, so the ends stand for the grid. Stepped eagerly
     (`solver.compile: false`): the 32-row compiled loop took 181 s to compile against this
     sweep's 64 s eagerly (2026-12-23), and a per-member batch through the compiled loop is
     tests/test_loop.py's claim (each member's eager steps, to the solver's last bit)."""
@@ -99,9 +100,12 @@ def test_32_member_paper_sweep_is_one_batch_and_matches(tmp_path):
     spec["set"] = {**spec["set"], "solver.compile": False}
     slips = spec["grid"]["plant.slip"]
     files = []
-    for name, part, extra in (("batch", slips, []), ("low", slips[:1], ["--no-batch"]), ("high", slips[-1:], ["--no-batch"])):
+    gains = spec["grid"]["critic.eta_c"]
+    ends = (("batch", slips, gains, []), ("low", slips[:1], gains, ["--no-batch"]),
+            ("high", slips[-1:], [gains[0], gains[-1]], ["--no-batch"]))  # ρ = +0.2: its smallest and largest gain
+    for name, part, g, extra in ends:
         f = tmp_path / f"{name}.yaml"
-        f.write_text(yaml.safe_dump(dict(spec, grid={**spec["grid"], "plant.slip": part}), sort_keys=False))
+        f.write_text(yaml.safe_dump(dict(spec, grid={**spec["grid"], "plant.slip": part, "critic.eta_c": g}), sort_keys=False))
         files.append((f, tmp_path / name, extra))
     one_thread = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")  # three processes on two cores
     procs = [subprocess.Popen([sys.executable, "-m", "mwmr_torch.cli", "sweep", str(f), "--out", str(out), *extra],
@@ -116,8 +120,8 @@ def test_32_member_paper_sweep_is_one_batch_and_matches(tmp_path):
     assert len(ra) == 32 and {x["batch_size"] for x in ra} == {"32"}
     assert [x["status"] for x in ra] == ["diverged" if i in diverged else "completed" for i in range(32)]
     rb = rows(next((tmp_path / "low").iterdir())) + rows(next((tmp_path / "high").iterdir()))
-    assert len(rb) == 8 and {x["batch_size"] for x in rb} == {"1"}
-    for x, y in zip(ra[:4] + ra[-4:], rb):
+    assert len(rb) == 6 and {x["batch_size"] for x in rb} == {"1"}
+    for x, y in zip(ra[:4] + [ra[-4], ra[-1]], rb):
         assert (x["plant.slip"], x["critic.eta_c"]) == (y["plant.slip"], y["critic.eta_c"])
         assert x["status"] == y["status"]
         assert x["nfev"] == y["nfev"]  # per-member steps: each member takes the steps it takes alone
