@@ -35,8 +35,9 @@ def problem(*overrides, config="vl2010_nonlinear.yaml"):
     return build(load(CONFIGS / config, list(overrides)))
 
 
-def run(p, duration, every=0.1, compiled=None):
-    """The engine's outcome; ``compiled``: a CompiledLoop-like object forced in (else eager)."""
+def run(p, duration, every=0.1, compiled=None, on_sample=lambda *a: False, **kw):
+    """The engine's outcome; ``compiled``: a CompiledLoop-like object forced in (else eager);
+    ``kw``: more of simulate's arguments."""
     cfg = p.configs[0]
     with torch.no_grad():
         state = p.solver.init(p.learner, 0.0, p.y0)
@@ -44,19 +45,20 @@ def run(p, duration, every=0.1, compiled=None):
             p.solver.__dict__["_loops"] = {(id(p.learner), False): (p.learner, compiled)}
         else:
             p.solver.compile = False
-        return simulate(p.learner, p.solver, state, log_times(duration, every, []), lambda *a: False,
-                        lead=p.learner.slices["xr"].stop, blowup=cfg["solver"]["blowup"])
+        return simulate(p.learner, p.solver, state, log_times(duration, every, []), on_sample,
+                        lead=p.learner.slices["xr"].stop, blowup=cfg["solver"]["blowup"], **kw)
 
 
 class EagerLoop(loop_mod.CompiledLoop):
     """The loop's own logic, run eagerly (``torch.while_loop`` as a Python loop)."""
 
-    def __init__(self, p, max_iterations=1_000_000, unroll=False):
+    def __init__(self, p, max_iterations=1_000_000, unroll=False, samples=0):
         s, f = p.solver, p.learner
         names = rhs_tensors(f)[0]
         lead = f.slices["xr"].stop
         adaptive = s.tableau.e is not None
-        lp = SteppingLoop(f, s.tableau, names, lead, s.controller if adaptive else None, max_iterations, unroll)
+        lp = SteppingLoop(f, s.tableau, names, lead, s.controller if adaptive else None, max_iterations, unroll,
+                          samples=samples)
         settings = (s.rtol, s.atol, s.min_step) if adaptive else (0.0, 0.0, 0.0)
         self.calls = 0
 
@@ -67,26 +69,27 @@ class EagerLoop(loop_mod.CompiledLoop):
 
 
 METHODS = [("dopri5", []), ("rk4", ["solver.dt=0.01"]), ("euler", ["solver.dt=0.002"])]
-BODIES = pytest.mark.parametrize("unroll", [False, True], ids=["stage", "step"])
+# the stage body, the whole step, and the whole step landing on 4 logging times per call
+BODIES = pytest.mark.parametrize("unroll,samples", [(False, 0), (True, 0), (True, 4)], ids=["stage", "step", "step-samples"])
 
 
 @BODIES
 @pytest.mark.parametrize("method,extra", METHODS)
-def test_the_loop_takes_the_eager_steps(method, extra, unroll):
+def test_the_loop_takes_the_eager_steps(method, extra, unroll, samples):
     sets = [f"solver.method={method}", *extra]
     eager = run(problem(*sets), 3.0)
-    loop = EagerLoop(problem(*sets), unroll=unroll)
+    loop = EagerLoop(problem(*sets), unroll=unroll, samples=samples)
     looped = run(problem(*sets), 3.0, compiled=loop)
-    assert loop.calls >= 30  # one call per logging interval: the loop did run
+    assert loop.calls >= (30 // samples if samples else 30)  # a call per logging interval (or per 4): the loop did run
     assert looped.state.stats.as_dict() == eager.state.stats.as_dict()
     assert looped.status == eager.status == [Status.COMPLETED]
     torch.testing.assert_close(looped.state.y, eager.state.y, rtol=1e-12, atol=1e-14)
 
 
 @BODIES
-def test_an_iteration_cap_only_splits_the_call(unroll):
+def test_an_iteration_cap_only_splits_the_call(unroll, samples):
     eager = run(problem(), 1.0)
-    loop = EagerLoop(problem(), max_iterations=7, unroll=unroll)  # stops mid-step (or after a step), goes on
+    loop = EagerLoop(problem(), max_iterations=7, unroll=unroll, samples=samples)  # stops mid-step (or after a step), goes on
     looped = run(problem(), 1.0, compiled=loop)
     assert loop.calls > 10 * 2
     assert looped.state.stats.as_dict() == eager.state.stats.as_dict()
@@ -99,15 +102,41 @@ def test_an_iteration_cap_only_splits_the_call(unroll):
     (["solver.min_step=0.01"], Status.STEP_UNDERFLOW),                  # refused after a rejection
 ])
 @BODIES
-def test_the_loop_stops_where_the_eager_engine_stops(sets, status, unroll):
+def test_the_loop_stops_where_the_eager_engine_stops(sets, status, unroll, samples):
     eager = run(problem(*sets), 5.0)
-    looped = run(problem(*sets), 5.0, compiled=EagerLoop(problem(*sets), unroll=unroll))
+    looped = run(problem(*sets), 5.0, compiled=EagerLoop(problem(*sets), unroll=unroll, samples=samples))
     assert eager.status == looped.status == [status]
     assert looped.t_diverged == eager.t_diverged and looped.reason == eager.reason
     assert looped.samples == eager.samples
     if status == Status.BLOWUP:
         assert math.log(100) / 2 <= eager.t_diverged[0] < math.log(100) / 2 + 0.1  # the step that crosses
     torch.testing.assert_close(looped.state.y, eager.state.y, rtol=1e-12, atol=1e-14)
+
+
+@pytest.mark.parametrize("window", [None, 3])
+def test_a_loop_landing_on_several_times_per_call_takes_each_sample_of_the_eager_engine(window):
+    """The whole step landing on up to 4 logging times per call: every sample (its time and
+    state) is the eager engine's, and the state is one to resume from (``after_sample``) where
+    each window of logging intervals ends, as per-member windows are (a checkpoint's times)."""
+    def sampled(p, compiled=None):
+        seen, resumable = [], []
+        out = run(p, 2.0, compiled=compiled, on_sample=lambda i, t, y, alive: seen.append((t, y.clone())) and False,
+                  window=window, after_sample=lambda i, o: resumable.append((i, o.state.t, o.state.y.clone())))
+        return out, seen, resumable
+
+    eager, seen_e, res_e = sampled(problem())
+    loop = EagerLoop(problem(), unroll=True, samples=4)
+    looped, seen_l, res_l = sampled(problem(), loop)
+    assert [t for t, _ in seen_l] == [t for t, _ in seen_e] and len(seen_e) == 20
+    for (_, a), (_, b) in zip(seen_l, seen_e):
+        torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-14)
+    assert looped.state.stats.as_dict() == eager.state.stats.as_dict()
+    ends = [3, 6, 9, 12, 15, 18, 20] if window == 3 else [4, 8, 12, 16, 20]  # calls of at most 4, cut at windows
+    assert loop.calls == len(ends) and [i + 1 for i, _, _ in res_l] == ends
+    for i, t, y in res_l:  # each a state at its logging time, as the eager engine's there
+        j = next(k for k, (ie, _, _) in enumerate(res_e) if ie == i)
+        assert t == res_e[j][1]
+        torch.testing.assert_close(y, res_e[j][2], rtol=1e-12, atol=1e-14)
 
 
 def test_a_non_finite_stage_of_a_rejected_step_does_not_leak():

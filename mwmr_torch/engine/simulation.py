@@ -178,7 +178,10 @@ def simulate(f: RHS, solver: Solver, state: SolverState, times, on_sample: OnSam
                 if start < len(times):  # it failed: eager to the end
                     _shared(f, solver, out, times, start, sample, alive, last, lead, blowup, landing, dense)
                 return out
-    _looped(f, solver, loop, out, times, start, sample, alive, last, blowup, landing, evaluated)
+    if loop.loop.samples and not changes_rhs and not dense:
+        _looped_samples(f, loop, out, times, start, sample, alive, last, blowup, window)
+    else:
+        _looped(f, solver, loop, out, times, start, sample, alive, last, blowup, landing, evaluated)
     return out
 
 
@@ -372,6 +375,30 @@ def _looped(f, solver, loop, out, times, start, sample, alive, last, blowup, lan
             _stop(out, 0, status, st.t, why, alive, last)
             return
         i = _samples_reached(out, i, times, sample, alive, last)
+
+
+def _looped_samples(f, loop, out, times, start, sample, alive, last, blowup, window) -> None:
+    """A batch of one through a compiled loop that lands on several logging times per call
+    (:attr:`~mwmr_torch.solvers.compiled.SteppingLoop.samples`): a call per window of them,
+    each ending where a window of ``window`` logging intervals from ``start`` ends (the times
+    after which the state is one to resume from: a checkpoint's), the samples then taken in
+    order from the landed states."""
+    lead, M, i = loop.loop.lead, loop.loop.samples, start
+    while i < len(times):
+        end = i + M if window is None else min(i + M, start + ((i - start) // window + 1) * window)
+        chunk = times[i:min(end, len(times))]
+        out.state, flag, ys = loop.advance_samples(f, out.state, chunk, blowup)
+        st = out.state
+        for n in range(ys.shape[0]):
+            whole = flag == LANDED and n == len(chunk) - 1  # the call's last time: its state is the run's
+            _sampled(out, i + n, chunk[n], sample, alive, last, resumable=whole, y=None if whole else ys[n])
+        if flag != LANDED:
+            status = Status(flag)
+            why = (f"step size {st.dt:.3g} fell below the minimum at t = {st.t:.6g}" if status == Status.STEP_UNDERFLOW
+                   else verdict(flag, st.y[0], lead, blowup, st.t))
+            _stop(out, 0, status, st.t, why, alive, last)
+            return
+        i += len(chunk)
 
 
 def _per_member(f, solver, out, times, start, sample, alive, last, guard, changes_rhs, step, most=None,

@@ -1,4 +1,5 @@
-"""The compiled stepping loop: a whole logging interval in one call, no Python per step.
+"""The compiled stepping loop: logging intervals in one call (a window of them for the whole step of a
+batch of one), no Python per step.
 
 A :class:`SteppingLoop` (:mod:`.program`) is exported (``torch.export``) and compiled ahead of
 time by AOTInductor into a package (a shared library, :mod:`.build`) that is cached on disk,
@@ -15,12 +16,21 @@ from .background import PendingLoop
 from .build import LAST_REASON, NOTICE, compile_all, compiled_loop
 from .cache import cache_dir, cache_root, structure_key, structure_parts, what_is_new
 from .evaluation import CompiledEvaluation, evaluation_for
-from .policy import AUTO_COMPILE_AFTER, STEP_LOOP_AFTER, STEP_LOOP_STATE, changeover, compiling_beside, loop_for, loop_report
+from .policy import (
+                     AUTO_COMPILE_AFTER,
+                     STEP_LOOP_AFTER,
+                     STEP_LOOP_STATE,
+                     changeover,
+                     compiling_beside,
+                     loop_for,
+                     loop_report,
+                     samples_per_call,
+)
 from .program import EvaluationProgram, SteppingLoop, dynamic_sizes, evaluation_fields, rhs_tensors
 from .runtime import CompiledLoop, Package, member_step
 
 __all__ = ["AUTO_COMPILE_AFTER", "LAST_REASON", "NOTICE", "STEP_LOOP_AFTER", "STEP_LOOP_STATE", "CompiledEvaluation",
            "CompiledLoop", "EvaluationProgram", "Package", "PendingLoop", "SteppingLoop", "cache_dir", "cache_root",
            "changeover", "compile_all", "compiled_loop", "compiling_beside", "dynamic_sizes", "evaluation_fields",
-           "evaluation_for", "loop_for", "loop_report", "member_step", "rhs_tensors", "structure_key", "structure_parts",
-           "what_is_new"]
+           "evaluation_for", "loop_for", "loop_report", "member_step", "rhs_tensors", "samples_per_call", "structure_key",
+           "structure_parts", "what_is_new"]

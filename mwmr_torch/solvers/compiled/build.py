@@ -61,7 +61,7 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
         return None
     try:
         kind = ("rows-" if members is not None else "") + ("dense-" if loop.dense else "") + \
-            ("evaluating-" if loop.evaluates else "")
+            ("evaluating-" if loop.evaluates else "") + (f"samples{loop.samples}-" if loop.samples else "")
         prefix = f"{loop.tableau.name}-{kind}"
         parts = structure_parts(f, loop, y, members)
         path = cache_dir() / f"{prefix}{key_of(parts)}.pt2"
@@ -91,7 +91,7 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
             _log.log(NOTICE, "a new structure (%s): %s", path.stem, new)
 
         builds = [lambda: _package(loop, f, example_args(f, loop, y), path, y,
-                                   rows_dynamic(f, members, loop.dense, loop.unroll))]
+                                   rows_dynamic(f, members, loop.dense, loop.unroll, loop.samples))]
         job = None
         if evaluation and members is None:
             try:

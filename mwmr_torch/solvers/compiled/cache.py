@@ -60,8 +60,9 @@ def structure_parts(f: nn.Module, loop: SteppingLoop, y: torch.Tensor, members: 
     rows = "any" if members is not None else y.shape[0]
     members = tuple(members or ())
     add("versions of torch, mwmr_torch and Python", torch.__version__, __version__, sys.version_info[:2])
-    add("the loop (method, body, state width, dtype, device, rows)", loop.tableau, loop.lead, loop.max_iterations,
-        loop.unroll, loop.dense, loop.evaluates, rows, members, y.shape[1], str(y.dtype), str(y.device))
+    add("the loop (method, body, samples per call, state width, dtype, device, rows)", loop.tableau, loop.lead,
+        loop.max_iterations, loop.unroll, loop.dense, loop.evaluates, loop.samples, rows, members, y.shape[1],
+        str(y.dtype), str(y.device))
     if loop.controller is not None:
         add("the step-size controller", sorted((k, v) for k, v in vars(loop.controller).items() if not k.startswith("_")))
     package = Path(__file__).resolve().parents[2]  # mwmr_torch/

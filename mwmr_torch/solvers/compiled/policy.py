@@ -45,6 +45,24 @@ STEP_LOOP_STATE = 10_000
 UPGRADE_AFTER = 50.0
 
 
+#: the landed states a whole-step loop of a batch of one keeps per call at most, in bytes: it
+#: lands on as many logging times per call as fit (2 to :data:`MOST_SAMPLES`; fewer than 2: one
+#: per call), since the buffer is copied at every iteration (~20 µs for 256 KiB)
+SAMPLE_BYTES = 256 * 1024
+MOST_SAMPLES = 32
+
+
+def samples_per_call(y: torch.Tensor) -> int:
+    """The logging times a whole-step loop of a batch of one lands on per call
+    (:attr:`~mwmr_torch.solvers.compiled.SteppingLoop.samples`; 0: one at a time).
+
+    Args:
+        y: the state ``(1, D)``.
+    """
+    fit = SAMPLE_BYTES // max(1, y.numel() * y.element_size())
+    return min(MOST_SAMPLES, fit) if fit >= 2 else 0
+
+
 def _upgrades(work: float) -> bool:
     return work >= UPGRADE_AFTER and os.environ.get("MWMR_TORCH_UPGRADE", "1") != "0"
 
@@ -122,8 +140,9 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
         fields = got if got is not None and "dy" in got[1] else None
 
     def compiled(unroll: bool, build: bool):
+        several = unroll and members is None and not dense and fields is None
         loop = SteppingLoop(f, tab, names, lead, solver.controller if adaptive else None, unroll=unroll, dense=dense,
-                            evaluates=fields if unroll else None)
+                            evaluates=fields if unroll else None, samples=samples_per_call(y) if several else 0)
         # a look into the cache is quiet (a `.failed` note is told by the try to build, once)
         return compiled_loop(f, loop, y, settings, build, rows, quiet=not build, budget=budget,
                              evaluation=evaluation and loop.evaluates is None)

@@ -1,4 +1,5 @@
-"""The compiled loop's program: a ``torch.while_loop`` that steps a logging interval in one call.
+"""The compiled loop's program: a ``torch.while_loop`` that steps a logging interval in one call
+(the whole step of a batch of one: several, each landed state kept, :attr:`SteppingLoop.samples`).
 
 :class:`SteppingLoop`'s body is one Runge–Kutta stage (the right-hand side appears once in the
 graph: the cheaper compile) or, unrolled, one whole trial step (the right-hand side once per
@@ -86,11 +87,16 @@ class SteppingLoop(nn.Module):
             sample's quantities where every sample changes the right-hand side, as redrawn
             points do: the sample and the derivative to go on from in the loop's own call).
             None: f(t, y) comes in as ``K[0]``.
+        samples: land on up to this many times in one call (the whole step of a batch of one,
+            without dense output or ``evaluates``), each landed state written to an output of
+            ``(samples, n, D)``: a call per window of samples instead of one per sample, whose
+            fixed cost (~145 µs: the call's Python and the package's own) was a quarter of the
+            main job's stepping. 0: one time per call (``t_end``).
     """
 
     def __init__(self, f: nn.Module, tableau: Tableau, names: list[str], lead: int, controller=None,
                  max_iterations: int = 1_000_000, unroll: bool = False, dense: bool = False,
-                 evaluates: tuple[type, tuple] | None = None):
+                 evaluates: tuple[type, tuple] | None = None, samples: int = 0):
         super().__init__()
         self._f = [f]  # not a submodule: its tensors come in as inputs
         self.tableau, self.names, self.lead = tableau, list(names), int(lead)
@@ -105,6 +111,9 @@ class SteppingLoop(nn.Module):
         self._evaluate = [EvaluationProgram(f, names, self.evaluates)] if self.evaluates else []
         self._absent = {fl.name: None for fl in dataclasses.fields(self.kind) if fl.name not in self.returned} \
             if self.evaluates else {}
+        self.samples = int(samples)
+        if self.samples and not (self.unroll and not self.dense and self.evaluates is None):
+            raise ValueError("samples: the whole step without dense output or evaluates")
 
     def evaluation(self, values) -> object:
         """The :attr:`returned` fields of a call as the dataclass ``f.evaluate`` returns (the
@@ -155,6 +164,10 @@ class SteppingLoop(nn.Module):
             *dense: with :attr:`dense`, ``t_cross (n, 1)``, the time at which each row stops
                 once reached, then the last accepted step so far (:meth:`no_step` to start):
                 ``(t0 (n, 1), h0 (n, 1), y0 (n, D))``, and unrolled its stages ``(S, n, D)`` too.
+                With :attr:`samples`: ``t_end`` is ``(n, samples)``, the times to land on in
+                order, followed here by ``(m, ys, j)``: how many of them to land on (0-d int64,
+                1 ≤ m ≤ samples), the landed states so far ``(samples, n, D)`` and each row's
+                count of them ``(n, 1)`` int64 (:meth:`no_samples` to start).
 
         Returns:
             ``(t, h, y, K, stage, rej, counts, flags (n,), iterations)``: the same quantities
@@ -166,7 +179,9 @@ class SteppingLoop(nn.Module):
             the last accepted step of each row, as it came in (:meth:`last_steps` reads them:
             stage by stage, a row that stops past ``t_cross`` keeps that step's stages in ``K``);
             with :attr:`evaluates`, followed by the :attr:`returned` fields at the call's start
-            (the iterations count that evaluation).
+            (the iterations count that evaluation); with :attr:`samples`, followed by ``(ys,
+            j)`` (a row flags :data:`~mwmr_torch.solvers.base.LANDED` once it landed on ``m``
+            times; a row stopped before has landed on ``j`` of them).
         """
         f, tab, names = self._f[0], self.tableau, self.names
         A, b, c, e = tab.tensors(y.dtype, y.device)
@@ -174,11 +189,14 @@ class SteppingLoop(nn.Module):
         stage_ids = torch.arange(S, device=y.device)
         first = 1 if tab.fsal else 0
         t_cross, carried = (dense[0], tuple(dense[1:])) if self.dense else (t_end, ())
+        if self.samples:
+            m, carried = dense[0], tuple(dense[1:])
+            slots = torch.arange(self.samples, device=y.device).view(-1, 1, 1)
 
         def cond(t, h, y, K, s, rej, counts, flags, it, *rest):
             return (flags == 0).all() & (it < self.max_iterations)
 
-        def finish(t, h, hs, land, y, y_new, err, rej, counts, last, settings):
+        def finish(t, h, hs, land, y, y_new, err, rej, counts, last, settings, t_end=t_end, t_cross=t_cross):
             """A trial's end where ``last`` (the step's last stage): accept or reject on the
             scaled RMS of ``err`` (y₅ − y₄, as Dopri5.member_norms; None: a fixed step), land
             on t_end, judge; returns (ok, t, h to try next, y, counts, flags)."""
@@ -243,7 +261,8 @@ class SteppingLoop(nn.Module):
             # one trial step per iteration, as Dopri5.attempt writes it (its sums in its order)
             tens, settings, step = split(extra)
             params = dict(zip(names, tens))
-            left = t_end - t
+            goal = torch.gather(t_end, 1, step[1].clamp(max=self.samples - 1)) if self.samples else t_end
+            left = goal - t
             land = left <= h * (1 + 1e-9)
             hs = torch.where(land, left, h)
             ks = [K[0]] if tab.fsal else []
@@ -253,9 +272,18 @@ class SteppingLoop(nn.Module):
             y_new = yi if tab.fsal else y + hs * sum(b_ * k for b_, k in zip(tab.b, ks) if b_)
             err = hs * sum(e_ * k for e_, k in zip(tab.e, ks) if e_) if adaptive else None
             last = torch.ones((), dtype=torch.bool, device=y.device)  # every iteration ends a trial
-            ok, t_new, h_next, y_new, counts, flags = finish(t, h, hs, land, y, y_new, err, rej, counts, last, settings)
+            ok, t_new, h_next, y_new, counts, flags = finish(t, h, hs, land, y, y_new, err, rej, counts, last, settings,
+                                                             goal, goal if self.samples else t_cross)
             if self.dense:
                 step = keep_step(ok, t, hs, y, step, torch.stack(ks))
+            if self.samples:  # a landing: its state into its slot, and on to the next time unless it was the m-th
+                ys, j = step
+                landed = (flags == LANDED).view(-1, 1)
+                ys = torch.where((slots == j.view(1, -1, 1)) & landed.view(1, -1, 1), y_new.unsqueeze(0), ys)
+                j = j + landed.long()
+                under = torch.where(h_next[:, 0] < settings[2], int(Status.STEP_UNDERFLOW), 0) if adaptive else 0
+                flags = torch.where(landed[:, 0] & (j[:, 0] < m), under, flags)
+                step = (ys, j)
             K = torch.where(ok.unsqueeze(0), ks[-1].unsqueeze(0), K) if tab.fsal else K.clone()
             return (t_new, h_next, y_new, K, s.clone(), ~ok, counts, flags, it + (S - first), *step)
 
@@ -279,6 +307,15 @@ class SteppingLoop(nn.Module):
         col = torch.zeros(y.shape[0], 1, dtype=y.dtype, device=y.device)
         got = (col, col.clone(), torch.zeros_like(y))
         return (*got, y.new_zeros(self.tableau.stages, *y.shape)) if self.unroll else got
+
+    def no_samples(self, y: torch.Tensor) -> tuple:
+        """The carried landed states of a :attr:`samples` loop before any landing: ``(ys, j)``
+        (zeros), for rows like ``y``.
+
+        Args:
+            y: the rows' states ``(n, D)``.
+        """
+        return y.new_zeros(self.samples, *y.shape), torch.zeros(y.shape[0], 1, dtype=torch.long, device=y.device)
 
     def last_steps(self, K: torch.Tensor, step: tuple, flags: torch.Tensor | None) -> tuple[tuple, torch.Tensor]:
         """What a dense loop's call handed back: each row's last accepted step as
@@ -374,13 +411,13 @@ def tensors_dynamic(f: nn.Module, rows=None, members=None) -> tuple | None:
     return tuple(out)
 
 
-def rows_dynamic(f: nn.Module, members, dense: bool = False, unroll: bool = False) -> tuple | None:
+def rows_dynamic(f: nn.Module, members, dense: bool = False, unroll: bool = False, samples: int = 0) -> tuple | None:
     """The export's dynamic shapes: every row dimension one symbol (≥ 2 rows) and the
     :func:`dynamic_sizes` of the tensors, or None where there are none."""
     rows = torch.export.Dim("rows", min=2, max=1 << 20)
     tensors = tensors_dynamic(f, rows, members)
     if members is None:
-        carried = (4 + unroll) if dense else 0
+        carried = (4 + unroll) if dense else (3 if samples else 0)
         return None if tensors is None else (tensors, *[None] * (9 + carried))
     r0 = {0: rows}
     carried = (r0, r0, r0, r0, *(({1: rows},) if unroll else ())) if dense else ()
@@ -397,4 +434,7 @@ def example_args(f: nn.Module, loop: SteppingLoop, y: torch.Tensor) -> tuple:
             torch.tensor(0, device=dev), torch.zeros(n, 1, dtype=torch.bool, device=dev),
             torch.zeros(n, 2, dtype=torch.long, device=dev), col + 1.0,
             torch.tensor((1e-6, 1e-8, 1e-10, 1e6), dtype=dtype, device=dev))
+    if loop.samples:  # t_end: a row of times to land on
+        times = torch.linspace(0.1, 1.0, loop.samples, dtype=dtype, device=dev).expand(n, -1).clone()
+        return (*args[:8], times, args[9], torch.tensor(loop.samples, device=dev), *loop.no_samples(y))
     return (*args, col + 0.5, *loop.no_step(y)) if loop.dense else args

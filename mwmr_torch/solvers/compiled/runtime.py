@@ -120,6 +120,9 @@ class CompiledLoop:
             (the state, the row's flag: :data:`~mwmr_torch.solvers.base.LANDED` (landed, or past
             ``t_cross``) or the :class:`~mwmr_torch.solvers.base.Status` that stopped it).
         """
+        if self.loop.samples:  # a loop of several landings per call, asked for one
+            state, flag, _ = self.advance_samples(f, state, [t_end], blowup)
+            return state, flag
         y = state.y
         tab = self.loop.tableau
         if tab.e is not None and float(state.dt) < self.settings[2]:  # as the eager step: refused before trying
@@ -164,6 +167,56 @@ class CompiledLoop:
             t0, h0 = torch.cat((t0, h0), -1).view(-1).tolist()
             state.dense = DenseStep(t0, h0, y0, stages, tab.dense)
         return state, int(flag)
+
+
+    def advance_samples(self, f: nn.Module, state: SolverState, times: list[float], blowup: float
+                        ) -> tuple[SolverState, int, torch.Tensor]:
+        """Step a batch of one from ``state`` landing on each of ``times`` in order (a
+        :attr:`~SteppingLoop.samples` loop: at most that many) in one call, as many calls of
+        :meth:`advance` would.
+
+        Args:
+            f: the right-hand side (its current tensors are read).
+            state: current state (``state.f`` holds f(t, y)).
+            times: the times to land on, increasing, after ``state.t``.
+            blowup: the divergence bound.
+
+        Returns:
+            (the state at the last time landed on, or where it stopped; the flag:
+            :data:`~mwmr_torch.solvers.base.LANDED` (on every time) or the
+            :class:`~mwmr_torch.solvers.base.Status` that stopped it; the states landed on,
+            ``(k, 1, D)``, k ≤ len(times): those before the stop).
+        """
+        y, M, m = state.y, self.loop.samples, len(times)
+        if not 1 <= m <= M:
+            raise ValueError(f"{m} times for a loop of {M} samples per call")
+        tab = self.loop.tableau
+        if tab.e is not None and float(state.dt) < self.settings[2]:  # as the eager step: refused before trying
+            return state, int(Status.STEP_UNDERFLOW), y[:0].unsqueeze(1)
+        if tab.fsal and state.f is None:
+            raise ValueError("this loop (whole step, first-same-as-last) starts from f(t, y): evaluate state.f first")
+        dtype, dev = y.dtype, y.device
+        values, K, s, settings = self.inputs(f, state.f, y, blowup)
+        t = torch.full((1, 1), state.t, dtype=dtype, device=dev)
+        h = torch.full((1, 1), float(state.dt), dtype=dtype, device=dev)
+        rej = torch.zeros(1, 1, dtype=torch.bool, device=dev)
+        goals = torch.tensor([[*times, *[times[-1]] * (M - m)]], dtype=dtype, device=dev)
+        count = torch.tensor(m, device=dev)
+        ys, j = self.loop.no_samples(y)
+        while True:
+            counts = torch.zeros(1, 2, dtype=torch.long, device=dev)
+            t, h, y, K, s, rej, counts, flags, it, ys, j = self.run(values, t, h, y, K, s, rej, counts, goals, settings,
+                                                                     count, ys, j)
+            flag, n_it, acc, rejc, k = torch.cat((flags, it.view(1), counts.view(-1), j.view(1))).tolist()
+            state.stats.nfev += n_it
+            state.stats.n_accepted += acc
+            state.stats.n_rejected += rejc
+            if flag:
+                break  # else the iteration cap: go on where it stopped
+        # landed: the exact time, as the eager step keeps it (a stop: where the loop stopped)
+        state.t = times[k - 1] if flag == LANDED or (k and float(t) == times[k - 1]) else float(t)
+        state.y, state.dt, state.f = y, float(h), K[0] if tab.fsal else None
+        return state, int(flag), ys[:k]
 
 
 def member_step(compiled: CompiledLoop, f: nn.Module, blowup: float):
