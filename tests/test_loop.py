@@ -139,6 +139,26 @@ def test_a_loop_landing_on_several_times_per_call_takes_each_sample_of_the_eager
         torch.testing.assert_close(y, res_e[j][2], rtol=1e-12, atol=1e-14)
 
 
+def test_after_a_changeover_the_windows_of_several_times_per_call_keep_the_runs_checkpoint_times():
+    """A run that changes over to the loop at logging time 5 (its loop compiled beside it) with
+    windows of 3 intervals from its first: the calls end at the run's window ends (6, 9, ...),
+    not at 5 + 3k, so its checkpoints stay where they would have been."""
+    from mwmr_torch.engine import simulation as sim
+
+    p = problem()
+    times = log_times(2.0, 0.1, [])
+    loop = EagerLoop(p, unroll=True, samples=4)
+    ends = []
+    with torch.no_grad():
+        state = p.solver.init(p.learner, 0.0, p.y0)
+        p.solver.compile = False
+        out = simulate(p.learner, p.solver, state, times[:5], lambda *a: False, lead=2, blowup=1e6)  # eager to 5
+        alive, last = torch.ones(1, dtype=torch.bool), out.state.y.clone()
+        sim._looped_samples(p.learner, loop, out, times, 5, (lambda *a: False, lambda i, o: ends.append(i + 1)), alive,
+                            last, 1e6, 3, 0)
+    assert ends == [6, 9, 12, 15, 18, 20] and out.state.t == times[-1]
+
+
 def test_a_non_finite_stage_of_a_rejected_step_does_not_leak():
     p = problem()
     names, tensors = rhs_tensors(p.learner)

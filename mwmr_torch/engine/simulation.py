@@ -145,7 +145,7 @@ def simulate(f: RHS, solver: Solver, state: SolverState, times, on_sample: OnSam
     Returns:
         The :class:`Outcome`. Exceptions of the callback (an interrupt) propagate.
     """
-    B = state.y.shape[0]
+    B, first = state.y.shape[0], start
     if prior is None:
         out = Outcome(state, [Status.COMPLETED] * B, [None] * B, [None] * B, [0] * B)
     else:
@@ -179,7 +179,7 @@ def simulate(f: RHS, solver: Solver, state: SolverState, times, on_sample: OnSam
                     _shared(f, solver, out, times, start, sample, alive, last, lead, blowup, landing, dense)
                 return out
     if loop.loop.samples and not changes_rhs and not dense:
-        _looped_samples(f, loop, out, times, start, sample, alive, last, blowup, window)
+        _looped_samples(f, loop, out, times, start, sample, alive, last, blowup, window, first)
     else:
         _looped(f, solver, loop, out, times, start, sample, alive, last, blowup, landing, evaluated)
     return out
@@ -377,15 +377,16 @@ def _looped(f, solver, loop, out, times, start, sample, alive, last, blowup, lan
         i = _samples_reached(out, i, times, sample, alive, last)
 
 
-def _looped_samples(f, loop, out, times, start, sample, alive, last, blowup, window) -> None:
+def _looped_samples(f, loop, out, times, start, sample, alive, last, blowup, window, first) -> None:
     """A batch of one through a compiled loop that lands on several logging times per call
-    (:attr:`~mwmr_torch.solvers.compiled.SteppingLoop.samples`): a call per window of them,
-    each ending where a window of ``window`` logging intervals from ``start`` ends (the times
-    after which the state is one to resume from: a checkpoint's), the samples then taken in
-    order from the landed states."""
+    (:attr:`~mwmr_torch.solvers.compiled.SteppingLoop.samples`), from ``times[start]``: a call
+    per window of them, each ending where a window of ``window`` logging intervals from the
+    run's ``first`` ends (the times after which the state is one to resume from: a
+    checkpoint's; ``start`` is later where the run changed over to the loop), the samples then
+    taken in order from the landed states."""
     lead, M, i = loop.loop.lead, loop.loop.samples, start
     while i < len(times):
-        end = i + M if window is None else min(i + M, start + ((i - start) // window + 1) * window)
+        end = i + M if window is None else min(i + M, first + ((i - first) // window + 1) * window)
         chunk = times[i:min(end, len(times))]
         out.state, flag, ys = loop.advance_samples(f, out.state, chunk, blowup)
         st = out.state
