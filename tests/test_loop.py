@@ -69,8 +69,9 @@ class EagerLoop(loop_mod.CompiledLoop):
 
 
 METHODS = [("dopri5", []), ("rk4", ["solver.dt=0.01"]), ("euler", ["solver.dt=0.002"])]
-# the stage body, the whole step, and the whole step landing on 4 logging times per call
-BODIES = pytest.mark.parametrize("unroll,samples", [(False, 0), (True, 0), (True, 4)], ids=["stage", "step", "step-samples"])
+# the stage body and the whole step, each also landing on 4 logging times per call
+BODIES = pytest.mark.parametrize("unroll,samples", [(False, 0), (True, 0), (False, 4), (True, 4)],
+                                 ids=["stage", "step", "stage-samples", "step-samples"])
 
 
 @BODIES
@@ -113,8 +114,9 @@ def test_the_loop_stops_where_the_eager_engine_stops(sets, status, unroll, sampl
     torch.testing.assert_close(looped.state.y, eager.state.y, rtol=1e-12, atol=1e-14)
 
 
+@pytest.mark.parametrize("unroll", [True, False], ids=["step", "stage"])
 @pytest.mark.parametrize("window", [None, 3])
-def test_a_loop_landing_on_several_times_per_call_takes_each_sample_of_the_eager_engine(window):
+def test_a_loop_landing_on_several_times_per_call_takes_each_sample_of_the_eager_engine(window, unroll):
     """The whole step landing on up to 4 logging times per call: every sample (its time and
     state) is the eager engine's, and the state is one to resume from (``after_sample``) where
     each window of logging intervals ends, as per-member windows are (a checkpoint's times)."""
@@ -125,7 +127,7 @@ def test_a_loop_landing_on_several_times_per_call_takes_each_sample_of_the_eager
         return out, seen, resumable
 
     eager, seen_e, res_e = sampled(problem())
-    loop = EagerLoop(problem(), unroll=True, samples=4)
+    loop = EagerLoop(problem(), unroll=unroll, samples=4)
     looped, seen_l, res_l = sampled(problem(), loop)
     assert [t for t, _ in seen_l] == [t for t, _ in seen_e] and len(seen_e) == 20
     for (_, a), (_, b) in zip(seen_l, seen_e):

@@ -1,5 +1,5 @@
-"""The compiled stepping loop: logging intervals in one call (a window of them for the whole step of a
-batch of one), no Python per step.
+"""The compiled stepping loop: logging intervals in one call (a window of them through the whole step
+of a batch of one), no Python per step.
 
 A :class:`SteppingLoop` (:mod:`.program`) is exported (``torch.export``) and compiled ahead of
 time by AOTInductor into a package (a shared library, :mod:`.build`) that is cached on disk,

@@ -47,7 +47,9 @@ UPGRADE_AFTER = 50.0
 
 #: the landed states a whole-step loop of a batch of one keeps per call at most, in bytes: it
 #: lands on as many logging times per call as fit (2 to :data:`MOST_SAMPLES`; fewer than 2: one
-#: per call), since the buffer is copied at every iteration (~20 µs for 256 KiB)
+#: per call), since the buffer is copied at every iteration (~20 µs for 256 KiB). The stage body
+#: lands on one per call: its bookkeeping of the landed states at every stage cost more than the
+#: calls it saved on a small problem (vrabie2009's stepping 0.145 → 0.187 s; VL2010's 0.58 → 0.50 s)
 SAMPLE_BYTES = 256 * 1024
 MOST_SAMPLES = 32
 

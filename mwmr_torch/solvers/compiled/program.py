@@ -1,5 +1,5 @@
 """The compiled loop's program: a ``torch.while_loop`` that steps a logging interval in one call
-(the whole step of a batch of one: several, each landed state kept, :attr:`SteppingLoop.samples`).
+(a batch of one: several, each landed state kept, :attr:`SteppingLoop.samples`).
 
 :class:`SteppingLoop`'s body is one Runge–Kutta stage (the right-hand side appears once in the
 graph: the cheaper compile) or, unrolled, one whole trial step (the right-hand side once per
@@ -87,8 +87,8 @@ class SteppingLoop(nn.Module):
             sample's quantities where every sample changes the right-hand side, as redrawn
             points do: the sample and the derivative to go on from in the loop's own call).
             None: f(t, y) comes in as ``K[0]``.
-        samples: land on up to this many times in one call (the whole step of a batch of one,
-            without dense output or ``evaluates``), each landed state written to an output of
+        samples: land on up to this many times in one call (a batch of one, without dense
+            output or ``evaluates``), each landed state written to an output of
             ``(samples, n, D)``: a call per window of samples instead of one per sample, whose
             fixed cost (~145 µs: the call's Python and the package's own) was a quarter of the
             main job's stepping. 0: one time per call (``t_end``).
@@ -112,8 +112,8 @@ class SteppingLoop(nn.Module):
         self._absent = {fl.name: None for fl in dataclasses.fields(self.kind) if fl.name not in self.returned} \
             if self.evaluates else {}
         self.samples = int(samples)
-        if self.samples and not (self.unroll and not self.dense and self.evaluates is None):
-            raise ValueError("samples: the whole step without dense output or evaluates")
+        if self.samples and (self.dense or self.evaluates is not None):
+            raise ValueError("samples: a loop without dense output or evaluates")
 
     def evaluation(self, values) -> object:
         """The :attr:`returned` fields of a call as the dataclass ``f.evaluate`` returns (the
@@ -230,9 +230,24 @@ class SteppingLoop(nn.Module):
             step, rest = (extra[:n], extra[n:])
             return rest[:-1], rest[-1], step
 
+        def goal_of(step):
+            """The time to land on: t_end, or with :attr:`samples` the row's next of them."""
+            return torch.gather(t_end, 1, step[1].clamp(max=self.samples - 1)) if self.samples else t_end
+
+        def landed_into(step, flags, y_new, h_next, settings):
+            """With :attr:`samples`, a landing: its state into its slot, and on to the next time
+            unless it was the m-th (a step then too small stops as the eager step refuses it)."""
+            ys, j = step
+            landed = (flags == LANDED).view(-1, 1)
+            ys = torch.where((slots == j.view(1, -1, 1)) & landed.view(1, -1, 1), y_new.unsqueeze(0), ys)
+            j = j + landed.long()
+            under = torch.where(h_next[:, 0] < settings[2], int(Status.STEP_UNDERFLOW), 0) if adaptive else 0
+            return (ys, j), torch.where(landed[:, 0] & (j[:, 0] < m), under, flags)
+
         def body(t, h, y, K, s, rej, counts, flags, it, *extra):
             tens, settings, step = split(extra)
-            left = t_end - t
+            goal = goal_of(step)
+            left = goal - t
             land = left <= h * (1 + 1e-9)
             hs = torch.where(land, left, h)
             sel = (stage_ids == s).to(y.dtype)
@@ -242,7 +257,10 @@ class SteppingLoop(nn.Module):
             last = s == S - 1
             y_new = yi if tab.fsal else y + hs * torch.einsum("j,jnd->nd", b, K)
             err = hs * torch.einsum("j,jnd->nd", e, K) if adaptive else None
-            ok, t_new, h_next, y_new, counts, flags = finish(t, h, hs, land, y, y_new, err, rej, counts, last, settings)
+            ok, t_new, h_next, y_new, counts, flags = finish(t, h, hs, land, y, y_new, err, rej, counts, last, settings,
+                                                             goal, goal if self.samples else t_cross)
+            if self.samples:
+                step, flags = landed_into(step, flags, y_new, h_next, settings)
             # a finished step: its first stage is the last one's f (FSAL, accepted) or the
             # old one (rejected); the scratch stages are cleared so that a non-finite stage
             # of a rejected step cannot leak into the next one through a zero coefficient.
@@ -261,7 +279,7 @@ class SteppingLoop(nn.Module):
             # one trial step per iteration, as Dopri5.attempt writes it (its sums in its order)
             tens, settings, step = split(extra)
             params = dict(zip(names, tens))
-            goal = torch.gather(t_end, 1, step[1].clamp(max=self.samples - 1)) if self.samples else t_end
+            goal = goal_of(step)
             left = goal - t
             land = left <= h * (1 + 1e-9)
             hs = torch.where(land, left, h)
@@ -276,14 +294,8 @@ class SteppingLoop(nn.Module):
                                                              goal, goal if self.samples else t_cross)
             if self.dense:
                 step = keep_step(ok, t, hs, y, step, torch.stack(ks))
-            if self.samples:  # a landing: its state into its slot, and on to the next time unless it was the m-th
-                ys, j = step
-                landed = (flags == LANDED).view(-1, 1)
-                ys = torch.where((slots == j.view(1, -1, 1)) & landed.view(1, -1, 1), y_new.unsqueeze(0), ys)
-                j = j + landed.long()
-                under = torch.where(h_next[:, 0] < settings[2], int(Status.STEP_UNDERFLOW), 0) if adaptive else 0
-                flags = torch.where(landed[:, 0] & (j[:, 0] < m), under, flags)
-                step = (ys, j)
+            if self.samples:
+                step, flags = landed_into(step, flags, y_new, h_next, settings)
             K = torch.where(ok.unsqueeze(0), ks[-1].unsqueeze(0), K) if tab.fsal else K.clone()
             return (t_new, h_next, y_new, K, s.clone(), ~ok, counts, flags, it + (S - first), *step)
 
