@@ -149,8 +149,8 @@ def _each_alone(problem, Was: list, scores: Callable[[list], list]) -> list:
     return scores(Was)
 
 
-def _policies(problem, Was: list, basis, cost_cap: float | None) -> "Rollouts":
-    """The frozen actors Ŵa (26) as the rows of one :class:`Rollouts`."""
+def _policies(problem, Was: list, basis, cost_cap: float | None) -> Rollouts:
+    """The frozen actors Ŵa (26) as the rows of one :class:`~mwmr_torch.engine.rollout.Rollouts`."""
     L = problem.learner
     basis = L.basis if basis is None else basis
     Wa = torch.stack([w.to(problem.y0).reshape(-1) for w in Was])

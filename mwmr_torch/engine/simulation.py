@@ -369,12 +369,18 @@ def _looped(f, solver, loop, out, times, start, sample, alive, last, blowup, lan
                 evaluated(*loop.started)
             loop.started = None
         if flag != LANDED:
-            st, status = out.state, Status(flag)
-            why = (f"step size {st.dt:.3g} fell below the minimum at t = {st.t:.6g}" if status == Status.STEP_UNDERFLOW
-                   else verdict(flag, st.y[0], lead, blowup, st.t))
-            _stop(out, 0, status, st.t, why, alive, last)
+            _loop_stopped(out, flag, lead, blowup, alive, last)
             return
         i = _samples_reached(out, i, times, sample, alive, last)
+
+
+def _loop_stopped(out, flag: int, lead: int, blowup: float, alive, last) -> None:
+    """A batch of one's compiled loop stopped with ``flag`` (a step too small, or a state the
+    bound refuses): the member stops there, told why."""
+    st, status = out.state, Status(flag)
+    why = (f"step size {st.dt:.3g} fell below the minimum at t = {st.t:.6g}" if status == Status.STEP_UNDERFLOW
+           else verdict(flag, st.y[0], lead, blowup, st.t))
+    _stop(out, 0, status, st.t, why, alive, last)
 
 
 def _looped_samples(f, loop, out, times, start, sample, alive, last, blowup, window, first) -> None:
@@ -389,15 +395,11 @@ def _looped_samples(f, loop, out, times, start, sample, alive, last, blowup, win
         end = i + M if window is None else min(i + M, first + ((i - first) // window + 1) * window)
         chunk = times[i:min(end, len(times))]
         out.state, flag, ys = loop.advance_samples(f, out.state, chunk, blowup)
-        st = out.state
         for n in range(ys.shape[0]):
             whole = flag == LANDED and n == len(chunk) - 1  # the call's last time: its state is the run's
             _sampled(out, i + n, chunk[n], sample, alive, last, resumable=whole, y=None if whole else ys[n])
         if flag != LANDED:
-            status = Status(flag)
-            why = (f"step size {st.dt:.3g} fell below the minimum at t = {st.t:.6g}" if status == Status.STEP_UNDERFLOW
-                   else verdict(flag, st.y[0], lead, blowup, st.t))
-            _stop(out, 0, status, st.t, why, alive, last)
+            _loop_stopped(out, flag, lead, blowup, alive, last)
             return
         i += len(chunk)
 

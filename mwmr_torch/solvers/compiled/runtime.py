@@ -123,17 +123,12 @@ class CompiledLoop:
         if self.loop.samples:  # a loop of several landings per call, asked for one
             state, flag, _ = self.advance_samples(f, state, [t_end], blowup)
             return state, flag
-        y = state.y
-        tab = self.loop.tableau
-        if tab.e is not None and float(state.dt) < self.settings[2]:  # as the eager step: refused before trying
+        begun = self._begin(f, state, blowup)
+        if begun is None:
             return state, int(Status.STEP_UNDERFLOW)
+        values, K, s, settings, t, h, rej = begun
+        y, tab = state.y, self.loop.tableau
         dtype, dev = y.dtype, y.device
-        if state.f is None and not self.loop.restarts:  # K[0] would be taken as f(t, y): a wrong step
-            raise ValueError("this loop (whole step, first-same-as-last) starts from f(t, y): evaluate state.f first")
-        values, K, s, settings = self.inputs(f, None if self.loop.evaluates else state.f, y, blowup)
-        t = torch.full((1, 1), state.t, dtype=dtype, device=dev)
-        h = torch.full((1, 1), float(state.dt), dtype=dtype, device=dev)
-        rej = torch.zeros(1, 1, dtype=torch.bool, device=dev)
         t_end_ = torch.full((1, 1), t_end, dtype=dtype, device=dev)
         step = ()
         if self.loop.dense:
@@ -151,9 +146,7 @@ class CompiledLoop:
             first = False
             step = (step[0], *got) if got else ()
             flag, n_it, acc, rejc = torch.cat((flags, it.view(1), counts.view(-1))).tolist()  # one host read a call
-            state.stats.nfev += n_it
-            state.stats.n_accepted += acc
-            state.stats.n_rejected += rejc
+            _tally(state, n_it, acc, rejc)
             if flag:
                 break  # else the iteration cap: go on where it stopped
         if flag == LANDED and (not step or float(t) == float(t_end_)):
@@ -168,6 +161,19 @@ class CompiledLoop:
             state.dense = DenseStep(t0, h0, y0, stages, tab.dense)
         return state, int(flag)
 
+    def _begin(self, f: nn.Module, state: SolverState, blowup: float):
+        """What a call of either kind starts from: ``(values, K, s, settings, t, h, rej)``
+        (:meth:`inputs` and the row's time, step and rejection flag), or None where the step to
+        try is below the minimum (refused before trying, as the eager step)."""
+        y = state.y
+        if self.loop.tableau.e is not None and float(state.dt) < self.settings[2]:
+            return None
+        if state.f is None and not self.loop.restarts:  # K[0] would be taken as f(t, y): a wrong step
+            raise ValueError("this loop (whole step, first-same-as-last) starts from f(t, y): evaluate state.f first")
+        values, K, s, settings = self.inputs(f, None if self.loop.evaluates else state.f, y, blowup)
+        t = torch.full((1, 1), state.t, dtype=y.dtype, device=y.device)
+        h = torch.full((1, 1), float(state.dt), dtype=y.dtype, device=y.device)
+        return values, K, s, settings, t, h, torch.zeros(1, 1, dtype=torch.bool, device=y.device)
 
     def advance_samples(self, f: nn.Module, state: SolverState, times: list[float], blowup: float
                         ) -> tuple[SolverState, int, torch.Tensor]:
@@ -187,19 +193,14 @@ class CompiledLoop:
             :class:`~mwmr_torch.solvers.base.Status` that stopped it; the states landed on,
             ``(k, 1, D)``, k ≤ len(times): those before the stop).
         """
-        y, M, m = state.y, self.loop.samples, len(times)
+        y, M, m, tab = state.y, self.loop.samples, len(times), self.loop.tableau
         if not 1 <= m <= M:
             raise ValueError(f"{m} times for a loop of {M} samples per call")
-        tab = self.loop.tableau
-        if tab.e is not None and float(state.dt) < self.settings[2]:  # as the eager step: refused before trying
+        begun = self._begin(f, state, blowup)
+        if begun is None:
             return state, int(Status.STEP_UNDERFLOW), y[:0].unsqueeze(1)
-        if tab.fsal and state.f is None:
-            raise ValueError("this loop (whole step, first-same-as-last) starts from f(t, y): evaluate state.f first")
+        values, K, s, settings, t, h, rej = begun
         dtype, dev = y.dtype, y.device
-        values, K, s, settings = self.inputs(f, state.f, y, blowup)
-        t = torch.full((1, 1), state.t, dtype=dtype, device=dev)
-        h = torch.full((1, 1), float(state.dt), dtype=dtype, device=dev)
-        rej = torch.zeros(1, 1, dtype=torch.bool, device=dev)
         goals = torch.tensor([[*times, *[times[-1]] * (M - m)]], dtype=dtype, device=dev)
         count = torch.tensor(m, device=dev)
         ys, j = self.loop.no_samples(y)
@@ -208,15 +209,20 @@ class CompiledLoop:
             t, h, y, K, s, rej, counts, flags, it, ys, j = self.run(values, t, h, y, K, s, rej, counts, goals, settings,
                                                                      count, ys, j)
             flag, n_it, acc, rejc, k = torch.cat((flags, it.view(1), counts.view(-1), j.view(1))).tolist()
-            state.stats.nfev += n_it
-            state.stats.n_accepted += acc
-            state.stats.n_rejected += rejc
+            _tally(state, n_it, acc, rejc)
             if flag:
                 break  # else the iteration cap: go on where it stopped
         # landed: the exact time, as the eager step keeps it (a stop: where the loop stopped)
         state.t = times[k - 1] if flag == LANDED or (k and float(t) == times[k - 1]) else float(t)
         state.y, state.dt, state.f = y, float(h), K[0] if tab.fsal else None
         return state, int(flag), ys[:k]
+
+
+def _tally(state: SolverState, evaluations: int, accepted: int, rejected: int) -> None:
+    """A call's right-hand sides and steps, added to the state's counters."""
+    state.stats.nfev += evaluations
+    state.stats.n_accepted += accepted
+    state.stats.n_rejected += rejected
 
 
 def member_step(compiled: CompiledLoop, f: nn.Module, blowup: float):
