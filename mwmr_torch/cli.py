@@ -257,9 +257,10 @@ def _long_work(command: str, folder: str, run):
         folder: what to name where an exception does not carry its ``folder``.
         run: the work, called with SIGTERM raising :class:`~mwmr_torch.apps.train.Interrupted`.
     """
-    from .core.errors import ClusterLost, Interrupted, WriteError
+    from .core.errors import ClusterLost, Interrupted, WriteError, stop_signal
 
-    previous = signal.signal(signal.SIGTERM, _raise_interrupted)
+    # both raise at once, or at the end of a sample's sinks (core.errors.held_signals)
+    previous = signal.signal(signal.SIGTERM, stop_signal), signal.signal(signal.SIGINT, stop_signal)
     try:
         return run()
     except (KeyboardInterrupt, Interrupted) as exc:
@@ -277,7 +278,8 @@ def _long_work(command: str, folder: str, run):
     except OSError as exc:
         raise UsageError(f"cannot write the {command} folder: {exc}") from None
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        signal.signal(signal.SIGTERM, previous[0])
+        signal.signal(signal.SIGINT, previous[1])
 
 
 def _compare(args) -> int:
@@ -316,12 +318,6 @@ def _train(args) -> int:
 COMMANDS = {"train": _train, "report": _report, "diagnose": _diagnose, "table": _table, "sweep": _sweep,
             "compare": _compare, "evaluate": _evaluate, "bench": _bench,
             "iterate": _iterate, "optimum": _optimum}
-
-
-def _raise_interrupted(signum, frame):
-    from .apps.train import Interrupted
-
-    raise Interrupted(signum)
 
 
 def _one_line_messages(quiet: bool) -> None:

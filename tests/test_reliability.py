@@ -95,6 +95,47 @@ def test_sigterm_then_resume_equals_an_uninterrupted_run(tmp_path, solver):
     assert steps(run) == steps(full_run)
 
 
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_a_stop_signal_while_samples_are_logged_loses_none_of_them(tmp_path, monkeypatch, signum):
+    """The signal comes while the board logs a batch of samples that the recorder has handed
+    over (where a SIGTERM once landed by chance: the checkpoint written on the way out counted
+    those samples, their events were never written, and the resumed run missed their steps):
+    it waits until the sample's sinks are done, then stops the run, which resumes to the
+    uninterrupted run's events, step for step."""
+    import os
+
+    from mwmr_torch.engine import session
+    from mwmr_torch.io import tblog
+
+    monkeypatch.setattr(session, "FLUSH_SECONDS", 1e9)  # samples handed over at checkpoints only
+    run_args = ["--set", "duration=1.5", "--set", "checkpoint.every=0.5", "--set", "logging.every=0.05",
+                "--set", "solver.compile=false", "--out", str(tmp_path), "--no-progress"]
+    r = cli("train", str(CONFIGS / "paper_rho_pos.yaml"), *run_args, "--set", "name=full")
+    assert r.returncode == 0, r.stderr
+    (full_run,) = tmp_path.glob("full-*")
+
+    logged, calls = tblog.log_samples, []
+
+    def signalled(*args, **kw):  # the second checkpoint's batch, 0.55 … 1.0: the signal before any of its events
+        calls.append(1)
+        if len(calls) == 2:
+            os.kill(os.getpid(), signum)
+        return logged(*args, **kw)
+    monkeypatch.setattr(tblog, "log_samples", signalled)
+    r = cli("train", str(CONFIGS / "paper_rho_pos.yaml"), *run_args, "--set", "name=cut")
+    assert r.returncode == 128 + signum and "Traceback" not in r.stderr, r.stderr
+    (run,) = tmp_path.glob("cut-*")
+    s = summary(run)
+    assert s["status"] == "interrupted" and s["t_final"] == 1.0  # the sample's checkpoint, then the stop
+    assert steps(run)[0] == [k for k in steps(full_run)[0] if k <= 1000]
+
+    monkeypatch.setattr(tblog, "log_samples", logged)
+    r = cli("train", "--resume", str(run), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert same_apart_from_wall(summary(run), summary(full_run))
+    assert steps(run) == steps(full_run)
+
+
 def test_kill_9_loses_at_most_one_interval_and_resumes(tmp_path):
     full_run = uninterrupted(tmp_path, "--set", "solver.method=rk4", "--set", "solver.dt=0.004")
     proc = start(tmp_path, "killed", "--set", "solver.method=rk4", "--set", "solver.dt=0.004")

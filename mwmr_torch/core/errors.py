@@ -9,6 +9,8 @@ exit code 74 (the last checkpoint on disk resumes); a :class:`ClusterLost` 75 (r
 """
 from __future__ import annotations
 
+import contextlib
+import signal
 from pathlib import Path
 
 
@@ -139,5 +141,42 @@ class Interrupted(BaseException):
         self.signum = signum
 
 
+#: [depth of :func:`held_signals` blocks, the stop signal that came inside one (or None)]
+_HELD = [0, None]
+
+
+def stop_signal(signum: int, frame=None) -> None:
+    """The CLI's handler of SIGTERM and SIGINT while a run, sweep or bench works: raises
+    :class:`Interrupted` (``KeyboardInterrupt`` for SIGINT, as Python's own handler), or, inside
+    :func:`held_signals`, at that block's end.
+
+    Args:
+        signum: the signal number.
+        frame: the interrupted frame (unused).
+    """
+    if _HELD[0]:
+        _HELD[1] = _HELD[1] or signum
+        return
+    raise KeyboardInterrupt if signum == signal.SIGINT else Interrupted(signum)
+
+
+@contextlib.contextmanager
+def held_signals():
+    """A block that a stop signal does not cut in two: one that arrives inside it is raised
+    where it ends (where it ends normally; an exception already on its way goes on alone).
+    Why: a sample's sinks take it from the recorder, log it and snapshot the run; a signal
+    between the two lost the sample's events while the checkpoint written on the way out
+    counted it as logged (its TensorBoard steps then missed from the resumed run)."""
+    _HELD[0] += 1
+    try:
+        yield
+    finally:
+        _HELD[0] -= 1
+    if not _HELD[0] and _HELD[1] is not None:
+        signum, _HELD[1] = _HELD[1], None
+        stop_signal(signum)
+
+
 __all__ = ["ConfigError", "WriteError", "UsageError", "RunFolderError", "CheckpointError", "UnsafeCheckpoint",
-           "ResumeError", "StepSizeUnderflow", "StateBlowUp", "BasisTraceError", "ClusterLost", "Interrupted"]
+           "ResumeError", "StepSizeUnderflow", "StateBlowUp", "BasisTraceError", "ClusterLost", "Interrupted",
+           "held_signals", "stop_signal"]

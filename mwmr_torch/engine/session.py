@@ -35,6 +35,7 @@ import time
 import torch
 
 from ..core.config import parameter
+from ..core.errors import held_signals
 from ..solvers.compiled import evaluation_for
 from .problem import Problem
 from .simulation import Outcome, landing_times, log_times, loop_evaluates, simulate
@@ -235,10 +236,14 @@ class RunSession:
             for sink in self.sinks:
                 sink.samples(self, samples)
 
+    # the engine's hooks: a stop signal waits until a hook's sinks are done (core.errors.held_signals)
+
+    @held_signals()
     def _evaluated(self, t, ev) -> None:  # the loop's evaluation at its call's start: the sample's quantities
         if self.recorder.fill(t, ev):
             self.flush_due()
 
+    @held_signals()
     def _on_sample(self, i, t, y, alive):
         L = self.learner
         # the points first: a sample is taken with the points of the interval it begins, and its
@@ -256,6 +261,7 @@ class RunSession:
             sink.sampled(self, t)
         return dy if changed and dy is not None else changed
 
+    @held_signals()
     def _after_sample(self, i, outcome):
         due = self.checkpoints and outcome.state.t >= self._next_save - 1e-9
         if due:
