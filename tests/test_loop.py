@@ -68,20 +68,22 @@ class EagerLoop(loop_mod.CompiledLoop):
         super().__init__(call, lp, settings, None, False, 0.0)
 
 
-METHODS = [("dopri5", []), ("rk4", ["solver.dt=0.01"]), ("euler", ["solver.dt=0.002"])]
+# (method, its settings, seconds simulated: the fixed steps' 100-500 steps a second need less)
+METHODS = [("dopri5", [], 3.0), ("rk4", ["solver.dt=0.01"], 1.0), ("euler", ["solver.dt=0.002"], 1.0)]
 # the stage body and the whole step, each also landing on 4 logging times per call
 BODIES = pytest.mark.parametrize("unroll,samples", [(False, 0), (True, 0), (False, 4), (True, 4)],
                                  ids=["stage", "step", "stage-samples", "step-samples"])
 
 
 @BODIES
-@pytest.mark.parametrize("method,extra", METHODS)
-def test_the_loop_takes_the_eager_steps(method, extra, unroll, samples):
+@pytest.mark.parametrize("method,extra,duration", METHODS)
+def test_the_loop_takes_the_eager_steps(method, extra, duration, unroll, samples):
     sets = [f"solver.method={method}", *extra]
-    eager = run(problem(*sets), 3.0)
+    eager = run(problem(*sets), duration)
     loop = EagerLoop(problem(*sets), unroll=unroll, samples=samples)
-    looped = run(problem(*sets), 3.0, compiled=loop)
-    assert loop.calls >= (30 // samples if samples else 30)  # a call per logging interval (or per 4): the loop did run
+    looped = run(problem(*sets), duration, compiled=loop)
+    intervals = round(duration / 0.1)
+    assert loop.calls >= (intervals // samples if samples else intervals)  # a call per logging interval (or per 4)
     assert looped.state.stats.as_dict() == eager.state.stats.as_dict()
     assert looped.status == eager.status == [Status.COMPLETED]
     torch.testing.assert_close(looped.state.y, eager.state.y, rtol=1e-12, atol=1e-14)

@@ -157,8 +157,9 @@ def test_plugin_that_breaks_its_contract_is_named(plugin, tmp_path):
              ("basis.kind=bad_plant:Features", "says size = 4 but returns 2 features"))
     for override, text in cases:
         extra = ["--set", "plant.params={}"] if override.startswith("plant") else []
-        r = cli("train", str(folder / "lqr.yaml"), "--set", override, *extra, "--out", str(tmp_path / "runs"),
-                cwd=elsewhere)
+        # in this process: the config's folder finds the plugins wherever the command runs
+        # (test_plugin_run_resumes_exactly_from_any_folder), and a message needs no fresh import
+        r = cli("train", str(folder / "lqr.yaml"), "--set", override, *extra, "--out", str(tmp_path / "runs"))
         assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and text in r.stderr, (override, r.stderr)
     assert not (tmp_path / "runs").exists()
 

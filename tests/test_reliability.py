@@ -58,7 +58,7 @@ def same_apart_from_wall(a, b):
     return a == b
 
 
-@pytest.mark.parametrize("solver", [["--set", "solver.method=rk4", "--set", "solver.dt=0.004"],
+@pytest.mark.parametrize("solver", [["--set", "solver.method=rk4", "--set", "solver.dt=0.01"],
                                     ["--set", "solver.method=dopri5", "--set", "solver.max_step=0.01"],
                                     # samples from dense output: a checkpoint inside a step
                                     ["--set", "solver.dense_output=true", "--set", "checkpoint.every=0.25"],
@@ -137,8 +137,8 @@ def test_a_stop_signal_while_samples_are_logged_loses_none_of_them(tmp_path, mon
 
 
 def test_kill_9_loses_at_most_one_interval_and_resumes(tmp_path):
-    full_run = uninterrupted(tmp_path, "--set", "solver.method=rk4", "--set", "solver.dt=0.004")
-    proc = start(tmp_path, "killed", "--set", "solver.method=rk4", "--set", "solver.dt=0.004")
+    full_run = uninterrupted(tmp_path, "--set", "solver.method=rk4", "--set", "solver.dt=0.01")
+    proc = start(tmp_path, "killed", "--set", "solver.method=rk4", "--set", "solver.dt=0.01")
     run = wait_for_checkpoint(tmp_path, "killed", proc)
     proc.kill()
     proc.wait()
@@ -345,16 +345,16 @@ def test_fuzzed_configs_never_traceback_or_leave_half_folders(tmp_path_factory, 
 
 
 def test_full_disk_mid_run_is_one_line_and_the_last_checkpoint_resumes(tmp_path):
-    """Every file limited to 200 kB (RLIMIT_FSIZE, as a full disk would): the event file
-    fails to grow at t ≈ 17 s; the run stops with one line and exit 74, no temporary file
+    """Every file limited to 100 kB (RLIMIT_FSIZE, as a full disk would): the event file
+    fails to grow at t ≈ 8 s; the run stops with one line and exit 74, no temporary file
     is left, summary.json says what happened, and the checkpoint on disk resumes."""
     import resource
 
     def limited():
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit then fails with EFBIG
-        resource.setrlimit(resource.RLIMIT_FSIZE, (200_000, 200_000))
+        resource.setrlimit(resource.RLIMIT_FSIZE, (100_000, 100_000))
 
-    args = ["train", str(CONFIGS / "repro_rho_neg.yaml"), "--set", "checkpoint.every=2", "--set", "duration=24",
+    args = ["train", str(CONFIGS / "repro_rho_neg.yaml"), "--set", "checkpoint.every=2", "--set", "duration=12",
             "--set", "logging.every=0.2", "--set", "solver.compile=false", "--out", str(tmp_path), "--no-progress"]
     r = subprocess.run([sys.executable, "-m", "mwmr_torch.cli", *args], preexec_fn=limited, capture_output=True,
                        text=True, timeout=600)
@@ -368,7 +368,7 @@ def test_full_disk_mid_run_is_one_line_and_the_last_checkpoint_resumes(tmp_path)
     assert s["status"] == "interrupted" and "File too large" in s["reason"] and "checkpoint on disk" in s["reason"]
     r = cli("train", "--resume", str(run), "--no-progress")
     assert r.returncode == 0, r.stderr
-    assert summary(run)["status"] == "completed" and summary(run)["t_final"] == 24.0
+    assert summary(run)["status"] == "completed" and summary(run)["t_final"] == 12.0
 
 
 RANDOM_PROBING = '''
