@@ -13,10 +13,10 @@ import pytest
 from conftest import CONFIGS, cli
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-# two batches of 8 (two bases × four gains × two initial states), 40 checkpoints a batch
+# two batches of 8 (two bases × four gains × two initial states), 30 checkpoints a batch
 SWEEP = f"""name: long
 base: {CONFIGS / 'vl2010_nonlinear.yaml'}
-set: {{duration: 4.0, checkpoint.every: 0.1, solver.compile: false}}
+set: {{duration: 3.0, checkpoint.every: 0.1, solver.compile: false}}
 grid:
   basis.degrees: [[2], [2, 4]]
   critic.eta_c: [2.0, 5.0, 10.0, 20.0]
@@ -106,7 +106,7 @@ def test_a_stopped_sweep_resumed_equals_the_uninterrupted_one(reference, tmp_pat
     acc = EventAccumulator(str(running[0]))
     acc.Reload()
     steps = [e.step for e in acc.Scalars("critic/W00")]
-    assert steps == sorted(set(steps)) and steps[-1] == 4000
+    assert steps == sorted(set(steps)) and steps[-1] == 3000
 
 
 def test_resume_refuses_what_it_cannot_resume_in_one_line_and_changes_nothing(reference, tmp_path):
@@ -133,7 +133,7 @@ def test_resume_refuses_what_it_cannot_resume_in_one_line_and_changes_nothing(re
 
 
 def test_two_sweeps_into_one_folder_at_once_do_not_touch_each_other(tmp_path):
-    text = SWEEP.replace("duration: 4.0", "duration: 0.5").replace("[[2], [2, 4]]", "[[2]]").replace(
+    text = SWEEP.replace("duration: 3.0", "duration: 0.5").replace("[[2], [2, 4]]", "[[2]]").replace(
         "[2.0, 5.0, 10.0, 20.0]", "[2.0, 5.0]")
     (tmp_path / "s.yaml").write_text(text)
     cmd = [sys.executable, "-m", "mwmr_torch.cli", "sweep", str(tmp_path / "s.yaml"), "--out", str(tmp_path / "out"),

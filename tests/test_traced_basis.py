@@ -144,10 +144,12 @@ def test_a_forward_only_plugin_basis_compiles_and_takes_the_built_in_bases_steps
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("members,dtype", [(2, "float64"), (1, "float32")], ids=["per-member-f64", "one-f32"])
+@pytest.mark.parametrize("members,dtype", [(2, "float32")], ids=["per-member-f32"])
 def test_a_forward_only_basis_compiles_for_per_member_batches_and_float32(members, dtype, tmp_path, monkeypatch):
     """The forward-only basis through the rows' loop of any row count (two members with their
-    own critic gains) and through a float32 loop equals the eager built-in run."""
+    own critic gains), in float32, equals the eager built-in run (one compile for both: the
+    traced ∇φ of a batch of one in float64 is the default suite's, to 1e-10, and the rows' loop
+    of the built-in bases test_loop's, to the last bit)."""
     from mwmr_torch.core.config import load
     from mwmr_torch.engine.problem import build
     from mwmr_torch.engine.simulation import log_times, simulate
