@@ -209,7 +209,7 @@ def finish_member(run_dir: Path, swept: dict, cfg: dict, problem, arrays, fate, 
     summary = summarize(problem, arrays, status, reason, stats, wall, member=member)
     summary.update({"t_diverged": t_diverged, "batch_size": batch, "swept": swept})
     member_arrays = {k: (v if k == "t" else v[:, member:member + 1]) for k, v in arrays.items()}
-    atomic_write(run_dir / "trajectory.npz", lambda fh: np.savez_compressed(fh, **member_arrays))
+    atomic_write(run_dir / "trajectory.npz", lambda fh: np.savez(fh, **member_arrays))  # as train's: uncompressed
     extra = score(run_dir, summary, member_arrays) if score is not None else {}
     # one row per member in the HPARAMS tab of `tensorboard --logdir SWEEP_DIR`
     logger.hparams(applicable(cfg), final_metrics(summary) | {k: v for k, v in extra.items() if isinstance(v, (int, float))},

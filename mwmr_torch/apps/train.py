@@ -231,7 +231,8 @@ def _steps(problem: Problem, cfg: dict, run_dir: Path, ck: Checkpoint | None, pr
     try:
         if io_error is None:
             last_good.save(run_dir)
-        atomic_write(run_dir / "trajectory.npz", lambda fh: np.savez_compressed(fh, **arrays))
+        # uncompressed: float64 trajectories deflate by ~14 %, at 25× the time (0.27 s of the main job)
+        atomic_write(run_dir / "trajectory.npz", lambda fh: np.savez(fh, **arrays))
         if status != "interrupted":
             logger.hparams(applicable(cfg), final_metrics(summary), later=EVALUATE_METRICS)
         close_run(logger, summary, int(round(summary["t_final"] * 1000)))
