@@ -301,3 +301,32 @@ def _is_compile_of(pid: str, tmp_path) -> bool:
     except OSError:
         return False
     return str(tmp_path / "cache").encode() in env
+
+
+def test_a_wait_for_another_process_compiling_the_structure_is_told_and_reported(tmp_path, caplog):
+    """A structure's lock held elsewhere (a compile beside an earlier run, still going): the
+    process that needs the package says in one notice that it waits, and for how long at most,
+    then takes the lock once it is free; a loop loaded after such a wait reports it in
+    ``loop_waited_seconds`` (its compile seconds stay 0: this process compiled nothing)."""
+    import threading
+    import types
+
+    from mwmr_torch.solvers.compiled import build as build_mod
+
+    path = tmp_path / "dopri5-abc.pt2"
+    held = background.take_lock(tmp_path / "dopri5-abc.lock")  # another open description: another holder
+    threading.Timer(0.6, os.close, (held,)).start()
+    caplog.set_level(1, logger=build_mod.__name__)
+    t0 = time.monotonic()
+    fd, waited = build_mod._structure_lock(path, 30.0)
+    assert fd is not None and waited and time.monotonic() - t0 >= 0.5
+    os.close(fd)
+    told = [r.getMessage() for r in caplog.records if "another process is compiling" in r.getMessage()]
+    assert len(told) == 1 and "dopri5-abc.pt2" in told[0] and "at most" in told[0]
+
+    p = build(load(Path(__file__).resolve().parents[1] / "configs" / "vrabie2009.yaml"))
+    loaded = types.SimpleNamespace(loop=types.SimpleNamespace(unroll=True), compiled_now=False, seconds=41.25,
+                                   path=path)
+    p.solver.__dict__["_loops"] = {(id(p.learner), False): (p.learner, loaded)}
+    report = loop_report(p.solver, p.learner)
+    assert report["loop_waited_seconds"] == 41.25 and report["loop_compile_seconds"] == 0.0

@@ -115,7 +115,8 @@ def take_lock(lock) -> int:
     return fd
 
 
-def wait_lock(lock, deadline: float, poll: float = 0.2) -> tuple[int | None, bool]:
+def wait_lock(lock, deadline: float, poll: float = 0.2, on_wait: Callable[[], object] | None = None
+              ) -> tuple[int | None, bool]:
     """:func:`take_lock`, waiting while another process holds it until ``deadline``
     (``time.monotonic()``): (the descriptor, or None past the deadline; whether it waited).
 
@@ -123,6 +124,7 @@ def wait_lock(lock, deadline: float, poll: float = 0.2) -> tuple[int | None, boo
         lock: the lock file's path (made where missing).
         deadline: when to give up.
         poll: seconds between tries.
+        on_wait: called once where the lock is found held, before the wait (to say so).
     """
     waited = False
     while True:
@@ -131,6 +133,8 @@ def wait_lock(lock, deadline: float, poll: float = 0.2) -> tuple[int | None, boo
         except Busy:
             if time.monotonic() > deadline:
                 return None, waited
+            if not waited and on_wait is not None:
+                on_wait()
             waited = True
             time.sleep(poll)
 

@@ -147,9 +147,12 @@ def _structure_lock(path: Path, budget: float) -> tuple[int | None, bool]:
     ``budget`` seconds and a minute (another process's compile ends within its budget): (its
     descriptor, or None where none could be had; whether another process held it)."""
     deadline = time.monotonic() + (budget + 60 if math.isfinite(budget) else 3600)
+    def told():  # a wait of minutes (a compile beside an earlier run, say) is not silent
+        _log.log(NOTICE, "another process is compiling this structure (%s): waiting for its package, at most %.0f s",
+                 path.name, deadline - time.monotonic())
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        return wait_lock(path.with_name(path.stem + ".lock"), deadline)
+        return wait_lock(path.with_name(path.stem + ".lock"), deadline, on_wait=told)
     except OSError:  # no cache folder to lock in: the compile tells why
         return None, False
 
