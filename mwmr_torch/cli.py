@@ -255,7 +255,9 @@ def _long_work(command: str, folder: str, run):
     Args:
         command: ``train``, ``sweep`` or ``bench`` (for the resume line).
         folder: what to name where an exception does not carry its ``folder``.
-        run: the work, called with SIGTERM raising :class:`~mwmr_torch.apps.train.Interrupted`.
+        run: the work, called with SIGTERM raising :class:`~mwmr_torch.core.errors.Interrupted`
+            and SIGINT ``KeyboardInterrupt`` (:func:`~mwmr_torch.core.errors.stop_signal`: at
+            once, or at the end of a sample's sinks).
     """
     from .core.errors import ClusterLost, Interrupted, WriteError, stop_signal
 

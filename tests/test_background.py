@@ -326,7 +326,9 @@ def test_a_wait_for_another_process_compiling_the_structure_is_told_and_reported
 
     p = build(load(Path(__file__).resolve().parents[1] / "configs" / "vrabie2009.yaml"))
     loaded = types.SimpleNamespace(loop=types.SimpleNamespace(unroll=True), compiled_now=False, seconds=41.25,
-                                   path=path)
+                                   waited=41.25, path=path)
     p.solver.__dict__["_loops"] = {(id(p.learner), False): (p.learner, loaded)}
     report = loop_report(p.solver, p.learner)
     assert report["loop_waited_seconds"] == 41.25 and report["loop_compile_seconds"] == 0.0
+    loaded.waited, loaded.seconds = 0.0, 0.004  # a package loaded without a wait: no wait reported
+    assert loop_report(p.solver, p.learner)["loop_waited_seconds"] == 0.0

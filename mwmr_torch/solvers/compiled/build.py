@@ -83,6 +83,8 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
     try:
         found = _cached(path, loop, settings, budget, quiet, t0) if lock[1] else None
         if found is not None:  # the other process's package (or its failure: so would this compile fail)
+            if found:
+                found.waited = found.seconds
             return found or None
         _log.log(NOTICE, "compiling the stepping loop of this problem (%s, %s body; once per structure, at most "
                  "%.0f s, cached in %s)", loop.tableau.name, "whole-step" if loop.unroll else "stage", budget, path.parent)

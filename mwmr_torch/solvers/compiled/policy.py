@@ -268,9 +268,9 @@ def loop_report(solver, f: RHS, members: bool | None = None) -> dict:
     """How :func:`loop_for` last stepped ``f``: ``{"loop": "compiled" | "eager",
     "loop_reason": why eager (None when compiled), "loop_body": "step" | "stage" | None}``
     and, compiled, ``"loop_compile_seconds"`` (the compile this process made; 0 when loaded),
-    ``"loop_waited_seconds"`` (the wait for another process compiling the same structure, where
-    there was one; else the package's loading) and ``"loop_structure"`` (the package's name in
-    the cache: method, kind and structure key)
+    ``"loop_waited_seconds"`` (the wait for another process compiling the same structure; 0
+    where there was none) and ``"loop_structure"`` (the package's name in the cache: method, kind
+    and structure key)
     (``eager`` with "no compiled loop was asked for" where it was never asked).
 
     Args:
@@ -297,7 +297,7 @@ def loop_report(solver, f: RHS, members: bool | None = None) -> dict:
         return {"loop": "eager", "loop_reason": got[2], "loop_body": None}
     return {"loop": "compiled", "loop_reason": None, "loop_body": "step" if out.loop.unroll else "stage",
             "loop_compile_seconds": out.seconds if out.compiled_now else 0.0,
-            "loop_waited_seconds": 0.0 if out.compiled_now else round(out.seconds, 3),
+            "loop_waited_seconds": round(getattr(out, "waited", 0.0), 3),
             "loop_structure": out.path.stem if out.path is not None else None,
             **({"loop_changeover_t": out.changeover_t, "loop_compiled_beside_seconds": out.beside}
                if getattr(out, "beside", None) is not None else {})}

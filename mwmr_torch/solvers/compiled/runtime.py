@@ -54,6 +54,9 @@ class CompiledLoop:
         #: and the time at which the run changed over to it (else None)
         self.beside: float | None = None
         self.changeover_t: float | None = None
+        #: loaded after waiting for another process compiling the same structure: that wait's
+        #: seconds (its loading included; else 0)
+        self.waited = 0.0
         #: with :attr:`SteppingLoop.evaluates`: ``(t, evaluation)``, ``f.evaluate`` at the start
         #: of the last :meth:`advance` (its ``dy`` None: it became the first stage)
         self.started: tuple | None = None
