@@ -384,6 +384,7 @@ def main(argv=None) -> int:
         tmp = Path(tmp)
         env = dict(os.environ, MWMR_TORCH_CACHE=str(tmp / "cache"), TORCHINDUCTOR_CACHE_DIR=str(tmp / "inductor"),
                    PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+        env.pop("MWMR_TORCH_PROGRAM_CACHE", None)  # empty caches: the packages kept by program too
         floors = (startup(env, tmp, STARTUP["ours"]), startup(env, tmp, STARTUP["scipy"]))
         print(f"# start-up alone (fresh processes that only import): ours {floors[0]:.2f} s, "
               f"NumPy + SciPy {floors[1]:.2f} s", flush=True)

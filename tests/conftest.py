@@ -31,18 +31,33 @@ def _own_loop_cache(tmp_path_factory):
     pytest-xdist one folder shared by the run's workers."""
     import os
 
-    old = os.environ.get("MWMR_TORCH_CACHE")
+    old = {k: os.environ.get(k) for k in ("MWMR_TORCH_CACHE", "MWMR_TORCH_PROGRAM_CACHE")}
+    from mwmr_torch.solvers.compiled.program_cache import program_dir
+
+    programs = program_dir()  # the user's program cache, before the loop cache moves
     if os.environ.get("PYTEST_XDIST_WORKER"):  # one cache for all of this run's workers: each loop compiled once
         shared = tmp_path_factory.getbasetemp().parent / "mwmr_torch_cache"
         shared.mkdir(exist_ok=True)
         os.environ["MWMR_TORCH_CACHE"] = str(shared)
     else:
         os.environ["MWMR_TORCH_CACHE"] = str(tmp_path_factory.mktemp("mwmr_torch_cache"))
+    # but the user's program cache (``~/.cache/mwmr_torch/programs``; MWMR_TORCH_PROGRAM_CACHE moves it,
+    # ``off`` turns it off): it keeps packages by the exact program compiled, so sharing it is safe, and
+    # a suite run after an edit compiles only the loops whose program the edit changed
+    os.environ["MWMR_TORCH_PROGRAM_CACHE"] = "off" if programs is None else str(programs)
     yield
-    if old is None:
-        os.environ.pop("MWMR_TORCH_CACHE", None)
-    else:
-        os.environ["MWMR_TORCH_CACHE"] = old
+    for k, v in old.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+
+
+@pytest.fixture
+def no_program_cache(monkeypatch):
+    """A test whose compiles must really compile (a compiler made to fail, a budget run past):
+    no package reused by its program."""
+    monkeypatch.setenv("MWMR_TORCH_PROGRAM_CACHE", "off")
 
 
 @pytest.fixture(autouse=True)

@@ -266,9 +266,10 @@ def test_a_per_member_batch_swaps_its_trial_step_between_windows(stand_in, monke
 
 
 @pytest.mark.slow
-def test_a_first_run_does_not_wait_and_the_next_run_is_compiled(tmp_path, monkeypatch):
+def test_a_first_run_does_not_wait_and_the_next_run_is_compiled(tmp_path, monkeypatch, no_program_cache):
     """configs/vrabie2009.yaml from an empty cache: the run ends eagerly while its loop compiles
-    beside it; the compile ends by itself (no process left), and the next run is compiled."""
+    beside it; the compile ends by itself (no process left), and the next run is compiled. (A
+    real compile: with its program's package kept, the compile beside the run ends in seconds.)"""
     monkeypatch.setenv("MWMR_TORCH_CACHE", str(tmp_path / "cache"))
     t0 = time.monotonic()
     first_run = cli("train", str(CONFIGS / "vrabie2009.yaml"), "--out", str(tmp_path / "runs"), process=True)

@@ -74,7 +74,8 @@ LAYERS = [
     # the model: plants, bases, tasks, the learner; the steppers
     ["solvers", "solvers.base", "solvers.controller", "solvers.dense", "solvers.dopri5", "solvers.fixed",
      "solvers.per_member", "solvers.tableau",
-     "solvers.compiled", "solvers.compiled.program", "solvers.compiled.cache", "solvers.compiled.build",
+     "solvers.compiled", "solvers.compiled.program", "solvers.compiled.cache", "solvers.compiled.program_cache",
+     "solvers.compiled.build",
      "solvers.compiled.runtime", "solvers.compiled.evaluation", "solvers.compiled.policy", "solvers.compiled.background",
      "plants", "plants.base", "plants.linear", "plants.mecanum", "plants.vl2010", "plants.vrabie2009", "plants.oscillator",
      "bases", "bases.base", "bases.mlp", "bases.rbf", "bases.staf", "bases.polynomial", "bases.training", "bases.traced",

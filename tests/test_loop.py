@@ -210,6 +210,42 @@ def test_the_compiled_loop_equals_the_eager_engine_and_is_cached_per_structure(c
     assert loop_for(r.solver, r.learner, r.y0, r.learner.slices["xr"].stop, 1.0) is None  # auto: short, not cached
 
 
+def test_a_structure_new_only_by_its_sources_reuses_the_package_of_its_program(cache, monkeypatch, tmp_path):
+    """A fresh cache (so a new structure, as after an edit of any source file) exports the loop,
+    finds its program kept and loads that package, compiling nothing; a kept package that does
+    not load is forgotten, with no note against the structure (the next try compiles)."""
+    from mwmr_torch.solvers.compiled import program_cache
+
+    p = problem()
+    lead = p.learner.slices["xr"].stop
+    compiled = loop_for(p.solver, p.learner, p.y0, lead, 100.0)  # cached by the test above (or compiled now)
+    key, _ = compile_build.program_of(compiled.path)
+    monkeypatch.setenv("MWMR_TORCH_PROGRAM_CACHE", str(tmp_path / "programs"))
+    program_cache.keep(key, compiled.path)
+
+    def no_compiler(*a, **k):
+        raise RuntimeError("compiled again")
+
+    monkeypatch.setattr(torch._inductor, "aoti_compile_and_package", no_compiler)
+    monkeypatch.setenv("MWMR_TORCH_CACHE", str(tmp_path / "fresh"))
+    q = problem("critic.eta_c=3.0")
+    again = loop_for(q.solver, q.learner, q.y0, lead, 100.0)
+    assert again is not None and again.compiled_now and again.path.parent == tmp_path / "fresh" / "loops"
+    assert compile_build.program_of(again.path) == (key, True)
+    looped, eager = run(q, 3.0, compiled=again), run(problem("critic.eta_c=3.0"), 3.0)
+    assert looped.state.stats.as_dict() == eager.state.stats.as_dict()
+    torch.testing.assert_close(looped.state.y, eager.state.y, rtol=1e-11, atol=1e-13)
+    # a kept package damaged (replaced, as packages always are): it fails to load, is forgotten, nothing noted
+    (tmp_path / "junk").write_bytes(b"not a package")
+    (tmp_path / "junk").replace(tmp_path / "programs" / f"{key}.pt2")
+    monkeypatch.setenv("MWMR_TORCH_CACHE", str(tmp_path / "third"))
+    r = problem()
+    with pytest.warns(RuntimeWarning, match="compiling the stepping loop failed"):
+        assert loop_for(r.solver, r.learner, r.y0, lead, 100.0) is None
+    assert not (tmp_path / "programs" / f"{key}.pt2").exists()
+    assert not list((tmp_path / "third" / "loops").glob("*.failed")) and not list((tmp_path / "third" / "loops").glob("*.pt2"))
+
+
 def test_a_failing_compiler_warns_and_the_run_steps_eagerly(cache, monkeypatch):
     def broken(*a, **k):
         raise RuntimeError("no C++ compiler here")

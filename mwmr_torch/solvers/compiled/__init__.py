@@ -6,11 +6,13 @@ time by AOTInductor into a package (a shared library, :mod:`.build`) that is cac
 keyed by the problem's *structure* (:mod:`.cache`): tensor values (weights, slips, gains,
 extrapolation points) and the tolerances are inputs, so one compiled loop serves every slip,
 gain, tolerance and seed of a structure, and loading it (:mod:`.runtime`) costs milliseconds.
+A new structure whose exported program was compiled before (after an edit of a source file)
+takes that program's package (:mod:`.program_cache`) instead of compiling it again.
 :mod:`.policy` decides whether a run steps compiled or eagerly, and through which body;
 :mod:`.background` compiles beside a run that starts eagerly; :mod:`.evaluation` compiles the
 samples' evaluation where samples change the right-hand side.
 
-The modules, in the order a run meets them: policy → cache → build (program) → runtime.
+The modules, in the order a run meets them: policy → cache → build (program, program_cache) → runtime.
 """
 from .background import PendingLoop
 from .build import LAST_REASON, NOTICE, compile_all, compiled_loop

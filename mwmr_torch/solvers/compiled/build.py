@@ -15,6 +15,7 @@ import torch
 from torch import nn
 
 from ..base import COMPILE_BUDGET, RHS
+from . import program_cache
 from .background import wait_lock
 from .cache import TIMEOUT_NOTE, cache_dir, key_of, note_failure, standing_failure, structure_parts, what_is_new, write_manifest
 from .program import EvaluationProgram, SteppingLoop, evaluation_fields, example_args, rhs_tensors, rows_dynamic, tensors_dynamic
@@ -107,18 +108,27 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
         if extra and extra[0][0] is not None:
             evaluation_failed(job[0], *extra[0])
         run = None
+        program = program_of(path) if why is None else None
         if why is None:
             try:
                 run = Package(path)
             except Exception as exc:  # noqa: BLE001 - built but not loadable here
                 why, transient = f"{type(exc).__name__}: {(str(exc).splitlines() or [''])[0][:200]}", False
+                if program is not None and program[1]:  # a kept package that does not load: compile next time
+                    program_cache.forget(program[0])
+                    path.unlink(missing_ok=True)
+                    why, transient = f"the kept package of its program did not load ({why}); removed: the next try compiles", True
         if why is not None:
             LAST_REASON[0] = f"compiling the stepping loop failed ({why})"
             warnings.warn(f"{LAST_REASON[0]}; stepping eagerly", RuntimeWarning, stacklevel=3)
             note_failure(path, why, transient)
             return None
         seconds = time.perf_counter() - t0
-        _log.log(NOTICE, "compiled in %.0f s: %s", seconds, path.name)
+        if program is not None and program[1]:
+            _log.log(NOTICE, "exported in %.0f s to a program compiled before (%s): its package reused: %s",
+                     seconds, program[0], path.name)
+        else:
+            _log.log(NOTICE, "compiled in %.0f s: %s", seconds, path.name)
         write_manifest(path, parts)
         return CompiledLoop(run, loop, settings, path, True, seconds)
     finally:
@@ -169,12 +179,37 @@ def _package(program: nn.Module, f: nn.Module, args: tuple, path: Path, y: torch
         warnings.simplefilter("ignore")  # torch's own deprecations and notes inside export
         path.parent.mkdir(parents=True, exist_ok=True)
         exported = torch.export.export(program, args, strict=True, dynamic_shapes=dynamic_shapes)
+        options = _inductor_options(y)
+        key = program_cache.program_key(exported, options)
+        if program_cache.reuse(key, path):  # the same program compiled before, for another structure
+            _note_program(path, key, True)
+            return
         tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.pt2")
         try:
-            torch._inductor.aoti_compile_and_package(exported, package_path=str(tmp), inductor_configs=_inductor_options(y))
+            torch._inductor.aoti_compile_and_package(exported, package_path=str(tmp), inductor_configs=options)
             os.replace(tmp, path)
         finally:
             tmp.unlink(missing_ok=True)
+        program_cache.keep(key, path)
+        _note_program(path, key, False)
+
+
+def _note_program(path: Path, key: str, reused: bool) -> None:
+    """Say beside the package which program it is (``.program``: its key, and whether its
+    package was reused), for the compiling process's notice."""
+    try:
+        path.with_suffix(".program").write_text(f"{key} {'reused' if reused else 'compiled'}\n")
+    except OSError:
+        pass
+
+
+def program_of(path: Path) -> tuple[str, bool] | None:
+    """``(program key, reused)`` of the package ``path`` (its ``.program`` note), or None."""
+    try:
+        key, how = path.with_suffix(".program").read_text().split()
+    except (OSError, ValueError):
+        return None
+    return key, how == "reused"
 
 
 def _inductor_options(y: torch.Tensor) -> dict:
