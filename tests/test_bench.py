@@ -132,6 +132,35 @@ def test_budgeted_cells_on_two_processes_at_once_give_the_cells_of_one_after_ano
             assert a == b or (a != a and b != b), (key, col, a, b)  # NaN: the same NaN
 
 
+def test_a_batch_that_would_run_far_past_its_budget_is_stopped_early_and_says_so(tmp_path):
+    """1,000 simulated seconds of VL2010 eagerly need minutes; with a budget of 20 s the batch is
+    stopped once a quarter of it has passed and its projection is over four budgets: its row says
+    when, where and how long it would have taken."""
+    (tmp_path / "b.yaml").write_text(f"""
+name: early
+problems:
+  vl2010: {CONFIGS / 'vl2010_nonlinear_extrapolation.yaml'}
+bases:
+  poly2: {{basis: {{kind: polynomial, degrees: [2]}}}}
+set: {{solver.compile: false, duration: 1000.0}}
+budget: 20
+""")
+    r = cli("bench", str(tmp_path / "b.yaml"), "--out", str(tmp_path / "out"), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    (bench_dir,) = (tmp_path / "out").iterdir()
+    (row,) = _rows(bench_dir).values()
+    assert row["status"] == "timeout" and "would take ~" in row["reason"], row["reason"]
+    stopped_after = float(row["reason"].split("stopped after ")[1].split(" s")[0])
+    would_take = float(row["reason"].split("would take ~")[1].split(" s")[0])
+    t = float(row["reason"].split("at t = ")[1].split(" s")[0])
+    assert 5 <= stopped_after < 20  # past a quarter of 20 s, before 20 s
+    assert float(row["wall_seconds"]) == pytest.approx(stopped_after, abs=1)
+    assert would_take > 80 and 0 < t < 1000
+    # at the run's own rate (its stepping since its first sample, not the worker's start-up before it):
+    # below the job's seconds stretched to the whole 1,000 s
+    assert would_take <= stopped_after / t * 1000 + 1
+
+
 def test_a_batch_past_the_budget_is_stopped_and_is_a_timeout_row(tmp_path):
     suite = f"""
 name: budget

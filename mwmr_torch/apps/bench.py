@@ -52,8 +52,10 @@ mean ratio, or what its seeds did (diverged, timeout; n/a where the basis does n
 A cell that diverges is a row with its status. With ``budget``, each batch runs in a process of
 its own (local backend) and one that is still running after ``budget`` wall seconds is stopped:
 its cells are rows with status ``timeout`` (an adaptive step that crawls towards a blow-up
-never reaches ``solver.blowup``; this is what ends it). Ray jobs are not budgeted. A completed cell with cost_ratio < 0.999 would
-mean a wrong evaluator or a wrong V*; ``bench.md`` flags any.
+never reaches ``solver.blowup``; this is what ends it); one that after a quarter of its budget
+would need more than four budgets at its rate so far is stopped then, its row saying so. Ray
+jobs are not budgeted. A completed cell with cost_ratio < 0.999 would mean a wrong evaluator or
+a wrong V*; ``bench.md`` flags any.
 """
 from __future__ import annotations
 
@@ -73,7 +75,19 @@ from ..engine.problem import batch_key, build
 from ..io.rundir import versions, write_json
 from ..optimal.known import region_points
 from .evaluate import computed_scores_of, lqr_scores, optimal_scores_of
-from .jobs import Backend, ClusterLost, budgeted_jobs, check_backend, done, jobs_of, local_jobs, make_folder, record, reopen
+from .jobs import (
+    Backend,
+    ClusterLost,
+    Stopped,
+    budgeted_jobs,
+    check_backend,
+    done,
+    jobs_of,
+    local_jobs,
+    make_folder,
+    record,
+    reopen,
+)
 from .sweep import read_spec, safe_name
 from .train import Interrupted
 
@@ -383,11 +397,10 @@ def _run(folder: Path, plan: dict, cfgs: list[dict], run, log, progress) -> Path
     bar = tqdm(total=len(members), unit="cell", desc=spec["name"], disable=progress is False if progress is not None else None)
     try:
         for g, job in run(jobs, log):
-            if isinstance(job, str):  # past the budget, or the batch's process failed: final rows
-                timeout = job == "timeout"
-                results = [{"status": "timeout" if timeout else "error",
-                            "reason": f"its batch ran past the budget of {budget:g} s and was stopped" if timeout else job,
-                            "wall_seconds": float(budget) if timeout else None, "batch_size": len(groups[g])}
+            if isinstance(job, (str, Stopped)):  # stopped (its budget), or the batch's process failed: final rows
+                stopped = isinstance(job, Stopped)
+                results = [{"status": "timeout" if stopped else "error", "reason": f"its batch {job.why}" if stopped else job,
+                            "wall_seconds": job.seconds if stopped else None, "batch_size": len(groups[g])}
                            for _ in groups[g]]
                 record(jobs[g], results)
             else:

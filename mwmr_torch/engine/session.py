@@ -185,6 +185,8 @@ class RunSession:
         self.sinks = list(sinks)
         with torch.no_grad():
             state = self.begin()
+            t0 = float(torch.as_tensor(state.t).max())
+            PROGRESS.update(t0=t0, t=t0, duration=float(self.times[-1]) if self.times else t0, wall0=time.monotonic())
             by_loop = self.mode == "by_loop"
             outcome = simulate(self.learner, self.solver, state, self.times, self._on_sample, lead=self.lead,
                                blowup=self.cfg["solver"]["blowup"], start=self.start, changes_rhs=self.changes_rhs,
@@ -245,6 +247,7 @@ class RunSession:
 
     @held_signals()
     def _on_sample(self, i, t, y, alive):
+        PROGRESS["t"] = float(t)
         L = self.learner
         # the points first: a sample is taken with the points of the interval it begins, and its
         # evaluation is then the derivative that interval starts from
@@ -275,4 +278,21 @@ class RunSession:
             sink.after(self, i, outcome, due)
 
 
-__all__ = ["FLUSH_SAMPLES", "FLUSH_SECONDS", "RunSession", "Sink", "resample_points"]
+#: the latest session of this process: the simulated time it started from (``t0``), has reached
+#: (``t``) and ends at (``duration``); what a budgeted bench worker reports to the process that
+#: may stop it (:func:`~mwmr_torch.apps.jobs.budgeted_jobs`)
+PROGRESS: dict = {"t0": 0.0, "t": 0.0, "duration": 0.0, "wall0": 0.0}
+
+
+def seconds_left() -> tuple[float, float] | None:
+    """The latest session of this process: ``(simulated seconds reached, wall seconds it
+    would still take at its rate so far)``, or None where it has not advanced or has ended; no
+    arguments."""
+    p = dict(PROGRESS)
+    done, left = p["t"] - p["t0"], p["duration"] - p["t"]
+    if done <= 0 or left <= 0:
+        return None
+    return p["t"], (time.monotonic() - p["wall0"]) / done * left
+
+
+__all__ = ["FLUSH_SAMPLES", "FLUSH_SECONDS", "PROGRESS", "RunSession", "Sink", "resample_points", "seconds_left"]
