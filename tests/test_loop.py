@@ -232,6 +232,8 @@ def test_a_structure_new_only_by_its_sources_reuses_the_package_of_its_program(c
     again = loop_for(q.solver, q.learner, q.y0, lead, 100.0)
     assert again is not None and again.compiled_now and again.path.parent == tmp_path / "fresh" / "loops"
     assert compile_build.program_of(again.path) == (key, True)
+    report = loop_report(q.solver, q.learner)
+    assert report["loop_program"] == key and report["loop_program_reused"] and report["loop_compile_seconds"] > 0
     looped, eager = run(q, 3.0, compiled=again), run(problem("critic.eta_c=3.0"), 3.0)
     assert looped.state.stats.as_dict() == eager.state.stats.as_dict()
     torch.testing.assert_close(looped.state.y, eager.state.y, rtol=1e-11, atol=1e-13)

@@ -12,7 +12,7 @@ from torch import nn
 
 from ..base import COMPILE_BUDGET, RHS
 from . import background as bg
-from .build import LAST_REASON, NOTICE, compiled_loop
+from .build import LAST_REASON, NOTICE, compiled_loop, program_of
 from .cache import cache_dir
 from .program import SteppingLoop, evaluation_fields, rhs_tensors
 from .runtime import CompiledLoop
@@ -269,8 +269,10 @@ def loop_report(solver, f: RHS, members: bool | None = None) -> dict:
     "loop_reason": why eager (None when compiled), "loop_body": "step" | "stage" | None}``
     and, compiled, ``"loop_compile_seconds"`` (the compile this process made; 0 when loaded),
     ``"loop_waited_seconds"`` (the wait for another process compiling the same structure; 0
-    where there was none) and ``"loop_structure"`` (the package's name in the cache: method, kind
-    and structure key)
+    where there was none), ``"loop_structure"`` (the package's name in the cache: method, kind
+    and structure key), ``"loop_program"`` (its exported program's key, None for a package
+    older than the program cache) and ``"loop_program_reused"`` (whether this process's compile
+    took the kept package of that program instead of compiling it)
     (``eager`` with "no compiled loop was asked for" where it was never asked).
 
     Args:
@@ -299,5 +301,13 @@ def loop_report(solver, f: RHS, members: bool | None = None) -> dict:
             "loop_compile_seconds": out.seconds if out.compiled_now else 0.0,
             "loop_waited_seconds": round(getattr(out, "waited", 0.0), 3),
             "loop_structure": out.path.stem if out.path is not None else None,
+            **_program(out),
             **({"loop_changeover_t": out.changeover_t, "loop_compiled_beside_seconds": out.beside}
                if getattr(out, "beside", None) is not None else {})}
+
+
+def _program(out) -> dict:
+    """The report's ``loop_program`` and ``loop_program_reused`` of the compiled loop ``out``."""
+    got = program_of(out.path) if out.path is not None else None
+    return {"loop_program": got[0] if got else None,
+            "loop_program_reused": bool(got and got[1] and out.compiled_now)}
