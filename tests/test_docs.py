@@ -6,7 +6,7 @@ import pytest
 import mwmr_torch
 from mwmr_torch import controllers
 from mwmr_torch.analysis import diagnostics, metrics, policy_iteration
-from mwmr_torch.apps import batch, bench, compare, iterate, jobs, report, sweep
+from mwmr_torch.apps import batch, bench, budgeted, compare, iterate, jobs, report, sweep
 from mwmr_torch.apps import evaluate as evaluation
 from mwmr_torch.apps import train as runner
 from mwmr_torch.bases import ProductBasis, QuadraticMLPBasis, forward_tangents, grid_centres, random_centres, traced
@@ -43,6 +43,7 @@ EXTRA = [*[getattr(errors, n) for n in errors.__all__],
          batch.LiveLogs.log, rundir.write_config, solvers_base.SolverState.snapshot, checkpoint.SampleLog,
          checkpoint.SampleLog.write, checkpoint.SampleLog.read,
          checkpoint.SampleLog.saved, *[getattr(jobs, n) for n in jobs.__all__], jobs.RayJobs.run, jobs.job_threads,
+         *[getattr(budgeted, n) for n in budgeted.__all__ if callable(getattr(budgeted, n))],
          jobs.local_jobs, compare.trained_basis, compare.baselines, sweep.safe_name,
          registry.Registry, registry.Registry.register, registry.Registry.resolve, registry.create,
          registry.import_plugin, engine.simulate, build.per_member_keys, build.resolve_components,

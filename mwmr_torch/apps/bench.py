@@ -74,20 +74,9 @@ from ..core.values import DTYPE, vector
 from ..engine.problem import batch_key, build
 from ..io.rundir import versions, write_json
 from ..optimal.known import region_points
+from .budgeted import Stopped, budgeted_jobs
 from .evaluate import computed_scores_of, lqr_scores, optimal_scores_of
-from .jobs import (
-    Backend,
-    ClusterLost,
-    Stopped,
-    budgeted_jobs,
-    check_backend,
-    done,
-    jobs_of,
-    local_jobs,
-    make_folder,
-    record,
-    reopen,
-)
+from .jobs import Backend, ClusterLost, check_backend, done, jobs_of, local_jobs, make_folder, record, reopen
 from .sweep import read_spec, safe_name
 from .train import Interrupted
 

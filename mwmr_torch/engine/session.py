@@ -280,7 +280,7 @@ class RunSession:
 
 #: the latest session of this process: the simulated time it started from (``t0``), has reached
 #: (``t``) and ends at (``duration``); what a budgeted bench worker reports to the process that
-#: may stop it (:func:`~mwmr_torch.apps.jobs.budgeted_jobs`)
+#: may stop it (:func:`~mwmr_torch.apps.budgeted.budgeted_jobs`)
 PROGRESS: dict = {"t0": 0.0, "t": 0.0, "duration": 0.0, "wall0": 0.0}
 
 
