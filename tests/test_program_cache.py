@@ -70,3 +70,18 @@ def test_a_kept_package_is_placed_whole_and_forgotten_on_request(monkeypatch, tm
     assert sorted(q.name for q in tmp_path.iterdir()) == ["built.pt2", "p", "target.pt2"]  # no temporary left
     program_cache.forget(k)
     assert not program_cache.reuse(k, tmp_path / "again.pt2") and not (tmp_path / "again.pt2").exists()
+
+
+def test_beyond_its_size_the_least_recently_used_package_goes(monkeypatch, tmp_path):
+    import os
+
+    monkeypatch.setenv("MWMR_TORCH_PROGRAM_CACHE", str(tmp_path / "p"))
+    monkeypatch.setattr(program_cache, "KEEP_AT_MOST", 2)
+    for k in ("a" * 24, "b" * 24, "c" * 24):
+        (tmp_path / f"{k}.built.pt2").write_bytes(k.encode())  # a package of its own each (not one inode)
+    for i, k in enumerate(("a" * 24, "b" * 24)):
+        program_cache.keep(k, tmp_path / f"{k}.built.pt2")
+        os.utime(tmp_path / "p" / f"{k}.pt2", (1000.0 + i, 1000.0 + i))  # kept in this order, long ago
+    assert program_cache.reuse("a" * 24, tmp_path / "t.pt2")  # used now: "b" is the least recently used
+    program_cache.keep("c" * 24, tmp_path / f"{'c' * 24}.built.pt2")
+    assert sorted(q.stem for q in (tmp_path / "p").iterdir()) == ["a" * 24, "c" * 24]

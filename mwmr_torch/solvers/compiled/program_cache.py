@@ -120,7 +120,8 @@ def keep(key: str, package: Path) -> None:
     try:
         folder.mkdir(parents=True, exist_ok=True)
         _place(package, folder / f"{key}.pt2")
-        kept = sorted(folder.glob("*.pt2"), key=lambda q: q.stat().st_mtime)
+        kept = sorted((q for q in folder.glob("*.pt2") if ".link." not in q.name),  # not another's being placed
+                      key=lambda q: q.stat().st_mtime)
         for old in kept[:max(len(kept) - KEEP_AT_MOST, 0)]:
             old.unlink(missing_ok=True)
     except OSError:
