@@ -85,3 +85,9 @@ def test_beyond_its_size_the_least_recently_used_package_goes(monkeypatch, tmp_p
     assert program_cache.reuse("a" * 24, tmp_path / "t.pt2")  # used now: "b" is the least recently used
     program_cache.keep("c" * 24, tmp_path / f"{'c' * 24}.built.pt2")
     assert sorted(q.stem for q in (tmp_path / "p").iterdir()) == ["a" * 24, "c" * 24]
+
+
+def test_another_cpus_vector_instructions_change_the_key(monkeypatch):
+    here = key()
+    monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: "ANOTHER_CPU")
+    assert key() != here

@@ -54,7 +54,8 @@ def program_key(exported: torch.export.ExportedProgram, options: dict) -> str:
     while-loop's bodies included) and every node's value (shapes, strides, dtypes, devices;
     dynamic sizes by symbol), the range of each dynamic size, the graph signature and the
     inputs' and outputs' tree structure, the constants' and state's values, the compiler
-    ``options``, the versions of torch and Python and the machine (an accelerator's model too).
+    ``options``, the versions of torch and Python, the machine and its vector instructions (an
+    accelerator's model too).
 
     Args:
         exported: the exported program.
@@ -66,7 +67,10 @@ def program_key(exported: torch.export.ExportedProgram, options: dict) -> str:
         h.update(repr(parts).encode())
         h.update(b"\0")
 
-    add(torch.__version__, torch.version.git_version, sys.version_info[:3], platform.machine(), sorted(options.items()))
+    # the vector instructions too: the kernels are compiled for this CPU's (a cache in a home shared
+    # across machines must not hand AVX-512 code to an AVX2 machine)
+    add(torch.__version__, torch.version.git_version, sys.version_info[:3], platform.machine(),
+        torch.backends.cpu.get_cpu_capability(), sorted(options.items()))
     for name, gm in exported.graph_module.named_modules():
         if isinstance(gm, torch.fx.GraphModule):
             add("graph", name, gm.code)
