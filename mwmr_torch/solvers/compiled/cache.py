@@ -1,7 +1,7 @@
 """Where compiled loops are kept and what names them: the cache folder, the structure key (the
 problem's *structure*: the classes and non-tensor settings of every module of the right-hand
 side, the names, shapes and dtypes of its tensors, the method and its controller, the versions
-of torch and of this package), the manifests that say what made a structure new, and the
+of torch and of this package, the CPU's vector instructions), the manifests that say what made a structure new, and the
 ``.failed`` notes of structures that did not compile. Tensor *values* (weights, slips, gains,
 extrapolation points) and the tolerances are inputs of a package, not its structure.
 The cache lives in ``$MWMR_TORCH_CACHE`` (default ``~/.cache/mwmr_torch``), under ``loops/``;
@@ -40,8 +40,8 @@ def structure_parts(f: nn.Module, loop: SteppingLoop, y: torch.Tensor, members: 
     controller, each module of the right-hand side (its class and non-tensor attributes, and
     the values of tensors held outside buffers), each tensor's name, shape and dtype (its
     :func:`dynamic_sizes` as labels), the source files of the modules' classes, torch's and
-    this package's versions and sources (not the tolerances, the gains, the weights or the
-    number of extrapolation points: they are inputs).
+    this package's versions and sources, the CPU's vector instructions (not the tolerances,
+    the gains, the weights or the number of extrapolation points: they are inputs).
 
     Args:
         f: the right-hand side module.
@@ -60,6 +60,7 @@ def structure_parts(f: nn.Module, loop: SteppingLoop, y: torch.Tensor, members: 
     rows = "any" if members is not None else y.shape[0]
     members = tuple(members or ())
     add("versions of torch, mwmr_torch and Python", torch.__version__, __version__, sys.version_info[:2])
+    add("the CPU's vector instructions", torch.backends.cpu.get_cpu_capability())  # a shared home, another CPU
     add("the loop (method, body, samples per call, state width, dtype, device, rows)", loop.tableau, loop.lead,
         loop.max_iterations, loop.unroll, loop.dense, loop.evaluates, loop.samples, rows, members, y.shape[1],
         str(y.dtype), str(y.device))
