@@ -132,23 +132,33 @@ def test_budgeted_cells_on_two_processes_at_once_give_the_cells_of_one_after_ano
             assert a == b or (a != a and b != b), (key, col, a, b)  # NaN: the same NaN
 
 
-def test_a_batch_that_would_run_far_past_its_budget_is_stopped_early_and_says_so(tmp_path):
-    """1,000 simulated seconds of VL2010 eagerly need minutes; with a budget of 20 s the batch is
-    stopped once a quarter of it has passed and its projection is over four budgets: its row says
-    when, where and how long it would have taken."""
-    (tmp_path / "b.yaml").write_text(f"""
-name: early
+#: one cell of 1,000 simulated seconds, eagerly (minutes), under a budget
+LONG_CELL = """
+name: budget
 problems:
-  vl2010: {CONFIGS / 'vl2010_nonlinear_extrapolation.yaml'}
+  vl2010: {config}
 bases:
   poly2: {{basis: {{kind: polynomial, degrees: [2]}}}}
 set: {{solver.compile: false, duration: 1000.0}}
-budget: 20
-""")
+budget: {budget}
+"""
+
+
+def _long_cell_row(tmp_path, budget):
+    """The bench row of :data:`LONG_CELL` under ``budget`` seconds."""
+    (tmp_path / "b.yaml").write_text(LONG_CELL.format(config=CONFIGS / "vl2010_nonlinear_extrapolation.yaml", budget=budget))
     r = cli("bench", str(tmp_path / "b.yaml"), "--out", str(tmp_path / "out"), "--no-progress")
     assert r.returncode == 0, r.stderr
     (bench_dir,) = (tmp_path / "out").iterdir()
     (row,) = _rows(bench_dir).values()
+    return row
+
+
+def test_a_batch_that_would_run_far_past_its_budget_is_stopped_early_and_says_so(tmp_path):
+    """1,000 simulated seconds of VL2010 eagerly need minutes; with a budget of 20 s the batch is
+    stopped once a quarter of it has passed and its projection is over four budgets: its row says
+    when, where and how long it would have taken."""
+    row = _long_cell_row(tmp_path, 20)
     assert row["status"] == "timeout" and "would take ~" in row["reason"], row["reason"]
     stopped_after = float(row["reason"].split("stopped after ")[1].split(" s")[0])
     would_take = float(row["reason"].split("would take ~")[1].split(" s")[0])
@@ -162,22 +172,9 @@ budget: 20
 
 
 def test_a_batch_past_the_budget_is_stopped_and_is_a_timeout_row(tmp_path):
-    suite = f"""
-name: budget
-problems:
-  vl2010: {CONFIGS / 'vl2010_nonlinear_extrapolation.yaml'}
-bases:
-  poly2: {{basis: {{kind: polynomial, degrees: [2]}}}}
-set: {{solver.compile: false, duration: 1000.0}}
-budget: 2
-"""
-    (tmp_path / "b.yaml").write_text(suite)
-    r = cli("bench", str(tmp_path / "b.yaml"), "--out", str(tmp_path / "out"), "--no-progress")
-    assert r.returncode == 0, r.stderr
-    (bench_dir,) = (tmp_path / "out").iterdir()
-    (row,) = _rows(bench_dir).values()
+    row = _long_cell_row(tmp_path, 2)
     assert row["status"] == "timeout" and "budget of 2 s" in row["reason"]
-    (tmp_path / "c.yaml").write_text(suite.replace("budget: 2", "budget: -1"))
+    (tmp_path / "c.yaml").write_text(LONG_CELL.format(config=CONFIGS / "vl2010_nonlinear_extrapolation.yaml", budget=-1))
     r = cli("bench", str(tmp_path / "c.yaml"), "--out", str(tmp_path / "out2"))
     assert r.returncode == 2 and "bench.budget" in r.stderr and not (tmp_path / "out2").exists()
 

@@ -27,7 +27,7 @@ def _serve(inbox, outbox, threads: int) -> None:
             time.sleep(PROGRESS_EVERY)
             g, left = running[0], seconds_left()
             if g is not None and left is not None:
-                outbox.put((g, "progress", (left[0], PROGRESS["duration"], left[1])))
+                outbox.put((g, "progress", left))
 
     threading.Thread(target=report, daemon=True, name="mwmr-torch-progress").start()
     while True:

@@ -284,15 +284,15 @@ class RunSession:
 PROGRESS: dict = {"t0": 0.0, "t": 0.0, "duration": 0.0, "wall0": 0.0}
 
 
-def seconds_left() -> tuple[float, float] | None:
-    """The latest session of this process: ``(simulated seconds reached, wall seconds it
+def seconds_left() -> tuple[float, float, float] | None:
+    """The latest session of this process: ``(simulated time reached, its end, wall seconds it
     would still take at its rate so far)``, or None where it has not advanced or has ended; no
     arguments."""
     p = dict(PROGRESS)
     done, left = p["t"] - p["t0"], p["duration"] - p["t"]
     if done <= 0 or left <= 0:
         return None
-    return p["t"], (time.monotonic() - p["wall0"]) / done * left
+    return p["t"], p["duration"], (time.monotonic() - p["wall0"]) / done * left
 
 
 __all__ = ["FLUSH_SAMPLES", "FLUSH_SECONDS", "PROGRESS", "RunSession", "Sink", "resample_points", "seconds_left"]

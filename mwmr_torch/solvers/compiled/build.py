@@ -109,12 +109,13 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
             evaluation_failed(job[0], *extra[0])
         run = None
         program = program_of(path) if why is None else None
+        reused = program is not None and program[1]
         if why is None:
             try:
                 run = Package(path)
             except Exception as exc:  # noqa: BLE001 - built but not loadable here
                 why, transient = f"{type(exc).__name__}: {(str(exc).splitlines() or [''])[0][:200]}", False
-                if program is not None and program[1]:  # a kept package that does not load: compile next time
+                if reused:  # a kept package that does not load: compile next time
                     program_cache.forget(program[0])
                     path.unlink(missing_ok=True)
                     why, transient = f"the kept package of its program did not load ({why}); removed: the next try compiles", True
@@ -124,7 +125,7 @@ def compiled_loop(f: RHS, loop: SteppingLoop, y: torch.Tensor, settings: tuple =
             note_failure(path, why, transient)
             return None
         seconds = time.perf_counter() - t0
-        if program is not None and program[1]:
+        if reused:
             _log.log(NOTICE, "exported in %.0f s to a program compiled before (%s): its package reused: %s",
                      seconds, program[0], path.name)
         else:

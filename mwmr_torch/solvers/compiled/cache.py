@@ -1,9 +1,10 @@
 """Where compiled loops are kept and what names them: the cache folder, the structure key (the
 problem's *structure*: the classes and non-tensor settings of every module of the right-hand
 side, the names, shapes and dtypes of its tensors, the method and its controller, the versions
-of torch and of this package, the CPU's vector instructions), the manifests that say what made a structure new, and the
-``.failed`` notes of structures that did not compile. Tensor *values* (weights, slips, gains,
-extrapolation points) and the tolerances are inputs of a package, not its structure.
+of torch and of this package, the CPU's vector instructions), the manifests that say what made a
+structure new, and the ``.failed`` notes of structures that did not compile. Tensor *values*
+(weights, slips, gains, extrapolation points) and the tolerances are inputs of a package, not
+its structure.
 The cache lives in ``$MWMR_TORCH_CACHE`` (default ``~/.cache/mwmr_torch``), under ``loops/``;
 deleting it is safe.
 """

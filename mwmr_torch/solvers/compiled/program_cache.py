@@ -71,11 +71,15 @@ def program_key(exported: torch.export.ExportedProgram, options: dict) -> str:
     # across machines must not hand AVX-512 code to an AVX2 machine)
     add(torch.__version__, torch.version.git_version, sys.version_info[:3], platform.machine(),
         torch.backends.cpu.get_cpu_capability(), sorted(options.items()))
+    devices = set()
     for name, gm in exported.graph_module.named_modules():
         if isinstance(gm, torch.fx.GraphModule):
             add("graph", name, gm.code)
             for node in gm.graph.nodes:
-                add(node.name, _value(node.meta.get("val")))
+                val = node.meta.get("val")
+                add(node.name, _value(val))
+                if isinstance(val, torch.Tensor):
+                    devices.add(val.device.type)
     add(str(exported.graph_signature), sorted((str(k), str(v)) for k, v in exported.range_constraints.items()),
         str(exported.call_spec))
     for name, v in sorted({**exported.state_dict, **exported.constants}.items()):
@@ -85,9 +89,7 @@ def program_key(exported: torch.export.ExportedProgram, options: dict) -> str:
                      v.detach().cpu().float().contiguous().numpy().tobytes())
         else:
             add(name, repr(v))
-    devices = {str(n.meta["val"].device) for gm in exported.graph_module.modules() if isinstance(gm, torch.fx.GraphModule)
-               for n in gm.graph.nodes if isinstance(n.meta.get("val"), torch.Tensor)}
-    if any(d.startswith("cuda") for d in devices) and torch.cuda.is_available():
+    if "cuda" in devices and torch.cuda.is_available():
         add(torch.cuda.get_device_name(), torch.cuda.get_device_capability(), torch.version.cuda)
     return h.hexdigest()[:24]
 
