@@ -69,7 +69,7 @@ def test_rows_of_an_interpolant_have_their_own_times():
 
 def dopri5(**kw) -> Dopri5:
     """dopri5 at rtol 1e-6, atol 1e-8 with dense output on (``solver.dense_output: true``)."""
-    s = Dopri5(rtol=1e-6, atol=1e-8, **kw)
+    s = Dopri5(**{"rtol": 1e-6, "atol": 1e-8, **kw})
     s.dense_output = True
     return s
 
@@ -134,9 +134,10 @@ def test_without_dense_output_or_with_samples_that_change_the_rhs_every_sample_l
 class EagerLoop(loop_mod.CompiledLoop):
     """The stepping loop's own logic run eagerly (its while loop as a Python loop)."""
 
-    def __init__(self, f, solver, unroll: bool, dense: bool = True, evaluates=None):
+    def __init__(self, f, solver, unroll: bool, dense: bool = True, evaluates=None, samples: int = 0, per_step: int = 0):
         names = rhs_tensors(f)[0]
-        lp = SteppingLoop(f, solver.tableau, names, 1, solver.controller, unroll=unroll, dense=dense, evaluates=evaluates)
+        lp = SteppingLoop(f, solver.tableau, names, 1, solver.controller, unroll=unroll, dense=dense, evaluates=evaluates,
+                          samples=samples, per_step=per_step)
         super().__init__(lp, lp, (solver.rtol, solver.atol, solver.min_step), None, False, 0.0)
 
 
@@ -151,6 +152,34 @@ def test_the_loop_samples_as_the_eager_step(unroll):
     looped, l_out, l_ends = run(f, y0, times, lands, solver=solver)
     assert l_out.state.stats.as_dict() == e_out.state.stats.as_dict() and l_ends == e_ends == times
     torch.testing.assert_close(looped, eager, rtol=1e-13, atol=1e-15)
+
+
+@pytest.mark.parametrize("rate,per_step", [(0.2, 2), (0.2, 6), (3.0, 2)], ids=["wide-steps", "room", "short-steps"])
+def test_a_loop_that_interpolates_several_samples_per_call_takes_the_eager_steps(rate, per_step):
+    """The whole step interpolating up to ``per_step`` logging times per step, 12 per call: the
+    eager dense run's steps (counts equal), its samples to rounding, resumable where it lands.
+    A step passing more times is taken eagerly (λ = 0.2: ~9 times a step, most steps), a call
+    ends at a window of times or a landing; λ = 3 at a tighter tolerance: short steps, in the loop."""
+    y0 = torch.tensor([[1.0, -0.5]], dtype=torch.float64)
+    times = TIMES[:130]
+    lands = landing_times(times, [2.0, 4.0], every=1.5)
+    kw = {"rtol": 1e-10, "atol": 1e-12} if rate > 1 else {}
+    eager, e_out, e_ends = run(Decay([rate]), y0, times, lands, solver=dopri5(compile=False, **kw))
+    solver, f = dopri5(**kw), Decay([rate])
+    loop = EagerLoop(f, solver, True, samples=12, per_step=per_step)
+    assert loop.loop.per_step == per_step
+    calls = []
+    advance = loop.advance_samples
+    loop.advance_samples = lambda *a, **k: calls.append(a[2]) or advance(*a, **k)
+    solver.__dict__["_loops"] = {(id(f), False): (f, loop)}
+    looped, l_out, l_ends = run(f, y0, times, lands, solver=solver)
+    assert l_out.state.stats.as_dict() == e_out.state.stats.as_dict()
+    assert l_out.state.t == e_out.state.t == times[-1] and l_out.samples == [len(times)]
+    torch.testing.assert_close(looped, eager, rtol=1e-13, atol=1e-15)
+    assert set(lands) <= set(l_ends) <= set(e_ends)  # every landing resumable
+    assert max(len(c) for c in calls) == 12 and all(c[-1] in lands or len(c) == 12 for c in calls)
+    if rate > 1:  # steps of ~0.01-0.05 s: no step passes more than two times, every time in the loop
+        assert len(calls) < len(times) / 8 and set(l_ends) == set(lands)
 
 
 @pytest.mark.parametrize("path", ["eager", "stage", "step"])

@@ -597,3 +597,41 @@ def test_a_new_structure_is_told_by_what_differs_from_the_nearest_cached_one(tmp
     assert "\n" not in said
     assert loop_mod.what_is_new(other, tmp_path, "dopri5-rows-") is None  # another kind: none to compare
     assert loop_mod.what_is_new(parts, tmp_path, "dopri5-") == "nothing (the cached package was removed)"
+
+
+@pytest.mark.slow  # a compile of ~50 s: the slow suite's
+def test_a_compiled_loop_interpolating_several_samples_per_call_takes_the_eager_dense_steps(cache):
+    """solver.dense_output through the whole step compiled: the samples interpolated inside the
+    loop, several per call (VL2010: up to 16 a step, 32 a call), equal the eager dense engine's
+    (the same steps and counts; the samples and the state to rounding), and it lands where the
+    run must (the probing switch-off, the checkpoint grid, the end)."""
+    from mwmr_torch.engine.simulation import landing_times
+
+    sets = ("solver.loop=step", "solver.dense_output=true")
+    p = problem(*sets)
+    lead = p.learner.slices["xr"].stop
+    compiled = loop_for(p.solver, p.learner, p.y0, lead, 100.0, dense=True)
+    assert compiled is not None and compiled.loop.dense and compiled.loop.per_step == 16 and compiled.loop.samples == 32
+    times = log_times(20.0, 0.1, [])
+    lands = landing_times(times, [7.0], every=5.0)
+
+    def sampled(q, loop):
+        rows, ends = [], []
+        with torch.no_grad():
+            state = q.solver.init(q.learner, 0.0, q.y0)
+            if loop is None:
+                q.solver.compile = False
+            else:
+                q.solver.__dict__["_loops"] = {(id(q.learner), False): (q.learner, loop, None, (True, False))}
+            out = simulate(q.learner, q.solver, state, times, lambda i, t, y, a: rows.append(y.clone()) or False,
+                           lead=lead, blowup=1e6, lands=lands, after_sample=lambda i, o: ends.append(times[i]))
+        return torch.stack(rows), out, ends
+    calls, package = [], compiled.run
+    compiled.run = lambda *a: calls.append(1) or package(*a)
+    looped, l_out, l_ends = sampled(p, compiled)
+    eager, e_out, e_ends = sampled(problem(*sets), None)
+    assert l_out.state.stats.as_dict() == e_out.state.stats.as_dict()
+    assert len(calls) <= 12  # 200 logging times: a call per 16-32 of them and per landing (5)
+    torch.testing.assert_close(looped, eager, rtol=1e-11, atol=1e-13)
+    torch.testing.assert_close(l_out.state.y, e_out.state.y, rtol=1e-11, atol=1e-13)
+    assert set(lands) <= set(l_ends)

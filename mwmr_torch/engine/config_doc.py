@@ -88,7 +88,8 @@ KEY_DOCS: dict[str, str] = {
                              "noted beside the cache (a larger budget tries again) and the run steps eagerly",
     "solver.dense_output": "true: samples between landed times (the probing switch-off, the checkpoint grid, the end) "
                            "from dopri5's 4th-order dense output, as SciPy's t_eval (repro: 28 % fewer evaluations, "
-                           "no less time yet: docs/PERFORMANCE.md); false: every sample a step's end. Samples that "
+                           "interpolated several per call inside the compiled loop, no less time yet: "
+                           "docs/PERFORMANCE.md); false: every sample a step's end. Samples that "
                            "change the right-hand side always land",
     "solver.step_size": "dopri5 batches: per_member (each member its own steps) | shared (one grid for all)",
     "compare.controllers": "the controllers `compare` runs beside the learner (built-in names, `module:Name`, or "

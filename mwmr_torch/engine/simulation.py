@@ -27,7 +27,7 @@ from typing import Callable
 
 import torch
 
-from ..solvers import LANDED, RHS, Solver, SolverState, Status, StepSizeUnderflow, judge, verdict
+from ..solvers import LANDED, RHS, WIDE, Solver, SolverState, Status, StepSizeUnderflow, judge, verdict
 from ..solvers.compiled import changeover, compiling_beside, evaluation_for, loop_for, member_step
 from ..solvers.dense import KeptSamples
 from ..solvers.per_member import member_tensors
@@ -178,7 +178,9 @@ def simulate(f: RHS, solver: Solver, state: SolverState, times, on_sample: OnSam
                 if start < len(times):  # it failed: eager to the end
                     _shared(f, solver, out, times, start, sample, alive, last, lead, blowup, landing, dense)
                 return out
-    if loop.loop.samples and not changes_rhs and not dense:
+    if loop.loop.samples and not changes_rhs and dense:
+        _interpolated_samples(f, solver, loop, out, times, start, sample, alive, last, blowup, landing)
+    elif loop.loop.samples and not changes_rhs:
         _looped_samples(f, loop, out, times, start, sample, alive, last, blowup, window, first)
     else:
         _looped(f, solver, loop, out, times, start, sample, alive, last, blowup, landing, evaluated)
@@ -402,6 +404,36 @@ def _looped_samples(f, loop, out, times, start, sample, alive, last, blowup, win
             _loop_stopped(out, flag, lead, blowup, alive, last)
             return
         i += len(chunk)
+
+
+def _interpolated_samples(f, solver, loop, out, times, start, sample, alive, last, blowup, landing) -> None:
+    """A batch of one through a compiled loop that samples from dense output several times per
+    call (:attr:`~mwmr_torch.solvers.compiled.SteppingLoop.per_step`): a call per window of
+    logging times that ends where the run must land (``landing``: :func:`_landing`) or where
+    the loop's buffer is full; the steps are those of the eager dense run (they land on the
+    landing times only). A step that would pass more logging times than the loop interpolates
+    at per step is taken eagerly (its samples from its interpolant); the state is one to resume
+    from where a call landed. A call that does not end where the run lands ends after the step
+    that passes all but :attr:`~mwmr_torch.solvers.compiled.SteppingLoop.per_step` of its
+    times (the rest is room for that step's)."""
+    lead, M, Q = loop.loop.lead, loop.loop.samples, loop.loop.per_step
+    i = _samples_reached(out, start, times, sample, alive, last)  # a resumed run's samples inside its last step
+    while i < len(times):
+        goal = times[landing[i]]
+        chunk = times[i:min(i + M, landing[i] + 1)]
+        stop = len(chunk) if i + len(chunk) - 1 == landing[i] else len(chunk) - Q
+        out.state, flag, ys = loop.advance_samples(f, out.state, chunk, blowup, goal, stop)
+        for n in range(ys.shape[0]):
+            whole = n == ys.shape[0] - 1 and out.state.t == chunk[n]  # landed on it: its state is the run's
+            _sampled(out, i + n, chunk[n], sample, alive, last, resumable=whole, y=None if whole else ys[n])
+        i += ys.shape[0]
+        if flag == WIDE:  # one eager step, as the eager run takes it, and its samples
+            i = _shared(f, solver, out, times, i, sample, alive, last, lead, blowup, landing, True, lambda: True)
+            if not bool(alive.any()):
+                return
+        elif flag != LANDED:
+            _loop_stopped(out, flag, lead, blowup, alive, last)
+            return
 
 
 def _per_member(f, solver, out, times, start, sample, alive, last, guard, changes_rhs, step, most=None,

@@ -2,6 +2,7 @@
 from .base import (
     LANDED,
     RHS,
+    WIDE,
     Solver,
     SolverState,
     SolverStats,
@@ -50,6 +51,6 @@ def make_solver(method: str, dt: float | None = None, rtol: float = 1e-6, atol: 
     return solver
 
 
-__all__ = ["LANDED", "RHS", "Solver", "SolverState", "SolverStats", "StateBlowUp", "Status", "StepSizeUnderflow", "judge",
+__all__ = ["LANDED", "WIDE", "RHS", "Solver", "SolverState", "SolverStats", "StateBlowUp", "Status", "StepSizeUnderflow", "judge",
            "verdict", "Dopri5", "RK4", "Euler",
            "FixedStep", "make_solver"]

@@ -43,6 +43,12 @@ class Status(enum.IntEnum):
 #: code set for the compiled loop, per-member stepping and :func:`judge`.
 LANDED = -1
 
+#: a row flag of a loop that samples from dense output several times per call: the next step
+#: would pass more logging times than the loop interpolates at per step
+#: (:attr:`~mwmr_torch.solvers.compiled.SteppingLoop.per_step`); the row stopped *before* that
+#: step (nothing of it counted), for the caller to take it eagerly
+WIDE = -2
+
 
 def judge(y: torch.Tensor, lead: int, blowup: float) -> torch.Tensor:
     """The one divergence criterion of the package, per member and branch-free:

@@ -63,7 +63,7 @@ def structure_parts(f: nn.Module, loop: SteppingLoop, y: torch.Tensor, members: 
     add("versions of torch, mwmr_torch and Python", torch.__version__, __version__, sys.version_info[:2])
     add("the CPU's vector instructions", torch.backends.cpu.get_cpu_capability())  # a shared home, another CPU
     add("the loop (method, body, samples per call, state width, dtype, device, rows)", loop.tableau, loop.lead,
-        loop.max_iterations, loop.unroll, loop.dense, loop.evaluates, loop.samples, rows, members, y.shape[1],
+        loop.max_iterations, loop.unroll, loop.dense, loop.evaluates, loop.samples, loop.per_step, rows, members, y.shape[1],
         str(y.dtype), str(y.device))
     if loop.controller is not None:
         add("the step-size controller", sorted((k, v) for k, v in vars(loop.controller).items() if not k.startswith("_")))

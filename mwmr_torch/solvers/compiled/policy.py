@@ -65,6 +65,23 @@ def samples_per_call(y: torch.Tensor) -> int:
     return min(MOST_SAMPLES, fit) if fit >= 2 else 0
 
 
+#: a dense loop's interpolations per step cost ``stages × D`` products each: as many per step as
+#: this many products allow (at least 2; the robot's 2,716-wide state: 2, the 2-D problems: all of
+#: a call's samples); a step that would pass more logging times is taken eagerly
+INTERPOLATION_PRODUCTS = 80_000
+
+
+def interpolated_per_step(y: torch.Tensor, stages: int) -> int:
+    """The logging times a dense whole-step loop of a batch of one interpolates at per step
+    (:attr:`~mwmr_torch.solvers.compiled.SteppingLoop.per_step`).
+
+    Args:
+        y: the state ``(1, D)``.
+        stages: the method's stages.
+    """
+    return max(2, min(samples_per_call(y) // 2, INTERPOLATION_PRODUCTS // max(1, stages * y.numel())))
+
+
 def _upgrades(work: float) -> bool:
     return work >= UPGRADE_AFTER and os.environ.get("MWMR_TORCH_UPGRADE", "1") != "0"
 
@@ -142,9 +159,10 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
         fields = got if got is not None and "dy" in got[1] else None
 
     def compiled(unroll: bool, build: bool):
-        several = unroll and members is None and not dense and fields is None
+        several = unroll and members is None and fields is None
         loop = SteppingLoop(f, tab, names, lead, solver.controller if adaptive else None, unroll=unroll, dense=dense,
-                            evaluates=fields if unroll else None, samples=samples_per_call(y) if several else 0)
+                            evaluates=fields if unroll else None, samples=samples_per_call(y) if several else 0,
+                            per_step=interpolated_per_step(y, tab.stages) if several and dense else 0)
         # a look into the cache is quiet (a `.failed` note is told by the try to build, once)
         return compiled_loop(f, loop, y, settings, build, rows, quiet=not build, budget=budget,
                              evaluation=evaluation and loop.evaluates is None)

@@ -24,7 +24,7 @@ from torch import nn
 from torch._higher_order_ops.while_loop import while_loop_op
 from torch.func import functional_call
 
-from ..base import LANDED, RHS, Status, judge
+from ..base import LANDED, RHS, WIDE, Status, judge
 from ..controller import TENSORS, scaled_rms
 from ..tableau import Tableau
 
@@ -87,16 +87,23 @@ class SteppingLoop(nn.Module):
             sample's quantities where every sample changes the right-hand side, as redrawn
             points do: the sample and the derivative to go on from in the loop's own call).
             None: f(t, y) comes in as ``K[0]``.
-        samples: land on up to this many times in one call (a batch of one, without dense
-            output or ``evaluates``), each landed state written to an output of
-            ``(samples, n, D)``: a call per window of samples instead of one per sample, whose
-            fixed cost (~145 µs: the call's Python and the package's own) was a quarter of the
-            main job's stepping. 0: one time per call (``t_end``).
+        samples: land on up to this many times in one call (a batch of one, without
+            ``evaluates``), each landed state written to an output of ``(samples, n, D)``: a
+            call per window of samples instead of one per sample, whose fixed cost (~145 µs:
+            the call's Python and the package's own) was a quarter of the main job's stepping.
+            0: one time per call (``t_end``). With ``dense`` (the whole step only) the times
+            are not landed on but interpolated inside each accepted step that passes them, the
+            row landing on one time only (the next the run must land on), up to ``per_step``
+            of them per step: a row whose next step would pass more stops before it, flagged
+            :data:`~mwmr_torch.solvers.base.WIDE`. Its call ends after the step that passes
+            a given number of them, the ``per_step`` after it being room for that step's.
+        per_step: with ``dense`` and ``samples``, the times one step interpolates at most
+            (each costs ``stages × D`` products a step; at most half of ``samples``).
     """
 
     def __init__(self, f: nn.Module, tableau: Tableau, names: list[str], lead: int, controller=None,
                  max_iterations: int = 1_000_000, unroll: bool = False, dense: bool = False,
-                 evaluates: tuple[type, tuple] | None = None, samples: int = 0):
+                 evaluates: tuple[type, tuple] | None = None, samples: int = 0, per_step: int = 0):
         super().__init__()
         self._f = [f]  # not a submodule: its tensors come in as inputs
         self.tableau, self.names, self.lead = tableau, list(names), int(lead)
@@ -112,8 +119,11 @@ class SteppingLoop(nn.Module):
         self._absent = {fl.name: None for fl in dataclasses.fields(self.kind) if fl.name not in self.returned} \
             if self.evaluates else {}
         self.samples = int(samples)
-        if self.samples and (self.dense or self.evaluates is not None):
-            raise ValueError("samples: a loop without dense output or evaluates")
+        if self.samples and (self.evaluates is not None or (self.dense and not self.unroll)):
+            raise ValueError("samples: a loop without evaluates (with dense output, the whole step)")
+        self.per_step = min(max(int(per_step), 1), self.samples // 2) if self.samples and self.dense else 0
+        if self.samples and self.dense and not self.per_step:
+            raise ValueError("dense samples: at least 2 per call")
 
     def evaluation(self, values) -> object:
         """The :attr:`returned` fields of a call as the dataclass ``f.evaluate`` returns (the
@@ -161,13 +171,17 @@ class SteppingLoop(nn.Module):
             t_end: the time each row lands on ``(n, 1)``.
             settings: ``(rtol, atol, min_step, blowup)`` ``(4,)`` (inputs, so that one compiled
                 loop serves every tolerance; the first three unused by fixed-step methods).
-            *dense: with :attr:`dense`, ``t_cross (n, 1)``, the time at which each row stops
+            *dense: with :attr:`dense` (no :attr:`samples`), ``t_cross (n, 1)``, the time at which each row stops
                 once reached, then the last accepted step so far (:meth:`no_step` to start):
                 ``(t0 (n, 1), h0 (n, 1), y0 (n, D))``, and unrolled its stages ``(S, n, D)`` too.
                 With :attr:`samples`: ``t_end`` is ``(n, samples)``, the times to land on in
                 order, followed here by ``(m, ys, j)``: how many of them to land on (0-d int64,
                 1 ≤ m ≤ samples), the landed states so far ``(samples, n, D)`` and each row's
-                count of them ``(n, 1)`` int64 (:meth:`no_samples` to start).
+                count of them ``(n, 1)`` int64 (:meth:`no_samples` to start). With :attr:`samples`
+                and :attr:`dense`, ``t_end`` is ``(n, samples + 1)``: the times to sample at,
+                then the one time to land on (at or after the last of them), and ``m`` is
+                ``(2,)``: how many of them there are, and after how many the call ends (all of
+                them where the last is the time to land on, else ``per_step`` fewer).
 
         Returns:
             ``(t, h, y, K, stage, rej, counts, flags (n,), iterations)``: the same quantities
@@ -188,10 +202,19 @@ class SteppingLoop(nn.Module):
         S, adaptive = tab.stages, tab.e is not None
         stage_ids = torch.arange(S, device=y.device)
         first = 1 if tab.fsal else 0
-        t_cross, carried = (dense[0], tuple(dense[1:])) if self.dense else (t_end, ())
+        t_cross, carried = (dense[0], tuple(dense[1:])) if self.dense and not self.samples else (t_end, ())
         if self.samples:
             m, carried = dense[0], tuple(dense[1:])
             slots = torch.arange(self.samples, device=y.device).view(-1, 1, 1)
+        M = Q = taus = landing = offsets = P = m_stop = None  # bound either way: the exporter reads every cell
+        if self.per_step:  # dense samples: the sample times, the time to land on, the interpolant
+            M, Q = self.samples, self.per_step
+            m, m_stop = m[0].clone(), m[1].clone()
+            # copies: two views of one input, lifted into the loop's body, would alias
+            taus, landing = t_end[:, :M].clone(), t_end[:, M:].clone()
+            t_cross = torch.full_like(landing, float("inf"))
+            offsets = torch.arange(Q, device=y.device).view(1, Q)
+            P = torch.tensor(tab.dense, dtype=y.dtype, device=y.device).T  # (powers, S)
 
         def cond(t, h, y, K, s, rej, counts, flags, it, *rest):
             return (flags == 0).all() & (it < self.max_iterations)
@@ -231,8 +254,42 @@ class SteppingLoop(nn.Module):
             return rest[:-1], rest[-1], step
 
         def goal_of(step):
-            """The time to land on: t_end, or with :attr:`samples` the row's next of them."""
+            """The time to land on: t_end, or with :attr:`samples` the row's next of them (with
+            :attr:`dense`, the last column)."""
+            if self.per_step:
+                return landing
             return torch.gather(t_end, 1, step[1].clamp(max=self.samples - 1)) if self.samples else t_end
+
+        def too_wide(step, rej, t, hs):
+            """Dense samples: the rows whose next step, a first trial, would pass more than
+            :attr:`per_step` sample times (a retry after a rejection is shorter than its first
+            trial, so a step that started is never stopped)."""
+            j = step[1]
+            beyond = torch.gather(taus, 1, (j + Q).clamp(max=M - 1))
+            return ~rej & (j + Q < m) & (beyond <= t + hs)
+
+        def interpolated_into(step, flags, ok, t, hs, y, ks, y_new, t_new):
+            """Dense samples: the sample times that an accepted step passed, interpolated
+            (Dormand–Prince's continuous extension, :mod:`~mwmr_torch.solvers.dense`; at the
+            step's end its state itself) into their slots; a row that took its m-th lands (a
+            step then too small stops as the eager step refuses it). A diverged step's are not
+            taken (the eager run stops before sampling it)."""
+            ys, j = step
+            jq = j + offsets  # (n, Q): the next sample times' slots
+            tq = torch.gather(taus, 1, jq.clamp(max=M - 1))
+            going = (flags == 0) | (flags == int(Status.STEP_UNDERFLOW))
+            passed = ok & going.view(-1, 1) & (jq < m) & (tq <= t_new)
+            theta = (tq - t) / hs
+            W = hs.unsqueeze(-1) * (torch.stack([theta ** (p + 1) for p in range(P.shape[0])], -1) @ P)  # (n, Q, S)
+            vals = y.unsqueeze(1) + sum(W[..., i:i + 1] * k.unsqueeze(1) for i, k in enumerate(ks) if any(tab.dense[i]))
+            vals = torch.where((tq == t_new).unsqueeze(-1), y_new.unsqueeze(1), vals).transpose(0, 1)  # (Q, n, D)
+            took = passed.long().sum(1, keepdim=True)
+            rel = slots - j.view(1, -1, 1)  # (M, n, 1): which of this step's values each slot takes
+            into = (rel >= 0) & (rel < took.view(1, -1, 1))
+            for q in reversed(range(Q)):  # one fused, vectorized pass over the buffer (a gather is not)
+                ys = torch.where(into & (rel == q), vals[q], ys)
+            j = j + took
+            return (ys, j), torch.where((j[:, 0] >= m_stop) & going, LANDED, flags)
 
         def landed_into(step, flags, y_new, h_next, settings):
             """With :attr:`samples`, a landing: its state into its slot, and on to the next time
@@ -283,6 +340,7 @@ class SteppingLoop(nn.Module):
             left = goal - t
             land = left <= h * (1 + 1e-9)
             hs = torch.where(land, left, h)
+            wide = too_wide(step, rej, t, hs) if self.per_step else None
             ks = [K[0]] if tab.fsal else []
             for i in range(len(ks), S):
                 yi = y + hs * sum(a * k for a, k in zip(tab.a[i], ks) if a) if i else y
@@ -290,8 +348,18 @@ class SteppingLoop(nn.Module):
             y_new = yi if tab.fsal else y + hs * sum(b_ * k for b_, k in zip(tab.b, ks) if b_)
             err = hs * sum(e_ * k for e_, k in zip(tab.e, ks) if e_) if adaptive else None
             last = torch.ones((), dtype=torch.bool, device=y.device)  # every iteration ends a trial
+            counted = counts
             ok, t_new, h_next, y_new, counts, flags = finish(t, h, hs, land, y, y_new, err, rej, counts, last, settings,
-                                                             goal, goal if self.samples else t_cross)
+                                                             goal, goal if self.samples and not self.dense else t_cross)
+            if self.per_step:  # a row too wide for this step: as before it, flagged, nothing counted
+                ok = ok & ~wide
+                step, flags = interpolated_into(step, flags, ok, t, hs, y, ks, y_new, t_new)
+                t_new, h_next, y_new = torch.where(wide, t, t_new), torch.where(wide, h, h_next), torch.where(wide, y, y_new)
+                counts, flags = torch.where(wide, counted, counts), torch.where(wide[:, 0], WIDE, flags)
+                K = torch.where(ok.unsqueeze(0), ks[-1].unsqueeze(0), K)
+                evaluated = (S - first) * (~wide).long().sum()
+                return (t_new, h_next, y_new, K, s.clone(), torch.where(wide, rej, ~ok), counts, flags, it + evaluated,
+                        *step)
             if self.dense:
                 step = keep_step(ok, t, hs, y, step, torch.stack(ks))
             if self.samples:
@@ -447,6 +515,7 @@ def example_args(f: nn.Module, loop: SteppingLoop, y: torch.Tensor) -> tuple:
             torch.zeros(n, 2, dtype=torch.long, device=dev), col + 1.0,
             torch.tensor((1e-6, 1e-8, 1e-10, 1e6), dtype=dtype, device=dev))
     if loop.samples:  # t_end: a row of times to land on
-        times = torch.linspace(0.1, 1.0, loop.samples, dtype=dtype, device=dev).expand(n, -1).clone()
-        return (*args[:8], times, args[9], torch.tensor(loop.samples, device=dev), *loop.no_samples(y))
+        times = torch.linspace(0.1, 1.0, loop.samples + bool(loop.dense), dtype=dtype, device=dev).expand(n, -1).clone()
+        count = torch.tensor([loop.samples] * 2 if loop.dense else loop.samples, device=dev)
+        return (*args[:8], times, args[9], count, *loop.no_samples(y))
     return (*args, col + 0.5, *loop.no_step(y)) if loop.dense else args

@@ -124,7 +124,10 @@ class CompiledLoop:
             ``t_cross``) or the :class:`~mwmr_torch.solvers.base.Status` that stopped it).
         """
         if self.loop.samples:  # a loop of several landings per call, asked for one
-            state, flag, _ = self.advance_samples(f, state, [t_end], blowup)
+            if self.loop.dense and t_cross is not None and t_cross != t_end:
+                raise ValueError("a loop that samples from dense output several times per call keeps no step to "
+                                 "interpolate in: call advance_samples")
+            state, flag, _ = self.advance_samples(f, state, [t_end], blowup, t_end if self.loop.dense else None)
             return state, flag
         begun = self._begin(f, state, blowup)
         if begun is None:
@@ -178,23 +181,30 @@ class CompiledLoop:
         h = torch.full((1, 1), float(state.dt), dtype=y.dtype, device=y.device)
         return values, K, s, settings, t, h, torch.zeros(1, 1, dtype=torch.bool, device=y.device)
 
-    def advance_samples(self, f: nn.Module, state: SolverState, times: list[float], blowup: float
-                        ) -> tuple[SolverState, int, torch.Tensor]:
+    def advance_samples(self, f: nn.Module, state: SolverState, times: list[float], blowup: float,
+                        goal: float | None = None, stop: int | None = None) -> tuple[SolverState, int, torch.Tensor]:
         """Step a batch of one from ``state`` landing on each of ``times`` in order (a
         :attr:`~SteppingLoop.samples` loop: at most that many) in one call, as many calls of
-        :meth:`advance` would.
+        :meth:`advance` would; a dense loop lands on ``goal`` only and interpolates at
+        ``times`` inside the steps that pass them.
 
         Args:
             f: the right-hand side (its current tensors are read).
             state: current state (``state.f`` holds f(t, y)).
-            times: the times to land on, increasing, after ``state.t``.
+            times: the times to land on (dense: to sample at), increasing, after ``state.t``.
             blowup: the divergence bound.
+            goal: a dense loop's time to land on, at or after ``times[-1]``.
+            stop: a dense loop's call ends after the step that passes this many of ``times``
+                (it may pass up to :attr:`~SteppingLoop.per_step` more); None: all of them.
 
         Returns:
-            (the state at the last time landed on, or where it stopped; the flag:
-            :data:`~mwmr_torch.solvers.base.LANDED` (on every time) or the
-            :class:`~mwmr_torch.solvers.base.Status` that stopped it; the states landed on,
-            ``(k, 1, D)``, k ≤ len(times): those before the stop).
+            (the state at the last time landed on, or where it stopped (dense: at the end of
+            the step that passed the last time, or landed on ``goal``); the flag:
+            :data:`~mwmr_torch.solvers.base.LANDED` (on every time),
+            :data:`~mwmr_torch.solvers.base.WIDE` (dense: stopped before a step that passes
+            more times than the loop interpolates at, for the caller to take eagerly) or the
+            :class:`~mwmr_torch.solvers.base.Status` that stopped it; the states at the times,
+            ``(k, 1, D)``, k ≤ len(times): those before the stop; dense: those the steps passed).
         """
         y, M, m, tab = state.y, self.loop.samples, len(times), self.loop.tableau
         if not 1 <= m <= M:
@@ -204,8 +214,11 @@ class CompiledLoop:
             return state, int(Status.STEP_UNDERFLOW), y[:0].unsqueeze(1)
         values, K, s, settings, t, h, rej = begun
         dtype, dev = y.dtype, y.device
-        goals = torch.tensor([[*times, *[times[-1]] * (M - m)]], dtype=dtype, device=dev)
-        count = torch.tensor(m, device=dev)
+        dense = self.loop.dense
+        if dense and (goal is None or goal < times[-1]):
+            raise ValueError("a dense loop samples at times up to its goal, which it lands on")
+        goals = torch.tensor([[*times, *[times[-1]] * (M - m), *([goal] if dense else [])]], dtype=dtype, device=dev)
+        count = torch.tensor([m, m if stop is None else stop] if dense else m, device=dev)
         ys, j = self.loop.no_samples(y)
         while True:
             counts = torch.zeros(1, 2, dtype=torch.long, device=dev)
@@ -216,7 +229,10 @@ class CompiledLoop:
             if flag:
                 break  # else the iteration cap: go on where it stopped
         # landed: the exact time, as the eager step keeps it (a stop: where the loop stopped)
-        state.t = times[k - 1] if flag == LANDED or (k and float(t) == times[k - 1]) else float(t)
+        if dense:
+            state.t = goal if float(t) == float(goals[0, -1]) else float(t)
+        else:
+            state.t = times[k - 1] if flag == LANDED or (k and float(t) == times[k - 1]) else float(t)
         state.y, state.dt, state.f = y, float(h), K[0] if tab.fsal else None
         return state, int(flag), ys[:k]
 
