@@ -185,6 +185,7 @@ grid:
 """
 
 
+@pytest.mark.slow  # Ray's start-up (~8 s): with the slow suite's other Ray tests (test_long_work, test_bench)
 def test_ray_backend_runs_each_batch_as_a_job_and_matches_local(tmp_path):
     pytest.importorskip("ray")
     text = RAY_SWEEP.format(base=CONFIGS / "vl2010_nonlinear.yaml")

@@ -52,22 +52,16 @@ def test_two_link_basis_gradient_is_autograd_of_its_23_terms():
         assert torch.allclose(dphi[0, :, j], fd[0], atol=1e-8)
 
 
-def test_two_link_example_runs_from_its_yaml(tmp_path):
-    r = cli("train", str(EXAMPLE), "--set", "duration=1.0", "--out", str(tmp_path), "--no-progress", cwd=tmp_path)
+@pytest.mark.slow  # the example's documented command runs in the default suite (tests/test_examples.py)
+def test_two_link_learns_the_labs_weights(tmp_path):
+    """The whole 60-s run from the example's folder (its plugins imported from there): Ŵc within
+    0.5 % of the lab's converged weights (measured: 0.04 %)."""
+    r = cli("train", str(EXAMPLE), "--out", str(tmp_path), "--no-progress", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     (run,) = tmp_path.glob("two_link-*")
     s = json.loads((run / "summary.json").read_text())
     assert s["status"] == "completed" and s["components"]["plant.kind"]["name"] == "TwoLinkRobot"
     assert s["components"]["probing.kind"]["name"] == "LabProbing"
-
-
-@pytest.mark.slow
-def test_two_link_learns_the_labs_weights(tmp_path):
-    """The whole 60-s run: Ŵc within 0.5 % of the lab's converged weights (measured: 0.04 %)."""
-    r = cli("train", str(EXAMPLE), "--out", str(tmp_path), "--no-progress", cwd=tmp_path)
-    assert r.returncode == 0, r.stderr
-    (run,) = tmp_path.glob("two_link-*")
-    s = json.loads((run / "summary.json").read_text())
     W, lab = np.array(s["critic_weights"]), np.array(LAB_WEIGHTS)
     assert np.linalg.norm(W - lab) / np.linalg.norm(lab) < 0.005
     assert s["error_band"]["abs_max"] < 0.01
