@@ -30,6 +30,21 @@ from .base import ControlAffinePlant
 TABLE_I = {"m": 10.0, "l": 0.5, "r": 0.05, "I_theta": 5.0, "I_phi": 0.1, "mu": 1.0}
 
 
+def small_matmul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``a @ b`` for the robot's 3×3 (and 3×1) products, batched: eagerly a matmul (one
+    operation); traced for the compiled loop a broadcast product summed, which the compiler fuses
+    into the loops around it (a matmul there is a BLAS call and a buffer of its own: 8 of them an
+    evaluation).
+
+    Args:
+        a: ``(..., m, k)``.
+        b: ``(..., k, n)``.
+    """
+    if torch.compiler.is_compiling():
+        return (a.unsqueeze(-1) * b.unsqueeze(-3)).sum(-2)
+    return a @ b
+
+
 def rotation(theta: torch.Tensor) -> torch.Tensor:
     """R(θ) of eq. (1), body frame to inertial frame.
 
@@ -97,7 +112,7 @@ class Mecanum3(ControlAffinePlant):
         Args:
             theta: heading, ``(B,)``.
         """
-        return self.A @ rotation(theta).transpose(-1, -2)
+        return small_matmul(self.A, rotation(theta).transpose(-1, -2))
 
     def f_bar_v(self, q: torch.Tensor, v: torch.Tensor, R: torch.Tensor | None = None) -> torch.Tensor:
         """f̄(q) v_q of (8).
@@ -108,9 +123,10 @@ class Mecanum3(ControlAffinePlant):
             R: R(θ) if already at hand, ``(B, 3, 3)``.
         """
         R = rotation(q[..., 2]) if R is None else R
-        body_v = (R.transpose(-1, -2) @ v.unsqueeze(-1))
-        friction = (R @ (self.friction_body @ body_v)).squeeze(-1)
-        return v[..., 2:3] * (v @ self.S.T) - friction
+        body_v = small_matmul(R.transpose(-1, -2), v.unsqueeze(-1))
+        friction = small_matmul(R, small_matmul(self.friction_body, body_v)).squeeze(-1)
+        # θ̇ S v with S the rotation generator: (−θ̇ v_y, θ̇ v_x, 0)
+        return v[..., 2:3] * small_matmul(v.unsqueeze(-2), self.S.T).squeeze(-2) - friction
 
     def g_bar(self, q: torch.Tensor, R: torch.Tensor | None = None) -> torch.Tensor:
         """ḡ(q) = r H M⁻¹ of (8).
@@ -119,7 +135,7 @@ class Mecanum3(ControlAffinePlant):
             q: pose, ``(B, 3)``.
             R: R(θ) if already at hand, ``(B, 3, 3)``.
         """
-        return (rotation(q[..., 2]) if R is None else R) @ self.input_body
+        return small_matmul(rotation(q[..., 2]) if R is None else R, self.input_body)
 
     def f(self, x: torch.Tensor) -> torch.Tensor:
         """Nominal drift (v_q, f̄ v_q).
@@ -156,7 +172,7 @@ class Mecanum3(ControlAffinePlant):
             x: state, ``(B, 6)``.
             g: unused (the closed form needs only θ).
         """
-        gb_inv = self.input_body_inv @ rotation(x[..., 2]).transpose(-1, -2)
+        gb_inv = small_matmul(self.input_body_inv, rotation(x[..., 2]).transpose(-1, -2))
         return torch.cat((torch.zeros_like(gb_inv), gb_inv), -1)
 
     def dynamics(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
@@ -168,7 +184,7 @@ class Mecanum3(ControlAffinePlant):
         """
         q, v = x[..., :3], x[..., 3:]
         R = rotation(q[..., 2])
-        acc = self.f_bar_v(q, v, R) + (self.g_bar(q, R) @ u.unsqueeze(-1)).squeeze(-1)
+        acc = self.f_bar_v(q, v, R) + small_matmul(self.g_bar(q, R), u.unsqueeze(-1)).squeeze(-1)
         return torch.cat((v, (1 - self.slip).unsqueeze(-1) * acc), -1)
 
     def error_linearization(self, tracking: bool):
