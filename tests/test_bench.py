@@ -115,6 +115,7 @@ def test_ray_backend_gives_the_local_cells(tmp_path):
     assert row["cost_ratio"] == pytest.approx(local["cost_ratio"], rel=1e-12) and row["nfev"] == local["nfev"]
 
 
+@pytest.mark.slow  # a pool of worker processes (torch started twice); the budget itself is tested in-process above
 def test_budgeted_cells_on_two_processes_at_once_give_the_cells_of_one_after_another(tiny, tmp_path, monkeypatch):
     """Three of the tiny suite's cells with a budget on two worker processes (two at once, and
     one worker taking a second cell): the module's cells."""

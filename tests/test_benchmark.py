@@ -123,6 +123,7 @@ def test_numpy_regulation_right_hand_side_equals_the_projects():
             assert np.abs(a - b).max() <= 1e-12 * np.abs(a).max()
 
 
+@pytest.mark.slow  # a benchmark script's own harness; the default suite keeps the floor and eager ones
 def test_ab_benchmark_alternates_two_revisions_in_one_process(tmp_path):
     """benchmarks/ab.py, the working tree against itself (no git needed): each copy steps as
     the installed package does (the same evaluations per advance as simulate here), both sides

@@ -134,6 +134,7 @@ class Quartic(nn.Module):
 '''
 
 
+@pytest.mark.slow  # a plugin problem's optimum and bench (~10-15 s); the default suite keeps the command's own tests
 def test_a_plugin_problem_without_a_v_star_is_scored_against_its_computed_optimum(tmp_path, monkeypatch):
     monkeypatch.setenv("MWMR_TORCH_CACHE", str(tmp_path / "cache"))
     (tmp_path / "hidden.py").write_text(PLUGIN)

@@ -67,7 +67,8 @@ def reference(tmp_path_factory):
     return d / "long.yaml", folder
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["sigterm", "kill-9"])
+# kill -9 in the slow suite (the default keeps SIGTERM; tests/test_reliability.py kills a single run with -9)
+@pytest.mark.parametrize("sig", [signal.SIGTERM, pytest.param(signal.SIGKILL, marks=pytest.mark.slow)], ids=["sigterm", "kill-9"])
 def test_a_stopped_sweep_resumed_equals_the_uninterrupted_one(reference, tmp_path, sig):
     spec, ref = reference
     out = tmp_path / "out"
