@@ -20,6 +20,19 @@ DOPRI5_DENSE = (
 )
 
 
+def weights(theta: torch.Tensor, h, P: torch.Tensor) -> torch.Tensor:
+    """h·b_s(θ) of every stage, ``(..., S)``: the interpolant's weights of the stages at the
+    fractions ``theta`` of a step of size ``h`` (a float, or a tensor broadcasting against
+    ``theta[..., None]``).
+
+    Args:
+        theta: ``(...)``.
+        h: the step's size.
+        P: the dense-output matrix as a tensor, transposed: ``(powers, S)``.
+    """
+    return h * torch.stack([theta ** (m + 1) for m in range(P.shape[0])], -1) @ P
+
+
 @dataclass
 class DenseStep:
     """One accepted step's interpolant over ``[t0, t0 + h]``, from its stages:
@@ -48,10 +61,8 @@ class DenseStep:
         if not torch.is_tensor(t) and not torch.is_tensor(self.t0):
             return self.at([t])[0]
         theta = (t - self.t0) / self.h  # (B, 1)
-        M = len(self.P[0])
-        powers = torch.cat([theta ** (m + 1) for m in range(M)], -1)  # (B, M)
-        weights = self.h * powers @ torch.tensor(self.P, dtype=self.y0.dtype, device=self.y0.device).T  # (B, S)
-        return self.y0 + torch.einsum("bs,sbd->bd", weights, self.K)
+        w = weights(theta[..., 0], self.h, torch.tensor(self.P, dtype=self.y0.dtype, device=self.y0.device).T)  # (B, S)
+        return self.y0 + torch.einsum("bs,sbd->bd", w, self.K)
 
     def at(self, times) -> torch.Tensor:
         """The states at several times of one step (``t0`` and ``h`` floats), ``(T, B, D)``:

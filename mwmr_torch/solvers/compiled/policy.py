@@ -66,8 +66,8 @@ def samples_per_call(y: torch.Tensor) -> int:
 
 
 #: a dense loop's interpolations per step cost ``stages × D`` products each: as many per step as
-#: this many products allow (at least 2; the robot's 2,716-wide state: 2, the 2-D problems: all of
-#: a call's samples); a step that would pass more logging times is taken eagerly
+#: this many products allow (at least 2, at most half a call's samples; the robot's 2,716-wide
+#: state: 4, the 2-D problems: 16); a step that would pass more logging times is taken eagerly
 INTERPOLATION_PRODUCTS = 80_000
 
 

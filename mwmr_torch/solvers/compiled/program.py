@@ -26,6 +26,7 @@ from torch.func import functional_call
 
 from ..base import LANDED, RHS, WIDE, Status, judge
 from ..controller import TENSORS, scaled_rms
+from ..dense import weights
 from ..tableau import Tableau
 
 
@@ -280,7 +281,7 @@ class SteppingLoop(nn.Module):
             going = (flags == 0) | (flags == int(Status.STEP_UNDERFLOW))
             passed = ok & going.view(-1, 1) & (jq < m) & (tq <= t_new)
             theta = (tq - t) / hs
-            W = hs.unsqueeze(-1) * (torch.stack([theta ** (p + 1) for p in range(P.shape[0])], -1) @ P)  # (n, Q, S)
+            W = weights(theta, hs.unsqueeze(-1), P)  # (n, Q, S)
             vals = y.unsqueeze(1) + sum(W[..., i:i + 1] * k.unsqueeze(1) for i, k in enumerate(ks) if any(tab.dense[i]))
             vals = torch.where((tq == t_new).unsqueeze(-1), y_new.unsqueeze(1), vals).transpose(0, 1)  # (Q, n, D)
             took = passed.long().sum(1, keepdim=True)
