@@ -54,6 +54,24 @@ def _own_loop_cache(tmp_path_factory):
 
 
 @pytest.fixture
+def ray_alone(tmp_path_factory):
+    """One Ray test at a time across the run's workers: two Ray instances starting together on
+    two cores timed out ("the current node timed out during startup"), and a Ray test's CLI is a
+    process of its own (``cli(..., process=True)``), so that no Ray thread is left in a test worker
+    that later forks a compile (such forks died with SIGSEGV)."""
+    import fcntl
+
+    base = tmp_path_factory.getbasetemp()
+    lock = (base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base) / "ray.lock"
+    with open(lock, "a") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+@pytest.fixture
 def no_program_cache(monkeypatch):
     """A test whose compiles must really compile (a compiler made to fail, a budget run past):
     no package reused by its program."""

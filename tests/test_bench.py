@@ -97,7 +97,7 @@ def test_staf_is_scored_along_its_trajectory_and_every_cell_has_an_hparams_row(t
 
 
 @pytest.mark.slow  # Ray's start-up: ~30 s (the sweep's Ray tests already cover the backend by default)
-def test_ray_backend_gives_the_local_cells(tmp_path):
+def test_ray_backend_gives_the_local_cells(tmp_path, ray_alone):
     """The one-cell suite on Ray and here (its own local run, not the module's whole suite:
     the slow session would compute that fixture again only for this cell)."""
     pytest.importorskip("ray")
@@ -106,7 +106,8 @@ def test_ray_backend_gives_the_local_cells(tmp_path):
     got = {}
     for backend in ("ray", "local"):
         out = tmp_path / f"out-{backend}"
-        r = cli("bench", str(tmp_path / "ray.yaml"), "--out", str(out), "--backend", backend, "--no-progress")
+        r = cli("bench", str(tmp_path / "ray.yaml"), "--out", str(out), "--backend", backend, "--no-progress",
+                process=backend == "ray")
         assert r.returncode == 0, r.stderr
         (bench_dir,) = out.iterdir()
         (got[backend],) = _rows(bench_dir).values()

@@ -150,7 +150,7 @@ def test_two_sweeps_into_one_folder_at_once_do_not_touch_each_other(tmp_path):
 
 
 @pytest.mark.slow
-def test_a_killed_ray_worker_is_retried_from_its_batch_checkpoint_to_the_same_members(reference, tmp_path):
+def test_a_killed_ray_worker_is_retried_from_its_batch_checkpoint_to_the_same_members(reference, tmp_path, ray_alone):
     pytest.importorskip("ray")
     spec, ref = reference
     out = tmp_path / "out"
@@ -168,7 +168,7 @@ def test_a_killed_ray_worker_is_retried_from_its_batch_checkpoint_to_the_same_me
 
 
 @pytest.mark.slow
-def test_a_ray_cluster_that_goes_away_stops_the_sweep_in_one_line_and_resume_finishes_it(reference, tmp_path):
+def test_a_ray_cluster_that_goes_away_stops_the_sweep_in_one_line_and_resume_finishes_it(reference, tmp_path, ray_alone):
     pytest.importorskip("ray")
     import os
     from pathlib import Path

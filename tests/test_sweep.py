@@ -22,11 +22,11 @@ def rows(folder):
         return list(csv.DictReader(fh))
 
 
-def run_sweep(tmp_path, text, *extra):
+def run_sweep(tmp_path, text, *extra, process=False):
     f = tmp_path / "sweep.yaml"
     f.write_text(text)
     out = tmp_path / ("out" + "".join(extra).replace("-", ""))
-    r = cli("sweep", str(f), "--out", str(out), *extra)
+    r = cli("sweep", str(f), "--out", str(out), *extra, process=process)
     return r, out
 
 
@@ -186,10 +186,10 @@ grid:
 
 
 @pytest.mark.slow  # Ray's start-up (~8 s): with the slow suite's other Ray tests (test_long_work, test_bench)
-def test_ray_backend_runs_each_batch_as_a_job_and_matches_local(tmp_path):
+def test_ray_backend_runs_each_batch_as_a_job_and_matches_local(tmp_path, ray_alone):
     pytest.importorskip("ray")
     text = RAY_SWEEP.format(base=CONFIGS / "vl2010_nonlinear.yaml")
-    r, out = run_sweep(tmp_path, text, "--backend", "ray")
+    r, out = run_sweep(tmp_path, text, "--backend", "ray", process=True)
     assert r.returncode == 0, r.stderr
     assert "2 job(s) sent to Ray" in r.stderr  # two bases: two batches, two jobs
     r2, out2 = run_sweep(tmp_path, text)
