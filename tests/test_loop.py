@@ -487,6 +487,27 @@ def test_several_packages_compile_side_by_side_each_with_its_own_result(tmp_path
     assert time.perf_counter() - t0 < 20
 
 
+def test_a_compiling_process_that_dies_is_tried_again_once_then_noted(tmp_path):
+    """A child killed by a signal (here SIGSEGV, as forks of a process with a half-started Ray
+    died in CI) is said in words and noted in ``.died``: the next try compiles; a second death
+    stands in ``.failed``."""
+    import os
+    import signal
+
+    from mwmr_torch.solvers.compiled.cache import note_failure, standing_failure
+
+    (why, transient), = compile_build.compile_all([lambda: os.kill(os.getpid(), signal.SIGSEGV)], 60.0)
+    assert (why, transient) == ("the compiling process died (killed by SIGSEGV)", False)
+    path = tmp_path / "loop.pt2"
+    note_failure(path, why, transient)
+    assert standing_failure(path, 60.0) is None and path.with_suffix(".died").read_text().strip() == why
+    note_failure(path, why, transient)
+    assert standing_failure(path, 60.0) == why + "; it died before too"
+    assert not path.with_suffix(".died").exists()
+    note_failure(path, "NotImplementedError: no export for this", False)  # any other cause stands at once
+    assert standing_failure(path, 60.0) == "NotImplementedError: no export for this"
+
+
 def test_a_samples_evaluation_that_fails_to_compile_is_warned_noted_and_not_retried(cache, monkeypatch, tmp_path):
     """(The loop stands in: only the evaluation's package is built here.)"""
     import types

@@ -17,7 +17,17 @@ from torch import nn
 from ..base import COMPILE_BUDGET, RHS
 from . import program_cache
 from .background import wait_lock
-from .cache import TIMEOUT_NOTE, cache_dir, key_of, note_failure, standing_failure, structure_parts, what_is_new, write_manifest
+from .cache import (
+    DIED_NOTE,
+    TIMEOUT_NOTE,
+    cache_dir,
+    key_of,
+    note_failure,
+    standing_failure,
+    structure_parts,
+    what_is_new,
+    write_manifest,
+)
 from .program import EvaluationProgram, SteppingLoop, evaluation_fields, example_args, rhs_tensors, rows_dynamic, tensors_dynamic
 from .runtime import CompiledLoop, Package
 
@@ -252,6 +262,18 @@ def _first_words(exc: BaseException, limit: int = 400) -> str:
     return text if isinstance(exc, BasisTraceError) or len(text) <= limit else text[:limit - 3] + "..."
 
 
+def _exit_words(code: int | None) -> str:
+    """A child's exit code in words: ``killed by SIGSEGV`` for a signal, else ``exit code 3``."""
+    import signal
+
+    if code is not None and code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            pass
+    return f"exit code {code}"
+
+
 def compile_within(build, budget: float) -> tuple[str | None, bool]:
     """Run ``build()`` in a forked child process (its compiler processes in a group of their
     own), stopped with them after ``budget`` seconds or when this process is interrupted:
@@ -310,7 +332,7 @@ def compile_all(builds: list, budget: float) -> list[tuple[str | None, bool]]:
                     got = pipes[i].recv()
                 except EOFError:
                     procs[i].join(5)
-                    results[i] = (f"the compiling process died (exit code {procs[i].exitcode})", False)
+                    results[i] = (f"{DIED_NOTE} ({_exit_words(procs[i].exitcode)})", False)
                     continue
                 if got is None:
                     procs[i].join(30)  # it is leaving: the package is in place

@@ -184,6 +184,7 @@ def write_manifest(path: Path, parts: dict) -> None:
 
 
 TIMEOUT_NOTE = "did not compile within "
+DIED_NOTE = "the compiling process died"
 
 
 def standing_failure(path: Path, budget: float) -> str | None:
@@ -206,11 +207,19 @@ def standing_failure(path: Path, budget: float) -> str | None:
 
 def note_failure(path: Path, why: str, transient: bool) -> None:
     """Keep ``why`` in a ``.failed`` note beside the package ``path``, unless the cause may pass
-    (``transient``: a full disk, an interrupt; the structure will not)."""
+    (``transient``: a full disk, an interrupt; the structure will not). A compiling process that
+    died (:data:`DIED_NOTE`: a signal, as from the OOM killer or a fork of a process whose other
+    threads held locks) is noted in ``.died`` the first time, so the next try compiles again, and
+    in ``.failed`` the second."""
     if transient:
         return
+    died = path.with_suffix(".died")
     try:
-        path.with_suffix(".failed").write_text(why + "\n")
+        if why.startswith(DIED_NOTE) and not died.exists():
+            died.write_text(why + "\n")
+            return
+        path.with_suffix(".failed").write_text(why + ("; it died before too" if died.exists() else "") + "\n")
+        died.unlink(missing_ok=True)
     except OSError:
         pass
 
