@@ -75,12 +75,41 @@ def test_jacobian_matches_finite_differences(make, mode):
     torch.testing.assert_close(dphi, finite_difference_jacobian(basis, z), rtol=1e-7, atol=1e-8)
 
 
+def _times_basis():
+    """The monomials of degrees 2 and 3 in 3 error coordinates (16) times those of degrees 0–2 in
+    3 reference coordinates (10): the product form ``basis.times`` builds (optimal_q1's kind)."""
+    from mwmr_torch.bases.polynomial import polynomial
+
+    return polynomial(6, degrees=[2, 3], coords=[0, 1, 2], coefficient=0.5, times={"degrees": [0, 1, 2], "coords": [3, 4, 5]})
+
+
+def test_a_product_basis_equals_its_monomials_written_out():
+    """basis.times's product form (φ = f ⊗ g, ∇φ·V = (∇f·V) ⊗ g + f ⊗ (∇g·V)) against the same
+    exponents and coefficient as one flat list of monomials, and its checks."""
+    torch.manual_seed(1)
+    b = _times_basis()
+    assert b.outer is not None and (b.outer.size, b.inner.size, b.size) == (10, 16, 160)
+    flat = PolynomialBasis(b.exponents, b.coefficients)
+    z, V = torch.randn(7, 6), torch.randn(7, 6, 4)
+    torch.testing.assert_close(b(z), flat(z), rtol=1e-14, atol=0)
+    for (p, d), (q, e) in [(b.closed_form_product(z, V), flat.closed_form_product(z, V)),
+                           (b.value_and_jacobian(z), flat.value_and_jacobian(z))]:
+        torch.testing.assert_close(p, q, rtol=1e-14, atol=0)
+        torch.testing.assert_close(d, e, rtol=1e-13, atol=1e-14)
+    F, G = b.outer.exponents, b.inner.exponents
+    with pytest.raises(ValueError, match="every row of F plus every row of G"):
+        PolynomialBasis(b.exponents, 0.5, split=(G, F))  # G outer: another order of the terms
+    with pytest.raises(ValueError, match="one coefficient for every term"):
+        PolynomialBasis(b.exponents, torch.arange(b.size, dtype=torch.float64), split=(F, G))
+
+
 def _closed_form_bases():
     from mwmr_torch.bases import MLPBasis, QuadraticMLPBasis, RBFBasis, StaFBasis, grid_centres
 
     return {
         "paper51": paper51(),
         "poly_pad": PolynomialBasis([[3, 0, 1], [0, 0, 0], [1, 2, 2]], [1.0, 2.0, -0.5]),
+        "poly_times": _times_basis(),
         "mlp_tanh": MLPBasis(4, 6, [8, 5], "tanh", vanish_dims=2, seed=1),
         "mlp_softplus": MLPBasis(3, 5, [7], "softplus", seed=2),
         "mlp_silu": MLPBasis(3, 5, [7], "silu", seed=3),

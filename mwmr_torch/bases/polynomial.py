@@ -21,12 +21,20 @@ class PolynomialBasis(ProductBasis):
     table as φ, d(z_j^e) = e z_j^(e−1) (a tested shortcut: fewer, fused ops than
     autograd); ``"forward"`` and ``"reverse"`` use autograd as every other basis does.
 
+    A product basis (``split``: every monomial of F times every monomial of G, F's outer,
+    as ``basis.times`` builds it) computes φ = f ⊗ g and ∇φ·V = (∇f·V) ⊗ g + f ⊗ (∇g·V) from
+    the two factors' own slots: n_F + n_G terms gathered instead of n_F·n_G (optimal_q1's 147
+    terms from 7 and 21: its compiled step spent a fifth of its time gathering slots).
+
     Args:
         exponents: ``(N, n_z)`` non-negative integers E.
         coefficients: ``(N,)`` coefficients c, or a scalar for all terms (default 1).
+        split: ``(F, G)``, exponent matrices ``(n_F, n_z)`` and ``(n_G, n_z)`` with
+            E = [F_i + G_k] (i outer) and every coefficient equal; None: no product form.
+        min_slots: factor slots per term at least (pads of z⁰ beyond the active factors).
     """
 
-    def __init__(self, exponents, coefficients=1.0):
+    def __init__(self, exponents, coefficients=1.0, split=None, *, min_slots: int = 1):
         super().__init__()
         E = torch.as_tensor(exponents, dtype=torch.long)
         if E.ndim != 2 or (E < 0).any():
@@ -41,7 +49,7 @@ class PolynomialBasis(ProductBasis):
         # Each term multiplies only its active factors z_j^k, gathered from a power
         # table [z⁰ | z¹ | … | z^K] (flattened as k·n_z + j); z⁰ = 1 pads short terms.
         self.max_degree = int(E.max()) if E.numel() else 0
-        active = max(1, int((E > 0).sum(1).max()) if E.numel() else 1)
+        active = max(min_slots, int((E > 0).sum(1).max()) if E.numel() else 1)
         index = torch.zeros(self.size, active, dtype=torch.long)
         for n in range(self.size):  # once, at construction
             cols = torch.nonzero(E[n]).flatten()
@@ -51,6 +59,16 @@ class PolynomialBasis(ProductBasis):
         self.register_buffer("factor_power", (index // self.in_dim).to(torch.float64))
         # the coordinate each slot differentiates; a pad (power 0) adds its 0 to coordinate 0
         self.register_buffer("factor_col", index % self.in_dim)
+        self.outer = self.inner = None
+        if split is not None:
+            F, G = (torch.as_tensor(m, dtype=torch.long) for m in split)
+            if F.ndim != 2 or G.ndim != 2 or not torch.equal((F.unsqueeze(1) + G.unsqueeze(0)).reshape(-1, self.in_dim), E):
+                raise ValueError("split: the exponents must be every row of F plus every row of G, F's outer")
+            if not bool((c == c[0]).all()):
+                raise ValueError("split: a product form needs one coefficient for every term")
+            # two slots at least, so that ∇f·V is a sum over slots, a buffer of its own: with one
+            # slot the compiler fused f's slot arithmetic into the product's loop, once per g_k
+            self.outer, self.inner = PolynomialBasis(F, min_slots=2), PolynomialBasis(G, float(c[0]), min_slots=2)
 
     def _powers(self, z: torch.Tensor) -> torch.Tensor:
         """The power table [z⁰ | z¹ | … | z^K], ``(B, (K + 1)·n_z)``."""
@@ -68,6 +86,8 @@ class PolynomialBasis(ProductBasis):
         Returns:
             ``(B, N)``.
         """
+        if self.outer is not None:
+            return (self.outer(z).unsqueeze(-1) * self.inner(z).unsqueeze(-2)).reshape(z.shape[0], -1)
         factors = self._powers(z)[:, self.factor_index]  # (B, N, active)
         # a product over the few factor slots, unrolled: Tensor.prod's derivative is slow
         out = self.coefficients.to(z.dtype) * factors[..., 0]
@@ -106,6 +126,11 @@ class PolynomialBasis(ProductBasis):
             z: ``(B, n_z)``.
             V: ``(B, n_z, k)``.
         """
+        if self.outer is not None:  # ∇(f ⊗ g)·V = (∇f·V) ⊗ g + f ⊗ (∇g·V)
+            (f, df), (g, dg) = self.outer.closed_form_product(z, V), self.inner.closed_form_product(z, V)
+            B = z.shape[0]
+            d = df.unsqueeze(2) * g[:, None, :, None] + f[:, :, None, None] * dg.unsqueeze(1)
+            return (f.unsqueeze(-1) * g.unsqueeze(-2)).reshape(B, -1), d.reshape(B, self.size, -1)
         phi, slot_d = self._slots(z)
         rows = V[:, self.factor_col, :]                            # (B, N, a, k): V at each slot's coordinate
         return phi, (slot_d.unsqueeze(-1) * rows).sum(-2)
@@ -261,7 +286,7 @@ def polynomial(z_dim, degrees=(2,), coords=None, coefficient=1.0, exponents=None
     E = (factors.unsqueeze(1) + base.exponents.unsqueeze(0)).reshape(-1, z_dim)
     if E.max() > 8:
         raise ConfigError("basis.times", "gives an exponent above 8")
-    return PolynomialBasis(E, coefficient)
+    return PolynomialBasis(E, coefficient, split=(factors, base.exponents))
 
 
 def _factors(z_dim: int, times: dict) -> torch.Tensor:
