@@ -2,6 +2,7 @@
 (plugin plant with optimal_value and plugin λ_M²), polynomial, StaF and a short basis."""
 import csv
 import json
+import os
 
 import pytest
 from conftest import CONFIGS, cli
@@ -312,3 +313,92 @@ def test_the_robot_suite_builds_and_its_rbf_variant_vanishes_with_the_error():
     phi = basis(z)
     (grad,) = torch.autograd.grad(phi.sum(), z)
     assert phi.abs().max() == 0 and grad[:, :6].abs().max() == 0
+
+
+AUTO_SUITE = f"""
+name: auto
+problems:
+  vl2010: {{config: {CONFIGS / 'vl2010_nonlinear.yaml'}, set: {{duration: 4.0}}}}
+bases:
+  poly2: {{basis: {{kind: polynomial, degrees: [2]}}}}
+  short: {{basis: {{kind: polynomial, exponents: [[2, 0], [1, 1]]}}, critic: {{W0: 1.0}}, actor: {{W0: 1.0}}}}
+seeds: [0, 1]
+set: {{solver.blowup: 100.0, logging.every: 0.2}}
+"""
+
+
+def test_a_bench_of_auto_cells_steps_them_through_cached_loops_and_compiles_its_structures_beside(tmp_path, monkeypatch):
+    """solver.compile: auto cells run as ``cached`` (no compile per cell: eager here, nothing is
+    cached) and one process beside is handed one config per structure (2 bases × 2 seeds: 2),
+    the last cells' first, under the queue's lock, within both structures' budgets."""
+    from mwmr_torch.apps import precompile
+    from mwmr_torch.solvers.compiled import background
+
+    started = []
+    monkeypatch.setenv("MWMR_TORCH_UPGRADE", "1")
+    monkeypatch.setattr(background, "compile_alone",
+                        lambda build, budget, folder, lock: started.append((build, budget, lock)) or True)
+    monkeypatch.setenv("MWMR_TORCH_CACHE", str(tmp_path / "cache"))
+    (tmp_path / "auto.yaml").write_text(AUTO_SUITE)
+    r = cli("bench", str(tmp_path / "auto.yaml"), "--out", str(tmp_path / "out"), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert "compiling the 2 structure(s) beside, one after another at the lowest priority" in r.stderr
+    ((build, budget, lock),) = started
+    assert lock == precompile.QUEUE_LOCK and budget == 2 * 240.0
+    (bench_dir,) = (tmp_path / "out").iterdir()
+    rows = json.loads((bench_dir / "bench.json").read_text())["rows"]
+    assert len(rows) == 4 and {x["loop"] for x in rows} == {"eager"} and "| loop |" in (bench_dir / "bench.md").read_text()
+    for x in rows:
+        summary = json.loads((bench_dir / x["run_dir"] / "summary.json").read_text())
+        assert summary["loop_reason"] == "solver.compile is cached and no compiled loop of this structure is cached"
+    cfgs = _member_configs(bench_dir)
+    assert {c["solver"]["compile"] for c in cfgs} == {"cached"}
+    todo = precompile.structures(list(reversed(cfgs)))
+    assert [c["basis"].get("exponents") for c in todo] == [[[2, 0], [1, 1]], None]  # the last cells' first
+    short = precompile.short_run(todo[0])
+    assert short["duration"] == pytest.approx(0.4) and short["solver"]["compile"] is True and todo[0]["duration"] == 4.0
+    monkeypatch.setenv("MWMR_TORCH_UPGRADE", "0")  # as the test suites run: nothing beside
+    assert not precompile.compile_beside(cfgs) and len(started) == 1
+
+
+def _member_configs(bench_dir):
+    import yaml
+
+    rows = json.loads((bench_dir / "bench.json").read_text())["rows"]
+    return [yaml.safe_load((bench_dir / x["run_dir"] / "config.yaml").read_text()) for x in rows]
+
+
+@pytest.mark.slow  # a real compile beside the bench (~20-40 s): the slow suite's
+def test_the_bench_after_one_whose_structures_compiled_beside_steps_its_cells_compiled(tmp_path, monkeypatch):
+    """The suite run twice: the first steps its cells eagerly while their structure compiles
+    beside it; once that process has ended the second steps them compiled, with the same
+    evaluations and scores."""
+    import time
+
+    from mwmr_torch.apps.precompile import QUEUE_LOCK
+    from mwmr_torch.solvers.compiled.background import Busy, take_lock
+
+    monkeypatch.setenv("MWMR_TORCH_UPGRADE", "1")
+    monkeypatch.setenv("MWMR_TORCH_CACHE", str(tmp_path / "cache"))
+    one = AUTO_SUITE.replace("seeds: [0, 1]", "seeds: [0]")
+    (tmp_path / "one.yaml").write_text("\n".join(line for line in one.splitlines() if not line.startswith("  short:")))
+    got = []
+    for run in ("first", "second"):
+        r = cli("bench", str(tmp_path / "one.yaml"), "--out", str(tmp_path / run), "--no-progress")
+        assert r.returncode == 0, r.stderr
+        (bench_dir,) = (tmp_path / run).iterdir()
+        (row,) = json.loads((bench_dir / "bench.json").read_text())["rows"]
+        got.append(row)
+        deadline = time.monotonic() + 400
+        while True:  # the process beside holds its lock until it has compiled
+            try:
+                os.close(take_lock(tmp_path / "cache" / "loops" / QUEUE_LOCK))
+                break
+            except Busy:
+                assert time.monotonic() < deadline, "the compile beside the bench did not end"
+                time.sleep(1.0)
+    first, second = got
+    assert (first["loop"], second["loop"]) == ("eager", "compiled")
+    assert first["nfev"] == second["nfev"] and first["status"] == second["status"] == "completed"
+    assert second["cost_ratio"] == pytest.approx(first["cost_ratio"], rel=1e-9)
+    assert second["value_error"] == pytest.approx(first["value_error"], rel=1e-6, abs=1e-12)

@@ -92,7 +92,8 @@ LAYERS = [
     ["io", "io.checkpoint", "io.events", "io.tblog", "io.rundir", "io.recorder", "analysis",
      "analysis.metrics", "analysis.diagnostics", "analysis.policy_iteration"],
     # the applications
-    ["apps", "apps.train", "apps.batch", "apps.jobs", "apps.budgeted", "apps.sweep", "apps.bench", "apps.compare", "apps.report",
+    ["apps", "apps.train", "apps.batch", "apps.jobs", "apps.budgeted", "apps.precompile", "apps.sweep", "apps.bench",
+     "apps.compare", "apps.report",
      "apps.evaluate", "apps.iterate", "apps.optimum"],
     # entry points and the public API
     ["cli", ""],

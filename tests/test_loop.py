@@ -208,6 +208,16 @@ def test_the_compiled_loop_equals_the_eager_engine_and_is_cached_per_structure(c
     # a structural change (another basis) is another package
     r = problem("basis.degrees=[2, 4]", "critic.W0=0.5", "actor.W0=0.5")
     assert loop_for(r.solver, r.learner, r.y0, r.learner.slices["xr"].stop, 1.0) is None  # auto: short, not cached
+    # cached: the package where it is there; else eager, whatever the run's length, and nothing compiled
+    c = problem("solver.compile=cached", *sets)
+    found = loop_for(c.solver, c.learner, c.y0, c.learner.slices["xr"].stop, 100.0)
+    assert found is not None and not found.compiled_now and found.path == compiled.path
+    before = sorted((cache / "loops").iterdir())
+    r = problem("basis.degrees=[2, 4]", "critic.W0=0.5", "actor.W0=0.5", "solver.compile=cached")
+    assert loop_for(r.solver, r.learner, r.y0, r.learner.slices["xr"].stop, 500.0, background=True) is None
+    assert loop_report(r.solver, r.learner)["loop_reason"] == \
+        "solver.compile is cached and no compiled loop of this structure is cached"
+    assert sorted((cache / "loops").iterdir()) == before and not r.solver.__dict__.get("_pending")
 
 
 def test_a_structure_new_only_by_its_sources_reuses_the_package_of_its_program(cache, monkeypatch, tmp_path):
@@ -264,7 +274,7 @@ def test_a_failing_compiler_warns_and_the_run_steps_eagerly(cache, monkeypatch):
 def test_compile_settings_are_checked():
     from mwmr_torch.core.config import ConfigError
 
-    with pytest.raises(ConfigError, match="solver.compile.*true, false or auto"):
+    with pytest.raises(ConfigError, match="solver.compile.*true, false, auto or cached"):
         load(CONFIGS / "vl2010_nonlinear.yaml", ["solver.compile=sometimes"])
     assert load(CONFIGS / "vl2010_nonlinear.yaml")["solver"]["compile"] == "auto"
     p = problem("solver.compile=false")

@@ -35,8 +35,10 @@ set:
   # a regulation run from |x0| ≤ 1 whose state leaves |x| ≤ 100 has diverged: stop it there (with the 1e6
   # default, and 1000, a short basis run crawled on for many minutes with ever smaller steps)
   solver.blowup: 100.0
-  # every cell is a structure of its own: compiling each (~40 s cold here) costs more than
-  # stepping it eagerly (~5–15 s a cell); see docs/BASES.md
-  solver.compile: false
+  # every cell is a structure of its own: compiling each first (~20–40 s cold here) costs more
+  # than stepping it eagerly (~3–25 s a cell), so with auto (the default) the cells step through
+  # the loops cached already, else eagerly, while one process beside compiles the structures for
+  # the benches after this one (docs/BASES.md); false: every cell eager, nothing compiled
+  solver.compile: auto
 # a batch still running after this many wall seconds is stopped: its cells are `timeout` rows
 budget: 240

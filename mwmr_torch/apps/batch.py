@@ -221,7 +221,7 @@ def finish_member(run_dir: Path, swept: dict, cfg: dict, problem, arrays, fate, 
     return {**swept, "status": status, "error_band_abs_max": band.get("abs_max"),
             "weight_gap_relative": summary["weight_gap_relative"],
             "critic_drift": (summary.get("weight_drift") or {}).get("critic"), "cost": summary["cost"],
-            "nfev": stats["nfev"], "wall_seconds": wall, "batch_size": batch, "run": run_dir.name,
+            "nfev": stats["nfev"], "wall_seconds": wall, "loop": stats.get("loop"), "batch_size": batch, "run": run_dir.name,
             "reason": reason, **extra}
 
 

@@ -77,13 +77,14 @@ from ..optimal.known import region_points
 from .budgeted import Stopped, budgeted_jobs
 from .evaluate import computed_scores_of, lqr_scores, optimal_scores_of
 from .jobs import Backend, ClusterLost, check_backend, done, jobs_of, local_jobs, make_folder, record, reopen
+from .precompile import compile_beside
 from .sweep import read_spec, safe_name
 from .train import Interrupted
 
 SUITE_KEYS = {"name", "problems", "bases", "seeds", "set", "budget"}
 PROBLEM_KEYS = {"config", "set", "region"}
 COLUMNS = ("problem", "basis", "seed", "status", "reason", "terms", "cost_ratio", "start_cost_ratio", "value_error",
-           "value_error_on", "online_cost_ratio", "bellman_error", "wall_seconds", "nfev", "batch_size", "run_dir")
+           "value_error_on", "online_cost_ratio", "bellman_error", "wall_seconds", "loop", "nfev", "batch_size", "run_dir")
 #: a completed cell below this ratio means the evaluator (or V*) is wrong
 FLOOR = 0.999
 
@@ -327,6 +328,10 @@ def bench(path: str | Path, out_dir: str | Path = "runs", log=print, backend: st
             log(f"cell {c['problem']} × {c['basis']}: invalid: {c['error']}")
     valid = [c for c in cells if c["error"] is None]
     _check_budget(spec.get("budget"))
+    if backend == "local":  # no compile per cell: the structures compile beside the bench (_run)
+        for c in valid:
+            if c["cfg"]["solver"]["compile"] == "auto":
+                c["cfg"]["solver"]["compile"] = "cached"
     groups: dict = {}
     for i, c in enumerate(valid):
         # one seed a batch: the seed draws what a batch shares (random centres, features, points)
@@ -375,6 +380,8 @@ def _run(folder: Path, plan: dict, cfgs: list[dict], run, log, progress) -> Path
     """Run the folder's unfinished batches, then its tables (after an interruption: the cells
     finished so far)."""
     spec, groups, members = plan["spec"], plan["groups"], plan["members"]
+    if run is local_jobs:  # the last cells' structures first: those this bench reaches last may find theirs compiled
+        compile_beside([c for c in reversed(cfgs) if c["solver"]["compile"] == "cached"], log)
     budget = spec.get("budget")
     if budget is not None and run is local_jobs:
         def run(jobs, log):
@@ -399,7 +406,8 @@ def _run(folder: Path, plan: dict, cfgs: list[dict], run, log, progress) -> Path
                 scores = {k[len("bench/"):]: v for k, v in row.items() if k.startswith("bench/")}
                 rows[i] = {"problem": c["problem"], "basis": c["basis"], "seed": c["seed"], "status": row["status"],
                            "reason": row.get("reason"), **scores, "wall_seconds": row.get("wall_seconds"),
-                           "nfev": row.get("nfev"), "batch_size": row.get("batch_size"), "run_dir": row.get("run")}
+                           "loop": row.get("loop"), "nfev": row.get("nfev"), "batch_size": row.get("batch_size"),
+                           "run_dir": row.get("run")}
                 bar.update(1)
                 ratio = rows[i].get("cost_ratio")
                 bar.set_postfix_str(f"{c['problem']}×{c['basis']} {row['status']}"

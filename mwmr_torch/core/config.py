@@ -33,7 +33,8 @@ class Key:
     Attributes:
         default: the value when the user gives none (None: unset, allowed).
         kind: ``numbers`` (a number or nested lists of numbers), ``scalar`` (one number),
-            ``choice``, ``integer``, ``bool``, ``compile`` (true, false or auto), ``name`` (file-name-safe string), ``seed``,
+            ``choice``, ``integer``, ``bool``, ``compile`` (true, false, auto or cached), ``name``
+            (file-name-safe string), ``seed``,
             ``component`` (a built-in name or ``module:Name``), ``params`` (a component's
             keyword arguments), ``weights`` (numbers, ``lqr`` or ``{P: matrix}``), ``device``,
             ``folders``, ``controllers`` or ``scales``.
@@ -283,8 +284,8 @@ def _check(value, key: Key, p: tuple) -> None:
         if not isinstance(value, int) or isinstance(value, bool) or not lo <= value <= hi:
             raise ConfigError(name, f"must be an integer from {lo} to {hi}, got {value!r}")
     elif kind == "compile":
-        if not (isinstance(value, bool) or value == "auto"):
-            raise ConfigError(name, f"must be true, false or auto, got {value!r}")
+        if not (isinstance(value, bool) or value in ("auto", "cached")):
+            raise ConfigError(name, f"must be true, false, auto or cached, got {value!r}")
     elif kind == "bool":
         if not isinstance(value, bool):
             raise ConfigError(name, f"must be true or false, got {value!r}")

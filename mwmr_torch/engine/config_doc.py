@@ -80,7 +80,8 @@ KEY_DOCS: dict[str, str] = {
     "solver.min_step": "dopri5's smallest step (below it: diverged, step underflow)",
     "solver.blowup": "a plant or reference state entry above this: diverged",
     "solver.compile": "the compiled stepping loop: auto (for runs of ≥ 20 simulated member-seconds, or a cached "
-                      "structure) | true | false (eager)",
+                      "structure) | true | false (eager) | cached (a cached structure's loop, else eager: never "
+                      "compiles; a bench's cells, whose structures compile beside the bench)",
     "solver.loop": "the compiled loop's body: auto (the cached one, else step from 200 member-seconds or 10,000 "
                    "state entries) | stage | step",
     "solver.compile_budget": "seconds a compile of the stepping loop (and of the samples' evaluation beside it) may "

@@ -29,7 +29,8 @@ def make_solver(method: str, dt: float | None = None, rtol: float = 1e-6, atol: 
         atol: absolute tolerance (dopri5).
         max_step: largest step (dopri5).
         min_step: smallest step before :class:`StepSizeUnderflow` (dopri5).
-        compile: ``"auto"``, ``True`` or ``False``: the compiled stepping loop for a batch of
+        compile: ``"auto"``, ``True``, ``False`` or ``"cached"`` (a cached loop only, never a
+            compile): the compiled stepping loop for a batch of
             one (every method; :func:`~mwmr_torch.solvers.compiled.loop_for`), and with ``True`` the
             compiled trial step of a larger batch (dopri5).
         step_size: ``"per_member"`` (each batch member its own steps) or ``"shared"``

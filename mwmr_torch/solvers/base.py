@@ -174,7 +174,7 @@ class Solver(nn.Module, abc.ABC):
 
     #: the method's tableau (:mod:`~mwmr_torch.solvers.tableau`), for the compiled loop
     tableau = None
-    #: ``True``, ``False`` or ``"auto"`` (see :func:`~mwmr_torch.solvers.compiled.loop_for`)
+    #: ``True``, ``False``, ``"auto"`` or ``"cached"`` (see :func:`~mwmr_torch.solvers.compiled.loop_for`)
     compile = False
     #: the compiled loop's body: ``"auto"``, ``"stage"`` or ``"step"`` (see :func:`~mwmr_torch.solvers.compiled.loop_for`)
     loop = "auto"
@@ -210,14 +210,15 @@ class Solver(nn.Module, abc.ABC):
 
 
 def check_compile(value) -> bool | str:
-    """A solver's ``compile`` setting: ``True``, ``False`` or ``"auto"``, else a ``ValueError``.
+    """A solver's ``compile`` setting: ``True``, ``False``, ``"auto"`` or ``"cached"``, else a
+    ``ValueError``.
 
     Args:
         value: the ``compile`` setting.
     """
-    if value is True or value is False or value == "auto":
+    if value is True or value is False or value in ("auto", "cached"):
         return value
-    raise ValueError(f"compile must be true, false or auto, got {value!r}")
+    raise ValueError(f"compile must be true, false, auto or cached, got {value!r}")
 
 
 def check_loop(value) -> str:

@@ -48,7 +48,7 @@ class Dopri5(Solver):
             (:class:`~mwmr_torch.solvers.controller.IntegralController`).
         min_factor: smallest step-size ratio per step.
         max_factor: largest step-size ratio per step.
-        compile: ``"auto"``, ``True`` or ``False``. A batch of one runs through the compiled
+        compile: ``"auto"``, ``True``, ``False`` or ``"cached"``. A batch of one runs through the compiled
             stepping loop (:mod:`~mwmr_torch.solvers.compiled`: a whole logging interval per
             call, cached on disk per structure; :func:`~mwmr_torch.solvers.compiled.loop_for` says when ``"auto"``
             compiles it). A larger batch with ``True`` traces one whole trial step with

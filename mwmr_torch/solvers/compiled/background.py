@@ -200,18 +200,19 @@ def _detach(build: Callable[[], object], budget: float, held: int | None = None,
         os._exit(code)
 
 
-def compile_alone(build: Callable[[], object], budget: float, folder) -> bool:
+def compile_alone(build: Callable[[], object], budget: float, folder, lock_name: str = UPGRADE_LOCK) -> bool:
     """Run ``build()`` in a detached process of its own at the lowest priority, under
-    ``folder/upgrade.lock`` (none started where another holds it), for later runs: no run waits
+    ``folder/lock_name`` (none started where another holds it), for later runs: no run waits
     on it or asks after it. Whether it started.
 
     Args:
         build: the compile (its result is the package on disk).
         budget: seconds it may take.
         folder: the cache folder the lock file goes in.
+        lock_name: the lock file's name (``upgrade.lock``: the whole-step compiles for later runs).
     """
     try:
-        lock = take_lock(os.path.join(os.fspath(folder), UPGRADE_LOCK))
+        lock = take_lock(os.path.join(os.fspath(folder), lock_name))
     except Busy:
         return False
     try:

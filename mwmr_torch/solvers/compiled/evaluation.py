@@ -76,6 +76,7 @@ def evaluation_for(solver, f: RHS, y: torch.Tensor, build: bool = True) -> Compi
         memory[key] = (f, None)
         return None
     path, kind, fields, make = job
+    build = build and getattr(solver, "compile", None) != "cached"  # cached: what the cache holds, nothing more
     budget = float(getattr(solver, "compile_budget", COMPILE_BUDGET))
     if standing_failure(path, budget) is not None:
         memory[key] = (f, None)  # told when it failed (this or an earlier run): not again per sample

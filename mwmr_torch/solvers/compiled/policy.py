@@ -93,7 +93,8 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
     any number of rows of a per-member batch), or None (then the engine
     steps eagerly): with ``solver.compile`` True always (compiled now if it is not cached; a
     failure warns and steps eagerly), with ``"auto"`` when it is cached or the run's members ×
-    duration reach :data:`AUTO_COMPILE_AFTER` simulated seconds, with False never. Its body is
+    duration reach :data:`AUTO_COMPILE_AFTER` simulated seconds, with ``"cached"`` only when it
+    is cached (nothing is compiled, beside the run or after it), with False never. Its body is
     ``solver.loop``'s: ``"step"`` (a whole step per iteration), ``"stage"`` (a stage per
     iteration) or ``"auto"``: the cached one (the whole step first), else the whole step for runs
     of :data:`STEP_LOOP_AFTER` member-seconds or more or states of :data:`STEP_LOOP_STATE`
@@ -166,7 +167,7 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
         # a look into the cache is quiet (a `.failed` note is told by the try to build, once)
         return compiled_loop(f, loop, y, settings, build, rows, quiet=not build, budget=budget,
                              evaluation=evaluation and loop.evaluates is None)
-    build = mode is True or work >= AUTO_COMPILE_AFTER
+    build = mode is True or (mode == "auto" and work >= AUTO_COMPILE_AFTER)
     reason = None
     # beside the run where the stage body would be compiled (runs under STEP_LOOP_AFTER member-seconds
     # and states under STEP_LOOP_STATE entries: the research loop's short runs); a long or large run
@@ -230,6 +231,7 @@ def loop_for(solver, f: RHS, y: torch.Tensor, lead: int, duration: float,
         out = compiled(body == "step", build)
     if out is None:
         reason = LAST_REASON[0] if build else (
+            "solver.compile is cached and no compiled loop of this structure is cached" if mode == "cached" else
             f"solver.compile is auto and this run is short ({work:g} member-seconds < {AUTO_COMPILE_AFTER:g}) "
             "with no compiled loop cached")
     if out is not None or build:
