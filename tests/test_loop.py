@@ -666,3 +666,43 @@ def test_a_compiled_loop_interpolating_several_samples_per_call_takes_the_eager_
     torch.testing.assert_close(looped, eager, rtol=1e-11, atol=1e-13)
     torch.testing.assert_close(l_out.state.y, e_out.state.y, rtol=1e-11, atol=1e-13)
     assert set(lands) <= set(l_ends)
+
+
+@pytest.mark.parametrize("dense,unroll,samples", [(False, False, 0), (False, True, 0), (False, True, 4),
+                                                  (True, True, 4), (True, False, 0)])
+def test_the_exports_dynamic_shapes_group_the_loops_trailing_inputs_as_its_signature_does(dense, unroll, samples):
+    """A problem whose tensors have a dynamic size (the extrapolation points): one entry per
+    named input of the loop and one tuple for its ``*dense`` inputs (samples, dense output),
+    as torch.export matches them — flat, a whole-step loop landing on several samples per
+    call failed to export ("`inputs` has 11 elements, but `dynamic_shapes` has 13")."""
+    import inspect
+
+    from mwmr_torch.solvers.compiled.program import example_args, rows_dynamic
+
+    p = problem(config="vl2010_nonlinear_extrapolation.yaml")
+    names = rhs_tensors(p.learner)[0]
+    lp = SteppingLoop(p.learner, p.solver.tableau, names, 2, p.solver.controller, unroll=unroll, dense=dense,
+                      samples=samples, per_step=2 if dense and samples else 0)
+    args = example_args(p.learner, lp, p.y0)
+    named = len(inspect.signature(lp.forward).parameters) - 1  # all but *dense
+    for members in (None, list(p.learner.member_tensors())):
+        shapes = rows_dynamic(p.learner, members, dense, unroll, samples if members is None else 0)
+        extra = len(args) - named if members is None else (4 + unroll if dense else 0)
+        assert shapes is not None and len(shapes) == named + bool(extra)
+        assert shapes[0] is not None and any(d for d in shapes[0] if d)  # the points: dynamic
+        if extra:
+            assert isinstance(shapes[-1], tuple) and len(shapes[-1]) == extra
+
+
+@pytest.mark.slow  # an export of the whole step (~10 s), no compile
+def test_a_whole_step_loop_of_several_samples_per_call_exports_with_dynamic_points():
+    from mwmr_torch.bases import traced
+    from mwmr_torch.solvers.compiled.program import example_args, rows_dynamic
+
+    p = problem(config="vl2010_nonlinear_extrapolation.yaml")
+    lp = SteppingLoop(p.learner, p.solver.tableau, rhs_tensors(p.learner)[0], 2, p.solver.controller, unroll=True,
+                      samples=4)
+    with torch.no_grad(), traced.prepared(p.learner, p.y0.dtype, p.y0.device):
+        exported = torch.export.export(lp, example_args(p.learner, lp, p.y0), strict=True,
+                                       dynamic_shapes=rows_dynamic(p.learner, None, False, True, 4))
+    assert exported.range_constraints  # the points: a symbol, not a constant

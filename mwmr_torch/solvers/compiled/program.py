@@ -497,12 +497,13 @@ def rows_dynamic(f: nn.Module, members, dense: bool = False, unroll: bool = Fals
     :func:`dynamic_sizes` of the tensors, or None where there are none."""
     rows = torch.export.Dim("rows", min=2, max=1 << 20)
     tensors = tensors_dynamic(f, rows, members)
+    # the loop's inputs past ``settings`` are its ``*dense``: one entry of the export's shapes, a tuple
     if members is None:
-        carried = (4 + unroll) if dense else (3 if samples else 0)
-        return None if tensors is None else (tensors, *[None] * (9 + carried))
+        carried = 3 if samples else (4 + unroll) if dense else 0  # as example_args gives them
+        return None if tensors is None else (tensors, *[None] * 9, *(((None,) * carried,) if carried else ()))
     r0 = {0: rows}
     carried = (r0, r0, r0, r0, *(({1: rows},) if unroll else ())) if dense else ()
-    return (tensors, r0, r0, r0, {1: rows}, None, r0, r0, r0, None, *carried)
+    return (tensors, r0, r0, r0, {1: rows}, None, r0, r0, r0, None, *((carried,) if carried else ()))
 
 
 def example_args(f: nn.Module, loop: SteppingLoop, y: torch.Tensor) -> tuple:
