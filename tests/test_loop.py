@@ -706,3 +706,18 @@ def test_a_whole_step_loop_of_several_samples_per_call_exports_with_dynamic_poin
         exported = torch.export.export(lp, example_args(p.learner, lp, p.y0), strict=True,
                                        dynamic_shapes=rows_dynamic(p.learner, None, False, True, 4))
     assert exported.range_constraints  # the points: a symbol, not a constant
+
+
+def test_runs_that_differ_only_in_their_seed_share_their_compiled_loop():
+    """The extrapolation points are drawn outside the right-hand side (into buffers), so the
+    seed is not structure (a bench's seeds of one cell: one compile, not one each); the
+    problem's other attributes still are."""
+    from mwmr_torch.solvers.compiled.cache import key_of, structure_parts
+
+    def key(*sets):
+        p = problem(*sets, config="vl2010_nonlinear_extrapolation.yaml")
+        loop = SteppingLoop(p.learner, p.solver.tableau, rhs_tensors(p.learner)[0], 2, p.solver.controller)
+        return key_of(structure_parts(p.learner, loop, p.y0))
+
+    assert key("seed=0") == key("seed=7") != key("seed=0", "critic.extrapolation.sampler=grid",
+                                               "critic.extrapolation.points=25")

@@ -60,6 +60,10 @@ class Extrapolation(nn.Module):
         spread: for ``"state"``, (d̄, v₂) of the scale ρ(e) (None: ρ = 1).
     """
 
+    #: the draws' seed: they are made outside the right-hand side (:meth:`draw`, into buffers),
+    #: so two runs that differ only in it share their compiled loop
+    NOT_STRUCTURE = ("seed",)
+
     def __init__(self, points: int, dim: int, half_widths: torch.Tensor, sampler: str = "box",
                  eta_c2: float = 1.0, resample: bool = False, seed: int = 0, orbit: torch.Tensor | None = None,
                  forgetting: float = 0.0, spread: tuple[float, float] | None = None):

@@ -38,11 +38,12 @@ def cache_dir() -> Path:
 def structure_parts(f: nn.Module, loop: SteppingLoop, y: torch.Tensor, members: tuple | None = None) -> dict:
     """Everything the compiled loop bakes in, part by part (``{what: hash}``): the loop (the
     method, its body, the state's width, dtype and device, the row count), the step-size
-    controller, each module of the right-hand side (its class and non-tensor attributes, and
-    the values of tensors held outside buffers), each tensor's name, shape and dtype (its
-    :func:`dynamic_sizes` as labels), the source files of the modules' classes, torch's and
-    this package's versions and sources, the CPU's vector instructions (not the tolerances,
-    the gains, the weights or the number of extrapolation points: they are inputs).
+    controller, each module of the right-hand side (its class and non-tensor attributes but
+    those its class names in ``NOT_STRUCTURE``, and the values of tensors held outside
+    buffers), each tensor's name, shape and dtype (its :func:`dynamic_sizes` as labels), the
+    source files of the modules' classes, torch's and this package's versions and sources,
+    the CPU's vector instructions (not the tolerances, the gains, the weights or the number
+    of extrapolation points: they are inputs).
 
     Args:
         f: the right-hand side module.
@@ -72,8 +73,9 @@ def structure_parts(f: nn.Module, loop: SteppingLoop, y: torch.Tensor, members: 
     for name, m in f.named_modules():
         files.add(source_of(type(m)))
         attrs = []
+        ignored = getattr(type(m), "NOT_STRUCTURE", ())  # attributes its traced forward never reads
         for k, v in sorted(vars(m).items()):
-            if k.startswith("_") or k == "training":
+            if k.startswith("_") or k == "training" or k in ignored:
                 continue
             if torch.is_tensor(v):
                 attrs.append((k, tuple(v.shape), str(v.dtype), hashlib.sha256(v.detach().cpu().numpy().tobytes()).hexdigest()))
