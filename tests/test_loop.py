@@ -721,3 +721,19 @@ def test_runs_that_differ_only_in_their_seed_share_their_compiled_loop():
 
     assert key("seed=0") == key("seed=7") != key("seed=0", "critic.extrapolation.sampler=grid",
                                                "critic.extrapolation.points=25")
+
+
+def test_the_sources_in_a_structure_key_are_those_the_process_runs(tmp_path):
+    """The package's sources are hashed once per process: an edit made while a process runs
+    (a compile beside a run, a bench's compiles) does not change its keys, which name the code
+    it runs; a process started after the edit gets another key."""
+    from mwmr_torch.solvers.compiled.cache import package_sources
+
+    (tmp_path / "a.py").write_text("x = 1\n")
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "b.py").write_text("y = 2\n")
+    before = package_sources(tmp_path)
+    (tmp_path / "sub" / "b.py").write_text("y = 3\n")
+    assert package_sources(tmp_path) == before
+    package_sources.cache_clear()  # as a new process
+    assert package_sources(tmp_path) != before

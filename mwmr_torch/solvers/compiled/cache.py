@@ -10,6 +10,7 @@ deleting it is safe.
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import inspect
 import json
@@ -87,10 +88,7 @@ def structure_parts(f: nn.Module, loop: SteppingLoop, y: torch.Tensor, members: 
         shape = ("rows", *v.shape[1:]) if n in members else tuple(v.shape)
         shape = tuple(sizes.get(n, {}).get(d, s_) for d, s_ in enumerate(shape))  # (an input size: a label)
         add(f"tensor {n}", shape, str(v.dtype))
-    h = hashlib.sha256()
-    for src in sorted(package.rglob("*.py")):
-        h.update(src.read_bytes())
-    parts["mwmr_torch's sources"] = h.hexdigest()[:16]
+    parts["mwmr_torch's sources"] = package_sources(package)
     for p in sorted(files - {None}):
         if package not in p.parents:
             add(f"source {p.name}", p.read_bytes())
@@ -166,6 +164,21 @@ def what_is_new(parts: dict, folder: Path, prefix: str) -> str | None:
 
 #: parts of each kind that :func:`what_is_new` names (the rest counted)
 WHAT_IS_NEW_SHOWN = 4
+
+
+@functools.lru_cache(maxsize=None)
+def package_sources(package: Path) -> str:
+    """A hash of every ``.py`` file under ``package``, read once per process: the code this
+    process runs, not what the files became since (a process compiling beside a run while the
+    package was edited put its old program under the new sources' keys).
+
+    Args:
+        package: the package folder.
+    """
+    h = hashlib.sha256()
+    for src in sorted(package.rglob("*.py")):
+        h.update(src.read_bytes())
+    return h.hexdigest()[:16]
 
 
 def source_of(cls) -> Path | None:
