@@ -359,6 +359,17 @@ def test_a_bench_of_auto_cells_steps_them_through_cached_loops_and_compiles_its_
     assert short["duration"] == pytest.approx(0.4) and short["solver"]["compile"] is True and todo[0]["duration"] == 4.0
     monkeypatch.setenv("MWMR_TORCH_UPGRADE", "0")  # as the test suites run: nothing beside
     assert not precompile.compile_beside(cfgs) and len(started) == 1
+    # the cells' wall seconds kept for the next bench's order (longest first)
+    timings = json.loads((tmp_path / "cache" / "bench_timings.json").read_text())
+    assert sorted(timings.values()) == sorted(x["wall_seconds"] for x in rows)
+
+
+def test_workers_take_untimed_jobs_first_then_the_longest():
+    from mwmr_torch.apps.jobs import run_order
+
+    jobs = [{"expected_seconds": 3.0}, {}, {"expected_seconds": 60.0}, {"expected_seconds": None}, {"expected_seconds": 0.5}]
+    assert run_order(jobs, [0, 1, 2, 3, 4]) == [1, 3, 2, 0, 4]
+    assert run_order(jobs, [4, 0]) == [0, 4]
 
 
 def _member_configs(bench_dir):

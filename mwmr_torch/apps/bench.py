@@ -388,7 +388,11 @@ def _run(folder: Path, plan: dict, cfgs: list[dict], run, log, progress) -> Path
             return budgeted_jobs(jobs, log, float(budget))
     cells = [dict(m["cell"], cfg=cfg) for m, cfg in zip(members, cfgs)]
     jobs = jobs_of(folder, plan, cfgs, lambda g: partial(_scores, [cells[i] for i in groups[g]]))
+    timed = _timings()
+    for job in jobs:
+        job["expected_seconds"] = timed.get(_timing_key(job))
     rows = [None] * len(members)
+    seconds: dict = {}
     t0 = time.perf_counter()
     bar = tqdm(total=len(members), unit="cell", desc=spec["name"], disable=progress is False if progress is not None else None)
     try:
@@ -401,6 +405,7 @@ def _run(folder: Path, plan: dict, cfgs: list[dict], run, log, progress) -> Path
                 record(jobs[g], results)
             else:
                 results, _ = job
+            seconds[g] = max((r.get("wall_seconds") or 0.0 for r in results), default=0.0)
             for row, i in zip(results, groups[g]):
                 c = members[i]["cell"]
                 scores = {k[len("bench/"):]: v for k, v in row.items() if k.startswith("bench/")}
@@ -417,6 +422,7 @@ def _run(folder: Path, plan: dict, cfgs: list[dict], run, log, progress) -> Path
         raise
     finally:
         bar.close()
+        _keep_timings({_timing_key(jobs[g]): v for g, v in seconds.items()})
         invalid = [dict(r, status="invalid", reason=r["error"]) for r in spec.get("invalid", [])]
         got = [r for r in rows if r is not None]
         if got:
@@ -424,6 +430,50 @@ def _run(folder: Path, plan: dict, cfgs: list[dict], run, log, progress) -> Path
                          time.perf_counter() - t0)
     done(folder, plan)
     return folder
+
+
+#: the cells' wall seconds of the benches run here, by cell (``$MWMR_TORCH_CACHE``): the next
+#: bench takes its longest cells first
+TIMINGS = "bench_timings.json"
+
+
+def _timing_key(job: dict) -> str:
+    """A cell's key in :data:`TIMINGS`: its batch key and seed (its values, not its folder)."""
+    import hashlib
+    import json
+
+    cfg = job["cfgs"][0]
+    return hashlib.sha256(json.dumps([batch_key(cfg), cfg.get("seed"), len(job["cfgs"])], sort_keys=True,
+                                     default=str).encode()).hexdigest()[:20]
+
+
+def _timings() -> dict:
+    """The cells' wall seconds that earlier benches here kept (none where unreadable)."""
+    import json
+
+    from ..solvers.compiled.cache import cache_root
+
+    try:
+        got = json.loads((cache_root() / TIMINGS).read_text())
+        return {k: float(v) for k, v in got.items()} if isinstance(got, dict) else {}
+    except (OSError, ValueError, TypeError):
+        return {}
+
+
+def _keep_timings(new: dict) -> None:
+    """Add this bench's cells' wall seconds to :data:`TIMINGS` (the newest 10,000 kept)."""
+    from ..core.errors import WriteError
+    from ..solvers.compiled.cache import cache_root
+
+    if not new:
+        return
+    kept = {k: v for k, v in _timings().items() if k not in new}
+    kept.update(new)
+    try:
+        cache_root().mkdir(parents=True, exist_ok=True)
+        write_json(cache_root() / TIMINGS, dict(list(kept.items())[-10_000:]))
+    except (OSError, WriteError):  # no cache to write: the next bench takes its cells in their order
+        pass
 
 
 def _ordered(rows: list[dict], spec: dict) -> list[dict]:

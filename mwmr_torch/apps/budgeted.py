@@ -128,7 +128,7 @@ def budgeted_jobs(jobs: list[dict], log, budget: float, workers: int | None = No
     budgets (:data:`PROJECTED_OVER`) at the rate its run has advanced so far (reported by the
     worker every :data:`PROGRESS_EVERY` s) is stopped then: its :class:`Stopped` says when and
     how long it would have taken (a stiff cell crawling at tiny steps used its whole budget for
-    nothing).
+    nothing). Jobs are taken in :func:`~mwmr_torch.apps.jobs.run_order`.
 
     Args:
         jobs: the jobs.

@@ -287,14 +287,26 @@ def pooled_jobs(jobs: list[dict], log, workers: int):
 
 def _finished_first(jobs: list[dict]):
     """Yield ``(g, (rows, reran))`` of the jobs that finished before (read here, in order) and
-    return the indices of the others."""
+    return the indices of the others, in :func:`run_order`."""
     waiting = []
     for g, job in enumerate(jobs):
         if finished(job):
             yield g, run_job(job)
         else:
             waiting.append(g)
-    return waiting
+    return run_order(jobs, waiting)
+
+
+def run_order(jobs: list[dict], todo: list[int]) -> list[int]:
+    """The order in which workers take the jobs ``todo``: those without ``expected_seconds`` (what
+    an earlier run of the job took: a bench's cells) in their order, then the others longest
+    first — on several workers one long job taken last keeps one busy after the rest ran dry.
+
+    Args:
+        jobs: the jobs.
+        todo: the indices of those to run.
+    """
+    return sorted(todo, key=lambda g: (jobs[g].get("expected_seconds") is not None, -(jobs[g].get("expected_seconds") or 0.0)))
 
 
 def _worker(threads: int) -> None:
