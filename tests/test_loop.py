@@ -498,16 +498,16 @@ def test_several_packages_compile_side_by_side_each_with_its_own_result(tmp_path
 
 
 def test_a_compiling_process_that_dies_is_tried_again_once_then_noted(tmp_path):
-    """A child killed by a signal (here SIGSEGV, as forks of a process with a half-started Ray
-    died in CI) is said in words and noted in ``.died``: the next try compiles; a second death
-    stands in ``.failed``."""
+    """A child killed by a signal (here SIGKILL, as from the OOM killer; forks of a process with a
+    half-started Ray died of SIGSEGV in CI) is said in words and noted in ``.died``: the next try
+    compiles; a second death stands in ``.failed``."""
     import os
     import signal
 
     from mwmr_torch.solvers.compiled.cache import note_failure, standing_failure
 
-    (why, transient), = compile_build.compile_all([lambda: os.kill(os.getpid(), signal.SIGSEGV)], 60.0)
-    assert (why, transient) == ("the compiling process died (killed by SIGSEGV)", False)
+    (why, transient), = compile_build.compile_all([lambda: os.kill(os.getpid(), signal.SIGKILL)], 60.0)
+    assert (why, transient) == ("the compiling process died (killed by SIGKILL)", False)
     path = tmp_path / "loop.pt2"
     note_failure(path, why, transient)
     assert standing_failure(path, 60.0) is None and path.with_suffix(".died").read_text().strip() == why
