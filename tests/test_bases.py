@@ -89,6 +89,7 @@ def test_a_product_basis_equals_its_monomials_written_out():
     torch.manual_seed(1)
     b = _times_basis()
     assert b.outer is not None and (b.outer.size, b.inner.size, b.size) == (10, 16, 160)
+    assert not hasattr(b, "factor_index")  # its terms own no slots: the factors hold them
     flat = PolynomialBasis(b.exponents, b.coefficients)
     z, V = torch.randn(7, 6), torch.randn(7, 6, 4)
     torch.testing.assert_close(b(z), flat(z), rtol=1e-14, atol=0)

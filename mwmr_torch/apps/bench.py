@@ -388,9 +388,9 @@ def _run(folder: Path, plan: dict, cfgs: list[dict], run, log, progress) -> Path
             return budgeted_jobs(jobs, log, float(budget))
     cells = [dict(m["cell"], cfg=cfg) for m, cfg in zip(members, cfgs)]
     jobs = jobs_of(folder, plan, cfgs, lambda g: partial(_scores, [cells[i] for i in groups[g]]))
-    timed = _timings()
-    for job in jobs:
-        job["expected_seconds"] = timed.get(_timing_key(job))
+    timed, keys = _timings(), [_timing_key(job) for job in jobs]
+    for job, key in zip(jobs, keys):
+        job["expected_seconds"] = timed.get(key)
     rows = [None] * len(members)
     seconds: dict = {}
     t0 = time.perf_counter()
@@ -422,7 +422,7 @@ def _run(folder: Path, plan: dict, cfgs: list[dict], run, log, progress) -> Path
         raise
     finally:
         bar.close()
-        _keep_timings({_timing_key(jobs[g]): v for g, v in seconds.items()})
+        _keep_timings({keys[g]: v for g, v in seconds.items()})
         invalid = [dict(r, status="invalid", reason=r["error"]) for r in spec.get("invalid", [])]
         got = [r for r in rows if r is not None]
         if got:

@@ -46,19 +46,7 @@ class PolynomialBasis(ProductBasis):
         self.size, self.in_dim = E.shape
         self.register_buffer("exponents", E)
         self.register_buffer("coefficients", c)
-        # Each term multiplies only its active factors z_j^k, gathered from a power
-        # table [z⁰ | z¹ | … | z^K] (flattened as k·n_z + j); z⁰ = 1 pads short terms.
         self.max_degree = int(E.max()) if E.numel() else 0
-        active = max(min_slots, int((E > 0).sum(1).max()) if E.numel() else 1)
-        index = torch.zeros(self.size, active, dtype=torch.long)
-        for n in range(self.size):  # once, at construction
-            cols = torch.nonzero(E[n]).flatten()
-            index[n, : len(cols)] = E[n, cols] * self.in_dim + cols
-        self.register_buffer("factor_index", index)
-        # for the closed-form ∇φ: slot k of term n is z_j^e with j = index % n_z, e = index // n_z
-        self.register_buffer("factor_power", (index // self.in_dim).to(torch.float64))
-        # the coordinate each slot differentiates; a pad (power 0) adds its 0 to coordinate 0
-        self.register_buffer("factor_col", index % self.in_dim)
         self.outer = self.inner = None
         if split is not None:
             F, G = (torch.as_tensor(m, dtype=torch.long) for m in split)
@@ -69,6 +57,19 @@ class PolynomialBasis(ProductBasis):
             # two slots at least, so that ∇f·V is a sum over slots, a buffer of its own: with one
             # slot the compiler fused f's slot arithmetic into the product's loop, once per g_k
             self.outer, self.inner = PolynomialBasis(F, min_slots=2), PolynomialBasis(G, float(c[0]), min_slots=2)
+            return  # the factors hold the slots: none of the N terms' own (they were inputs of every call)
+        # Each term multiplies only its active factors z_j^k, gathered from a power
+        # table [z⁰ | z¹ | … | z^K] (flattened as k·n_z + j); z⁰ = 1 pads short terms.
+        active = max(min_slots, int((E > 0).sum(1).max()) if E.numel() else 1)
+        index = torch.zeros(self.size, active, dtype=torch.long)
+        for n in range(self.size):  # once, at construction
+            cols = torch.nonzero(E[n]).flatten()
+            index[n, : len(cols)] = E[n, cols] * self.in_dim + cols
+        self.register_buffer("factor_index", index)
+        # for the closed-form ∇φ: slot k of term n is z_j^e with j = index % n_z, e = index // n_z
+        self.register_buffer("factor_power", (index // self.in_dim).to(torch.float64))
+        # the coordinate each slot differentiates; a pad (power 0) adds its 0 to coordinate 0
+        self.register_buffer("factor_col", index % self.in_dim)
 
     def _powers(self, z: torch.Tensor) -> torch.Tensor:
         """The power table [z⁰ | z¹ | … | z^K], ``(B, (K + 1)·n_z)``."""
