@@ -511,6 +511,10 @@ def test_a_compiling_process_that_dies_is_tried_again_once_then_noted(tmp_path):
     path = tmp_path / "loop.pt2"
     note_failure(path, why, transient)
     assert standing_failure(path, 60.0) is None and path.with_suffix(".died").read_text().strip() == why
+    compile_build._note_program(path, "key", False)  # a later success clears the first death
+    assert not path.with_suffix(".died").exists()
+    note_failure(path, why, transient)
+    assert standing_failure(path, 60.0) is None
     note_failure(path, why, transient)
     assert standing_failure(path, 60.0) == why + "; it died before too"
     assert not path.with_suffix(".died").exists()

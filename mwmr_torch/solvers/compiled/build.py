@@ -207,7 +207,9 @@ def _package(program: nn.Module, f: nn.Module, args: tuple, path: Path, y: torch
 
 def _note_program(path: Path, key: str, reused: bool) -> None:
     """Say beside the package which program it is (``.program``: its key, and whether its
-    package was reused), for the compiling process's notice."""
+    package was reused), for the compiling process's notice; a ``.died`` note of an earlier try
+    goes (a death long after this success is a first one again)."""
+    path.with_suffix(".died").unlink(missing_ok=True)
     try:
         path.with_suffix(".program").write_text(f"{key} {'reused' if reused else 'compiled'}\n")
     except OSError:
