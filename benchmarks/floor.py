@@ -21,12 +21,29 @@ steps), as benchmarks/ab.py steps it: the compiled loop where the config's whole
 take one (cached, else compiled now), no samples. One block times each side once, in turn;
 prints each side's median and shortest per evaluation and the median of the paired ratios
 ours / side, the figures to quote (the machines here are shared: absolute times move ±30 %).
+The script runs itself again first with the command line's allocator setting
+(mwmr_torch/_allocator.py; ``MWMR_TORCH_TCACHE=0`` measures glibc's default).
 """
 from __future__ import annotations
 
 import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # NumPy's BLAS on one thread, before NumPy loads
+
+
+def _as_the_command_line() -> None:
+    """Run again with the command line's allocator setting (mwmr_torch/_allocator.py, read as a
+    file: importing the package would load torch first)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("_allocator", os.path.join(os.path.dirname(os.path.abspath(__file__)),
+                                                                             "..", "mwmr_torch", "_allocator.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    module.run_again_with_cache()
+
+
+_as_the_command_line()
 
 import argparse  # noqa: E402
 import statistics  # noqa: E402
