@@ -13,10 +13,10 @@ import pytest
 from conftest import CONFIGS, cli
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-# two batches of 8 (two bases × four gains × two initial states), 30 checkpoints a batch
+# two batches of 8 (two bases × four gains × two initial states), 30 checkpoints a batch, each written
 SWEEP = f"""name: long
 base: {CONFIGS / 'vl2010_nonlinear.yaml'}
-set: {{duration: 3.0, checkpoint.every: 0.1, solver.compile: false}}
+set: {{duration: 3.0, checkpoint.every: 0.1, checkpoint.seconds: 0, solver.compile: false}}
 grid:
   basis.degrees: [[2], [2, 4]]
   critic.eta_c: [2.0, 5.0, 10.0, 20.0]

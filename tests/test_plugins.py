@@ -69,7 +69,7 @@ def test_plugin_run_resumes_exactly_from_any_folder(plugin, tmp_path):
     folder, elsewhere = plugin
     out = tmp_path / "cut"
     cmd = [sys.executable, "-m", "mwmr_torch.cli", "train", str(folder / "lqr.yaml"), "--set", "duration=6",
-           "--out", str(out), "--no-progress"]
+           "--set", "checkpoint.seconds=0", "--out", str(out), "--no-progress"]
     proc = subprocess.Popen(cmd, cwd=elsewhere, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     t0 = time.time()
     while not list(out.glob("*/checkpoint.pt")):

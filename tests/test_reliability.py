@@ -11,7 +11,9 @@ import yaml
 from conftest import CONFIGS, UNSTABLE_PLANT, cli
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-SLOW_RUN = ["--set", "duration=3", "--set", "checkpoint.every=0.5", "--set", "logging.every=0.05"]
+# checkpoint.seconds=0: every checkpoint written (these tests stop runs between them)
+SLOW_RUN = ["--set", "duration=3", "--set", "checkpoint.every=0.5", "--set", "checkpoint.seconds=0",
+            "--set", "logging.every=0.05"]
 
 
 def start(tmp_path, name, *extra):
@@ -53,8 +55,8 @@ def steps(run, tag="critic/W00"):
 
 def same_apart_from_wall(a, b):
     a, b = dict(a), dict(b)
-    for k in ("wall_seconds", "name"):
-        a.pop(k), b.pop(k)
+    for k in ("wall_seconds", "name", "allocator"):  # the allocator: the last process's (the CLI's, or this one's)
+        a.pop(k, None), b.pop(k, None)
     return a == b
 
 
@@ -108,8 +110,8 @@ def test_a_stop_signal_while_samples_are_logged_loses_none_of_them(tmp_path, mon
     from mwmr_torch.io import tblog
 
     monkeypatch.setattr(session, "FLUSH_SECONDS", 1e9)  # samples handed over at checkpoints only
-    run_args = ["--set", "duration=1.5", "--set", "checkpoint.every=0.5", "--set", "logging.every=0.05",
-                "--set", "solver.compile=false", "--out", str(tmp_path), "--no-progress"]
+    run_args = ["--set", "duration=1.5", "--set", "checkpoint.every=0.5", "--set", "checkpoint.seconds=0",
+                "--set", "logging.every=0.05", "--set", "solver.compile=false", "--out", str(tmp_path), "--no-progress"]
     r = cli("train", str(CONFIGS / "paper_rho_pos.yaml"), *run_args, "--set", "name=full")
     assert r.returncode == 0, r.stderr
     (full_run,) = tmp_path.glob("full-*")
@@ -354,8 +356,9 @@ def test_full_disk_mid_run_is_one_line_and_the_last_checkpoint_resumes(tmp_path)
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit then fails with EFBIG
         resource.setrlimit(resource.RLIMIT_FSIZE, (100_000, 100_000))
 
-    args = ["train", str(CONFIGS / "repro_rho_neg.yaml"), "--set", "checkpoint.every=2", "--set", "duration=12",
-            "--set", "logging.every=0.2", "--set", "solver.compile=false", "--out", str(tmp_path), "--no-progress"]
+    args = ["train", str(CONFIGS / "repro_rho_neg.yaml"), "--set", "checkpoint.every=2", "--set", "checkpoint.seconds=0",
+            "--set", "duration=12", "--set", "logging.every=0.2", "--set", "solver.compile=false",
+            "--out", str(tmp_path), "--no-progress"]
     r = subprocess.run([sys.executable, "-m", "mwmr_torch.cli", *args], preexec_fn=limited, capture_output=True,
                        text=True, timeout=600)
     *before, line = r.stderr.strip().splitlines()
@@ -394,7 +397,7 @@ class RandomKicks(nn.Module):
 def test_a_component_drawing_from_torchs_generator_resumes_identically(tmp_path):
     (tmp_path / "kicks.py").write_text(RANDOM_PROBING)
     sets = [a for kv in ("probing.kind=kicks:RandomKicks", f"plugin_path=[{tmp_path}]", "solver.method=rk4",
-                         "solver.dt=0.005", "solver.compile=false", "duration=4", "checkpoint.every=0.25",
+                         "solver.dt=0.005", "solver.compile=false", "duration=4", "checkpoint.every=0.25", "checkpoint.seconds=0",
                          "logging.every=0.05") for a in ("--set", kv)]
 
     def run(name):

@@ -211,18 +211,20 @@ def test_the_value_error_over_the_region_is_logged_at_the_histograms_rate(tmp_pa
     assert layout(run)["critic"]["rms(V̂ − V*) / rms V* over the region"] == [r"^critic/value_error_region$"]
 
 
-@pytest.mark.parametrize("seconds,every_call", [(1e9, False), (0.0, True)])
-def test_the_session_tells_every_sink_when_to_write(monkeypatch, seconds, every_call):
+@pytest.mark.parametrize("seconds,every_call,written", [(1e9, False, 0.0), (0.0, True, 0.0), (1e9, False, 1e9)])
+def test_the_session_tells_every_sink_when_to_write(monkeypatch, seconds, every_call, written):
     """One clock for every sink (the run's TensorBoard file, a sweep's live logs): a write is due
-    at each checkpoint and once FLUSH_SECONDS have passed since the last one — with a clock that
-    never runs out, exactly at the checkpoints; with none, after every sample."""
+    at each checkpoint written and once FLUSH_SECONDS have passed since the last one — with a clock that
+    never runs out, exactly at the checkpoints; with none, after every sample. A checkpoint is
+    written where ``checkpoint.seconds`` passed since the last one: with 1e9 none on the way."""
     from mwmr_torch.core.config import load
     from mwmr_torch.engine import session as session_mod
     from mwmr_torch.engine.problem import build
     from mwmr_torch.io.recorder import Recorder
 
     monkeypatch.setattr(session_mod, "FLUSH_SECONDS", seconds)
-    cfg = load(CONFIGS / "vl2010_nonlinear.yaml", ["duration=1.0", "checkpoint.every=0.3", "solver.compile=false"])
+    cfg = load(CONFIGS / "vl2010_nonlinear.yaml", ["duration=1.0", "checkpoint.every=0.3", f"checkpoint.seconds={written}",
+                                                   "solver.compile=false"])
     problem = build(cfg)
     seen = []
 
@@ -232,5 +234,28 @@ def test_the_session_tells_every_sink_when_to_write(monkeypatch, seconds, every_
 
     s = session_mod.RunSession(problem, cfg, Recorder(None, problem.optimum))
     s.run([Spy()])
-    assert len(seen) == 10 and sum(d for d, _ in seen) == 3  # samples at 0.1 … 1.0; checkpoints at 0.3, 0.6, 0.9
+    # samples at 0.1 … 1.0; checkpoints at 0.3, 0.6, 0.9 (landed on either way: the steps are the same)
+    assert len(seen) == 10 and sum(d for d, _ in seen) == (0 if written else 3)
     assert all(w == (True if every_call else d) for d, w in seen), seen
+
+
+def test_checkpoint_seconds_change_what_is_written_not_the_steps(tmp_path):
+    """A run that writes every checkpoint and one that writes none on the way (checkpoint.seconds
+    beyond its length) take the same steps to the same end; the first wrote its 3 chunks of
+    samples on the way, the other one, with the end's checkpoint."""
+    import numpy as np
+    import torch
+
+    got = {}
+    for seconds in (0, 1e9):
+        out = tmp_path / str(seconds)
+        r = cli("train", str(CONFIGS / "vl2010_nonlinear.yaml"), "--set", "duration=1.0", "--set", "checkpoint.every=0.3",
+                "--set", f"checkpoint.seconds={seconds}", "--set", "solver.compile=false", "--out", str(out), "--no-progress")
+        assert r.returncode == 0, r.stderr
+        (run,) = out.iterdir()
+        ck = torch.load(run / "checkpoint.pt", weights_only=True)
+        got[seconds] = (json.loads((run / "summary.json").read_text()), len(ck["chunks"]), np.load(run / "trajectory.npz"))
+    (a, chunks_a, ta), (b, chunks_b, tb) = got[0], got[1e9]
+    assert (chunks_a, chunks_b) == (4, 1)  # 0.3, 0.6, 0.9 and the end; the end alone
+    assert a["nfev"] == b["nfev"] and a["critic_weights"] == b["critic_weights"]
+    assert np.array_equal(ta["x"], tb["x"]) and np.array_equal(ta["t"], tb["t"])

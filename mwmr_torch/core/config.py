@@ -117,7 +117,7 @@ SCHEMA: dict[str, Any] = {
     "compare": {"controllers": Key(["robust_nn_pd", "backstepping", "pd", "lqr"], "controllers"),
                 "scales": Key([0.25, 0.5, 1.0, 2.0, 4.0, 8.0], "scales")},
     "logging": {"every": _pos(0.1), "histograms": Key(20, "integer", range=(0, 100_000))},
-    "checkpoint": {"every": _pos(10.0)},
+    "checkpoint": {"every": _pos(10.0), "seconds": _nonneg(5.0)},
 }
 
 

@@ -99,6 +99,9 @@ KEY_DOCS: dict[str, str] = {
     "logging.every": "simulated seconds between samples (TensorBoard's step is simulated milliseconds)",
     "logging.histograms": "weight histograms per run and member, evenly spaced over its samples (0: none)",
     "checkpoint.every": "simulated seconds between checkpoints (a run's, a sweep's or a bench's batches)",
+    "checkpoint.seconds": "wall seconds at least between two checkpoints written on the way (the run still lands on "
+                          "every checkpoint time, so its steps do not depend on it; the last one is always written "
+                          "at the end or a stop; 0: every one)",
 }
 
 

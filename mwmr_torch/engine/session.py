@@ -7,10 +7,12 @@ resumes in), decides how its samples are recorded (below), and integrates throug
 (:func:`~mwmr_torch.engine.simulation.simulate`). At every sample it redraws the points of the
 interval the sample begins, records the sample, steps a hidden-layer trainer where the run has
 one, and calls its sinks; where a checkpoint is due (every ``checkpoint.every`` simulated
-seconds) it first flushes the samples it keeps, so that every sink sees each of them before a
-checkpoint holds it. ``train`` (one run), the batches of ``sweep`` and ``bench``
-(:mod:`mwmr_torch.apps.batch`) each attach their sinks — TensorBoard, checkpoints, a progress
-bar, live per-member logs — and read the outcome; none of them integrates by itself.
+seconds, written where ``checkpoint.seconds`` of wall time passed since the last one
+written: a fast run does not write one a few milliseconds after another) it first flushes the
+samples it keeps, so that every sink sees each of them before a checkpoint holds it.
+``train`` (one run), the batches of ``sweep`` and ``bench`` (:mod:`mwmr_torch.apps.batch`)
+each attach their sinks — TensorBoard, checkpoints, a progress bar, live per-member logs — and
+read the outcome; none of them integrates by itself.
 
 How samples are recorded follows from the problem, not from the command:
 
@@ -123,7 +125,7 @@ class RunSession:
         self.learner, self.solver, self.trainer = problem.learner, problem.solver, problem.trainer
         until = [parameter(cfg, "probing", "until", math.inf)]
         self.times = log_times(cfg["duration"], cfg["logging"]["every"], until)
-        self.every = cfg["checkpoint"]["every"]
+        self.every, self.write_every = cfg["checkpoint"]["every"], cfg["checkpoint"].get("seconds", 0.0)
         self.lands = landing_times(self.times, until, self.every)
         self.checkpoints = bool(checkpoints)
         # checkpoints come at the end of a window of logging times: at most one interval apart
@@ -134,7 +136,7 @@ class RunSession:
         self.state, self.start = None, 0
         self.wall_before = checkpoint.wall if checkpoint is not None else 0.0
         self.sinks: list[Sink] = []
-        self._wall0 = self._flushed = self._written = time.perf_counter()
+        self._wall0 = self._flushed = self._written = self._saved = time.perf_counter()
         self._next_save = None
         #: whether the sinks should put what they hold on disk after this sample: at a checkpoint
         #: and at least every :data:`FLUSH_SECONDS` (one clock for every sink; set before ``after``)
@@ -266,11 +268,14 @@ class RunSession:
 
     @held_signals()
     def _after_sample(self, i, outcome):
+        now = time.perf_counter()
         due = self.checkpoints and outcome.state.t >= self._next_save - 1e-9
+        if due:  # a checkpoint time: written where checkpoint.seconds passed since the last one written
+            self._next_save += self.every
+            due = now - self._saved >= self.write_every
         if due:
             self.flush()  # a checkpoint holds every sample up to it
-            self._next_save += self.every
-        now = time.perf_counter()
+            self._saved = now
         self.write_due = due or now - self._written > FLUSH_SECONDS
         if self.write_due:
             self._written = now
