@@ -344,7 +344,7 @@ def test_a_bench_of_auto_cells_steps_them_through_cached_loops_and_compiles_its_
     assert r.returncode == 0, r.stderr
     assert "compiling the 2 structure(s) beside, one after another at the lowest priority" in r.stderr
     ((build, budget, lock),) = started
-    assert lock == precompile.QUEUE_LOCK and budget == 2 * 240.0
+    assert lock == precompile.QUEUE_LOCK and budget == 2 * 2 * 240.0  # each structure's run and scoring rollouts
     (bench_dir,) = (tmp_path / "out").iterdir()
     rows = json.loads((bench_dir / "bench.json").read_text())["rows"]
     assert len(rows) == 4 and {x["loop"] for x in rows} == {"eager"} and "| loop |" in (bench_dir / "bench.md").read_text()
@@ -413,3 +413,67 @@ def test_the_bench_after_one_whose_structures_compiled_beside_steps_its_cells_co
     assert first["nfev"] == second["nfev"] and first["status"] == second["status"] == "completed"
     assert second["cost_ratio"] == pytest.approx(first["cost_ratio"], rel=1e-9)
     assert second["value_error"] == pytest.approx(first["value_error"], rel=1e-6, abs=1e-12)
+
+
+def test_scoring_rollouts_are_a_module_whose_rows_are_the_frozen_actors():
+    """A cell's scoring rolls its actors out as one module (the compiled loop can step it): the
+    rows' own tensor is Ŵa, and with ``auto`` in the config the rollout only looks for a cached
+    loop (``cached``), never compiling one itself."""
+    import torch
+
+    from mwmr_torch.apps.evaluate import _policies
+    from mwmr_torch.core.config import load
+    from mwmr_torch.engine.problem import build
+
+    problem = build([load(CONFIGS / "vl2010_nonlinear.yaml", ["duration=1.0", "solver.compile=auto"])])
+    W0 = problem.learner.actor.W[0]
+    rolled = _policies(problem, [W0, 0.5 * W0], None, None)
+    assert isinstance(rolled.f, torch.nn.Module) and rolled.solver.compile == "cached"
+    assert problem.solver.compile == "auto"  # the run's own solver is left as it is
+    (name, Wa), = rolled.f.member_tensors().items()
+    assert name == "control.Wa" and torch.equal(Wa, torch.stack([W0, 0.5 * W0]))
+    rolled.to(0.4)
+    assert rolled.loop() == "eager"
+
+
+@pytest.mark.slow  # two compiles (~45 s): the cell's loop and its scoring rollouts'
+def test_the_queue_compiles_a_cells_scoring_rollouts_which_then_score_as_eagerly(tmp_path, monkeypatch):
+    """What the bench's queue compiles for a structure (:func:`precompile.compile_each` with
+    ``scoring``) includes the loop of its scoring rollouts: the next scoring steps it, with the
+    eager scores (the same horizons; ratios to 1e-12 relative)."""
+    from mwmr_torch.apps.evaluate import optimal_scores_of
+    from mwmr_torch.apps.precompile import compile_each
+    from mwmr_torch.core.config import load
+    from mwmr_torch.engine.problem import build
+
+    monkeypatch.setenv("MWMR_TORCH_CACHE", str(tmp_path / "cache"))
+    cfg = load(CONFIGS / "vl2010_nonlinear.yaml", ["duration=2.0", "solver.compile=cached", "logging.every=0.2"])
+
+    def scores():
+        problem = build([cfg])
+        W0 = problem.learner.actor.W[0]
+        return optimal_scores_of(problem, [W0, 0.9 * W0], 2.0)
+
+    eager = scores()
+    assert [s["loop"] for s in eager] == ["eager", "eager"]
+    assert compile_each([cfg], scoring=True) == 1
+    compiled = scores()
+    assert [s["loop"] for s in compiled] == ["compiled", "compiled"]
+    for a, b in zip(eager, compiled):
+        assert a["horizon"] == b["horizon"] == 8.0 and a["learned"]["status"] == b["learned"]["status"]
+        assert b["ratio"] == pytest.approx(a["ratio"], rel=1e-12)
+        assert b["learned"]["ise"] == pytest.approx(a["learned"]["ise"], rel=1e-12)
+
+
+def test_a_rollout_of_a_function_law_is_never_compiled():
+    """A law given as a function (the LQR's feedback in ``evaluate``) is no structure: its
+    rollout steps eagerly even where compiling is asked for."""
+    from mwmr_torch.core.config import load
+    from mwmr_torch.engine.problem import build
+    from mwmr_torch.engine.rollout import Rollouts
+
+    problem = build([load(CONFIGS / "vl2010_nonlinear.yaml", ["duration=1.0"])])
+    n = problem.learner.plant.state_dim
+    rolled = Rollouts(problem, lambda t, x, xr: (-x[:, :1], x[:, :0].new_zeros(x.shape[0], 1)), 1, compile=True)
+    got = rolled.to(0.4)[0]
+    assert rolled.loop() == "eager" and not got["status"].diverged and got["e"].shape[-1] == n

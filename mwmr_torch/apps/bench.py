@@ -381,7 +381,7 @@ def _run(folder: Path, plan: dict, cfgs: list[dict], run, log, progress) -> Path
     finished so far)."""
     spec, groups, members = plan["spec"], plan["groups"], plan["members"]
     if run is local_jobs:  # the last cells' structures first: those this bench reaches last may find theirs compiled
-        compile_beside([c for c in reversed(cfgs) if c["solver"]["compile"] == "cached"], log)
+        compile_beside([c for c in reversed(cfgs) if c["solver"]["compile"] == "cached"], log, scoring=True)
     budget = spec.get("budget")
     if budget is not None and run is local_jobs:
         def run(jobs, log):

@@ -37,7 +37,7 @@ import torch
 from ..controllers import LQRController
 from ..core.config import load
 from ..engine.problem import build
-from ..engine.rollout import Rollouts, batched_rollouts, rollout
+from ..engine.rollout import FrozenPolicy, Rollouts, batched_rollouts, rollout
 from ..io.rundir import write_json
 from .compare import trained_basis
 from .report import RunFolderError
@@ -149,19 +149,25 @@ def _each_alone(problem, Was: list, scores: Callable[[list], list]) -> list:
     return scores(Was)
 
 
-def _policies(problem, Was: list, basis, cost_cap: float | None) -> Rollouts:
-    """The frozen actors Ŵa (26) as the rows of one :class:`~mwmr_torch.engine.rollout.Rollouts`."""
-    L = problem.learner
-    basis = L.basis if basis is None else basis
+def compile_scoring(problem, duration: float) -> None:
+    """Roll out the start actor twice over (as a scored run's start and learned actors, one
+    batch) for ``duration`` with ``solver.compile: true``: the scoring rollouts' loop compiled,
+    or found, for the scores of the runs after (the bench's queue, :mod:`.precompile`).
+
+    Args:
+        problem: a built problem.
+        duration: seconds (a few logging intervals: the loop's structure does not depend on them).
+    """
+    W0 = problem.learner.actor.W[0].detach()
+    _each_alone(problem, [W0, W0.clone()], lambda ws: _policies(problem, ws, None, None, compile=True).to(duration))
+
+
+def _policies(problem, Was: list, basis, cost_cap: float | None, compile=None) -> Rollouts:
+    """The frozen actors Ŵa (26) as the rows of one :class:`~mwmr_torch.engine.rollout.Rollouts`
+    (a :class:`~mwmr_torch.engine.rollout.FrozenPolicy`: compiled where its loop is cached)."""
     Wa = torch.stack([w.to(problem.y0).reshape(-1) for w in Was])
-
-    def learned(t, x, xr):  # (26) with Ŵa frozen, row b the b-th actor
-        z = L.task.z(x, xr)
-        _, G, tff = L.task.model(z)
-        _, dphi = basis.value_and_jacobian(z)
-        return L.actor.control(dphi @ G, Wa), tff
-
-    return Rollouts(problem, learned, len(Was), cost_cap, f"{COST_CAP:g}× the optimum")
+    return Rollouts(problem, FrozenPolicy(problem.learner, Wa, basis), len(Was), cost_cap, f"{COST_CAP:g}× the optimum",
+                    compile=compile)
 
 
 def optimal_scores(problem, Wa: torch.Tensor, duration: float, basis=None) -> dict:
@@ -212,7 +218,7 @@ def _optimal_scores(problem, Was: list, T: float, basis) -> list[dict]:
                 ratio = scores["cost"] / V0 if V0 > 0 else float("nan")
                 out[i] = {"duration": T, "learned": scores, "optimal": {"cost": V0, "source": "known", "of": opt.source,
                                                                          "horizon": T, "note": problem.optimum_note},
-                          "ratio": ratio, "horizon": T, "tail": tail, "settled": tail <= SETTLED}
+                          "ratio": ratio, "horizon": T, "tail": tail, "settled": tail <= SETTLED, "loop": rolled.loop()}
             else:
                 later.append(i)
         todo = later

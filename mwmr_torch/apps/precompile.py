@@ -53,23 +53,31 @@ def short_run(cfg: dict) -> dict:
     return out
 
 
-def compile_each(cfgs: list[dict]) -> int:
+def compile_each(cfgs: list[dict], scoring: bool = False) -> int:
     """Compile (or find cached) each config's stepping loop and samples' evaluation, one after
-    another, by a short run of each (:func:`short_run`); a config whose run fails is passed over
+    another, by a short run of each (:func:`short_run`), and with ``scoring`` the loop of its
+    scoring rollouts (:func:`~mwmr_torch.apps.evaluate.compile_scoring`: a bench cell rolls its
+    start and learned actors out, ~1 s a cell eagerly); a config whose run fails is passed over
     (its own run says why). The structures compiled or found.
 
     Args:
         cfgs: one config per structure.
+        scoring: also the scoring rollouts' loops.
     """
     import torch
 
+    from ..engine.problem import build
     from . import batch
+    from .evaluate import compile_scoring
 
     done = 0
     for cfg in cfgs:
+        short = short_run(cfg)
         try:
             with torch.no_grad():
-                _, _, _, stats, _, _ = batch.simulate([short_run(cfg)])
+                _, _, _, stats, _, _ = batch.simulate([short])
+                if scoring:
+                    compile_scoring(build([short]), short["duration"])
         except Exception as exc:  # noqa: BLE001 - the cell's own run reports its error
             _log.debug("no compile for %s: %s", cfg.get("name"), exc)
             continue
@@ -77,7 +85,7 @@ def compile_each(cfgs: list[dict]) -> int:
     return done
 
 
-def compile_beside(cfgs: list[dict], log=print) -> bool:
+def compile_beside(cfgs: list[dict], log=print, scoring: bool = False) -> bool:
     """Start one detached process (lowest priority, a session of its own, output nowhere) that
     compiles the structures of ``cfgs`` in turn (:func:`compile_each`) into the loop cache, for
     the runs after these; it ends when the last is compiled, or after the sum of their
@@ -88,6 +96,7 @@ def compile_beside(cfgs: list[dict], log=print) -> bool:
     Args:
         cfgs: the runs' configs (one per structure is compiled).
         log: where its one line goes.
+        scoring: their scoring rollouts' loops too (:func:`compile_each`).
     """
     from ..solvers.compiled import background
     from ..solvers.compiled.cache import cache_dir
@@ -98,7 +107,8 @@ def compile_beside(cfgs: list[dict], log=print) -> bool:
     budget = sum(float(c["solver"].get("compile_budget", COMPILE_BUDGET)) for c in todo)
     try:
         cache_dir().mkdir(parents=True, exist_ok=True)
-        started = background.compile_alone(lambda: compile_each(todo), budget, cache_dir(), QUEUE_LOCK)
+        started = background.compile_alone(lambda: compile_each(todo, scoring), budget * (2 if scoring else 1), cache_dir(),
+                                           QUEUE_LOCK)
     except OSError as exc:  # no cache folder to lock in: the cells step eagerly, as they would
         _log.debug("no compile beside: %s", exc)
         return False

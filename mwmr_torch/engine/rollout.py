@@ -5,10 +5,12 @@ feedback laws with the cost (14) integrated beside the plant (:class:`Rollouts`,
 what ``evaluate`` and the bench score)."""
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
 import torch
+from torch import nn
 
 from ..core.config import parameter
 from ..solvers import Status, StepSizeUnderflow
@@ -125,6 +127,82 @@ def rollout(problem, control, duration: float, cost_cap: float | None = None, ca
     return Rollouts(problem, control, 1, cost_cap, cap_is).to(duration)[0]
 
 
+class FrozenPolicy(nn.Module):
+    """The actor's feedback (26) with frozen weights, row b the b-th set: ``(u, τ_ff)`` at
+    ``(t, x, x_r)``. A module, so that a rollout of it steps through the compiled loop like a
+    run (its weights are the per-member tensor of the rows).
+
+    Args:
+        learner: the closed loop whose task (z, its model G) and actor (R⁻¹) it uses.
+        weights: the frozen Ŵa, one row per law ``(rows, N)``.
+        basis: the basis (the learner's by default).
+    """
+
+    def __init__(self, learner, weights: torch.Tensor, basis=None):
+        super().__init__()
+        self.task, self.actor = learner.task, learner.actor
+        self.basis = learner.basis if basis is None else basis
+        self.register_buffer("Wa", weights.detach().clone())
+
+    def forward(self, t, x, xr):
+        """``(u, τ_ff)``, each ``(rows, m)``.
+
+        Args:
+            t: the time.
+            x: plant states ``(rows, n)``.
+            xr: reference states ``(rows, n_r)``.
+        """
+        z = self.task.z(x, xr)
+        _, G, tff = self.task.model(z)
+        _, dphi = self.basis.value_and_jacobian(z)
+        return self.actor.control(dphi @ G, self.Wa), tff
+
+    def member_tensors(self) -> dict[str, torch.Tensor]:
+        """The rows' own tensor: ``{"Wa": (rows, N)}`` (no arguments)."""
+        return {"Wa": self.Wa}
+
+
+class ClosedLoop(nn.Module):
+    """The plant under a feedback law, with the cost (14) and the ISE as two more states: the
+    right-hand side that :class:`Rollouts` integrates, ``[x | x_r | J | ISE]``. Stepped as a
+    module where the law is one (:class:`FrozenPolicy`), so that the compiled loop steps it; with
+    a plain function law :class:`Rollouts` steps its ``forward`` eagerly.
+
+    Args:
+        learner: the learner whose plant, task and cost it takes.
+        control: ``control(t, x, xr) -> (u, τ_ff)``.
+        k: the position errors' count (ISE).
+    """
+
+    def __init__(self, learner, control, k: int):
+        super().__init__()
+        self.plant, self.task, self.cost = learner.plant, learner.task, learner.cost
+        self.control = control
+        self.n, self.nr, self.k = learner.plant.state_dim, learner.task.reference_dim, int(k)
+
+    def forward(self, t, y):
+        """``dy/dt`` ``(rows, n + n_r + 2)``.
+
+        Args:
+            t: the time (a float or a ``(rows, 1)`` tensor).
+            y: ``(rows, n + n_r + 2)``.
+        """
+        n, nr = self.n, self.nr
+        x, xr = y[:, :n], y[:, n:n + nr]
+        u, tff = self.control(t, x, xr)
+        z = self.task.z(x, xr)
+        e = z[:, :self.k]
+        gamma, cost = self.cost.discount.reshape(-1)[:1], self.cost
+        dJ = torch.exp(-gamma * torch.as_tensor(t, dtype=y.dtype)).reshape(-1) * (cost.state_cost(z) + cost.control_cost(u))
+        return torch.cat((self.plant.dynamics(x, u + tff), self.task.reference_rhs(xr), dJ.reshape(-1, 1),
+                          (e * e).sum(-1, keepdim=True)), -1)
+
+    def member_tensors(self) -> dict[str, torch.Tensor] | None:
+        """The law's per-row tensors (``control.Wa``), or None for a law that has none (no arguments)."""
+        get = getattr(self.control, "member_tensors", None)
+        return {f"control.{k}": v for k, v in get().items()} if isinstance(self.control, nn.Module) and callable(get) else None
+
+
 class Rollouts:
     """``rows`` feedback laws rolled out from the problem's start as one batch whose rows take the
     steps each takes alone (per-member steps: a fixed-step method's, or dopri5's with
@@ -135,6 +213,12 @@ class Rollouts:
     diverges stops there (the engine freezes it); one whose cost passes ``cost_cap`` has
     diverged at that sample (its later samples are not kept; with one row, the rollout stops).
 
+    A law that is an ``nn.Module`` (:class:`FrozenPolicy`) steps through the compiled loop where
+    the solver's ``compile`` allows (:func:`~mwmr_torch.solvers.compiled.loop_for`; its structure
+    is the rollout's own). ``compile`` None takes the config's, but ``auto`` as ``cached``: a
+    rollout steps a cached loop where there is one and never compiles one itself (a scoring
+    rollout is seconds; the bench's queue compiles them, :mod:`mwmr_torch.apps.precompile`).
+
     Args:
         problem: the built problem (plant, task, cost, initial state, solver).
         control: ``control(t, x, xr) -> (u, τ_ff)`` on ``rows`` rows (row b: law b); u is the
@@ -142,22 +226,37 @@ class Rollouts:
         rows: the laws.
         cost_cap: the cost at which a row has diverged (None: no cap).
         cap_is: what the cap is, for a capped row's reason (``"1000× the optimum"``).
+        compile: the rollout's ``solver.compile`` (True, False, ``"cached"``), or None (above).
     """
 
-    def __init__(self, problem, control, rows: int, cost_cap: float | None = None, cap_is: str = ""):
+    def __init__(self, problem, control, rows: int, cost_cap: float | None = None, cap_is: str = "",
+                 compile=None):
         L = problem.learner
         self.problem, self.control, self.rows, self.cost_cap = problem, control, rows, cost_cap
         self.cap_is = f" ({cap_is})" if cap_is else ""
         self.n, self.nr = L.plant.state_dim, L.task.reference_dim
         nz = L.task.error_dim
         self.k = nz // 2 if self.nr else nz  # the position errors (the whole state for regulation)
-        self.gamma = L.cost.discount.reshape(-1)[:1]
+        # a law that is not a module steps eagerly: a function's closure is no structure a
+        # compiled loop's key could tell from another's
+        loop = ClosedLoop(L, control, self.k)
+        self.f = loop if isinstance(control, nn.Module) else loop.forward
+        self.solver = copy.copy(problem.solver)  # its own compile mode and its own memory of loops
+        self.solver.__dict__.pop("_loops", None), self.solver.__dict__.pop("_pending", None)
+        mode = getattr(self.solver, "compile", False)
+        self.solver.compile = ("cached" if mode == "auto" else mode) if compile is None else compile
         cfg = problem.configs[0]
         self.every, self.blowup = cfg["logging"]["every"], float(cfg["solver"]["blowup"])
         n, nr = self.n, self.nr
         self.y0 = torch.cat((problem.y0[:1, : n + nr], problem.y0.new_zeros(1, 2)), -1).repeat(rows, 1)
         self.bound = min(self.blowup, DIVERGED_SCALE * max(1.0, float(self.y0[0, : n + nr].abs().max())))
         self._start()
+
+    def loop(self) -> str:
+        """How the last integration stepped: ``"compiled"`` or ``"eager"`` (no arguments)."""
+        from ..solvers.compiled import loop_report
+
+        return loop_report(self.solver, self.f)["loop"] if isinstance(self.f, nn.Module) else "eager"
 
     def _start(self) -> None:
         """At t = 0: nothing kept but the start's sample."""
@@ -166,19 +265,8 @@ class Rollouts:
         self.times: list[float] = []
         self.outcome = None
         with torch.no_grad():
-            self.state = self.problem.solver.init(self._rhs, 0.0, self.y0)
+            self.state = self.solver.init(self.f, 0.0, self.y0)
             self._record(0.0, self.state.y)
-
-    def _rhs(self, t, y):
-        L, n, nr = self.problem.learner, self.n, self.nr
-        task, cost = L.task, L.cost
-        x, xr = y[:, :n], y[:, n:n + nr]
-        u, tff = self.control(t, x, xr)
-        z = task.z(x, xr)
-        e = z[:, :self.k]
-        dJ = torch.exp(-self.gamma * torch.as_tensor(t, dtype=y.dtype)).reshape(-1) * (cost.state_cost(z) + cost.control_cost(u))
-        return torch.cat((L.plant.dynamics(x, u + tff), task.reference_rhs(xr), dJ.reshape(-1, 1),
-                          (e * e).sum(-1, keepdim=True)), -1)
 
     def _record(self, t, y, alive=None):
         L, n, nr = self.problem.learner, self.n, self.nr
@@ -213,7 +301,7 @@ class Rollouts:
         if start < len(times) and not stopped and len(self.capped) < self.rows:
             with torch.no_grad():
                 try:
-                    self.outcome = simulate(self._rhs, self.problem.solver, self.state, times,
+                    self.outcome = simulate(self.f, self.solver, self.state, times,
                                             lambda i, t, y, alive: self._record(t, y, alive), lead=self.n + self.nr,
                                             blowup=self.bound, lands=landing_times(times, []), start=start,
                                             prior=self.outcome)
