@@ -455,10 +455,10 @@ def test_the_queue_compiles_a_cells_scoring_rollouts_which_then_score_as_eagerly
         return optimal_scores_of(problem, [W0, 0.9 * W0], 2.0)
 
     eager = scores()
-    assert [s["loop"] for s in eager] == ["eager", "eager"]
+    assert [s["learned"]["loop"] for s in eager] == ["eager", "eager"]
     assert compile_each([cfg], scoring=True) == 1
     compiled = scores()
-    assert [s["loop"] for s in compiled] == ["compiled", "compiled"]
+    assert [s["learned"]["loop"] for s in compiled] == ["compiled", "compiled"]
     for a, b in zip(eager, compiled):
         assert a["horizon"] == b["horizon"] == 8.0 and a["learned"]["status"] == b["learned"]["status"]
         assert b["ratio"] == pytest.approx(a["ratio"], rel=1e-12)

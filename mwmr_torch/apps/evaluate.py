@@ -138,7 +138,12 @@ def policy_scores_of(problem, Was: list, duration: float, basis=None, cost_cap: 
         basis: the basis (the problem's by default).
         cost_cap: the cost at which a rollout has diverged.
     """
-    return _each_alone(problem, Was, lambda ws: [_scores(r) for r in _policies(problem, ws, basis, cost_cap).to(duration)])
+    def scores(ws):  # each with how its rollouts stepped
+        rolled = _policies(problem, ws, basis, cost_cap)
+        results = rolled.to(duration)
+        return [{**_scores(r), "loop": rolled.loop()} for r in results]
+
+    return _each_alone(problem, Was, scores)
 
 
 def _each_alone(problem, Was: list, scores: Callable[[list], list]) -> list:
@@ -211,14 +216,14 @@ def _optimal_scores(problem, Was: list, T: float, basis) -> list[dict]:
     for k in range(MAX_DOUBLINGS + 1):
         later, results = [], rolled.to(T)  # on from the last horizon, every row (the settled ones' go unread)
         for i in todo:
-            scores = _scores(results[i])
+            scores = {**_scores(results[i]), "loop": rolled.loop()}
             xT = torch.as_tensor(scores["e_final"], dtype=x0.dtype, device=x0.device).reshape(1, -1)
             tail = float(opt.value(xT).reshape(-1)[0]) / V0 if V0 > 0 else 0.0
             if scores["status"] != "completed" or tail <= SETTLED or k == MAX_DOUBLINGS:
                 ratio = scores["cost"] / V0 if V0 > 0 else float("nan")
                 out[i] = {"duration": T, "learned": scores, "optimal": {"cost": V0, "source": "known", "of": opt.source,
                                                                          "horizon": T, "note": problem.optimum_note},
-                          "ratio": ratio, "horizon": T, "tail": tail, "settled": tail <= SETTLED, "loop": rolled.loop()}
+                          "ratio": ratio, "horizon": T, "tail": tail, "settled": tail <= SETTLED}
             else:
                 later.append(i)
         todo = later
