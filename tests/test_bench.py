@@ -362,6 +362,15 @@ def test_a_bench_of_auto_cells_steps_them_through_cached_loops_and_compiles_its_
     # the cells' wall seconds kept for the next bench's order (longest first)
     timings = json.loads((tmp_path / "cache" / "bench_timings.json").read_text())
     assert sorted(timings.values()) == sorted(x["wall_seconds"] for x in rows)
+    monkeypatch.setenv("MWMR_TORCH_UPGRADE", "1")
+    # a suite whose cells say cached themselves: stepped as they are, nothing handed beside
+    (tmp_path / "cached.yaml").write_text(AUTO_SUITE.replace("name: auto", "name: cached").replace(
+        "logging.every: 0.2", "logging.every: 0.2, solver.compile: cached"))
+    r = cli("bench", str(tmp_path / "cached.yaml"), "--out", str(tmp_path / "out2"), "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert len(started) == 1 and "beside" not in r.stderr
+    (bench_dir,) = (tmp_path / "out2").iterdir()
+    assert {c["solver"]["compile"] for c in _member_configs(bench_dir)} == {"cached"}
 
 
 def test_workers_take_untimed_jobs_first_then_the_longest():

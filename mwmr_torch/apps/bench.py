@@ -328,16 +328,19 @@ def bench(path: str | Path, out_dir: str | Path = "runs", log=print, backend: st
             log(f"cell {c['problem']} × {c['basis']}: invalid: {c['error']}")
     valid = [c for c in cells if c["error"] is None]
     _check_budget(spec.get("budget"))
-    if backend == "local":  # no compile per cell: the structures compile beside the bench (_run)
-        for c in valid:
+    beside = set()  # cells that said auto: their structures compile beside the bench (_run)
+    if backend == "local":  # no compile per cell; a cell that said cached compiles nothing anywhere
+        for i, c in enumerate(valid):
             if c["cfg"]["solver"]["compile"] == "auto":
                 c["cfg"]["solver"]["compile"] = "cached"
+                beside.add(i)
     groups: dict = {}
     for i, c in enumerate(valid):
         # one seed a batch: the seed draws what a batch shares (random centres, features, points)
         groups.setdefault((batch_key(c["cfg"]), c["seed"]), []).append(i)
     members = [{"label": safe_name(f"{c['problem']}-{c['basis']}-seed{c['seed']}"), "cfg": c["cfg"], "swept": {},
-                "cell": {k: c[k] for k in ("problem", "basis", "seed", "region")}} for c in valid]
+                "cell": {k: c[k] for k in ("problem", "basis", "seed", "region")}, "beside": i in beside}
+               for i, c in enumerate(valid)]
     invalid = [{k: c[k] for k in ("problem", "basis", "seed", "error")} for c in cells if c["error"] is not None]
     log(f"{len(valid)} cell(s) in {len(groups)} batch(es)" + (f", {len(invalid)} invalid" if invalid else ""))
     with Backend(backend, address) as run:  # Ray reached before the folder is made
@@ -381,7 +384,7 @@ def _run(folder: Path, plan: dict, cfgs: list[dict], run, log, progress) -> Path
     finished so far)."""
     spec, groups, members = plan["spec"], plan["groups"], plan["members"]
     if run is local_jobs:  # the last cells' structures first: those this bench reaches last may find theirs compiled
-        compile_beside([c for c in reversed(cfgs) if c["solver"]["compile"] == "cached"], log, scoring=True)
+        compile_beside([c for m, c in reversed(list(zip(members, cfgs))) if m.get("beside")], log, scoring=True)
     budget = spec.get("budget")
     if budget is not None and run is local_jobs:
         def run(jobs, log):
