@@ -201,6 +201,21 @@ def test_eager_benchmark_times_our_evaluation_beside_the_scripts_on_equal_right_
     assert int(ours.group(2)) > 10 and float(numpy_.group(1)) > 0 and float(ratio.group(1)) > 0
 
 
+def test_eager_benchmark_runs_the_traced_graph_through_torchs_interpreters_checked_equal(tmp_path):
+    """benchmarks/eager.py --interpreters: the traced right-hand side through torch.fx and
+    TorchScript, each timed against the script and ours (the script checks each equal to our
+    right-hand side at another time and state first, and stops where one is not)."""
+    import re
+
+    pytest.importorskip("scipy")
+    r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "eager.py"), "--interpreters",
+                        "--blocks", "2", "--calls", "5"], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-3000:]
+    for name in ("torch.fx", "TorchScript"):
+        row = re.search(rf"{re.escape(name)}\s+([\d.]+) µs per evaluation: ([\d.]+)× the script, ([\d.]+)× ours", r.stdout)
+        assert row and all(float(v) > 0 for v in row.groups()), r.stdout
+
+
 def test_the_research_rows_floors_the_method_above_its_gemms(tmp_path):
     """benchmarks/run.py's two floors of the research rows at optimal_q1's sizes: the method
     floor (a Dopri5 step around the GEMM floor's products, per evaluation) and those products
