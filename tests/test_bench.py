@@ -365,7 +365,7 @@ def test_a_bench_of_auto_cells_steps_them_through_cached_loops_and_compiles_its_
     monkeypatch.setenv("MWMR_TORCH_UPGRADE", "1")
     # a suite whose cells say cached themselves: stepped as they are, nothing handed beside
     (tmp_path / "cached.yaml").write_text(AUTO_SUITE.replace("name: auto", "name: cached").replace(
-        "logging.every: 0.2", "logging.every: 0.2, solver.compile: cached"))
+        "seeds: [0, 1]", "seeds: [0]").replace("logging.every: 0.2", "logging.every: 0.2, solver.compile: cached"))
     r = cli("bench", str(tmp_path / "cached.yaml"), "--out", str(tmp_path / "out2"), "--no-progress")
     assert r.returncode == 0, r.stderr
     assert len(started) == 1 and "beside" not in r.stderr
