@@ -66,7 +66,6 @@ def compile_each(cfgs: list[dict], scoring: bool = False) -> int:
     """
     import torch
 
-    from ..engine.problem import build
     from . import batch
     from .evaluate import compile_scoring
 
@@ -75,9 +74,9 @@ def compile_each(cfgs: list[dict], scoring: bool = False) -> int:
         short = short_run(cfg)
         try:
             with torch.no_grad():
-                _, _, _, stats, _, _ = batch.simulate([short])
-                if scoring:
-                    compile_scoring(build([short]), short["duration"])
+                problem, _, _, stats, _, _ = batch.simulate([short])
+                if scoring:  # the run's problem: its actor's W0 is the start the rollouts take
+                    compile_scoring(problem, short["duration"])
         except Exception as exc:  # noqa: BLE001 - the cell's own run reports its error
             _log.debug("no compile for %s: %s", cfg.get("name"), exc)
             continue
