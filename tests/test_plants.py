@@ -152,3 +152,34 @@ def test_the_generic_pseudo_inverse_is_the_moore_penrose_one(m):
     assert rel[1:].max() < 1e-12 and rel[0] < 1e-6, rel
     torch.testing.assert_close(spd_solve(torch.eye(m, dtype=torch.float64) * 4, torch.ones(m, 1, dtype=torch.float64)),
                                torch.full((m, 1), 0.25, dtype=torch.float64), rtol=0, atol=0)
+
+
+def test_the_traced_robot_equals_the_eager_one():
+    """Traced for the compiled loop, R(θ) is built from S without a stack (mecanum.rotation):
+    exported, it gives the eager entries bit for bit, and the robot's f, g, g⁺ and dynamics the
+    eager values to rounding (their small products are summed by the compiler, not by BLAS)."""
+    from mwmr_torch.plants.mecanum import rotation
+
+    class All(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.plant = Mecanum3(slip=0.1)
+
+        def forward(self, x, u):
+            p = self.plant
+            f, g = p.f_and_g(x)
+            return rotation(x[..., 2], p.S), f, g, p.g_pinv(x), p.dynamics(x, u), p.H_inv(x[..., 2])
+
+    m = All()
+    x = torch.tensor([[0.3, -0.2, 2.1, 0.5, -1.1, 0.7], [1.0, 2.0, -4.0, 0.0, 0.3, -0.2]], dtype=torch.float64)
+    u = torch.tensor([[1.5, -0.5, 0.2], [0.0, 2.0, -1.0]], dtype=torch.float64)
+    exported = torch.export.export(m, (x, u), strict=True)
+    assert not any(n.target == torch.ops.aten.stack.default for n in exported.graph.nodes)  # the traced form
+    got, want = exported.module()(x, u), m(x, u)
+    assert torch.equal(got[0], want[0])
+    for a, b in zip(got[1:], want[1:]):
+        torch.testing.assert_close(a, b, rtol=1e-14, atol=1e-15)
+    R = want[0]
+    assert torch.equal(R[:, 2], torch.tensor([[0.0, 0.0, 1.0]] * 2, dtype=torch.float64))
+    torch.testing.assert_close(R @ R.transpose(-1, -2), torch.eye(3, dtype=torch.float64).expand(2, 3, 3),
+                               rtol=0, atol=1e-15)

@@ -45,16 +45,24 @@ def small_matmul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return a @ b
 
 
-def rotation(theta: torch.Tensor) -> torch.Tensor:
+def rotation(theta: torch.Tensor, S: torch.Tensor | None = None) -> torch.Tensor:
     """R(θ) of eq. (1), body frame to inertial frame.
 
     Args:
         theta: heading, ``(B,)``.
+        S: the planar rotation generator (the plant's ``S``). Given, and traced for the compiled
+            loop, R = cos θ·(−S²) + sin θ·S + (I + S²): the same entries exactly (S² = diag(−1, −1,
+            0)), without a stack of nine pieces, each of which AOTInductor writes through a tensor
+            handle of its own, made and freed at every stage (the main job's whole step 0.83×).
 
     Returns:
         ``(B, 3, 3)``.
     """
     c, s = torch.cos(theta), torch.sin(theta)
+    if S is not None and torch.compiler.is_compiling():
+        S2 = small_matmul(S, S)
+        eye = torch.eye(3, dtype=S.dtype, device=S.device)
+        return c[..., None, None] * -S2 + s[..., None, None] * S + (eye + S2)
     o, z = torch.ones_like(c), torch.zeros_like(c)
     return torch.stack((c, -s, z, s, c, z, z, z, o), -1).reshape(*theta.shape, 3, 3)
 
@@ -112,7 +120,7 @@ class Mecanum3(ControlAffinePlant):
         Args:
             theta: heading, ``(B,)``.
         """
-        return small_matmul(self.A, rotation(theta).transpose(-1, -2))
+        return small_matmul(self.A, rotation(theta, self.S).transpose(-1, -2))
 
     def f_bar_v(self, q: torch.Tensor, v: torch.Tensor, R: torch.Tensor | None = None) -> torch.Tensor:
         """f̄(q) v_q of (8).
@@ -122,7 +130,7 @@ class Mecanum3(ControlAffinePlant):
             v: inertial velocity, ``(B, 3)``.
             R: R(θ) if already at hand, ``(B, 3, 3)``.
         """
-        R = rotation(q[..., 2]) if R is None else R
+        R = rotation(q[..., 2], self.S) if R is None else R
         body_v = small_matmul(R.transpose(-1, -2), v.unsqueeze(-1))
         friction = small_matmul(R, small_matmul(self.friction_body, body_v)).squeeze(-1)
         # θ̇ S v with S the rotation generator: (−θ̇ v_y, θ̇ v_x, 0)
@@ -135,7 +143,7 @@ class Mecanum3(ControlAffinePlant):
             q: pose, ``(B, 3)``.
             R: R(θ) if already at hand, ``(B, 3, 3)``.
         """
-        return small_matmul(rotation(q[..., 2]) if R is None else R, self.input_body)
+        return small_matmul(rotation(q[..., 2], self.S) if R is None else R, self.input_body)
 
     def f(self, x: torch.Tensor) -> torch.Tensor:
         """Nominal drift (v_q, f̄ v_q).
@@ -161,7 +169,7 @@ class Mecanum3(ControlAffinePlant):
             x: state ``(B, 6)``.
         """
         q, v = x[..., :3], x[..., 3:]
-        R = rotation(q[..., 2])
+        R = rotation(q[..., 2], self.S)
         gb = self.g_bar(q, R)
         return torch.cat((v, self.f_bar_v(q, v, R)), -1), torch.cat((torch.zeros_like(gb), gb), -2)
 
@@ -172,7 +180,7 @@ class Mecanum3(ControlAffinePlant):
             x: state, ``(B, 6)``.
             g: unused (the closed form needs only θ).
         """
-        gb_inv = small_matmul(self.input_body_inv, rotation(x[..., 2]).transpose(-1, -2))
+        gb_inv = small_matmul(self.input_body_inv, rotation(x[..., 2], self.S).transpose(-1, -2))
         return torch.cat((torch.zeros_like(gb_inv), gb_inv), -1)
 
     def dynamics(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
@@ -183,7 +191,7 @@ class Mecanum3(ControlAffinePlant):
             u: wheel torques τ, ``(B, 3)``.
         """
         q, v = x[..., :3], x[..., 3:]
-        R = rotation(q[..., 2])
+        R = rotation(q[..., 2], self.S)
         acc = self.f_bar_v(q, v, R) + small_matmul(self.g_bar(q, R), u.unsqueeze(-1)).squeeze(-1)
         return torch.cat((v, (1 - self.slip).unsqueeze(-1) * acc), -1)
 
