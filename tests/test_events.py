@@ -110,6 +110,23 @@ def test_event_file_reads_back_with_tensorboards_loader(tmp_path):
     assert f.path.name.startswith("events.out.tfevents.")
 
 
+def test_summaries_written_at_once_are_the_records_written_one_by_one(tmp_path):
+    """EventFile.summaries (a sample flush's rows in one write) against summary() per row at the
+    same time stamp: the same bytes after the files' own first record, and TensorBoard's reader
+    checks both checksums of every record."""
+    enc = ScalarEncoder(["a", "b"])
+    rows = enc.rows(np.array([[s, -s / 3] for s in range(7)]))
+    one, many = EventFile(tmp_path / "one"), EventFile(tmp_path / "many")
+    for k, data in enumerate(rows):
+        one.summary(data, 10 * k, wall_time=5.5)
+    many.summaries(rows, [10 * k for k in range(7)], wall_time=5.5)
+    one.close(), many.close()
+    a, b = (RawEventFileLoader(str(f.path)).Load() for f in (one, many))
+    a, b = list(a)[1:], list(b)[1:]  # the version records hold each file's own creation time
+    assert a == b and len(b) == 7
+    assert [Event.FromString(r).step for r in b] == [10 * k for k in range(7)]
+
+
 def test_a_new_event_file_sorts_after_the_folders_earlier_ones(tmp_path):
     """TensorBoard reads a folder's files in name order; a resumed run's file must come last even
     when the run it resumes wrote its file in the same second from a process of larger pid."""

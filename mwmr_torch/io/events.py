@@ -57,6 +57,16 @@ def varint(n: int) -> bytes:
             return bytes(out)
 
 
+def record(event: bytes) -> bytes:
+    """One TFRecord: the length, its masked CRC-32C, the payload and its masked CRC-32C.
+
+    Args:
+        event: the serialized event.
+    """
+    header = struct.pack("<Q", len(event))
+    return header + struct.pack("<I", masked_crc32c(header)) + event + struct.pack("<I", masked_crc32c(event))
+
+
 def event_bytes(summary: bytes, step: int, wall_time: float) -> bytes:
     """A serialized ``Event`` holding a serialized ``Summary`` (fields 1, 2 and 5 of event.proto).
 
@@ -163,9 +173,21 @@ class EventFile:
         Args:
             event: the serialized event.
         """
-        header = struct.pack("<Q", len(event))
-        self._file.write(header + struct.pack("<I", masked_crc32c(header)) + event
-                         + struct.pack("<I", masked_crc32c(event)))
+        self._file.write(record(event))
+        if time.monotonic() - self._flushed > self.flush_secs:
+            self.flush()
+
+    def summaries(self, summaries, steps, wall_time: float | None = None) -> None:
+        """Append many serialized ``Summary`` protos, one event each, in one write (a sample
+        flush's hundreds of scalar rows: one record each cost ~45 µs of Python calls).
+
+        Args:
+            summaries: the serialized summaries.
+            steps: one global step per summary.
+            wall_time: the events' time stamp (now if None).
+        """
+        now = time.time() if wall_time is None else wall_time
+        self._file.write(b"".join([record(event_bytes(s, int(k), now)) for s, k in zip(summaries, steps)]))
         if time.monotonic() - self._flushed > self.flush_secs:
             self.flush()
 

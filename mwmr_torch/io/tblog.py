@@ -120,8 +120,8 @@ class RunLogger:
             tags: the tags (the same tuple at every call of a run).
             values: one row of numbers per step ``(n, len(tags))``.
         """
-        for step, data in zip(steps, self._encoder(tags).rows(values)):
-            self._write(data, int(step))
+        with _writing(self.run_dir):
+            self.file.summaries(self._encoder(tags).rows(values), steps)
 
     def _encoder(self, tags: tuple) -> ScalarEncoder:
         encode = self._encoders.get(tags)
