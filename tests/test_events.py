@@ -84,6 +84,27 @@ def test_samples_logged_at_once_write_the_events_of_samples_logged_one_by_one(tm
     assert {tag for tag, *_ in _scalar_events(tmp_path / "many1")} >= {"critic/weights", "actor/weights", "tracking/q1"}
 
 
+def test_a_flush_s_block_is_its_rows_stacked():
+    """Recorder.stacked: after a flush, the block the sinks log from is the rows stack_rows
+    stacks (the same keys, shapes and values); after a sample recorded alone, or for another
+    start, the rows themselves are stacked."""
+    p = build(load(CONFIGS / "repro_rho_pos.yaml"))
+    rec = Recorder()
+    gen = torch.Generator().manual_seed(1)
+    rec.add(0.0, p.learner, p.y0)
+    for i in range(5):
+        rec.keep(0.05 * (i + 1), p.y0 + 0.01 * torch.randn(p.y0.shape, generator=gen, dtype=p.y0.dtype))
+    samples = rec.flush(p.learner)
+    block, rows = rec.stacked(1), stack_rows(rec.rows, 1)
+    assert block is rec.block[1] and len(samples) == 5
+    assert block.keys() == rows.keys()
+    for k in rows:
+        assert block[k].shape == rows[k].shape and np.array_equal(block[k], rows[k]), k
+    assert np.array_equal(rec.stacked(0)["t"], stack_rows(rec.rows)["t"])  # another start: the rows
+    rec.add(0.3, p.learner, p.y0)
+    assert rec.block is None and rec.stacked(6)["t"].shape == (1,)
+
+
 def test_encoder_refuses_a_wrong_count():
     with pytest.raises(ValueError, match="3 values for 2 tags"):
         ScalarEncoder(["a", "b"])([1, 2, 3])

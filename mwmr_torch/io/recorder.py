@@ -83,6 +83,9 @@ class Recorder:
         self.rows: dict[str, list] = {k: list(v) for k, v in (rows or {}).items()}
         self.pending: list[Kept] = []
         self._rows_at_once = True
+        #: the last :meth:`flush`'s samples stacked as :func:`stack_rows` stacks them, with the
+        #: index of the first: ``(first, {key: (n, ...)})`` (None before one, or where it had none)
+        self.block: tuple[int, dict] | None = None
 
     def __len__(self) -> int:
         """Samples taken: recorded ones and kept ones (no arguments)."""
@@ -97,6 +100,7 @@ class Recorder:
         if self.pending:
             raise RuntimeError("truncate() with samples still to evaluate: flush() first")
         self.rows = {k: v[:n] for k, v in self.rows.items()}
+        self.block = None
 
     def add(self, t: float, learner: OnlineActorCritic, y: torch.Tensor, compiled=None, defer: bool = False):
         """Evaluate the loop at (t, y) and keep the sample; returns it, or with ``defer`` the
@@ -161,13 +165,15 @@ class Recorder:
 
         Args:
             t: time.
-            y: joint state ``(1, D)``.
+            y: joint state ``(1, D)`` (kept as it is until :meth:`flush`).
         """
         if y.shape[0] != 1:
             raise ValueError(f"keep() takes the state of a batch of one, not {tuple(y.shape)}")
         if self.pending and self.pending[0].parts is not None:
             raise RuntimeError("keep() with evaluated samples still to record: flush() first")
-        self.pending.append(Kept(float(t), y=y.detach().clone()))
+        # not copied: the engine makes a new tensor for every state rather than writing into one
+        # (a compiled loop's landed states are views of its call's own output)
+        self.pending.append(Kept(float(t), y=y.detach()))
 
     def flush(self, learner: OnlineActorCritic) -> list[dict]:
         """Evaluate the kept states in one batch of rows (each at its own time) and record their
@@ -178,30 +184,36 @@ class Recorder:
                 states were kept, or since the one sample still waiting for its evaluation).
         """
         if not self.pending:
+            self.block = None
             return []
-        samples = self._evaluate_kept(learner) if self.pending[0].parts is None else self._evaluated(learner)
-        for sample in samples:
-            self._append(sample)
+        block = self._evaluate_kept(learner) if self.pending[0].parts is None else self._evaluated(learner)
+        n = len(self.pending)
+        first = len(self.rows.get("t", ()))
+        for k, v in block.items():  # one sample's row of each key: (1, ...) (its time: a scalar)
+            self.rows.setdefault(k, []).extend(v if k == "t" else v[:, None])
         self.pending = []
-        return samples
+        self.block = (first, {k: v if k == "t" else v[:, None] for k, v in block.items()})
+        return _split(block, n)
 
-    def _evaluate_kept(self, learner: OnlineActorCritic) -> list[dict]:
-        """The samples of the kept states (:meth:`keep`): one evaluation of all their rows."""
+    def _evaluate_kept(self, learner: OnlineActorCritic) -> dict:
+        """The kept states' samples (:meth:`keep`) as one block of rows (``{key: (n, ...)}``):
+        one evaluation of all their rows."""
         ts, ys = [k.t for k in self.pending], [k.y for k in self.pending]
         if self._rows_at_once:
             y = torch.cat(ys)
             t = torch.tensor(ts, dtype=y.dtype, device=y.device).unsqueeze(-1)
             try:
                 ev = _evaluate(learner, t, y, rates=False)
-                return _split(self._sample(learner, ev, _parts(learner, y), np.array(ts)), len(ts))
+                return self._sample(learner, ev, _parts(learner, y), np.array(ts))
             except (TypeError, RuntimeError, ValueError, IndexError):  # a plugin that takes a float time only
                 self._rows_at_once = False
-        return [self._sample(learner, _evaluate(learner, t, y, rates=False), _parts(learner, y), np.array(t))
-                for t, y in zip(ts, ys)]
+        one = [self._sample(learner, _evaluate(learner, t, y, rates=False), _parts(learner, y), np.array([t]))
+               for t, y in zip(ts, ys)]
+        return {k: np.concatenate([s[k] for s in one]) for k in one[0]}
 
-    def _evaluated(self, learner: OnlineActorCritic) -> list[dict]:
-        """The samples of the kept evaluations (:meth:`add` with ``defer``, :meth:`expect`), as
-        rows of one batch; the last one still waiting for its evaluation is evaluated now."""
+    def _evaluated(self, learner: OnlineActorCritic) -> dict:
+        """The kept evaluations' samples (:meth:`add` with ``defer``, :meth:`expect`) as one
+        block of rows; the last one still waiting for its evaluation is evaluated now."""
         if any(k.ev is None for k in self.pending[:-1]):
             raise RuntimeError("a kept sample other than the last still waits for its evaluation")
         last = self.pending[-1]
@@ -213,9 +225,10 @@ class Recorder:
             k: torch.cat([getattr(e, k) for e in evs]) if all(torch.is_tensor(getattr(e, k)) for e in evs) else None
             for k in fields})
         rows = {k: torch.cat([p.parts[k] for p in self.pending]) for k in self.pending[0].parts}
-        return _split(self._sample(learner, ev, rows, np.array([k.t for k in self.pending])), len(self.pending))
+        return self._sample(learner, ev, rows, np.array([k.t for k in self.pending]))
 
     def _append(self, sample: dict) -> None:
+        self.block = None
         for k, v in sample.items():
             self.rows.setdefault(k, []).append(v)
 
@@ -238,6 +251,17 @@ class Recorder:
     def arrays(self) -> dict[str, np.ndarray]:
         """Stacked samples, time first: ``t`` ``(T,)``, others ``(T, B, ...)`` (no arguments)."""
         return stack_rows(self.rows)
+
+    def stacked(self, lo: int) -> dict[str, np.ndarray]:
+        """The samples from ``lo`` on, stacked as :func:`stack_rows` stacks them: the last
+        flush's block where that is what they are (not stacked again row by row).
+
+        Args:
+            lo: the first sample.
+        """
+        if self.block is not None and self.block[0] == lo and len(self.block[1]["t"]) == len(self.rows["t"]) - lo:
+            return self.block[1]
+        return stack_rows(self.rows, lo)
 
 
 def stack_rows(rows: dict, lo: int = 0, hi: int | None = None) -> dict[str, np.ndarray]:

@@ -20,7 +20,6 @@ from ..core.atomic import WriteError
 from ..core.config import dump
 from ..engine.session import Sink
 from .events import EventFile, ScalarEncoder
-from .recorder import stack_rows
 
 
 def flatten(cfg: dict, prefix: str = "") -> dict:
@@ -370,7 +369,7 @@ class BoardSink(Sink):
         """
         first = len(session.recorder) - len(samples)
         due = [j for j in range(len(samples)) if histogram_due(first + j, self.every)]
-        log_samples(self.logger, stack_rows(session.recorder.rows, first), 0, self.tracking, due, self.region_error)
+        log_samples(self.logger, session.recorder.stacked(first), 0, self.tracking, due, self.region_error)
 
     def scalars(self, session, t: float, values: dict) -> None:
         """Log them at ``t``.
