@@ -159,6 +159,31 @@ def test_ab_benchmark_alternates_two_revisions_in_one_process(tmp_path):
     assert "Traceback" not in bad.stderr
 
 
+@pytest.mark.slow  # compiles a loop (~20-40 s here) to replay
+def test_replay_benchmark_replays_a_runs_calls_through_its_package(tmp_path):
+    """benchmarks/replay.py: a run's compiled calls (vrabie2009, its loop compiled first) replayed
+    through its package twice over, the states equal and a ratio printed; without a cached loop
+    it says so in one line and exits 2."""
+    import os
+    import re
+
+    config, env = ROOT / "configs" / "vrabie2009.yaml", dict(os.environ, MWMR_TORCH_CACHE=str(tmp_path / "cache"),
+                                                                   MWMR_TORCH_UPGRADE="0")
+    replay = [sys.executable, str(ROOT / "benchmarks" / "replay.py"), str(config)]
+    none = subprocess.run([*replay, str(tmp_path / "x.pt2")], capture_output=True, text=True, timeout=300, env=env)
+    assert none.returncode == 2 and "made no compiled call" in none.stderr and "Traceback" not in none.stderr
+    first = subprocess.run([sys.executable, "-m", "mwmr_torch.cli", "train", str(config), "--out", str(tmp_path / "runs"),
+                            "--set", "solver.compile=true"], capture_output=True, text=True, timeout=600, env=env)
+    assert first.returncode == 0, first.stderr[-3000:]
+    (package,) = [p for p in (tmp_path / "cache" / "loops").glob("*.pt2") if "evaluate" not in p.name]
+    r = subprocess.run([*replay, str(package), str(package), "--rounds", "2"], capture_output=True, text=True,
+                       timeout=300, env=env)
+    assert r.returncode == 0, r.stderr[-3000:]
+    calls = int(re.search(r"^(\d+) calls", r.stdout, re.M).group(1))
+    assert calls >= 1 and len(re.findall(r"ratios [\d.]+", r.stdout)) == 2
+    assert float(re.search(r"median ratio ([\d.]+)", r.stdout).group(1)) > 0
+
+
 def test_floor_benchmark_alternates_ours_with_the_numpy_floors(tmp_path):
     """benchmarks/floor.py on optimal_q1's sizes (eager and short here): every side timed in
     every block, each with its median and (NumPy's) paired ratio. Which side is faster is the
