@@ -187,12 +187,13 @@ class Recorder:
             self.block = None
             return []
         block = self._evaluate_kept(learner) if self.pending[0].parts is None else self._evaluated(learner)
-        n = len(self.pending)
+        # as stack_rows stacks rows: time first, then each sample's row of one member (1, ...)
+        stacked = {k: v if k == "t" else v[:, None] for k, v in block.items()}
         first = len(self.rows.get("t", ()))
-        for k, v in block.items():  # one sample's row of each key: (1, ...) (its time: a scalar)
-            self.rows.setdefault(k, []).extend(v if k == "t" else v[:, None])
-        self.pending = []
-        self.block = (first, {k: v if k == "t" else v[:, None] for k, v in block.items()})
+        for k, v in stacked.items():
+            self.rows.setdefault(k, []).extend(v)
+        self.block = (first, stacked)
+        n, self.pending = len(self.pending), []
         return _split(block, n)
 
     def _evaluate_kept(self, learner: OnlineActorCritic) -> dict:
