@@ -174,8 +174,7 @@ class EventFile:
             event: the serialized event.
         """
         self._file.write(record(event))
-        if time.monotonic() - self._flushed > self.flush_secs:
-            self.flush()
+        self._flush_due()
 
     def summaries(self, summaries, steps, wall_time: float | None = None) -> None:
         """Append many serialized ``Summary`` protos, one event each, in one write (a sample
@@ -188,6 +187,9 @@ class EventFile:
         """
         now = time.time() if wall_time is None else wall_time
         self._file.write(b"".join([record(event_bytes(s, int(k), now)) for s, k in zip(summaries, steps)]))
+        self._flush_due()
+
+    def _flush_due(self) -> None:
         if time.monotonic() - self._flushed > self.flush_secs:
             self.flush()
 
