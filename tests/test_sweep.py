@@ -228,6 +228,27 @@ def test_batches_on_a_pool_of_worker_processes_give_the_rows_of_one_after_anothe
     assert len(r3.stderr.strip().splitlines()) == 1
 
 
+def _starts_a_child() -> int:
+    import multiprocessing
+
+    p = multiprocessing.get_context("spawn").Process(target=print)
+    p.start()
+    p.join()
+    return p.exitcode
+
+
+def test_a_pooled_batch_may_start_a_process_of_its_own():
+    """A batch's loop compiles in a child process (within its budget, or beside the run): a
+    pool's daemonic workers may not start one ("daemonic processes are not allowed to have
+    children"), the pool of sweeps' and benches' workers may."""
+    import multiprocessing.pool
+
+    from mwmr_torch.apps.jobs import _Parents
+
+    with multiprocessing.pool.Pool(1, context=_Parents()) as pool:
+        assert pool.apply(_starts_a_child) == 0
+
+
 def test_unreachable_ray_cluster_is_one_clear_error(tmp_path):
     pytest.importorskip("ray")
     text = RAY_SWEEP.format(base=CONFIGS / "vl2010_nonlinear.yaml")

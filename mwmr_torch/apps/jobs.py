@@ -19,6 +19,8 @@ running, so that ``--resume`` runs exactly what is unfinished.
 from __future__ import annotations
 
 import json
+import multiprocessing
+import multiprocessing.pool
 import shutil
 import tempfile
 from pathlib import Path
@@ -266,13 +268,11 @@ def pooled_jobs(jobs: list[dict], log, workers: int):
         log: where progress lines go.
         workers: the processes.
     """
-    import multiprocessing
-
     todo = yield from _finished_first(jobs)
     if not todo:
         return
     log(f"{len(todo)} group(s) on {workers} worker processes")
-    pool = multiprocessing.get_context("spawn").Pool(workers, initializer=_worker, initargs=(job_threads(),))
+    pool = multiprocessing.pool.Pool(workers, initializer=_worker, initargs=(job_threads(),), context=_Parents())
     try:
         for g, (kind, value) in pool.imap_unordered(_pooled, [(g, jobs[g]) for g in todo]):
             if kind != "ok":
@@ -283,6 +283,27 @@ def pooled_jobs(jobs: list[dict], log, workers: int):
     finally:
         pool.terminate()
         pool.join()
+
+
+class _Parent(multiprocessing.get_context("spawn").Process):
+    """A spawned worker that may have children of its own: a pool's are daemonic, and a
+    daemonic process may not start one (a batch's loop compiles in a child process within its
+    budget, and beside a run). It still ends with this process: the pool terminates its
+    workers, and each asks for a SIGTERM when its parent dies (:func:`_child_of_this_run`)."""
+
+    @property
+    def daemon(self):
+        return False
+
+    @daemon.setter
+    def daemon(self, value):
+        pass
+
+
+class _Parents(type(multiprocessing.get_context("spawn"))):
+    """The spawn context of :class:`_Parent` workers."""
+
+    Process = _Parent
 
 
 def _finished_first(jobs: list[dict]):
