@@ -228,6 +228,19 @@ def test_batches_on_a_pool_of_worker_processes_give_the_rows_of_one_after_anothe
     assert len(r3.stderr.strip().splitlines()) == 1
 
 
+def test_spread_splits_a_batch_interleaved_until_every_worker_has_one():
+    from mwmr_torch.apps.sweep import spread
+
+    ten = [list(range(10))]
+    assert spread(ten, 1) == ten
+    assert spread(ten, 2) == [[0, 2, 4, 6, 8], [1, 3, 5, 7, 9]]
+    assert spread(ten, 4) == [[0, 4, 8], [2, 6], [1, 5, 9], [3, 7]]
+    assert spread([[0, 1, 2]], 2) == [[0, 1, 2]]  # halves of fewer than 2 members: kept whole
+    assert spread([[0, 1], [2, 3, 4, 5]], 2) == [[0, 1], [2, 3, 4, 5]]  # a batch per worker already
+    assert sorted(i for g in spread(ten, 64) for i in g) == list(range(10))
+    assert min(len(g) for g in spread(ten, 64)) >= 2
+
+
 def _starts_a_child() -> int:
     import multiprocessing
 
@@ -247,6 +260,34 @@ def test_a_pooled_batch_may_start_a_process_of_its_own():
 
     with multiprocessing.pool.Pool(1, context=_Parents()) as pool:
         assert pool.apply(_starts_a_child) == 0
+
+
+def test_a_lone_batch_on_two_workers_is_split_and_gives_the_rows_of_one_batch(tmp_path, monkeypatch):
+    """One structure's 4 members: one batch in this process, two interleaved batches of 2 on
+    two worker processes (the plan says so); every member's row the same."""
+    text = """name: split
+base: {base}
+set: {{duration: 0.5}}
+grid:
+  critic.eta_c: [5.0, 7.5, 10.0, 12.5]
+""".format(base=CONFIGS / "vl2010_nonlinear.yaml")
+    for d in ("one", "two"):
+        (tmp_path / d).mkdir()
+    r, out = run_sweep(tmp_path / "one", text)
+    assert r.returncode == 0, r.stderr
+    monkeypatch.setenv("MWMR_TORCH_WORKERS", "2")
+    r2, out2 = run_sweep(tmp_path / "two", text)
+    assert r2.returncode == 0, r2.stderr
+    assert "2 group(s) on 2 worker processes" in r2.stderr
+    (a,), (b,) = list(out.iterdir()), list(out2.iterdir())
+    assert json.loads((a / "plan.json").read_text())["groups"] == [[0, 1, 2, 3]]
+    assert json.loads((b / "plan.json").read_text())["groups"] == [[0, 2], [1, 3]]
+    ra, rb = rows(a), rows(b)
+    assert [x["batch_size"] for x in ra] == ["4"] * 4 and [x["batch_size"] for x in rb] == ["2"] * 4
+    for x, y in zip(ra, rb):
+        assert x["status"] == y["status"] == "completed" and x["nfev"] == y["nfev"]
+        assert float(x["cost"]) == pytest.approx(float(y["cost"]), rel=1e-12)
+        assert float(x["weight_gap_relative"]) == pytest.approx(float(y["weight_gap_relative"]), rel=1e-9)
 
 
 def test_unreachable_ray_cluster_is_one_clear_error(tmp_path):

@@ -43,6 +43,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ..core.config import ConfigError, load, override_text, parse_yaml
+from ..core.threads import local_workers
 from ..engine.problem import batch_key, build
 from .jobs import Backend, ClusterLost, check_backend, done, jobs_of, make_folder, reopen
 from .train import Interrupted
@@ -141,13 +142,41 @@ def safe_name(text: str) -> str:
     return text[:120] or "member"
 
 
-def _groups(members: list[tuple[dict, dict]], batch: bool) -> list[list[int]]:
+def _groups(members: list[tuple[dict, dict]], batch: bool, workers: int = 1) -> list[list[int]]:
     """The batches: members that differ only in per-member keys and share a seed (the seed
-    draws what a batch shares: random centres and features, extrapolation points)."""
+    draws what a batch shares: random centres and features, extrapolation points), spread over
+    ``workers`` processes (:func:`spread`)."""
     groups: dict = {}
     for i, (_, cfg) in enumerate(members):
         groups.setdefault((batch_key(cfg), cfg["seed"]) if batch else str(i), []).append(i)
-    return list(groups.values())
+    return spread(list(groups.values()), workers)
+
+
+#: the fewest members a batch split by :func:`spread` keeps (a batch of one steps through
+#: another compiled loop than the batch's, whose row count is dynamic from 2 on)
+LEAST_SPLIT = 2
+
+
+def spread(groups: list[list[int]], workers: int) -> list[list[int]]:
+    """Fewer batches than worker processes: the largest split in two, interleaved (members 0, 2,
+    4, … and 1, 3, 5, …), until there are as many as workers or each would fall below
+    :data:`LEAST_SPLIT`. A batch is as slow as its stiffest member's chain of steps, and
+    neighbours in a grid tend to be alike: interleaved halves put a sweep's stiffest neighbours
+    on different cores (the 64-member sweep's two longest chains, 549,698 and 486,038 of its
+    2,027,426 evaluations, are neighbours). Each half reuses the batch's compiled loop.
+
+    Args:
+        groups: the batches, as lists of member indices.
+        workers: the processes that run batches at once.
+    """
+    groups = [list(g) for g in groups]
+    while len(groups) < workers:
+        big = max(range(len(groups)), key=lambda i: len(groups[i]))
+        if len(groups[big]) < 2 * LEAST_SPLIT:
+            break
+        g = groups[big]
+        groups[big:big + 1] = [g[0::2], g[1::2]]
+    return groups
 
 
 def sweep(path: str | Path, out_dir: str | Path = "runs", batch: bool = True, log=print,
@@ -177,7 +206,7 @@ def sweep(path: str | Path, out_dir: str | Path = "runs", batch: bool = True, lo
     """
     check_backend(backend)
     spec, members = load_sweep(path)
-    groups = _groups(members, batch)
+    groups = _groups(members, batch, local_workers() if backend == "local" else 1)
     problems = [build([members[i][1] for i in idx]) for idx in groups]  # any config error surfaces here
     if any(p.trainer is not None for p in problems):
         raise ConfigError("basis.train.lr", "sweeps keep the hidden layers fixed; train such members with mwmr-torch train")
