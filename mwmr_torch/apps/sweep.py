@@ -17,7 +17,9 @@ A sweep file::
 Members that differ only in per-member keys (:func:`mwmr_torch.engine.problem.per_member_keys`:
 initial state and weights, discount, and what the components declare: slip, gains, probing scale) and share a seed
 run as one batched simulation (the seed draws what a batch shares: random centres and features, extrapolation
-points); the others run one group after another. Every member takes its own steps
+points); the others run one group after another (with fewer groups than the local worker
+processes, the largest split in two, interleaved, until each worker has one: :func:`spread`).
+Every member takes its own steps
 (``solver.step_size: per_member``, the default), so a batch gives each member what it gives
 alone. A member that diverges is frozen at its last good state while the rest of its batch
 goes on; with ``solver.step_size: shared``, a batch whose shared step underflows is rerun
@@ -170,7 +172,7 @@ def spread(groups: list[list[int]], workers: int) -> list[list[int]]:
         workers: the processes that run batches at once.
     """
     groups = [list(g) for g in groups]
-    while len(groups) < workers:
+    while groups and len(groups) < workers:
         big = max(range(len(groups)), key=lambda i: len(groups[i]))
         if len(groups[big]) < 2 * LEAST_SPLIT:
             break
@@ -183,7 +185,8 @@ def sweep(path: str | Path, out_dir: str | Path = "runs", batch: bool = True, lo
           backend: str = "local", address: str | None = None, progress: bool | None = None) -> Path:
     """Run a sweep file; returns the sweep folder.
 
-    Each group of compatible members is one job (:func:`mwmr_torch.apps.batch.run_group`): run
+    Each group of compatible members is one job (:func:`mwmr_torch.apps.batch.run_group`; with
+    fewer groups than local worker processes, the largest split: :func:`spread`): run
     here one after another (``local``) or sent to a Ray cluster (``ray``; a local Ray instance
     unless ``address`` is given). The folder, its ``plan.json`` and every member's run folder
     are made before the first job starts; batches checkpoint every ``checkpoint.every``
