@@ -203,11 +203,10 @@ def test_ray_backend_runs_each_batch_as_a_job_and_matches_local(tmp_path, ray_al
         assert float(x["weight_gap_relative"]) == pytest.approx(float(y["weight_gap_relative"]), rel=1e-9, abs=1e-15)
 
 
-def test_batches_on_a_pool_of_worker_processes_give_the_rows_of_one_after_another(tmp_path, monkeypatch):
-    """Two batches (two bases) on two worker processes, against the same sweep in this process:
-    the same rows; a bad MWMR_TORCH_WORKERS is one line."""
-    text = RAY_SWEEP.format(base=CONFIGS / "vl2010_nonlinear.yaml")
-    for d in ("one", "pool", "bad"):
+def here_and_on_two_workers(tmp_path, monkeypatch, text):
+    """The sweep ``text`` run in this process, then on two worker processes in two batches:
+    the two sweep folders."""
+    for d in ("one", "pool"):
         (tmp_path / d).mkdir()
     r, out = run_sweep(tmp_path / "one", text)
     assert r.returncode == 0, r.stderr
@@ -216,6 +215,14 @@ def test_batches_on_a_pool_of_worker_processes_give_the_rows_of_one_after_anothe
     assert r2.returncode == 0, r2.stderr
     assert "2 group(s) on 2 worker processes" in r2.stderr
     (a,), (b,) = list(out.iterdir()), list(out2.iterdir())
+    return a, b
+
+
+def test_batches_on_a_pool_of_worker_processes_give_the_rows_of_one_after_another(tmp_path, monkeypatch):
+    """Two batches (two bases) on two worker processes, against the same sweep in this process:
+    the same rows; a bad MWMR_TORCH_WORKERS is one line."""
+    text = RAY_SWEEP.format(base=CONFIGS / "vl2010_nonlinear.yaml")
+    a, b = here_and_on_two_workers(tmp_path, monkeypatch, text)
     ra, rb = rows(a), rows(b)
     assert len(ra) == len(rb) == 4
     for x, y in zip(ra, rb):
@@ -223,6 +230,7 @@ def test_batches_on_a_pool_of_worker_processes_give_the_rows_of_one_after_anothe
         assert float(x["cost"]) == float(y["cost"]) and x["nfev"] == y["nfev"]
         assert float(x["weight_gap_relative"]) == float(y["weight_gap_relative"])
     monkeypatch.setenv("MWMR_TORCH_WORKERS", "two")
+    (tmp_path / "bad").mkdir()
     r3, out3 = run_sweep(tmp_path / "bad", text)
     assert r3.returncode == 2 and "MWMR_TORCH_WORKERS must be a positive integer" in r3.stderr, r3.stderr
     assert len(r3.stderr.strip().splitlines()) == 1
@@ -271,15 +279,7 @@ set: {{duration: 0.5}}
 grid:
   critic.eta_c: [5.0, 7.5, 10.0, 12.5]
 """.format(base=CONFIGS / "vl2010_nonlinear.yaml")
-    for d in ("one", "two"):
-        (tmp_path / d).mkdir()
-    r, out = run_sweep(tmp_path / "one", text)
-    assert r.returncode == 0, r.stderr
-    monkeypatch.setenv("MWMR_TORCH_WORKERS", "2")
-    r2, out2 = run_sweep(tmp_path / "two", text)
-    assert r2.returncode == 0, r2.stderr
-    assert "2 group(s) on 2 worker processes" in r2.stderr
-    (a,), (b,) = list(out.iterdir()), list(out2.iterdir())
+    a, b = here_and_on_two_workers(tmp_path, monkeypatch, text)
     assert json.loads((a / "plan.json").read_text())["groups"] == [[0, 1, 2, 3]]
     assert json.loads((b / "plan.json").read_text())["groups"] == [[0, 2], [1, 3]]
     ra, rb = rows(a), rows(b)
