@@ -3,7 +3,7 @@ import torch
 from torch import nn
 
 from mwmr_torch import ModuleBasis, PolynomialBasis, monomials, paper51
-from mwmr_torch.bases import paper51_exponents
+from mwmr_torch.bases import FactoredJacobianProduct, paper51_exponents
 
 
 def finite_difference_jacobian(basis, z, h=1e-6):
@@ -139,9 +139,21 @@ def test_every_built_in_basis_has_a_closed_form_jacobian_and_product(name):
     torch.testing.assert_close(dphi_v, dphi @ V, rtol=1e-12, atol=1e-13)
     _, shared = b.value_and_jacobian_product(z, V[0])  # one V for every row
     torch.testing.assert_close(shared, dphi @ V[0], rtol=1e-12, atol=1e-13)
+    # the learner's contractions of ∇φ·V: a product basis keeps its factors, the others it whole
+    jp = b.jacobian_product(z, V)
+    assert isinstance(jp, FactoredJacobianProduct) == (name in ("poly_times", "quadratic_mlp", "quadratic_mlp_linear"))
+    W, c = torch.randn(5, b.size, dtype=torch.float64), torch.randn(5, 3, dtype=torch.float64)
+    whole = dphi @ V
+    torch.testing.assert_close(jp.phi, phi, rtol=1e-13, atol=1e-15)
+    torch.testing.assert_close(jp.whole(), whole, rtol=1e-12, atol=1e-13)
+    torch.testing.assert_close(jp.column(0), whole[..., 0], rtol=1e-12, atol=1e-13)
+    torch.testing.assert_close(jp.weigh(W), torch.einsum("bnk,bn->bk", whole, W), rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(jp.weigh(W[:1], 1), torch.einsum("bnk,n->bk", whole[..., 1:], W[0]), rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(jp.apply(c, 1), torch.einsum("bnk,bk->bn", whole[..., 1:], c), rtol=1e-12, atol=1e-12)
     b.jacobian_mode = "reverse"
     _, auto = b.value_and_jacobian(z)
     torch.testing.assert_close(auto, dphi, rtol=1e-11, atol=1e-13)
+    assert not isinstance(b.jacobian_product(z, V), FactoredJacobianProduct)  # autograd's, whole
     b.jacobian_mode = "auto"  # the closed form keeps a graph where asked (hidden-layer training)
     _, d = b.value_and_jacobian_product(z.clone().requires_grad_(True), V, create_graph=True)
     assert d.requires_grad

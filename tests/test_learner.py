@@ -96,3 +96,23 @@ def test_probing_enters_the_plant_until_its_switch_off_and_not_a_moment_later():
         # members stepping on their own pass their times as a (B, 1) column
         noise = L.probing(torch.tensor([[1.5], [2.5]], dtype=torch.float64))
         assert noise.shape == (2, 3) and bool((noise[0] != 0).all()) and bool((noise[1] == 0).all())
+
+
+@pytest.mark.parametrize("config", ["optimal_q1.yaml", "optimal_q1_deep.yaml"])
+def test_a_product_basis_factored_gives_the_rates_of_its_whole_product(config, monkeypatch):
+    """σ, û and D₁Ŵa from the factors' contractions (FactoredJacobianProduct) against the same
+    learner taking the whole ∇φ·[F | G]: the right-hand side of every block at a perturbed state,
+    with a discount so that −γφ enters σ."""
+    from mwmr_torch.bases import FactoredJacobianProduct, JacobianProduct
+
+    problem = build(load(CONFIGS / config, ["cost.discount=0.05"]))
+    L, basis = problem.learner, problem.learner.basis
+    y = problem.y0 + 0.01 * torch.randn(problem.y0.shape, generator=torch.Generator().manual_seed(3), dtype=torch.float64)
+    assert isinstance(basis.jacobian_product(y[:, :12], torch.ones(12, 4, dtype=torch.float64)), FactoredJacobianProduct)
+    with torch.no_grad():
+        factored = L(0.7, y)
+        monkeypatch.setattr(type(basis), "jacobian_product",
+                            lambda self, z, V, create_graph=False: JacobianProduct(*self.value_and_jacobian_product(z, V)))
+        whole = L(0.7, y)
+    assert factored.abs().max() > 0
+    torch.testing.assert_close(factored, whole, rtol=1e-12, atol=1e-12 * float(whole.abs().max()))

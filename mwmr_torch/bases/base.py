@@ -8,6 +8,7 @@ from torch import nn
 from torch.func import jvp
 
 from . import traced
+from .products import JacobianProduct
 
 
 class Basis(nn.Module, abc.ABC):
@@ -102,6 +103,19 @@ class Basis(nn.Module, abc.ABC):
             return traced.product(self, z, V)
         phi, dphi = self.value_and_jacobian(z, create_graph)
         return phi, dphi @ V
+
+    def jacobian_product(self, z: torch.Tensor, V: torch.Tensor, create_graph: bool = False) -> JacobianProduct:
+        """φ(z) and ∇φ(z)·V as the contractions the learner takes of it
+        (:class:`~mwmr_torch.bases.products.JacobianProduct`): here the whole product of
+        :meth:`value_and_jacobian_product`; a basis whose product has a cheaper form returns
+        that (a product basis keeps its two factors).
+
+        Args:
+            z: ``(B, n_z)``.
+            V: ``(B, n_z, k)`` (or ``(n_z, k)``).
+            create_graph: as :meth:`value_and_jacobian`.
+        """
+        return JacobianProduct(*self.value_and_jacobian_product(z, V, create_graph))
 
 
 class ProductBasis(Basis):

@@ -12,6 +12,7 @@ from ..core.errors import ConfigError
 from ..core.registry import BASES
 from ..core.values import MAX_WIDTH, integers, is_number
 from .base import ProductBasis
+from .products import FactoredJacobianProduct, JacobianProduct
 
 
 class PolynomialBasis(ProductBasis):
@@ -116,6 +117,23 @@ class PolynomialBasis(ProductBasis):
         phi = c * prefix[-1] * factors[..., -1]
         return phi, c.unsqueeze(-1) * self.factor_power.to(z.dtype) * lower * others
 
+    def _factored(self, z: torch.Tensor, V: torch.Tensor) -> FactoredJacobianProduct:
+        return FactoredJacobianProduct(*self.outer.closed_form_product(z, V), *self.inner.closed_form_product(z, V))
+
+    def jacobian_product(self, z: torch.Tensor, V: torch.Tensor, create_graph: bool = False) -> JacobianProduct:
+        """φ(z) and ∇φ(z)·V; a product basis (``split``) in mode ``"auto"`` keeps them as its two
+        factors' (:class:`~mwmr_torch.bases.products.FactoredJacobianProduct`), so that the
+        learner's contractions run over n_F + n_G terms, not N.
+
+        Args:
+            z: ``(B, n_z)``.
+            V: ``(B, n_z, k)`` or ``(n_z, k)``.
+            create_graph: as :meth:`~mwmr_torch.bases.base.Basis.value_and_jacobian`.
+        """
+        if self.outer is None or self.jacobian_mode != "auto":
+            return super().jacobian_product(z, V, create_graph)
+        return self._factored(z, V.to(z.dtype).expand(z.shape[0], *V.shape[-2:]))
+
     def closed_form_product(self, z: torch.Tensor, V: torch.Tensor):
         """φ(z) ``(B, N)`` and ∇φ(z)·V ``(B, N, k)`` from the factor slots alone:
         ∂φ_n/∂z_j = c_n e z_j^(e−1) ∏(other factors of term n) for the slot holding z_j^e, so
@@ -128,10 +146,8 @@ class PolynomialBasis(ProductBasis):
             V: ``(B, n_z, k)``.
         """
         if self.outer is not None:  # ∇(f ⊗ g)·V = (∇f·V) ⊗ g + f ⊗ (∇g·V)
-            (f, df), (g, dg) = self.outer.closed_form_product(z, V), self.inner.closed_form_product(z, V)
-            B = z.shape[0]
-            d = df.unsqueeze(2) * g[:, None, :, None] + f[:, :, None, None] * dg.unsqueeze(1)
-            return (f.unsqueeze(-1) * g.unsqueeze(-2)).reshape(B, -1), d.reshape(B, self.size, -1)
+            factored = self._factored(z, V)
+            return factored.phi, factored.whole()
         phi, slot_d = self._slots(z)
         rows = V[:, self.factor_col, :]                            # (B, N, a, k): V at each slot's coordinate
         return phi, (slot_d.unsqueeze(-1) * rows).sum(-2)

@@ -17,7 +17,17 @@ def policy(dphi_G: torch.Tensor, W: torch.Tensor, R_inv: torch.Tensor) -> torch.
         R_inv: R⁻¹, ``(m, m)``.
     """
     # the contractions over N and m written out: batched small matmuls cost the compiled loop more
-    return -0.5 * ((dphi_G * W.unsqueeze(-1)).sum(-2).unsqueeze(-2) * R_inv).sum(-1)
+    return weighed_policy((dphi_G * W.unsqueeze(-1)).sum(-2), R_inv)
+
+
+def weighed_policy(GtW: torch.Tensor, R_inv: torch.Tensor) -> torch.Tensor:
+    """û = −½ R⁻¹ GtW (26) from GtW = (∇φ G)ᵀ W, ``(B, m)``.
+
+    Args:
+        GtW: ``(B, m)``.
+        R_inv: R⁻¹, ``(m, m)``.
+    """
+    return -0.5 * (GtW.unsqueeze(-2) * R_inv).sum(-1)
 
 
 class Actor(nn.Module):
@@ -45,6 +55,14 @@ class Actor(nn.Module):
             W: actor weights, ``(B, N)``.
         """
         return policy(dphi_G, W, self.R_inv)
+
+    def weighed_control(self, GtW: torch.Tensor) -> torch.Tensor:
+        """û = −½ R⁻¹ GtW (26), given GtW = (∇φ G)ᵀ W.
+
+        Args:
+            GtW: ``(B, m)``.
+        """
+        return weighed_policy(GtW, self.R_inv)
 
     def forward(self, z: torch.Tensor, G: torch.Tensor) -> torch.Tensor:
         """û(z) with the held weights, ``(B, m)``.

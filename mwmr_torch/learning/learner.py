@@ -300,16 +300,16 @@ class OnlineActorCritic(nn.Module):
             create_graph: keep δ differentiable in the basis' parameters.
         """
         F, G, tau_ff = self._model(zk, per_member)                 # (12)–(13), (11)
-        # ∇φ applied to [F | G] (the basis' closed form where it has one): ∇φF and ∇φG
-        phi, dphi_FG = self.basis.value_and_jacobian_product(zk, torch.cat((F.unsqueeze(-1), G), -1), create_graph)
-        dphi_F, dphi_G = dphi_FG[..., 0], dphi_FG[..., 1:]         # (M, N), (M, N, m)
-        u = self.actor.control(dphi_G, Wa)                         # (26)
+        # ∇φ applied to [F | G] (the basis' closed form where it has one), taken only through
+        # its contractions: (∇φG)ᵀŴa, then σ and ∇φGû
+        jp = self.basis.jacobian_product(zk, torch.cat((F.unsqueeze(-1), G), -1), create_graph)
+        u = self.actor.weighed_control(jp.weigh(Wa, 1))            # (26)
         gamma = self.cost.discount.reshape(-1, 1)
         gamma = gamma.repeat_interleave(per_member, 0) if per_member > 1 and gamma.shape[0] > 1 else gamma
-        sigma = dphi_F + (dphi_G * u.unsqueeze(-2)).sum(-1) - gamma * phi    # ∇φ(F + Gû) − γφ
+        sigma, dphi_Gu = jp.regressor(u, gamma)                    # ∇φ(F + Gû) − γφ, ∇φGû
         r = self.cost.state_cost(zk)
         delta = r + self.cost.control_cost(u) + (sigma * Wc).sum(-1)   # (28); ¼ŴaᵀD₁Ŵa = ûᵀRû
-        D1Wa = -2 * (dphi_G * u.unsqueeze(-2)).sum(-1)            # D₁Ŵa = −2∇φG û
+        D1Wa = -2 * dphi_Gu                                        # D₁Ŵa = −2∇φG û
         return BellmanTerms(u, sigma, delta, D1Wa, tau_ff, r)
 
     def _model(self, zk: torch.Tensor, per_member: int):
