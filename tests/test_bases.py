@@ -88,7 +88,7 @@ def test_a_product_basis_equals_its_monomials_written_out():
     exponents and coefficient as one flat list of monomials, and its checks."""
     torch.manual_seed(1)
     b = _times_basis()
-    assert b.outer is not None and (b.outer.size, b.inner.size, b.size) == (10, 16, 160)
+    assert b.factors is not None and (b.n_outer, b.factors.size, b.size) == (10, 26, 160)
     assert not hasattr(b, "factor_index")  # its terms own no slots: the factors hold them
     flat = PolynomialBasis(b.exponents, b.coefficients)
     z, V = torch.randn(7, 6), torch.randn(7, 6, 4)
@@ -97,7 +97,7 @@ def test_a_product_basis_equals_its_monomials_written_out():
                            (b.value_and_jacobian(z), flat.value_and_jacobian(z))]:
         torch.testing.assert_close(p, q, rtol=1e-14, atol=0)
         torch.testing.assert_close(d, e, rtol=1e-13, atol=1e-14)
-    F, G = b.outer.exponents, b.inner.exponents
+    F, G = b.factors.exponents[:10], b.factors.exponents[10:]
     with pytest.raises(ValueError, match="every row of F plus every row of G"):
         PolynomialBasis(b.exponents, 0.5, split=(G, F))  # G outer: another order of the terms
     with pytest.raises(ValueError, match="one coefficient for every term"):

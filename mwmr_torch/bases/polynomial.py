@@ -48,16 +48,21 @@ class PolynomialBasis(ProductBasis):
         self.register_buffer("exponents", E)
         self.register_buffer("coefficients", c)
         self.max_degree = int(E.max()) if E.numel() else 0
-        self.outer = self.inner = None
+        self.factors, self.n_outer = None, 0
         if split is not None:
             F, G = (torch.as_tensor(m, dtype=torch.long) for m in split)
             if F.ndim != 2 or G.ndim != 2 or not torch.equal((F.unsqueeze(1) + G.unsqueeze(0)).reshape(-1, self.in_dim), E):
                 raise ValueError("split: the exponents must be every row of F plus every row of G, F's outer")
             if not bool((c == c[0]).all()):
                 raise ValueError("split: a product form needs one coefficient for every term")
-            # two slots at least, so that ∇f·V is a sum over slots, a buffer of its own: with one
-            # slot the compiler fused f's slot arithmetic into the product's loop, once per g_k
-            self.outer, self.inner = PolynomialBasis(F, min_slots=2), PolynomialBasis(G, float(c[0]), min_slots=2)
+            # both factors' terms as one basis [f | g] (g's rows carry the coefficient): one gather of
+            # their slots and one buffer for f, g and one for their products. Two slots at least, so
+            # that ∇f·V is a sum over slots, a buffer of its own: with one slot the compiler fused f's
+            # slot arithmetic into the product's loop, once per g_k
+            ones = torch.ones(len(F), dtype=torch.float64)
+            self.factors = PolynomialBasis(torch.cat((F, G)), torch.cat((ones, c[0] * torch.ones(len(G), dtype=torch.float64))),
+                                           min_slots=2)
+            self.n_outer = len(F)
             return  # the factors hold the slots: none of the N terms' own (they were inputs of every call)
         # Each term multiplies only its active factors z_j^k, gathered from a power
         # table [z⁰ | z¹ | … | z^K] (flattened as k·n_z + j); z⁰ = 1 pads short terms.
@@ -88,8 +93,9 @@ class PolynomialBasis(ProductBasis):
         Returns:
             ``(B, N)``.
         """
-        if self.outer is not None:
-            return (self.outer(z).unsqueeze(-1) * self.inner(z).unsqueeze(-2)).reshape(z.shape[0], -1)
+        if self.factors is not None:
+            fg, n = self.factors(z), self.n_outer
+            return (fg[:, :n].unsqueeze(-1) * fg[:, n:].unsqueeze(-2)).reshape(z.shape[0], -1)
         factors = self._powers(z)[:, self.factor_index]  # (B, N, active)
         # a product over the few factor slots, unrolled: Tensor.prod's derivative is slow
         out = self.coefficients.to(z.dtype) * factors[..., 0]
@@ -118,7 +124,7 @@ class PolynomialBasis(ProductBasis):
         return phi, c.unsqueeze(-1) * self.factor_power.to(z.dtype) * lower * others
 
     def _factored(self, z: torch.Tensor, V: torch.Tensor) -> FactoredJacobianProduct:
-        return FactoredJacobianProduct(*self.outer.closed_form_product(z, V), *self.inner.closed_form_product(z, V))
+        return FactoredJacobianProduct.joint(*self.factors.closed_form_product(z, V), self.n_outer)
 
     def jacobian_product(self, z: torch.Tensor, V: torch.Tensor, create_graph: bool = False) -> JacobianProduct:
         """φ(z) and ∇φ(z)·V; a product basis (``split``) in mode ``"auto"`` keeps them as its two
@@ -130,7 +136,7 @@ class PolynomialBasis(ProductBasis):
             V: ``(B, n_z, k)`` or ``(n_z, k)``.
             create_graph: as :meth:`~mwmr_torch.bases.base.Basis.value_and_jacobian`.
         """
-        if self.outer is None or self.jacobian_mode != "auto":
+        if self.factors is None or self.jacobian_mode != "auto":
             return super().jacobian_product(z, V, create_graph)
         return self._factored(z, V.to(z.dtype).expand(z.shape[0], *V.shape[-2:]))
 
@@ -145,7 +151,7 @@ class PolynomialBasis(ProductBasis):
             z: ``(B, n_z)``.
             V: ``(B, n_z, k)``.
         """
-        if self.outer is not None:  # ∇(f ⊗ g)·V = (∇f·V) ⊗ g + f ⊗ (∇g·V)
+        if self.factors is not None:  # ∇(f ⊗ g)·V = (∇f·V) ⊗ g + f ⊗ (∇g·V)
             factored = self._factored(z, V)
             return factored.phi, factored.whole()
         phi, slot_d = self._slots(z)

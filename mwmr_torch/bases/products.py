@@ -76,8 +76,23 @@ class FactoredJacobianProduct(JacobianProduct):
     def __init__(self, f: torch.Tensor, df: torch.Tensor, g: torch.Tensor, dg: torch.Tensor):
         # one buffer for both factors and one for their products: a compiled loop would otherwise
         # recompute a factor (a gather, an activation) inside every contraction that reads it
-        n = f.shape[-1]
-        both, dboth = torch.cat((f, g), -1), torch.cat((df, dg), 1)
+        self._of(torch.cat((f, g), -1), torch.cat((df, dg), 1), f.shape[-1])
+
+    @classmethod
+    def joint(cls, fg: torch.Tensor, dfg: torch.Tensor, n_f: int) -> "FactoredJacobianProduct":
+        """From both factors held as one: [f | g] ``(B, n_F + n_G)`` and [∇f·V | ∇g·V]
+        ``(B, n_F + n_G, k)``.
+
+        Args:
+            fg: [f | g].
+            dfg: [∇f·V | ∇g·V].
+            n_f: n_F.
+        """
+        product = cls.__new__(cls)
+        product._of(fg, dfg, n_f)
+        return product
+
+    def _of(self, both: torch.Tensor, dboth: torch.Tensor, n: int) -> None:
         self.f, self.g, self.df, self.dg = both[:, :n], both[:, n:], dboth[:, :n], dboth[:, n:]
         self.phi = self._outer(self.f, self.g)
 
