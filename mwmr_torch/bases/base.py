@@ -8,7 +8,7 @@ from torch import nn
 from torch.func import jvp
 
 from . import traced
-from .products import JacobianProduct
+from .products import FactoredJacobianProduct, JacobianProduct
 
 
 class Basis(nn.Module, abc.ABC):
@@ -122,7 +122,34 @@ class ProductBasis(Basis):
     """A basis that writes ∇φ·V in closed form (:meth:`closed_form_product`), used in mode
     ``"auto"`` for both ∇φ·V and ∇φ (the product with the identity); ``jacobian_mode``
     ``"forward"`` or ``"reverse"`` asks autograd instead. The closed forms are
-    differentiable in the basis' parameters as they are (``create_graph`` needs nothing)."""
+    differentiable in the basis' parameters as they are (``create_graph`` needs nothing).
+    A basis of two factors φ = f ⊗ g also writes :meth:`factored_product`, which the learner's
+    contractions then use (:meth:`jacobian_product`)."""
+
+    def factored_product(self, z: torch.Tensor, V: torch.Tensor) -> FactoredJacobianProduct | None:
+        """φ and ∇φ·V kept as the two factors' (:class:`~mwmr_torch.bases.products.FactoredJacobianProduct`),
+        or None (the default: no product form).
+
+        Args:
+            z: ``(B, n_z)``.
+            V: ``(B, n_z, k)``, in z's dtype.
+        """
+        return None
+
+    def jacobian_product(self, z: torch.Tensor, V: torch.Tensor, create_graph: bool = False) -> JacobianProduct:
+        """φ(z) and ∇φ(z)·V: :meth:`factored_product` in mode ``"auto"`` where the basis has one,
+        else the whole product (:meth:`Basis.jacobian_product`).
+
+        Args:
+            z: ``(B, n_z)``.
+            V: ``(B, n_z, k)`` or ``(n_z, k)``.
+            create_graph: as :meth:`Basis.value_and_jacobian`.
+        """
+        if self.jacobian_mode == "auto":
+            factored = self.factored_product(z, V.to(z.dtype).expand(z.shape[0], *V.shape[-2:]))
+            if factored is not None:
+                return factored
+        return super().jacobian_product(z, V, create_graph)
 
     @abc.abstractmethod
     def closed_form_product(self, z: torch.Tensor, V: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

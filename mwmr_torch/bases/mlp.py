@@ -18,7 +18,7 @@ from ..core.errors import ConfigError
 from ..core.registry import BASES
 from ..core.values import MAX_WIDTH, integers, is_count
 from .base import ProductBasis
-from .products import FactoredJacobianProduct, JacobianProduct
+from .products import FactoredJacobianProduct
 
 ACTIVATIONS = {"tanh": nn.Tanh, "softplus": nn.Softplus, "silu": nn.SiLU, "sigmoid": nn.Sigmoid}
 
@@ -183,10 +183,17 @@ class QuadraticMLPBasis(ProductBasis):
             z: ``(B, n_z)``.
             V: ``(B, n_z, k)``.
         """
-        factored = self._factored(z, V)
+        factored = self.factored_product(z, V)
         return factored.phi, factored.whole()
 
-    def _factored(self, z: torch.Tensor, V: torch.Tensor) -> FactoredJacobianProduct:
+    def factored_product(self, z: torch.Tensor, V: torch.Tensor) -> FactoredJacobianProduct:
+        """φ(z) and ∇φ(z)·V kept as the two factors' (the features (1, x_r, h) outer, the e_i e_j
+        inner).
+
+        Args:
+            z: ``(B, n_z)``.
+            V: ``(B, n_z, k)``.
+        """
         n = self.error_dim
         e, xr, Ve, Vr = z[:, :n], z[:, n:], V[:, :n], V[:, n:]
         I, J = self.pair_i, self.pair_j
@@ -196,19 +203,6 @@ class QuadraticMLPBasis(ProductBasis):
         ext = torch.cat((torch.ones_like(xr[:, :1]), *((xr,) if self.linear else ()), h), -1)     # (B, F1)
         dext = torch.cat((torch.zeros_like(Vr[:, :1]), *((Vr,) if self.linear else ()), dh), 1)    # (B, F1, k)
         return FactoredJacobianProduct(ext, dext, quad, dquad)
-
-    def jacobian_product(self, z: torch.Tensor, V: torch.Tensor, create_graph: bool = False) -> JacobianProduct:
-        """φ(z) and ∇φ(z)·V kept as the two factors' (the features (1, x_r, h) outer, the e_i e_j
-        inner: :class:`~mwmr_torch.bases.products.FactoredJacobianProduct`) in mode ``"auto"``.
-
-        Args:
-            z: ``(B, n_z)``.
-            V: ``(B, n_z, k)`` or ``(n_z, k)``.
-            create_graph: as :meth:`~mwmr_torch.bases.base.Basis.value_and_jacobian`.
-        """
-        if self.jacobian_mode != "auto":
-            return super().jacobian_product(z, V, create_graph)
-        return self._factored(z, V.to(z.dtype).expand(z.shape[0], *V.shape[-2:]))
 
     def quadratic_index(self, i: int, j: int) -> tuple[int, float] | None:
         """Where the term e_i e_j (no other factor) is, and its coefficient.

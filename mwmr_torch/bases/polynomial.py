@@ -12,7 +12,7 @@ from ..core.errors import ConfigError
 from ..core.registry import BASES
 from ..core.values import MAX_WIDTH, integers, is_number
 from .base import ProductBasis
-from .products import FactoredJacobianProduct, JacobianProduct
+from .products import FactoredJacobianProduct
 
 
 class PolynomialBasis(ProductBasis):
@@ -123,22 +123,17 @@ class PolynomialBasis(ProductBasis):
         phi = c * prefix[-1] * factors[..., -1]
         return phi, c.unsqueeze(-1) * self.factor_power.to(z.dtype) * lower * others
 
-    def _factored(self, z: torch.Tensor, V: torch.Tensor) -> FactoredJacobianProduct:
-        return FactoredJacobianProduct.joint(*self.factors.closed_form_product(z, V), self.n_outer)
-
-    def jacobian_product(self, z: torch.Tensor, V: torch.Tensor, create_graph: bool = False) -> JacobianProduct:
-        """φ(z) and ∇φ(z)·V; a product basis (``split``) in mode ``"auto"`` keeps them as its two
-        factors' (:class:`~mwmr_torch.bases.products.FactoredJacobianProduct`), so that the
-        learner's contractions run over n_F + n_G terms, not N.
+    def factored_product(self, z: torch.Tensor, V: torch.Tensor) -> FactoredJacobianProduct | None:
+        """φ(z) and ∇φ(z)·V of a product basis (``split``) kept as its two factors', so that the
+        learner's contractions run over n_F + n_G terms, not N; None without ``split``.
 
         Args:
             z: ``(B, n_z)``.
-            V: ``(B, n_z, k)`` or ``(n_z, k)``.
-            create_graph: as :meth:`~mwmr_torch.bases.base.Basis.value_and_jacobian`.
+            V: ``(B, n_z, k)``.
         """
-        if self.factors is None or self.jacobian_mode != "auto":
-            return super().jacobian_product(z, V, create_graph)
-        return self._factored(z, V.to(z.dtype).expand(z.shape[0], *V.shape[-2:]))
+        if self.factors is None:
+            return None
+        return FactoredJacobianProduct.joint(*self.factors.closed_form_product(z, V), self.n_outer)
 
     def closed_form_product(self, z: torch.Tensor, V: torch.Tensor):
         """φ(z) ``(B, N)`` and ∇φ(z)·V ``(B, N, k)`` from the factor slots alone:
@@ -152,7 +147,7 @@ class PolynomialBasis(ProductBasis):
             V: ``(B, n_z, k)``.
         """
         if self.factors is not None:  # ∇(f ⊗ g)·V = (∇f·V) ⊗ g + f ⊗ (∇g·V)
-            factored = self._factored(z, V)
+            factored = self.factored_product(z, V)
             return factored.phi, factored.whole()
         phi, slot_d = self._slots(z)
         rows = V[:, self.factor_col, :]                            # (B, N, a, k): V at each slot's coordinate

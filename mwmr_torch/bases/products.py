@@ -132,8 +132,13 @@ class FactoredJacobianProduct(JacobianProduct):
             c: ``(B, k − first)``.
             first: the first direction it multiplies.
         """
+        fc, gc = self._along(c, first)
+        return self._outer(fc, self.g) + self._outer(self.f, gc)
+
+    def _along(self, c: torch.Tensor, first: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """(∇f·V)[..., first:] c ``(B, n_F)`` and (∇g·V)[..., first:] c ``(B, n_G)``."""
         c = c.unsqueeze(-2)
-        return self._outer((self.df[..., first:] * c).sum(-1), self.g) + self._outer(self.f, (self.dg[..., first:] * c).sum(-1))
+        return (self.df[..., first:] * c).sum(-1), (self.dg[..., first:] * c).sum(-1)
 
     def regressor(self, u: torch.Tensor, gamma: torch.Tensor | float) -> tuple[torch.Tensor, torch.Tensor]:
         """σ = (∇f·F + ∇f·G û − γf) ⊗ g + f ⊗ (∇g·F + ∇g·G û) and ∇φGû = (∇f·G û) ⊗ g + f ⊗ (∇g·G û),
@@ -145,8 +150,8 @@ class FactoredJacobianProduct(JacobianProduct):
             u: the control û, ``(B, m)``.
             gamma: the discount γ, a number or ``(B, 1)``.
         """
-        B, c = self.f.shape[0], u.unsqueeze(-2)
-        fu, gu = (self.df[..., 1:] * c).sum(-1), (self.dg[..., 1:] * c).sum(-1)        # (B, n_F), (B, n_G)
+        B = self.f.shape[0]
+        fu, gu = self._along(u, 1)                                                   # (B, n_F), (B, n_G)
         f, g = self.f.unsqueeze(-1), self.g.unsqueeze(-2)
         Gu = fu.unsqueeze(-1) * g + f * gu.unsqueeze(-2)
         sigma = (self.df[..., 0] + fu - gamma * self.f).unsqueeze(-1) * g + f * (self.dg[..., 0] + gu).unsqueeze(-2)
