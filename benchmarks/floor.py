@@ -2,6 +2,7 @@
 
     python benchmarks/floor.py configs/optimal_q1.yaml
     python benchmarks/floor.py configs/optimal_q1_deep.yaml --blocks 10 --threads 2
+    python benchmarks/floor.py configs/optimal_q1.yaml --all-in --blocks 4   # whole runs: issue 37, item 1
 
 Per evaluation, at the config's sizes (N terms, P = 1 + K points), on one thread:
 
@@ -21,6 +22,12 @@ steps), as benchmarks/ab.py steps it: the compiled loop where the config's whole
 take one (cached, else compiled now), no samples. One block times each side once, in turn;
 prints each side's median and shortest per evaluation and the median of the paired ratios
 ours / side, the figures to quote (the machines here are shared: absolute times move ±30 %).
+
+``--all-in``: ours is instead a whole warm ``mwmr-torch train CONFIG`` (a fresh process, the
+config's defaults, its logging and checkpoints included) per block, judged by its own
+``wall_seconds / nfev`` (the all-in cost of issue 37's item 1); two untimed runs first (the
+first compiles where the cache lacks the loop), and every compile a run leaves beside it
+ended before the first timed one. The floors are timed in this process between the runs.
 The script runs itself again first with the command line's launch settings (mwmr_torch/_launch.py:
 ``MWMR_TORCH_TCACHE=0`` measures glibc's default allocator, ``MWMR_TORCH_MKL_SHIM=0`` MKL's own
 kernels on an AMD processor).
@@ -160,6 +167,46 @@ def method_floor(N: int, P: int, h: float = 1e-3):
     return step
 
 
+def whole_runs(config: str, sets: list[str]):
+    """``(per_eval, how)``: a function that runs ``mwmr-torch train CONFIG`` once in a fresh
+    process and returns its ``wall_seconds / nfev``, after two untimed runs and every compile
+    they left beside them; and how the runs step.
+
+    Args:
+        config: the config's path.
+        sets: ``--set`` overrides.
+    """
+    import atexit
+    import json
+    import shutil
+
+    from run import compiles_ended, ours
+
+    from mwmr_torch.solvers.compiled import cache_root
+
+    env = dict(os.environ, MWMR_TORCH_CACHE=str(cache_root()))
+    out = Path(tempfile.mkdtemp(prefix="floor-all-in-"))
+    atexit.register(shutil.rmtree, out, True)
+    args = ["train", config, *[a for o in sets for a in ("--set", o)]]
+
+    def summary() -> dict:
+        _, run = ours(args, env, out)
+        got = json.loads((run / "summary.json").read_text())
+        if got["status"] != "completed":
+            raise SystemExit(f"floor.py: the run did not complete ({got['status']}: {got.get('reason')})")
+        return got
+
+    for _ in range(2):
+        first = summary()
+        compiles_ended(env)
+
+    def per_eval() -> float:
+        got = summary()
+        return got["wall_seconds"] / got["nfev"]
+    return per_eval, (f"whole warm runs ({first['loop']} loop, {first.get('loop_body') or first.get('loop_reason')}; "
+                      f"{first['nfev']} evaluations a run), wall_seconds / nfev")
+
+
 def numpy_eval(cfg: dict, tmp: Path):
     """One call of numpy_research.py's right-hand side at the config's start, as a callable;
     None where that script does not implement the config."""
@@ -186,6 +233,8 @@ def main(argv=None) -> int:
     ap.add_argument("--blocks", type=int, default=10, help="timed blocks, each side once a block (default 10)")
     ap.add_argument("--seconds", type=float, default=2.0, help="simulated seconds of our advance (default 2)")
     ap.add_argument("--threads", type=int, default=1, help="our intra-op threads (default 1, as a run of one member)")
+    ap.add_argument("--all-in", action="store_true",
+                    help="ours: a whole warm `mwmr-torch train` per block, its wall_seconds / nfev")
     args = ap.parse_args(argv)
     if args.blocks < 1 or args.threads < 1 or args.seconds <= 0:
         raise SystemExit("floor.py: --blocks and --threads must be at least 1 and --seconds positive")
@@ -199,7 +248,16 @@ def main(argv=None) -> int:
         cfg = load(args.config, args.set)
     except (ConfigError, OSError) as exc:
         raise SystemExit(f"floor.py: {exc}") from None
-    advance, nfev, how = side("mwmr_torch", str(Path(args.config).resolve()), args.set, args.seconds)
+    if args.all_in:
+        per_eval, how = whole_runs(str(Path(args.config).resolve()), args.set)
+    else:
+        advance, nfev, how = side("mwmr_torch", str(Path(args.config).resolve()), args.set, args.seconds)
+        how = f"{how}, {nfev} evaluations per {args.seconds:g}-s advance, {args.threads} thread(s)"
+
+        def per_eval() -> float:
+            t0 = time.perf_counter()
+            advance()
+            return (time.perf_counter() - t0) / nfev
     extrapolation = cfg["critic"].get("extrapolation") or {}
     with tempfile.TemporaryDirectory() as tmp:
         import mwmr_torch.engine.problem as problem
@@ -211,13 +269,10 @@ def main(argv=None) -> int:
         researcher = numpy_eval(cfg, Path(tmp))
         if researcher is not None:
             sides["numpy_eval"] = (researcher, 1)
-        print(f"# {Path(args.config).name}: N = {N}, P = {P}; ours: {how}, {nfev} evaluations per "
-              f"{args.seconds:g}-s advance, {args.threads} thread(s); NumPy on one thread", flush=True)
+        print(f"# {Path(args.config).name}: N = {N}, P = {P}; ours: {how}; NumPy on one thread", flush=True)
         times = {"ours": [], **{k: [] for k in sides}}
         for _ in range(args.blocks):
-            t0 = time.perf_counter()
-            advance()
-            times["ours"].append((time.perf_counter() - t0) / nfev)
+            times["ours"].append(per_eval())
             for name, (f, evaluations) in sides.items():
                 t0 = time.perf_counter()
                 f()

@@ -26,6 +26,15 @@ counts, the ratio and the target:
       NumPy floor of one evaluation's dominant linear algebra (ΓS, (ΓS)ᵀ(ΓS), SᵀŴ), measured
       in the same run; Ŵc at the end compared.
 
+Then issue 37's targets, each beside what it is judged against: the main job's time inside
+the run ≤ 0.25× the script's solve, VL2010's and the F-16's ≤ 0.5×, the research configs'
+all-in cost ≤ 1.5× the method floor (a Dopri5 step around the GEMM floor's products alone,
+NumPy, one thread, timed in a fresh process after the run; ``python benchmarks/floor.py CONFIG
+--all-in`` alternates the two in one process, the figure to quote), the 64-member sweep ≥ 15×
+cheaper per member than SciPy member after member, on the machine's cores and on one
+(``MWMR_TORCH_WORKERS=1 MWMR_TORCH_THREADS=1``: one process, one thread; the sweep's second
+timed run).
+
 The mwmr-torch times are the second run of each command (the compiled loop and torch's
 caches warm, as any run after the first, started once every compile the first one left
 behind has ended), except (c). The caches are the benchmark's own
@@ -71,6 +80,10 @@ RESEARCH = [
 ]
 #: targets of the research rows: whole run against the script; all-in per evaluation against the GEMM floor
 RESEARCH_GOAL, FLOOR_GOAL = 0.5, 2.0
+#: issue 37's targets: the main job inside the run against the script's solve, the regulation
+#: examples the same, the research configs' all-in against the method floor, the sweep per member
+MAIN_INSIDE_GOAL, SMALL_INSIDE_GOAL, METHOD_GOAL, SWEEP_GOAL = 0.25, 0.5, 1.5, 1 / 15
+MAIN_JOB = "repro_rho_pos.yaml"
 SLIPS = [-0.2, -0.15, -0.1, -0.05, 0.0, 0.05, 0.1, 0.2]
 GAINS = [2.0, 3.0, 4.0, 5.0, 6.37, 8.0, 10.0, 12.0]
 
@@ -208,7 +221,8 @@ def single(label, target, config, overrides, goal, env, tmp, cold=False) -> dict
            "status": summary["status"], "scipy": s_wall, "scipy_nfev": s_out["nfev"][0], "goal": goal,
            "agree_until": horizon, "duration": cfg["duration"], "max_dev_until": dev,
            "floor": floor_seconds(cfg, summary["nfev"]), "in_run": summary["wall_seconds"],
-           "scipy_in_run": s_out["seconds"][0], "loop": summary.get("loop"), "loop_body": summary.get("loop_body")}
+           "scipy_in_run": s_out["seconds"][0], "loop": summary.get("loop"), "loop_body": summary.get("loop_body"),
+           "config": config, "overrides": list(overrides)}
     row["ratio"] = wall / s_wall
     if target == "b":  # small examples: judged by the time inside the run against SciPy's solve (issue 23, 7)
         row["ratio"], row["whole_ratio"] = row["in_run"] / row["scipy_in_run"], row["ratio"]
@@ -233,6 +247,13 @@ def batch(env, tmp, duration, quick) -> dict:
     first, _ = ours(["sweep", str(tmp / "sweep.yaml")], env, tmp / "sweeps")
     compiles_ended(env)
     wall, folder = ours(["sweep", str(tmp / "sweep.yaml")], env, tmp / "sweeps")
+    # one process stepping on one thread: its batch of 64 rows keys a package of its own (a state
+    # of ≥ 10⁵ entries compiles with the compiler's threads, the halves of 32 with one), so it
+    # runs once first as well
+    one = dict(env, MWMR_TORCH_WORKERS="1", MWMR_TORCH_THREADS="1")
+    ours(["sweep", str(tmp / "sweep.yaml")], one, tmp / "sweeps")
+    compiles_ended(env)
+    one_core, _ = ours(["sweep", str(tmp / "sweep.yaml")], one, tmp / "sweeps")
     runs = sorted(p for p in folder.iterdir() if (p / "summary.json").exists())
     nfev = [json.loads((r / "summary.json").read_text())["nfev"] for r in runs]
     cfgs = [load(base, [f"duration={duration}", f"plant.slip={s}", f"critic.eta_c={g}"]) for s in slips for g in gains]
@@ -241,6 +262,7 @@ def batch(env, tmp, duration, quick) -> dict:
     return {"target": "d", "run": f"sweep of {m} (repro_rho_pos, {duration:g} s)", "members": m, "ours": wall,
             "nfev": int(sum(nfev)), "scipy": s_wall, "scipy_nfev": int(sum(s_out["nfev"])),
             "ratio": wall / s_wall, "goal": 0.1, "per_member": wall / m, "ours_first": first, "scipy_per_member": s_wall / m,
+            "ours_one_core": one_core,
             "folders": len(runs), "tb_logs": sum(1 for r in runs if list(r.glob("events.out.tfevents*")))}
 
 
@@ -350,7 +372,8 @@ def table_row(r: dict) -> str:
 def details(r: dict) -> str:
     """What a result's table row leaves out."""
     if r["target"] == "d":
-        return (f"(d) {r['per_member']:.3f} s per member (SciPy {r['scipy_per_member']:.3f} s), {r['folders']} run "
+        return (f"(d) {r['per_member']:.3f} s per member (SciPy {r['scipy_per_member']:.3f} s; one worker "
+                f"{r['ours_one_core'] / r['members']:.3f} s), {r['folders']} run "
                 f"folders, {r['tb_logs']} TensorBoard logs; first run {r['ours_first']:.1f} s")
     if r["target"] == "r":
         return (f"(r) {r['run']}: {r['loop']} loop ({r['loop_body'] or r['loop_reason']}); all-in "
@@ -373,6 +396,43 @@ def details(r: dict) -> str:
             f"({r['in_run'] / r['scipy_in_run']:.2f}×{', the ratio judged' if r['target'] == 'b' else ''}); "
             f"{r['loop']} loop {r['loop_body'] or ''}; start-up alone {r['startup']:.2f} s against SciPy's "
             f"{r['scipy_startup']:.2f} s, so no work done faster gives below {r['startup'] / r['scipy']:.2f}×")
+
+
+def issue37(rows: list[dict]) -> list[dict]:
+    """Issue 37's verdicts on the rows measured: ``{run, measure, ours, against, ratio, goal,
+    met}`` each, ratios ours over what it is judged against (the sweep's: SciPy's time per
+    member over ours, as "cheaper")."""
+    out = []
+
+    def verdict(r, measure, ours, against, ratio, goal):
+        out.append({"target": r["target"], "run": r["run"], "measure": measure, "ours": ours, "against": against,
+                    "ratio": ratio, "goal": goal, "met": ratio <= goal})
+    for r in rows:
+        if r["target"] == "a" and r.get("config") == MAIN_JOB and \
+                not [o for o in r.get("overrides", []) if not o.startswith("duration=")]:  # as the README runs it
+            verdict(r, "inside the run / the script's solve (s)", r["in_run"], r["scipy_in_run"],
+                    r["in_run"] / r["scipy_in_run"], MAIN_INSIDE_GOAL)
+        elif r["target"] == "b":
+            verdict(r, "inside the run / the script's solve (s)", r["in_run"], r["scipy_in_run"],
+                    r["in_run"] / r["scipy_in_run"], SMALL_INSIDE_GOAL)
+        elif r["target"] == "r":
+            verdict(r, "all-in / the method floor (ms an evaluation)", r["per_eval"] * 1e3, r["method_floor"] * 1e3,
+                    r["method_ratio"], METHOD_GOAL)
+        elif r["target"] == "d":
+            for cores, wall in (("the machine's cores", r["ours"]), ("one worker, one thread", r.get("ours_one_core"))):
+                if wall is not None:
+                    verdict(r, f"s a member, {cores} / SciPy's", wall / r["members"], r["scipy_per_member"],
+                            wall / r["scipy"], SWEEP_GOAL)
+    return out
+
+
+def issue37_row(v: dict) -> str:
+    """A line of the issue-37 table."""
+    cheaper = v["target"] == "d"
+    ratio = f"{1 / v['ratio']:.1f}× cheaper" if cheaper else f"{v['ratio']:.2f}×"
+    goal = f"≥ {1 / v['goal']:.0f}× cheaper" if cheaper else f"≤ {v['goal']:g}×"
+    return (f"| ({v['target']}) | {v['run']} | {v['measure']} | {v['ours']:.3f} | {v['against']:.3f} | {ratio} | "
+            f"{goal} | {'yes' if v['met'] else 'NO'} |")
 
 
 def main(argv=None) -> int:
@@ -423,11 +483,18 @@ def main(argv=None) -> int:
     print()
     for r in rows:
         print(details(r))
+    verdicts = issue37(rows)
+    if verdicts:
+        print("\nissue 37's targets\n\n| target | run | measured | ours | against | ratio | goal | met |")
+        print("|---|---|---|---|---|---|---|---|")
+        for v in verdicts:
+            print(issue37_row(v))
     if "e" in only:
         print("(e) " + (f"GPU {info['gpu']}: not measured by this script yet" if info["gpu"] else
                         "no GPU on this machine: (e) not measured"))
     if args.json:
-        Path(args.json).write_text(json.dumps({"machine": info, "rows": rows}, indent=2, default=float))
+        Path(args.json).write_text(json.dumps({"machine": info, "rows": rows, "issue37": verdicts}, indent=2,
+                                              default=float))
     return 0
 
 

@@ -2,6 +2,7 @@
 benchmarks/run.py (the whole-process targets, short); the NumPy baselines' right-hand sides
 equal the project's."""
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -101,6 +102,42 @@ def test_targets_benchmark_prints_each_ratio_with_its_evaluations(tmp_path):
         assert 0 < row["in_run"] < row["ours"] and 0 < row["scipy_in_run"] < row["scipy"]
         assert row["ratio"] == pytest.approx(row["in_run"] / row["scipy_in_run"])  # (b) is judged inside the run
         assert row["agree_until"] == pytest.approx(10.0) and row["max_dev_until"] < 1e-5
+    assert "issue 37's targets" in r.stdout
+    verdicts = json.loads(out.read_text())["issue37"]  # the regulation examples: inside the run ≤ 0.5× the solve
+    assert [v["run"] for v in verdicts] == [row["run"] for row in rows]
+    for v, row in zip(verdicts, rows):
+        assert v["goal"] == 0.5 and v["ratio"] == pytest.approx(row["in_run"] / row["scipy_in_run"])
+        assert v["met"] == (v["ratio"] <= 0.5)
+
+
+def test_targets_benchmark_judges_issue_37s_targets_against_their_floors_and_scripts():
+    """benchmarks/run.py's second table: which row is judged by what, with the ratio and the
+    goal of issue 37 (numbers made up here, the arithmetic checked)."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from run import issue37, issue37_row
+
+    main_job = {"target": "a", "config": "repro_rho_pos.yaml", "in_run": 1.0, "scipy_in_run": 4.2}
+    rows = [dict(main_job, run="repro_rho_pos, 150 s", overrides=[]),
+            dict(main_job, run="repro_rho_pos, 150 s, solver.loop=step", overrides=["solver.loop=step"]),
+            {"target": "a", "run": "paper ρ = +0.1, 150 s", "config": "paper_rho_pos.yaml", "overrides": [],
+             "in_run": 5.0, "scipy_in_run": 50.0},
+            {"target": "b", "run": "F-16 (VL2010 linear), 100 s", "in_run": 0.9, "scipy_in_run": 1.5},
+            {"target": "r", "run": "optimal_q1", "per_eval": 250e-6, "method_floor": 170e-6, "method_ratio": 250 / 170},
+            {"target": "d", "run": "sweep of 64", "members": 64, "ours": 40.0, "ours_one_core": 60.0, "scipy": 750.0,
+             "scipy_per_member": 750.0 / 64}]
+    got = issue37(rows)
+    assert [(v["target"], v["run"]) for v in got] == [("a", "repro_rho_pos, 150 s"), ("b", "F-16 (VL2010 linear), 100 s"),
+                                                      ("r", "optimal_q1"), ("d", "sweep of 64"), ("d", "sweep of 64")]
+    main, small, research, cores, one = got
+    assert main["ratio"] == pytest.approx(1 / 4.2) and main["goal"] == 0.25 and main["met"]
+    assert small["ratio"] == pytest.approx(0.6) and small["goal"] == 0.5 and not small["met"]
+    assert research["ours"] == pytest.approx(0.25) and research["against"] == pytest.approx(0.17)
+    assert research["goal"] == 1.5 and research["met"]  # 1.47×
+    assert cores["ratio"] == pytest.approx(40 / 750) and cores["met"]  # 18.75× cheaper
+    assert one["ratio"] == pytest.approx(60 / 750) and not one["met"]  # 12.5× cheaper
+    assert "| 18.8× cheaper | ≥ 15× cheaper | yes |" in issue37_row(cores)
+    assert "| 12.5× cheaper | ≥ 15× cheaper | NO |" in issue37_row(one)
+    assert "| 0.24× | ≤ 0.25× | yes |" in issue37_row(main)
 
 
 def test_numpy_regulation_right_hand_side_equals_the_projects():
@@ -254,6 +291,28 @@ def test_floor_benchmark_alternates_ours_with_the_numpy_floors(tmp_path):
                          capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert bad.returncode != 0 and "--blocks and --threads must be at least 1" in bad.stderr
     assert "Traceback" not in bad.stderr
+
+
+@pytest.mark.slow  # five whole runs
+def test_floor_benchmark_all_in_times_whole_runs_by_their_own_wall_seconds(tmp_path):
+    """benchmarks/floor.py --all-in: ours is a whole run's wall_seconds / nfev, a fresh process
+    a block, beside the floors timed in the benchmark's process (eager, 1 s runs here)."""
+    import re
+
+    pytest.importorskip("scipy")
+    config = ROOT / "configs" / "optimal_q1.yaml"
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "floor.py"), str(config), "--all-in", "--blocks", "2",
+                        "--set", "solver.compile=false", "--set", "duration=1"],
+                       capture_output=True, text=True, timeout=600, cwd=tmp_path, env=dict(os.environ, TMPDIR=str(scratch)))
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert re.search(r"ours: whole warm runs \(eager loop, [^;]+; \d+ evaluations a run\), wall_seconds / nfev", r.stdout), \
+        r.stdout
+    ours = float(re.search(r"^ours\s+median\s+([\d.]+) us", r.stdout, re.M).group(1))
+    method = float(re.search(r"^method\s+median\s+([\d.]+) us", r.stdout, re.M).group(1))
+    assert ours > 0 and method > 0 and re.search(r"paired ours/method [\d.]+", r.stdout)
+    assert not list(scratch.iterdir())  # the runs' folder removed at exit
 
 
 @pytest.mark.parametrize("config", ["vl2010_nonlinear.yaml", "vl2010_linear_f16.yaml"])
