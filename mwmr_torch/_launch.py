@@ -25,6 +25,14 @@ put in ``LD_PRELOAD``, which the sweeps' and the benches' worker processes inher
 ``MWMR_TORCH_MKL_SHIM=0`` keeps MKL's own choice; without a compiler, or elsewhere, nothing
 changes. The kernels differ in their order of summation, so results move at the rounding level (docs/PERFORMANCE.md).
 
+**The workers' server.** A sweep's and a bench's batches run on worker processes, and a
+spawned worker imports torch and the package before its first step (~2 s here, on the path to
+the end of every sweep: its batches wait for it). For those commands, where the machine has
+two cores or more, the command line starts multiprocessing's fork server first thing, before
+torch loads: the server imports the package on another core while this process does, and each
+worker is then forked from it, ready at once (:func:`worker_server`; the jobs' module picks the
+start method). ``MWMR_TORCH_FORKSERVER=0`` spawns them as before.
+
 glibc reads its tunables and the loader its preloads only when a process starts, so the
 command line runs itself again once, with both set, before torch is imported (a bare
 interpreter start, ~30 ms). A Python program that imports mwmr_torch is left as it is: start
@@ -145,6 +153,13 @@ def preloads(current: str | None, shim: str) -> str | None:
     return f"{current} {shim}" if current else shim
 
 
+#: the variable that turns the workers' server off (``0``)
+SERVER_SWITCH = "MWMR_TORCH_FORKSERVER"
+#: the commands whose batches run on worker processes, and the module the server imports for them
+POOLED, SERVED = ("sweep", "bench"), "mwmr_torch.apps.jobs"
+_SERVER = [False]  # whether this process started the server (worker_server)
+
+
 def launch_environment(env: dict[str, str]) -> dict[str, str]:
     """The variables to add to ``env`` for the command line (empty where it has them all).
 
@@ -170,8 +185,89 @@ def launch_environment(env: dict[str, str]) -> dict[str, str]:
 def tune_cli() -> None:
     """Run this process again with :func:`launch_environment`, where it is mwmr-torch's command
     line without it (no arguments; called by the package before anything else is imported)."""
-    if is_cli(list(getattr(sys, "orig_argv", ()))):
+    argv = list(getattr(sys, "orig_argv", ()))
+    if is_cli(argv):
         run_again_tuned()
+        start_worker_server(argv)
+
+
+def command_args(argv: list[str]) -> list[str]:
+    """The arguments of the command line that ``argv`` (``sys.orig_argv``) runs, after the
+    ``mwmr-torch`` script or ``-m mwmr_torch.cli`` (empty where it is not the command line)."""
+    if len(argv) > 1 and os.path.basename(argv[1]) == "mwmr-torch":
+        return argv[2:]
+    for i, (a, b) in enumerate(zip(argv[1:], argv[2:])):
+        if a == "-m" and b == "mwmr_torch.cli":
+            return argv[i + 3:]
+    return []
+
+
+def wants_worker_server(args: list[str], env: dict[str, str], cores: int) -> bool:
+    """Whether a command line with ``args`` starts the workers' server: a sweep or a bench on
+    this machine's processes (not Ray's), not asking for help, with two workers or more
+    (``MWMR_TORCH_WORKERS``, else ``cores``), the server not turned off.
+
+    Args:
+        args: the command's arguments (:func:`command_args`).
+        env: the environment.
+        cores: the cores this process may use.
+    """
+    if not args or args[0] not in POOLED or env.get(SERVER_SWITCH) == "0" or not sys.platform.startswith("linux"):
+        return False
+    if any(a in ("-h", "--help") or a == "--backend" or a.startswith("--backend=") for a in args[1:]):
+        return False  # help, or Ray's workers (the local backend is the default)
+    workers = env.get("MWMR_TORCH_WORKERS", "").strip()
+    return (int(workers) if workers.isdigit() else cores) >= 2  # a bad value is the command's to report
+
+
+def start_worker_server(argv: list[str]) -> bool:
+    """Start multiprocessing's fork server, importing :data:`SERVED`, where
+    :func:`wants_worker_server` says so; it ends with this process (stopped at exit, should it
+    still be importing). Returns whether it started.
+
+    Args:
+        argv: the interpreter's command line (``sys.orig_argv``).
+    """
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cores = os.cpu_count() or 1
+    if not wants_worker_server(command_args(argv), dict(os.environ), cores):
+        return False
+    import atexit
+    import multiprocessing
+    import multiprocessing.forkserver as forkserver
+
+    try:
+        multiprocessing.set_forkserver_preload([SERVED])
+        forkserver.ensure_running()
+    except (OSError, ValueError, RuntimeError):
+        return False  # the workers are spawned
+    _SERVER[0] = True
+    atexit.register(_stop_worker_server)
+    return True
+
+
+def _stop_worker_server() -> None:
+    """At exit: stop the server (it would otherwise finish its imports before it saw this
+    process gone) and reap it."""
+    import multiprocessing.forkserver as forkserver
+    import signal
+
+    pid = getattr(forkserver._forkserver, "_forkserver_pid", None)
+    if pid is None:
+        return
+    try:
+        os.kill(pid, signal.SIGTERM)
+        os.waitpid(pid, 0)
+    except (OSError, ChildProcessError):
+        pass
+
+
+def worker_server() -> bool:
+    """Whether this process started the workers' server (:func:`start_worker_server`): its
+    sweep's and bench's workers are forked from it; no arguments."""
+    return _SERVER[0]
 
 
 def run_again_tuned() -> None:

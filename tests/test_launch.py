@@ -10,7 +10,20 @@ import sys
 import pytest
 from conftest import CONFIGS
 
-from mwmr_torch._launch import MKL_SHIM, MKL_SWITCH, SWITCH, TUNABLE, is_amd, is_cli, mkl_shim, preloads, tunables
+from mwmr_torch._launch import (
+    MKL_SHIM,
+    MKL_SWITCH,
+    SERVER_SWITCH,
+    SWITCH,
+    TUNABLE,
+    command_args,
+    is_amd,
+    is_cli,
+    mkl_shim,
+    preloads,
+    tunables,
+    wants_worker_server,
+)
 
 glibc = pytest.mark.skipif(not sys.platform.startswith("linux") or not os.confstr("CS_GNU_LIBC_VERSION").startswith("glibc"),
                            reason="glibc's tunables only")
@@ -131,3 +144,79 @@ def test_on_amd_mkl_takes_its_avx2_branch_with_the_library_and_the_products_agre
     (tmp_path / "on").mkdir(), (tmp_path / "off").mkdir()
     assert _train(tmp_path / "on", env)[1].endswith(MKL_SHIM)
     assert _train(tmp_path / "off", {**env, MKL_SWITCH: "0"})[1] is None
+
+
+@pytest.mark.parametrize("argv,args", [
+    (["/venv/bin/python", "/venv/bin/mwmr-torch", "sweep", "s.yaml"], ["sweep", "s.yaml"]),
+    (["python", "-X", "faulthandler", "-m", "mwmr_torch.cli", "bench", "b.yaml", "--resume"], ["bench", "b.yaml", "--resume"]),
+    (["python", "-m", "pytest", "tests"], []),
+])
+def test_the_commands_arguments_are_read_from_either_form_of_the_command_line(argv, args):
+    assert command_args(argv) == args
+
+
+@pytest.mark.parametrize("args,env,cores,expected", [
+    (["sweep", "s.yaml"], {}, 2, True),
+    (["bench", "b.yaml", "--out", "o"], {}, 16, True),
+    (["sweep", "s.yaml"], {}, 1, False),                                   # one core: one worker, no pool
+    (["sweep", "s.yaml"], {"MWMR_TORCH_WORKERS": "1"}, 16, False),
+    (["sweep", "s.yaml"], {"MWMR_TORCH_WORKERS": "3"}, 1, True),
+    (["sweep", "s.yaml"], {SERVER_SWITCH: "0"}, 2, False),
+    (["sweep", "s.yaml", "--backend", "ray"], {}, 2, False),                # Ray's workers
+    (["sweep", "s.yaml", "--backend=ray"], {}, 2, False),
+    (["sweep", "--help"], {}, 2, False),
+    (["train", "c.yaml"], {}, 2, False),
+    ([], {}, 2, False),
+])
+def test_only_a_sweep_or_bench_on_several_local_workers_starts_the_workers_server(args, env, cores, expected):
+    assert wants_worker_server(args, env, cores) is (expected and sys.platform.startswith("linux"))
+
+
+def _processes_marked(mark: str) -> list[int]:
+    """The processes whose environment holds ``MARK=mark`` (this test's children and theirs)."""
+    found = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/environ", "rb") as fh:
+                    if f"MWMR_TEST_MARK={mark}".encode() in fh.read().split(b"\0"):
+                        found.append(int(d))
+            except OSError:
+                pass
+    return found
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the fork server: Linux")
+def test_a_sweeps_workers_are_forked_from_the_server_give_the_spawned_ones_rows_and_leave_nothing_behind(tmp_path):
+    """A sweep of two batches on two workers from the command line: forked from the server the
+    command started (its log says so), the same rows as spawned workers (``MWMR_TORCH_FORKSERVER=0``),
+    and no process of the command left once it has exited; bad input: one line, nothing left."""
+    import csv
+
+    from test_sweep import RAY_SWEEP
+
+    (tmp_path / "sweep.yaml").write_text(RAY_SWEEP.format(base=CONFIGS / "vl2010_nonlinear.yaml"))
+    got = {}
+    for switch in ("1", "0"):
+        mark = f"{tmp_path.name}-{switch}"
+        env = dict(os.environ, MWMR_TORCH_WORKERS="2", MWMR_TEST_MARK=mark, **{SERVER_SWITCH: switch})
+        out = tmp_path / f"out{switch}"
+        r = subprocess.run([sys.executable, "-m", "mwmr_torch.cli", "sweep", str(tmp_path / "sweep.yaml"), "--out", str(out),
+                            "--no-progress"], capture_output=True, text=True, env=env, timeout=600)
+        assert r.returncode == 0, r.stderr
+        forked = "2 group(s) on 2 worker processes (forked from the command's server)" in r.stderr
+        assert forked is (switch == "1"), r.stderr
+        assert "2 group(s) on 2 worker processes" in r.stderr
+        assert _processes_marked(mark) == []
+        (folder,) = out.iterdir()
+        with open(folder / "sweep.csv") as fh:
+            got[switch] = list(csv.DictReader(fh))
+    assert len(got["1"]) == 4
+    for a, b in zip(got["1"], got["0"]):
+        assert a["status"] == b["status"] == "completed"
+        assert float(a["cost"]) == float(b["cost"]) and a["nfev"] == b["nfev"]
+    mark = f"{tmp_path.name}-bad"
+    r = subprocess.run([sys.executable, "-m", "mwmr_torch.cli", "sweep", str(tmp_path / "missing.yaml")], capture_output=True,
+                       text=True, env=dict(os.environ, MWMR_TORCH_WORKERS="2", MWMR_TEST_MARK=mark), timeout=120)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert _processes_marked(mark) == []

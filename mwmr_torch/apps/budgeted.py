@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 from ..core.registry import one_line
 from ..core.threads import job_threads, local_workers
-from .jobs import _finished_first, _worker, run_job
+from .jobs import _finished_first, _worker, run_job, worker_context
 
 
 def _serve(inbox, outbox, threads: int) -> None:
@@ -120,15 +120,16 @@ class _Budgeted:
 
 
 def budgeted_jobs(jobs: list[dict], log, budget: float, workers: int | None = None):
-    """The jobs on ``workers`` spawned processes, each job stopped after ``budget`` wall seconds:
-    yields ``(g, result)``, ``(g, Stopped(…))`` or ``(g, "error: …")`` as each ends. A worker
-    takes job after job (a bench's cells are short: a process started per cell cost its torch
-    import each time); one whose job ran past the budget, or died, is stopped and replaced. A job
-    that, after a quarter of its budget (:data:`PROJECT_AFTER`), would need more than four
-    budgets (:data:`PROJECTED_OVER`) at the rate its run has advanced so far (reported by the
-    worker every :data:`PROGRESS_EVERY` s) is stopped then: its :class:`Stopped` says when and
-    how long it would have taken (a stiff cell crawling at tiny steps used its whole budget for
-    nothing). Jobs are taken in :func:`~mwmr_torch.apps.jobs.run_order`.
+    """The jobs on ``workers`` worker processes (:func:`~mwmr_torch.apps.jobs.worker_context`),
+    each job stopped after ``budget`` wall seconds: yields ``(g, result)``, ``(g, Stopped(…))`` or
+    ``(g, "error: …")`` as each ends. A worker takes job after job (a bench's cells are short: a
+    process started per cell cost its torch import each time); one whose job ran past the budget,
+    or died, is stopped and replaced. A job that, after a quarter of its budget
+    (:data:`PROJECT_AFTER`), would need more than four budgets (:data:`PROJECTED_OVER`) at the rate
+    its run has advanced so far (reported by the worker every :data:`PROGRESS_EVERY` s) is stopped
+    then: its :class:`Stopped` says when and how long it would have taken (a stiff cell crawling at
+    tiny steps used its whole budget for nothing). Jobs are taken in
+    :func:`~mwmr_torch.apps.jobs.run_order`.
 
     Args:
         jobs: the jobs.
@@ -136,9 +137,7 @@ def budgeted_jobs(jobs: list[dict], log, budget: float, workers: int | None = No
         budget: wall seconds a job may take.
         workers: processes at once (None: :func:`~mwmr_torch.core.threads.local_workers`).
     """
-    import multiprocessing
-
-    ctx = multiprocessing.get_context("spawn")
+    ctx = worker_context(parents=False)
     threads = job_threads()
     waiting = yield from _finished_first(jobs)
     pool = [_Budgeted(ctx, threads) for _ in range(min(max(1, workers or local_workers()), len(waiting)))]

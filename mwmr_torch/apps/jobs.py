@@ -257,11 +257,11 @@ def local_jobs(jobs: list[dict], log):
 
 
 def pooled_jobs(jobs: list[dict], log, workers: int):
-    """The jobs in a pool of ``workers`` spawned processes (each takes job after job: no start-up
-    per job), yielding ``(g, (rows, reran))`` as each ends; finished jobs' rows come first, read
-    here. The workers ignore SIGINT: an interrupt is this process's, which stops them (their
-    batches resume from their last checkpoints). A job's exception is raised here (its own
-    class where it pickles).
+    """The jobs in a pool of ``workers`` processes (:func:`worker_context`; each takes job after
+    job: no start-up per job), yielding ``(g, (rows, reran))`` as each ends; finished jobs' rows
+    come first, read here. The workers ignore SIGINT: an interrupt is this process's, which
+    stops them (their batches resume from their last checkpoints). A job's exception is raised
+    here (its own class where it pickles).
 
     Args:
         jobs: the jobs.
@@ -271,8 +271,10 @@ def pooled_jobs(jobs: list[dict], log, workers: int):
     todo = yield from _finished_first(jobs)
     if not todo:
         return
-    log(f"{len(todo)} group(s) on {workers} worker processes")
-    pool = multiprocessing.pool.Pool(workers, initializer=_worker, initargs=(job_threads(),), context=_Parents())
+    context = worker_context()
+    log(f"{len(todo)} group(s) on {workers} worker processes"
+        + (" (forked from the command's server)" if context.get_start_method() == "forkserver" else ""))
+    pool = multiprocessing.pool.Pool(workers, initializer=_worker, initargs=(job_threads(),), context=context)
     try:
         for g, (kind, value) in pool.imap_unordered(_pooled, [(g, jobs[g]) for g in todo]):
             if kind != "ok":
@@ -304,6 +306,35 @@ class _Parents(type(multiprocessing.get_context("spawn"))):
     """The spawn context of :class:`_Parent` workers."""
 
     Process = _Parent
+
+
+class _ForkedParent(multiprocessing.get_context("forkserver").Process):
+    """:class:`_Parent`, forked from the command's server (:func:`worker_context`)."""
+
+    daemon = _Parent.daemon
+
+
+class _ForkedParents(type(multiprocessing.get_context("forkserver"))):
+    """The fork-server context of :class:`_ForkedParent` workers."""
+
+    Process = _ForkedParent
+
+
+def worker_context(parents: bool = True):
+    """The start method of a sweep's or bench's worker processes: forked from the server the
+    command line started as it began (``mwmr_torch._launch.worker_server``: torch imported there
+    already, so a worker is ready at once, not after its own ~2 s import), else spawned.
+
+    Args:
+        parents: workers that may start processes of their own (:class:`_Parent`); False: the
+            plain context.
+    """
+    from .._launch import worker_server
+
+    method = "forkserver" if worker_server() else "spawn"
+    if not parents:
+        return multiprocessing.get_context(method)
+    return _ForkedParents() if method == "forkserver" else _Parents()
 
 
 def _finished_first(jobs: list[dict]):
@@ -486,5 +517,5 @@ def _check_reachable(address: str | None, timeout: float = 5.0) -> None:
 
 
 __all__ = ["Backend", "ClusterLost", "RayJobs", "ResumeError", "check_backend", "reopen", "done", "finished",
-           "jobs_of", "local_jobs", "pooled_jobs",
+           "jobs_of", "local_jobs", "pooled_jobs", "worker_context",
            "make_folder", "member_configs", "read_plan", "record", "run_job"]
