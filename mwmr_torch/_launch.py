@@ -214,8 +214,12 @@ def wants_worker_server(args: list[str], env: dict[str, str], cores: int) -> boo
     """
     if not args or args[0] not in POOLED or env.get(SERVER_SWITCH) == "0" or not sys.platform.startswith("linux"):
         return False
-    if any(a in ("-h", "--help") or a == "--backend" or a.startswith("--backend=") for a in args[1:]):
-        return False  # help, or Ray's workers (the local backend is the default)
+    if any(a in ("-h", "--help") for a in args[1:]):
+        return False
+    backend = [b for a, b in zip(args, args[1:]) if a == "--backend"] + \
+        [a.partition("=")[2] for a in args if a.startswith("--backend=")]
+    if backend and backend[-1] != "local":
+        return False  # Ray's workers
     workers = env.get("MWMR_TORCH_WORKERS", "").strip()
     return (int(workers) if workers.isdigit() else cores) >= 2  # a bad value is the command's to report
 

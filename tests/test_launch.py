@@ -164,6 +164,7 @@ def test_the_commands_arguments_are_read_from_either_form_of_the_command_line(ar
     (["sweep", "s.yaml"], {SERVER_SWITCH: "0"}, 2, False),
     (["sweep", "s.yaml", "--backend", "ray"], {}, 2, False),                # Ray's workers
     (["sweep", "s.yaml", "--backend=ray"], {}, 2, False),
+    (["bench", "b.yaml", "--backend", "local"], {}, 2, True),
     (["sweep", "--help"], {}, 2, False),
     (["train", "c.yaml"], {}, 2, False),
     ([], {}, 2, False),
