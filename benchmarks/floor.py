@@ -27,7 +27,9 @@ ours / side, the figures to quote (the machines here are shared: absolute times 
 config's defaults, its logging and checkpoints included) per block, judged by its own
 ``wall_seconds / nfev`` (the all-in cost of issue 37's item 1); two untimed runs first (the
 first compiles where the cache lacks the loop), and every compile a run leaves beside it
-ended before the first timed one. The floors are timed in this process between the runs.
+ended before the first timed one (``--seconds`` and ``--threads`` do not apply: a run takes
+its config's duration and one thread, as any run of one member). The floors are timed in this
+process between the runs.
 The script runs itself again first with the command line's launch settings (mwmr_torch/_launch.py:
 ``MWMR_TORCH_TCACHE=0`` measures glibc's default allocator, ``MWMR_TORCH_MKL_SHIM=0`` MKL's own
 kernels on an AMD processor).
