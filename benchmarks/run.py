@@ -32,8 +32,8 @@ all-in cost ≤ 1.5× the method floor (a Dopri5 step around the GEMM floor's pr
 NumPy, one thread, timed in a fresh process after the run; ``python benchmarks/floor.py CONFIG
 --all-in`` alternates the two in one process, the figure to quote), the 64-member sweep ≥ 15×
 cheaper per member than SciPy member after member, on the machine's cores and on one
-(``MWMR_TORCH_WORKERS=1 MWMR_TORCH_THREADS=1``: one process, one thread; the sweep's second
-timed run).
+(``MWMR_TORCH_WORKERS=1 MWMR_TORCH_THREADS=1``: one process, one thread; timed after a
+first run of its own, whose batch of 64 rows keys a package of its own).
 
 The mwmr-torch times are the second run of each command (the compiled loop and torch's
 caches warm, as any run after the first, started once every compile the first one left

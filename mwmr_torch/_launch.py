@@ -64,12 +64,30 @@ def cache_root() -> str:
     return os.environ.get("MWMR_TORCH_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "mwmr_torch")
 
 
+def _cli_args(argv: list[str]) -> list[str] | None:
+    """The arguments after the ``mwmr-torch`` script or ``-m mwmr_torch.cli`` in the
+    interpreter's command line ``argv``; None where it runs neither."""
+    if len(argv) > 1 and os.path.basename(argv[1]) == "mwmr-torch":
+        return argv[2:]
+    for i, (a, b) in enumerate(zip(argv[1:], argv[2:])):
+        if a == "-m" and b == "mwmr_torch.cli":
+            return argv[i + 3:]
+    return None
+
+
 def is_cli(argv: list[str]) -> bool:
     """Whether the interpreter's command line ``argv`` (``sys.orig_argv``) runs mwmr-torch's
     command line: the ``mwmr-torch`` script or ``python -m mwmr_torch.cli``."""
-    if len(argv) > 1 and os.path.basename(argv[1]) == "mwmr-torch":
-        return True
-    return any(a == "-m" and b == "mwmr_torch.cli" for a, b in zip(argv[1:], argv[2:]))
+    return _cli_args(argv) is not None
+
+
+def usable_cores() -> int:
+    """The cores this process may use (its affinity; the machine's where there is none); no
+    arguments."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # not Linux
+        return max(1, os.cpu_count() or 1)
 
 
 def tunables(current: str | None) -> str | None:
@@ -153,8 +171,9 @@ def preloads(current: str | None, shim: str) -> str | None:
     return f"{current} {shim}" if current else shim
 
 
-#: the variable that turns the workers' server off (``0``)
-SERVER_SWITCH = "MWMR_TORCH_FORKSERVER"
+#: the variable that turns the workers' server off (``0``), and the one that sets how many
+#: workers a sweep or bench has (read with its checks by ``core.threads.local_workers``)
+SERVER_SWITCH, WORKERS_ENV = "MWMR_TORCH_FORKSERVER", "MWMR_TORCH_WORKERS"
 #: the commands whose batches run on worker processes, and the module the server imports for them
 POOLED, SERVED = ("sweep", "bench"), "mwmr_torch.apps.jobs"
 _SERVER = [False]  # whether this process started the server (worker_server)
@@ -194,12 +213,7 @@ def tune_cli() -> None:
 def command_args(argv: list[str]) -> list[str]:
     """The arguments of the command line that ``argv`` (``sys.orig_argv``) runs, after the
     ``mwmr-torch`` script or ``-m mwmr_torch.cli`` (empty where it is not the command line)."""
-    if len(argv) > 1 and os.path.basename(argv[1]) == "mwmr-torch":
-        return argv[2:]
-    for i, (a, b) in enumerate(zip(argv[1:], argv[2:])):
-        if a == "-m" and b == "mwmr_torch.cli":
-            return argv[i + 3:]
-    return []
+    return _cli_args(argv) or []
 
 
 def wants_worker_server(args: list[str], env: dict[str, str], cores: int) -> bool:
@@ -220,7 +234,7 @@ def wants_worker_server(args: list[str], env: dict[str, str], cores: int) -> boo
         [a.partition("=")[2] for a in args if a.startswith("--backend=")]
     if backend and backend[-1] != "local":
         return False  # Ray's workers
-    workers = env.get("MWMR_TORCH_WORKERS", "").strip()
+    workers = env.get(WORKERS_ENV, "").strip()
     return (int(workers) if workers.isdigit() else cores) >= 2  # a bad value is the command's to report
 
 
@@ -232,11 +246,7 @@ def start_worker_server(argv: list[str]) -> bool:
     Args:
         argv: the interpreter's command line (``sys.orig_argv``).
     """
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        cores = os.cpu_count() or 1
-    if not wants_worker_server(command_args(argv), dict(os.environ), cores):
+    if not wants_worker_server(command_args(argv), dict(os.environ), usable_cores()):
         return False
     import atexit
     import multiprocessing

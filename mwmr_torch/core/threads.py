@@ -16,6 +16,7 @@ from typing import Iterator
 
 import torch
 
+from .._launch import WORKERS_ENV, usable_cores
 from .config import ConfigError
 
 #: the environment variable that sets every run's and job's intra-op threads
@@ -31,7 +32,6 @@ def env_threads() -> int | None:
     return _positive_env(THREADS_ENV, "intra-op threads")
 
 
-WORKERS_ENV = "MWMR_TORCH_WORKERS"
 
 
 def local_workers() -> int:
@@ -43,12 +43,7 @@ def local_workers() -> int:
         ConfigError: it is set to anything but a positive integer.
     """
     n = _positive_env(WORKERS_ENV, "worker processes")
-    if n is not None:
-        return n
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not Linux
-        return max(1, os.cpu_count() or 1)
+    return n if n is not None else usable_cores()
 
 
 def _positive_env(name: str, what: str) -> int | None:
